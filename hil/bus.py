@@ -1,0 +1,113 @@
+"""Opening python-can buses and recording them, with errors a user can act on.
+
+We do not wrap the bus: callers get a plain :class:`can.BusABC`. Interface and
+channel fall back to python-can's own configuration (``CAN_INTERFACE``,
+``CAN_CHANNEL``, ``~/.canrc``...), exactly as its command-line tools do.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+
+from hil.errors import BusError
+
+RECORD_SUFFIXES = (".log", ".blf", ".asc", ".csv", ".trc", ".mf4", ".txt")
+
+
+def resolve_bus_config(interface: str | None, channel: str | None, **extra: Any) -> dict[str, Any]:
+    """python-can's merged configuration for this interface and channel."""
+    given = {k: v for k, v in {"interface": interface, "channel": channel, **extra}.items() if v is not None}
+    try:
+        config = dict(can.util.load_config(config=given))
+    except (can.CanInterfaceNotImplementedError, ValueError) as exc:
+        raise BusError(f"CAN configuration: {exc}") from None
+    if not config.get("interface"):
+        raise BusError(
+            "no CAN interface given: pass --interface (e.g. virtual, socketcan) "
+            "or set CAN_INTERFACE or a python-can config file"
+        )
+    if config["interface"] == "virtual":
+        config.setdefault("channel", "hil")
+    return config
+
+
+def open_bus(config: dict[str, Any], *, preserve_timestamps: bool = False) -> can.BusABC:
+    """Open a bus; on the virtual bus, optionally keep the sender's timestamps."""
+    kwargs = dict(config)
+    if kwargs.get("interface") == "virtual":
+        kwargs["preserve_timestamps"] = preserve_timestamps
+    where = f"{kwargs.get('interface')}:{kwargs.get('channel')}"
+    try:
+        return can.Bus(**kwargs)
+    except (can.CanError, OSError, ValueError, ImportError) as exc:
+        raise BusError(f"cannot open CAN bus {where}: {exc}") from None
+
+
+def check_record_path(path: str | Path) -> Path:
+    """A capture path whose extension python-can can write, in a folder that exists (made)."""
+    p = Path(path)
+    if p.suffix.lower() not in RECORD_SUFFIXES:
+        raise BusError(
+            f"{p}: unknown capture format {p.suffix!r} (expected one of {', '.join(RECORD_SUFFIXES)})"
+        )
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BusError(f"{p.parent}: cannot create folder ({exc.strerror})") from None
+    return p
+
+
+class Recorder:
+    """Records everything on a bus with python-can's writer for the file's extension.
+
+    It listens on a bus of its own, so it sees the traffic as any other node does
+    (with kernel timestamps on SocketCAN). It is drained synchronously by its
+    owner: ``drain()`` between sends, ``wait(timeout)`` instead of a sleep.
+    """
+
+    def __init__(self, config: dict[str, Any], path: str | Path, flush_interval_s: float = 1.0) -> None:
+        self.path = check_record_path(path)
+        self.bus = open_bus(config, preserve_timestamps=True)
+        try:
+            self.writer = can.Logger(str(self.path))
+        except OSError as exc:
+            self.bus.shutdown()
+            raise BusError(f"{self.path}: cannot write capture ({exc.strerror})") from None
+        self.count = 0
+        self._flush_interval_s = flush_interval_s
+        self._last_flush = time.monotonic()
+
+    def drain(self) -> None:
+        """Write every frame already received."""
+        self.wait(0.0)
+
+    def wait(self, timeout_s: float) -> None:
+        """Write frames as they arrive until ``timeout_s`` has passed."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            msg = self.bus.recv(timeout=max(0.0, deadline - time.monotonic()))
+            if msg is None:
+                break
+            self.writer.on_message_received(msg)
+            self.count += 1
+        self._maybe_flush()
+
+    def _maybe_flush(self) -> None:
+        now = time.monotonic()
+        if now - self._last_flush >= self._flush_interval_s:
+            file = getattr(self.writer, "file", None)
+            if file is not None and hasattr(file, "flush") and not getattr(file, "closed", True):
+                file.flush()
+            self._last_flush = now
+
+    def close(self, quiet_s: float = 0.05) -> None:
+        """Take the last frames in flight (until the bus is quiet), then close the file."""
+        try:
+            self.wait(quiet_s)
+        finally:
+            self.writer.stop()
+            self.bus.shutdown()

@@ -1,0 +1,155 @@
+"""Attitude dynamics of MODEL.md: torques, Euler's equations and Poisson's kinematics.
+
+Everything here is a pure function of arrays. The truth integrator at the end
+advances the full state ``x = [r_eci (m), v_eci (m/s), q_orb2b, ω_b (rad/s)]``
+with fixed-step RK4, renormalising the quaternion after every step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hil._jit import jit
+from hil.orbit import dcm_eci2orb, gravity_accel_eci, omega_orb_eci_orb
+from hil.quaternion import dcm_orb2b
+
+
+@jit
+def gravity_gradient_torque(
+    dcm_orb2b_: np.ndarray, inertia_kg_m2: np.ndarray, n2_rad2_s2: float
+) -> np.ndarray:
+    """M_grav = 3 n² (e_b × I e_b), e_b the local vertical (ORB z) in body axes, N·m.
+
+    ``n2`` is μ/r³; MODEL.md's circular approximation uses ω0².
+    """
+    e_b = dcm_orb2b_[:, 2].copy()
+    return 3.0 * n2_rad2_s2 * np.cross(e_b, inertia_kg_m2 @ e_b)
+
+
+@jit
+def exponential_density_kg_m3(
+    altitude_m: float, rho0_kg_m3: float, h0_m: float, scale_height_m: float
+) -> float:
+    """Exponential atmosphere ρ = ρ0 exp(−(h − h0) / H)."""
+    return rho0_kg_m3 * np.exp(-(altitude_m - h0_m) / scale_height_m)
+
+
+@jit
+def aero_torque(
+    dcm_orb2b_: np.ndarray,
+    v_orb_m_s: np.ndarray,
+    rho_kg_m3: float,
+    cd_area_m2: float,
+    r_cp_b_m: np.ndarray,
+) -> np.ndarray:
+    """M_aero = −½ ρ C_D S v² (r_a × e_v), e_v the velocity direction in body axes, N·m.
+
+    The drag force −½ρC_D S v² e_v acts at the centre of pressure r_a.
+    """
+    v2 = np.sum(v_orb_m_s * v_orb_m_s)
+    e_v = dcm_orb2b_ @ v_orb_m_s / np.sqrt(v2)
+    return -0.5 * rho_kg_m3 * cd_area_m2 * v2 * np.cross(r_cp_b_m, e_v)
+
+
+@jit
+def euler_omega_dot(
+    omega_b_rad_s: np.ndarray,
+    inertia_kg_m2: np.ndarray,
+    inertia_inv: np.ndarray,
+    torque_b_nm: np.ndarray,
+) -> np.ndarray:
+    """Euler's equations dω_B/dt = I⁻¹ (M_ext − ω_B × I ω_B), rad/s²."""
+    return inertia_inv @ (torque_b_nm - np.cross(omega_b_rad_s, inertia_kg_m2 @ omega_b_rad_s))
+
+
+@jit
+def quat_dot(q_orb2b: np.ndarray, omega_rel_b_rad_s: np.ndarray) -> np.ndarray:
+    """Poisson's equation dQ/dt = ½ Q ⊗ [0, ω_orb].
+
+    ``omega_rel_b`` is the body's rate relative to ORB, in body axes:
+    ω_orb = ω_B − A_orb2b ω_ORB/ECI. Vector part: ½ (q0 ω + q × ω).
+    """
+    q0, q1, q2, q3 = q_orb2b[0], q_orb2b[1], q_orb2b[2], q_orb2b[3]
+    wx, wy, wz = omega_rel_b_rad_s[0], omega_rel_b_rad_s[1], omega_rel_b_rad_s[2]
+    return 0.5 * np.array(
+        [
+            -q1 * wx - q2 * wy - q3 * wz,
+            q0 * wx + q2 * wz - q3 * wy,
+            q0 * wy + q3 * wx - q1 * wz,
+            q0 * wz + q1 * wy - q2 * wx,
+        ]
+    )
+
+
+@jit
+def truth_derivative(
+    x: np.ndarray,
+    inertia_kg_m2: np.ndarray,
+    inertia_inv: np.ndarray,
+    mu_m3_s2: float,
+    j2: float,
+    r_ref_m: float,
+    cd_area_m2: float,
+    r_cp_b_m: np.ndarray,
+    atmosphere: np.ndarray,
+) -> np.ndarray:
+    """dx/dt of the full truth state ``[r_eci, v_eci, q_orb2b, ω_b]`` (13 elements).
+
+    ``atmosphere = [ρ0 (kg/m³), h0 (m), H (m), R_body (m)]`` for the exponential model.
+    The ORB frame's rate and the gravity gradient use the actual r and v, not the
+    circular approximation the filter makes.
+    """
+    r = x[0:3]
+    v = x[3:6]
+    q = x[6:10]
+    w = x[10:13]
+    acc = gravity_accel_eci(r, mu_m3_s2, j2, r_ref_m)
+    a_in2orb = dcm_eci2orb(r, v)
+    a_orb2b = dcm_orb2b(q)
+    r_norm = np.sqrt(np.sum(r * r))
+    rho = exponential_density_kg_m3(r_norm - atmosphere[3], atmosphere[0], atmosphere[1], atmosphere[2])
+    torque = gravity_gradient_torque(a_orb2b, inertia_kg_m2, mu_m3_s2 / r_norm**3) + aero_torque(
+        a_orb2b, a_in2orb @ v, rho, cd_area_m2, r_cp_b_m
+    )
+    w_rel = w - a_orb2b @ omega_orb_eci_orb(r, v, acc)
+    out = np.empty(13)
+    out[0:3] = v
+    out[3:6] = acc
+    out[6:10] = quat_dot(q, w_rel)
+    out[10:13] = euler_omega_dot(w, inertia_kg_m2, inertia_inv, torque)
+    return out
+
+
+@jit
+def propagate_truth(
+    x: np.ndarray,
+    duration_s: float,
+    max_step_s: float,
+    inertia_kg_m2: np.ndarray,
+    inertia_inv: np.ndarray,
+    mu_m3_s2: float,
+    j2: float,
+    r_ref_m: float,
+    cd_area_m2: float,
+    r_cp_b_m: np.ndarray,
+    atmosphere: np.ndarray,
+) -> np.ndarray:
+    """Advance the truth state by ``duration_s`` with RK4 steps of at most ``max_step_s``.
+
+    Equal steps cover the interval exactly, so sample times need not be multiples of
+    the step. The quaternion is renormalised after each step (its sign is kept).
+    """
+    if duration_s <= 0.0:
+        return x.copy()
+    n_steps = int(np.ceil(duration_s / max_step_s - 1e-9))
+    h = duration_s / n_steps
+    y = x.copy()
+    args = (inertia_kg_m2, inertia_inv, mu_m3_s2, j2, r_ref_m, cd_area_m2, r_cp_b_m, atmosphere)
+    for _ in range(n_steps):
+        k1 = truth_derivative(y, *args)
+        k2 = truth_derivative(y + 0.5 * h * k1, *args)
+        k3 = truth_derivative(y + 0.5 * h * k2, *args)
+        k4 = truth_derivative(y + h * k3, *args)
+        y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        y[6:10] = y[6:10] / np.sqrt(np.sum(y[6:10] * y[6:10]))
+    return y

@@ -1,0 +1,17 @@
+"""The project's small error tree. Setup code raises these; hot loops count, never raise."""
+
+
+class HilError(Exception):
+    """A user-facing problem: the CLI prints its message on one line and exits non-zero."""
+
+
+class ScenarioError(HilError, ValueError):
+    """A scenario or filter file that cannot be used, naming the file and the field."""
+
+
+class DbcError(HilError):
+    """The DBC does not implement the layout this project relies on."""
+
+
+class BusError(HilError):
+    """A CAN bus that cannot be opened or used."""

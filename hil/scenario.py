@@ -1,0 +1,335 @@
+"""Scenario files: one TOML file loaded into frozen dataclasses, validated at load time.
+
+Each field declares its unit in its name and, through ``spec()``, what it accepts.
+A bad file raises :class:`ScenarioError` with one line naming the file, the field
+and what was expected, e.g.
+``scenarios/x.toml: gyro.rate_hz: expected a number in [1, 200], got 500``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hil.errors import ScenarioError
+from hil.orbit import KeplerElements, orbital_period_s
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SEED_SCENARIO = REPO_ROOT / "scenarios" / "seed.toml"
+
+
+def spec(
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    shape: tuple[int, ...] | None = None,
+    choices: tuple[str, ...] | None = None,
+    default: Any = dataclasses.MISSING,
+    lo_open: bool = False,
+) -> Any:
+    """A dataclass field that records what values it accepts, for the loader to check."""
+    meta = {"lo": lo, "hi": hi, "shape": shape, "choices": choices, "lo_open": lo_open}
+    return field(default=default, metadata=meta)
+
+
+Vec3 = tuple[float, float, float]
+Mat3 = tuple[Vec3, Vec3, Vec3]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Simulation:
+    duration_s: float = spec(lo=0.0, lo_open=True)
+    seed: int = spec(lo=0)
+    step_s: float = spec(lo=1e-4, hi=1.0, default=0.05)
+    truth_rate_hz: float = spec(lo=0.1, hi=1000.0, default=10.0)
+    obc_time_rate_hz: float = spec(lo=0.1, hi=100.0, default=1.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Orbit:
+    semi_major_axis_km: float = spec(lo=6478.0, hi=100000.0)
+    eccentricity: float = spec(lo=0.0, hi=0.9)
+    inclination_deg: float = spec(lo=0.0, hi=180.0)
+    raan_deg: float = spec(lo=-360.0, hi=360.0)
+    arg_perigee_deg: float = spec(lo=-360.0, hi=360.0)
+    true_anomaly_deg: float = spec(lo=-360.0, hi=360.0)
+    j2: bool = spec(default=False)
+
+    def elements(self) -> KeplerElements:
+        return KeplerElements(
+            semi_major_axis_m=self.semi_major_axis_km * 1e3,
+            eccentricity=self.eccentricity,
+            inclination_rad=math.radians(self.inclination_deg),
+            raan_rad=math.radians(self.raan_deg),
+            arg_perigee_rad=math.radians(self.arg_perigee_deg),
+            true_anomaly_rad=math.radians(self.true_anomaly_deg),
+        )
+
+    @property
+    def period_s(self) -> float:
+        return orbital_period_s(self.semi_major_axis_km * 1e3)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Field:
+    model: str = spec(choices=("axial", "tilted"), default="axial")
+    g10_nt: float = spec(lo=-1e5, hi=1e5, default=-29404.8)
+    g11_nt: float = spec(lo=-1e5, hi=1e5, default=-1450.9)
+    h11_nt: float = spec(lo=-1e5, hi=1e5, default=4652.5)
+    gmst0_deg: float = spec(lo=-360.0, hi=360.0, default=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Spacecraft:
+    inertia_kg_m2: Mat3 = spec(shape=(3, 3))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Aero:
+    drag_coefficient: float = spec(lo=0.0, hi=10.0)
+    area_m2: float = spec(lo=0.0, hi=100.0)
+    cop_offset_b_m: Vec3 = spec(shape=(3,))
+    rho0_kg_m3: float = spec(lo=0.0, hi=1.0)
+    h0_km: float = spec(lo=0.0, hi=2000.0)
+    scale_height_km: float = spec(lo=1.0, hi=1000.0, lo_open=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Initial:
+    q_orb2b: tuple[float, float, float, float] = spec(shape=(4,))
+    omega_b_rad_s: Vec3 = spec(shape=(3,))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Thermal:
+    """Board temperature T(t) = mean + amplitude sin(2π t / period + phase)."""
+
+    mean_degc: float = spec(lo=-100.0, hi=150.0)
+    amplitude_degc: float = spec(lo=0.0, hi=100.0)
+    period_s: float = spec(lo=0.0, default=0.0)  # 0: one orbital period
+    phase_deg: float = spec(lo=-360.0, hi=360.0, default=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Gyro:
+    rate_hz: float = spec(lo=1.0, hi=200.0)
+    phase_s: float = spec(lo=0.0, hi=1.0, default=0.0)
+    hk_rate_hz: float = spec(lo=0.1, hi=10.0, default=1.0)
+    noise_rad_s: float = spec(lo=0.0, hi=1.0)
+    range_rad_s: float = spec(lo=0.0, lo_open=True, default=2.0)
+    misalignment: Mat3 = spec(shape=(3, 3))
+    alpha_ref_temp_degc: float = spec(lo=-100.0, hi=150.0, default=25.0)
+    alpha_coeffs_rad_s: tuple[Vec3, ...] = spec(shape=(-1, 3))
+    temp_offset_degc: float = spec(lo=-50.0, hi=50.0, default=0.0)
+    temp_noise_degc: float = spec(lo=0.0, hi=10.0, default=0.05)
+    overtemp_degc: float = spec(lo=-100.0, hi=200.0, default=85.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Mag:
+    rate_hz: float = spec(lo=1.0, hi=100.0)
+    phase_s: float = spec(lo=0.0, hi=1.0, default=0.0)
+    hk_rate_hz: float = spec(lo=0.1, hi=10.0, default=1.0)
+    noise_ut: float = spec(lo=0.0, hi=100.0)
+    range_ut: float = spec(lo=0.0, lo_open=True, default=163.84)
+    calibration: Mat3 = spec(shape=(3, 3))
+    offset_ut: Vec3 = spec(shape=(3,))
+    temp_offset_degc: float = spec(lo=-50.0, hi=50.0, default=0.0)
+    temp_noise_degc: float = spec(lo=0.0, hi=10.0, default=0.05)
+    overtemp_degc: float = spec(lo=-100.0, hi=200.0, default=85.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scenario:
+    simulation: Simulation
+    orbit: Orbit
+    spacecraft: Spacecraft
+    aero: Aero
+    initial: Initial
+    thermal: Thermal
+    gyro: Gyro
+    mag: Mag
+    field: Field = dataclasses.field(default_factory=Field)
+    source: str = dataclasses.field(default="<memory>", compare=False)
+
+    @property
+    def thermal_period_s(self) -> float:
+        return self.thermal.period_s or self.orbit.period_s
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def _expected(meta: dict[str, Any], typ: Any) -> str:
+    if meta.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    if meta.get("shape"):
+        shape = meta["shape"]
+        if shape == (-1, 3):
+            return "a list of [x, y, z] rows of numbers"
+        return "an array of numbers of shape " + "×".join(str(s) for s in shape)
+    if typ is bool:
+        return "true or false"
+    kind = "an integer" if typ is int else "a number"
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and hi is not None:
+        return f"{kind} in [{lo:g}, {hi:g}]"
+    if lo is not None:
+        return f"{kind} {'>' if meta.get('lo_open') else '≥'} {lo:g}"
+    return kind
+
+
+def _check_array(value: Any, shape: tuple[int, ...]) -> tuple[Any, ...] | None:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if isinstance(value, str | bytes) or arr.ndim != len(shape):
+        return None
+    if any(want not in (-1, got) for want, got in zip(shape, arr.shape, strict=True)):
+        return None
+    if arr.size == 0 or not np.all(np.isfinite(arr)):
+        return None
+    return tuple(map(tuple, arr.tolist())) if arr.ndim == 2 else tuple(arr.tolist())
+
+
+def _check_scalar(value: Any, typ: Any, meta: dict[str, Any]) -> Any:
+    """The validated value, or raise ValueError."""
+    if typ is bool:
+        if not isinstance(value, bool):
+            raise ValueError
+        return value
+    if typ is str:
+        if not isinstance(value, str) or (meta["choices"] and value not in meta["choices"]):
+            raise ValueError
+        return value
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError
+    if typ is int and not isinstance(value, int):
+        raise ValueError
+    if not math.isfinite(value):
+        raise ValueError
+    lo, hi = meta["lo"], meta["hi"]
+    if lo is not None and (value < lo or (meta["lo_open"] and value == lo)):
+        raise ValueError
+    if hi is not None and value > hi:
+        raise ValueError
+    return typ(value)
+
+
+def _build(cls: type, table: Any, where: str, source: str) -> Any:
+    """Instantiate dataclass ``cls`` from a TOML table, checking every field."""
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{source}: {where}: expected a table ([{where}])")
+    hints = {f.name: f for f in dataclasses.fields(cls) if f.init and f.name != "source"}
+    unknown = sorted(set(table) - set(hints))
+    if unknown:
+        known = ", ".join(hints)
+        raise ScenarioError(f"{source}: {where}.{unknown[0]}: unknown field (expected one of {known})")
+    kwargs: dict[str, Any] = {}
+    for name, f in hints.items():
+        path = f"{where}.{name}" if where else name
+        typ = _resolve(cls, name)
+        if name not in table:
+            has_default = (
+                f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
+            )
+            if not has_default:
+                raise ScenarioError(f"{source}: {path}: missing (expected {_describe(f, typ)})")
+            continue
+        value = table[name]
+        if dataclasses.is_dataclass(typ):
+            kwargs[name] = _build(typ, value, path, source)
+            continue
+        meta = dict(f.metadata)
+        if meta.get("shape"):
+            checked = _check_array(value, meta["shape"])
+            if checked is None:
+                raise ScenarioError(f"{source}: {path}: expected {_expected(meta, typ)}, got {value!r}")
+            kwargs[name] = checked
+            continue
+        try:
+            kwargs[name] = _check_scalar(value, typ, meta)
+        except ValueError:
+            raise ScenarioError(
+                f"{source}: {path}: expected {_expected(meta, typ)}, got {value!r}"
+            ) from None
+    return cls(**kwargs)
+
+
+def _describe(f: dataclasses.Field[Any], typ: Any) -> str:
+    if dataclasses.is_dataclass(typ):
+        return f"a table [{f.name}]"
+    return _expected(dict(f.metadata), typ)
+
+
+def _resolve(cls: type, name: str) -> Any:
+    import typing
+
+    hint = typing.get_type_hints(cls)[name]
+    origin = typing.get_origin(hint)
+    return hint if origin is None else origin
+
+
+def _validate_physics(sc: Scenario, source: str) -> None:
+    """Checks that span fields: a matrix that must be invertible, an inertia that is physical."""
+    inertia = np.asarray(sc.spacecraft.inertia_kg_m2)
+    if not np.allclose(inertia, inertia.T, rtol=0, atol=1e-12 * np.abs(inertia).max()):
+        raise ScenarioError(f"{source}: spacecraft.inertia_kg_m2: expected a symmetric matrix")
+    eig = np.linalg.eigvalsh(inertia)
+    if eig[0] <= 0 or eig[0] + eig[1] < eig[2] * (1 - 1e-9):
+        raise ScenarioError(
+            f"{source}: spacecraft.inertia_kg_m2: expected a positive-definite inertia whose "
+            f"principal moments satisfy the triangle inequality, got moments {eig.round(6).tolist()}"
+        )
+    for path, mat in (("gyro.misalignment", sc.gyro.misalignment), ("mag.calibration", sc.mag.calibration)):
+        if np.linalg.cond(np.asarray(mat)) > 1e6:
+            raise ScenarioError(f"{source}: {path}: expected an invertible (well-conditioned) matrix")
+    q = np.asarray(sc.initial.q_orb2b)
+    if abs(np.linalg.norm(q) - 1.0) > 1e-6:
+        raise ScenarioError(
+            f"{source}: initial.q_orb2b: expected a unit quaternion [q0, q1, q2, q3], "
+            f"got norm {np.linalg.norm(q):.6g}"
+        )
+    perigee_km = sc.orbit.semi_major_axis_km * (1 - sc.orbit.eccentricity)
+    if perigee_km < 6478.0:
+        raise ScenarioError(
+            f"{source}: orbit.eccentricity: perigee at {perigee_km - 6378.137:.0f} km altitude "
+            "is below 100 km"
+        )
+
+
+def scenario_from_dict(data: dict[str, Any], source: str = "<memory>") -> Scenario:
+    """Build and validate a scenario from an already-parsed TOML document."""
+    sc = _build(Scenario, data, "", source)
+    sc = dataclasses.replace(sc, source=source)
+    _validate_physics(sc, source)
+    return sc
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read a scenario TOML file. Raises :class:`ScenarioError` with a one-line message."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read scenario file ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{path}: not a UTF-8 text file") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: invalid TOML: {exc}") from None
+    return scenario_from_dict(data, str(path))
+
+
+def with_overrides(sc: Scenario, **sections: dict[str, Any]) -> Scenario:
+    """A copy of ``sc`` with some fields of some sections replaced (for CLI flags and tests)."""
+    changes = {name: dataclasses.replace(getattr(sc, name), **values) for name, values in sections.items()}
+    return dataclasses.replace(sc, **changes)

@@ -1,0 +1,180 @@
+"""The true state of the satellite over time, and the truth file that records it.
+
+:class:`TruthPropagator` is the thin stateful shell over the pure dynamics: it
+holds the state ``[r_eci, v_eci, q_orb2b, ω_b]`` and advances it to each
+requested time. The truth file is a CSV (one row per truth sample, mission time
+in seconds) with a JSON sidecar holding the constants (the boards' true
+calibration among them). Neither ever goes onto the sensor bus.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+
+from hil.dynamics import propagate_truth
+from hil.geomag import (
+    R_GEOMAG_REF_M,
+    axial_dipole_eci,
+    dipole_field,
+    igrf_dipole_ecef,
+    tilted_dipole_eci,
+)
+from hil.orbit import (
+    J2_EARTH,
+    MU_EARTH_M3_S2,
+    R_EARTH_M,
+    dcm_eci2orb,
+    kepler_rv_eci,
+)
+from hil.quaternion import dcm_orb2b
+from hil.scenario import Scenario
+
+
+@dataclass(frozen=True, slots=True)
+class TruthSample:
+    """Everything true at one instant. Field in tesla, positions in metres."""
+
+    t_s: float
+    q_orb2b: np.ndarray  # (4,)
+    omega_b_rad_s: np.ndarray  # (3,)
+    r_eci_m: np.ndarray  # (3,)
+    v_eci_m_s: np.ndarray  # (3,)
+    b_eci_t: np.ndarray  # (3,)
+    b_b_t: np.ndarray  # (3,)
+
+
+def magnetic_field_eci_t(sc: Scenario, r_eci_m: np.ndarray, t_s: float) -> np.ndarray:
+    """The scenario's geomagnetic field model at ``r_eci_m`` and time ``t_s``, in tesla."""
+    fld = sc.field
+    if fld.model == "axial":
+        return dipole_field(r_eci_m, axial_dipole_eci(fld.g10_nt), abs(fld.g10_nt) * 1e-9, R_GEOMAG_REF_M)
+    k_ecef, b0_t = igrf_dipole_ecef(fld.g10_nt, fld.g11_nt, fld.h11_nt)
+    k_eci = tilted_dipole_eci(k_ecef, t_s, math.radians(fld.gmst0_deg))
+    return dipole_field(r_eci_m, k_eci, b0_t, R_GEOMAG_REF_M)
+
+
+class TruthPropagator:
+    """Advances the scenario's true state monotonically in time."""
+
+    def __init__(self, sc: Scenario) -> None:
+        self.scenario = sc
+        r, v = kepler_rv_eci(sc.orbit.elements(), 0.0)
+        q = np.asarray(sc.initial.q_orb2b, dtype=float)
+        self._x = np.concatenate([r, v, q / np.linalg.norm(q), sc.initial.omega_b_rad_s])
+        self.t_s = 0.0
+        inertia = np.asarray(sc.spacecraft.inertia_kg_m2, dtype=float)
+        a = sc.aero
+        self._args = (
+            inertia,
+            np.linalg.inv(inertia),
+            MU_EARTH_M3_S2,
+            J2_EARTH if sc.orbit.j2 else 0.0,
+            R_EARTH_M,
+            a.drag_coefficient * a.area_m2,
+            np.asarray(a.cop_offset_b_m, dtype=float),
+            np.array([a.rho0_kg_m3, a.h0_km * 1e3, a.scale_height_km * 1e3, R_EARTH_M]),
+        )
+        self._max_step_s = sc.simulation.step_s
+
+    @property
+    def state(self) -> np.ndarray:
+        return self._x.copy()
+
+    def advance_to(self, t_s: float) -> None:
+        if t_s < self.t_s:
+            raise ValueError(f"truth cannot go back in time ({t_s} < {self.t_s})")
+        if t_s > self.t_s:
+            self._x = propagate_truth(self._x, t_s - self.t_s, self._max_step_s, *self._args)
+            self.t_s = t_s
+
+    def sample(self) -> TruthSample:
+        x = self._x
+        r, v, q, w = x[0:3], x[3:6], x[6:10], x[10:13]
+        b_eci = magnetic_field_eci_t(self.scenario, r, self.t_s)
+        b_b = dcm_orb2b(q) @ (dcm_eci2orb(r, v) @ b_eci)
+        return TruthSample(self.t_s, q.copy(), w.copy(), r.copy(), v.copy(), b_eci, b_b)
+
+
+# ----------------------------------------------------------------------------- truth file
+
+TRUTH_COLUMNS = (
+    "t_s",
+    "q0", "q1", "q2", "q3",
+    "omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s",
+    "r_eci_x_m", "r_eci_y_m", "r_eci_z_m",
+    "v_eci_x_m_s", "v_eci_y_m_s", "v_eci_z_m_s",
+    "b_eci_x_t", "b_eci_y_t", "b_eci_z_t",
+    "b_b_x_t", "b_b_y_t", "b_b_z_t",
+    "temp_gyro_degc", "temp_mag_degc",
+    "gyro_drift_x_rad_s", "gyro_drift_y_rad_s", "gyro_drift_z_rad_s",
+)  # fmt: skip
+
+
+def truth_paths(capture_path: str | Path) -> tuple[Path, Path]:
+    """The truth CSV and its JSON sidecar beside a capture: ``run.log`` → ``run.truth.csv``."""
+    p = Path(capture_path)
+    stem = p.with_suffix("") if p.suffix else p
+    return stem.with_name(stem.name + ".truth.csv"), stem.with_name(stem.name + ".truth.json")
+
+
+class TruthWriter:
+    """Streams truth rows to CSV, flushed at least once a second so a crash loses little."""
+
+    def __init__(self, csv_path: str | Path, meta: dict[str, object], flush_interval_s: float = 1.0):
+        self.csv_path = Path(csv_path)
+        self.json_path = self.csv_path.with_name(self.csv_path.name.removesuffix(".csv") + ".json")
+        self.json_path.write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+        self._file: IO[str] = open(self.csv_path, "w", encoding="utf-8", newline="\n")  # noqa: SIM115
+        self._file.write(",".join(TRUTH_COLUMNS) + "\n")
+        self._flush_interval_s = flush_interval_s
+        self._last_flush = time.monotonic()
+        self.rows = 0
+
+    def write(self, s: TruthSample, temp_gyro_degc: float, temp_mag_degc: float, gyro_drift: np.ndarray) -> None:
+        values = np.concatenate(
+            ([s.t_s], s.q_orb2b, s.omega_b_rad_s, s.r_eci_m, s.v_eci_m_s, s.b_eci_t, s.b_b_t,
+             [temp_gyro_degc, temp_mag_degc], gyro_drift)
+        )  # fmt: skip
+        self._file.write(",".join(f"{v:.12g}" for v in values) + "\n")
+        self.rows += 1
+        now = time.monotonic()
+        if now - self._last_flush >= self._flush_interval_s:
+            self._file.flush()
+            self._last_flush = now
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.flush()
+            self._file.close()
+
+
+def truth_metadata(sc: Scenario) -> dict[str, object]:
+    """The constants of a run: the scenario as loaded (with the boards' true errors)."""
+    return {
+        "format": "cubesat-hil truth 1",
+        "columns": list(TRUTH_COLUMNS),
+        "time": "t_s is mission time: seconds since the epoch of the orbital elements",
+        "quaternion": "q0..q3: Hamilton, scalar first, orientation of the body frame in ORB",
+        "scenario_source": sc.source,
+        "scenario": {k: v for k, v in asdict(sc).items() if k != "source"},
+    }
+
+
+def read_truth(csv_path: str | Path) -> dict[str, np.ndarray]:
+    """Columns of a truth CSV as arrays, keyed by :data:`TRUTH_COLUMNS` names.
+
+    A file cut short by a crash is read up to its last complete row.
+    """
+    lines = Path(csv_path).read_text(encoding="utf-8").splitlines()
+    header = lines[0].split(",")
+    rows = [ln.split(",") for ln in lines[1:]]
+    rows = [r for r in rows if len(r) == len(header)]
+    data = np.array(rows, dtype=float).reshape(-1, len(header))
+    return {name: data[:, i] for i, name in enumerate(header)}
