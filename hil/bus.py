@@ -24,7 +24,10 @@ def resolve_bus_config(interface: str | None, channel: str | None, **extra: Any)
     try:
         config = dict(can.util.load_config(config=given))
     except (can.CanInterfaceNotImplementedError, ValueError) as exc:
-        raise BusError(f"CAN configuration: {exc}") from None
+        if interface is None:
+            config = {}
+        else:
+            raise BusError(f"CAN configuration: {exc}") from None
     if not config.get("interface"):
         raise BusError(
             "no CAN interface given: pass --interface (e.g. virtual, socketcan) "

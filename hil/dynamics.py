@@ -92,10 +92,13 @@ def truth_derivative(
     cd_area_m2: float,
     r_cp_b_m: np.ndarray,
     atmosphere: np.ndarray,
+    gravity_gradient_on: float,
 ) -> np.ndarray:
     """dx/dt of the full truth state ``[r_eci, v_eci, q_orb2b, ω_b]`` (13 elements).
 
-    ``atmosphere = [ρ0 (kg/m³), h0 (m), H (m), R_body (m)]`` for the exponential model.
+    ``atmosphere = [ρ0 (kg/m³), h0 (m), H (m), R_body (m)]`` for the exponential model;
+    ``cd_area_m2 = 0`` switches the aerodynamic torque off, ``gravity_gradient_on = 0`` the
+    gravity-gradient torque.
     The ORB frame's rate and the gravity gradient use the actual r and v, not the
     circular approximation the filter makes.
     """
@@ -108,7 +111,8 @@ def truth_derivative(
     a_orb2b = dcm_orb2b(q)
     r_norm = np.sqrt(np.sum(r * r))
     rho = exponential_density_kg_m3(r_norm - atmosphere[3], atmosphere[0], atmosphere[1], atmosphere[2])
-    torque = gravity_gradient_torque(a_orb2b, inertia_kg_m2, mu_m3_s2 / r_norm**3) + aero_torque(
+    n2 = mu_m3_s2 / r_norm**3
+    torque = gravity_gradient_on * gravity_gradient_torque(a_orb2b, inertia_kg_m2, n2) + aero_torque(
         a_orb2b, a_in2orb @ v, rho, cd_area_m2, r_cp_b_m
     )
     w_rel = w - a_orb2b @ omega_orb_eci_orb(r, v, acc)
@@ -133,6 +137,7 @@ def propagate_truth(
     cd_area_m2: float,
     r_cp_b_m: np.ndarray,
     atmosphere: np.ndarray,
+    gravity_gradient_on: float,
 ) -> np.ndarray:
     """Advance the truth state by ``duration_s`` with RK4 steps of at most ``max_step_s``.
 
@@ -144,7 +149,8 @@ def propagate_truth(
     n_steps = int(np.ceil(duration_s / max_step_s - 1e-9))
     h = duration_s / n_steps
     y = x.copy()
-    args = (inertia_kg_m2, inertia_inv, mu_m3_s2, j2, r_ref_m, cd_area_m2, r_cp_b_m, atmosphere)
+    args = (inertia_kg_m2, inertia_inv, mu_m3_s2, j2, r_ref_m, cd_area_m2, r_cp_b_m, atmosphere,
+            gravity_gradient_on)  # fmt: skip
     for _ in range(n_steps):
         k1 = truth_derivative(y, *args)
         k2 = truth_derivative(y + 0.5 * h * k1, *args)

@@ -101,6 +101,14 @@ class Aero:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Torques:
+    """Which external torques act (switch one off to study it, or for a torque-free check)."""
+
+    gravity_gradient: bool = spec(default=True)
+    aerodynamic: bool = spec(default=True)
+
+
+@dataclass(frozen=True, kw_only=True)
 class Initial:
     q_orb2b: tuple[float, float, float, float] = spec(shape=(4,))
     omega_b_rad_s: Vec3 = spec(shape=(3,))
@@ -156,6 +164,7 @@ class Scenario:
     gyro: Gyro
     mag: Mag
     field: Field = dataclasses.field(default_factory=Field)
+    torques: Torques = dataclasses.field(default_factory=Torques)
     source: str = dataclasses.field(default="<memory>", compare=False)
 
     @property

@@ -77,9 +77,10 @@ class TruthPropagator:
             MU_EARTH_M3_S2,
             J2_EARTH if sc.orbit.j2 else 0.0,
             R_EARTH_M,
-            a.drag_coefficient * a.area_m2,
+            a.drag_coefficient * a.area_m2 if sc.torques.aerodynamic else 0.0,
             np.asarray(a.cop_offset_b_m, dtype=float),
             np.array([a.rho0_kg_m3, a.h0_km * 1e3, a.scale_height_km * 1e3, R_EARTH_M]),
+            1.0 if sc.torques.gravity_gradient else 0.0,
         )
         self._max_step_s = sc.simulation.step_s
 

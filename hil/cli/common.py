@@ -1,0 +1,66 @@
+"""Arguments and helpers shared by the subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from tqdm import tqdm
+
+from hil.scenario import SEED_SCENARIO, Scenario, load_scenario, with_overrides
+
+
+def add_bus_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("CAN bus (defaults: python-can's CAN_INTERFACE, CAN_CHANNEL and config file)")
+    g.add_argument("-i", "--interface", help="python-can interface: virtual, socketcan, pcan, kvaser, ...")
+    g.add_argument("-c", "--channel", help="channel, e.g. vcan0, can0, PCAN_USBBUS1")
+    g.add_argument("-b", "--bitrate", type=int, help="bit rate for adapters that set it (500000 per the ICD)")
+
+
+def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("-s", "--scenario", type=Path, default=SEED_SCENARIO,
+                   help="scenario TOML file (default: the study's, scenarios/seed.toml)")  # fmt: skip
+    p.add_argument("-d", "--duration", type=positive_float, metavar="S",
+                   help="mission seconds to run (default: the scenario's duration_s)")  # fmt: skip
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    sc = load_scenario(args.scenario)
+    if args.duration is not None:
+        sc = with_overrides(sc, simulation={"duration_s": args.duration})
+    return sc
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def speed_arg(text: str) -> float:
+    """A factor of real time, or ``max`` (as fast as possible), returned as 0."""
+    if text.lower() in ("max", "0", "inf"):
+        return 0.0
+    return positive_float(text)
+
+
+def progress_bar(total_s: float, desc: str) -> tuple[Callable[[float], None], Callable[[], None]]:
+    """A mission-time progress bar on stderr (only on a terminal); returns (update, close)."""
+    bar = tqdm(total=round(total_s), desc=desc, unit="s", file=sys.stderr, mininterval=0.5,
+               disable=not sys.stderr.isatty(), bar_format="{desc} {percentage:3.0f}%|{bar}| "
+               "{n_fmt}/{total_fmt} s mission time [{elapsed}<{remaining}]")  # fmt: skip
+    state = {"last": 0}
+
+    def update(t_s: float) -> None:
+        whole = int(t_s)
+        if whole > state["last"]:
+            bar.update(whole - state["last"])
+            state["last"] = whole
+
+    return update, bar.close
