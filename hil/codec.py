@@ -266,12 +266,18 @@ def _signal_layout(msg: cantools.database.Message, sig: cantools.database.Signal
     if sig.byte_order != "little_endian":
         raise DbcError(f"DBC signal {where}: expected little-endian (Intel) byte order")
     if sig.start + sig.length > 8 * SEQ_BYTE:
-        raise DbcError(f"DBC signal {where}: expected to lie in bytes 0..5, ends at bit {sig.start + sig.length}")
+        raise DbcError(
+            f"DBC signal {where}: expected to lie in bytes 0..5, ends at bit {sig.start + sig.length}"
+        )
     lo_bits = -(1 << (sig.length - 1)) if sig.is_signed else 0
     hi_bits = (1 << (sig.length - 1)) - 1 if sig.is_signed else (1 << sig.length) - 1
     scale, offset = float(sig.scale), float(sig.offset)
-    raw_min = lo_bits if sig.minimum is None else max(lo_bits, math.ceil((sig.minimum - offset) / scale - 1e-9))
-    raw_max = hi_bits if sig.maximum is None else min(hi_bits, math.floor((sig.maximum - offset) / scale + 1e-9))
+    raw_min = (
+        lo_bits if sig.minimum is None else max(lo_bits, math.ceil((sig.minimum - offset) / scale - 1e-9))
+    )
+    raw_max = (
+        hi_bits if sig.maximum is None else min(hi_bits, math.floor((sig.maximum - offset) / scale + 1e-9))
+    )
     return SignalLayout(sig.name, sig.start, sig.length, sig.is_signed, scale, offset, raw_min, raw_max)
 
 

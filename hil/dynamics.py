@@ -149,8 +149,17 @@ def propagate_truth(
     n_steps = int(np.ceil(duration_s / max_step_s - 1e-9))
     h = duration_s / n_steps
     y = x.copy()
-    args = (inertia_kg_m2, inertia_inv, mu_m3_s2, j2, r_ref_m, cd_area_m2, r_cp_b_m, atmosphere,
-            gravity_gradient_on)  # fmt: skip
+    args = (
+        inertia_kg_m2,
+        inertia_inv,
+        mu_m3_s2,
+        j2,
+        r_ref_m,
+        cd_area_m2,
+        r_cp_b_m,
+        atmosphere,
+        gravity_gradient_on,
+    )
     for _ in range(n_steps):
         k1 = truth_derivative(y, *args)
         k2 = truth_derivative(y + 0.5 * h * k1, *args)

@@ -246,9 +246,7 @@ def _build(cls: type, table: Any, where: str, source: str) -> Any:
         path = f"{where}.{name}" if where else name
         typ = _resolve(cls, name)
         if name not in table:
-            has_default = (
-                f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
-            )
+            has_default = f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
             if not has_default:
                 raise ScenarioError(f"{source}: {path}: missing (expected {_describe(f, typ)})")
             continue
@@ -266,9 +264,7 @@ def _build(cls: type, table: Any, where: str, source: str) -> Any:
         try:
             kwargs[name] = _check_scalar(value, typ, meta)
         except ValueError:
-            raise ScenarioError(
-                f"{source}: {path}: expected {_expected(meta, typ)}, got {value!r}"
-            ) from None
+            raise ScenarioError(f"{source}: {path}: expected {_expected(meta, typ)}, got {value!r}") from None
     return cls(**kwargs)
 
 

@@ -107,15 +107,31 @@ class TruthPropagator:
 
 TRUTH_COLUMNS = (
     "t_s",
-    "q0", "q1", "q2", "q3",
-    "omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s",
-    "r_eci_x_m", "r_eci_y_m", "r_eci_z_m",
-    "v_eci_x_m_s", "v_eci_y_m_s", "v_eci_z_m_s",
-    "b_eci_x_t", "b_eci_y_t", "b_eci_z_t",
-    "b_b_x_t", "b_b_y_t", "b_b_z_t",
-    "temp_gyro_degc", "temp_mag_degc",
-    "gyro_drift_x_rad_s", "gyro_drift_y_rad_s", "gyro_drift_z_rad_s",
-)  # fmt: skip
+    "q0",
+    "q1",
+    "q2",
+    "q3",
+    "omega_x_rad_s",
+    "omega_y_rad_s",
+    "omega_z_rad_s",
+    "r_eci_x_m",
+    "r_eci_y_m",
+    "r_eci_z_m",
+    "v_eci_x_m_s",
+    "v_eci_y_m_s",
+    "v_eci_z_m_s",
+    "b_eci_x_t",
+    "b_eci_y_t",
+    "b_eci_z_t",
+    "b_b_x_t",
+    "b_b_y_t",
+    "b_b_z_t",
+    "temp_gyro_degc",
+    "temp_mag_degc",
+    "gyro_drift_x_rad_s",
+    "gyro_drift_y_rad_s",
+    "gyro_drift_z_rad_s",
+)
 
 
 def truth_paths(capture_path: str | Path) -> tuple[Path, Path]:
@@ -138,11 +154,22 @@ class TruthWriter:
         self._last_flush = time.monotonic()
         self.rows = 0
 
-    def write(self, s: TruthSample, temp_gyro_degc: float, temp_mag_degc: float, gyro_drift: np.ndarray) -> None:
+    def write(
+        self, s: TruthSample, temp_gyro_degc: float, temp_mag_degc: float, gyro_drift: np.ndarray
+    ) -> None:
         values = np.concatenate(
-            ([s.t_s], s.q_orb2b, s.omega_b_rad_s, s.r_eci_m, s.v_eci_m_s, s.b_eci_t, s.b_b_t,
-             [temp_gyro_degc, temp_mag_degc], gyro_drift)
-        )  # fmt: skip
+            (
+                [s.t_s],
+                s.q_orb2b,
+                s.omega_b_rad_s,
+                s.r_eci_m,
+                s.v_eci_m_s,
+                s.b_eci_t,
+                s.b_b_t,
+                [temp_gyro_degc, temp_mag_degc],
+                gyro_drift,
+            )
+        )
         self._file.write(",".join(f"{v:.12g}" for v in values) + "\n")
         self.rows += 1
         now = time.monotonic()

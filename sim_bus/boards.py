@@ -118,8 +118,9 @@ class MagBoard(_Board):
 
     def field_frame(self, timestamp_s: float, b_b_t: np.ndarray) -> can.Message:
         noise = self.params.noise_ut * self.rng.standard_normal(3)
-        out, clipped = saturate(mag_output_ut(b_b_t, self.calibration_inv, self.offset_ut, noise),
-                                self.params.range_ut)  # fmt: skip
+        out, clipped = saturate(
+            mag_output_ut(b_b_t, self.calibration_inv, self.offset_ut, noise), self.params.range_ut
+        )
         self._saturated_since_hk |= clipped
         return self._message(MagField, timestamp_s, tuple(out.tolist()))
 

@@ -71,7 +71,9 @@ class Emulator:
         period, phase = self._streams[ev]
         return phase + self._counts[ev] * period
 
-    def frames(self, duration_s: float, timestamp_base_s: float = 0.0) -> Iterator[tuple[float, list[can.Message]]]:
+    def frames(
+        self, duration_s: float, timestamp_base_s: float = 0.0
+    ) -> Iterator[tuple[float, list[can.Message]]]:
         """``(mission time, frames sent at that instant)`` up to and including ``duration_s``.
 
         Each frame's timestamp is ``timestamp_base_s`` + mission time.

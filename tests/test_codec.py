@@ -90,7 +90,10 @@ def test_values_outside_the_range_saturate_at_the_range_ends(codec):
 
 
 @settings(max_examples=300)
-@given(st.sampled_from([0x010, 0x0A0, 0x0A1, 0x0B0, 0x0B1, 0x0C0, 0x0C1, 0x0C2]), st.binary(min_size=7, max_size=7))
+@given(
+    st.sampled_from([0x010, 0x0A0, 0x0A1, 0x0B0, 0x0B1, 0x0C0, 0x0C1, 0x0C2]),
+    st.binary(min_size=7, max_size=7),
+)
 def test_any_payload_with_a_valid_crc_decodes_as_cantools_decodes_it(codec, frame_id, payload):
     data = payload + bytes((e2e_crc(frame_id, payload),))
     ours = codec.decode(frame_id, data, 0.0)
@@ -127,7 +130,13 @@ def test_receiver_rejects_and_counts_bad_frames_without_raising(codec):
     extended = can.Message(arbitration_id=0x0A0, data=good.data, is_extended_id=True)
     for msg in (short, corrupt, foreign, extended, good, good):
         assert rx.accept(msg) is None or msg is good
-    assert rx.stats.rejected == {"wrong_dlc": 1, "bad_crc": 1, "unknown_id": 1, "not_data": 1, "repeated_seq": 1}
+    assert rx.stats.rejected == {
+        "wrong_dlc": 1,
+        "bad_crc": 1,
+        "unknown_id": 1,
+        "not_data": 1,
+        "repeated_seq": 1,
+    }
     assert rx.stats.accepted == 1 and rx.stats.received == 6
 
 

@@ -47,9 +47,13 @@ def test_each_message_matches_the_icd(db, frame_id, name, sender, cycle_ms, sign
     by_name = {s.name: s for s in msg.signals}
     for sig_name, start, length, signed, factor, lo, hi, unit in signals:
         s = by_name.pop(sig_name)
-        assert (s.start, s.length, s.byte_order, s.is_signed) == (start, length, "little_endian", signed), sig_name
+        assert (s.start, s.length, s.byte_order, s.is_signed) == (start, length, "little_endian", signed), (
+            sig_name
+        )
         assert s.scale == pytest.approx(factor, rel=1e-15) and s.offset == 0, sig_name
-        assert (s.minimum, s.maximum) == (pytest.approx(lo, rel=1e-12), pytest.approx(hi, rel=1e-12)), sig_name
+        assert (s.minimum, s.maximum) == (pytest.approx(lo, rel=1e-12), pytest.approx(hi, rel=1e-12)), (
+            sig_name
+        )
         assert s.unit == unit, sig_name
     seq, crc = by_name.pop("SEQ"), by_name.pop("CRC")
     assert (seq.start, seq.length, seq.is_signed) == (48, 8, False)
@@ -62,5 +66,9 @@ def test_each_message_matches_the_icd(db, frame_id, name, sender, cycle_ms, sign
 def test_mode_has_the_icd_names(db):
     mode = db.get_message_by_name("ATT_STATUS").get_signal_by_name("MODE")
     assert {int(k): str(v) for k, v in mode.choices.items()} == {
-        0: "INIT", 1: "CONVERGING", 2: "TRACKING", 3: "DEGRADED", 4: "FAULT"
+        0: "INIT",
+        1: "CONVERGING",
+        2: "TRACKING",
+        3: "DEGRADED",
+        4: "FAULT",
     }

@@ -33,7 +33,9 @@ def test_dipole_field_is_divergence_and_curl_free():
         for j in range(3):
             e = np.zeros(3)
             e[j] = h
-            jac[:, j] = (dipole_field(r + e, k, B0_T, R_GEOMAG_REF_M) - dipole_field(r - e, k, B0_T, R_GEOMAG_REF_M)) / (2 * h)
+            jac[:, j] = (
+                dipole_field(r + e, k, B0_T, R_GEOMAG_REF_M) - dipole_field(r - e, k, B0_T, R_GEOMAG_REF_M)
+            ) / (2 * h)
         scale = np.abs(jac).max()
         assert abs(np.trace(jac)) < 1e-6 * scale
         np.testing.assert_allclose(jac, jac.T, atol=1e-6 * scale)

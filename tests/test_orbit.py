@@ -61,8 +61,20 @@ def test_elements_are_the_ones_given():
 
 def _propagate_orbit(x0, duration_s, step_s, j2):
     inertia = np.diag([0.04, 0.04, 0.007])
-    return propagate_truth(x0, duration_s, step_s, inertia, np.linalg.inv(inertia), MU_EARTH_M3_S2, j2,
-                           R_EARTH_M, 0.0, np.zeros(3), np.array([1e-12, 4e5, 6e4, R_EARTH_M]), 0.0)  # fmt: skip
+    return propagate_truth(
+        x0,
+        duration_s,
+        step_s,
+        inertia,
+        np.linalg.inv(inertia),
+        MU_EARTH_M3_S2,
+        j2,
+        R_EARTH_M,
+        0.0,
+        np.zeros(3),
+        np.array([1e-12, 4e5, 6e4, R_EARTH_M]),
+        0.0,
+    )
 
 
 def test_numerical_two_body_propagation_agrees_with_kepler():

@@ -97,4 +97,7 @@ def test_the_cli_prints_one_line_and_no_traceback(tmp_path, capsys):
     status = main(["emulate", "--interface", "virtual", "--scenario", str(path), "--duration", "1"])
     err = capsys.readouterr().err.strip()
     assert status == 2
-    assert re.fullmatch(r"hil emulate: error: .*bad\.toml: orbit\.inclination_deg: expected a number in \[0, 180\], got 200", err)
+    assert re.fullmatch(
+        r"hil emulate: error: .*bad\.toml: orbit\.inclination_deg: expected a number in \[0, 180\], got 200",
+        err,
+    )

@@ -20,10 +20,20 @@ def add_bus_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("-s", "--scenario", type=Path, default=SEED_SCENARIO,
-                   help="scenario TOML file (default: the study's, scenarios/seed.toml)")  # fmt: skip
-    p.add_argument("-d", "--duration", type=positive_float, metavar="S",
-                   help="mission seconds to run (default: the scenario's duration_s)")  # fmt: skip
+    p.add_argument(
+        "-s",
+        "--scenario",
+        type=Path,
+        default=SEED_SCENARIO,
+        help="scenario TOML file (default: the study's, scenarios/seed.toml)",
+    )
+    p.add_argument(
+        "-d",
+        "--duration",
+        type=positive_float,
+        metavar="S",
+        help="mission seconds to run (default: the scenario's duration_s)",
+    )
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
@@ -52,9 +62,16 @@ def speed_arg(text: str) -> float:
 
 def progress_bar(total_s: float, desc: str) -> tuple[Callable[[float], None], Callable[[], None]]:
     """A mission-time progress bar on stderr (only on a terminal); returns (update, close)."""
-    bar = tqdm(total=round(total_s), desc=desc, unit="s", file=sys.stderr, mininterval=0.5,
-               disable=not sys.stderr.isatty(), bar_format="{desc} {percentage:3.0f}%|{bar}| "
-               "{n_fmt}/{total_fmt} s mission time [{elapsed}<{remaining}]")  # fmt: skip
+    bar = tqdm(
+        total=round(total_s),
+        desc=desc,
+        unit="s",
+        file=sys.stderr,
+        mininterval=0.5,
+        disable=not sys.stderr.isatty(),
+        bar_format="{desc} {percentage:3.0f}%|{bar}| "
+        "{n_fmt}/{total_fmt} s mission time [{elapsed}<{remaining}]",
+    )
     state = {"last": 0}
 
     def update(t_s: float) -> None:

@@ -27,8 +27,11 @@ STREAMS = ("OBC_TIME", "GYRO_RATE", "GYRO_HK", "MAG_FIELD", "MAG_HK")
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser("demo", help="the whole chain on the in-process virtual bus (the README's main command)",
-                       description=__doc__)  # fmt: skip
+    p = sub.add_parser(
+        "demo",
+        help="the whole chain on the in-process virtual bus (the README's main command)",
+        description=__doc__,
+    )
     add_scenario_arguments(p)
     p.add_argument("-o", "--out", type=Path, help="run folder (default: runs/demo-<date>-<time>)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")
@@ -56,8 +59,14 @@ def run(args: argparse.Namespace) -> int:
     listen_bus = open_bus(config)
     notifier = can.Notifier(listen_bus, [monitor])
     try:
-        summary = emulate(sc, config, speed=None, record=capture, truth_csv=truth_paths(capture)[0],
-                          show_progress=not args.json)  # fmt: skip
+        summary = emulate(
+            sc,
+            config,
+            speed=None,
+            record=capture,
+            truth_csv=truth_paths(capture)[0],
+            show_progress=not args.json,
+        )
         deadline = time.monotonic() + 5.0  # let the listener's thread take the last frames
         while monitor.received < summary.frames_sent and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -101,11 +110,13 @@ def format_table(r: dict, out: Path) -> str:
         rows.append(f"{name:<10} {s['frames']:>7} {s['rate_hz']:>9.3f} {s['configured_hz']:>10.3f}")
     rej = ", ".join(f"{k} {v}" for k, v in r["rejected"].items()) or "none"
     lost = ", ".join(f"{k} {v}" for k, v in r["lost"].items()) or "none"
-    return "\n".join([
-        f"hil demo: {r['mission_time_s']:.0f} s of mission time in {r['wall_time_s']:.1f} s "
-        f"({r['speedup']}× real time) on the in-process virtual bus",
-        *rows,
-        f"received {r['frames_received']} of {r['frames_sent']} frames; rejected: {rej}; lost: {lost}",
-        "(the estimator joins this demo with the estimator issue)",
-        f"run folder: {out}",
-    ])  # fmt: skip
+    return "\n".join(
+        [
+            f"hil demo: {r['mission_time_s']:.0f} s of mission time in {r['wall_time_s']:.1f} s "
+            f"({r['speedup']}× real time) on the in-process virtual bus",
+            *rows,
+            f"received {r['frames_received']} of {r['frames_sent']} frames; rejected: {rej}; lost: {lost}",
+            "(the estimator joins this demo with the estimator issue)",
+            f"run folder: {out}",
+        ]
+    )

@@ -7,7 +7,13 @@ import sys
 from pathlib import Path
 
 from hil.bus import Recorder, check_record_path, open_bus, resolve_bus_config
-from hil.cli.common import add_bus_arguments, add_scenario_arguments, progress_bar, scenario_from_args, speed_arg
+from hil.cli.common import (
+    add_bus_arguments,
+    add_scenario_arguments,
+    progress_bar,
+    scenario_from_args,
+    speed_arg,
+)
 from hil.codec import Codec
 from hil.shutdown import StopRequested
 from hil.truth import TruthWriter, truth_metadata, truth_paths
@@ -23,11 +29,20 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     )
     add_bus_arguments(p)
     add_scenario_arguments(p)
-    p.add_argument("--speed", type=speed_arg, default=None,
-                   help="factor of real time, or 'max' (default: max on the virtual bus, 1 elsewhere)")  # fmt: skip
-    p.add_argument("-r", "--record", type=Path, metavar="PATH",
-                   help="record the bus with python-can's writer for the extension (.log candump, .blf, .asc, ...); "
-                   "the truth goes beside it as PATH-stem.truth.csv/.json")  # fmt: skip
+    p.add_argument(
+        "--speed",
+        type=speed_arg,
+        default=None,
+        help="factor of real time, or 'max' (default: max on the virtual bus, 1 elsewhere)",
+    )
+    p.add_argument(
+        "-r",
+        "--record",
+        type=Path,
+        metavar="PATH",
+        help="record the bus with python-can's writer for the extension (.log candump, .blf, .asc, ...); "
+        "the truth goes beside it as PATH-stem.truth.csv/.json",
+    )
     p.add_argument("--truth", type=Path, metavar="CSV", help="truth file when not recording (default: none)")
     p.set_defaults(func=run)
 
@@ -35,10 +50,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 def run(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
     config = resolve_bus_config(args.interface, args.channel, bitrate=args.bitrate)
-    if args.speed is None:
+    speed = args.speed or None  # 0 means as fast as possible
+    if args.speed is None:  # real time on real buses; the virtual bus runs flat out
         speed = None if config["interface"] == "virtual" else 1.0
-    else:
-        speed = args.speed or None
     truth_csv = truth_paths(args.record)[0] if args.record else args.truth
     if args.record:
         check_record_path(args.record)
@@ -48,7 +62,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def emulate(
-    sc, config: dict, *, speed: float | None, record: Path | None, truth_csv: Path | None, show_progress: bool = True
+    sc,
+    config: dict,
+    *,
+    speed: float | None,
+    record: Path | None,
+    truth_csv: Path | None,
+    show_progress: bool = True,
 ) -> RunSummary:
     """Run the emulator on the bus ``config`` describes; every file is complete on return."""
     codec = Codec.load()
@@ -58,11 +78,20 @@ def emulate(
         recorder = Recorder(config, record) if record else None
         truth = TruthWriter(truth_csv, truth_metadata(sc)) if truth_csv else None
         emulator = Emulator(sc, codec, truth_writer=truth)
-        update, close_bar = progress_bar(sc.simulation.duration_s, "emulate") if show_progress else (None, None)
+        update, close_bar = (
+            progress_bar(sc.simulation.duration_s, "emulate") if show_progress else (None, None)
+        )
         with StopRequested() as stop:
             try:
-                summary = run_on_bus(emulator, bus, sc.simulation.duration_s, speed=speed,
-                                     recorder=recorder, should_stop=stop, on_progress=update)  # fmt: skip
+                summary = run_on_bus(
+                    emulator,
+                    bus,
+                    sc.simulation.duration_s,
+                    speed=speed,
+                    recorder=recorder,
+                    should_stop=stop,
+                    on_progress=update,
+                )
             finally:
                 if close_bar:
                     close_bar()
@@ -80,8 +109,11 @@ def emulate(
 def format_summary(s: RunSummary, record: Path | None, truth_csv: Path | None) -> str:
     ratio = s.mission_time_s / s.wall_time_s if s.wall_time_s > 0 else float("inf")
     lines = [
-        f"emulated {s.mission_time_s:.1f} s of mission time in {s.wall_time_s:.2f} s ({ratio:.1f}× real time)",
-        "frames sent: " + ", ".join(f"{k} {v}" for k, v in sorted(s.sent.items())) + f" (total {s.frames_sent})",
+        f"emulated {s.mission_time_s:.1f} s of mission time in {s.wall_time_s:.2f} s "
+        f"({ratio:.1f}× real time)",
+        "frames sent: "
+        + ", ".join(f"{k} {v}" for k, v in sorted(s.sent.items()))
+        + f" (total {s.frames_sent})",
     ]
     if s.send_errors:
         lines.append(f"send errors: {s.send_errors}")

@@ -1,0 +1,67 @@
+#!/usr/bin/env python3
+"""Set-up and the project's commands, on a machine that has only Python 3.11 or newer.
+
+    python3 dev.py demo [ARGS]    # the main job: `hil demo` on the in-process virtual bus
+    python3 dev.py test [ARGS]    # the test suite (pytest)
+    python3 dev.py hil ARGS       # any `hil` command
+    python3 dev.py lint           # ruff
+
+The first run makes `.venv/` and installs the project into it (editable, with its
+test extras); later runs reuse it until `pyproject.toml` changes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+import venv
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+VENV = ROOT / ".venv"
+STAMP = VENV / ".dev-stamp"
+BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
+
+
+def _wanted_stamp() -> str:
+    return hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
+
+
+def ensure_env() -> None:
+    if sys.version_info < (3, 11):  # noqa: UP036 - dev.py runs before any environment exists
+        sys.exit(f"dev.py: Python 3.11 or newer is needed, this is {sys.version.split()[0]}")
+    if STAMP.exists() and STAMP.read_text() == _wanted_stamp():
+        return
+    if not (BIN / "python").exists():
+        print(f"dev.py: creating {VENV.relative_to(ROOT)}/", file=sys.stderr)
+        venv.EnvBuilder(with_pip=True).create(VENV)
+    print("dev.py: installing the project and its dependencies (first run only)", file=sys.stderr)
+    pip = [str(BIN / "python"), "-m", "pip", "--disable-pip-version-check", "-q"]
+    subprocess.run([*pip, "install", "--upgrade", "pip"], check=True)
+    subprocess.run([*pip, "install", "-e", f"{ROOT}[test]"], check=True)
+    STAMP.write_text(_wanted_stamp())
+
+
+def main(argv: list[str]) -> int:
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__)
+        return 0
+    command, rest = argv[0], argv[1:]
+    programs = {
+        "demo": [str(BIN / "hil"), "demo", *rest],
+        "test": [str(BIN / "python"), "-m", "pytest", *rest],
+        "hil": [str(BIN / "hil"), *rest],
+        "lint": [str(BIN / "ruff"), "check", ".", *rest],
+    }
+    if command not in programs:
+        print(f"dev.py: unknown command {command!r} (expected one of {', '.join(programs)})", file=sys.stderr)
+        return 2
+    ensure_env()
+    os.chdir(ROOT)
+    return subprocess.call(programs[command])
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,109 @@
+"""``hil emulate`` and ``hil demo`` from the command line, with real files and signals."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from hil.cli import main
+from hil.codec import Codec, Receiver
+from hil.truth import TRUTH_COLUMNS, read_truth
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def read_capture(path):
+    rx = Receiver(Codec.load())
+    with can.LogReader(path) as reader:
+        records = [r for r in map(rx.accept, reader) if r is not None]
+    return rx, records
+
+
+@pytest.mark.parametrize("suffix", [".log", ".blf", ".asc"])
+def test_record_writes_a_readable_capture_and_a_truth_file_beside_it(tmp_path, capsys, suffix):
+    capture = tmp_path / f"run{suffix}"
+    assert main(["emulate", "--interface", "virtual", "--duration", "20", "--record", str(capture)]) == 0
+    out = capsys.readouterr().out
+    rx, _ = read_capture(capture)
+    assert f"(total {rx.stats.received})" in out
+    assert rx.stats.received == 21 + 201 + 21 + 200 + 20
+    assert not rx.stats.rejected and not rx.stats.lost
+    truth = read_truth(tmp_path / "run.truth.csv")
+    assert tuple(truth) == TRUTH_COLUMNS and len(truth["t_s"]) == 201
+    meta = json.loads((tmp_path / "run.truth.json").read_text())
+    assert meta["scenario"]["mag"]["offset_ut"] == [3.2, -1.8, 2.5]
+    # The truth never goes onto the sensor bus: only ICD identifiers were sent.
+    with can.LogReader(capture) as reader:
+        assert {m.arbitration_id for m in reader} == {0x010, 0x0A0, 0x0A1, 0x0B0, 0x0B1}
+
+
+def test_an_unknown_capture_format_is_one_line(tmp_path, capsys):
+    assert main(["emulate", "-i", "virtual", "-d", "1", "-r", str(tmp_path / "x.pcap")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unknown capture format '.pcap'" in err
+
+
+def test_the_interface_falls_back_to_python_can_s_environment(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", "from-env")
+    assert main(["emulate", "-d", "2"]) == 0
+    monkeypatch.delenv("CAN_INTERFACE")
+    monkeypatch.setenv("HOME", str(tmp_path))  # no ~/.canrc
+    assert main(["emulate", "-d", "2"]) == 2
+    assert "no CAN interface given" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("sig", "suffix"), [(signal.SIGTERM, ".blf"), (signal.SIGINT, ".log")])
+def test_a_signal_stops_the_emulator_with_every_file_complete(tmp_path, sig, suffix):
+    capture = tmp_path / f"cut{suffix}"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "hil",
+            "emulate",
+            "-i",
+            "virtual",
+            "--speed",
+            "1",
+            "-d",
+            "600",
+            "-r",
+            str(capture),
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    truth_csv = tmp_path / "cut.truth.csv"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not truth_csv.exists() or truth_csv.stat().st_size < 20_000):
+        time.sleep(0.1)  # wait for a few seconds of mission time to be written
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert f"stopped by {signal.Signals(sig).name}" in err
+    rx, records = read_capture(capture)
+    assert rx.stats.received > 50 and not rx.stats.rejected and not rx.stats.lost
+    assert f"({rx.stats.received} frames)" in out
+    lines = truth_csv.read_text().splitlines()
+    assert all(line.count(",") == len(TRUTH_COLUMNS) - 1 for line in lines)  # no half-written row
+    last_frame_t = records[-1].timestamp_s - records[0].timestamp_s
+    assert read_truth(truth_csv)["t_s"][-1] == pytest.approx(last_frame_t, abs=0.2)
+
+
+def test_demo_writes_a_run_folder_and_every_frame_arrives(tmp_path, capsys):
+    assert main(["demo", "--duration", "60", "--out", str(tmp_path), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary == json.loads((tmp_path / "summary.json").read_text())
+    assert summary["frames_received"] == summary["frames_sent"] == 61 + 601 + 61 + 600 + 60
+    assert summary["streams"]["GYRO_RATE"]["rate_hz"] == pytest.approx(10.0, rel=1e-6)
+    assert (tmp_path / "capture.log").exists() and (tmp_path / "capture.truth.csv").exists()
