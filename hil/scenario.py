@@ -154,6 +154,17 @@ class Mag:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Residuals:
+    """Calibration errors the ground team did not measure: added to the boards' true
+    parameters by the emulator, unknown to a filter built from the nominal values."""
+
+    gyro_bias_rad_s: Vec3 = spec(shape=(3,), default=(0.0, 0.0, 0.0))
+    gyro_misalignment: Mat3 = spec(shape=(3, 3), default=((0.0,) * 3,) * 3)
+    mag_offset_ut: Vec3 = spec(shape=(3,), default=(0.0, 0.0, 0.0))
+    mag_calibration: Mat3 = spec(shape=(3, 3), default=((0.0,) * 3,) * 3)
+
+
+@dataclass(frozen=True, kw_only=True)
 class Scenario:
     simulation: Simulation
     orbit: Orbit
@@ -165,6 +176,7 @@ class Scenario:
     mag: Mag
     field: Field = dataclasses.field(default_factory=Field)
     torques: Torques = dataclasses.field(default_factory=Torques)
+    residuals: Residuals = dataclasses.field(default_factory=Residuals)
     source: str = dataclasses.field(default="<memory>", compare=False)
 
     @property
@@ -232,7 +244,7 @@ def _check_scalar(value: Any, typ: Any, meta: dict[str, Any]) -> Any:
     return typ(value)
 
 
-def _build(cls: type, table: Any, where: str, source: str) -> Any:
+def build_dataclass(cls: type, table: Any, where: str, source: str) -> Any:
     """Instantiate dataclass ``cls`` from a TOML table, checking every field."""
     if not isinstance(table, dict):
         raise ScenarioError(f"{source}: {where}: expected a table ([{where}])")
@@ -252,7 +264,7 @@ def _build(cls: type, table: Any, where: str, source: str) -> Any:
             continue
         value = table[name]
         if dataclasses.is_dataclass(typ):
-            kwargs[name] = _build(typ, value, path, source)
+            kwargs[name] = build_dataclass(typ, value, path, source)
             continue
         meta = dict(f.metadata)
         if meta.get("shape"):
@@ -312,26 +324,30 @@ def _validate_physics(sc: Scenario, source: str) -> None:
 
 def scenario_from_dict(data: dict[str, Any], source: str = "<memory>") -> Scenario:
     """Build and validate a scenario from an already-parsed TOML document."""
-    sc = _build(Scenario, data, "", source)
+    sc = build_dataclass(Scenario, data, "", source)
     sc = dataclasses.replace(sc, source=source)
     _validate_physics(sc, source)
     return sc
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read a scenario TOML file. Raises :class:`ScenarioError` with a one-line message."""
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file's document, or :class:`ScenarioError` naming the file and the problem."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read scenario file ({exc.strerror})") from None
+        raise ScenarioError(f"{path}: cannot read file ({exc.strerror})") from None
     except UnicodeDecodeError:
         raise ScenarioError(f"{path}: not a UTF-8 text file") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: invalid TOML: {exc}") from None
-    return scenario_from_dict(data, str(path))
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read a scenario TOML file. Raises :class:`ScenarioError` with a one-line message."""
+    return scenario_from_dict(read_toml(path), str(path))
 
 
 def with_overrides(sc: Scenario, **sections: dict[str, Any]) -> Scenario:

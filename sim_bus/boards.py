@@ -14,7 +14,7 @@ import can
 import numpy as np
 
 from hil.codec import Codec, GyroHk, GyroRate, HkStatus, MagField, MagHk, ObcTime
-from hil.scenario import Gyro, Mag, Scenario, Thermal
+from hil.scenario import Gyro, Mag, Residuals, Scenario, Thermal
 
 # ----------------------------------------------------------------------------- board models
 
@@ -87,11 +87,16 @@ class _Board:
 class GyroBoard(_Board):
     """The 3-axis gyro board: GYRO_RATE at its rate, GYRO_HK at 1 Hz."""
 
-    def __init__(self, params: Gyro, codec: Codec, rng: np.random.Generator) -> None:
+    def __init__(
+        self, params: Gyro, codec: Codec, rng: np.random.Generator, residuals: Residuals | None = None
+    ) -> None:
         super().__init__(codec, rng, params.temp_noise_degc, params.overtemp_degc)
         self.params = params
-        self.misalignment_inv = np.linalg.inv(np.asarray(params.misalignment, dtype=float))
-        self.alpha_coeffs = np.asarray(params.alpha_coeffs_rad_s, dtype=float)
+        res = residuals or Residuals()
+        misalignment = np.asarray(params.misalignment, dtype=float) + np.asarray(res.gyro_misalignment)
+        self.misalignment_inv = np.linalg.inv(misalignment)
+        self.alpha_coeffs = np.asarray(params.alpha_coeffs_rad_s, dtype=float).copy()
+        self.alpha_coeffs[0] += res.gyro_bias_rad_s
 
     def drift_rad_s(self, temp_degc: float) -> np.ndarray:
         return gyro_drift_rad_s(temp_degc, self.alpha_coeffs, self.params.alpha_ref_temp_degc)
@@ -110,11 +115,15 @@ class GyroBoard(_Board):
 class MagBoard(_Board):
     """The 3-axis magnetometer board: MAG_FIELD at its rate, MAG_HK at 1 Hz."""
 
-    def __init__(self, params: Mag, codec: Codec, rng: np.random.Generator) -> None:
+    def __init__(
+        self, params: Mag, codec: Codec, rng: np.random.Generator, residuals: Residuals | None = None
+    ) -> None:
         super().__init__(codec, rng, params.temp_noise_degc, params.overtemp_degc)
         self.params = params
-        self.calibration_inv = np.linalg.inv(np.asarray(params.calibration, dtype=float))
-        self.offset_ut = np.asarray(params.offset_ut, dtype=float)
+        res = residuals or Residuals()
+        calibration = np.asarray(params.calibration, dtype=float) + np.asarray(res.mag_calibration)
+        self.calibration_inv = np.linalg.inv(calibration)
+        self.offset_ut = np.asarray(params.offset_ut, dtype=float) + np.asarray(res.mag_offset_ut)
 
     def field_frame(self, timestamp_s: float, b_b_t: np.ndarray) -> can.Message:
         noise = self.params.noise_ut * self.rng.standard_normal(3)

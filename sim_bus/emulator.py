@@ -50,8 +50,8 @@ class Emulator:
         self.scenario = sc
         gyro_seed, mag_seed = np.random.SeedSequence(sc.simulation.seed).spawn(2)
         self.truth = TruthPropagator(sc)
-        self.gyro = GyroBoard(sc.gyro, codec, np.random.default_rng(gyro_seed))
-        self.mag = MagBoard(sc.mag, codec, np.random.default_rng(mag_seed))
+        self.gyro = GyroBoard(sc.gyro, codec, np.random.default_rng(gyro_seed), sc.residuals)
+        self.mag = MagBoard(sc.mag, codec, np.random.default_rng(mag_seed), sc.residuals)
         self.obc = ObcClock(codec)
         self.truth_writer = truth_writer
         # (period, phase) per event stream, in nanoseconds of mission time.
@@ -76,7 +76,8 @@ class Emulator:
     ) -> Iterator[tuple[float, list[can.Message]]]:
         """``(mission time, frames sent at that instant)`` up to and including ``duration_s``.
 
-        Each frame's timestamp is ``timestamp_base_s`` + mission time.
+        Each frame's timestamp is ``timestamp_base_s`` + mission time, rounded to the
+        microsecond that capture formats keep, so a replay sees exactly the live stamps.
         """
         end_ns = round(duration_s * NS_PER_S)
         heap = [(self._next_ns(ev), ev.value, ev) for ev in self._streams]
@@ -90,7 +91,7 @@ class Emulator:
                 self._counts[ev] += 1
                 heapq.heappush(heap, (self._next_ns(ev), ev.value, ev))
             t_s = t_ns / NS_PER_S
-            yield t_s, self._emit(t_s, timestamp_base_s + t_s, due)
+            yield t_s, self._emit(t_s, round(timestamp_base_s + t_s, 6), due)
 
     def _emit(self, t_s: float, stamp_s: float, due: list[Event]) -> list[can.Message]:
         self.truth.advance_to(t_s)
@@ -149,7 +150,7 @@ def run_on_bus(
     """
     summary = RunSummary()
     wall0 = time.monotonic()
-    stamp_base = time.time()
+    stamp_base = float(int(time.time()))  # whole seconds: stamps stay exact in µs
     for t_s, messages in emulator.frames(duration_s, stamp_base):
         if should_stop():
             summary.interrupted = True

@@ -1,0 +1,1 @@
+"""The attitude estimator: the study's extended Kalman filter on decoded CAN frames."""

@@ -1,0 +1,151 @@
+"""Filter files: the filter's own model, calibration, noise and service settings (TOML).
+
+The filter's calibration is what the ground team measured, kept apart from the
+emulator's true board parameters. A filter file may name a scenario with
+``[model] scenario = "..."``; every section it does not give (orbit, field,
+spacecraft, aero, torques, and the boards' nominal calibration and noise) is then
+taken from that scenario, so by default the filter's model equals the truth's,
+less the scenario's ``[residuals]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hil.errors import ScenarioError
+from hil.scenario import (
+    REPO_ROOT,
+    Aero,
+    Field,
+    Mat3,
+    Orbit,
+    Spacecraft,
+    Torques,
+    Vec3,
+    build_dataclass,
+    load_scenario,
+    read_toml,
+    spec,
+)
+
+DEFAULT_FILTER = REPO_ROOT / "filters" / "seed.toml"
+
+
+@dataclass(frozen=True, kw_only=True)
+class Model:
+    scenario: str = spec(default="")  # take the sections not given here from this scenario
+    circular_orbit: bool = spec(default=False)  # MODEL.md's ω0 and v = sqrt(μ/a) instead of Kepler
+    max_step_s: float = spec(lo=1e-3, hi=10.0, default=0.1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class GyroCalibration:
+    misalignment: Mat3 = spec(shape=(3, 3))
+    alpha_ref_temp_degc: float = spec(lo=-100.0, hi=150.0)
+    alpha_coeffs_rad_s: tuple[Vec3, ...] = spec(shape=(-1, 3))
+    noise_rad_s: float = spec(lo=0.0, lo_open=True, hi=1.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class MagCalibration:
+    calibration: Mat3 = spec(shape=(3, 3))
+    offset_ut: Vec3 = spec(shape=(3,))
+    noise_ut: float = spec(lo=0.0, lo_open=True, hi=100.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Noise:
+    """Process noise Q = diag(Qq, Qq, Qq, Qω, Qω, Qω) · dt: densities per second."""
+
+    q_att_per_s: float = spec(lo=0.0, hi=1.0)
+    q_rate_per_s: float = spec(lo=0.0, hi=1.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Init:
+    """How the filter starts from the first measurements (a cold start)."""
+
+    hypotheses: int = spec(lo=1, hi=64, default=8)  # attitudes tried about the measured field
+    sigma_rate_rad_s: float = spec(lo=0.0, lo_open=True, default=0.005)
+    select_after_s: float = spec(lo=0.0, default=120.0)
+    select_by_s: float = spec(lo=0.0, default=900.0)
+    select_margin: float = spec(lo=0.0, default=20.0)  # −2 log-likelihood lead of the winner
+
+
+@dataclass(frozen=True, kw_only=True)
+class Service:
+    publish_rate_hz: float = spec(lo=0.1, hi=200.0, default=10.0)
+    stale_timeout_s: float = spec(lo=0.01, hi=3600.0, default=1.0)
+    track_sigma_deg: float = spec(lo=0.0, lo_open=True, default=1.0)
+    clock_window: int = spec(lo=1, hi=1000, default=16)
+    late_tolerance_s: float = spec(lo=0.0, hi=10.0, default=0.002)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FilterConfig:
+    model: Model = dataclasses.field(default_factory=Model)
+    orbit: Orbit
+    field: Field = dataclasses.field(default_factory=Field)
+    torques: Torques = dataclasses.field(default_factory=Torques)
+    spacecraft: Spacecraft
+    aero: Aero
+    gyro: GyroCalibration
+    mag: MagCalibration
+    noise: Noise
+    init: Init = dataclasses.field(default_factory=Init)
+    service: Service = dataclasses.field(default_factory=Service)
+    source: str = dataclasses.field(default="<memory>", compare=False)
+
+
+_FROM_SCENARIO = ("orbit", "field", "torques", "spacecraft", "aero")
+
+
+def _sections_from_scenario(path: Path, source: str) -> dict[str, Any]:
+    sc = load_scenario(path)
+    out: dict[str, Any] = {name: dataclasses.asdict(getattr(sc, name)) for name in _FROM_SCENARIO}
+    g, m = sc.gyro, sc.mag
+    out["gyro"] = {"misalignment": g.misalignment, "alpha_ref_temp_degc": g.alpha_ref_temp_degc,
+                   "alpha_coeffs_rad_s": g.alpha_coeffs_rad_s, "noise_rad_s": g.noise_rad_s}  # fmt: skip
+    out["mag"] = {"calibration": m.calibration, "offset_ut": m.offset_ut, "noise_ut": m.noise_ut}
+    return out
+
+
+def filter_from_dict(
+    data: dict[str, Any], source: str = "<memory>", base_dir: Path | None = None
+) -> FilterConfig:
+    data = dict(data)
+    ref = data.get("model", {}).get("scenario") if isinstance(data.get("model"), dict) else None
+    if ref:
+        path = Path(ref)
+        if not path.is_absolute():
+            path = (base_dir or Path.cwd()) / path
+        if not path.exists():
+            raise ScenarioError(f"{source}: model.scenario: no such file {path}")
+        for name, table in _sections_from_scenario(path, source).items():
+            if name in data and isinstance(data[name], dict) and isinstance(table, dict):
+                data[name] = {**table, **data[name]}
+            else:
+                data.setdefault(name, table)
+    cfg = build_dataclass(FilterConfig, data, "", source)
+    return dataclasses.replace(cfg, source=source)
+
+
+def load_filter(path: str | Path = DEFAULT_FILTER) -> FilterConfig:
+    """Read a filter file; errors are one line naming the file and the field."""
+    path = Path(path)
+    return filter_from_dict(read_toml(path), str(path), path.parent)
+
+
+def filter_for_scenario(scenario_path: str | Path, base: FilterConfig | None = None) -> FilterConfig:
+    """A filter whose model and calibration are a scenario's nominal ones, with ``base``'s tuning."""
+    base = base or load_filter()
+    data = {
+        "model": {**dataclasses.asdict(base.model), "scenario": str(Path(scenario_path).resolve())},
+        "noise": dataclasses.asdict(base.noise),
+        "init": dataclasses.asdict(base.init),
+        "service": dataclasses.asdict(base.service),
+    }
+    return filter_from_dict(data, f"{base.source} with {scenario_path}")

@@ -1,0 +1,347 @@
+"""The extended Kalman filter of MODEL.md, as compiled pure functions.
+
+State ``x = [q1, q2, q3, ωx, ωy, ωz]``: the vector part of the attitude quaternion
+and the body rate ω_B (rad/s), as in the study. The quaternion is held relative
+to a *reference attitude* ``q_ref``: the attitude is ``q = q_ref ⊗ [q0, q1, q2, q3]``
+with ``q0 = sqrt(1 − |qv|²)``. With ``q_ref`` the identity this is exactly the
+study's filter; the service moves ``q_ref`` onto the estimate after every update
+(:func:`reset_reference`), so the vector part stays near zero and the filter never
+meets the ``q0 → 0`` singularity of the study's parametrisation, whatever the
+attitude (180° from the orbital frame included). Kinematics keep their form under
+a constant ``q_ref`` because body rates multiply on the right: dq_rel/dt = ½ q_rel ⊗ ω.
+
+Everything here is a pure function of arrays, compiled by numba (hil._jit). The
+model parameters travel as a few flat arrays, built once by estimator.model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hil._jit import jit
+
+# Layout of the flat parameter arrays (see estimator.model.FilterModel).
+# orbit: a, e, n, M0, mu, circular(0/1), R_e ; plus pf2eci (3×3)
+# aero:  cd_area, rho0, h0, H, r_cp x, y, z, gravity_gradient_on
+# field: b0_t, kx, ky, kz, tilted(0/1), gmst0_rad, r_ref
+OMEGA_EARTH = 7.2921150e-5
+
+
+@jit
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+@jit
+def skew(v: np.ndarray) -> np.ndarray:
+    """[v ×], so that skew(v) @ w = v × w."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+@jit
+def scalar_part(qv: np.ndarray) -> float:
+    return np.sqrt(max(1e-12, 1.0 - (qv[0] * qv[0] + qv[1] * qv[1] + qv[2] * qv[2])))
+
+
+@jit
+def rot_t(qv: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R(q)ᵀ v = v − 2 q0 (qv × v) + 2 qv × (qv × v): a vector from the outer frame to the body."""
+    q0 = scalar_part(qv)
+    c = cross3(qv, v)
+    return v - 2.0 * q0 * c + 2.0 * cross3(qv, c)
+
+
+@jit
+def rot_t_jacobian(qv: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """∂(R(q)ᵀ v)/∂qv with q0 = sqrt(1 − |qv|²), 3×3."""
+    q0 = scalar_part(qv)
+    c = cross3(qv, v)
+    d = qv[0] * v[0] + qv[1] * v[1] + qv[2] * v[2]
+    return (
+        (2.0 / q0) * np.outer(c, qv)
+        + 2.0 * q0 * skew(v)
+        + 2.0 * np.outer(qv, v)
+        + 2.0 * d * np.eye(3)
+        - 4.0 * np.outer(v, qv)
+    )
+
+
+# ----------------------------------------------------------------------------- environment
+
+
+@jit
+def kepler_rv(t_s: float, orbit: np.ndarray, pf2eci: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two-body position and velocity in ECI at mission time ``t_s`` (Newton on Kepler's equation)."""
+    a, e, n, m0 = orbit[0], orbit[1], orbit[2], orbit[3]
+    m = m0 + n * t_s
+    ea = m + e * np.sin(m)
+    for _ in range(20):
+        step = (ea - e * np.sin(ea) - m) / (1.0 - e * np.cos(ea))
+        ea -= step
+        if abs(step) < 1e-15:
+            break
+    ce, se = np.cos(ea), np.sin(ea)
+    s = np.sqrt(1.0 - e * e)
+    edot = n / (1.0 - e * ce)
+    r = pf2eci @ np.array([a * (ce - e), a * s * se, 0.0])
+    v = pf2eci @ np.array([-a * se * edot, a * s * ce * edot, 0.0])
+    return r, v
+
+
+@jit
+def environment(
+    t_s: float, orbit: np.ndarray, pf2eci: np.ndarray, aero: np.ndarray, field: np.ndarray
+) -> np.ndarray:
+    """What the filter's model needs of the world at ``t_s``, as one array of 11:
+
+    ``[ω_ORB/ECI in ORB (3), n² = μ/r³, v in ORB (3), ρ, B in ORB in µT (3)]``.
+    With ``orbit[5] = 1`` the rate, n² and v take MODEL.md's circular values.
+    """
+    r, v = kepler_rv(t_s, orbit, pf2eci)
+    rn = np.sqrt(r @ r)
+    z = r / rn
+    h = cross3(r, v)
+    hn = np.sqrt(h @ h)
+    y = h / hn
+    x = cross3(y, z)
+    a_in2orb = np.empty((3, 3))
+    a_in2orb[0, :] = x
+    a_in2orb[1, :] = y
+    a_in2orb[2, :] = z
+    out = np.empty(11)
+    mu = orbit[4]
+    if orbit[5] != 0.0:
+        n0 = orbit[2]
+        out[0:3] = np.array([0.0, n0, 0.0])
+        out[3] = n0 * n0
+        out[4:7] = np.array([np.sqrt(mu / orbit[0]), 0.0, 0.0])
+        alt = orbit[0] - orbit[6]
+    else:
+        out[0:3] = np.array([0.0, hn / (rn * rn), 0.0])
+        out[3] = mu / (rn * rn * rn)
+        out[4:7] = a_in2orb @ v
+        alt = rn - orbit[6]
+    out[7] = aero[1] * np.exp(-(alt - aero[2]) / aero[3])
+    # Dipole field: B = −(b0 r_ref³ / r⁵)(k r² − 3 (k·r) r).
+    k = field[1:4].copy()
+    if field[4] != 0.0:
+        th = field[5] + OMEGA_EARTH * t_s
+        c, s = np.cos(th), np.sin(th)
+        k = np.array([c * k[0] - s * k[1], s * k[0] + c * k[1], k[2]])
+    b_eci = -(field[0] * field[6] ** 3 / rn**5) * (k * rn * rn - 3.0 * (k @ r) * r)
+    out[8:11] = a_in2orb @ b_eci * 1e6
+    return out
+
+
+# ----------------------------------------------------------------------------- dynamics
+
+
+@jit
+def dynamics(
+    x: np.ndarray,
+    c_ref: np.ndarray,
+    env: np.ndarray,
+    inertia: np.ndarray,
+    inertia_inv: np.ndarray,
+    aero: np.ndarray,
+) -> np.ndarray:
+    """f(x): [vector part of ½ q ⊗ [0, ω_orb] ; I⁻¹(M_ext − ω × Iω)], MODEL.md's filter model.
+
+    ``c_ref = A_orb2b(q_ref)``: ORB vectors enter as ``R(q_rel)ᵀ c_ref v_orb``.
+    """
+    qv = x[0:3]
+    w = x[3:6]
+    q0 = scalar_part(qv)
+    w_rel = w - rot_t(qv, c_ref @ env[0:3])
+    out = np.empty(6)
+    out[0:3] = 0.5 * (q0 * w_rel + cross3(qv, w_rel))
+    e_b = rot_t(qv, c_ref[:, 2].copy())
+    torque = aero[7] * 3.0 * env[3] * cross3(e_b, inertia @ e_b)
+    v2 = env[4:7] @ env[4:7]
+    if aero[0] > 0.0 and v2 > 0.0:
+        e_v = rot_t(qv, c_ref @ (env[4:7] / np.sqrt(v2)))
+        torque += -0.5 * env[7] * aero[0] * v2 * cross3(aero[4:7], e_v)
+    out[3:6] = inertia_inv @ (torque - cross3(w, inertia @ w))
+    return out
+
+
+@jit
+def dynamics_jacobian(
+    x: np.ndarray,
+    c_ref: np.ndarray,
+    env: np.ndarray,
+    inertia: np.ndarray,
+    inertia_inv: np.ndarray,
+    aero: np.ndarray,
+) -> np.ndarray:
+    """F = ∂f/∂x, analytic, 6×6."""
+    qv = x[0:3]
+    w = x[3:6]
+    q0 = scalar_part(qv)
+    u = c_ref @ env[0:3]
+    w_rel = w - rot_t(qv, u)
+    dwrel_dq = -rot_t_jacobian(qv, u)
+    left = q0 * np.eye(3) + skew(qv)
+    jac = np.zeros((6, 6))
+    jac[0:3, 0:3] = 0.5 * (-np.outer(w_rel, qv) / q0 - skew(w_rel) + left @ dwrel_dq)
+    jac[0:3, 3:6] = 0.5 * left
+    z_ref = c_ref[:, 2].copy()
+    e_b = rot_t(qv, z_ref)
+    dtorque_dq = (
+        aero[7] * 3.0 * env[3] * (skew(e_b) @ inertia - skew(inertia @ e_b)) @ rot_t_jacobian(qv, z_ref)
+    )
+    v2 = env[4:7] @ env[4:7]
+    if aero[0] > 0.0 and v2 > 0.0:
+        v_ref = c_ref @ (env[4:7] / np.sqrt(v2))
+        dtorque_dq += -0.5 * env[7] * aero[0] * v2 * skew(aero[4:7]) @ rot_t_jacobian(qv, v_ref)
+    jac[3:6, 0:3] = inertia_inv @ dtorque_dq
+    jac[3:6, 3:6] = -inertia_inv @ (skew(w) @ inertia - skew(inertia @ w))
+    return jac
+
+
+@jit
+def predict(
+    x: np.ndarray,
+    p: np.ndarray,
+    dt_s: float,
+    max_step_s: float,
+    c_ref: np.ndarray,
+    env: np.ndarray,
+    inertia: np.ndarray,
+    inertia_inv: np.ndarray,
+    aero: np.ndarray,
+    q_diag_per_s: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """x⁻ = x⁺ + ∫f dt by RK4 (steps ≤ max_step_s); P⁻ = Φ P Φᵀ + Q·dt.
+
+    Φ is I + F h + (F h)²/2 per step, with F at the step's midpoint; ``env`` is held
+    over the interval (it changes at the orbital rate, far slower than a step).
+    """
+    if dt_s <= 0.0:
+        return x.copy(), p.copy()
+    n = int(np.ceil(dt_s / max_step_s - 1e-9))
+    h = dt_s / n
+    y = x.copy()
+    phi = np.eye(6)
+    for _ in range(n):
+        k1 = dynamics(y, c_ref, env, inertia, inertia_inv, aero)
+        k2 = dynamics(y + 0.5 * h * k1, c_ref, env, inertia, inertia_inv, aero)
+        k3 = dynamics(y + 0.5 * h * k2, c_ref, env, inertia, inertia_inv, aero)
+        k4 = dynamics(y + h * k3, c_ref, env, inertia, inertia_inv, aero)
+        fh = dynamics_jacobian(y + 0.5 * h * k2, c_ref, env, inertia, inertia_inv, aero) * h
+        phi = (np.eye(6) + fh + 0.5 * fh @ fh) @ phi
+        y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    p_new = phi @ p @ phi.T
+    for i in range(6):
+        p_new[i, i] += q_diag_per_s[i] * dt_s
+    return y, 0.5 * (p_new + p_new.T)
+
+
+# ----------------------------------------------------------------------------- measurements
+
+
+@jit
+def mag_model(x: np.ndarray, c_ref: np.ndarray, b_orb_ut: np.ndarray, m_inv: np.ndarray, x0_ut: np.ndarray):
+    """h = M⁻¹ B_B + x0 and its Jacobian H (3×6), B_B = R(q_rel)ᵀ c_ref B_orb, in µT."""
+    v = c_ref @ b_orb_ut
+    hx = m_inv @ rot_t(x[0:3], v) + x0_ut
+    jac = np.zeros((3, 6))
+    jac[:, 0:3] = m_inv @ rot_t_jacobian(x[0:3], v)
+    return hx, jac
+
+
+@jit
+def gyro_model(x: np.ndarray, a_inv: np.ndarray, drift_rad_s: np.ndarray):
+    """h = A⁻¹ ω_B + α(T) and its Jacobian H (3×6)."""
+    jac = np.zeros((3, 6))
+    jac[:, 3:6] = a_inv
+    return a_inv @ x[3:6] + drift_rad_s, jac
+
+
+@jit
+def gyro_drift(temp_degc: float, alpha: np.ndarray, ref_temp_degc: float) -> np.ndarray:
+    """α(T) = Σ_k alpha[k] (T − T_ref)^k."""
+    out = np.zeros(3)
+    d = temp_degc - ref_temp_degc
+    pw = 1.0
+    for k in range(alpha.shape[0]):
+        out += alpha[k] * pw
+        pw *= d
+    return out
+
+
+@jit
+def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, hx: np.ndarray, jac: np.ndarray, r_diag: np.ndarray):
+    """Kalman correction in Joseph form. Returns x⁺, P⁺, innovation ν, its covariance S, NIS.
+
+    K = P Hᵀ S⁻¹, S = H P Hᵀ + R; P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ stays symmetric
+    positive definite where the textbook (I − K H) P drifts.
+    """
+    nu = z - hx
+    s = jac @ p @ jac.T
+    for i in range(s.shape[0]):
+        s[i, i] += r_diag[i]
+    s_inv = np.linalg.inv(s)
+    k = p @ jac.T @ s_inv
+    ikh = np.eye(6) - k @ jac
+    p_new = ikh @ p @ ikh.T
+    for i in range(s.shape[0]):
+        p_new += r_diag[i] * np.outer(k[:, i], k[:, i])
+    nis = nu @ s_inv @ nu
+    return x + k @ nu, 0.5 * (p_new + p_new.T), nu, s, nis
+
+
+@jit
+def quat_mul4(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    return np.array(
+        [
+            p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3],
+            p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2],
+            p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1],
+            p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0],
+        ]
+    )
+
+
+@jit
+def attitude(x: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
+    """The full attitude q_ref ⊗ [q0, qv], unit, orbital frame → body."""
+    q = quat_mul4(q_ref, np.array([scalar_part(x[0:3]), x[0], x[1], x[2]]))
+    return q / np.sqrt(q @ q)
+
+
+@jit
+def reset_reference(
+    x: np.ndarray, p: np.ndarray, q_ref: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fold the vector part into the reference: q_ref ← q_ref ⊗ q_rel, qv ← 0, and carry P over.
+
+    The new attitude error is vec(q̂_rel⁻¹ ⊗ q_rel); its Jacobian with respect to the
+    old coordinates is G = q̂0 I + x xᵀ / q̂0 − [x ×] (x the folded vector part), so
+    P ← diag(G, I) P diag(G, I)ᵀ. Dropping G, as a first-order multiplicative EKF
+    may, turns the error ellipsoid a little at every update; with an elongated
+    ellipsoid (the attitude about the field is the least known) that makes the
+    filter overconfident.
+    """
+    qv = x[0:3]
+    q0 = scalar_part(qv)
+    g = np.eye(6)
+    g[0:3, 0:3] = q0 * np.eye(3) + np.outer(qv, qv) / q0 - skew(qv)
+    q = attitude(x, q_ref)
+    x_new = x.copy()
+    x_new[0:3] = 0.0
+    p_new = g @ p @ g.T
+    return x_new, 0.5 * (p_new + p_new.T), q
+
+
+@jit
+def quat_to_dcm_t(q: np.ndarray) -> np.ndarray:
+    """A_orb2b(q) = R(q)ᵀ for a full unit quaternion."""
+    q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
+    return np.array(
+        [
+            [1 - 2 * (q2 * q2 + q3 * q3), 2 * (q1 * q2 + q0 * q3), 2 * (q1 * q3 - q0 * q2)],
+            [2 * (q1 * q2 - q0 * q3), 1 - 2 * (q1 * q1 + q3 * q3), 2 * (q2 * q3 + q0 * q1)],
+            [2 * (q1 * q3 + q0 * q2), 2 * (q2 * q3 - q0 * q1), 1 - 2 * (q1 * q1 + q2 * q2)],
+        ]
+    )

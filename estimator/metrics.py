@@ -1,0 +1,84 @@
+"""Accuracy metrics of MODEL.md ("Metrics"), as pure functions of time series."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from hil.quaternion import attitude_error_deg
+
+CONVERGED_DEG = 2.0
+
+
+def interpolate_truth(truth: dict[str, np.ndarray], t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """True quaternion (normalised linear interpolation) and rate at times ``t_s``."""
+    tt = truth["t_s"]
+    q = np.stack([np.interp(t_s, tt, truth[f"q{i}"]) for i in range(4)], axis=1)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w = np.stack([np.interp(t_s, tt, truth[f"omega_{a}_rad_s"]) for a in "xyz"], axis=1)
+    return q, w
+
+
+def convergence_time_s(t_s: np.ndarray, error_deg: np.ndarray, threshold_deg: float = CONVERGED_DEG) -> float:
+    """The earliest time after which the error stays below the threshold to the end (NaN if never)."""
+    above = np.nonzero(error_deg >= threshold_deg)[0]
+    if len(above) == 0:
+        return float(t_s[0])
+    if above[-1] == len(t_s) - 1:
+        return float("nan")
+    return float(t_s[above[-1] + 1])
+
+
+@dataclass(frozen=True)
+class Accuracy:
+    convergence_time_s: float
+    sigma_q: float
+    sigma_w_deg_s: float
+    armse: float
+    attitude_error_mean_deg: float
+    attitude_error_rms_deg: float
+    samples: int
+
+    def as_dict(self) -> dict[str, object]:
+        d = asdict(self)
+        return {
+            "convergence_time_s": d["convergence_time_s"],
+            "sigma_q": d["sigma_q"],
+            "sigma_w_deg_s": d["sigma_w_deg_s"],
+            "armse": d["armse"],
+            "attitude_error_deg": {"mean": d["attitude_error_mean_deg"], "rms": d["attitude_error_rms_deg"]},
+            "samples": d["samples"],
+        }
+
+
+def accuracy(
+    t_s: np.ndarray, q_est: np.ndarray, w_est: np.ndarray, q_true: np.ndarray, w_true: np.ndarray
+) -> Accuracy:
+    """MODEL.md's metrics of an estimate series against the truth at the same times.
+
+    ⟨σ_q⟩ and ⟨σ_ω⟩ average over t ≥ T_conv; ARMSE runs over the whole series and the
+    six state components [q1, q2, q3, ωx, ωy, ωz], with the estimate's quaternion sign
+    chosen so that q_true · q_est ≥ 0.
+    """
+    err = attitude_error_deg(q_true, q_est)
+    sign = np.where(np.sum(q_true * q_est, axis=1) < 0, -1.0, 1.0)[:, None]
+    q_aligned = q_est * sign
+    t_conv = convergence_time_s(t_s, err)
+    after = t_s >= t_conv if np.isfinite(t_conv) else np.zeros(len(t_s), bool)
+    dq = q_true[:, 1:4] - q_aligned[:, 1:4]
+    dw = w_true - w_est
+    sigma_q = np.sqrt(np.mean(dq**2, axis=1))
+    sigma_w = np.degrees(np.sqrt(np.mean(dw**2, axis=1)))
+    # ARMSE = sqrt((1/T) Σ_i Σ_t (x − x̂)²), T the number of time samples.
+    armse = float(np.sqrt(np.sum(dq**2) + np.sum(dw**2)) / np.sqrt(len(t_s)))
+    nan = float("nan")
+    return Accuracy(
+        convergence_time_s=t_conv,
+        sigma_q=float(np.mean(sigma_q[after])) if after.any() else nan,
+        sigma_w_deg_s=float(np.mean(sigma_w[after])) if after.any() else nan,
+        armse=armse,
+        attitude_error_mean_deg=float(np.mean(err[after])) if after.any() else nan,
+        attitude_error_rms_deg=float(np.sqrt(np.mean(err[after] ** 2))) if after.any() else nan,
+        samples=len(t_s),
+    )

@@ -1,0 +1,96 @@
+"""The filter's model as the flat arrays the compiled kernel takes, built once from a filter file."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimator import kernel
+from estimator.config import FilterConfig
+from hil.geomag import R_GEOMAG_REF_M, axial_dipole_eci, igrf_dipole_ecef
+from hil.orbit import MU_EARTH_M3_S2, R_EARTH_M, _perifocal_to_eci, mean_motion_rad_s, true_to_mean_anomaly
+
+
+@dataclass(frozen=True)
+class FilterModel:
+    """Everything the kernel needs, as numpy arrays (see estimator.kernel for the layouts)."""
+
+    orbit: np.ndarray
+    pf2eci: np.ndarray
+    aero: np.ndarray
+    field: np.ndarray
+    inertia: np.ndarray
+    inertia_inv: np.ndarray
+    gyro_a_inv: np.ndarray
+    gyro_alpha: np.ndarray
+    gyro_ref_temp_degc: float
+    mag_m_inv: np.ndarray
+    mag_x0_ut: np.ndarray
+    r_mag: np.ndarray  # diagonal of R for one magnetometer frame, µT²
+    r_gyro: np.ndarray  # diagonal of R for one gyro frame, (rad/s)²
+    q_diag_per_s: np.ndarray
+    max_step_s: float
+
+    @classmethod
+    def from_config(cls, cfg: FilterConfig) -> FilterModel:
+        el = cfg.orbit.elements()
+        a = el.semi_major_axis_m
+        orbit = np.array([a, el.eccentricity, mean_motion_rad_s(a), true_to_mean_anomaly(el.true_anomaly_rad,
+                          el.eccentricity), MU_EARTH_M3_S2, float(cfg.model.circular_orbit), R_EARTH_M])  # fmt: skip
+        ae = cfg.aero
+        aero = np.array([
+            ae.drag_coefficient * ae.area_m2 if cfg.torques.aerodynamic else 0.0,
+            ae.rho0_kg_m3, ae.h0_km * 1e3, ae.scale_height_km * 1e3, *ae.cop_offset_b_m,
+            1.0 if cfg.torques.gravity_gradient else 0.0,
+        ])  # fmt: skip
+        f = cfg.field
+        if f.model == "axial":
+            k, b0, tilted = axial_dipole_eci(f.g10_nt), abs(f.g10_nt) * 1e-9, 0.0
+        else:
+            (k, b0), tilted = igrf_dipole_ecef(f.g10_nt, f.g11_nt, f.h11_nt), 1.0
+        field = np.array([b0, *k, tilted, math.radians(f.gmst0_deg), R_GEOMAG_REF_M])
+        inertia = np.asarray(cfg.spacecraft.inertia_kg_m2, dtype=float)
+        nq, nw = cfg.noise.q_att_per_s, cfg.noise.q_rate_per_s
+        return cls(
+            orbit=orbit,
+            pf2eci=_perifocal_to_eci(el),
+            aero=aero,
+            field=field,
+            inertia=inertia,
+            inertia_inv=np.linalg.inv(inertia),
+            gyro_a_inv=np.linalg.inv(np.asarray(cfg.gyro.misalignment, dtype=float)),
+            gyro_alpha=np.asarray(cfg.gyro.alpha_coeffs_rad_s, dtype=float),
+            gyro_ref_temp_degc=cfg.gyro.alpha_ref_temp_degc,
+            mag_m_inv=np.linalg.inv(np.asarray(cfg.mag.calibration, dtype=float)),
+            mag_x0_ut=np.asarray(cfg.mag.offset_ut, dtype=float),
+            r_mag=np.full(3, cfg.mag.noise_ut**2),
+            r_gyro=np.full(3, cfg.gyro.noise_rad_s**2),
+            q_diag_per_s=np.array([nq, nq, nq, nw, nw, nw]),
+            max_step_s=cfg.model.max_step_s,
+        )
+
+    def with_noise(self, q_att_per_s: float, q_rate_per_s: float) -> FilterModel:
+        """The same model with another process noise (for the tuner)."""
+        from dataclasses import replace
+
+        q = np.array([q_att_per_s] * 3 + [q_rate_per_s] * 3)
+        return replace(self, q_diag_per_s=q)
+
+    # Thin conveniences over the kernel, for the estimator and the tests.
+
+    def environment(self, t_s: float) -> np.ndarray:
+        return kernel.environment(t_s, self.orbit, self.pf2eci, self.aero, self.field)
+
+    def field_orb_ut(self, t_s: float) -> np.ndarray:
+        return self.environment(t_s)[8:11]
+
+    def calibrated_gyro_rad_s(self, raw_rad_s: np.ndarray, temp_degc: float) -> np.ndarray:
+        """Invert the gyro model: ω_B = A (ω_gyro − α(T))."""
+        drift = kernel.gyro_drift(temp_degc, self.gyro_alpha, self.gyro_ref_temp_degc)
+        return np.linalg.solve(self.gyro_a_inv, np.asarray(raw_rad_s) - drift)
+
+    def calibrated_mag_ut(self, raw_ut: np.ndarray) -> np.ndarray:
+        """Invert the magnetometer model: B_B = M (m − x0)."""
+        return np.linalg.solve(self.mag_m_inv, np.asarray(raw_ut) - self.mag_x0_ut)
