@@ -141,12 +141,15 @@ def run_on_bus(
     recorder: Recorder | None = None,
     should_stop: Callable[[], bool] = lambda: False,
     on_progress: Callable[[float], None] | None = None,
+    after_send: tuple[Callable[[], None], ...] = (),
 ) -> RunSummary:
     """Send the emulator's frames on ``bus``.
 
     With ``speed`` (1.0 = real time), each instant is sent at its absolute deadline
     ``start + t / speed`` on the monotonic clock, so pacing never accumulates drift;
-    without it, frames go out as fast as the bus takes them.
+    without it, frames go out as fast as the bus takes them. ``after_send`` hooks run
+    after each instant's frames (in-process nodes drain their buses there), before the
+    recorder takes what is on the bus.
     """
     summary = RunSummary()
     wall0 = time.monotonic()
@@ -168,6 +171,8 @@ def run_on_bus(
                 summary.sent[_NAMES.get(msg.arbitration_id, hex(msg.arbitration_id))] += 1
             except can.CanError:
                 summary.send_errors += 1
+        for hook in after_send:
+            hook()
         if recorder is not None:
             recorder.drain()
         summary.mission_time_s = t_s

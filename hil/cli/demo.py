@@ -1,8 +1,8 @@
-"""``hil demo``: the seed scenario for one orbit on python-can's in-process virtual bus.
+"""``hil demo``: the study's scenario for one orbit, emulator and estimator together on
+python-can's in-process virtual bus, faster than real time.
 
-The emulator plays both boards and the OBC clock; a second node listens through a
-python-can Notifier, checks every frame against the bus contract and times each
-stream; a third records the bus. Everything lands in a run folder.
+Writes a run folder (capture, truth, estimates, run.rrd, summary.json) and prints the
+accuracy beside the study's figures.
 """
 
 from __future__ import annotations
@@ -11,112 +11,80 @@ import argparse
 import json
 import sys
 import time
-import uuid
 from pathlib import Path
 
-import can
-
-from hil.bus import open_bus, resolve_bus_config
-from hil.cli.common import add_scenario_arguments, scenario_from_args
-from hil.cli.emulate import emulate
-from hil.codec import Codec
-from hil.monitor import BusMonitor
-from hil.truth import truth_paths
-
-STREAMS = ("OBC_TIME", "GYRO_RATE", "GYRO_HK", "MAG_FIELD", "MAG_HK")
+from estimator.config import DEFAULT_FILTER, load_filter
+from estimator.evaluate import STUDY
+from estimator.pipeline import run_in_process, warm_start_from_truth, write_summary
+from hil.cli.common import add_scenario_arguments, progress_bar, scenario_from_args
+from hil.shutdown import StopRequested
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser(
-        "demo",
-        help="the whole chain on the in-process virtual bus (the README's main command)",
-        description=__doc__,
-    )
+    p = sub.add_parser("demo", help="emulator and estimator together on the in-process virtual bus",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     add_scenario_arguments(p)
+    p.add_argument(
+        "-f", "--filter", type=Path, default=DEFAULT_FILTER, help="filter file (default: filters/seed.toml)"
+    )
     p.add_argument("-o", "--out", type=Path, help="run folder (default: runs/demo-<date>-<time>)")
+    p.add_argument(
+        "--warm-start",
+        action="store_true",
+        help="start the filter 10° and 0.05 deg/s from the truth instead of from the measurements",
+    )
+    p.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
     p.add_argument("--json", action="store_true", help="print the summary as JSON instead of a table")
     p.set_defaults(func=run)
 
 
-def expected_rates_hz(sc) -> dict[str, float]:
-    return {
-        "OBC_TIME": sc.simulation.obc_time_rate_hz,
-        "GYRO_RATE": sc.gyro.rate_hz,
-        "GYRO_HK": sc.gyro.hk_rate_hz,
-        "MAG_FIELD": sc.mag.rate_hz,
-        "MAG_HK": sc.mag.hk_rate_hz,
-    }
-
-
 def run(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
+    cfg = load_filter(args.filter)
     out = args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
-    out.mkdir(parents=True, exist_ok=True)
-    capture = out / "capture.log"
-    config = resolve_bus_config("virtual", f"hil-demo-{uuid.uuid4().hex[:8]}")
-    codec = Codec.load()
-    monitor = BusMonitor(codec)
-    listen_bus = open_bus(config)
-    notifier = can.Notifier(listen_bus, [monitor])
-    try:
-        summary = emulate(
-            sc,
-            config,
-            speed=None,
-            record=capture,
-            truth_csv=truth_paths(capture)[0],
-            show_progress=not args.json,
-        )
-        deadline = time.monotonic() + 5.0  # let the listener's thread take the last frames
-        while monitor.received < summary.frames_sent and time.monotonic() < deadline:
-            time.sleep(0.01)
-    finally:
-        notifier.stop()
-        listen_bus.shutdown()
-    stats = monitor.receiver.stats
-    result = {
-        "scenario": sc.source,
-        "mission_time_s": summary.mission_time_s,
-        "wall_time_s": round(summary.wall_time_s, 3),
-        "speedup": round(summary.mission_time_s / summary.wall_time_s, 1) if summary.wall_time_s else None,
-        "frames_sent": summary.frames_sent,
-        "frames_received": stats.received,
-        "rejected": dict(stats.rejected),
-        "lost": dict(stats.lost),
-        "streams": {
-            name: {
-                "frames": stats.accepted_by_frame.get(name, 0),
-                "rate_hz": round(monitor.rate_hz(name), 4),
-                "configured_hz": rate,
-            }
-            for name, rate in expected_rates_hz(sc).items()
-        },
-        "files": {"capture": str(capture), "truth": str(truth_paths(capture)[0])},
-    }
-    (out / "summary.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        print(format_table(result, out))
-    ok = stats.received == summary.frames_sent and not stats.rejected and not stats.lost
-    if not ok:
-        print("hil demo: the listener did not receive every frame intact", file=sys.stderr)
-    return 0 if ok else 1
+    warm = warm_start_from_truth(sc) if args.warm_start else None
+    update, close_bar = progress_bar(sc.simulation.duration_s, "demo") if not args.json else (None, None)
+    with StopRequested() as stop:
+        try:
+            result = run_in_process(sc, cfg, out, warm_start=warm, rerun_target=None if args.no_rerun else "file",
+                                    should_stop=stop, on_progress=update)  # fmt: skip
+        finally:
+            if close_bar:
+                close_bar()
+    summary = write_summary(result, sc, cfg, "warm" if warm else "cold")
+    print(json.dumps(summary, indent=2, default=float) if args.json else format_table(summary, out))
+    if stop.requested:
+        print(f"hil demo: stopped by {stop.signal_name} at {result.emulation.mission_time_s:.0f} s; files closed",
+              file=sys.stderr)  # fmt: skip
+    lst = summary["bus"]["listener"]
+    return 0 if not lst["rejected"] and not lst["lost"] else 1
 
 
-def format_table(r: dict, out: Path) -> str:
-    rows = [f"{'stream':<10} {'frames':>7} {'rate, Hz':>9} {'configured':>10}"]
-    for name, s in r["streams"].items():
-        rows.append(f"{name:<10} {s['frames']:>7} {s['rate_hz']:>9.3f} {s['configured_hz']:>10.3f}")
-    rej = ", ".join(f"{k} {v}" for k, v in r["rejected"].items()) or "none"
-    lost = ", ".join(f"{k} {v}" for k, v in r["lost"].items()) or "none"
-    return "\n".join(
-        [
-            f"hil demo: {r['mission_time_s']:.0f} s of mission time in {r['wall_time_s']:.1f} s "
-            f"({r['speedup']}× real time) on the in-process virtual bus",
-            *rows,
-            f"received {r['frames_received']} of {r['frames_sent']} frames; rejected: {rej}; lost: {lost}",
-            "(the estimator joins this demo with the estimator issue)",
-            f"run folder: {out}",
-        ]
-    )
+def _fmt(v: object, spec: str) -> str:
+    return "—" if v is None or v != v else format(v, spec)  # NaN-safe
+
+
+def format_table(s: dict, out: Path) -> str:
+    err = s.get("attitude_error_deg", {})
+    est = s["bus"]["estimator"]
+    rows = [
+        ("convergence time (θ < 2° to the end), s", _fmt(s.get("convergence_time_s"), ".1f"), "250"),
+        ("⟨σ_q⟩ after convergence", _fmt(s.get("sigma_q"), ".5f"), "0.008"),
+        ("⟨σ_ω⟩ after convergence, deg/s", _fmt(s.get("sigma_w_deg_s"), ".5f"), "0.039"),
+        ("attitude error after convergence, mean, deg", _fmt(err.get("mean"), ".3f"), "—"),
+        ("attitude error after convergence, RMS, deg", _fmt(err.get("rms"), ".3f"), "—"),
+        ("ARMSE (6 states, whole run)", _fmt(s.get("armse"), ".5f"), "—"),
+    ]
+    width = max(len(r[0]) for r in rows)
+    lines = [
+        f"hil demo: {s['mission_time_s']:.0f} s of mission time in {s['wall_time_s']:.1f} s on the in-process "
+        f"virtual bus ({s['start']} start; filter {Path(s['filter']).name})",
+        f"{'':<{width}}  {'this run':>10}  {'study':>6}",
+        *(f"{name:<{width}}  {ours:>10}  {study:>6}" for name, ours, study in rows),
+        f"frames: boards sent {s['bus']['frames_sent_by_boards']}, estimator accepted {est['accepted']}, "
+        f"published {est['estimates_published']} estimates; rejected {sum(est['rejected'].values())}, "
+        f"lost {sum(est['lost'].values())}",
+        f"run folder: {out}   (rerun: `rerun {out}/run.rrd`)",
+    ]
+    assert STUDY
+    return "\n".join(lines)

@@ -1,0 +1,157 @@
+"""The whole chain in one process on python-can's virtual bus: emulator → estimator → bus.
+
+Every node has a bus of its own on one virtual channel: the emulator's boards, the
+estimator (which publishes ATT_* back onto the channel), an independent listener
+that decodes everything, and the recorder. The nodes are drained synchronously
+after each instant, so the run is deterministic and as fast as the code allows.
+"""
+
+from __future__ import annotations
+
+import json
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+
+from estimator.config import FilterConfig
+from estimator.core import Estimator, WarmStart
+from estimator.evaluate import evaluate
+from estimator.metrics import Accuracy
+from estimator.node import CsvSink, EstimatorNode, RowCollector
+from estimator.rerun_log import RerunLog
+from hil.bus import Recorder, open_bus, resolve_bus_config
+from hil.codec import Codec
+from hil.monitor import BusMonitor
+from hil.scenario import Scenario
+from hil.truth import TruthWriter, read_truth, truth_metadata, truth_paths
+from sim_bus.emulator import Emulator, RunSummary, run_on_bus
+
+
+@dataclass
+class RunFiles:
+    folder: Path
+    capture: Path
+    truth: Path
+    estimates: Path
+    rrd: Path
+    summary: Path
+
+    @classmethod
+    def in_folder(cls, folder: Path, capture_name: str = "capture.log") -> RunFiles:
+        capture = folder / capture_name
+        return cls(folder, capture, truth_paths(capture)[0], folder / "estimates.csv", folder / "run.rrd",
+                   folder / "summary.json")  # fmt: skip
+
+
+@dataclass
+class RunResult:
+    files: RunFiles
+    emulation: RunSummary
+    accuracy: Accuracy | None
+    node_stats: dict[str, object]
+    monitor: BusMonitor
+    rows: np.ndarray
+    extra: dict[str, object] = field(default_factory=dict)
+
+
+def warm_start_from_truth(sc: Scenario, offset_deg: float = 10.0, rate_offset_deg_s: float = 0.05,
+                          seed: int = 0) -> WarmStart:  # fmt: skip
+    """An estimate ``offset_deg`` from the initial truth about a random axis, and the rate
+    ``rate_offset_deg_s`` off on every axis, with a covariance to match."""
+    from hil.quaternion import quat_from_axis_angle, quat_mul
+
+    rng = np.random.default_rng(seed)
+    q = quat_mul(
+        np.asarray(sc.initial.q_orb2b), quat_from_axis_angle(rng.standard_normal(3), np.radians(offset_deg))
+    )
+    signs = rng.choice([-1.0, 1.0], 3)
+    w = np.asarray(sc.initial.omega_b_rad_s) + signs * np.radians(rate_offset_deg_s)
+    return WarmStart(0.0, q, w, offset_deg, np.radians(rate_offset_deg_s))
+
+
+def run_in_process(
+    sc: Scenario,
+    cfg: FilterConfig,
+    folder: Path,
+    *,
+    warm_start: WarmStart | None = None,
+    rerun_target: str | None = "file",
+    should_stop: Callable[[], bool] = lambda: False,
+    on_progress: Callable[[float], None] | None = None,
+) -> RunResult:
+    folder.mkdir(parents=True, exist_ok=True)
+    files = RunFiles.in_folder(folder)
+    codec = Codec.load()
+    config = resolve_bus_config("virtual", f"hil-{uuid.uuid4().hex[:12]}")
+    buses: list[can.BusABC] = []
+    closers: list[Callable[[], None]] = []
+    try:
+        emu_bus = open_bus(config, preserve_timestamps=True)
+        buses.append(emu_bus)
+        est_bus = open_bus(config, preserve_timestamps=True)
+        buses.append(est_bus)
+        mon_bus = open_bus(config)
+        buses.append(mon_bus)
+        recorder = Recorder(config, files.capture)
+        closers.append(recorder.close)
+        truth_writer = TruthWriter(files.truth, truth_metadata(sc))
+        closers.append(truth_writer.close)
+        rerun = None
+        if rerun_target:
+            rerun = RerunLog(f"save:{files.rrd}" if rerun_target == "file" else rerun_target)
+            closers.append(rerun.close)
+        collector = RowCollector()
+        csv_sink = CsvSink(files.estimates)
+        closers.append(csv_sink.close)
+        sinks = [collector, csv_sink] + ([rerun.row] if rerun else [])
+        estimator = Estimator(cfg, warm_start=warm_start, sinks=sinks)
+        node = EstimatorNode(codec, estimator, publish=est_bus.send, rerun=rerun)
+        monitor = BusMonitor(codec)
+
+        def drain(bus: can.BusABC, listener: can.Listener) -> Callable[[], None]:
+            def _drain() -> None:
+                while (msg := bus.recv(0.0)) is not None:
+                    listener.on_message_received(msg)
+
+            return _drain
+
+        emulation = run_on_bus(
+            Emulator(sc, codec, truth_writer=truth_writer), emu_bus, sc.simulation.duration_s,
+            recorder=recorder, should_stop=should_stop, on_progress=on_progress,
+            after_send=(drain(est_bus, node), drain(mon_bus, monitor)),
+        )  # fmt: skip
+        truth_writer.close()
+        rows = collector.array()
+        acc = evaluate(rows, read_truth(files.truth), rerun) if len(rows) else None
+        return RunResult(files, emulation, acc, node.stats(), monitor, rows)
+    finally:
+        for close in reversed(closers):
+            close()
+        for bus in buses:
+            bus.shutdown()
+
+
+def write_summary(result: RunResult, sc: Scenario, cfg: FilterConfig, regime: str) -> dict[str, object]:
+    acc = result.accuracy.as_dict() if result.accuracy else {}
+    s = result.monitor.receiver.stats
+    summary = {
+        "scenario": sc.source,
+        "filter": cfg.source,
+        "start": regime,
+        **acc,
+        "mission_time_s": result.emulation.mission_time_s,
+        "wall_time_s": round(result.emulation.wall_time_s, 3),
+        "bus": {
+            "frames_sent_by_boards": result.emulation.frames_sent,
+            "listener": s.as_dict(),
+            "estimator": result.node_stats,
+        },
+        "files": {k: str(v) for k, v in vars(result.files).items() if k != "folder"},
+        **result.extra,
+    }
+    result.files.summary.write_text(json.dumps(summary, indent=2, default=float) + "\n", encoding="utf-8")
+    return summary

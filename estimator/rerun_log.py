@@ -1,0 +1,194 @@
+"""rerun recordings of a run, on a ``mission_time`` timeline, logged in column batches.
+
+One recording per run: the body axes in the orbital frame (estimate, and truth when
+known), the measured field, measured and estimated rates, 1-σ bounds, innovations
+and NIS, bus statistics, and estimate-minus-truth errors when the truth is known.
+A blueprint lays the views out. Every sink stays on loopback or in a file.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from estimator.core import KIND_GYRO, KIND_MAG, ROW_FIELDS
+from hil.errors import HilError
+
+_COL = {name: i for i, name in enumerate(ROW_FIELDS)}
+TIMELINE = "mission_time"
+AXES = "xyz"
+RGB = [[230, 60, 60], [60, 180, 60], [60, 110, 230]]
+
+
+def _rr():
+    os.environ.setdefault("RERUN_ANALYTICS", "0")  # no usage reports from this process
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    return rr, rrb
+
+
+def blueprint():
+    rr, rrb = _rr()
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="/orbit", name="Body axes in the orbital frame"),
+                rrb.TimeSeriesView(origin="/bus", name="Bus frames"),
+                row_shares=[3, 1],
+            ),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="/rates", name="Rates, rad/s"),
+                rrb.TimeSeriesView(origin="/field", name="Measured field, µT"),
+                rrb.TimeSeriesView(origin="/errors", name="Estimate − truth and 1-σ"),
+                rrb.Grid(
+                    rrb.TimeSeriesView(origin="/innovations", name="Innovations"),
+                    rrb.TimeSeriesView(origin="/nis", name="NIS"),
+                    grid_columns=2,
+                ),
+            ),
+            column_shares=[2, 3],
+        ),
+        rrb.TimePanel(timeline=TIMELINE),
+        collapse_panels=True,
+    )
+
+
+class RerunLog:
+    """Buffers a run's series and sends them to rerun in column batches.
+
+    ``target`` is ``save:PATH`` (the default, a file), ``spawn`` (a local viewer) or
+    ``connect:URL`` (a viewer's gRPC proxy, e.g. rerun+http://127.0.0.1:9876/proxy).
+    """
+
+    def __init__(self, target: str, application: str = "cubesat_hil", batch_rows: int = 5000) -> None:
+        rr, _ = _rr()
+        self.rr = rr
+        self.target = target
+        self.rec = rr.RecordingStream(application)
+        kind, _, arg = target.partition(":")
+        try:
+            if kind == "save" and arg:
+                Path(arg).parent.mkdir(parents=True, exist_ok=True)
+                self.rec.save(arg, default_blueprint=blueprint())
+            elif kind == "spawn":
+                self.rec.spawn(default_blueprint=blueprint())
+            elif kind == "connect":
+                self.rec.connect_grpc(arg or None, default_blueprint=blueprint())
+            else:
+                raise HilError(f"--rerun {target!r}: expected save:PATH, spawn or connect:URL")
+        except HilError:
+            raise
+        except Exception as exc:  # rerun raises a variety of runtime errors
+            raise HilError(f"--rerun {target}: {exc}") from None
+        self._rows: list[tuple[float, ...]] = []
+        self._gyro: list[tuple[float, ...]] = []
+        self._mag: list[tuple[float, ...]] = []
+        self._bus: list[tuple[float, float, float, float]] = []
+        self._batch = batch_rows
+        self._log_static()
+
+    def _log_static(self) -> None:
+        rr, rec = self.rr, self.rec
+        axes = rr.Arrows3D(vectors=np.eye(3), colors=RGB, labels=["x_B", "y_B", "z_B"])
+        rec.log("/orbit/frame", rr.Arrows3D(vectors=np.eye(3) * 1.5, colors=[[120, 120, 120]] * 3,
+                                           labels=["x_ORB", "y_ORB", "z_ORB"]), static=True)  # fmt: skip
+        rec.log("/orbit/estimate/axes", axes, static=True)
+        rec.log(
+            "/orbit/estimate/field", rr.Arrows3D.from_fields(colors=[255, 200, 0], radii=0.01), static=True
+        )
+        for group in ("measured", "estimated"):
+            for i, a in enumerate(AXES):
+                rec.log(
+                    f"/rates/{group}/{a}", rr.SeriesLines(names=f"{group} ω_{a}", colors=RGB[i]), static=True
+                )
+        for i, a in enumerate(AXES):
+            rec.log(f"/field/{a}", rr.SeriesLines(names=f"m_{a}", colors=RGB[i]), static=True)
+        for name in ("accepted", "rejected", "lost"):
+            rec.log(f"/bus/{name}", rr.SeriesLines(names=name), static=True)
+
+    # ------------------------------------------------------------------ sinks
+
+    def row(self, row: tuple[float, ...]) -> None:
+        self._rows.append(row)
+        if len(self._rows) >= self._batch:
+            self.flush()
+
+    def gyro(self, t_s: float, omega_b_rad_s: np.ndarray) -> None:
+        self._gyro.append((t_s, *omega_b_rad_s))
+
+    def mag(self, t_s: float, field_ut: np.ndarray, field_b_ut: np.ndarray) -> None:
+        self._mag.append((t_s, *field_ut, *field_b_ut))
+
+    def bus(self, t_s: float, accepted: int, rejected: int, lost: int) -> None:
+        self._bus.append((t_s, accepted, rejected, lost))
+
+    # ------------------------------------------------------------------ batches
+
+    def _send(self, path: str, t: np.ndarray, values: np.ndarray) -> None:
+        rr = self.rr
+        self.rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+                              columns=rr.Scalars.columns(scalars=values))  # fmt: skip
+
+    def flush(self) -> None:
+        rr = self.rr
+        if self._rows:
+            a = np.array(self._rows)
+            self._rows.clear()
+            t = a[:, _COL["t_s"]]
+            q = a[:, [_COL["q1"], _COL["q2"], _COL["q3"], _COL["q0"]]]  # rerun: x, y, z, w
+            self.rec.send_columns("/orbit/estimate", indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+                                  columns=rr.Transform3D.columns(quaternion=q))  # fmt: skip
+            for i, a_ in enumerate(AXES):
+                self._send(f"/rates/estimated/{a_}", t, a[:, _COL[f"omega_{a_}_rad_s"]])
+            self._send("/errors/sigma_att_deg", t, a[:, _COL["sigma_att_deg"]])
+            self._send("/errors/sigma_rate_deg_s", t, np.degrees(a[:, _COL["sigma_rate_rad_s"]]))
+            for kind, name in ((KIND_GYRO, "gyro"), (KIND_MAG, "mag")):
+                sel = a[:, _COL["kind"]] == kind
+                if sel.any():
+                    for a_ in AXES:
+                        self._send(f"/innovations/{name}/{a_}", t[sel], a[sel, _COL[f"nu_{a_}"]])
+                    self._send(f"/nis/{name}", t[sel], a[sel, _COL["nis"]])
+            self._send("/status/mode", t, a[:, _COL["mode"]])
+            self._send("/status/hypotheses", t, a[:, _COL["hypotheses"]])
+        if self._gyro:
+            g = np.array(self._gyro)
+            self._gyro.clear()
+            for i, a_ in enumerate(AXES):
+                self._send(f"/rates/measured/{a_}", g[:, 0], g[:, 1 + i])
+        if self._mag:
+            m = np.array(self._mag)
+            self._mag.clear()
+            for i, a_ in enumerate(AXES):
+                self._send(f"/field/{a_}", m[:, 0], m[:, 1 + i])
+            unit = m[:, 4:7] / np.linalg.norm(m[:, 4:7], axis=1, keepdims=True)
+            self.rec.send_columns("/orbit/estimate/field", indexes=[rr.TimeColumn(TIMELINE, duration=m[:, 0])],
+                                  columns=rr.Arrows3D.columns(vectors=unit * 0.8))  # fmt: skip
+        if self._bus:
+            b = np.array(self._bus, dtype=float)
+            self._bus.clear()
+            for i, name in enumerate(("accepted", "rejected", "lost")):
+                self._send(f"/bus/{name}", b[:, 0], b[:, 1 + i])
+
+    def truth(
+        self, t_s: np.ndarray, q_true: np.ndarray, error_deg: np.ndarray, rate_error_deg_s: np.ndarray
+    ) -> None:
+        """The true body axes and the estimate-minus-truth errors, when the truth is known."""
+        rr = self.rr
+        self.rec.log("/orbit/truth/axes", rr.Arrows3D(vectors=np.eye(3) * 0.9, colors=[[200, 200, 200]] * 3,
+                                                     labels=["x_true", "y_true", "z_true"]), static=True)  # fmt: skip
+        self.rec.send_columns("/orbit/truth", indexes=[rr.TimeColumn(TIMELINE, duration=t_s)],
+                              columns=rr.Transform3D.columns(quaternion=q_true[:, [1, 2, 3, 0]]))  # fmt: skip
+        self._send("/errors/attitude_deg", t_s, error_deg)
+        for i, a in enumerate(AXES):
+            self._send(f"/errors/rate_deg_s/{a}", t_s, rate_error_deg_s[:, i])
+
+    def close(self) -> None:
+        """Send what is buffered and close the sink (a saved file gets its footer)."""
+        try:
+            self.flush()
+        finally:
+            self.rec.flush()
+            self.rec.disconnect()
