@@ -11,10 +11,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from hil.cli import demo, emulate
+from hil.cli import accuracy, demo, emulate, estimate, replay
 from hil.errors import HilError
 
-SUBCOMMANDS = (demo, emulate)
+SUBCOMMANDS = (demo, emulate, estimate, replay, accuracy)
 
 
 def build_parser() -> argparse.ArgumentParser:

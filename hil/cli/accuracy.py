@@ -1,0 +1,113 @@
+"""``hil accuracy``: the estimator's accuracy over random seeds of a scenario, warm and cold.
+
+- warm start: the filter starts 10° and 0.05 deg/s per axis from the truth (as after a
+  reset with a recent estimate); the scenario's own initial attitude, new noise per seed;
+- cold start: a random true attitude per seed, and a filter that knows nothing of it,
+  initialised from the first measurements (a bank of hypotheses about the field axis).
+
+Each run is the whole chain on the in-process virtual bus; runs go in parallel.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from estimator.config import DEFAULT_FILTER
+from hil.cli.common import add_scenario_arguments, scenario_from_args
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("accuracy", help="accuracy over random seeds, warm and cold start", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    add_scenario_arguments(p)
+    p.add_argument("-f", "--filter", type=Path, default=DEFAULT_FILTER)
+    p.add_argument("-n", "--seeds", type=int, default=10, help="number of seeds (default 10)")
+    p.add_argument("-j", "--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs (default: all cores)")
+    p.add_argument("-o", "--out", type=Path, help="output folder (default: runs/accuracy-<date>-<time>)")
+    p.set_defaults(func=run)
+
+
+def random_attitude(seed: int) -> tuple[float, float, float, float]:
+    q = np.random.default_rng(10_000 + seed).standard_normal(4)
+    q /= np.linalg.norm(q)
+    return tuple(float(v) for v in (q if q[0] >= 0 else -q))  # type: ignore[return-value]
+
+
+def one_run(scenario_path: str, duration: float | None, filter_path: str, seed: int, regime: str, folder: str) -> dict:
+    from estimator.config import load_filter
+    from estimator.pipeline import run_in_process, warm_start_from_truth
+    from hil.scenario import load_scenario, with_overrides
+
+    sc = load_scenario(scenario_path)
+    changes: dict = {"simulation": {"seed": seed}}
+    if duration:
+        changes["simulation"]["duration_s"] = duration
+    if regime == "cold":
+        changes["initial"] = {"q_orb2b": random_attitude(seed)}
+    sc = with_overrides(sc, **changes)
+    warm = warm_start_from_truth(sc, seed=seed) if regime == "warm" else None
+    result = run_in_process(sc, load_filter(filter_path), Path(folder), warm_start=warm, rerun_target=None)
+    acc = result.accuracy.as_dict() if result.accuracy else {}
+    return {"seed": seed, "regime": regime, **acc, "wall_time_s": result.emulation.wall_time_s}
+
+
+def run(args: argparse.Namespace) -> int:
+    sc = scenario_from_args(args)
+    out = args.out or Path("runs") / time.strftime("accuracy-%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [(str(args.scenario), args.duration, str(args.filter), seed, regime, str(out / f"{regime}-seed{seed}"))
+            for regime in ("warm", "cold") for seed in range(1, args.seeds + 1)]  # fmt: skip
+    started = time.monotonic()
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        results = list(pool.map(one_run, *zip(*jobs, strict=True)))
+    report = {"scenario": sc.source, "filter": str(args.filter), "seeds": args.seeds,
+              "duration_s": args.duration or sc.simulation.duration_s, "runs": results,
+              "wall_time_s": time.monotonic() - started}  # fmt: skip
+    (out / "accuracy.json").write_text(json.dumps(report, indent=2, default=float) + "\n", encoding="utf-8")
+    print(format_report(results))
+    print(f"written: {out / 'accuracy.json'}")
+    return 0
+
+
+def _mean(rows: list[dict], key: str) -> float:
+    vals = [r[key] for r in rows if r.get(key) is not None and not math.isnan(r[key])]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def format_report(results: list[dict]) -> str:
+    lines = []
+    warm = [r for r in results if r["regime"] == "warm"]
+    cold = [r for r in results if r["regime"] == "cold"]
+    if warm:
+        worst = max(warm, key=lambda r: r["convergence_time_s"] if not math.isnan(r["convergence_time_s"]) else 1e18)
+        lines += [
+            "warm start (10° and 0.05 deg/s per axis from the truth):",
+            "| seed | convergence, s | ⟨σ_q⟩ | ⟨σ_ω⟩, deg/s | attitude error RMS, deg | ARMSE |",
+            "|---|---|---|---|---|---|",
+            *(f"| {r['seed']} | {r['convergence_time_s']:.1f} | {r['sigma_q']:.5f} | {r['sigma_w_deg_s']:.5f} "
+              f"| {r['attitude_error_deg']['rms']:.3f} | {r['armse']:.5f} |" for r in warm),
+            f"| **mean** | **{_mean(warm, 'convergence_time_s'):.1f}** | **{_mean(warm, 'sigma_q'):.5f}** | "
+            f"**{_mean(warm, 'sigma_w_deg_s'):.5f}** | | |",
+            "| study | 250 | 0.008 | 0.039 | | |",
+            f"worst seed: {worst['seed']} (convergence {worst['convergence_time_s']:.1f} s)",
+            "",
+        ]  # fmt: skip
+    if cold:
+        lines += [
+            "cold start (random true attitude, filter initialised from the first measurements):",
+            "| seed | time to < 2° for good, s | ⟨σ_q⟩ | ⟨σ_ω⟩, deg/s | attitude error RMS, deg |",
+            "|---|---|---|---|---|",
+            *(f"| {r['seed']} | {r['convergence_time_s']:.1f} | {r['sigma_q']:.5f} | {r['sigma_w_deg_s']:.5f} "
+              f"| {r['attitude_error_deg']['rms']:.3f} |" for r in cold),
+            f"| **mean** | **{_mean(cold, 'convergence_time_s'):.1f}** | **{_mean(cold, 'sigma_q'):.5f}** | "
+            f"**{_mean(cold, 'sigma_w_deg_s'):.5f}** | |",
+        ]  # fmt: skip
+    return "\n".join(lines)

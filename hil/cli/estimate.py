@@ -1,0 +1,97 @@
+"""``hil estimate``: the estimator service on a live CAN bus.
+
+Receives and decodes the sensor frames with the DBC, runs the filter, and publishes
+ATT_QUAT, ATT_RATE and ATT_STATUS at the configured rate. Counts of received,
+rejected (by reason) and lost frames are printed on exit and written as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+
+from estimator.config import DEFAULT_FILTER, load_filter
+from estimator.core import Estimator
+from estimator.node import CsvSink, EstimatorNode
+from estimator.rerun_log import RerunLog
+from hil.bus import check_record_path, open_bus, resolve_bus_config
+from hil.cli.common import add_bus_arguments, positive_float
+from hil.codec import Codec
+from hil.shutdown import StopRequested
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("estimate", help="run the estimator service on a CAN bus", description=__doc__)
+    add_bus_arguments(p)
+    p.add_argument("-f", "--filter", type=Path, default=DEFAULT_FILTER, help="filter file (default: filters/seed.toml)")
+    p.add_argument("--rerun", default="file", metavar="TARGET",
+                   help="save:PATH, spawn, connect:URL or none (default: run.rrd in the output folder)")  # fmt: skip
+    p.add_argument("-r", "--record", type=Path, metavar="PATH", help="record the traffic (by extension: .log, .blf, ...)")
+    p.add_argument("-o", "--out", type=Path, help="output folder (default: runs/estimate-<date>-<time>)")
+    p.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds (default: run until stopped)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = load_filter(args.filter)
+    config = resolve_bus_config(args.interface, args.channel, bitrate=args.bitrate)
+    out = args.out or Path("runs") / time.strftime("estimate-%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=True)
+    if args.record:
+        check_record_path(args.record)
+    codec = Codec.load()
+    bus = open_bus(config, preserve_timestamps=True)
+    writer = rerun = csv_sink = notifier = None
+    try:
+        writer = can.Logger(str(args.record)) if args.record else None
+        rerun = RerunLog(f"save:{out / 'run.rrd'}" if args.rerun == "file" else args.rerun) if args.rerun != "none" else None
+        csv_sink = CsvSink(out / "estimates.csv")
+        estimator = Estimator(cfg, sinks=[csv_sink] + ([rerun.row] if rerun else []))
+
+        def publish(msg: can.Message) -> None:
+            bus.send(msg)
+            if writer is not None:
+                writer.on_message_received(msg)
+
+        node = EstimatorNode(codec, estimator, publish=publish, rerun=rerun)
+        lock = threading.Lock()
+        listeners: list[can.Listener] = [_Locked(node, lock)] + ([writer] if writer else [])
+        notifier = can.Notifier(bus, listeners)
+        print(f"hil estimate: listening on {config['interface']}:{config.get('channel')} "
+              f"(filter {cfg.source}); Ctrl-C to stop", file=sys.stderr)  # fmt: skip
+        started = time.monotonic()
+        with StopRequested() as stop:
+            while not stop.requested and (args.duration is None or time.monotonic() - started < args.duration):
+                time.sleep(0.05)
+    finally:
+        if notifier is not None:
+            notifier.stop()
+        for closer in (writer.stop if writer else None, rerun.close if rerun else None,
+                       csv_sink.close if csv_sink else None):  # fmt: skip
+            if closer is not None:
+                closer()
+        bus.shutdown()
+    stats = node.stats()
+    (out / "stats.json").write_text(json.dumps(stats, indent=2, default=float) + "\n", encoding="utf-8")
+    rejected = ", ".join(f"{k} {v}" for k, v in stats["rejected"].items()) or "none"
+    lost = ", ".join(f"{k} {v}" for k, v in stats["lost"].items()) or "none"
+    print(f"received {stats['received']} frames, accepted {stats['accepted']}, rejected: {rejected}; lost: {lost}; "
+          f"published {stats['estimates_published']} estimates -> {out}/stats.json")  # fmt: skip
+    return 0
+
+
+class _Locked(can.Listener):
+    """Serialises the node's callbacks (the Notifier may run more than one thread)."""
+
+    def __init__(self, node: EstimatorNode, lock: threading.Lock) -> None:
+        self.node, self.lock = node, lock
+
+    def on_message_received(self, msg: can.Message) -> None:
+        with self.lock:
+            self.node.on_message_received(msg)
