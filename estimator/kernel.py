@@ -200,9 +200,8 @@ def dynamics_jacobian(
 
 
 @jit
-def predict(
+def propagate(
     x: np.ndarray,
-    p: np.ndarray,
     dt_s: float,
     max_step_s: float,
     c_ref: np.ndarray,
@@ -210,15 +209,14 @@ def predict(
     inertia: np.ndarray,
     inertia_inv: np.ndarray,
     aero: np.ndarray,
-    q_diag_per_s: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """x⁻ = x⁺ + ∫f dt by RK4 (steps ≤ max_step_s); P⁻ = Φ P Φᵀ + Q·dt.
+    """x(t + dt) = x + ∫f dt by RK4 (steps ≤ max_step_s), and the transition matrix Φ.
 
-    Φ is I + F h + (F h)²/2 per step, with F at the step's midpoint; ``env`` is held
-    over the interval (it changes at the orbital rate, far slower than a step).
+    Φ is Π (I + F h + (F h)²/2) over the steps, F at each step's midpoint; ``env`` is
+    held over the interval (it changes at the orbital rate, far slower than a step).
     """
     if dt_s <= 0.0:
-        return x.copy(), p.copy()
+        return x.copy(), np.eye(6)
     n = int(np.ceil(dt_s / max_step_s - 1e-9))
     h = dt_s / n
     y = x.copy()
@@ -231,9 +229,27 @@ def predict(
         fh = dynamics_jacobian(y + 0.5 * h * k2, c_ref, env, inertia, inertia_inv, aero) * h
         phi = (np.eye(6) + fh + 0.5 * fh @ fh) @ phi
         y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return y, phi
+
+
+@jit
+def predict(
+    x: np.ndarray,
+    p: np.ndarray,
+    dt_s: float,
+    max_step_s: float,
+    c_ref: np.ndarray,
+    env: np.ndarray,
+    inertia: np.ndarray,
+    inertia_inv: np.ndarray,
+    aero: np.ndarray,
+    q_diag_per_s: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The time update: x⁻ by :func:`propagate`, P⁻ = Φ P Φᵀ + Q·dt."""
+    y, phi = propagate(x, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero)
     p_new = phi @ p @ phi.T
     for i in range(6):
-        p_new[i, i] += q_diag_per_s[i] * dt_s
+        p_new[i, i] += q_diag_per_s[i] * max(dt_s, 0.0)
     return y, 0.5 * (p_new + p_new.T)
 
 

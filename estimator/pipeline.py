@@ -24,7 +24,7 @@ from estimator.metrics import Accuracy
 from estimator.node import CsvSink, EstimatorNode, RowCollector
 from estimator.rerun_log import RerunLog
 from hil.bus import Recorder, open_bus, resolve_bus_config
-from hil.codec import Codec
+from hil.codec import AttQuat, AttRate, AttStatus, Codec
 from hil.monitor import BusMonitor
 from hil.scenario import Scenario
 from hil.truth import TruthWriter, read_truth, truth_metadata, truth_paths
@@ -110,7 +110,7 @@ def run_in_process(
         sinks = [collector, csv_sink] + ([rerun.row] if rerun else [])
         estimator = Estimator(cfg, warm_start=warm_start, sinks=sinks)
         node = EstimatorNode(codec, estimator, publish=est_bus.send, rerun=rerun)
-        monitor = BusMonitor(codec)
+        monitor = BusMonitor(codec, keep=(AttQuat, AttRate, AttStatus))
 
         def drain(bus: can.BusABC, listener: can.Listener) -> Callable[[], None]:
             def _drain() -> None:

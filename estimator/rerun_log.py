@@ -31,7 +31,7 @@ def _rr():
 
 
 def blueprint():
-    rr, rrb = _rr()
+    _, rrb = _rr()
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
@@ -141,7 +141,7 @@ class RerunLog:
             q = a[:, [_COL["q1"], _COL["q2"], _COL["q3"], _COL["q0"]]]  # rerun: x, y, z, w
             self.rec.send_columns("/orbit/estimate", indexes=[rr.TimeColumn(TIMELINE, duration=t)],
                                   columns=rr.Transform3D.columns(quaternion=q))  # fmt: skip
-            for i, a_ in enumerate(AXES):
+            for a_ in AXES:
                 self._send(f"/rates/estimated/{a_}", t, a[:, _COL[f"omega_{a_}_rad_s"]])
             self._send("/errors/sigma_att_deg", t, a[:, _COL["sigma_att_deg"]])
             self._send("/errors/sigma_rate_deg_s", t, np.degrees(a[:, _COL["sigma_rate_rad_s"]]))

@@ -64,6 +64,35 @@ def check_record_path(path: str | Path) -> Path:
     return p
 
 
+class SafeWriter(can.Listener):
+    """A python-can writer that tolerates the virtual bus's free-form channel names.
+
+    BLF stores the channel as a small integer and python-can takes the digits of a
+    channel name as its number: ``hil-demo-1734`` would overflow it. Such names are
+    recorded as the default channel.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.writer = can.Logger(str(path))
+        self.file = getattr(self.writer, "file", None)
+        self._stopped = False
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if (
+            isinstance(msg.channel, str)
+            and not msg.channel.isdigit()
+            and not msg.channel.startswith(("can", "vcan"))
+        ):
+            msg.channel = None
+        self.writer.on_message_received(msg)
+
+    def stop(self) -> None:
+        """Close the file; safe to call twice (a Notifier stops its listeners itself)."""
+        if not self._stopped:
+            self._stopped = True
+            self.writer.stop()
+
+
 class Recorder:
     """Records everything on a bus with python-can's writer for the file's extension.
 
@@ -76,7 +105,7 @@ class Recorder:
         self.path = check_record_path(path)
         self.bus = open_bus(config, preserve_timestamps=True)
         try:
-            self.writer = can.Logger(str(self.path))
+            self.writer = SafeWriter(self.path)
         except OSError as exc:
             self.bus.shutdown()
             raise BusError(f"{self.path}: cannot write capture ({exc.strerror})") from None

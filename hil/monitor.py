@@ -12,8 +12,10 @@ from hil.codec import Codec, Receiver
 class BusMonitor(can.Listener):
     """A python-can listener that checks each frame (DLC, CRC, SEQ) and times each stream."""
 
-    def __init__(self, codec: Codec) -> None:
+    def __init__(self, codec: Codec, keep: tuple[type, ...] = ()) -> None:
         self.receiver = Receiver(codec)
+        self.keep = keep
+        self.kept: list[object] = []
         self.first_s: dict[str, float] = {}
         self.last_s: dict[str, float] = {}
         self._lock = threading.Lock()
@@ -22,6 +24,8 @@ class BusMonitor(can.Listener):
         with self._lock:
             record = self.receiver.accept(msg)
             if record is not None:
+                if isinstance(record, self.keep):
+                    self.kept.append(record)
                 self.first_s.setdefault(record.FRAME, msg.timestamp)
                 self.last_s[record.FRAME] = msg.timestamp
 

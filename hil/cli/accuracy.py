@@ -30,7 +30,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     add_scenario_arguments(p)
     p.add_argument("-f", "--filter", type=Path, default=DEFAULT_FILTER)
     p.add_argument("-n", "--seeds", type=int, default=10, help="number of seeds (default 10)")
-    p.add_argument("-j", "--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs (default: all cores)")
+    p.add_argument(
+        "-j", "--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs (default: all cores)"
+    )
     p.add_argument("-o", "--out", type=Path, help="output folder (default: runs/accuracy-<date>-<time>)")
     p.set_defaults(func=run)
 
@@ -41,7 +43,9 @@ def random_attitude(seed: int) -> tuple[float, float, float, float]:
     return tuple(float(v) for v in (q if q[0] >= 0 else -q))  # type: ignore[return-value]
 
 
-def one_run(scenario_path: str, duration: float | None, filter_path: str, seed: int, regime: str, folder: str) -> dict:
+def one_run(
+    scenario_path: str, duration: float | None, filter_path: str, seed: int, regime: str, folder: str
+) -> dict:
     from estimator.config import load_filter
     from estimator.pipeline import run_in_process, warm_start_from_truth
     from hil.scenario import load_scenario, with_overrides
@@ -87,7 +91,9 @@ def format_report(results: list[dict]) -> str:
     warm = [r for r in results if r["regime"] == "warm"]
     cold = [r for r in results if r["regime"] == "cold"]
     if warm:
-        worst = max(warm, key=lambda r: r["convergence_time_s"] if not math.isnan(r["convergence_time_s"]) else 1e18)
+        worst = max(
+            warm, key=lambda r: r["convergence_time_s"] if not math.isnan(r["convergence_time_s"]) else 1e18
+        )
         lines += [
             "warm start (10° and 0.05 deg/s per axis from the truth):",
             "| seed | convergence, s | ⟨σ_q⟩ | ⟨σ_ω⟩, deg/s | attitude error RMS, deg | ARMSE |",

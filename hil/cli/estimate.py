@@ -20,7 +20,7 @@ from estimator.config import DEFAULT_FILTER, load_filter
 from estimator.core import Estimator
 from estimator.node import CsvSink, EstimatorNode
 from estimator.rerun_log import RerunLog
-from hil.bus import check_record_path, open_bus, resolve_bus_config
+from hil.bus import SafeWriter, check_record_path, open_bus, resolve_bus_config
 from hil.cli.common import add_bus_arguments, positive_float
 from hil.codec import Codec
 from hil.shutdown import StopRequested
@@ -29,12 +29,21 @@ from hil.shutdown import StopRequested
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("estimate", help="run the estimator service on a CAN bus", description=__doc__)
     add_bus_arguments(p)
-    p.add_argument("-f", "--filter", type=Path, default=DEFAULT_FILTER, help="filter file (default: filters/seed.toml)")
+    p.add_argument(
+        "-f", "--filter", type=Path, default=DEFAULT_FILTER, help="filter file (default: filters/seed.toml)"
+    )
     p.add_argument("--rerun", default="file", metavar="TARGET",
                    help="save:PATH, spawn, connect:URL or none (default: run.rrd in the output folder)")  # fmt: skip
-    p.add_argument("-r", "--record", type=Path, metavar="PATH", help="record the traffic (by extension: .log, .blf, ...)")
+    p.add_argument(
+        "-r", "--record", type=Path, metavar="PATH", help="record the traffic (by extension: .log, .blf, ...)"
+    )
     p.add_argument("-o", "--out", type=Path, help="output folder (default: runs/estimate-<date>-<time>)")
-    p.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds (default: run until stopped)")
+    p.add_argument(
+        "--duration",
+        type=positive_float,
+        metavar="S",
+        help="stop after S seconds (default: run until stopped)",
+    )
     p.set_defaults(func=run)
 
 
@@ -49,8 +58,12 @@ def run(args: argparse.Namespace) -> int:
     bus = open_bus(config, preserve_timestamps=True)
     writer = rerun = csv_sink = notifier = None
     try:
-        writer = can.Logger(str(args.record)) if args.record else None
-        rerun = RerunLog(f"save:{out / 'run.rrd'}" if args.rerun == "file" else args.rerun) if args.rerun != "none" else None
+        writer = SafeWriter(args.record) if args.record else None
+        rerun = (
+            RerunLog(f"save:{out / 'run.rrd'}" if args.rerun == "file" else args.rerun)
+            if args.rerun != "none"
+            else None
+        )
         csv_sink = CsvSink(out / "estimates.csv")
         estimator = Estimator(cfg, sinks=[csv_sink] + ([rerun.row] if rerun else []))
 
@@ -67,7 +80,9 @@ def run(args: argparse.Namespace) -> int:
               f"(filter {cfg.source}); Ctrl-C to stop", file=sys.stderr)  # fmt: skip
         started = time.monotonic()
         with StopRequested() as stop:
-            while not stop.requested and (args.duration is None or time.monotonic() - started < args.duration):
+            while not stop.requested and (
+                args.duration is None or time.monotonic() - started < args.duration
+            ):
                 time.sleep(0.05)
     finally:
         if notifier is not None:

@@ -29,11 +29,19 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.add_argument("capture", type=Path, help="python-can capture: candump .log, .blf, .asc, .csv, .trc")
     p.add_argument("-t", "--truth", type=Path,
                    help="truth CSV for error metrics (default: the one beside the capture, if there)")  # fmt: skip
-    p.add_argument("-f", "--filter", type=Path, default=DEFAULT_FILTER, help="filter file (default: filters/seed.toml)")
+    p.add_argument(
+        "-f", "--filter", type=Path, default=DEFAULT_FILTER, help="filter file (default: filters/seed.toml)"
+    )
     pace = p.add_mutually_exclusive_group()
-    pace.add_argument("--realtime", action="store_true", help="keep the capture's timing (python-can MessageSync)")
-    pace.add_argument("--speed", type=positive_float, metavar="X", help="play at X times the capture's timing")
-    p.add_argument("--to-bus", action="store_true", help="also play the frames and the estimates onto the bus below")
+    pace.add_argument(
+        "--realtime", action="store_true", help="keep the capture's timing (python-can MessageSync)"
+    )
+    pace.add_argument(
+        "--speed", type=positive_float, metavar="X", help="play at X times the capture's timing"
+    )
+    p.add_argument(
+        "--to-bus", action="store_true", help="also play the frames and the estimates onto the bus below"
+    )
     add_bus_arguments(p)
     p.add_argument("-o", "--out", type=Path, help="output folder (default: CAPTURE-stem.replay/ beside it)")
     p.add_argument("--rerun", default="file", metavar="TARGET",
@@ -61,7 +69,11 @@ def run(args: argparse.Namespace) -> int:
     collector, csv_sink = RowCollector(), CsvSink(out / "estimates.csv")
     warm = _warm_from_truth(truth) if args.warm_start and truth is not None else None
     estimator = Estimator(cfg, warm_start=warm, sinks=[collector, csv_sink] + ([rerun.row] if rerun else []))
-    bus = open_bus(resolve_bus_config(args.interface, args.channel, bitrate=args.bitrate)) if args.to_bus else None
+    bus = (
+        open_bus(resolve_bus_config(args.interface, args.channel, bitrate=args.bitrate))
+        if args.to_bus
+        else None
+    )
     node = EstimatorNode(codec, estimator, publish=bus.send if bus else None, rerun=rerun)
     try:
         with StopRequested() as stop:

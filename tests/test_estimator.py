@@ -1,0 +1,136 @@
+"""The estimator against the truth: consistency (NEES), the 180° passage, and accuracy."""
+
+import numpy as np
+from scipy import stats
+
+from estimator import kernel
+from estimator.config import load_filter
+from estimator.core import Estimator, WarmStart
+from estimator.metrics import convergence_time_s, interpolate_truth
+from hil.codec import Codec, Receiver
+from hil.quaternion import attitude_error_deg, quat_conj, quat_from_axis_angle, quat_mul
+from hil.scenario import with_overrides
+from sim_bus.emulator import Emulator
+
+
+class TruthTap:
+    """Collects the emulator's truth samples in memory (a TruthWriter stand-in with the same call)."""
+
+    def __init__(self):
+        self.t, self.q, self.w = [], [], []
+
+    def write(self, sample, *_):
+        self.t.append(sample.t_s)
+        self.q.append(sample.q_orb2b)
+        self.w.append(sample.omega_b_rad_s)
+
+    def as_truth(self):
+        q, w = np.array(self.q), np.array(self.w)
+        return {"t_s": np.array(self.t), **{f"q{i}": q[:, i] for i in range(4)},
+                **{f"omega_{a}_rad_s": w[:, i] for i, a in enumerate("xyz")}}  # fmt: skip
+
+
+def run_filter(sc, cfg, warm, *, on_step=None):
+    """Frames straight from the emulator into the estimator (the codec in between)."""
+    codec = Codec.load()
+    tap = TruthTap()
+    rx = Receiver(codec)
+    rows = []
+    est = Estimator(cfg, warm_start=warm, sinks=[rows.append])
+    for _, frames in Emulator(sc, codec, truth_writer=tap).frames(sc.simulation.duration_s):
+        for msg in frames:
+            rec = rx.accept(msg)
+            if rec is not None:
+                est.process(rec)
+        if on_step is not None and est.bank:
+            on_step(est, tap)
+    return est, np.array(rows), tap.as_truth()
+
+
+def test_nees_over_monte_carlo_runs_lies_in_its_chi_square_band(seed):
+    """The filter's model equals the truth's (the seed scenario has no J2 and the filter takes
+    its model from it); initial errors are drawn from P0. Over N runs the mean NEES at a
+    given time must lie in the two-sided 99 % band of χ²(6N)/N."""
+    n_runs, check_times = 12, (20.0, 60.0, 120.0)
+    cfg = load_filter()
+    nees = {t: [] for t in check_times}
+    for run in range(n_runs):
+        rng = np.random.default_rng(100 + run)
+        sc = with_overrides(seed, simulation={"duration_s": max(check_times) + 0.2, "seed": 500 + run})
+        sigma_att, sigma_w = np.radians(3.0), np.radians(0.02)
+        rotvec = rng.standard_normal(3) * sigma_att
+        q0 = quat_mul(np.asarray(sc.initial.q_orb2b), quat_from_axis_angle(rotvec, np.linalg.norm(rotvec)))
+        w0 = np.asarray(sc.initial.omega_b_rad_s) + rng.standard_normal(3) * sigma_w
+        warm = WarmStart(0.0, q0, w0, np.degrees(2 * np.arcsin(sigma_att / 2)) * 2, sigma_w)
+        pending = list(check_times)
+
+        def check(est, tap, pending=pending, run_nees=nees):
+            if pending and est.t_s >= pending[0]:
+                h = est.best
+                dq = quat_mul(quat_conj(kernel.attitude(h.x, h.q_ref)), tap.q[-1])
+                dq = dq if dq[0] >= 0 else -dq
+                e = np.concatenate([dq[1:], tap.w[-1] - h.x[3:]])
+                run_nees[pending.pop(0)].append(e @ np.linalg.solve(h.p, e))
+
+        run_filter(sc, cfg, warm, on_step=check)
+    lo, hi = stats.chi2.ppf([0.005, 0.995], 6 * n_runs) / n_runs
+    for t, values in nees.items():
+        assert len(values) == n_runs
+        assert lo < np.mean(values) < hi, (
+            f"mean NEES {np.mean(values):.2f} at {t} s outside [{lo:.2f}, {hi:.2f}]"
+        )
+
+
+def test_an_attitude_through_180_degrees_from_the_orbital_frame_is_tracked(seed):
+    """The truth starts 170° from ORB turning at 0.1 deg/s about the same axis, so it passes
+    180° (q0 changes sign) about 100 s in, after the filter has settled; the estimate stays
+    on it through the passage."""
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    q_start = quat_from_axis_angle(axis, np.radians(170.0))
+    sc = with_overrides(seed, simulation={"duration_s": 200.0},
+                        initial={"q_orb2b": tuple(q_start), "omega_b_rad_s": tuple(axis * np.radians(0.1))})  # fmt: skip
+    warm = WarmStart(0.0, quat_mul(q_start, quat_from_axis_angle(np.array([1.0, 0, 0]), np.radians(2))),
+                     np.asarray(sc.initial.omega_b_rad_s), 3.0, np.radians(0.05))  # fmt: skip
+    _, rows, truth = run_filter(sc, load_filter(), warm)
+    assert truth["q0"].min() < 0 < truth["q0"].max(), "the truth did not pass 180°"
+    t = rows[:, 0]
+    q_true, _ = interpolate_truth(truth, t)
+    err = attitude_error_deg(q_true, rows[:, 2:6])
+    crossing = t[np.argmin(np.abs(np.interp(t, truth["t_s"], truth["q0"])))]
+    assert 60 < crossing < 140
+    # Never lost: within its start error (2°, and the first noisy updates) all along,
+    # through the passage, and converging on the far side of it.
+    assert np.max(err) < 3.0
+    assert np.max(err[np.abs(t - crossing) < 20]) < 2.0
+    assert np.max(err[t > t[-1] - 20]) < 1.0
+
+
+def test_a_warm_start_converges_within_the_study_s_time_and_accuracy(seed):
+    sc = with_overrides(seed, simulation={"duration_s": 400.0, "seed": 7})
+    from estimator.pipeline import warm_start_from_truth
+
+    _, rows, truth = run_filter(sc, load_filter(), warm_start_from_truth(sc, seed=3))
+    t = rows[:, 0]
+    q_true, w_true = interpolate_truth(truth, t)
+    err = attitude_error_deg(q_true, rows[:, 2:6])
+    t_conv = convergence_time_s(t, err)
+    assert t_conv <= 250.0
+    after = t >= t_conv
+    sign = np.sign(np.sum(q_true * rows[:, 2:6], axis=1))[:, None]
+    sigma_q = np.mean(np.sqrt(np.mean((q_true[:, 1:] - sign * rows[:, 3:6]) ** 2, axis=1))[after])
+    sigma_w = np.mean(np.degrees(np.sqrt(np.mean((w_true - rows[:, 6:9]) ** 2, axis=1)))[after])
+    assert sigma_q <= 0.008 and sigma_w <= 0.039
+
+
+def test_a_cold_start_finds_the_attitude_from_the_measurements_alone(seed):
+    q_true0 = quat_from_axis_angle(np.array([-0.4, 0.9, 0.2]), np.radians(135.0))
+    sc = with_overrides(
+        seed, simulation={"duration_s": 400.0, "seed": 9}, initial={"q_orb2b": tuple(q_true0)}
+    )
+    est, rows, truth = run_filter(sc, load_filter(), None)
+    assert len(est.bank) == 1 and est.counts["hypothesis_selected"] == 1
+    t = rows[:, 0]
+    q_true, _ = interpolate_truth(truth, t)
+    err = attitude_error_deg(q_true, rows[:, 2:6])
+    assert err[0] > 5  # it really did start far off
+    assert convergence_time_s(t, err) < 300

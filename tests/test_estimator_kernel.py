@@ -1,0 +1,134 @@
+"""The filter's maths: analytic Jacobians against finite differences, the update against
+filterpy's reference ExtendedKalmanFilter, the reference reset against its definition."""
+
+import numpy as np
+import pytest
+from filterpy.kalman import ExtendedKalmanFilter
+
+from estimator import kernel as k
+from estimator.config import load_filter
+from estimator.model import FilterModel
+from hil.quaternion import quat_conj, quat_from_axis_angle, quat_mul
+
+
+@pytest.fixture(scope="module")
+def model():
+    return FilterModel.from_config(load_filter())
+
+
+def numeric_jacobian(fn, x, h=1e-7):
+    cols = []
+    for j in range(len(x)):
+        e = np.zeros(len(x))
+        e[j] = h
+        cols.append((fn(x + e) - fn(x - e)) / (2 * h))
+    return np.stack(cols, axis=1)
+
+
+def random_case(rng, model):
+    c_ref = k.quat_to_dcm_t(quat_from_axis_angle(rng.standard_normal(3), rng.uniform(0, np.pi)))
+    x = np.concatenate([rng.standard_normal(3) * 0.2, rng.standard_normal(3) * 0.02])
+    return x, c_ref, model.environment(rng.uniform(0, 6000))
+
+
+def test_rotation_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(11)
+    for _ in range(10):
+        qv, v = rng.standard_normal(3) * 0.3, rng.standard_normal(3)
+        np.testing.assert_allclose(
+            k.rot_t_jacobian(qv, v), numeric_jacobian(lambda q: k.rot_t(q, v), qv), atol=1e-7
+        )
+
+
+def test_dynamics_jacobian_matches_finite_differences(model):
+    rng = np.random.default_rng(12)
+    for _ in range(10):
+        x, c_ref, env = random_case(rng, model)
+        analytic = k.dynamics_jacobian(x, c_ref, env, model.inertia, model.inertia_inv, model.aero)
+        numeric = numeric_jacobian(
+            lambda y: k.dynamics(y, c_ref, env, model.inertia, model.inertia_inv, model.aero), x
+        )
+        np.testing.assert_allclose(analytic, numeric, atol=1e-9 * max(1.0, np.abs(analytic).max()))
+
+
+def test_measurement_jacobians_match_finite_differences(model):
+    rng = np.random.default_rng(13)
+    for _ in range(10):
+        x, c_ref, env = random_case(rng, model)
+        _, h_mag = k.mag_model(x, c_ref, env[8:11], model.mag_m_inv, model.mag_x0_ut)
+        fd = numeric_jacobian(
+            lambda y: k.mag_model(y, c_ref, env[8:11], model.mag_m_inv, model.mag_x0_ut)[0], x
+        )
+        np.testing.assert_allclose(h_mag, fd, atol=1e-6)
+        drift = k.gyro_drift(21.0, model.gyro_alpha, model.gyro_ref_temp_degc)
+        _, h_gyro = k.gyro_model(x, model.gyro_a_inv, drift)
+        np.testing.assert_allclose(h_gyro, numeric_jacobian(lambda y: k.gyro_model(y, model.gyro_a_inv, drift)[0], x),
+                                   atol=1e-9)  # fmt: skip
+
+
+def test_the_reference_reset_keeps_the_attitude_and_maps_the_error_exactly_to_first_order():
+    rng = np.random.default_rng(14)
+    q_ref = quat_from_axis_angle(rng.standard_normal(3), 2.0)
+    x = np.concatenate([[0.03, -0.02, 0.05], [0.01, 0.0, -0.01]])
+    p = np.diag([1e-4, 2e-4, 3e-4, 1e-6, 1e-6, 1e-6])
+    x_new, p_new, q_new = k.reset_reference(x, p, q_ref)
+    np.testing.assert_allclose(q_new, k.attitude(x, q_ref), atol=1e-15)
+    assert np.all(x_new[:3] == 0) and np.all(x_new[3:] == x[3:])
+
+    # The new error coordinates of a true state x + δ: vec(q̂_rel⁻¹ ⊗ q_rel(x + δ)).
+    def new_error(y):
+        q_hat = np.concatenate(([k.scalar_part(x[:3])], x[:3]))
+        q_true = np.concatenate(([k.scalar_part(y[:3])], y[:3]))
+        return np.concatenate([quat_mul(quat_conj(q_hat), q_true)[1:], y[3:]])
+
+    g = numeric_jacobian(new_error, x)
+    np.testing.assert_allclose(p_new, g @ p @ g.T, rtol=1e-6, atol=1e-14)
+
+
+class ReferenceEKF(ExtendedKalmanFilter):
+    """filterpy's EKF, its state propagated with our f (the transition F is set per step)."""
+
+    def __init__(self, propagate_x):
+        super().__init__(dim_x=6, dim_z=3)
+        self._propagate_x = propagate_x
+
+    def predict_x(self, u=0):
+        self.x = self._propagate_x(self.x.ravel()).reshape(6, 1)
+
+
+def test_the_kernel_equals_filterpy_s_extended_kalman_filter_over_100_steps(model):
+    """Same f, h, F, H, Q, R and measurements: the same x and P at every step (the study's
+    filter: a fixed reference, no reset)."""
+    rng = np.random.default_rng(15)
+    q_ref = quat_from_axis_angle(rng.standard_normal(3), 0.7)
+    c_ref = k.quat_to_dcm_t(q_ref)
+    x = np.array([0.01, -0.02, 0.015, 0.01, -0.008, 0.012])
+    p = np.diag([1e-3] * 3 + [1e-5] * 3)
+    dt = 0.05
+    ref = ReferenceEKF(lambda y: k.propagate(y, dt, model.max_step_s, c_ref, env, model.inertia,
+                                             model.inertia_inv, model.aero)[0])  # fmt: skip
+    ref.x, ref.P = x.reshape(6, 1).copy(), p.copy()
+    drift = k.gyro_drift(18.0, model.gyro_alpha, model.gyro_ref_temp_degc)
+    for step in range(100):
+        t = 100.0 + step * dt
+        env = model.environment(t)
+        _, phi = k.propagate(
+            x, dt, model.max_step_s, c_ref, env, model.inertia, model.inertia_inv, model.aero
+        )
+        x, p = k.predict(x, p, dt, model.max_step_s, c_ref, env, model.inertia, model.inertia_inv, model.aero,
+                         model.q_diag_per_s)  # fmt: skip
+        ref.F, ref.Q = phi, np.diag(model.q_diag_per_s * dt)
+        ref.predict()
+        if step % 2:
+            hx, jac = k.mag_model(x, c_ref, env[8:11], model.mag_m_inv, model.mag_x0_ut)
+            z, r = hx + rng.standard_normal(3) * 0.88, model.r_mag
+        else:
+            hx, jac = k.gyro_model(x, model.gyro_a_inv, drift)
+            z, r = hx + rng.standard_normal(3) * 1.85e-3, model.r_gyro
+        x, p, _, _, _ = k.update(x, p, z, hx, jac, r)
+        ref.update(
+            z.reshape(3, 1), HJacobian=lambda _x, j=jac: j, Hx=lambda _x, h=hx: h.reshape(3, 1), R=np.diag(r)
+        )
+        np.testing.assert_allclose(ref.x.ravel(), x, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(ref.P, p, rtol=1e-9, atol=1e-16)
+    assert np.linalg.eigvalsh(p).min() > 0
