@@ -100,10 +100,22 @@ def test_a_signal_stops_the_emulator_with_every_file_complete(tmp_path, sig, suf
     assert read_truth(truth_csv)["t_s"][-1] == pytest.approx(last_frame_t, abs=0.2)
 
 
-def test_demo_writes_a_run_folder_and_every_frame_arrives(tmp_path, capsys):
+def test_demo_writes_a_run_folder_and_prints_the_summary_as_json(tmp_path, capsys):
     assert main(["demo", "--duration", "60", "--out", str(tmp_path), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary == json.loads((tmp_path / "summary.json").read_text())
-    assert summary["frames_received"] == summary["frames_sent"] == 61 + 601 + 61 + 600 + 60
-    assert summary["streams"]["GYRO_RATE"]["rate_hz"] == pytest.approx(10.0, rel=1e-6)
-    assert (tmp_path / "capture.log").exists() and (tmp_path / "capture.truth.csv").exists()
+    for key in ("convergence_time_s", "sigma_q", "sigma_w_deg_s", "armse"):
+        assert isinstance(summary[key], float), key
+    assert set(summary["attitude_error_deg"]) >= {"mean", "rms"}
+    bus = summary["bus"]
+    sent = 61 + 601 + 61 + 600 + 60
+    assert bus["frames_sent_by_boards"] == bus["estimator"]["accepted"] == sent
+    assert bus["listener"]["accepted"] == sent + 3 * bus["estimator"]["estimates_published"]
+    for name in ("capture.log", "capture.truth.csv", "estimates.csv", "run.rrd"):
+        assert (tmp_path / name).stat().st_size > 0, name
+
+
+def test_demo_prints_the_table_beside_the_study_s_figures(tmp_path, capsys):
+    assert main(["demo", "--duration", "30", "--out", str(tmp_path), "--no-rerun"]) == 0
+    out = capsys.readouterr().out
+    assert "convergence time" in out and "250" in out and "0.008" in out and "0.039" in out
