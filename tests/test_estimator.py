@@ -1,6 +1,7 @@
 """The estimator against the truth: consistency (NEES), the 180° passage, and accuracy."""
 
 import numpy as np
+import pytest
 from scipy import stats
 
 from estimator import kernel
@@ -134,3 +135,13 @@ def test_a_cold_start_finds_the_attitude_from_the_measurements_alone(seed):
     err = attitude_error_deg(q_true, rows[:, 2:6])
     assert err[0] > 5  # it really did start far off
     assert convergence_time_s(t, err) < 300
+
+
+def test_the_clock_map_follows_a_bus_that_runs_at_another_rate_and_offset():
+    from estimator.core import ClockMap
+
+    clock = ClockMap(window=8)
+    for k in range(20):  # OBC_TIME every mission second, stamped by a bus clock running 2.5× fast
+        clock.add(1.7e9 + 2.5 * k, float(k))
+        if k >= 1:
+            assert clock.mission_time(1.7e9 + 2.5 * (k + 0.4)) == pytest.approx(k + 0.4, abs=1e-6)

@@ -153,3 +153,28 @@ def test_the_service_on_a_notifier_estimates_what_the_emulator_sends(tmp_path):
     with can.LogReader(tmp_path / "service.blf") as reader:
         ids = [m.arbitration_id for m in reader]
     assert len(ids) == sent + 3 * stats["estimates_published"]
+
+
+def test_sigterm_stops_the_service_with_every_file_complete(tmp_path):
+    out = tmp_path / "svc"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hil", "estimate", "-i", "virtual", "-c", "lonely", "--out", str(out),
+         "--record", str(tmp_path / "svc.blf")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 60
+    while not (out / "estimates.csv").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(0.5)
+    proc.send_signal(15)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 0, stderr
+    assert "received 0 frames" in stdout
+    assert json.loads((out / "stats.json").read_text())["received"] == 0
+    rerun = Path(sys.executable).with_name("rerun")
+    assert (
+        subprocess.run([str(rerun), "rrd", "verify", str(out / "run.rrd")], capture_output=True).returncode
+        == 0
+    )
+    with can.LogReader(tmp_path / "svc.blf") as reader:
+        assert list(reader) == []  # a complete, empty BLF file
