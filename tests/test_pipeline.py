@@ -178,3 +178,20 @@ def test_sigterm_stops_the_service_with_every_file_complete(tmp_path):
     )
     with can.LogReader(tmp_path / "svc.blf") as reader:
         assert list(reader) == []  # a complete, empty BLF file
+
+
+def test_replay_reads_candump_blf_and_asc_captures_of_one_run_alike(tmp_path):
+    """The same seeded emulation recorded three ways replays to the same estimates."""
+    results = {}
+    for suffix in (".log", ".blf", ".asc"):
+        capture = tmp_path / f"run{suffix}"
+        assert main(["emulate", "-i", "virtual", "-d", "120", "-r", str(capture)]) == 0
+        out = tmp_path / f"replay{suffix}"
+        assert main(["replay", str(capture), "--out", str(out), "--rerun", "none"]) == 0
+        results[suffix] = read_estimates(out / "estimates.csv")
+    reference = results[".log"]
+    assert len(reference["t_s"]) > 2000
+    for suffix in (".blf", ".asc"):
+        for name in ("t_s", "q0", "q1", "q2", "q3", "omega_x_rad_s", "sigma_att_deg"):
+            np.testing.assert_allclose(results[suffix][name], reference[name], rtol=1e-6, atol=1e-7,
+                                       err_msg=f"{suffix} {name}")  # fmt: skip
