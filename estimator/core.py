@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections import Counter, deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -40,6 +40,7 @@ ROW_FIELDS = (
     "nu_x", "nu_y", "nu_z", "nis", "mode", "flags", "hypotheses",
 )  # fmt: skip
 KIND_GYRO, KIND_MAG = 0, 1
+_ZERO3 = np.zeros(3)
 
 
 class ClockMap:
@@ -84,6 +85,8 @@ class Hypothesis:
     p: np.ndarray
     q_ref: np.ndarray
     score: float = 0.0
+    last_nu: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    last_nis: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -241,24 +244,19 @@ class Estimator:
         assert self.t_s is not None
         dt = t - self.t_s
         env = m.environment(self.t_s + 0.5 * dt)
-        if kind == KIND_MAG:
-            env_meas = m.environment(t) if dt > 0 else env
+        if kind == KIND_MAG:  # the field at the sample time; the drift is the gyro's business
+            b_orb, drift = (m.environment(t) if dt > 0 else env)[8:11], _ZERO3
+        else:
+            b_orb, drift = _ZERO3, kernel.gyro_drift(self.temp_gyro_degc, m.gyro_alpha, m.gyro_ref_temp_degc)
+        scoring = kind == KIND_MAG and len(self.bank) > 1
         for h in self.bank:
-            c_ref = kernel.quat_to_dcm_t(h.q_ref)
-            x, p = kernel.predict(h.x, h.p, dt, m.max_step_s, c_ref, env, m.inertia, m.inertia_inv, m.aero,
-                                  m.q_diag_per_s)  # fmt: skip
-            if kind == KIND_MAG:
-                hx, jac = kernel.mag_model(x, c_ref, env_meas[8:11], m.mag_m_inv, m.mag_x0_ut)
-                r = m.r_mag
-            else:
-                drift = kernel.gyro_drift(self.temp_gyro_degc, m.gyro_alpha, m.gyro_ref_temp_degc)
-                hx, jac = kernel.gyro_model(x, m.gyro_a_inv, drift)
-                r = m.r_gyro
-            x, p, nu, s_cov, nis = kernel.update(x, p, z, hx, jac, r)
-            h.x, h.p, h.q_ref = kernel.reset_reference(x, p, h.q_ref)
-            if kind == KIND_MAG and len(self.bank) > 1:  # −2 log-likelihood of the innovations
-                h.score += nis + math.log(np.linalg.det(s_cov))
-            h.last_nu, h.last_nis = nu, nis  # type: ignore[attr-defined]
+            h.x, h.p, h.q_ref, nu, nis, logdet = kernel.ekf_step(
+                h.x, h.p, h.q_ref, dt, kind == KIND_MAG, z, env, b_orb, drift, m.max_step_s, m.inertia,
+                m.inertia_inv, m.aero, m.q_diag_per_s, m.mag_m_inv, m.mag_x0_ut, m.r_mag, m.gyro_a_inv, m.r_gyro,
+            )  # fmt: skip
+            if scoring:  # −2 log-likelihood of the innovations
+                h.score += nis + logdet
+            h.last_nu, h.last_nis = nu, nis
         self.t_s = t
         self.counts["gyro_updates" if kind == KIND_GYRO else "mag_updates"] += 1
         if len(self.bank) > 1 and kind == KIND_MAG:
@@ -324,9 +322,9 @@ class Estimator:
         h = self.best
         q = self.attitude()
         mode, flags = self.mode_and_flags(t)
-        nu = getattr(h, "last_nu", np.zeros(3))
+        nu = h.last_nu
         return (t, float(kind), *q, *h.x[3:6], sigma_att_deg(h.p), sigma_rate_rad_s(h.p), *np.diag(h.p),
-                *nu, float(getattr(h, "last_nis", 0.0)), float(mode), float(flags), float(len(self.bank)))  # fmt: skip
+                *nu, float(h.last_nis), float(mode), float(flags), float(len(self.bank)))  # fmt: skip
 
     def _maybe_publish(self, timestamp_s: float) -> list[Record]:
         assert self.t_s is not None

@@ -27,6 +27,85 @@ from hil._jit import jit
 OMEGA_EARTH = 7.2921150e-5
 
 
+# Small dense products written as loops: numba hands `@` on 2-D arrays to BLAS, whose
+# call overhead dwarfs a 6×6 product. These keep the whole step in registers and cache.
+
+
+@jit
+def mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a @ b for small matrices."""
+    n, k = a.shape
+    m = b.shape[1]
+    out = np.zeros((n, m))
+    for i in range(n):
+        for l in range(k):
+            ail = a[i, l]
+            if ail != 0.0:
+                for j in range(m):
+                    out[i, j] += ail * b[l, j]
+    return out
+
+
+@jit
+def mmt(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a @ b.T for small matrices."""
+    n, k = a.shape
+    m = b.shape[0]
+    out = np.empty((n, m))
+    for i in range(n):
+        for j in range(m):
+            acc = 0.0
+            for l in range(k):
+                acc += a[i, l] * b[j, l]
+            out[i, j] = acc
+    return out
+
+
+@jit
+def mv(a: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """a @ v for a small matrix and vector."""
+    n, k = a.shape
+    out = np.zeros(n)
+    for i in range(n):
+        acc = 0.0
+        for l in range(k):
+            acc += a[i, l] * v[l]
+        out[i] = acc
+    return out
+
+
+@jit
+def dot(a: np.ndarray, b: np.ndarray) -> float:
+    acc = 0.0
+    for i in range(a.shape[0]):
+        acc += a[i] * b[i]
+    return acc
+
+
+@jit
+def inv3(s: np.ndarray) -> tuple[np.ndarray, float]:
+    """Inverse and determinant of a 3×3 matrix by its adjugate."""
+    a, b, c = s[0, 0], s[0, 1], s[0, 2]
+    d, e, f = s[1, 0], s[1, 1], s[1, 2]
+    g, h, i = s[2, 0], s[2, 1], s[2, 2]
+    co0, co1, co2 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * co0 + b * co1 + c * co2
+    inv = np.empty((3, 3))
+    inv[0, 0], inv[0, 1], inv[0, 2] = co0, c * h - b * i, b * f - c * e
+    inv[1, 0], inv[1, 1], inv[1, 2] = co1, a * i - c * g, c * d - a * f
+    inv[2, 0], inv[2, 1], inv[2, 2] = co2, b * g - a * h, a * e - b * d
+    return inv / det, det
+
+
+@jit
+def outer3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = a[i] * b[j]
+    return out
+
+
 @jit
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
@@ -47,23 +126,42 @@ def scalar_part(qv: np.ndarray) -> float:
 def rot_t(qv: np.ndarray, v: np.ndarray) -> np.ndarray:
     """R(q)ᵀ v = v − 2 q0 (qv × v) + 2 qv × (qv × v): a vector from the outer frame to the body."""
     q0 = scalar_part(qv)
-    c = cross3(qv, v)
-    return v - 2.0 * q0 * c + 2.0 * cross3(qv, c)
+    c0 = qv[1] * v[2] - qv[2] * v[1]
+    c1 = qv[2] * v[0] - qv[0] * v[2]
+    c2 = qv[0] * v[1] - qv[1] * v[0]
+    out = np.empty(3)
+    out[0] = v[0] - 2.0 * q0 * c0 + 2.0 * (qv[1] * c2 - qv[2] * c1)
+    out[1] = v[1] - 2.0 * q0 * c1 + 2.0 * (qv[2] * c0 - qv[0] * c2)
+    out[2] = v[2] - 2.0 * q0 * c2 + 2.0 * (qv[0] * c1 - qv[1] * c0)
+    return out
 
 
 @jit
 def rot_t_jacobian(qv: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """∂(R(q)ᵀ v)/∂qv with q0 = sqrt(1 − |qv|²), 3×3."""
+    """∂(R(q)ᵀ v)/∂qv with q0 = sqrt(1 − |qv|²), 3×3:
+
+    (2/q0)(qv × v) qvᵀ + 2 q0 [v×] + 2 qv vᵀ + 2 (qv·v) I − 4 v qvᵀ.
+    """
     q0 = scalar_part(qv)
-    c = cross3(qv, v)
+    c = np.empty(3)
+    c[0] = qv[1] * v[2] - qv[2] * v[1]
+    c[1] = qv[2] * v[0] - qv[0] * v[2]
+    c[2] = qv[0] * v[1] - qv[1] * v[0]
     d = qv[0] * v[0] + qv[1] * v[1] + qv[2] * v[2]
-    return (
-        (2.0 / q0) * np.outer(c, qv)
-        + 2.0 * q0 * skew(v)
-        + 2.0 * np.outer(qv, v)
-        + 2.0 * d * np.eye(3)
-        - 4.0 * np.outer(v, qv)
-    )
+    k = 2.0 / q0
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = k * c[i] * qv[j] + 2.0 * qv[i] * v[j] - 4.0 * v[i] * qv[j]
+        out[i, i] += 2.0 * d
+    t = 2.0 * q0
+    out[0, 1] -= t * v[2]
+    out[0, 2] += t * v[1]
+    out[1, 0] += t * v[2]
+    out[1, 2] -= t * v[0]
+    out[2, 0] -= t * v[1]
+    out[2, 1] += t * v[0]
+    return out
 
 
 # ----------------------------------------------------------------------------- environment
@@ -83,8 +181,8 @@ def kepler_rv(t_s: float, orbit: np.ndarray, pf2eci: np.ndarray) -> tuple[np.nda
     ce, se = np.cos(ea), np.sin(ea)
     s = np.sqrt(1.0 - e * e)
     edot = n / (1.0 - e * ce)
-    r = pf2eci @ np.array([a * (ce - e), a * s * se, 0.0])
-    v = pf2eci @ np.array([-a * se * edot, a * s * ce * edot, 0.0])
+    r = mv(pf2eci, np.array([a * (ce - e), a * s * se, 0.0]))
+    v = mv(pf2eci, np.array([-a * se * edot, a * s * ce * edot, 0.0]))
     return r, v
 
 
@@ -98,10 +196,10 @@ def environment(
     With ``orbit[5] = 1`` the rate, n² and v take MODEL.md's circular values.
     """
     r, v = kepler_rv(t_s, orbit, pf2eci)
-    rn = np.sqrt(r @ r)
+    rn = np.sqrt(dot(r, r))
     z = r / rn
     h = cross3(r, v)
-    hn = np.sqrt(h @ h)
+    hn = np.sqrt(dot(h, h))
     y = h / hn
     x = cross3(y, z)
     a_in2orb = np.empty((3, 3))
@@ -119,7 +217,7 @@ def environment(
     else:
         out[0:3] = np.array([0.0, hn / (rn * rn), 0.0])
         out[3] = mu / (rn * rn * rn)
-        out[4:7] = a_in2orb @ v
+        out[4:7] = mv(a_in2orb, v)
         alt = rn - orbit[6]
     out[7] = aero[1] * np.exp(-(alt - aero[2]) / aero[3])
     # Dipole field: B = −(b0 r_ref³ / r⁵)(k r² − 3 (k·r) r).
@@ -128,8 +226,8 @@ def environment(
         th = field[5] + OMEGA_EARTH * t_s
         c, s = np.cos(th), np.sin(th)
         k = np.array([c * k[0] - s * k[1], s * k[0] + c * k[1], k[2]])
-    b_eci = -(field[0] * field[6] ** 3 / rn**5) * (k * rn * rn - 3.0 * (k @ r) * r)
-    out[8:11] = a_in2orb @ b_eci * 1e6
+    b_eci = -(field[0] * field[6] ** 3 / rn**5) * (k * rn * rn - 3.0 * dot(k, r) * r)
+    out[8:11] = mv(a_in2orb, b_eci) * 1e6
     return out
 
 
@@ -152,16 +250,16 @@ def dynamics(
     qv = x[0:3]
     w = x[3:6]
     q0 = scalar_part(qv)
-    w_rel = w - rot_t(qv, c_ref @ env[0:3])
+    w_rel = w - rot_t(qv, mv(c_ref, env[0:3]))
     out = np.empty(6)
     out[0:3] = 0.5 * (q0 * w_rel + cross3(qv, w_rel))
     e_b = rot_t(qv, c_ref[:, 2].copy())
-    torque = aero[7] * 3.0 * env[3] * cross3(e_b, inertia @ e_b)
-    v2 = env[4:7] @ env[4:7]
+    torque = aero[7] * 3.0 * env[3] * cross3(e_b, mv(inertia, e_b))
+    v2 = dot(env[4:7], env[4:7])
     if aero[0] > 0.0 and v2 > 0.0:
-        e_v = rot_t(qv, c_ref @ (env[4:7] / np.sqrt(v2)))
+        e_v = rot_t(qv, mv(c_ref, env[4:7] / np.sqrt(v2)))
         torque += -0.5 * env[7] * aero[0] * v2 * cross3(aero[4:7], e_v)
-    out[3:6] = inertia_inv @ (torque - cross3(w, inertia @ w))
+    out[3:6] = mv(inertia_inv, torque - cross3(w, mv(inertia, w)))
     return out
 
 
@@ -178,24 +276,27 @@ def dynamics_jacobian(
     qv = x[0:3]
     w = x[3:6]
     q0 = scalar_part(qv)
-    u = c_ref @ env[0:3]
+    u = mv(c_ref, env[0:3])
     w_rel = w - rot_t(qv, u)
     dwrel_dq = -rot_t_jacobian(qv, u)
     left = q0 * np.eye(3) + skew(qv)
     jac = np.zeros((6, 6))
-    jac[0:3, 0:3] = 0.5 * (-np.outer(w_rel, qv) / q0 - skew(w_rel) + left @ dwrel_dq)
+    jac[0:3, 0:3] = 0.5 * (-outer3(w_rel, qv) / q0 - skew(w_rel) + mm(left, dwrel_dq))
     jac[0:3, 3:6] = 0.5 * left
     z_ref = c_ref[:, 2].copy()
     e_b = rot_t(qv, z_ref)
     dtorque_dq = (
-        aero[7] * 3.0 * env[3] * (skew(e_b) @ inertia - skew(inertia @ e_b)) @ rot_t_jacobian(qv, z_ref)
+        aero[7]
+        * 3.0
+        * env[3]
+        * mm(mm(skew(e_b), inertia) - skew(mv(inertia, e_b)), rot_t_jacobian(qv, z_ref))
     )
-    v2 = env[4:7] @ env[4:7]
+    v2 = dot(env[4:7], env[4:7])
     if aero[0] > 0.0 and v2 > 0.0:
-        v_ref = c_ref @ (env[4:7] / np.sqrt(v2))
-        dtorque_dq += -0.5 * env[7] * aero[0] * v2 * skew(aero[4:7]) @ rot_t_jacobian(qv, v_ref)
-    jac[3:6, 0:3] = inertia_inv @ dtorque_dq
-    jac[3:6, 3:6] = -inertia_inv @ (skew(w) @ inertia - skew(inertia @ w))
+        v_ref = mv(c_ref, env[4:7] / np.sqrt(v2))
+        dtorque_dq += -0.5 * env[7] * aero[0] * v2 * mm(skew(aero[4:7]), rot_t_jacobian(qv, v_ref))
+    jac[3:6, 0:3] = mm(inertia_inv, dtorque_dq)
+    jac[3:6, 3:6] = -mm(inertia_inv, mm(skew(w), inertia) - skew(mv(inertia, w)))
     return jac
 
 
@@ -227,7 +328,7 @@ def propagate(
         k3 = dynamics(y + 0.5 * h * k2, c_ref, env, inertia, inertia_inv, aero)
         k4 = dynamics(y + h * k3, c_ref, env, inertia, inertia_inv, aero)
         fh = dynamics_jacobian(y + 0.5 * h * k2, c_ref, env, inertia, inertia_inv, aero) * h
-        phi = (np.eye(6) + fh + 0.5 * fh @ fh) @ phi
+        phi = mm(np.eye(6) + fh + 0.5 * mm(fh, fh), phi)
         y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     return y, phi
 
@@ -247,7 +348,7 @@ def predict(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The time update: x⁻ by :func:`propagate`, P⁻ = Φ P Φᵀ + Q·dt."""
     y, phi = propagate(x, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero)
-    p_new = phi @ p @ phi.T
+    p_new = mmt(mm(phi, p), phi)
     for i in range(6):
         p_new[i, i] += q_diag_per_s[i] * max(dt_s, 0.0)
     return y, 0.5 * (p_new + p_new.T)
@@ -259,10 +360,10 @@ def predict(
 @jit
 def mag_model(x: np.ndarray, c_ref: np.ndarray, b_orb_ut: np.ndarray, m_inv: np.ndarray, x0_ut: np.ndarray):
     """h = M⁻¹ B_B + x0 and its Jacobian H (3×6), B_B = R(q_rel)ᵀ c_ref B_orb, in µT."""
-    v = c_ref @ b_orb_ut
-    hx = m_inv @ rot_t(x[0:3], v) + x0_ut
+    v = mv(c_ref, b_orb_ut)
+    hx = mv(m_inv, rot_t(x[0:3], v)) + x0_ut
     jac = np.zeros((3, 6))
-    jac[:, 0:3] = m_inv @ rot_t_jacobian(x[0:3], v)
+    jac[:, 0:3] = mm(m_inv, rot_t_jacobian(x[0:3], v))
     return hx, jac
 
 
@@ -271,7 +372,7 @@ def gyro_model(x: np.ndarray, a_inv: np.ndarray, drift_rad_s: np.ndarray):
     """h = A⁻¹ ω_B + α(T) and its Jacobian H (3×6)."""
     jac = np.zeros((3, 6))
     jac[:, 3:6] = a_inv
-    return a_inv @ x[3:6] + drift_rad_s, jac
+    return mv(a_inv, x[3:6]) + drift_rad_s, jac
 
 
 @jit
@@ -294,17 +395,20 @@ def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, hx: np.ndarray, jac: np.
     positive definite where the textbook (I − K H) P drifts.
     """
     nu = z - hx
-    s = jac @ p @ jac.T
+    pht = mmt(p, jac)
+    s = mm(jac, pht)
     for i in range(s.shape[0]):
         s[i, i] += r_diag[i]
-    s_inv = np.linalg.inv(s)
-    k = p @ jac.T @ s_inv
-    ikh = np.eye(6) - k @ jac
-    p_new = ikh @ p @ ikh.T
+    s_inv, _ = inv3(s)
+    k = mm(pht, s_inv)
+    ikh = np.eye(6) - mm(k, jac)
+    p_new = mmt(mm(ikh, p), ikh)
     for i in range(s.shape[0]):
-        p_new += r_diag[i] * np.outer(k[:, i], k[:, i])
-    nis = nu @ s_inv @ nu
-    return x + k @ nu, 0.5 * (p_new + p_new.T), nu, s, nis
+        for a in range(6):
+            for b in range(6):
+                p_new[a, b] += r_diag[i] * k[a, i] * k[b, i]
+    nis = dot(nu, mv(s_inv, nu))
+    return x + mv(k, nu), 0.5 * (p_new + p_new.T), nu, s, nis
 
 
 @jit
@@ -323,7 +427,7 @@ def quat_mul4(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 def attitude(x: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
     """The full attitude q_ref ⊗ [q0, qv], unit, orbital frame → body."""
     q = quat_mul4(q_ref, np.array([scalar_part(x[0:3]), x[0], x[1], x[2]]))
-    return q / np.sqrt(q @ q)
+    return q / np.sqrt(dot(q, q))
 
 
 @jit
@@ -342,11 +446,11 @@ def reset_reference(
     qv = x[0:3]
     q0 = scalar_part(qv)
     g = np.eye(6)
-    g[0:3, 0:3] = q0 * np.eye(3) + np.outer(qv, qv) / q0 - skew(qv)
+    g[0:3, 0:3] = q0 * np.eye(3) + outer3(qv, qv) / q0 - skew(qv)
     q = attitude(x, q_ref)
     x_new = x.copy()
     x_new[0:3] = 0.0
-    p_new = g @ p @ g.T
+    p_new = mmt(mm(g, p), g)
     return x_new, 0.5 * (p_new + p_new.T), q
 
 
@@ -361,3 +465,43 @@ def quat_to_dcm_t(q: np.ndarray) -> np.ndarray:
             [2 * (q1 * q3 + q0 * q2), 2 * (q2 * q3 - q0 * q1), 1 - 2 * (q1 * q1 + q2 * q2)],
         ]
     )
+
+
+@jit
+def ekf_step(
+    x: np.ndarray,
+    p: np.ndarray,
+    q_ref: np.ndarray,
+    dt_s: float,
+    is_mag: bool,
+    z: np.ndarray,
+    env_mid: np.ndarray,
+    b_orb_ut: np.ndarray,
+    drift_rad_s: np.ndarray,
+    max_step_s: float,
+    inertia: np.ndarray,
+    inertia_inv: np.ndarray,
+    aero: np.ndarray,
+    q_diag_per_s: np.ndarray,
+    m_inv: np.ndarray,
+    x0_ut: np.ndarray,
+    r_mag: np.ndarray,
+    a_inv: np.ndarray,
+    r_gyro: np.ndarray,
+):
+    """One whole filter step, as the service, replay and the tuner run it: predict to the
+    frame's sample time, update with its three rows, fold the attitude into the reference.
+
+    Returns x, P, q_ref, the innovation ν, NIS νᵀS⁻¹ν and log det S.
+    """
+    c_ref = quat_to_dcm_t(q_ref)
+    x, p = predict(x, p, dt_s, max_step_s, c_ref, env_mid, inertia, inertia_inv, aero, q_diag_per_s)
+    if is_mag:
+        hx, jac = mag_model(x, c_ref, b_orb_ut, m_inv, x0_ut)
+        x, p, nu, s, nis = update(x, p, z, hx, jac, r_mag)
+    else:
+        hx, jac = gyro_model(x, a_inv, drift_rad_s)
+        x, p, nu, s, nis = update(x, p, z, hx, jac, r_gyro)
+    _, det = inv3(s)
+    x, p, q_ref = reset_reference(x, p, q_ref)
+    return x, p, q_ref, nu, nis, np.log(det)

@@ -94,9 +94,10 @@ def run_in_process(
         buses.append(emu_bus)
         est_bus = open_bus(config, preserve_timestamps=True)
         buses.append(est_bus)
-        mon_bus = open_bus(config)
-        buses.append(mon_bus)
-        recorder = Recorder(config, files.capture)
+        # The recorder's node also runs the independent listener: on the virtual bus every
+        # receiving node costs a deep copy of every frame.
+        monitor = BusMonitor(codec, keep=(AttQuat, AttRate, AttStatus))
+        recorder = Recorder(config, files.capture, listeners=(monitor,))
         closers.append(recorder.close)
         truth_writer = TruthWriter(files.truth, truth_metadata(sc))
         closers.append(truth_writer.close)
@@ -110,7 +111,6 @@ def run_in_process(
         sinks = [collector, csv_sink] + ([rerun.row] if rerun else [])
         estimator = Estimator(cfg, warm_start=warm_start, sinks=sinks)
         node = EstimatorNode(codec, estimator, publish=est_bus.send, rerun=rerun)
-        monitor = BusMonitor(codec, keep=(AttQuat, AttRate, AttStatus))
 
         def drain(bus: can.BusABC, listener: can.Listener) -> Callable[[], None]:
             def _drain() -> None:
@@ -122,7 +122,7 @@ def run_in_process(
         emulation = run_on_bus(
             Emulator(sc, codec, truth_writer=truth_writer), emu_bus, sc.simulation.duration_s,
             recorder=recorder, should_stop=should_stop, on_progress=on_progress,
-            after_send=(drain(est_bus, node), drain(mon_bus, monitor)),
+            after_send=(drain(est_bus, node),),
         )  # fmt: skip
         truth_writer.close()
         rows = collector.array()

@@ -1,25 +1,54 @@
-"""Optional numba compilation for the physics kernels.
+"""Optional numba compilation for the physics and filter kernels.
 
 The maths stays plain numpy so it reads (and tests) as ordinary Python; `jit`
 compiles it with numba when available. Set ``HIL_NO_JIT=1`` to run everything
 interpreted, e.g. to step through it in a debugger.
+
+Compiled code is cached on disk so a second run pays no compile time. numba keys
+a function's cache on its own file only, so a kernel that calls a changed
+function in another file would load a stale copy; the cache therefore lives in a
+folder named by a hash of every source file of the project (``.cache/numba/<hash>``).
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar
 
 F = TypeVar("F", bound=Callable[..., object])
 
 JIT_ENABLED = not os.environ.get("HIL_NO_JIT")
+_ROOT = Path(__file__).resolve().parents[1]
+
+
+def _source_hash() -> str:
+    digest = hashlib.sha256()
+    for package in ("hil", "estimator", "sim_bus"):
+        for path in sorted((_ROOT / package).rglob("*.py")):
+            digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def _cache_dir() -> str:
+    base = _ROOT / ".cache" / "numba"
+    here = base / _source_hash()
+    if not here.exists() and base.exists():  # drop the caches of older sources
+        import shutil
+
+        for old in base.iterdir():
+            shutil.rmtree(old, ignore_errors=True)
+    return str(here)
+
 
 if JIT_ENABLED:
+    os.environ.setdefault("NUMBA_CACHE_DIR", _cache_dir())
     from numba import njit
 
     def jit(fn: F) -> F:
-        """Compile ``fn`` in nopython mode, cached on disk so later runs pay no compile time."""
+        """Compile ``fn`` in nopython mode, cached on disk."""
         return njit(cache=True)(fn)  # type: ignore[no-any-return]
 else:
 

@@ -101,8 +101,15 @@ class Recorder:
     owner: ``drain()`` between sends, ``wait(timeout)`` instead of a sleep.
     """
 
-    def __init__(self, config: dict[str, Any], path: str | Path, flush_interval_s: float = 1.0) -> None:
+    def __init__(
+        self,
+        config: dict[str, Any],
+        path: str | Path,
+        flush_interval_s: float = 1.0,
+        listeners: tuple[can.Listener, ...] = (),
+    ) -> None:
         self.path = check_record_path(path)
+        self.listeners = listeners  # other listeners on the same node (each bus costs a copy per frame)
         self.bus = open_bus(config, preserve_timestamps=True)
         try:
             self.writer = SafeWriter(self.path)
@@ -125,6 +132,8 @@ class Recorder:
             if msg is None:
                 break
             self.writer.on_message_received(msg)
+            for listener in self.listeners:
+                listener.on_message_received(msg)
             self.count += 1
         self._maybe_flush()
 

@@ -1,0 +1,372 @@
+"""The benchmark suite of the performance issue: every figure measured beside its baseline
+in the same run, medians of several repetitions with their spread.
+
+Rows: filter steps/s against filterpy's ExtendedKalmanFilter driven with our f, h, F, H;
+offline replay against python-can's LogReader only reading; the live service at a
+saturated 1 Mbit/s rate against a listener that only counts; replay cost against capture
+length; start-up against ``import can``.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from estimator import kernel
+from estimator.config import load_filter
+from estimator.core import Estimator
+from estimator.model import FilterModel
+from estimator.node import EstimatorNode
+from estimator.replay import read_capture
+from hil._jit import jit
+from hil.bus import Recorder, open_bus, resolve_bus_config
+from hil.codec import Codec, GyroHk, GyroRate, MagField, ObcTime, Receiver
+from hil.scenario import SEED_SCENARIO, load_scenario, with_overrides
+from sim_bus.emulator import Emulator, run_on_bus
+
+
+def spread(values: list[float]) -> dict[str, float]:
+    return {"median": statistics.median(values), "min": min(values), "max": max(values), "n": len(values)}
+
+
+def timed(fn: Callable[[], int], repeat: int) -> dict[str, float]:
+    """Rates (items per second) of ``fn``, which returns how many items it processed."""
+    rates = []
+    for _ in range(repeat):
+        gc.collect()
+        t0 = time.perf_counter()
+        n = fn()
+        rates.append(n / (time.perf_counter() - t0))
+    return spread(rates)
+
+
+# ----------------------------------------------------------------------------- filter steps
+
+
+def filter_inputs(n_steps: int) -> dict[str, Any]:
+    """Real filter inputs: the seed scenario's frames, decoded, with the model's environment."""
+    sc = with_overrides(load_scenario(SEED_SCENARIO), simulation={"duration_s": n_steps / 20 + 2})
+    codec = Codec.load()
+    rx = Receiver(codec)
+    m = FilterModel.from_config(load_filter())
+    times, is_mag, zs, temp = [], [], [], 20.0
+    for t_s, frames in Emulator(sc, codec).frames(sc.simulation.duration_s):
+        for msg in frames:
+            rec = rx.accept(msg)
+            if isinstance(rec, GyroHk):
+                temp = rec.temp_degc
+            elif isinstance(rec, GyroRate | MagField):
+                times.append(t_s)
+                is_mag.append(isinstance(rec, MagField))
+                zs.append((rec.field_ut if isinstance(rec, MagField) else rec.rate_rad_s, temp))
+    times_a = np.array(times[:n_steps])
+    dt = np.diff(np.concatenate(([times_a[0]], times_a)))
+    env_mid = np.array([m.environment(t - d / 2) for t, d in zip(times_a, dt, strict=True)])
+    b_orb = np.array([m.environment(t)[8:11] for t in times_a])
+    drift = np.array([kernel.gyro_drift(tp, m.gyro_alpha, m.gyro_ref_temp_degc) for _, tp in zs[:n_steps]])
+    z = np.array([v for v, _ in zs[:n_steps]], dtype=float)
+    q0 = np.asarray(sc.initial.q_orb2b, float)
+    x0 = np.concatenate((np.zeros(3), sc.initial.omega_b_rad_s))
+    return {"model": m, "dt": dt, "is_mag": np.array(is_mag[:n_steps]), "z": z, "env_mid": env_mid,
+            "b_orb": b_orb, "drift": drift, "q0": q0, "x0": x0}  # fmt: skip
+
+
+@jit
+def _run_steps(x, p, q_ref, dt, is_mag, z, env_mid, b_orb, drift, max_step, inertia, inertia_inv, aero, qd,
+               m_inv, x0, r_mag, a_inv, r_gyro):  # fmt: skip
+    for i in range(dt.shape[0]):
+        x, p, q_ref, _, _, _ = kernel.ekf_step(x, p, q_ref, dt[i], is_mag[i], z[i], env_mid[i], b_orb[i], drift[i],
+                                               max_step, inertia, inertia_inv, aero, qd, m_inv, x0, r_mag, a_inv,
+                                               r_gyro)  # fmt: skip
+    return x, p, q_ref
+
+
+def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000) -> dict[str, Any]:
+    d = filter_inputs(n_steps)
+    m = d["model"]
+    p0 = np.diag([1e-3] * 3 + [1e-6] * 3)
+    consts = (m.max_step_s, m.inertia, m.inertia_inv, m.aero, m.q_diag_per_s, m.mag_m_inv, m.mag_x0_ut, m.r_mag,
+              m.gyro_a_inv, m.r_gyro)  # fmt: skip
+    arrays = (d["dt"], d["is_mag"], d["z"], d["env_mid"], d["b_orb"], d["drift"])
+    _run_steps(d["x0"], p0, d["q0"], *(a[:10] for a in arrays), *consts)  # compile outside the timing
+
+    def compiled() -> int:
+        _run_steps(d["x0"], p0, d["q0"], *arrays, *consts)
+        return n_steps
+
+    def from_python() -> int:  # the Estimator's call pattern: one kernel call per frame
+        x, p, q = d["x0"], p0, d["q0"]
+        for i in range(n_steps):
+            x, p, q, _, _, _ = kernel.ekf_step(x, p, q, d["dt"][i], bool(d["is_mag"][i]), d["z"][i], d["env_mid"][i],
+                                               d["b_orb"][i], d["drift"][i], *consts)  # fmt: skip
+        return n_steps
+
+    def filterpy_reference() -> int:
+        from filterpy.kalman import ExtendedKalmanFilter
+
+        ekf = ExtendedKalmanFilter(dim_x=6, dim_z=3)
+        ekf.x, ekf.P = d["x0"].reshape(6, 1).copy(), p0.copy()
+        c_ref = kernel.quat_to_dcm_t(d["q0"])
+        for i in range(n_reference):
+            env, dt = d["env_mid"][i], d["dt"][i]
+            x_new, phi = kernel.propagate(
+                ekf.x.ravel(), dt, m.max_step_s, c_ref, env, m.inertia, m.inertia_inv, m.aero
+            )
+            ekf.F, ekf.Q = phi, np.diag(m.q_diag_per_s * dt)
+            ekf.predict_x = lambda u=0, x_new=x_new: setattr(ekf, "x", x_new.reshape(6, 1))
+            ekf.predict()
+            if d["is_mag"][i]:
+                hx, jac = kernel.mag_model(ekf.x.ravel(), c_ref, d["b_orb"][i], m.mag_m_inv, m.mag_x0_ut)
+                r = m.r_mag
+            else:
+                hx, jac = kernel.gyro_model(ekf.x.ravel(), m.gyro_a_inv, d["drift"][i])
+                r = m.r_gyro
+            ekf.update(d["z"][i].reshape(3, 1), HJacobian=lambda _x, j=jac: j, Hx=lambda _x, h=hx: h.reshape(3, 1),
+                       R=np.diag(r))  # fmt: skip
+        return n_reference
+
+    ours, python, ref = timed(compiled, repeat), timed(from_python, repeat), timed(filterpy_reference, repeat)
+    return {"compiled_loop_steps_s": ours, "python_driven_steps_s": python, "filterpy_steps_s": ref,
+            "ratio_compiled": ours["median"] / ref["median"], "ratio_python_driven": python["median"] / ref["median"],
+            "target": "≥ 50× filterpy and ≥ 300,000 steps/s"}  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- replay
+
+
+def make_capture(folder: Path, orbits: float = 1.0) -> tuple[Path, Path]:
+    """A one-orbit capture of the seed scenario as .log and .blf (made once, then reused)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    log, blf = folder / "orbit.log", folder / "orbit.blf"
+    if not log.exists():
+        sc = load_scenario(SEED_SCENARIO)
+        sc = with_overrides(sc, simulation={"duration_s": sc.orbit.period_s * orbits})
+        config = resolve_bus_config("virtual", f"bench-{time.monotonic_ns()}")
+        bus = open_bus(config, preserve_timestamps=True)
+        recorder = Recorder(config, log)
+        try:
+            run_on_bus(Emulator(sc, Codec.load()), bus, sc.simulation.duration_s, recorder=recorder)
+        finally:
+            recorder.close()
+            bus.shutdown()
+    if not blf.exists():
+        with can.LogReader(str(log)) as reader, can.Logger(str(blf)) as writer:
+            for msg in reader:
+                msg.channel = None
+                writer.on_message_received(msg)
+    return log, blf
+
+
+def replay_frames(path: Path) -> int:
+    codec = Codec.load()
+    node = EstimatorNode(codec, Estimator(load_filter()))
+    n = 0
+    for msg in read_capture(path):
+        node.on_message_received(msg)
+        n += 1
+    return n
+
+
+def read_frames(path: Path) -> int:
+    n = 0
+    with can.LogReader(str(path)) as reader:
+        for _ in reader:
+            n += 1
+    return n
+
+
+def bench_replay(log: Path, blf: Path, repeat: int = 3) -> dict[str, Any]:
+    out: dict[str, Any] = {"target": "≥ 100,000 frames/s and ≥ 40 % of the bare reading rate"}
+    for name, path in (("log", log), ("blf", blf)):
+        read = timed(lambda p=path: read_frames(p), repeat)
+        replay = timed(lambda p=path: replay_frames(p), repeat)
+        out[name] = {
+            "read_only_frames_s": read,
+            "replay_frames_s": replay,
+            "ratio": replay["median"] / read["median"],
+        }
+    return out
+
+
+def tile_capture(src: Path, dst: Path, factor: float) -> int:
+    """A capture ``factor`` times as long, by repeating ``src`` with its clock running on."""
+    frames = list(read_frames_iter(src))
+    span = frames[-1].timestamp - frames[0].timestamp + 0.1
+    codec = Codec.load()
+    n_total = int(len(frames) * factor)
+    seq: dict[int, int] = {}
+    with can.Logger(str(dst)) as writer:
+        for i in range(n_total):
+            base = frames[i % len(frames)]
+            shift = (i // len(frames)) * span
+            msg = can.Message(timestamp=base.timestamp + shift, arbitration_id=base.arbitration_id,
+                              is_extended_id=False, data=base.data)  # fmt: skip
+            rec = codec.decode(base.arbitration_id, base.data, msg.timestamp)
+            s = seq.get(base.arbitration_id, -1) + 1
+            seq[base.arbitration_id] = s & 0xFF
+            if isinstance(rec, ObcTime):  # the mission clock runs on across the repetitions
+                rec = ObcTime(msg.timestamp, s & 0xFF, rec.mission_time_s + shift)
+            else:
+                rec = type(rec).from_values(msg.timestamp, s & 0xFF, list(rec.values()))
+            msg.data = bytearray(codec.encode(rec)[0])
+            writer.on_message_received(msg)
+    return n_total
+
+
+def read_frames_iter(path: Path):
+    with can.LogReader(str(path)) as reader:
+        yield from reader
+
+
+def bench_growth(
+    log: Path, folder: Path, factors: tuple[float, ...] = (0.25, 1.0, 4.0, 16.0)
+) -> dict[str, Any]:
+    rows = []
+    for f in factors:
+        path = log if f == 1.0 else folder / f"tiled-{f:g}.log"
+        if not path.exists():
+            tile_capture(log, path, f)
+        code = ("import resource, sys, time; from hil.bench import replay_frames; t = time.perf_counter(); "
+                "n = replay_frames(sys.argv[1]); dt = time.perf_counter() - t; "
+                "print(n, dt, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")  # fmt: skip
+        done = subprocess.run(
+            [sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True
+        )
+        n, dt, rss_kb = done.stdout.split()
+        rows.append({"orbits": f, "frames": int(n), "seconds": float(dt), "us_per_frame": float(dt) / int(n) * 1e6,
+                     "peak_rss_mb": int(rss_kb) / 1024})  # fmt: skip
+    base = next(r for r in rows if r["orbits"] == 1.0)
+    for r in rows:
+        r["time_per_frame_vs_1_orbit"] = r["us_per_frame"] / base["us_per_frame"]
+    return {"rows": rows, "target": "time linear in length (within 10 %), peak memory flat"}
+
+
+# ----------------------------------------------------------------------------- live
+
+
+def bench_live(seconds: float = 8.0, frames_per_s: float = 8000.0) -> dict[str, Any]:
+    """The service's node under a Notifier, fed sensor frames at a saturated classic-CAN rate.
+
+    The emulator's boards run at 200 Hz (gyro) and 100 Hz (magnetometer), paced at the
+    speed that makes their sensor frames ``frames_per_s``; the baseline is a second run with
+    a listener that only counts.
+    """
+    sc = load_scenario(SEED_SCENARIO)
+    sc = with_overrides(sc, gyro={"rate_hz": 200.0}, mag={"rate_hz": 100.0})
+    speed = frames_per_s / 300.0
+    mission_s = seconds * speed
+
+    def one(counting_only: bool) -> dict[str, Any]:
+        config = resolve_bus_config("virtual", f"live-{time.monotonic_ns()}")
+        codec = Codec.load()
+        tx, svc_bus, watch_bus = (open_bus(config, preserve_timestamps=False) for _ in range(3))
+        estimates, counted = [], [0]
+        est = Estimator(load_filter())
+        node = EstimatorNode(codec, est, publish=svc_bus.send)
+        listener: can.Listener
+        if counting_only:
+            listener = _Counter(counted)
+        else:
+            listener = node
+        watcher = _Watcher(estimates)
+        n1, n2 = can.Notifier(svc_bus, [listener]), can.Notifier(watch_bus, [watcher])
+        try:
+            summary = run_on_bus(Emulator(with_overrides(sc, simulation={"duration_s": mission_s}), codec), tx,
+                                 mission_s, speed=speed)  # fmt: skip
+            time.sleep(0.5)
+        finally:
+            n1.stop()
+            n2.stop()
+            for b in (tx, svc_bus, watch_bus):
+                b.shutdown()
+        sent = summary.frames_sent
+        sensor = summary.sent["GYRO_RATE"] + summary.sent["MAG_FIELD"]
+        result = {"frames_sent": sent, "sensor_frames_per_s": sensor / summary.wall_time_s}
+        if counting_only:
+            result["received"] = counted[0]
+        else:
+            lat = np.array(node.latencies_s) * 1e3
+            stats = node.stats()
+            result.update({"received": stats["received"], "filter_updates": est.counts["gyro_updates"]
+                           + est.counts["mag_updates"], "dropped": sent - stats["received"],
+                           "estimates_published": est.published, "estimate_frames_seen": len(estimates),
+                           "latency_ms_p50": float(np.percentile(lat, 50)),
+                           "latency_ms_p99": float(np.percentile(lat, 99))})  # fmt: skip
+        return result
+
+    return {"baseline_counting_listener": one(True), "service": one(False),
+            "target": "every frame filtered, estimates published, no drop, latency p50 and p99 ≤ 1 ms"}  # fmt: skip
+
+
+class _Counter(can.Listener):
+    def __init__(self, box: list[int]) -> None:
+        self.box = box
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.box[0] += 1
+
+
+class _Watcher(can.Listener):
+    def __init__(self, out: list[float]) -> None:
+        self.out = out
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.arbitration_id == 0x0C0:
+            self.out.append(time.time() - msg.timestamp)
+
+
+# ----------------------------------------------------------------------------- start-up
+
+
+def bench_startup(repeat: int = 5) -> dict[str, Any]:
+    def wall(cmd: list[str]) -> float:
+        t0 = time.perf_counter()
+        subprocess.run(cmd, capture_output=True, check=True)
+        return time.perf_counter() - t0
+
+    hil = [sys.executable, "-m", "hil"]
+    import_can = spread([wall([sys.executable, "-c", "import can"]) for _ in range(repeat)])
+    replay_help = spread([wall([*hil, "replay", "--help"]) for _ in range(repeat)])
+    demo = [wall([*hil, "demo", "-d", "5", "--no-rerun", "--json", "-o", str(Path(".cache/bench/demo"))])
+            for _ in range(2)]  # fmt: skip
+    return {
+        "import_can_s": import_can,
+        "hil_replay_help_s": replay_help,
+        "demo_5s_first_s": demo[0],
+        "demo_5s_second_s": demo[1],
+        "target": "hil replay --help under 1 s; a second demo pays no compile time",
+    }
+
+
+def run_all(out: Path, quick: bool = False) -> dict[str, Any]:
+    folder = Path(".cache/bench")
+    results: dict[str, Any] = {"machine": machine()}
+    log, blf = make_capture(folder)
+    steps = [("filter", lambda: bench_filter(repeat=3 if quick else 5)),
+             ("replay", lambda: bench_replay(log, blf, repeat=1 if quick else 3)),
+             ("live", lambda: bench_live(seconds=4.0 if quick else 8.0)),
+             ("growth", lambda: bench_growth(log, folder, (0.25, 1.0, 4.0) if quick else (0.25, 1.0, 4.0, 16.0))),
+             ("startup", bench_startup)]  # fmt: skip
+    for name, fn in steps:
+        print(f"bench: {name} …", file=sys.stderr, flush=True)
+        results[name] = fn()
+        out.write_text(json.dumps(results, indent=2, default=float) + "\n", encoding="utf-8")
+    return results
+
+
+def machine() -> dict[str, Any]:
+    import os
+    import platform
+
+    return {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
+            "processor": platform.processor(), "numpy": np.__version__, "python_can": can.__version__}  # fmt: skip

@@ -1,0 +1,68 @@
+"""``hil bench``: the performance issue's benchmarks, each beside its baseline in one run.
+
+Prints a table of figures and ratios and writes them to JSON. Takes a few minutes
+(``--quick`` for a shorter pass); the captures it needs are made once in .cache/bench/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "bench", help="benchmarks with their baselines, as a table and JSON", description=__doc__
+    )
+    p.add_argument("-o", "--out", type=Path, help="JSON file (default: runs/bench-<date>-<time>.json)")
+    p.add_argument("--quick", action="store_true", help="fewer repetitions and shorter captures")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hil.bench import run_all
+
+    out = args.out or Path("runs") / time.strftime("bench-%Y%m%d-%H%M%S.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    results = run_all(out, quick=args.quick)
+    print(format_table(results))
+    print(f"written: {out}")
+    return 0
+
+
+def _r(d: dict) -> str:
+    return f"{d['median']:,.0f} ({d['min']:,.0f}–{d['max']:,.0f})"
+
+
+def format_table(r: dict) -> str:
+    f, rp, lv, g, st = r["filter"], r["replay"], r["live"], r["growth"], r["startup"]
+    svc, base = lv["service"], lv["baseline_counting_listener"]
+    lines = [
+        "| what | baseline in the same run | measured | ratio | target |",
+        "|---|---|---|---|---|",
+        f"| filter steps/s, compiled loop (`ekf_step`) | filterpy EKF with our f, h, F, H: {_r(f['filterpy_steps_s'])} "
+        f"| {_r(f['compiled_loop_steps_s'])} | {f['ratio_compiled']:.0f}× | ≥ 50× and ≥ 300,000 |",
+        f"| filter steps/s, one kernel call per frame from Python | same | {_r(f['python_driven_steps_s'])} "
+        f"| {f['ratio_python_driven']:.0f}× | |",
+    ]
+    for fmt in ("log", "blf"):
+        x = rp[fmt]
+        lines.append(f"| replay, one orbit `.{fmt}`, read + decode + filter, frames/s | LogReader only reading: "
+                     f"{_r(x['read_only_frames_s'])} | {_r(x['replay_frames_s'])} | {100 * x['ratio']:.0f} % "
+                     "| ≥ 100,000 and ≥ 40 % |")  # fmt: skip
+    lines.append(f"| live, virtual bus, {svc['sensor_frames_per_s']:,.0f} sensor frames/s | counting listener: "
+                 f"{base['received']:,} of {base['frames_sent']:,} received | {svc['received']:,} of "
+                 f"{svc['frames_sent']:,} received, {svc['filter_updates']:,} updates, {svc['dropped']} dropped, "
+                 f"latency p50 {svc['latency_ms_p50']:.3f} ms, p99 {svc['latency_ms_p99']:.3f} ms | | "
+                 "no drop, p50 and p99 ≤ 1 ms |")  # fmt: skip
+    growth = ", ".join(f"{row['orbits']:g}: {row['us_per_frame']:.1f} µs/frame ({row['time_per_frame_vs_1_orbit']:.2f}×), "
+                       f"{row['peak_rss_mb']:.0f} MB" for row in g["rows"])  # fmt: skip
+    lines.append(
+        f"| replay cost per frame and peak memory by orbits | 1 orbit | {growth} | | linear ±10 %, flat |"
+    )
+    lines.append(f"| start-up, `hil replay --help` | `import can`: {st['import_can_s']['median']:.2f} s | "
+                 f"{st['hil_replay_help_s']['median']:.2f} s | | < 1 s |")  # fmt: skip
+    lines.append(f"| `hil demo -d 5`, first and second run | | {st['demo_5s_first_s']:.2f} s, "
+                 f"{st['demo_5s_second_s']:.2f} s | | no compile on the second |")  # fmt: skip
+    return "\n".join(lines)
