@@ -38,11 +38,11 @@ def mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     m = b.shape[1]
     out = np.zeros((n, m))
     for i in range(n):
-        for l in range(k):
-            ail = a[i, l]
-            if ail != 0.0:
+        for c in range(k):
+            aic = a[i, c]
+            if aic != 0.0:
                 for j in range(m):
-                    out[i, j] += ail * b[l, j]
+                    out[i, j] += aic * b[c, j]
     return out
 
 
@@ -55,8 +55,8 @@ def mmt(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     for i in range(n):
         for j in range(m):
             acc = 0.0
-            for l in range(k):
-                acc += a[i, l] * b[j, l]
+            for c in range(k):
+                acc += a[i, c] * b[j, c]
             out[i, j] = acc
     return out
 
@@ -68,8 +68,8 @@ def mv(a: np.ndarray, v: np.ndarray) -> np.ndarray:
     out = np.zeros(n)
     for i in range(n):
         acc = 0.0
-        for l in range(k):
-            acc += a[i, l] * v[l]
+        for c in range(k):
+            acc += a[i, c] * v[c]
         out[i] = acc
     return out
 

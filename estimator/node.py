@@ -36,7 +36,9 @@ class EstimatorNode(can.Listener):
         self.estimator = estimator
         self.publish = publish
         self.rerun = rerun
-        self.latencies_s: list[float] = []
+        self.latencies_s: list[float] = []  # frame in → estimate out, in this node
+        self.ages_s: list[float] = []  # frame timestamp → estimate out (live buses: includes queueing)
+        self.age_banked: list[bool] = []  # whether the start-up bank (several filters) was running
         self.publish_errors = 0
         self._last_bus_log = -1.0
 
@@ -59,6 +61,8 @@ class EstimatorNode(can.Listener):
                 except can.CanError:
                     self.publish_errors += 1
         self.latencies_s.append(time.perf_counter() - start)
+        self.ages_s.append(time.time() - msg.timestamp)
+        self.age_banked.append(len(self.estimator.bank) > 1)
 
     def _log_measurement(self, rec: object) -> None:
         est, rr = self.estimator, self.rerun

@@ -254,58 +254,88 @@ def bench_growth(
 # ----------------------------------------------------------------------------- live
 
 
-def bench_live(seconds: float = 8.0, frames_per_s: float = 8000.0) -> dict[str, Any]:
-    """The service's node under a Notifier, fed sensor frames at a saturated classic-CAN rate.
+def live_capture(folder: Path) -> Path:
+    """Five minutes of the seed scenario with the boards at their top rates (200 and 100 Hz)."""
+    path = folder / "fast-boards-300s.log"
+    if not path.exists():
+        sc = load_scenario(SEED_SCENARIO)
+        sc = with_overrides(
+            sc, simulation={"duration_s": 300.0}, gyro={"rate_hz": 200.0}, mag={"rate_hz": 100.0}
+        )
+        config = resolve_bus_config("virtual", f"bench-{time.monotonic_ns()}")
+        bus = open_bus(config, preserve_timestamps=True)
+        recorder = Recorder(config, path)
+        try:
+            run_on_bus(Emulator(sc, Codec.load()), bus, sc.simulation.duration_s, recorder=recorder)
+        finally:
+            recorder.close()
+            bus.shutdown()
+    return path
 
-    The emulator's boards run at 200 Hz (gyro) and 100 Hz (magnetometer), paced at the
-    speed that makes their sensor frames ``frames_per_s``; the baseline is a second run with
-    a listener that only counts.
+
+def bench_live(folder: Path, frames_per_s: float = 8000.0) -> dict[str, Any]:
+    """The service's node under a python-can Notifier, fed a capture's frames at a saturated
+    classic-CAN rate (``frames_per_s`` sensor frames) by a sender thread pacing absolute
+    deadlines; the baseline is the same stream into a listener that only counts.
+
+    The bus stamps each frame when it is sent, so the estimator also has to follow a bus
+    clock that runs ~27× faster than mission time (its OBC_TIME fit does).
     """
-    sc = load_scenario(SEED_SCENARIO)
-    sc = with_overrides(sc, gyro={"rate_hz": 200.0}, mag={"rate_hz": 100.0})
-    speed = frames_per_s / 300.0
-    mission_s = seconds * speed
+    frames = list(read_frames_iter(live_capture(folder)))
+    sensor = sum(1 for m in frames if m.arbitration_id in (0x0A0, 0x0B0))
+    span = frames[-1].timestamp - frames[0].timestamp
+    speed = frames_per_s / (sensor / span)
 
     def one(counting_only: bool) -> dict[str, Any]:
         config = resolve_bus_config("virtual", f"live-{time.monotonic_ns()}")
-        codec = Codec.load()
-        tx, svc_bus, watch_bus = (open_bus(config, preserve_timestamps=False) for _ in range(3))
-        estimates, counted = [], [0]
+        tx, svc_bus = open_bus(config), open_bus(config)
         est = Estimator(load_filter())
-        node = EstimatorNode(codec, est, publish=svc_bus.send)
-        listener: can.Listener
-        if counting_only:
-            listener = _Counter(counted)
-        else:
-            listener = node
-        watcher = _Watcher(estimates)
-        n1, n2 = can.Notifier(svc_bus, [listener]), can.Notifier(watch_bus, [watcher])
+        est.model.warm_up()
+        node = EstimatorNode(Codec.load(), est, publish=svc_bus.send)
+        counted = [0]
+        listener = _Counter(counted) if counting_only else node
+        notifier = can.Notifier(svc_bus, [listener])
+        t0_capture = frames[0].timestamp
         try:
-            summary = run_on_bus(Emulator(with_overrides(sc, simulation={"duration_s": mission_s}), codec), tx,
-                                 mission_s, speed=speed)  # fmt: skip
-            time.sleep(0.5)
+            wall0 = time.monotonic()
+            for msg in frames:
+                delay = wall0 + (msg.timestamp - t0_capture) / speed - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                tx.send(can.Message(arbitration_id=msg.arbitration_id, data=msg.data, is_extended_id=False))
+            wall = time.monotonic() - wall0
+            time.sleep(0.5)  # what is still queued after that was not kept up with
         finally:
-            n1.stop()
-            n2.stop()
-            for b in (tx, svc_bus, watch_bus):
-                b.shutdown()
-        sent = summary.frames_sent
-        sensor = summary.sent["GYRO_RATE"] + summary.sent["MAG_FIELD"]
-        result = {"frames_sent": sent, "sensor_frames_per_s": sensor / summary.wall_time_s}
+            notifier.stop()
+            tx.shutdown()
+            svc_bus.shutdown()
+        result: dict[str, Any] = {"frames_sent": len(frames), "sensor_frames_per_s": sensor / wall}
         if counting_only:
             result["received"] = counted[0]
-        else:
-            lat = np.array(node.latencies_s) * 1e3
-            stats = node.stats()
-            result.update({"received": stats["received"], "filter_updates": est.counts["gyro_updates"]
-                           + est.counts["mag_updates"], "dropped": sent - stats["received"],
-                           "estimates_published": est.published, "estimate_frames_seen": len(estimates),
-                           "latency_ms_p50": float(np.percentile(lat, 50)),
-                           "latency_ms_p99": float(np.percentile(lat, 99))})  # fmt: skip
+            return result
+        stats = node.stats()
+        lat, age = np.array(node.latencies_s) * 1e3, np.array(node.ages_s) * 1e3
+        banked = np.array(node.age_banked)
+        tracking_age = age[~banked] if (~banked).any() else age
+        result.update({"received": stats["received"], "filter_updates": est.counts["gyro_updates"]
+                       + est.counts["mag_updates"], "dropped": len(frames) - stats["received"],
+                       "estimates_published": est.published,
+                       "latency_ms_p50": float(np.percentile(lat, 50)), "latency_ms_p99": float(np.percentile(lat, 99)),
+                       "age_ms_p50": float(np.percentile(tracking_age, 50)),
+                       "age_ms_p99": float(np.percentile(tracking_age, 99)),
+                       "age_ms_p99_during_start_up_bank": float(np.percentile(age[banked], 99)) if banked.any() else None,
+                       "late_frames": est.counts["late"]})  # fmt: skip
         return result
 
-    return {"baseline_counting_listener": one(True), "service": one(False),
-            "target": "every frame filtered, estimates published, no drop, latency p50 and p99 ≤ 1 ms"}  # fmt: skip
+    import sys as _sys
+
+    previous = _sys.getswitchinterval()
+    _sys.setswitchinterval(0.0005)  # as the service does: hand the GIL over within 0.5 ms
+    try:
+        return {"baseline_counting_listener": one(True), "service": one(False),
+                "target": "every frame filtered, estimates published, no drop, latency p50 and p99 ≤ 1 ms"}  # fmt: skip
+    finally:
+        _sys.setswitchinterval(previous)
 
 
 class _Counter(can.Listener):
@@ -354,7 +384,7 @@ def run_all(out: Path, quick: bool = False) -> dict[str, Any]:
     log, blf = make_capture(folder)
     steps = [("filter", lambda: bench_filter(repeat=3 if quick else 5)),
              ("replay", lambda: bench_replay(log, blf, repeat=1 if quick else 3)),
-             ("live", lambda: bench_live(seconds=4.0 if quick else 8.0)),
+             ("live", lambda: bench_live(folder)),
              ("growth", lambda: bench_growth(log, folder, (0.25, 1.0, 4.0) if quick else (0.25, 1.0, 4.0, 16.0))),
              ("startup", bench_startup)]  # fmt: skip
     for name, fn in steps:

@@ -54,7 +54,9 @@ def format_table(r: dict) -> str:
     lines.append(f"| live, virtual bus, {svc['sensor_frames_per_s']:,.0f} sensor frames/s | counting listener: "
                  f"{base['received']:,} of {base['frames_sent']:,} received | {svc['received']:,} of "
                  f"{svc['frames_sent']:,} received, {svc['filter_updates']:,} updates, {svc['dropped']} dropped, "
-                 f"latency p50 {svc['latency_ms_p50']:.3f} ms, p99 {svc['latency_ms_p99']:.3f} ms | | "
+                 f"in-node latency p50 {svc['latency_ms_p50']:.3f} ms, p99 {svc['latency_ms_p99']:.3f} ms; "
+                 f"frame age at estimate, tracking, p50 {svc['age_ms_p50']:.2f} ms, p99 {svc['age_ms_p99']:.2f} ms "
+                 f"(p99 {svc['age_ms_p99_during_start_up_bank'] or 0:.0f} ms while the 8-filter start-up bank runs) | | "
                  "no drop, p50 and p99 ≤ 1 ms |")  # fmt: skip
     growth = ", ".join(f"{row['orbits']:g}: {row['us_per_frame']:.1f} µs/frame ({row['time_per_frame_vs_1_orbit']:.2f}×), "
                        f"{row['peak_rss_mb']:.0f} MB" for row in g["rows"])  # fmt: skip

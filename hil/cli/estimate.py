@@ -73,8 +73,10 @@ def run(args: argparse.Namespace) -> int:
                 writer.on_message_received(msg)
 
         node = EstimatorNode(codec, estimator, publish=publish, rerun=rerun)
+        estimator.model.warm_up()
         lock = threading.Lock()
         listeners: list[can.Listener] = [_Locked(node, lock)] + ([writer] if writer else [])
+        sys.setswitchinterval(0.0005)  # the Notifier thread gets the GIL within 0.5 ms of a frame
         notifier = can.Notifier(bus, listeners)
         print(f"hil estimate: listening on {config['interface']}:{config.get('channel')} "
               f"(filter {cfg.source}); Ctrl-C to stop", file=sys.stderr)  # fmt: skip
