@@ -40,7 +40,6 @@ ROW_FIELDS = (
     "nu_x", "nu_y", "nu_z", "nis", "mode", "flags", "hypotheses",
 )  # fmt: skip
 KIND_GYRO, KIND_MAG = 0, 1
-_ZERO3 = np.zeros(3)
 
 
 class ClockMap:
@@ -130,6 +129,7 @@ class Estimator:
     ) -> None:
         self.cfg = cfg
         self.model = model or FilterModel.from_config(cfg)
+        self._step_args = self.model.step_args()
         self.warm_start = warm_start
         self.sinks = sinks or []
         self.clock = ClockMap(cfg.service.clock_window)
@@ -242,18 +242,14 @@ class Estimator:
     def _step(self, t: float, kind: int, z: np.ndarray) -> None:
         m = self.model
         assert self.t_s is not None
-        dt = t - self.t_s
-        env = m.environment(self.t_s + 0.5 * dt)
-        if kind == KIND_MAG:  # the field at the sample time; the drift is the gyro's business
-            b_orb, drift = (m.environment(t) if dt > 0 else env)[8:11], _ZERO3
-        else:
-            b_orb, drift = _ZERO3, kernel.gyro_drift(self.temp_gyro_degc, m.gyro_alpha, m.gyro_ref_temp_degc)
-        scoring = kind == KIND_MAG and len(self.bank) > 1
+        is_mag = kind == KIND_MAG
+        temp = self.temp_gyro_degc if self.temp_gyro_degc is not None else m.gyro_ref_temp_degc
+        scoring = is_mag and len(self.bank) > 1
+        args = self._step_args
         for h in self.bank:
             h.x, h.p, h.q_ref, nu, nis, logdet = kernel.ekf_step(
-                h.x, h.p, h.q_ref, dt, kind == KIND_MAG, z, env, b_orb, drift, m.max_step_s, m.inertia,
-                m.inertia_inv, m.aero, m.q_diag_per_s, m.mag_m_inv, m.mag_x0_ut, m.r_mag, m.gyro_a_inv, m.r_gyro,
-            )  # fmt: skip
+                h.x, h.p, h.q_ref, self.t_s, t, is_mag, z, temp, *args
+            )
             if scoring:  # −2 log-likelihood of the innovations
                 h.score += nis + logdet
             h.last_nu, h.last_nis = nu, nis

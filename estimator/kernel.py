@@ -472,12 +472,14 @@ def ekf_step(
     x: np.ndarray,
     p: np.ndarray,
     q_ref: np.ndarray,
-    dt_s: float,
+    t_from_s: float,
+    t_to_s: float,
     is_mag: bool,
     z: np.ndarray,
-    env_mid: np.ndarray,
-    b_orb_ut: np.ndarray,
-    drift_rad_s: np.ndarray,
+    temp_gyro_degc: float,
+    orbit: np.ndarray,
+    pf2eci: np.ndarray,
+    field: np.ndarray,
     max_step_s: float,
     inertia: np.ndarray,
     inertia_inv: np.ndarray,
@@ -487,20 +489,26 @@ def ekf_step(
     x0_ut: np.ndarray,
     r_mag: np.ndarray,
     a_inv: np.ndarray,
+    alpha: np.ndarray,
+    ref_temp_degc: float,
     r_gyro: np.ndarray,
 ):
-    """One whole filter step, as the service, replay and the tuner run it: predict to the
-    frame's sample time, update with its three rows, fold the attitude into the reference.
+    """One whole filter step, as the service, replay and the tuner run it: predict from
+    ``t_from_s`` to the frame's sample time ``t_to_s`` (the environment held at the
+    midpoint), update with the frame's three rows, fold the attitude into the reference.
 
     Returns x, P, q_ref, the innovation ν, NIS νᵀS⁻¹ν and log det S.
     """
+    dt = t_to_s - t_from_s
+    env = environment(t_from_s + 0.5 * dt, orbit, pf2eci, aero, field)
     c_ref = quat_to_dcm_t(q_ref)
-    x, p = predict(x, p, dt_s, max_step_s, c_ref, env_mid, inertia, inertia_inv, aero, q_diag_per_s)
+    x, p = predict(x, p, dt, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_diag_per_s)
     if is_mag:
-        hx, jac = mag_model(x, c_ref, b_orb_ut, m_inv, x0_ut)
+        b_orb = environment(t_to_s, orbit, pf2eci, aero, field)[8:11] if dt > 0.0 else env[8:11]
+        hx, jac = mag_model(x, c_ref, b_orb, m_inv, x0_ut)
         x, p, nu, s, nis = update(x, p, z, hx, jac, r_mag)
     else:
-        hx, jac = gyro_model(x, a_inv, drift_rad_s)
+        hx, jac = gyro_model(x, a_inv, gyro_drift(temp_gyro_degc, alpha, ref_temp_degc))
         x, p, nu, s, nis = update(x, p, z, hx, jac, r_gyro)
     _, det = inv3(s)
     x, p, q_ref = reset_reference(x, p, q_ref)

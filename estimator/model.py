@@ -33,6 +33,12 @@ class FilterModel:
     q_diag_per_s: np.ndarray
     max_step_s: float
 
+    def step_args(self) -> tuple:
+        """The model's part of :func:`estimator.kernel.ekf_step`'s arguments, in order."""
+        return (self.orbit, self.pf2eci, self.field, self.max_step_s, self.inertia, self.inertia_inv, self.aero,
+                self.q_diag_per_s, self.mag_m_inv, self.mag_x0_ut, self.r_mag, self.gyro_a_inv, self.gyro_alpha,
+                self.gyro_ref_temp_degc, self.r_gyro)  # fmt: skip
+
     @classmethod
     def from_config(cls, cfg: FilterConfig) -> FilterModel:
         el = cfg.orbit.elements()
@@ -81,12 +87,9 @@ class FilterModel:
     def warm_up(self) -> None:
         """Compile (or load from the cache) every kernel the estimator calls, before any frame
         arrives: a live service must not spend its first frame's deadline in the compiler."""
-        env = self.environment(0.0)
         x, p, q = np.zeros(6), np.eye(6) * 1e-4, np.array([1.0, 0.0, 0.0, 0.0])
         for is_mag in (True, False):
-            kernel.ekf_step(x, p, q, 0.05, is_mag, np.ones(3), env, env[8:11], np.zeros(3), self.max_step_s,
-                            self.inertia, self.inertia_inv, self.aero, self.q_diag_per_s, self.mag_m_inv,
-                            self.mag_x0_ut, self.r_mag, self.gyro_a_inv, self.r_gyro)  # fmt: skip
+            kernel.ekf_step(x, p, q, 0.0, 0.05, is_mag, np.ones(3), 20.0, *self.step_args())
         kernel.gyro_drift(20.0, self.gyro_alpha, self.gyro_ref_temp_degc)
         kernel.attitude(x, q)
         kernel.quat_mul4(q, q)

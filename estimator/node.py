@@ -52,10 +52,10 @@ class EstimatorNode(can.Listener):
         out = self.estimator.process(rec)
         if not out:
             return
-        for record in out:
-            frame, _ = self.codec.to_message(record)
-            frame.timestamp = msg.timestamp
-            if self.publish is not None:
+        if self.publish is not None:  # replay without a bus encodes nothing
+            for record in out:
+                frame, _ = self.codec.to_message(record)
+                frame.timestamp = msg.timestamp
                 try:
                     self.publish(frame)
                 except can.CanError:

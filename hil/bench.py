@@ -70,24 +70,27 @@ def filter_inputs(n_steps: int) -> dict[str, Any]:
                 is_mag.append(isinstance(rec, MagField))
                 zs.append((rec.field_ut if isinstance(rec, MagField) else rec.rate_rad_s, temp))
     times_a = np.array(times[:n_steps])
-    dt = np.diff(np.concatenate(([times_a[0]], times_a)))
+    t_from = np.concatenate(([times_a[0]], times_a[:-1]))
+    dt = times_a - t_from
+    temps = np.array([tp for _, tp in zs[:n_steps]])
     env_mid = np.array([m.environment(t - d / 2) for t, d in zip(times_a, dt, strict=True)])
     b_orb = np.array([m.environment(t)[8:11] for t in times_a])
     drift = np.array([kernel.gyro_drift(tp, m.gyro_alpha, m.gyro_ref_temp_degc) for _, tp in zs[:n_steps]])
     z = np.array([v for v, _ in zs[:n_steps]], dtype=float)
     q0 = np.asarray(sc.initial.q_orb2b, float)
     x0 = np.concatenate((np.zeros(3), sc.initial.omega_b_rad_s))
-    return {"model": m, "dt": dt, "is_mag": np.array(is_mag[:n_steps]), "z": z, "env_mid": env_mid,
-            "b_orb": b_orb, "drift": drift, "q0": q0, "x0": x0}  # fmt: skip
+    return {"model": m, "dt": dt, "t_from": t_from, "t_to": times_a, "temp": temps,
+            "is_mag": np.array(is_mag[:n_steps]), "z": z, "env_mid": env_mid, "b_orb": b_orb, "drift": drift,
+            "q0": q0, "x0": x0}  # fmt: skip
 
 
 @jit
-def _run_steps(x, p, q_ref, dt, is_mag, z, env_mid, b_orb, drift, max_step, inertia, inertia_inv, aero, qd,
-               m_inv, x0, r_mag, a_inv, r_gyro):  # fmt: skip
-    for i in range(dt.shape[0]):
-        x, p, q_ref, _, _, _ = kernel.ekf_step(x, p, q_ref, dt[i], is_mag[i], z[i], env_mid[i], b_orb[i], drift[i],
-                                               max_step, inertia, inertia_inv, aero, qd, m_inv, x0, r_mag, a_inv,
-                                               r_gyro)  # fmt: skip
+def _run_steps(x, p, q_ref, t_from, t_to, is_mag, z, temp, orbit, pf2eci, field, max_step, inertia, inertia_inv,
+               aero, qd, m_inv, x0, r_mag, a_inv, alpha, ref_temp, r_gyro):  # fmt: skip
+    for i in range(t_to.shape[0]):
+        x, p, q_ref, _, _, _ = kernel.ekf_step(x, p, q_ref, t_from[i], t_to[i], is_mag[i], z[i], temp[i], orbit,
+                                               pf2eci, field, max_step, inertia, inertia_inv, aero, qd, m_inv, x0,
+                                               r_mag, a_inv, alpha, ref_temp, r_gyro)  # fmt: skip
     return x, p, q_ref
 
 
@@ -95,9 +98,8 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
     d = filter_inputs(n_steps)
     m = d["model"]
     p0 = np.diag([1e-3] * 3 + [1e-6] * 3)
-    consts = (m.max_step_s, m.inertia, m.inertia_inv, m.aero, m.q_diag_per_s, m.mag_m_inv, m.mag_x0_ut, m.r_mag,
-              m.gyro_a_inv, m.r_gyro)  # fmt: skip
-    arrays = (d["dt"], d["is_mag"], d["z"], d["env_mid"], d["b_orb"], d["drift"])
+    consts = m.step_args()
+    arrays = (d["t_from"], d["t_to"], d["is_mag"], d["z"], d["temp"])
     _run_steps(d["x0"], p0, d["q0"], *(a[:10] for a in arrays), *consts)  # compile outside the timing
 
     def compiled() -> int:
@@ -107,8 +109,8 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
     def from_python() -> int:  # the Estimator's call pattern: one kernel call per frame
         x, p, q = d["x0"], p0, d["q0"]
         for i in range(n_steps):
-            x, p, q, _, _, _ = kernel.ekf_step(x, p, q, d["dt"][i], bool(d["is_mag"][i]), d["z"][i], d["env_mid"][i],
-                                               d["b_orb"][i], d["drift"][i], *consts)  # fmt: skip
+            x, p, q, _, _, _ = kernel.ekf_step(x, p, q, d["t_from"][i], d["t_to"][i], bool(d["is_mag"][i]),
+                                               d["z"][i], d["temp"][i], *consts)  # fmt: skip
         return n_steps
 
     def filterpy_reference() -> int:
