@@ -119,10 +119,14 @@ def run_in_process(
 
             return _drain
 
+        def discard_echoes() -> None:  # the boards' own bus also receives the estimates: drop them
+            while emu_bus.recv(0.0) is not None:
+                pass
+
         emulation = run_on_bus(
             Emulator(sc, codec, truth_writer=truth_writer), emu_bus, sc.simulation.duration_s,
             recorder=recorder, should_stop=should_stop, on_progress=on_progress,
-            after_send=(drain(est_bus, node),),
+            after_send=(drain(est_bus, node), discard_echoes),
         )  # fmt: skip
         truth_writer.close()
         rows = collector.array()

@@ -8,7 +8,11 @@ A blueprint lays the views out. Every sink stays on loopback or in a file.
 
 from __future__ import annotations
 
-import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +27,6 @@ RGB = [[230, 60, 60], [60, 180, 60], [60, 110, 230]]
 
 
 def _rr():
-    os.environ.setdefault("RERUN_ANALYTICS", "0")  # no usage reports from this process
     import rerun as rr
     import rerun.blueprint as rrb
 
@@ -56,11 +59,35 @@ def blueprint():
     )
 
 
+def spawn_loopback_viewer(port: int = 9876, timeout_s: float = 20.0) -> str:
+    """Start a rerun viewer that listens on 127.0.0.1 only, and return its gRPC URL.
+
+    ``rr.spawn()`` starts the viewer with rerun's default bind address, 0.0.0.0; this keeps
+    it on the loopback. Usage analytics are switched off first, as the viewer sends them.
+    """
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    subprocess.run([exe, "analytics", "disable"], capture_output=True, check=False)
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    with socket.socket() as probe:
+        if probe.connect_ex(("127.0.0.1", port)) == 0:
+            return url  # a viewer is already listening there
+    subprocess.Popen([exe, "--bind", "127.0.0.1", "--port", str(port)], stdout=subprocess.DEVNULL,
+                     stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket() as probe:
+            if probe.connect_ex(("127.0.0.1", port)) == 0:
+                return url
+        time.sleep(0.2)
+    raise HilError(f"--rerun spawn: no viewer listening on 127.0.0.1:{port} after {timeout_s:.0f} s")
+
+
 class RerunLog:
     """Buffers a run's series and sends them to rerun in column batches.
 
-    ``target`` is ``save:PATH`` (the default, a file), ``spawn`` (a local viewer) or
-    ``connect:URL`` (a viewer's gRPC proxy, e.g. rerun+http://127.0.0.1:9876/proxy).
+    ``target`` is ``save:PATH`` (the default, a file), ``spawn`` (a local viewer, listening
+    on the loopback only) or ``connect:URL`` (a viewer's gRPC proxy; rerun's default is
+    rerun+http://127.0.0.1:9876/proxy).
     """
 
     def __init__(self, target: str, application: str = "cubesat_hil", batch_rows: int = 5000) -> None:
@@ -74,7 +101,7 @@ class RerunLog:
                 Path(arg).parent.mkdir(parents=True, exist_ok=True)
                 self.rec.save(arg, default_blueprint=blueprint())
             elif kind == "spawn":
-                self.rec.spawn(default_blueprint=blueprint())
+                self.rec.connect_grpc(spawn_loopback_viewer(), default_blueprint=blueprint())
             elif kind == "connect":
                 self.rec.connect_grpc(arg or None, default_blueprint=blueprint())
             else:
