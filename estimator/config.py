@@ -73,6 +73,8 @@ class Init:
     select_after_s: float = spec(lo=0.0, default=120.0)
     select_by_s: float = spec(lo=0.0, default=900.0)
     select_margin: float = spec(lo=0.0, default=20.0)  # −2 log-likelihood lead of the winner
+    prune_after_s: float = spec(lo=0.0, default=10.0)
+    prune_margin: float = spec(lo=0.0, default=100.0)  # −2 log-likelihood behind the best: dropped
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -267,7 +267,9 @@ class Estimator:
 
         Scores are −2 log-likelihoods of the magnetometer innovations since the start,
         Σ (νᵀS⁻¹ν + log det S): a margin of m between the best and the next means a
-        likelihood ratio of e^(m/2).
+        likelihood ratio of e^(m/2). Hypotheses further than ``prune_margin`` behind the
+        best are dropped as soon as ``prune_after_s`` has passed; the winner is kept once
+        it leads the next by ``select_margin`` after ``select_after_s``.
         """
         self.bank.sort(key=lambda h: h.score)
         kept: list[Hypothesis] = []
@@ -275,15 +277,22 @@ class Estimator:
             q = kernel.attitude(h.x, h.q_ref)
             if all(abs(q @ kernel.attitude(k.x, k.q_ref)) < math.cos(math.radians(3.0) / 2) for k in kept):
                 kept.append(h)
-        self.bank = kept
         assert self.t_init_s is not None
         age = t - self.t_init_s
-        if len(self.bank) > 1 and age >= self.cfg.init.select_after_s:
-            clear = self.bank[1].score - self.bank[0].score > self.cfg.init.select_margin
-            if clear or age >= self.cfg.init.select_by_s:
+        init = self.cfg.init
+        if age >= init.prune_after_s:  # drop the hopeless early: each one costs a whole filter
+            best = kept[0].score
+            kept = [h for h in kept if h.score - best <= init.prune_margin]
+        self.bank = kept
+        if len(self.bank) > 1 and age >= init.select_after_s:
+            clear = self.bank[1].score - self.bank[0].score > init.select_margin
+            if clear or age >= init.select_by_s:
                 self.bank = self.bank[:1]
                 self._reset_flag = True
                 self.counts["hypothesis_selected"] += 1
+        if len(self.bank) == 1 and self.counts["hypothesis_selected"] == 0:
+            self._reset_flag = True
+            self.counts["hypothesis_selected"] += 1
 
     # ------------------------------------------------------------------ outputs
 
