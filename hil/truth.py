@@ -18,6 +18,7 @@ from typing import IO
 
 import numpy as np
 
+from hil._jit import jit
 from hil.dynamics import propagate_truth
 from hil.geomag import (
     R_GEOMAG_REF_M,
@@ -48,6 +49,17 @@ class TruthSample:
     v_eci_m_s: np.ndarray  # (3,)
     b_eci_t: np.ndarray  # (3,)
     b_b_t: np.ndarray  # (3,)
+
+
+@jit
+def field_eci_and_body(
+    x: np.ndarray, k_eci: np.ndarray, b0_t: float, r_ref_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The dipole field at the truth state's position, in ECI and in body axes (T):
+    B_B = A_orb2b A_in2orb B_ECI."""
+    r, v = x[0:3].copy(), x[3:6].copy()
+    b_eci = dipole_field(r, k_eci, b0_t, r_ref_m)
+    return b_eci, dcm_orb2b(x[6:10].copy()) @ (dcm_eci2orb(r, v) @ b_eci)
 
 
 def magnetic_field_eci_t(sc: Scenario, r_eci_m: np.ndarray, t_s: float) -> np.ndarray:
@@ -83,6 +95,13 @@ class TruthPropagator:
             1.0 if sc.torques.gravity_gradient else 0.0,
         )
         self._max_step_s = sc.simulation.step_s
+        fld = sc.field
+        if fld.model == "axial":
+            self._k, self._b0_t = axial_dipole_eci(fld.g10_nt), abs(fld.g10_nt) * 1e-9
+        else:
+            self._k, self._b0_t = igrf_dipole_ecef(fld.g10_nt, fld.g11_nt, fld.h11_nt)
+        self._tilted = fld.model == "tilted"
+        self._gmst0_rad = math.radians(fld.gmst0_deg)
 
     @property
     def state(self) -> np.ndarray:
@@ -97,10 +116,11 @@ class TruthPropagator:
 
     def sample(self) -> TruthSample:
         x = self._x
-        r, v, q, w = x[0:3], x[3:6], x[6:10], x[10:13]
-        b_eci = magnetic_field_eci_t(self.scenario, r, self.t_s)
-        b_b = dcm_orb2b(q) @ (dcm_eci2orb(r, v) @ b_eci)
-        return TruthSample(self.t_s, q.copy(), w.copy(), r.copy(), v.copy(), b_eci, b_b)
+        k = tilted_dipole_eci(self._k, self.t_s, self._gmst0_rad) if self._tilted else self._k
+        b_eci, b_b = field_eci_and_body(x, k, self._b0_t, R_GEOMAG_REF_M)
+        return TruthSample(
+            self.t_s, x[6:10].copy(), x[10:13].copy(), x[0:3].copy(), x[3:6].copy(), b_eci, b_b
+        )
 
 
 # ----------------------------------------------------------------------------- truth file

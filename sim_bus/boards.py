@@ -28,8 +28,10 @@ def board_temperature_degc(t_s: float, thermal: Thermal, period_s: float, offset
 def gyro_drift_rad_s(temp_degc: float, alpha_coeffs_rad_s: np.ndarray, ref_temp_degc: float) -> np.ndarray:
     """Zero drift α(T) = Σ_k c_k (T − T_ref)^k, one row of ``alpha_coeffs`` per power k."""
     dt = temp_degc - ref_temp_degc
-    powers = dt ** np.arange(alpha_coeffs_rad_s.shape[0])
-    return powers @ alpha_coeffs_rad_s
+    out = alpha_coeffs_rad_s[-1].copy()
+    for row in alpha_coeffs_rad_s[-2::-1]:  # Horner's scheme
+        out = out * dt + row
+    return out
 
 
 def gyro_output_rad_s(
@@ -48,8 +50,9 @@ def mag_output_ut(
 
 def saturate(values: np.ndarray, full_scale: float) -> tuple[np.ndarray, bool]:
     """Clip to ±full_scale (the sensor's own range), saying whether anything was clipped."""
-    clipped = np.clip(values, -full_scale, full_scale)
-    return clipped, bool(np.any(clipped != values))
+    if np.abs(values).max() <= full_scale:
+        return values, False
+    return np.clip(values, -full_scale, full_scale), True
 
 
 # ----------------------------------------------------------------------------- boards
