@@ -1,8 +1,13 @@
 # Shortcuts for those who have make; each calls dev.py, which sets up .venv on first use.
-.PHONY: demo test lint
+# `make bench` runs the performance suite (a few minutes), `make accuracy` the 10-seed accuracy report.
+.PHONY: demo test lint bench accuracy
 demo:
 	python3 dev.py demo
 test:
 	python3 dev.py test
 lint:
 	python3 dev.py lint
+bench:
+	python3 dev.py hil bench
+accuracy:
+	python3 dev.py hil accuracy -n 10

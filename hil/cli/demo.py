@@ -68,9 +68,17 @@ def format_table(s: dict, out: Path) -> str:
     err = s.get("attitude_error_deg", {})
     est = s["bus"]["estimator"]
     rows = [
-        ("convergence time (θ < 2° to the end), s", _fmt(s.get("convergence_time_s"), ".1f"), "250"),
-        ("⟨σ_q⟩ after convergence", _fmt(s.get("sigma_q"), ".5f"), "0.008"),
-        ("⟨σ_ω⟩ after convergence, deg/s", _fmt(s.get("sigma_w_deg_s"), ".5f"), "0.039"),
+        (
+            "convergence time (θ < 2° to the end), s",
+            _fmt(s.get("convergence_time_s"), ".1f"),
+            f"{STUDY['convergence_time_s']:g}",
+        ),
+        ("⟨σ_q⟩ after convergence", _fmt(s.get("sigma_q"), ".5f"), f"{STUDY['sigma_q']:g}"),
+        (
+            "⟨σ_ω⟩ after convergence, deg/s",
+            _fmt(s.get("sigma_w_deg_s"), ".5f"),
+            f"{STUDY['sigma_w_deg_s']:g}",
+        ),
         ("attitude error after convergence, mean, deg", _fmt(err.get("mean"), ".3f"), "—"),
         ("attitude error after convergence, RMS, deg", _fmt(err.get("rms"), ".3f"), "—"),
         ("ARMSE (6 states, whole run)", _fmt(s.get("armse"), ".5f"), "—"),
@@ -86,5 +94,4 @@ def format_table(s: dict, out: Path) -> str:
         f"lost {sum(est['lost'].values())}",
         f"run folder: {out}   (rerun: `rerun {out}/run.rrd`)",
     ]
-    assert STUDY
     return "\n".join(lines)
