@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from hil.errors import ScenarioError
 from hil.scenario import (
     REPO_ROOT,
@@ -26,6 +28,8 @@ from hil.scenario import (
     Torques,
     Vec3,
     build_dataclass,
+    check_inertia,
+    check_invertible,
     load_scenario,
     read_toml,
     spec,
@@ -132,6 +136,9 @@ def filter_from_dict(
             else:
                 data.setdefault(name, table)
     cfg = build_dataclass(FilterConfig, data, "", source)
+    check_inertia(np.asarray(cfg.spacecraft.inertia_kg_m2), "spacecraft.inertia_kg_m2", source)
+    check_invertible(np.asarray(cfg.gyro.misalignment), "gyro.misalignment", source)
+    check_invertible(np.asarray(cfg.mag.calibration), "mag.calibration", source)
     return dataclasses.replace(cfg, source=source)
 
 

@@ -1,6 +1,6 @@
 """The estimator's stateful shell: decoded records in, estimates and estimate frames out.
 
-One :class:`Estimator` serves the live service, replay and the tuner alike; it
+One :class:`Estimator` serves the live service, replay and the demo alike; it
 does no I/O. It maps each frame's timestamp to mission time through the OBC_TIME
 frames, predicts the filter to that sample time, updates it with the rows that
 frame carries (gyro or magnetometer), and publishes ATT_* records at the
@@ -60,6 +60,14 @@ class ClockMap:
     def ready(self) -> bool:
         return bool(self._stamps)
 
+    @property
+    def last_mission_time_s(self) -> float | None:
+        return self._mission[-1] if self._mission else None
+
+    def clear(self) -> None:
+        self._stamps.clear()
+        self._mission.clear()
+
     def add(self, timestamp_s: float, mission_time_s: float) -> None:
         self._stamps.append(timestamp_s)
         self._mission.append(mission_time_s)
@@ -97,6 +105,7 @@ class WarmStart:
     omega_b_rad_s: np.ndarray
     sigma_att_deg: float
     sigma_rate_rad_s: float
+    study_state: bool = False  # start as the study's filter: qv the attitude's own vector part, no reference
 
 
 def quat_between(u: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -159,6 +168,9 @@ class Estimator:
         if isinstance(rec, MagField):
             return self._measurement(rec.timestamp_s, KIND_MAG, np.array(rec.field_ut))
         if isinstance(rec, ObcTime):
+            last = self.clock.last_mission_time_s
+            if last is not None and rec.mission_time_s < last - 1e-3:  # the boards restarted
+                self._restart()
             self.clock.add(rec.timestamp_s, rec.mission_time_s)
         elif isinstance(rec, GyroHk):
             self.temp_gyro_degc = rec.temp_degc
@@ -191,6 +203,17 @@ class Estimator:
         self._step(max(t, self.t_s), kind, z)
         return self._maybe_publish(timestamp_s)
 
+    def _restart(self) -> None:
+        """Mission time went backwards (the boards or the OBC restarted): start afresh."""
+        self.counts["restarts"] += 1
+        self.clock.clear()
+        self.bank = []
+        self.t_s = self.t_init_s = None
+        self._last_gyro_s = self._last_mag_s = None
+        self._pending_gyro = self._pending_mag = None
+        self._next_publish_s = None
+        self.warm_start = None  # a warm start belongs to the first run only
+
     # ------------------------------------------------------------------ filter
 
     def _initialise(self, t: float, kind: int, z: np.ndarray) -> bool:
@@ -199,10 +222,16 @@ class Estimator:
             if t < ws.t_s:
                 self.counts["before_warm_start"] += 1
                 return False
-            x = np.concatenate((np.zeros(3), ws.omega_b_rad_s))
+            q = np.asarray(ws.q_orb2b, float) / np.linalg.norm(ws.q_orb2b)
+            q = -q if q[0] < 0 else q
             s_q = math.sin(math.radians(ws.sigma_att_deg) / 2)
             p = np.diag([s_q**2] * 3 + [ws.sigma_rate_rad_s**2] * 3)
-            self.bank = [Hypothesis(x, p, np.asarray(ws.q_orb2b, float) / np.linalg.norm(ws.q_orb2b))]
+            if ws.study_state:
+                x = np.concatenate((q[1:4], ws.omega_b_rad_s))
+                self.bank = [Hypothesis(x, p, np.array([1.0, 0.0, 0.0, 0.0]))]
+            else:
+                x = np.concatenate((np.zeros(3), ws.omega_b_rad_s))
+                self.bank = [Hypothesis(x, p, q)]
             self.t_s = ws.t_s
         else:
             if kind == KIND_GYRO:
@@ -227,7 +256,8 @@ class Estimator:
         b_orb = m.field_orb_ut(t)
         u = b_body / np.linalg.norm(b_body)
         q_align = quat_between(u, b_orb / np.linalg.norm(b_orb))  # R(q) b̂_B = b̂_orb
-        omega = m.calibrated_gyro_rad_s(self._pending_gyro, self.temp_gyro_degc or m.gyro_ref_temp_degc)
+        temp = self.temp_gyro_degc if self.temp_gyro_degc is not None else m.gyro_ref_temp_degc
+        omega = m.calibrated_gyro_rad_s(self._pending_gyro, temp)
         n = self.cfg.init.hypotheses
         s_q = math.sin(min(math.pi / 2, math.pi / n) / 2)
         p0 = np.diag([s_q**2] * 3 + [self.cfg.init.sigma_rate_rad_s**2] * 3)

@@ -493,7 +493,7 @@ def ekf_step(
     ref_temp_degc: float,
     r_gyro: np.ndarray,
 ):
-    """One whole filter step, as the service, replay and the tuner run it: predict from
+    """One whole filter step, as the service, replay and the demo run it: predict from
     ``t_from_s`` to the frame's sample time ``t_to_s`` (the environment held at the
     midpoint), update with the frame's three rows, fold the attitude into the reference.
 

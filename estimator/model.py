@@ -78,7 +78,7 @@ class FilterModel:
         )
 
     def with_noise(self, q_att_per_s: float, q_rate_per_s: float) -> FilterModel:
-        """The same model with another process noise (for the tuner)."""
+        """The same model with another process noise (for a Q study or a tuner)."""
         from dataclasses import replace
 
         q = np.array([q_att_per_s] * 3 + [q_rate_per_s] * 3)

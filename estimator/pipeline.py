@@ -8,7 +8,6 @@ after each instant, so the run is deterministic and as fast as the code allows.
 
 from __future__ import annotations
 
-import json
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -23,7 +22,8 @@ from estimator.evaluate import evaluate
 from estimator.metrics import Accuracy
 from estimator.node import CsvSink, EstimatorNode, RowCollector
 from estimator.rerun_log import RerunLog
-from hil.bus import Recorder, open_bus, resolve_bus_config
+from hil import jsonout
+from hil.bus import Recorder, ensure_folder, open_bus, resolve_bus_config
 from hil.codec import AttQuat, AttRate, AttStatus, Codec
 from hil.monitor import BusMonitor
 from hil.scenario import Scenario
@@ -83,7 +83,7 @@ def run_in_process(
     should_stop: Callable[[], bool] = lambda: False,
     on_progress: Callable[[float], None] | None = None,
 ) -> RunResult:
-    folder.mkdir(parents=True, exist_ok=True)
+    ensure_folder(folder)
     files = RunFiles.in_folder(folder)
     codec = Codec.load()
     config = resolve_bus_config("virtual", f"hil-{uuid.uuid4().hex[:12]}")
@@ -157,5 +157,5 @@ def write_summary(result: RunResult, sc: Scenario, cfg: FilterConfig, regime: st
         "files": {k: str(v) for k, v in vars(result.files).items() if k != "folder"},
         **result.extra,
     }
-    result.files.summary.write_text(json.dumps(summary, indent=2, default=float) + "\n", encoding="utf-8")
+    result.files.summary.write_text(jsonout.dumps(summary) + "\n", encoding="utf-8")
     return summary

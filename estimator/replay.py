@@ -25,16 +25,18 @@ def read_capture(path: str | Path) -> Iterator[can.Message]:
         raise HilError(f"{path}: no such capture file")
     try:
         reader = can.LogReader(str(path))
-    except ValueError as exc:
-        raise HilError(f"{path}: {exc}") from None
+    except Exception as exc:  # python-can's readers raise what their format's parser raises
+        raise HilError(f"{path}: cannot open capture ({exc})") from None
     count = 0
     with reader:
         try:
             for msg in reader:
                 count += 1
                 yield msg
-        except (ValueError, OSError, EOFError) as exc:
-            raise HilError(f"{path}: unreadable after frame {count}: {exc}") from None
+        except HilError:
+            raise
+        except Exception as exc:  # struct.error, ValueError, zlib.error, … from the format's parser
+            raise HilError(f"{path}: unreadable after frame {count} ({type(exc).__name__}: {exc})") from None
 
 
 def paced(messages: Iterator[can.Message], *, realtime: bool, speed: float | None) -> Iterator[can.Message]:

@@ -49,7 +49,8 @@ def blueprint():
                 rrb.Grid(
                     rrb.TimeSeriesView(origin="/innovations", name="Innovations"),
                     rrb.TimeSeriesView(origin="/nis", name="NIS"),
-                    grid_columns=2,
+                    rrb.TimeSeriesView(origin="/status", name="MODE and start-up filters"),
+                    grid_columns=3,
                 ),
             ),
             column_shares=[2, 3],
@@ -115,6 +116,7 @@ class RerunLog:
         self._mag: list[tuple[float, ...]] = []
         self._bus: list[tuple[float, float, float, float]] = []
         self._batch = batch_rows
+        self._last_flush = time.monotonic()
         self._log_static()
 
     def _log_static(self) -> None:
@@ -139,8 +141,10 @@ class RerunLog:
     # ------------------------------------------------------------------ sinks
 
     def row(self, row: tuple[float, ...]) -> None:
+        """An estimate row; batches go out every ``batch_rows`` rows or every second, whichever
+        comes first, so a live viewer follows within a second."""
         self._rows.append(row)
-        if len(self._rows) >= self._batch:
+        if len(self._rows) >= self._batch or time.monotonic() - self._last_flush >= 1.0:
             self.flush()
 
     def gyro(self, t_s: float, omega_b_rad_s: np.ndarray) -> None:
@@ -161,6 +165,7 @@ class RerunLog:
 
     def flush(self) -> None:
         rr = self.rr
+        self._last_flush = time.monotonic()
         if self._rows:
             a = np.array(self._rows)
             self._rows.clear()

@@ -44,7 +44,8 @@ def _cache_dir() -> str:
 
 
 if JIT_ENABLED:
-    os.environ.setdefault("NUMBA_CACHE_DIR", _cache_dir())
+    if "NUMBA_CACHE_DIR" not in os.environ:  # set once; child processes inherit it
+        os.environ["NUMBA_CACHE_DIR"] = _cache_dir()
     from numba import njit
 
     def jit(fn: F) -> F:

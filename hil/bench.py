@@ -10,7 +10,6 @@ length; start-up against ``import can``.
 from __future__ import annotations
 
 import gc
-import json
 import statistics
 import subprocess
 import sys
@@ -28,6 +27,7 @@ from estimator.core import Estimator
 from estimator.model import FilterModel
 from estimator.node import EstimatorNode
 from estimator.replay import read_capture
+from hil import jsonout
 from hil._jit import jit
 from hil.bus import Recorder, open_bus, resolve_bus_config
 from hil.codec import Codec, GyroHk, GyroRate, MagField, ObcTime, Receiver
@@ -392,7 +392,7 @@ def run_all(out: Path, quick: bool = False) -> dict[str, Any]:
     for name, fn in steps:
         print(f"bench: {name} …", file=sys.stderr, flush=True)
         results[name] = fn()
-        out.write_text(json.dumps(results, indent=2, default=float) + "\n", encoding="utf-8")
+        out.write_text(jsonout.dumps(results) + "\n", encoding="utf-8")
     return results
 
 

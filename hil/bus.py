@@ -15,7 +15,7 @@ import can
 
 from hil.errors import BusError
 
-RECORD_SUFFIXES = (".log", ".blf", ".asc", ".csv", ".trc", ".mf4", ".txt")
+RECORD_SUFFIXES = (".log", ".blf", ".asc", ".csv", ".trc")  # what python-can both writes and reads here
 
 
 def resolve_bus_config(interface: str | None, channel: str | None, **extra: Any) -> dict[str, Any]:
@@ -48,6 +48,18 @@ def open_bus(config: dict[str, Any], *, preserve_timestamps: bool = False) -> ca
         return can.Bus(**kwargs)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         raise BusError(f"cannot open CAN bus {where}: {exc}") from None
+
+
+def ensure_folder(path: str | Path) -> Path:
+    """An output folder that exists (made if need be), or one clear error."""
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise BusError(f"{p}: exists and is not a folder") from None
+    except OSError as exc:
+        raise BusError(f"{p}: cannot create folder ({exc.strerror})") from None
+    return p
 
 
 def check_record_path(path: str | Path) -> Path:
@@ -113,9 +125,11 @@ class Recorder:
         self.bus = open_bus(config, preserve_timestamps=True)
         try:
             self.writer = SafeWriter(self.path)
-        except OSError as exc:
+        except (OSError, ValueError, NotImplementedError) as exc:
             self.bus.shutdown()
-            raise BusError(f"{self.path}: cannot write capture ({exc.strerror})") from None
+            raise BusError(
+                f"{self.path}: cannot write capture ({getattr(exc, 'strerror', None) or exc})"
+            ) from None
         self.count = 0
         self._flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()

@@ -252,7 +252,9 @@ def build_dataclass(cls: type, table: Any, where: str, source: str) -> Any:
     unknown = sorted(set(table) - set(hints))
     if unknown:
         known = ", ".join(hints)
-        raise ScenarioError(f"{source}: {where}.{unknown[0]}: unknown field (expected one of {known})")
+        what = f"{where}.{unknown[0]}" if where else unknown[0]
+        kind = "field" if where else "section"
+        raise ScenarioError(f"{source}: {what}: unknown {kind} (expected one of {known})")
     kwargs: dict[str, Any] = {}
     for name, f in hints.items():
         path = f"{where}.{name}" if where else name
@@ -294,20 +296,34 @@ def _resolve(cls: type, name: str) -> Any:
     return hint if origin is None else origin
 
 
-def _validate_physics(sc: Scenario, source: str) -> None:
-    """Checks that span fields: a matrix that must be invertible, an inertia that is physical."""
-    inertia = np.asarray(sc.spacecraft.inertia_kg_m2)
+def check_invertible(mat: np.ndarray, path: str, source: str) -> None:
+    """A calibration matrix must be invertible: the models use its inverse."""
+    if not np.all(np.isfinite(mat)) or np.linalg.cond(mat) > 1e6:
+        raise ScenarioError(f"{source}: {path}: expected an invertible (well-conditioned) matrix")
+
+
+def check_inertia(inertia: np.ndarray, path: str, source: str) -> None:
     if not np.allclose(inertia, inertia.T, rtol=0, atol=1e-12 * np.abs(inertia).max()):
-        raise ScenarioError(f"{source}: spacecraft.inertia_kg_m2: expected a symmetric matrix")
+        raise ScenarioError(f"{source}: {path}: expected a symmetric matrix")
     eig = np.linalg.eigvalsh(inertia)
     if eig[0] <= 0 or eig[0] + eig[1] < eig[2] * (1 - 1e-9):
         raise ScenarioError(
-            f"{source}: spacecraft.inertia_kg_m2: expected a positive-definite inertia whose "
+            f"{source}: {path}: expected a positive-definite inertia whose "
             f"principal moments satisfy the triangle inequality, got moments {eig.round(6).tolist()}"
         )
-    for path, mat in (("gyro.misalignment", sc.gyro.misalignment), ("mag.calibration", sc.mag.calibration)):
-        if np.linalg.cond(np.asarray(mat)) > 1e6:
-            raise ScenarioError(f"{source}: {path}: expected an invertible (well-conditioned) matrix")
+
+
+def _validate_physics(sc: Scenario, source: str) -> None:
+    """Checks that span fields: a matrix that must be invertible, an inertia that is physical."""
+    check_inertia(np.asarray(sc.spacecraft.inertia_kg_m2), "spacecraft.inertia_kg_m2", source)
+    res = sc.residuals
+    for path, mat in (
+        ("gyro.misalignment", np.asarray(sc.gyro.misalignment)),
+        ("mag.calibration", np.asarray(sc.mag.calibration)),
+        ("residuals.gyro_misalignment", np.asarray(sc.gyro.misalignment) + np.asarray(res.gyro_misalignment)),
+        ("residuals.mag_calibration", np.asarray(sc.mag.calibration) + np.asarray(res.mag_calibration)),
+    ):
+        check_invertible(mat, path, source)
     q = np.asarray(sc.initial.q_orb2b)
     if abs(np.linalg.norm(q) - 1.0) > 1e-6:
         raise ScenarioError(

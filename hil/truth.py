@@ -20,6 +20,7 @@ import numpy as np
 
 from hil._jit import jit
 from hil.dynamics import propagate_truth
+from hil.errors import HilError
 from hil.geomag import (
     R_GEOMAG_REF_M,
     axial_dipole_eci,
@@ -167,8 +168,11 @@ class TruthWriter:
     def __init__(self, csv_path: str | Path, meta: dict[str, object], flush_interval_s: float = 1.0):
         self.csv_path = Path(csv_path)
         self.json_path = self.csv_path.with_name(self.csv_path.name.removesuffix(".csv") + ".json")
-        self.json_path.write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
-        self._file: IO[str] = open(self.csv_path, "w", encoding="utf-8", newline="\n")  # noqa: SIM115
+        try:
+            self.json_path.write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+            self._file: IO[str] = open(self.csv_path, "w", encoding="utf-8", newline="\n")  # noqa: SIM115
+        except OSError as exc:
+            raise HilError(f"{self.csv_path}: cannot write the truth file ({exc.strerror})") from None
         self._file.write(",".join(TRUTH_COLUMNS) + "\n")
         self._flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
@@ -220,9 +224,21 @@ def read_truth(csv_path: str | Path) -> dict[str, np.ndarray]:
 
     A file cut short by a crash is read up to its last complete row.
     """
-    lines = Path(csv_path).read_text(encoding="utf-8").splitlines()
-    header = lines[0].split(",")
+    path = Path(csv_path)
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise HilError(f"{path}: cannot read truth file ({getattr(exc, 'strerror', None) or exc})") from None
+    header = lines[0].split(",") if lines else []
+    missing = [c for c in ("t_s", "q0", "q1", "q2", "q3", "omega_x_rad_s") if c not in header]
+    if missing:
+        raise HilError(f"{path}: not a truth file (no column {missing[0]!r} in its first line)")
     rows = [ln.split(",") for ln in lines[1:]]
     rows = [r for r in rows if len(r) == len(header)]
-    data = np.array(rows, dtype=float).reshape(-1, len(header))
+    try:
+        data = np.array(rows, dtype=float).reshape(-1, len(header))
+    except ValueError as exc:
+        raise HilError(f"{path}: a truth row is not numeric ({exc})") from None
+    if len(data) < 2:
+        raise HilError(f"{path}: the truth file has {len(data)} complete rows; at least 2 are needed")
     return {name: data[:, i] for i, name in enumerate(header)}

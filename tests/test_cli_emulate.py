@@ -104,8 +104,9 @@ def test_demo_writes_a_run_folder_and_prints_the_summary_as_json(tmp_path, capsy
     assert main(["demo", "--duration", "60", "--out", str(tmp_path), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary == json.loads((tmp_path / "summary.json").read_text())
-    for key in ("convergence_time_s", "sigma_q", "sigma_w_deg_s", "armse"):
-        assert isinstance(summary[key], float), key
+    assert isinstance(summary["armse"], float)
+    for key in ("convergence_time_s", "sigma_q", "sigma_w_deg_s"):  # null until the error stays under 2°
+        assert summary[key] is None or isinstance(summary[key], float), key
     assert set(summary["attitude_error_deg"]) >= {"mean", "rms"}
     bus = summary["bus"]
     sent = 61 + 601 + 61 + 600 + 60

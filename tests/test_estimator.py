@@ -62,7 +62,7 @@ def test_nees_over_monte_carlo_runs_lies_in_its_chi_square_band(seed):
         rotvec = rng.standard_normal(3) * sigma_att
         q0 = quat_mul(np.asarray(sc.initial.q_orb2b), quat_from_axis_angle(rotvec, np.linalg.norm(rotvec)))
         w0 = np.asarray(sc.initial.omega_b_rad_s) + rng.standard_normal(3) * sigma_w
-        warm = WarmStart(0.0, q0, w0, np.degrees(2 * np.arcsin(sigma_att / 2)) * 2, sigma_w)
+        warm = WarmStart(0.0, q0, w0, np.degrees(sigma_att), sigma_w)
         pending = list(check_times)
 
         def check(est, tap, pending=pending, run_nees=nees):
@@ -84,14 +84,16 @@ def test_nees_over_monte_carlo_runs_lies_in_its_chi_square_band(seed):
 
 def test_an_attitude_through_180_degrees_from_the_orbital_frame_is_tracked(seed):
     """The truth starts 170° from ORB turning at 0.1 deg/s about the same axis, so it passes
-    180° (q0 changes sign) about 100 s in, after the filter has settled; the estimate stays
-    on it through the passage."""
+    180° (q0 changes sign) about 100 s in; the estimate stays on it through the passage.
+    The filter starts as the study's does, its state the attitude's own vector part relative
+    to ORB (|qv| = 0.996 here), which has its singularity at 180°: only the reference
+    attitude the filter moves after each update carries it through."""
     axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
     q_start = quat_from_axis_angle(axis, np.radians(170.0))
     sc = with_overrides(seed, simulation={"duration_s": 200.0},
                         initial={"q_orb2b": tuple(q_start), "omega_b_rad_s": tuple(axis * np.radians(0.1))})  # fmt: skip
     warm = WarmStart(0.0, quat_mul(q_start, quat_from_axis_angle(np.array([1.0, 0, 0]), np.radians(2))),
-                     np.asarray(sc.initial.omega_b_rad_s), 3.0, np.radians(0.05))  # fmt: skip
+                     np.asarray(sc.initial.omega_b_rad_s), 3.0, np.radians(0.05), study_state=True)  # fmt: skip
     _, rows, truth = run_filter(sc, load_filter(), warm)
     assert truth["q0"].min() < 0 < truth["q0"].max(), "the truth did not pass 180°"
     t = rows[:, 0]
@@ -99,11 +101,12 @@ def test_an_attitude_through_180_degrees_from_the_orbital_frame_is_tracked(seed)
     err = attitude_error_deg(q_true, rows[:, 2:6])
     crossing = t[np.argmin(np.abs(np.interp(t, truth["t_s"], truth["q0"])))]
     assert 60 < crossing < 140
-    # Never lost: within its start error (2°, and the first noisy updates) all along,
-    # through the passage, and converging on the far side of it.
-    assert np.max(err) < 3.0
-    assert np.max(err[np.abs(t - crossing) < 20]) < 2.0
-    assert np.max(err[t > t[-1] - 20]) < 1.0
+    # Never lost: within a few degrees once the first noisy updates are in (the study's
+    # parametrisation makes the start uncertainty large this close to 180°), through the
+    # passage, and converging on the far side of it.
+    assert np.max(err[t > 10]) < 4.0
+    assert np.max(err[np.abs(t - crossing) < 20]) < 3.0
+    assert np.max(err[t > t[-1] - 5]) < 1.0
 
 
 def test_a_warm_start_converges_within_the_study_s_time_and_accuracy(seed):

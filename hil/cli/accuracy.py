@@ -11,7 +11,6 @@ Each run is the whole chain on the in-process virtual bus; runs go in parallel.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import time
@@ -20,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from estimator.config import DEFAULT_FILTER
+from hil import jsonout
+from hil.bus import ensure_folder
 from hil.cli.common import add_scenario_arguments, scenario_from_args
 
 
@@ -28,7 +28,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p = sub.add_parser("accuracy", help="accuracy over random seeds, warm and cold start", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     add_scenario_arguments(p)
-    p.add_argument("-f", "--filter", type=Path, default=DEFAULT_FILTER)
+    p.add_argument("-f", "--filter", type=Path,
+                   help="filter file (default: filters/seed.toml, or for another scenario its own model)")  # fmt: skip
     p.add_argument("-n", "--seeds", type=int, default=10, help="number of seeds (default 10)")
     p.add_argument(
         "-j", "--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs (default: all cores)"
@@ -44,10 +45,12 @@ def random_attitude(seed: int) -> tuple[float, float, float, float]:
 
 
 def one_run(
-    scenario_path: str, duration: float | None, filter_path: str, seed: int, regime: str, folder: str
+    scenario_path: str, duration: float | None, filter_path: str | None, seed: int, regime: str, folder: str
 ) -> dict:
-    from estimator.config import load_filter
+    import argparse as _argparse
+
     from estimator.pipeline import run_in_process, warm_start_from_truth
+    from hil.cli.common import filter_from_args
     from hil.scenario import load_scenario, with_overrides
 
     sc = load_scenario(scenario_path)
@@ -58,7 +61,8 @@ def one_run(
         changes["initial"] = {"q_orb2b": random_attitude(seed)}
     sc = with_overrides(sc, **changes)
     warm = warm_start_from_truth(sc, seed=seed) if regime == "warm" else None
-    result = run_in_process(sc, load_filter(filter_path), Path(folder), warm_start=warm, rerun_target=None)
+    cfg = filter_from_args(_argparse.Namespace(filter=filter_path, scenario=scenario_path))
+    result = run_in_process(sc, cfg, Path(folder), warm_start=warm, rerun_target=None)
     acc = result.accuracy.as_dict() if result.accuracy else {}
     return {"seed": seed, "regime": regime, **acc, "wall_time_s": result.emulation.wall_time_s}
 
@@ -66,16 +70,16 @@ def one_run(
 def run(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
     out = args.out or Path("runs") / time.strftime("accuracy-%Y%m%d-%H%M%S")
-    out.mkdir(parents=True, exist_ok=True)
-    jobs = [(str(args.scenario), args.duration, str(args.filter), seed, regime, str(out / f"{regime}-seed{seed}"))
+    ensure_folder(out)
+    jobs = [(str(args.scenario), args.duration, str(args.filter) if args.filter else None, seed, regime, str(out / f"{regime}-seed{seed}"))
             for regime in ("warm", "cold") for seed in range(1, args.seeds + 1)]  # fmt: skip
     started = time.monotonic()
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         results = list(pool.map(one_run, *zip(*jobs, strict=True)))
-    report = {"scenario": sc.source, "filter": str(args.filter), "seeds": args.seeds,
+    report = {"scenario": sc.source, "filter": str(args.filter or "default"), "seeds": args.seeds,
               "duration_s": args.duration or sc.simulation.duration_s, "runs": results,
               "wall_time_s": time.monotonic() - started}  # fmt: skip
-    (out / "accuracy.json").write_text(json.dumps(report, indent=2, default=float) + "\n", encoding="utf-8")
+    (out / "accuracy.json").write_text(jsonout.dumps(report) + "\n", encoding="utf-8")
     print(format_report(results))
     print(f"written: {out / 'accuracy.json'}")
     return 0

@@ -36,6 +36,18 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+def filter_from_args(args: argparse.Namespace):
+    """The filter file given, or, with a scenario other than the seed's and no filter file, a
+    filter whose model and calibration are that scenario's (with the default tuning)."""
+    from estimator.config import DEFAULT_FILTER, filter_for_scenario, load_filter
+
+    if args.filter is not None:
+        return load_filter(args.filter)
+    if Path(args.scenario).resolve() != SEED_SCENARIO.resolve():
+        return filter_for_scenario(args.scenario, load_filter(DEFAULT_FILTER))
+    return load_filter(DEFAULT_FILTER)
+
+
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
     sc = load_scenario(args.scenario)
     if args.duration is not None:

@@ -8,15 +8,14 @@ accuracy beside the study's figures.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
-from estimator.config import DEFAULT_FILTER, load_filter
 from estimator.evaluate import STUDY
 from estimator.pipeline import run_in_process, warm_start_from_truth, write_summary
-from hil.cli.common import add_scenario_arguments, progress_bar, scenario_from_args
+from hil import jsonout
+from hil.cli.common import add_scenario_arguments, filter_from_args, progress_bar, scenario_from_args
 from hil.shutdown import StopRequested
 
 
@@ -25,7 +24,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     add_scenario_arguments(p)
     p.add_argument(
-        "-f", "--filter", type=Path, default=DEFAULT_FILTER, help="filter file (default: filters/seed.toml)"
+        "-f",
+        "--filter",
+        type=Path,
+        help="filter file (default: filters/seed.toml, or for another scenario its own model with that tuning)",
     )
     p.add_argument("-o", "--out", type=Path, help="run folder (default: runs/demo-<date>-<time>)")
     p.add_argument(
@@ -40,7 +42,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 
 def run(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
-    cfg = load_filter(args.filter)
+    cfg = filter_from_args(args)
     out = args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
     warm = warm_start_from_truth(sc) if args.warm_start else None
     update, close_bar = progress_bar(sc.simulation.duration_s, "demo") if not args.json else (None, None)
@@ -52,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
             if close_bar:
                 close_bar()
     summary = write_summary(result, sc, cfg, "warm" if warm else "cold")
-    print(json.dumps(summary, indent=2, default=float) if args.json else format_table(summary, out))
+    print(jsonout.dumps(summary) if args.json else format_table(summary, out))
     if stop.requested:
         print(f"hil demo: stopped by {stop.signal_name} at {result.emulation.mission_time_s:.0f} s; files closed",
               file=sys.stderr)  # fmt: skip

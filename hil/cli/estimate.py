@@ -8,7 +8,6 @@ rejected (by reason) and lost frames are printed on exit and written as JSON.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import threading
 import time
@@ -20,9 +19,11 @@ from estimator.config import DEFAULT_FILTER, load_filter
 from estimator.core import Estimator
 from estimator.node import CsvSink, EstimatorNode
 from estimator.rerun_log import RerunLog
-from hil.bus import SafeWriter, check_record_path, open_bus, resolve_bus_config
+from hil import jsonout
+from hil.bus import SafeWriter, check_record_path, ensure_folder, open_bus, resolve_bus_config
 from hil.cli.common import add_bus_arguments, positive_float
 from hil.codec import Codec
+from hil.errors import HilError
 from hil.shutdown import StopRequested
 
 
@@ -51,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_filter(args.filter)
     config = resolve_bus_config(args.interface, args.channel, bitrate=args.bitrate)
     out = args.out or Path("runs") / time.strftime("estimate-%Y%m%d-%H%M%S")
-    out.mkdir(parents=True, exist_ok=True)
+    ensure_folder(out)
     if args.record:
         check_record_path(args.record)
     codec = Codec.load()
@@ -85,6 +86,8 @@ def run(args: argparse.Namespace) -> int:
             while not stop.requested and (
                 args.duration is None or time.monotonic() - started < args.duration
             ):
+                if notifier.exception is not None:  # the receive thread died: say so, do not idle on
+                    break
                 time.sleep(0.05)
     finally:
         if notifier is not None:
@@ -94,8 +97,10 @@ def run(args: argparse.Namespace) -> int:
             if closer is not None:
                 closer()
         bus.shutdown()
+    if notifier is not None and notifier.exception is not None:
+        raise HilError(f"the bus listener stopped: {type(notifier.exception).__name__}: {notifier.exception}")
     stats = node.stats()
-    (out / "stats.json").write_text(json.dumps(stats, indent=2, default=float) + "\n", encoding="utf-8")
+    (out / "stats.json").write_text(jsonout.dumps(stats) + "\n", encoding="utf-8")
     rejected = ", ".join(f"{k} {v}" for k, v in stats["rejected"].items()) or "none"
     lost = ", ".join(f"{k} {v}" for k, v in stats["lost"].items()) or "none"
     print(f"received {stats['received']} frames, accepted {stats['accepted']}, rejected: {rejected}; lost: {lost}; "

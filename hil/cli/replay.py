@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -15,7 +14,8 @@ from estimator.evaluate import evaluate
 from estimator.node import CsvSink, EstimatorNode, RowCollector
 from estimator.replay import replay_into
 from estimator.rerun_log import RerunLog
-from hil.bus import open_bus, resolve_bus_config
+from hil import jsonout
+from hil.bus import ensure_folder, open_bus, resolve_bus_config
 from hil.cli.common import add_bus_arguments, positive_float
 from hil.codec import Codec
 from hil.errors import HilError
@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     if args.warm_start and truth is None:
         raise HilError("--warm-start needs the truth (--truth FILE)")
     out = args.out or capture.with_name(capture.stem + ".replay")
-    out.mkdir(parents=True, exist_ok=True)
+    ensure_folder(out)
     codec = Codec.load()
     rerun = None
     if args.rerun != "none":
@@ -96,9 +96,9 @@ def run(args: argparse.Namespace) -> int:
         "bus": node.stats(),
         "files": {"estimates": str(out / "estimates.csv"), "rrd": str(out / "run.rrd") if rerun else None},
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n", encoding="utf-8")
+    (out / "summary.json").write_text(jsonout.dumps(summary) + "\n", encoding="utf-8")
     if args.json:
-        print(json.dumps(summary, indent=2, default=float))
+        print(jsonout.dumps(summary))
     else:
         print(f"replayed {frames} frames of {capture}: {len(rows)} filter updates, "
               f"{node.estimator.published} estimates -> {out / 'estimates.csv'}")  # fmt: skip
