@@ -40,6 +40,9 @@ ROW_FIELDS = (
     "nu_x", "nu_y", "nu_z", "nis", "mode", "flags", "hypotheses",
 )  # fmt: skip
 KIND_GYRO, KIND_MAG = 0, 1
+# A reading at the end of its frame's range (ICD: ±2 rad/s, ±163.84 µT, one step short of
+# the end) is saturated: the true value lies somewhere beyond it, so it is not used.
+SATURATED_AT = {KIND_GYRO: 2.0 - 2.0**-14, KIND_MAG: 163.835}
 
 
 class ClockMap:
@@ -157,6 +160,7 @@ class Estimator:
         self._publish_period_s = 1.0 / cfg.service.publish_rate_hz
         self._seq = 0
         self._reset_flag = False
+        self._rejected_flag = False
         self.published = 0
 
     # ------------------------------------------------------------------ inputs
@@ -185,6 +189,10 @@ class Estimator:
     def _measurement(self, timestamp_s: float, kind: int, z: np.ndarray) -> list[Record]:
         if not self.clock.ready:
             self.counts["awaiting_clock"] += 1
+            return []
+        if max(abs(z[0]), abs(z[1]), abs(z[2])) >= SATURATED_AT[kind] - 1e-9:
+            self.counts["saturated_rejected"] += 1
+            self._rejected_flag = True
             return []
         t = self.clock.mission_time(timestamp_s)
         if kind == KIND_GYRO:
@@ -347,6 +355,8 @@ class Estimator:
             flags |= Flags.MAG_STALE
         if self._reset_flag:
             flags |= Flags.RESET
+        if self._rejected_flag:
+            flags |= Flags.MEAS_REJECTED
         if flags & (Flags.GYRO_STALE | Flags.MAG_STALE):
             return Mode.DEGRADED, flags
         if len(self.bank) > 1 or sigma_att_deg(self.best.p) > self.cfg.service.track_sigma_deg:
@@ -380,7 +390,7 @@ class Estimator:
         mode, flags = self.mode_and_flags(t)
         seq = self._seq
         self._seq = (self._seq + 1) & 0xFF
-        self._reset_flag = False
+        self._reset_flag = self._rejected_flag = False
         self.published += 1
         return [
             AttQuat(timestamp_s, seq, (float(q[1]), float(q[2]), float(q[3]))),

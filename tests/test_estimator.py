@@ -148,3 +148,47 @@ def test_the_clock_map_follows_a_bus_that_runs_at_another_rate_and_offset():
         clock.add(1.7e9 + 2.5 * k, float(k))
         if k >= 1:
             assert clock.mission_time(1.7e9 + 2.5 * (k + 0.4)) == pytest.approx(k + 0.4, abs=1e-6)
+
+
+def test_a_saturated_reading_is_not_used_and_flags_meas_rejected(seed):
+    """A gyro frame at the end of its range says only that the rate is beyond it."""
+    from hil.codec import AttStatus, Flags, GyroRate
+
+    sc = with_overrides(seed, simulation={"duration_s": 30.0})
+    codec = Codec.load()
+    rx = Receiver(codec)
+    est = Estimator(load_filter())
+    statuses = []
+    for _, frames in Emulator(sc, codec).frames(sc.simulation.duration_s):
+        for msg in frames:
+            rec = rx.accept(msg)
+            if isinstance(rec, GyroRate) and rec.seq == 200:
+                rec = GyroRate(rec.timestamp_s, rec.seq, (2.0, rec.rate_rad_s[1], rec.rate_rad_s[2]))
+            if rec is not None:
+                statuses += [r for r in est.process(rec) if isinstance(r, AttStatus)]
+    assert est.counts["saturated_rejected"] == 1
+    flagged = [s for s in statuses if s.flags & Flags.MEAS_REJECTED]
+    assert len(flagged) == 1
+
+
+def test_a_restart_of_the_boards_restarts_the_estimate(seed):
+    """Mission time going back (the boards or the OBC restarted) starts the filter afresh
+    instead of calling every later frame late."""
+    sc = with_overrides(seed, simulation={"duration_s": 40.0})
+    codec = Codec.load()
+    est = Estimator(load_filter())
+    published_per_run = []
+    for run in range(2):
+        rx = Receiver(codec)
+        before = est.published
+        for _, frames in Emulator(with_overrides(sc, simulation={"seed": 10 + run}), codec).frames(
+            40.0, 1000.0 * run
+        ):
+            for msg in frames:
+                rec = rx.accept(msg)
+                if rec is not None:
+                    est.process(rec)
+        published_per_run.append(est.published - before)
+    assert est.counts["restarts"] == 1
+    assert est.counts["late"] < 5
+    assert all(n > 350 for n in published_per_run)
