@@ -74,7 +74,7 @@ class Init:
 
     hypotheses: int = spec(lo=1, hi=64, default=8)  # attitudes tried about the measured field
     sigma_rate_rad_s: float = spec(lo=0.0, lo_open=True, default=0.005)
-    select_after_s: float = spec(lo=0.0, default=120.0)
+    select_after_s: float = spec(lo=0.0, default=30.0)
     select_by_s: float = spec(lo=0.0, default=900.0)
     select_margin: float = spec(lo=0.0, default=20.0)  # −2 log-likelihood lead of the winner
     prune_after_s: float = spec(lo=0.0, default=10.0)
