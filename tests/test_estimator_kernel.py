@@ -132,3 +132,51 @@ def test_the_kernel_equals_filterpy_s_extended_kalman_filter_over_100_steps(mode
         np.testing.assert_allclose(ref.x.ravel(), x, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(ref.P, p, rtol=1e-9, atol=1e-16)
     assert np.linalg.eigvalsh(p).min() > 0
+
+
+def test_the_production_step_equals_filterpy_followed_by_the_same_reference_fold(model):
+    """``ekf_step``, the one call the service and replay make per frame, against filterpy's
+    EKF doing the predict and update, with the reference fold applied to its state too."""
+    rng = np.random.default_rng(16)
+    x = np.array([0.0, 0.0, 0.0, 0.01, -0.008, 0.012])
+    p = np.diag([1e-3] * 3 + [1e-5] * 3)
+    q_ref = quat_from_axis_angle(rng.standard_normal(3), 1.1)
+    ref_x, ref_p, ref_q = x.copy(), p.copy(), q_ref.copy()
+    t, temp = 100.0, 17.5
+    for step in range(100):
+        t_next = t + 0.05
+        is_mag = bool(step % 2)
+        truth_like = k.attitude(x, q_ref)
+        env_mid, env_end = model.environment(t + 0.025), model.environment(t_next)
+        c_ref = k.quat_to_dcm_t(ref_q)
+        if is_mag:
+            z = k.mag_model(np.zeros(6), k.quat_to_dcm_t(truth_like), env_end[8:11], model.mag_m_inv,
+                            model.mag_x0_ut)[0] + rng.standard_normal(3) * 0.88  # fmt: skip
+        else:
+            z = x[3:6] + rng.standard_normal(3) * 1.85e-3
+        x, p, q_ref, _, _, _ = k.ekf_step(x, p, q_ref, t, t_next, is_mag, z, temp, *model.step_args())
+
+        ekf = ReferenceEKF(lambda y, c=c_ref, e=env_mid: k.propagate(y, 0.05, model.max_step_s, c, e, model.inertia,
+                                                                     model.inertia_inv, model.aero)[0])  # fmt: skip
+        ekf.x, ekf.P = ref_x.reshape(6, 1).copy(), ref_p.copy()
+        _, phi = k.propagate(
+            ref_x, 0.05, model.max_step_s, c_ref, env_mid, model.inertia, model.inertia_inv, model.aero
+        )
+        ekf.F, ekf.Q = phi, np.diag(model.q_diag_per_s * 0.05)
+        ekf.predict()
+        prior = ekf.x.ravel()
+        if is_mag:
+            hx, jac = k.mag_model(prior, c_ref, env_end[8:11], model.mag_m_inv, model.mag_x0_ut)
+            r = model.r_mag
+        else:
+            drift = k.gyro_drift(temp, model.gyro_alpha, model.gyro_ref_temp_degc)
+            hx, jac = k.gyro_model(prior, model.gyro_a_inv, drift)
+            r = model.r_gyro
+        ekf.update(
+            z.reshape(3, 1), HJacobian=lambda _x, j=jac: j, Hx=lambda _x, h=hx: h.reshape(3, 1), R=np.diag(r)
+        )
+        ref_x, ref_p, ref_q = k.reset_reference(ekf.x.ravel(), ekf.P, ref_q)
+        t = t_next
+        np.testing.assert_allclose(x, ref_x, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(p, ref_p, rtol=1e-9, atol=1e-16)
+        np.testing.assert_allclose(q_ref, ref_q, rtol=1e-9, atol=1e-12)
