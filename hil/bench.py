@@ -146,21 +146,25 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
 # ----------------------------------------------------------------------------- replay
 
 
+def record_scenario(sc, path: Path) -> None:
+    """Emulate ``sc`` flat out on a virtual bus and record it to ``path``."""
+    config = resolve_bus_config("virtual", f"bench-{time.monotonic_ns()}")
+    bus = open_bus(config, preserve_timestamps=True)
+    recorder = Recorder(config, path)
+    try:
+        run_on_bus(Emulator(sc, Codec.load()), bus, sc.simulation.duration_s, recorder=recorder)
+    finally:
+        recorder.close()
+        bus.shutdown()
+
+
 def make_capture(folder: Path, orbits: float = 1.0) -> tuple[Path, Path]:
     """A one-orbit capture of the seed scenario as .log and .blf (made once, then reused)."""
     folder.mkdir(parents=True, exist_ok=True)
     log, blf = folder / "orbit.log", folder / "orbit.blf"
     if not log.exists():
         sc = load_scenario(SEED_SCENARIO)
-        sc = with_overrides(sc, simulation={"duration_s": sc.orbit.period_s * orbits})
-        config = resolve_bus_config("virtual", f"bench-{time.monotonic_ns()}")
-        bus = open_bus(config, preserve_timestamps=True)
-        recorder = Recorder(config, log)
-        try:
-            run_on_bus(Emulator(sc, Codec.load()), bus, sc.simulation.duration_s, recorder=recorder)
-        finally:
-            recorder.close()
-            bus.shutdown()
+        record_scenario(with_overrides(sc, simulation={"duration_s": sc.orbit.period_s * orbits}), log)
     if not blf.exists():
         with can.LogReader(str(log)) as reader, can.Logger(str(blf)) as writer:
             for msg in reader:
@@ -264,14 +268,7 @@ def live_capture(folder: Path) -> Path:
         sc = with_overrides(
             sc, simulation={"duration_s": 300.0}, gyro={"rate_hz": 200.0}, mag={"rate_hz": 100.0}
         )
-        config = resolve_bus_config("virtual", f"bench-{time.monotonic_ns()}")
-        bus = open_bus(config, preserve_timestamps=True)
-        recorder = Recorder(config, path)
-        try:
-            run_on_bus(Emulator(sc, Codec.load()), bus, sc.simulation.duration_s, recorder=recorder)
-        finally:
-            recorder.close()
-            bus.shutdown()
+        record_scenario(sc, path)
     return path
 
 
