@@ -235,6 +235,19 @@ def environment(
 
 
 @jit
+def _rot_t3(a0: float, a1: float, a2: float, q0: float, v0: float, v1: float, v2: float):
+    """:func:`rot_t` on scalars (no arrays: the RK4 stages call it a dozen times a step)."""
+    c0 = a1 * v2 - a2 * v1
+    c1 = a2 * v0 - a0 * v2
+    c2 = a0 * v1 - a1 * v0
+    return (
+        v0 - 2.0 * q0 * c0 + 2.0 * (a1 * c2 - a2 * c1),
+        v1 - 2.0 * q0 * c1 + 2.0 * (a2 * c0 - a0 * c2),
+        v2 - 2.0 * q0 * c2 + 2.0 * (a0 * c1 - a1 * c0),
+    )
+
+
+@jit
 def dynamics(
     x: np.ndarray,
     c_ref: np.ndarray,
@@ -245,22 +258,64 @@ def dynamics(
 ) -> np.ndarray:
     """f(x): [vector part of ½ q ⊗ [0, ω_orb] ; I⁻¹(M_ext − ω × Iω)], MODEL.md's filter model.
 
-    ``c_ref = A_orb2b(q_ref)``: ORB vectors enter as ``R(q_rel)ᵀ c_ref v_orb``.
+    ``c_ref = A_orb2b(q_ref)``: ORB vectors enter as ``R(q_rel)ᵀ c_ref v_orb``. Written on
+    scalars, it allocates only its result.
     """
-    qv = x[0:3]
-    w = x[3:6]
-    q0 = scalar_part(qv)
-    w_rel = w - rot_t(qv, mv(c_ref, env[0:3]))
+    a0, a1, a2 = x[0], x[1], x[2]
+    w0, w1, w2 = x[3], x[4], x[5]
+    q0 = scalar_part(x[0:3])
+    # ω_orb = ω_B − A_orb2b ω_ORB/ECI
+    u0 = c_ref[0, 0] * env[0] + c_ref[0, 1] * env[1] + c_ref[0, 2] * env[2]
+    u1 = c_ref[1, 0] * env[0] + c_ref[1, 1] * env[1] + c_ref[1, 2] * env[2]
+    u2 = c_ref[2, 0] * env[0] + c_ref[2, 1] * env[1] + c_ref[2, 2] * env[2]
+    r0, r1, r2 = _rot_t3(a0, a1, a2, q0, u0, u1, u2)
+    o0, o1, o2 = w0 - r0, w1 - r1, w2 - r2
     out = np.empty(6)
-    out[0:3] = 0.5 * (q0 * w_rel + cross3(qv, w_rel))
-    e_b = rot_t(qv, c_ref[:, 2].copy())
-    torque = aero[7] * 3.0 * env[3] * cross3(e_b, mv(inertia, e_b))
-    v2 = dot(env[4:7], env[4:7])
-    if aero[0] > 0.0 and v2 > 0.0:
-        e_v = rot_t(qv, mv(c_ref, env[4:7] / np.sqrt(v2)))
-        torque += -0.5 * env[7] * aero[0] * v2 * cross3(aero[4:7], e_v)
-    out[3:6] = mv(inertia_inv, torque - cross3(w, mv(inertia, w)))
+    out[0] = 0.5 * (q0 * o0 + a1 * o2 - a2 * o1)
+    out[1] = 0.5 * (q0 * o1 + a2 * o0 - a0 * o2)
+    out[2] = 0.5 * (q0 * o2 + a0 * o1 - a1 * o0)
+    # Gravity gradient: 3 n² e × I e, e the local vertical in body axes.
+    e0, e1, e2 = _rot_t3(a0, a1, a2, q0, c_ref[0, 2], c_ref[1, 2], c_ref[2, 2])
+    ie0 = inertia[0, 0] * e0 + inertia[0, 1] * e1 + inertia[0, 2] * e2
+    ie1 = inertia[1, 0] * e0 + inertia[1, 1] * e1 + inertia[1, 2] * e2
+    ie2 = inertia[2, 0] * e0 + inertia[2, 1] * e1 + inertia[2, 2] * e2
+    g = aero[7] * 3.0 * env[3]
+    t0 = g * (e1 * ie2 - e2 * ie1)
+    t1 = g * (e2 * ie0 - e0 * ie2)
+    t2 = g * (e0 * ie1 - e1 * ie0)
+    v2 = env[4] * env[4] + env[5] * env[5] + env[6] * env[6]
+    if aero[0] > 0.0 and v2 > 0.0:  # drag −½ρC_D S v² e_v at the centre of pressure r_a
+        vn = np.sqrt(v2)
+        h0, h1, h2 = env[4] / vn, env[5] / vn, env[6] / vn
+        s0 = c_ref[0, 0] * h0 + c_ref[0, 1] * h1 + c_ref[0, 2] * h2
+        s1 = c_ref[1, 0] * h0 + c_ref[1, 1] * h1 + c_ref[1, 2] * h2
+        s2 = c_ref[2, 0] * h0 + c_ref[2, 1] * h1 + c_ref[2, 2] * h2
+        ev0, ev1, ev2 = _rot_t3(a0, a1, a2, q0, s0, s1, s2)
+        k = -0.5 * env[7] * aero[0] * v2
+        t0 += k * (aero[5] * ev2 - aero[6] * ev1)
+        t1 += k * (aero[6] * ev0 - aero[4] * ev2)
+        t2 += k * (aero[4] * ev1 - aero[5] * ev0)
+    iw0 = inertia[0, 0] * w0 + inertia[0, 1] * w1 + inertia[0, 2] * w2
+    iw1 = inertia[1, 0] * w0 + inertia[1, 1] * w1 + inertia[1, 2] * w2
+    iw2 = inertia[2, 0] * w0 + inertia[2, 1] * w1 + inertia[2, 2] * w2
+    m0 = t0 - (w1 * iw2 - w2 * iw1)
+    m1 = t1 - (w2 * iw0 - w0 * iw2)
+    m2 = t2 - (w0 * iw1 - w1 * iw0)
+    for i in range(3):
+        out[3 + i] = inertia_inv[i, 0] * m0 + inertia_inv[i, 1] * m1 + inertia_inv[i, 2] * m2
     return out
+
+
+@jit
+def _skew_entry(v0: float, v1: float, v2: float, i: int, j: int) -> float:
+    """[v ×] at row i, column j."""
+    if i == j:
+        return 0.0
+    if i == 0:
+        return -v2 if j == 1 else v1
+    if i == 1:
+        return v2 if j == 0 else -v0
+    return -v1 if j == 0 else v0
 
 
 @jit
@@ -272,31 +327,76 @@ def dynamics_jacobian(
     inertia_inv: np.ndarray,
     aero: np.ndarray,
 ) -> np.ndarray:
-    """F = ∂f/∂x, analytic, 6×6."""
+    """F = ∂f/∂x, analytic, 6×6:
+
+    ∂q̇/∂qv = ½(−ω_orb qvᵀ/q0 − [ω_orb ×] − (q0 I + [qv ×]) J(u)),  ∂q̇/∂ω = ½(q0 I + [qv ×]),
+    ∂ω̇/∂qv = I⁻¹(3n² ([e ×] I − [Ie ×]) J(e_ref) + k_a [r_a ×] J(v_ref)),
+    ∂ω̇/∂ω = −I⁻¹([ω ×] I − [Iω ×]),
+
+    J(v) = ∂(R(q)ᵀ v)/∂qv (:func:`rot_t_jacobian`), u the ORB rate, e_ref the vertical and
+    v_ref the velocity direction, all in reference-body axes.
+    """
+    a0, a1, a2 = x[0], x[1], x[2]
+    w0, w1, w2 = x[3], x[4], x[5]
     qv = x[0:3]
-    w = x[3:6]
     q0 = scalar_part(qv)
     u = mv(c_ref, env[0:3])
-    w_rel = w - rot_t(qv, u)
-    dwrel_dq = -rot_t_jacobian(qv, u)
-    left = q0 * np.eye(3) + skew(qv)
+    r0, r1, r2 = _rot_t3(a0, a1, a2, q0, u[0], u[1], u[2])
+    o0, o1, o2 = w0 - r0, w1 - r1, w2 - r2
+    ju = rot_t_jacobian(qv, u)
     jac = np.zeros((6, 6))
-    jac[0:3, 0:3] = 0.5 * (-outer3(w_rel, qv) / q0 - skew(w_rel) + mm(left, dwrel_dq))
-    jac[0:3, 3:6] = 0.5 * left
-    z_ref = c_ref[:, 2].copy()
-    e_b = rot_t(qv, z_ref)
-    dtorque_dq = (
-        aero[7]
-        * 3.0
-        * env[3]
-        * mm(mm(skew(e_b), inertia) - skew(mv(inertia, e_b)), rot_t_jacobian(qv, z_ref))
-    )
-    v2 = dot(env[4:7], env[4:7])
+    for i in range(3):
+        oi = (o0, o1, o2)[i]
+        for j in range(3):
+            lj = 0.0  # ((q0 I + [qv ×]) J(u))[i, j]
+            for c in range(3):
+                left = (q0 if i == c else 0.0) + _skew_entry(a0, a1, a2, i, c)
+                lj += left * ju[c, j]
+            jac[i, j] = 0.5 * (-oi * qv[j] / q0 - _skew_entry(o0, o1, o2, i, j) - lj)
+            jac[i, 3 + j] = 0.5 * ((q0 if i == j else 0.0) + _skew_entry(a0, a1, a2, i, j))
+    # Torque sensitivity to the attitude, body axes: 3×3.
+    dt = np.zeros((3, 3))
+    e0, e1, e2 = _rot_t3(a0, a1, a2, q0, c_ref[0, 2], c_ref[1, 2], c_ref[2, 2])
+    ie = (inertia[0, 0] * e0 + inertia[0, 1] * e1 + inertia[0, 2] * e2,
+          inertia[1, 0] * e0 + inertia[1, 1] * e1 + inertia[1, 2] * e2,
+          inertia[2, 0] * e0 + inertia[2, 1] * e1 + inertia[2, 2] * e2)  # fmt: skip
+    g = aero[7] * 3.0 * env[3]
+    if g != 0.0:
+        jz = rot_t_jacobian(qv, c_ref[:, 2].copy())
+        for i in range(3):
+            for c in range(3):
+                d_ic = 0.0  # ([e ×] I − [Ie ×])[i, c]
+                for m in range(3):
+                    d_ic += _skew_entry(e0, e1, e2, i, m) * inertia[m, c]
+                d_ic -= _skew_entry(ie[0], ie[1], ie[2], i, c)
+                for j in range(3):
+                    dt[i, j] += g * d_ic * jz[c, j]
+    v2 = env[4] * env[4] + env[5] * env[5] + env[6] * env[6]
     if aero[0] > 0.0 and v2 > 0.0:
-        v_ref = mv(c_ref, env[4:7] / np.sqrt(v2))
-        dtorque_dq += -0.5 * env[7] * aero[0] * v2 * mm(skew(aero[4:7]), rot_t_jacobian(qv, v_ref))
-    jac[3:6, 0:3] = mm(inertia_inv, dtorque_dq)
-    jac[3:6, 3:6] = -mm(inertia_inv, mm(skew(w), inertia) - skew(mv(inertia, w)))
+        jv = rot_t_jacobian(qv, mv(c_ref, env[4:7] / np.sqrt(v2)))
+        k = -0.5 * env[7] * aero[0] * v2
+        for i in range(3):
+            for c in range(3):
+                s_ic = k * _skew_entry(aero[4], aero[5], aero[6], i, c)
+                if s_ic != 0.0:
+                    for j in range(3):
+                        dt[i, j] += s_ic * jv[c, j]
+    iw = (inertia[0, 0] * w0 + inertia[0, 1] * w1 + inertia[0, 2] * w2,
+          inertia[1, 0] * w0 + inertia[1, 1] * w1 + inertia[1, 2] * w2,
+          inertia[2, 0] * w0 + inertia[2, 1] * w1 + inertia[2, 2] * w2)  # fmt: skip
+    for i in range(3):
+        for j in range(3):
+            acc_q = 0.0
+            acc_w = 0.0
+            for c in range(3):
+                acc_q += inertia_inv[i, c] * dt[c, j]
+                b_cj = 0.0  # ([ω ×] I − [Iω ×])[c, j]
+                for m in range(3):
+                    b_cj += _skew_entry(w0, w1, w2, c, m) * inertia[m, j]
+                b_cj -= _skew_entry(iw[0], iw[1], iw[2], c, j)
+                acc_w += inertia_inv[i, c] * b_cj
+            jac[3 + i, j] = acc_q
+            jac[3 + i, 3 + j] = -acc_w
     return jac
 
 
@@ -445,13 +545,20 @@ def reset_reference(
     """
     qv = x[0:3]
     q0 = scalar_part(qv)
-    g = np.eye(6)
-    g[0:3, 0:3] = q0 * np.eye(3) + outer3(qv, qv) / q0 - skew(qv)
+    g = q0 * np.eye(3) + outer3(qv, qv) / q0 - skew(qv)
     q = attitude(x, q_ref)
     x_new = x.copy()
     x_new[0:3] = 0.0
-    p_new = mmt(mm(g, p), g)
-    return x_new, 0.5 * (p_new + p_new.T), q
+    # diag(G, I) P diag(G, I)ᵀ by blocks: [[G Pqq Gᵀ, G Pqω], [(G Pqω)ᵀ, Pωω]].
+    p_new = p.copy()
+    pqq = mmt(mm(g, p[0:3, 0:3]), g)
+    pqw = mm(g, p[0:3, 3:6])
+    for i in range(3):
+        for j in range(3):
+            p_new[i, j] = 0.5 * (pqq[i, j] + pqq[j, i])
+            p_new[i, 3 + j] = pqw[i, j]
+            p_new[3 + j, i] = pqw[i, j]
+    return x_new, p_new, q
 
 
 @jit
