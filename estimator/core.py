@@ -32,6 +32,7 @@ from hil.codec import (
     ObcTime,
     Record,
 )
+from hil.quaternion import quat_mul
 
 ROW_FIELDS = (
     "t_s", "kind", "q0", "q1", "q2", "q3", "omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s",
@@ -150,8 +151,6 @@ class Estimator:
         self.t_s: float | None = None  # the filter's time (mission seconds)
         self.t_init_s: float | None = None
         self.temp_gyro_degc: float | None = None
-        self.temp_mag_degc: float | None = None
-        self.hk_status = {"GYRO": 0, "MAG": 0}
         self._last_gyro_s: float | None = None
         self._last_mag_s: float | None = None
         self._pending_gyro: np.ndarray | None = None
@@ -178,10 +177,8 @@ class Estimator:
             self.clock.add(rec.timestamp_s, rec.mission_time_s)
         elif isinstance(rec, GyroHk):
             self.temp_gyro_degc = rec.temp_degc
-            self.hk_status["GYRO"] = rec.status
         elif isinstance(rec, MagHk):
-            self.temp_mag_degc = rec.temp_degc
-            self.hk_status["MAG"] = rec.status
+            pass  # the magnetometer's model has no temperature term
         else:
             self.counts["estimate_frames_ignored"] += 1
         return []
@@ -273,7 +270,7 @@ class Estimator:
         for k in range(n):
             phi = 2 * math.pi * k / n
             about_field = np.concatenate(([math.cos(phi / 2)], math.sin(phi / 2) * u))
-            q = kernel.quat_mul4(q_align, about_field)
+            q = quat_mul(q_align, about_field)
             bank.append(Hypothesis(np.concatenate((np.zeros(3), omega)), p0.copy(), q))
         return bank
 

@@ -19,12 +19,15 @@ from __future__ import annotations
 import numpy as np
 
 from hil._jit import jit
+from hil.geomag import dipole_field, tilted_dipole_eci
+from hil.orbit import dcm_eci2orb
+from hil.quaternion import dcm_orb2b, quat_mul
+from hil.sensors import gyro_drift_rad_s
 
 # Layout of the flat parameter arrays (see estimator.model.FilterModel).
 # orbit: a, e, n, M0, mu, circular(0/1), R_e ; plus pf2eci (3×3)
 # aero:  cd_area, rho0, h0, H, r_cp x, y, z, gravity_gradient_on
 # field: b0_t, kx, ky, kz, tilted(0/1), gmst0_rad, r_ref
-OMEGA_EARTH = 7.2921150e-5
 
 
 # Small dense products written as loops: numba hands `@` on 2-D arrays to BLAS, whose
@@ -197,15 +200,9 @@ def environment(
     """
     r, v = kepler_rv(t_s, orbit, pf2eci)
     rn = np.sqrt(dot(r, r))
-    z = r / rn
     h = cross3(r, v)
     hn = np.sqrt(dot(h, h))
-    y = h / hn
-    x = cross3(y, z)
-    a_in2orb = np.empty((3, 3))
-    a_in2orb[0, :] = x
-    a_in2orb[1, :] = y
-    a_in2orb[2, :] = z
+    a_in2orb = dcm_eci2orb(r, v)
     out = np.empty(11)
     mu = orbit[4]
     if orbit[5] != 0.0:
@@ -220,14 +217,10 @@ def environment(
         out[4:7] = mv(a_in2orb, v)
         alt = rn - orbit[6]
     out[7] = aero[1] * np.exp(-(alt - aero[2]) / aero[3])
-    # Dipole field: B = −(b0 r_ref³ / r⁵)(k r² − 3 (k·r) r).
     k = field[1:4].copy()
     if field[4] != 0.0:
-        th = field[5] + OMEGA_EARTH * t_s
-        c, s = np.cos(th), np.sin(th)
-        k = np.array([c * k[0] - s * k[1], s * k[0] + c * k[1], k[2]])
-    b_eci = -(field[0] * field[6] ** 3 / rn**5) * (k * rn * rn - 3.0 * dot(k, r) * r)
-    out[8:11] = mv(a_in2orb, b_eci) * 1e6
+        k = tilted_dipole_eci(k, t_s, field[5])
+    out[8:11] = mv(a_in2orb, dipole_field(r, k, field[0], field[6])) * 1e6
     return out
 
 
@@ -476,18 +469,6 @@ def gyro_model(x: np.ndarray, a_inv: np.ndarray, drift_rad_s: np.ndarray):
 
 
 @jit
-def gyro_drift(temp_degc: float, alpha: np.ndarray, ref_temp_degc: float) -> np.ndarray:
-    """α(T) = Σ_k alpha[k] (T − T_ref)^k."""
-    out = np.zeros(3)
-    d = temp_degc - ref_temp_degc
-    pw = 1.0
-    for k in range(alpha.shape[0]):
-        out += alpha[k] * pw
-        pw *= d
-    return out
-
-
-@jit
 def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, hx: np.ndarray, jac: np.ndarray, r_diag: np.ndarray):
     """Kalman correction in Joseph form. Returns x⁺, P⁺, innovation ν, its covariance S, NIS.
 
@@ -512,21 +493,9 @@ def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, hx: np.ndarray, jac: np.
 
 
 @jit
-def quat_mul4(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    return np.array(
-        [
-            p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3],
-            p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2],
-            p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1],
-            p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0],
-        ]
-    )
-
-
-@jit
 def attitude(x: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
     """The full attitude q_ref ⊗ [q0, qv], unit, orbital frame → body."""
-    q = quat_mul4(q_ref, np.array([scalar_part(x[0:3]), x[0], x[1], x[2]]))
+    q = quat_mul(q_ref, np.array([scalar_part(x[0:3]), x[0], x[1], x[2]]))
     return q / np.sqrt(dot(q, q))
 
 
@@ -559,19 +528,6 @@ def reset_reference(
             p_new[i, 3 + j] = pqw[i, j]
             p_new[3 + j, i] = pqw[i, j]
     return x_new, p_new, q
-
-
-@jit
-def quat_to_dcm_t(q: np.ndarray) -> np.ndarray:
-    """A_orb2b(q) = R(q)ᵀ for a full unit quaternion."""
-    q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
-    return np.array(
-        [
-            [1 - 2 * (q2 * q2 + q3 * q3), 2 * (q1 * q2 + q0 * q3), 2 * (q1 * q3 - q0 * q2)],
-            [2 * (q1 * q2 - q0 * q3), 1 - 2 * (q1 * q1 + q3 * q3), 2 * (q2 * q3 + q0 * q1)],
-            [2 * (q1 * q3 + q0 * q2), 2 * (q2 * q3 - q0 * q1), 1 - 2 * (q1 * q1 + q2 * q2)],
-        ]
-    )
 
 
 @jit
@@ -608,14 +564,14 @@ def ekf_step(
     """
     dt = t_to_s - t_from_s
     env = environment(t_from_s + 0.5 * dt, orbit, pf2eci, aero, field)
-    c_ref = quat_to_dcm_t(q_ref)
+    c_ref = dcm_orb2b(q_ref)
     x, p = predict(x, p, dt, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_diag_per_s)
     if is_mag:
         b_orb = environment(t_to_s, orbit, pf2eci, aero, field)[8:11] if dt > 0.0 else env[8:11]
         hx, jac = mag_model(x, c_ref, b_orb, m_inv, x0_ut)
         x, p, nu, s, nis = update(x, p, z, hx, jac, r_mag)
     else:
-        hx, jac = gyro_model(x, a_inv, gyro_drift(temp_gyro_degc, alpha, ref_temp_degc))
+        hx, jac = gyro_model(x, a_inv, gyro_drift_rad_s(temp_gyro_degc, alpha, ref_temp_degc))
         x, p, nu, s, nis = update(x, p, z, hx, jac, r_gyro)
     _, det = inv3(s)
     x, p, q_ref = reset_reference(x, p, q_ref)

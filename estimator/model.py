@@ -9,8 +9,9 @@ import numpy as np
 
 from estimator import kernel
 from estimator.config import FilterConfig
-from hil.geomag import R_GEOMAG_REF_M, axial_dipole_eci, igrf_dipole_ecef
+from hil.geomag import R_GEOMAG_REF_M, dipole_model
 from hil.orbit import MU_EARTH_M3_S2, R_EARTH_M, _perifocal_to_eci, mean_motion_rad_s, true_to_mean_anomaly
+from hil.sensors import gyro_drift_rad_s
 
 
 @dataclass(frozen=True)
@@ -52,11 +53,8 @@ class FilterModel:
             1.0 if cfg.torques.gravity_gradient else 0.0,
         ])  # fmt: skip
         f = cfg.field
-        if f.model == "axial":
-            k, b0, tilted = axial_dipole_eci(f.g10_nt), abs(f.g10_nt) * 1e-9, 0.0
-        else:
-            (k, b0), tilted = igrf_dipole_ecef(f.g10_nt, f.g11_nt, f.h11_nt), 1.0
-        field = np.array([b0, *k, tilted, math.radians(f.gmst0_deg), R_GEOMAG_REF_M])
+        k, b0 = dipole_model(f.model, f.g10_nt, f.g11_nt, f.h11_nt)
+        field = np.array([b0, *k, float(f.model == "tilted"), math.radians(f.gmst0_deg), R_GEOMAG_REF_M])
         inertia = np.asarray(cfg.spacecraft.inertia_kg_m2, dtype=float)
         nq, nw = cfg.noise.q_att_per_s, cfg.noise.q_rate_per_s
         return cls(
@@ -90,9 +88,8 @@ class FilterModel:
         x, p, q = np.zeros(6), np.eye(6) * 1e-4, np.array([1.0, 0.0, 0.0, 0.0])
         for is_mag in (True, False):
             kernel.ekf_step(x, p, q, 0.0, 0.05, is_mag, np.ones(3), 20.0, *self.step_args())
-        kernel.gyro_drift(20.0, self.gyro_alpha, self.gyro_ref_temp_degc)
+        gyro_drift_rad_s(20.0, self.gyro_alpha, self.gyro_ref_temp_degc)
         kernel.attitude(x, q)
-        kernel.quat_mul4(q, q)
 
     # Thin conveniences over the kernel, for the estimator and the tests.
 
@@ -104,7 +101,7 @@ class FilterModel:
 
     def calibrated_gyro_rad_s(self, raw_rad_s: np.ndarray, temp_degc: float) -> np.ndarray:
         """Invert the gyro model: ω_B = A (ω_gyro − α(T))."""
-        drift = kernel.gyro_drift(temp_degc, self.gyro_alpha, self.gyro_ref_temp_degc)
+        drift = gyro_drift_rad_s(temp_degc, self.gyro_alpha, self.gyro_ref_temp_degc)
         return np.linalg.solve(self.gyro_a_inv, np.asarray(raw_rad_s) - drift)
 
     def calibrated_mag_ut(self, raw_ut: np.ndarray) -> np.ndarray:

@@ -31,7 +31,9 @@ from hil import jsonout
 from hil._jit import jit
 from hil.bus import Recorder, open_bus, resolve_bus_config
 from hil.codec import Codec, GyroHk, GyroRate, MagField, ObcTime, Receiver
+from hil.quaternion import dcm_orb2b
 from hil.scenario import SEED_SCENARIO, load_scenario, with_overrides
+from hil.sensors import gyro_drift_rad_s
 from sim_bus.emulator import Emulator, run_on_bus
 
 
@@ -75,7 +77,7 @@ def filter_inputs(n_steps: int) -> dict[str, Any]:
     temps = np.array([tp for _, tp in zs[:n_steps]])
     env_mid = np.array([m.environment(t - d / 2) for t, d in zip(times_a, dt, strict=True)])
     b_orb = np.array([m.environment(t)[8:11] for t in times_a])
-    drift = np.array([kernel.gyro_drift(tp, m.gyro_alpha, m.gyro_ref_temp_degc) for _, tp in zs[:n_steps]])
+    drift = np.array([gyro_drift_rad_s(tp, m.gyro_alpha, m.gyro_ref_temp_degc) for _, tp in zs[:n_steps]])
     z = np.array([v for v, _ in zs[:n_steps]], dtype=float)
     q0 = np.asarray(sc.initial.q_orb2b, float)
     x0 = np.concatenate((np.zeros(3), sc.initial.omega_b_rad_s))
@@ -118,7 +120,7 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
 
         ekf = ExtendedKalmanFilter(dim_x=6, dim_z=3)
         ekf.x, ekf.P = d["x0"].reshape(6, 1).copy(), p0.copy()
-        c_ref = kernel.quat_to_dcm_t(d["q0"])
+        c_ref = dcm_orb2b(d["q0"])
         for i in range(n_reference):
             env, dt = d["env_mid"][i], d["dt"][i]
             x_new, phi = kernel.propagate(

@@ -50,9 +50,17 @@ def axial_dipole_eci(g10_nt: float = IGRF13_G10_NT) -> np.ndarray:
     return np.array([0.0, 0.0, np.sign(g10_nt)])
 
 
+@jit
 def tilted_dipole_eci(k_ecef: np.ndarray, t_s: float, gmst0_rad: float) -> np.ndarray:
     """A dipole fixed in the Earth, turned into ECI by the Earth rotation angle at ``t_s``."""
     theta = gmst0_rad + OMEGA_EARTH_RAD_S * t_s
     c, s = np.cos(theta), np.sin(theta)
-    rot_ecef2eci = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return rot_ecef2eci @ k_ecef
+    return np.array([c * k_ecef[0] - s * k_ecef[1], s * k_ecef[0] + c * k_ecef[1], k_ecef[2]])
+
+
+def dipole_model(model: str, g10_nt: float, g11_nt: float, h11_nt: float) -> tuple[np.ndarray, float]:
+    """The dipole of a ``[field]`` section: its axis (ECI for ``axial``, ECEF for ``tilted``,
+    to be turned with :func:`tilted_dipole_eci`) and its equatorial surface field (T)."""
+    if model == "axial":
+        return axial_dipole_eci(g10_nt), abs(g10_nt) * 1e-9
+    return igrf_dipole_ecef(g10_nt, g11_nt, h11_nt)

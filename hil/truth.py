@@ -21,13 +21,7 @@ import numpy as np
 from hil._jit import jit
 from hil.dynamics import propagate_truth
 from hil.errors import HilError
-from hil.geomag import (
-    R_GEOMAG_REF_M,
-    axial_dipole_eci,
-    dipole_field,
-    igrf_dipole_ecef,
-    tilted_dipole_eci,
-)
+from hil.geomag import R_GEOMAG_REF_M, dipole_field, dipole_model, tilted_dipole_eci
 from hil.orbit import (
     J2_EARTH,
     MU_EARTH_M3_S2,
@@ -63,16 +57,6 @@ def field_eci_and_body(
     return b_eci, dcm_orb2b(x[6:10].copy()) @ (dcm_eci2orb(r, v) @ b_eci)
 
 
-def magnetic_field_eci_t(sc: Scenario, r_eci_m: np.ndarray, t_s: float) -> np.ndarray:
-    """The scenario's geomagnetic field model at ``r_eci_m`` and time ``t_s``, in tesla."""
-    fld = sc.field
-    if fld.model == "axial":
-        return dipole_field(r_eci_m, axial_dipole_eci(fld.g10_nt), abs(fld.g10_nt) * 1e-9, R_GEOMAG_REF_M)
-    k_ecef, b0_t = igrf_dipole_ecef(fld.g10_nt, fld.g11_nt, fld.h11_nt)
-    k_eci = tilted_dipole_eci(k_ecef, t_s, math.radians(fld.gmst0_deg))
-    return dipole_field(r_eci_m, k_eci, b0_t, R_GEOMAG_REF_M)
-
-
 class TruthPropagator:
     """Advances the scenario's true state monotonically in time."""
 
@@ -97,10 +81,7 @@ class TruthPropagator:
         )
         self._max_step_s = sc.simulation.step_s
         fld = sc.field
-        if fld.model == "axial":
-            self._k, self._b0_t = axial_dipole_eci(fld.g10_nt), abs(fld.g10_nt) * 1e-9
-        else:
-            self._k, self._b0_t = igrf_dipole_ecef(fld.g10_nt, fld.g11_nt, fld.h11_nt)
+        self._k, self._b0_t = dipole_model(fld.model, fld.g10_nt, fld.g11_nt, fld.h11_nt)
         self._tilted = fld.model == "tilted"
         self._gmst0_rad = math.radians(fld.gmst0_deg)
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from hil.codec import Codec, GyroHk, GyroRate, HkStatus, MagField, MagHk, ObcTime
 from hil.scenario import Gyro, Mag, Residuals, Scenario, Thermal
+from hil.sensors import gyro_drift_rad_s
 
 # ----------------------------------------------------------------------------- board models
 
@@ -23,15 +24,6 @@ def board_temperature_degc(t_s: float, thermal: Thermal, period_s: float, offset
     """The orbital thermal cycle: mean + amplitude sin(2π t / period + phase) + board offset."""
     phase = 2.0 * math.pi * t_s / period_s + math.radians(thermal.phase_deg)
     return thermal.mean_degc + thermal.amplitude_degc * math.sin(phase) + offset_degc
-
-
-def gyro_drift_rad_s(temp_degc: float, alpha_coeffs_rad_s: np.ndarray, ref_temp_degc: float) -> np.ndarray:
-    """Zero drift α(T) = Σ_k c_k (T − T_ref)^k, one row of ``alpha_coeffs`` per power k."""
-    dt = temp_degc - ref_temp_degc
-    out = alpha_coeffs_rad_s[-1].copy()
-    for row in alpha_coeffs_rad_s[-2::-1]:  # Horner's scheme
-        out = out * dt + row
-    return out
 
 
 def gyro_output_rad_s(

@@ -8,7 +8,8 @@ from filterpy.kalman import ExtendedKalmanFilter
 from estimator import kernel as k
 from estimator.config import load_filter
 from estimator.model import FilterModel
-from hil.quaternion import quat_conj, quat_from_axis_angle, quat_mul
+from hil.quaternion import dcm_orb2b, quat_conj, quat_from_axis_angle, quat_mul
+from hil.sensors import gyro_drift_rad_s
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +27,7 @@ def numeric_jacobian(fn, x, h=1e-7):
 
 
 def random_case(rng, model):
-    c_ref = k.quat_to_dcm_t(quat_from_axis_angle(rng.standard_normal(3), rng.uniform(0, np.pi)))
+    c_ref = dcm_orb2b(quat_from_axis_angle(rng.standard_normal(3), rng.uniform(0, np.pi)))
     x = np.concatenate([rng.standard_normal(3) * 0.2, rng.standard_normal(3) * 0.02])
     return x, c_ref, model.environment(rng.uniform(0, 6000))
 
@@ -60,7 +61,7 @@ def test_measurement_jacobians_match_finite_differences(model):
             lambda y: k.mag_model(y, c_ref, env[8:11], model.mag_m_inv, model.mag_x0_ut)[0], x
         )
         np.testing.assert_allclose(h_mag, fd, atol=1e-6)
-        drift = k.gyro_drift(21.0, model.gyro_alpha, model.gyro_ref_temp_degc)
+        drift = gyro_drift_rad_s(21.0, model.gyro_alpha, model.gyro_ref_temp_degc)
         _, h_gyro = k.gyro_model(x, model.gyro_a_inv, drift)
         np.testing.assert_allclose(h_gyro, numeric_jacobian(lambda y: k.gyro_model(y, model.gyro_a_inv, drift)[0], x),
                                    atol=1e-9)  # fmt: skip
@@ -101,14 +102,14 @@ def test_the_kernel_equals_filterpy_s_extended_kalman_filter_over_100_steps(mode
     filter: a fixed reference, no reset)."""
     rng = np.random.default_rng(15)
     q_ref = quat_from_axis_angle(rng.standard_normal(3), 0.7)
-    c_ref = k.quat_to_dcm_t(q_ref)
+    c_ref = dcm_orb2b(q_ref)
     x = np.array([0.01, -0.02, 0.015, 0.01, -0.008, 0.012])
     p = np.diag([1e-3] * 3 + [1e-5] * 3)
     dt = 0.05
     ref = ReferenceEKF(lambda y: k.propagate(y, dt, model.max_step_s, c_ref, env, model.inertia,
                                              model.inertia_inv, model.aero)[0])  # fmt: skip
     ref.x, ref.P = x.reshape(6, 1).copy(), p.copy()
-    drift = k.gyro_drift(18.0, model.gyro_alpha, model.gyro_ref_temp_degc)
+    drift = gyro_drift_rad_s(18.0, model.gyro_alpha, model.gyro_ref_temp_degc)
     for step in range(100):
         t = 100.0 + step * dt
         env = model.environment(t)
@@ -148,9 +149,9 @@ def test_the_production_step_equals_filterpy_followed_by_the_same_reference_fold
         is_mag = bool(step % 2)
         truth_like = k.attitude(x, q_ref)
         env_mid, env_end = model.environment(t + 0.025), model.environment(t_next)
-        c_ref = k.quat_to_dcm_t(ref_q)
+        c_ref = dcm_orb2b(ref_q)
         if is_mag:
-            z = k.mag_model(np.zeros(6), k.quat_to_dcm_t(truth_like), env_end[8:11], model.mag_m_inv,
+            z = k.mag_model(np.zeros(6), dcm_orb2b(truth_like), env_end[8:11], model.mag_m_inv,
                             model.mag_x0_ut)[0] + rng.standard_normal(3) * 0.88  # fmt: skip
         else:
             z = x[3:6] + rng.standard_normal(3) * 1.85e-3
@@ -169,7 +170,7 @@ def test_the_production_step_equals_filterpy_followed_by_the_same_reference_fold
             hx, jac = k.mag_model(prior, c_ref, env_end[8:11], model.mag_m_inv, model.mag_x0_ut)
             r = model.r_mag
         else:
-            drift = k.gyro_drift(temp, model.gyro_alpha, model.gyro_ref_temp_degc)
+            drift = gyro_drift_rad_s(temp, model.gyro_alpha, model.gyro_ref_temp_degc)
             hx, jac = k.gyro_model(prior, model.gyro_a_inv, drift)
             r = model.r_gyro
         ekf.update(

@@ -1,0 +1,18 @@
+"""Sensor model pieces that the boards (the truth) and the filter (its model) share."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hil._jit import jit
+
+
+@jit
+def gyro_drift_rad_s(temp_degc: float, alpha_coeffs_rad_s: np.ndarray, ref_temp_degc: float) -> np.ndarray:
+    """Zero drift α(T) = Σ_k c_k (T − T_ref)^k, one row of ``alpha_coeffs`` per power k (Horner)."""
+    dt = temp_degc - ref_temp_degc
+    n = alpha_coeffs_rad_s.shape[0]
+    out = alpha_coeffs_rad_s[n - 1].copy()
+    for k in range(n - 2, -1, -1):
+        out = out * dt + alpha_coeffs_rad_s[k]
+    return out
