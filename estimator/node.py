@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO
@@ -18,6 +19,8 @@ import numpy as np
 from estimator.core import ROW_FIELDS, Estimator
 from estimator.rerun_log import RerunLog
 from hil.codec import Codec, GyroRate, MagField, Receiver
+
+STATS_WINDOW = 200_000
 
 
 class EstimatorNode(can.Listener):
@@ -36,9 +39,12 @@ class EstimatorNode(can.Listener):
         self.estimator = estimator
         self.publish = publish
         self.rerun = rerun
-        self.latencies_s: list[float] = []  # frame in → estimate out, in this node
-        self.ages_s: list[float] = []  # frame timestamp → estimate out (live buses: includes queueing)
-        self.age_banked: list[bool] = []  # whether the start-up bank (several filters) was running
+        # The latest STATS_WINDOW estimates only: a service runs for days.
+        self.latencies_s: deque[float] = deque(maxlen=STATS_WINDOW)  # frame in → estimate out, in this node
+        self.ages_s: deque[float] = deque(
+            maxlen=STATS_WINDOW
+        )  # frame timestamp → estimate out (with queueing)
+        self.age_banked: deque[bool] = deque(maxlen=STATS_WINDOW)  # whether the start-up bank was running
         self.publish_errors = 0
         self._last_bus_log = -1.0
 

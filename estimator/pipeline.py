@@ -21,7 +21,7 @@ from estimator.core import Estimator, WarmStart
 from estimator.evaluate import evaluate
 from estimator.metrics import Accuracy
 from estimator.node import CsvSink, EstimatorNode, RowCollector
-from estimator.rerun_log import RerunLog
+from estimator.rerun_log import open_rerun
 from hil import jsonout
 from hil.bus import Recorder, ensure_folder, open_bus, resolve_bus_config
 from hil.codec import AttQuat, AttRate, AttStatus, Codec
@@ -58,19 +58,24 @@ class RunResult:
     extra: dict[str, object] = field(default_factory=dict)
 
 
-def warm_start_from_truth(sc: Scenario, offset_deg: float = 10.0, rate_offset_deg_s: float = 0.05,
-                          seed: int = 0) -> WarmStart:  # fmt: skip
-    """An estimate ``offset_deg`` from the initial truth about a random axis, and the rate
+def warm_start_near(t_s: float, q_true: np.ndarray, omega_true_rad_s: np.ndarray, offset_deg: float = 10.0,
+                    rate_offset_deg_s: float = 0.05, seed: int = 0) -> WarmStart:  # fmt: skip
+    """An estimate ``offset_deg`` from the truth at ``t_s`` about a random axis, and the rate
     ``rate_offset_deg_s`` off on every axis, with a covariance to match."""
     from hil.quaternion import quat_from_axis_angle, quat_mul
 
     rng = np.random.default_rng(seed)
-    q = quat_mul(
-        np.asarray(sc.initial.q_orb2b), quat_from_axis_angle(rng.standard_normal(3), np.radians(offset_deg))
-    )
+    q = quat_mul(np.asarray(q_true), quat_from_axis_angle(rng.standard_normal(3), np.radians(offset_deg)))
     signs = rng.choice([-1.0, 1.0], 3)
-    w = np.asarray(sc.initial.omega_b_rad_s) + signs * np.radians(rate_offset_deg_s)
-    return WarmStart(0.0, q, w, offset_deg, np.radians(rate_offset_deg_s))
+    w = np.asarray(omega_true_rad_s) + signs * np.radians(rate_offset_deg_s)
+    return WarmStart(t_s, q, w, offset_deg, np.radians(rate_offset_deg_s))
+
+
+def warm_start_from_truth(sc: Scenario, seed: int = 0) -> WarmStart:
+    """:func:`warm_start_near` the scenario's initial state."""
+    return warm_start_near(
+        0.0, np.asarray(sc.initial.q_orb2b), np.asarray(sc.initial.omega_b_rad_s), seed=seed
+    )
 
 
 def run_in_process(
@@ -101,9 +106,8 @@ def run_in_process(
         closers.append(recorder.close)
         truth_writer = TruthWriter(files.truth, truth_metadata(sc))
         closers.append(truth_writer.close)
-        rerun = None
-        if rerun_target:
-            rerun = RerunLog(f"save:{files.rrd}" if rerun_target == "file" else rerun_target)
+        rerun = open_rerun(rerun_target, files.rrd)
+        if rerun is not None:
             closers.append(rerun.close)
         collector = RowCollector()
         csv_sink = CsvSink(files.estimates)

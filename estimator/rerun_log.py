@@ -83,6 +83,14 @@ def spawn_loopback_viewer(port: int = 9876, timeout_s: float = 20.0) -> str:
     raise HilError(f"--rerun spawn: no viewer listening on 127.0.0.1:{port} after {timeout_s:.0f} s")
 
 
+def open_rerun(target: str | None, default_file: Path) -> RerunLog | None:
+    """The run's recording for a ``--rerun`` value: ``file`` (``default_file``), ``none`` or
+    ``None`` (no recording), or a target :class:`RerunLog` takes."""
+    if target in (None, "", "none"):
+        return None
+    return RerunLog(f"save:{default_file}" if target == "file" else target)
+
+
 class RerunLog:
     """Buffers a run's series and sends them to rerun in column batches.
 

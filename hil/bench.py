@@ -208,7 +208,7 @@ def bench_replay(log: Path, blf: Path, repeat: int = 3) -> dict[str, Any]:
 
 def tile_capture(src: Path, dst: Path, factor: float) -> int:
     """A capture ``factor`` times as long, by repeating ``src`` with its clock running on."""
-    frames = list(read_frames_iter(src))
+    frames = list(read_capture(src))
     span = frames[-1].timestamp - frames[0].timestamp + 0.1
     codec = Codec.load()
     n_total = int(len(frames) * factor)
@@ -229,11 +229,6 @@ def tile_capture(src: Path, dst: Path, factor: float) -> int:
             msg.data = bytearray(codec.encode(rec)[0])
             writer.on_message_received(msg)
     return n_total
-
-
-def read_frames_iter(path: Path):
-    with can.LogReader(str(path)) as reader:
-        yield from reader
 
 
 def bench_growth(
@@ -282,7 +277,7 @@ def bench_live(folder: Path, frames_per_s: float = 8000.0) -> dict[str, Any]:
     The bus stamps each frame when it is sent, so the estimator also has to follow a bus
     clock that runs ~27× faster than mission time (its OBC_TIME fit does).
     """
-    frames = list(read_frames_iter(live_capture(folder)))
+    frames = list(read_capture(live_capture(folder)))
     sensor = sum(1 for m in frames if m.arbitration_id in (0x0A0, 0x0B0))
     span = frames[-1].timestamp - frames[0].timestamp
     speed = frames_per_s / (sensor / span)

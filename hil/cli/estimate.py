@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -18,7 +17,7 @@ import can
 from estimator.config import DEFAULT_FILTER, load_filter
 from estimator.core import Estimator
 from estimator.node import CsvSink, EstimatorNode
-from estimator.rerun_log import RerunLog
+from estimator.rerun_log import open_rerun
 from hil import jsonout
 from hil.bus import SafeWriter, check_record_path, ensure_folder, open_bus, resolve_bus_config
 from hil.cli.common import add_bus_arguments, positive_float
@@ -60,11 +59,7 @@ def run(args: argparse.Namespace) -> int:
     writer = rerun = csv_sink = notifier = None
     try:
         writer = SafeWriter(args.record) if args.record else None
-        rerun = (
-            RerunLog(f"save:{out / 'run.rrd'}" if args.rerun == "file" else args.rerun)
-            if args.rerun != "none"
-            else None
-        )
+        rerun = open_rerun(args.rerun, out / "run.rrd")
         csv_sink = CsvSink(out / "estimates.csv")
         estimator = Estimator(cfg, sinks=[csv_sink] + ([rerun.row] if rerun else []))
 
@@ -75,8 +70,7 @@ def run(args: argparse.Namespace) -> int:
 
         node = EstimatorNode(codec, estimator, publish=publish, rerun=rerun)
         estimator.model.warm_up()
-        lock = threading.Lock()
-        listeners: list[can.Listener] = [_Locked(node, lock)] + ([writer] if writer else [])
+        listeners: list[can.Listener] = [node] + ([writer] if writer else [])
         sys.setswitchinterval(0.0005)  # the Notifier thread gets the GIL within 0.5 ms of a frame
         notifier = can.Notifier(bus, listeners)
         print(f"hil estimate: listening on {config['interface']}:{config.get('channel')} "
@@ -106,14 +100,3 @@ def run(args: argparse.Namespace) -> int:
     print(f"received {stats['received']} frames, accepted {stats['accepted']}, rejected: {rejected}; lost: {lost}; "
           f"published {stats['estimates_published']} estimates -> {out}/stats.json")  # fmt: skip
     return 0
-
-
-class _Locked(can.Listener):
-    """Serialises the node's callbacks (the Notifier may run more than one thread)."""
-
-    def __init__(self, node: EstimatorNode, lock: threading.Lock) -> None:
-        self.node, self.lock = node, lock
-
-    def on_message_received(self, msg: can.Message) -> None:
-        with self.lock:
-            self.node.on_message_received(msg)

@@ -12,8 +12,9 @@ from estimator.config import DEFAULT_FILTER, load_filter
 from estimator.core import Estimator, WarmStart
 from estimator.evaluate import evaluate
 from estimator.node import CsvSink, EstimatorNode, RowCollector
+from estimator.pipeline import warm_start_near
 from estimator.replay import replay_into
-from estimator.rerun_log import RerunLog
+from estimator.rerun_log import open_rerun
 from hil import jsonout
 from hil.bus import ensure_folder, open_bus, resolve_bus_config
 from hil.cli.common import add_bus_arguments, positive_float
@@ -63,9 +64,7 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or capture.with_name(capture.stem + ".replay")
     ensure_folder(out)
     codec = Codec.load()
-    rerun = None
-    if args.rerun != "none":
-        rerun = RerunLog(f"save:{out / 'run.rrd'}" if args.rerun == "file" else args.rerun)
+    rerun = open_rerun(args.rerun, out / "run.rrd")
     collector, csv_sink = RowCollector(), CsvSink(out / "estimates.csv")
     warm = _warm_from_truth(truth) if args.warm_start and truth is not None else None
     estimator = Estimator(cfg, warm_start=warm, sinks=[collector, csv_sink] + ([rerun.row] if rerun else []))
@@ -113,10 +112,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _warm_from_truth(truth: dict[str, np.ndarray]) -> WarmStart:
-    from hil.quaternion import quat_from_axis_angle, quat_mul
-
+    """The demo's warm start, about the truth file's first row."""
     q = np.array([truth[f"q{i}"][0] for i in range(4)])
     w = np.array([truth[f"omega_{a}_rad_s"][0] for a in "xyz"])
-    rng = np.random.default_rng(0)
-    q_est = quat_mul(q, quat_from_axis_angle(rng.standard_normal(3), np.radians(10.0)))
-    return WarmStart(float(truth["t_s"][0]), q_est, w + np.radians(0.05), 10.0, np.radians(0.05))
+    return warm_start_near(float(truth["t_s"][0]), q, w)
