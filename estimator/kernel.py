@@ -10,8 +10,12 @@ meets the ``q0 → 0`` singularity of the study's parametrisation, whatever the
 attitude (180° from the orbital frame included). Kinematics keep their form under
 a constant ``q_ref`` because body rates multiply on the right: dq_rel/dt = ½ q_rel ⊗ ω.
 
-Everything here is a pure function of arrays, compiled by numba (hil._jit). The
-model parameters travel as a few flat arrays, built once by estimator.model.
+Everything here is compiled by numba (hil._jit); the model parameters travel as a few
+flat arrays built once by estimator.model. Each piece comes twice over one body: an
+``*_into`` form that writes into buffers it is given (numba heap-allocates every array,
+and at 6×6 the allocations cost more than the arithmetic), which :func:`ekf_step_into`
+chains without allocating, and a pure form that returns fresh arrays, for readers,
+tests and the reference comparisons.
 """
 
 from __future__ import annotations
@@ -21,60 +25,29 @@ import numpy as np
 from hil._jit import jit
 from hil.geomag import dipole_field, tilted_dipole_eci
 from hil.orbit import dcm_eci2orb
-from hil.quaternion import dcm_orb2b, quat_mul
+from hil.quaternion import dcm_orb2b_into, quat_mul4
 from hil.sensors import gyro_drift_rad_s
 
 # Layout of the flat parameter arrays (see estimator.model.FilterModel).
 # orbit: a, e, n, M0, mu, circular(0/1), R_e ; plus pf2eci (3×3)
 # aero:  cd_area, rho0, h0, H, r_cp x, y, z, gravity_gradient_on
 # field: b0_t, kx, ky, kz, tilted(0/1), gmst0_rad, r_ref
-
-
-# Small dense products written as loops: numba hands `@` on 2-D arrays to BLAS, whose
-# call overhead dwarfs a 6×6 product. These keep the whole step in registers and cache.
-
-
-@jit
-def mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a @ b for small matrices."""
-    n, k = a.shape
-    m = b.shape[1]
-    out = np.zeros((n, m))
-    for i in range(n):
-        for c in range(k):
-            aic = a[i, c]
-            if aic != 0.0:
-                for j in range(m):
-                    out[i, j] += aic * b[c, j]
-    return out
+#
+# Scratch of one filter step (new_workspace): ``mats`` (9, 6, 6) and ``vecs`` (4, 17).
+# mats[0] F·h   mats[1] one RK4 step's transition   mats[2] product scratch
+# mats[3] 3×3 blocks: Jacobians, G        mats[4] Φ   mats[5] H (rows 0-2), S, S⁻¹ (rows 3-5)
+# mats[6] P Hᵀ (cols 0-2), K (cols 3-5)   mats[7] I − K H   mats[8] c_ref (rows, cols 0-2)
+# vecs[0] environment at the midpoint     vecs[1] at the sample time
+# vecs[2] h(x) 0-2, ν 3-5, gyro drift 6-8
+N_ENV = 17
 
 
 @jit
-def mmt(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a @ b.T for small matrices."""
-    n, k = a.shape
-    m = b.shape[0]
-    out = np.empty((n, m))
-    for i in range(n):
-        for j in range(m):
-            acc = 0.0
-            for c in range(k):
-                acc += a[i, c] * b[j, c]
-            out[i, j] = acc
-    return out
+def new_workspace() -> tuple[np.ndarray, np.ndarray]:
+    return np.zeros((9, 6, 6)), np.zeros((4, N_ENV))
 
 
-@jit
-def mv(a: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """a @ v for a small matrix and vector."""
-    n, k = a.shape
-    out = np.zeros(n)
-    for i in range(n):
-        acc = 0.0
-        for c in range(k):
-            acc += a[i, c] * v[c]
-        out[i] = acc
-    return out
+# ----------------------------------------------------------------------------- small algebra
 
 
 @jit
@@ -86,38 +59,73 @@ def dot(a: np.ndarray, b: np.ndarray) -> float:
 
 
 @jit
-def inv3(s: np.ndarray) -> tuple[np.ndarray, float]:
-    """Inverse and determinant of a 3×3 matrix by its adjugate."""
+def matmul_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """out = a @ b for small matrices, by loops: numba hands ``@`` to BLAS, whose call
+    overhead dwarfs a 6×6 product. ``out`` must not overlap ``a`` or ``b``."""
+    n, k = a.shape
+    m = b.shape[1]
+    for i in range(n):
+        for j in range(m):
+            acc = 0.0
+            for c in range(k):
+                acc += a[i, c] * b[c, j]
+            out[i, j] = acc
+
+
+@jit
+def matmul_t_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """out = a @ b.T for small matrices."""
+    n, k = a.shape
+    m = b.shape[0]
+    for i in range(n):
+        for j in range(m):
+            acc = 0.0
+            for c in range(k):
+                acc += a[i, c] * b[j, c]
+            out[i, j] = acc
+
+
+@jit
+def matmul66_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """out = a @ b for 6×6 matrices: constant trip counts let the compiler unroll and vectorise."""
+    for i in range(6):
+        for j in range(6):
+            out[i, j] = (a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
+                         + a[i, 3] * b[3, j] + a[i, 4] * b[4, j] + a[i, 5] * b[5, j])  # fmt: skip
+
+
+@jit
+def matmul66_t_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """out = a @ b.T for 6×6 matrices."""
+    for i in range(6):
+        for j in range(6):
+            out[i, j] = (a[i, 0] * b[j, 0] + a[i, 1] * b[j, 1] + a[i, 2] * b[j, 2]
+                         + a[i, 3] * b[j, 3] + a[i, 4] * b[j, 4] + a[i, 5] * b[j, 5])  # fmt: skip
+
+
+@jit
+def symmetrize(p: np.ndarray) -> None:
+    n = p.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            s = 0.5 * (p[i, j] + p[j, i])
+            p[i, j] = s
+            p[j, i] = s
+
+
+@jit
+def inv3_into(s: np.ndarray, out: np.ndarray) -> float:
+    """Inverse of a 3×3 matrix by its adjugate into ``out``; returns the determinant."""
     a, b, c = s[0, 0], s[0, 1], s[0, 2]
     d, e, f = s[1, 0], s[1, 1], s[1, 2]
     g, h, i = s[2, 0], s[2, 1], s[2, 2]
     co0, co1, co2 = e * i - f * h, f * g - d * i, d * h - e * g
     det = a * co0 + b * co1 + c * co2
-    inv = np.empty((3, 3))
-    inv[0, 0], inv[0, 1], inv[0, 2] = co0, c * h - b * i, b * f - c * e
-    inv[1, 0], inv[1, 1], inv[1, 2] = co1, a * i - c * g, c * d - a * f
-    inv[2, 0], inv[2, 1], inv[2, 2] = co2, b * g - a * h, a * e - b * d
-    return inv / det, det
-
-
-@jit
-def outer3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    out = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = a[i] * b[j]
-    return out
-
-
-@jit
-def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
-@jit
-def skew(v: np.ndarray) -> np.ndarray:
-    """[v ×], so that skew(v) @ w = v × w."""
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    k = 1.0 / det
+    out[0, 0], out[0, 1], out[0, 2] = co0 * k, (c * h - b * i) * k, (b * f - c * e) * k
+    out[1, 0], out[1, 1], out[1, 2] = co1 * k, (a * i - c * g) * k, (c * d - a * f) * k
+    out[2, 0], out[2, 1], out[2, 2] = co2 * k, (b * g - a * h) * k, (a * e - b * d) * k
+    return det
 
 
 @jit
@@ -126,110 +134,9 @@ def scalar_part(qv: np.ndarray) -> float:
 
 
 @jit
-def rot_t(qv: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """R(q)ᵀ v = v − 2 q0 (qv × v) + 2 qv × (qv × v): a vector from the outer frame to the body."""
-    q0 = scalar_part(qv)
-    c0 = qv[1] * v[2] - qv[2] * v[1]
-    c1 = qv[2] * v[0] - qv[0] * v[2]
-    c2 = qv[0] * v[1] - qv[1] * v[0]
-    out = np.empty(3)
-    out[0] = v[0] - 2.0 * q0 * c0 + 2.0 * (qv[1] * c2 - qv[2] * c1)
-    out[1] = v[1] - 2.0 * q0 * c1 + 2.0 * (qv[2] * c0 - qv[0] * c2)
-    out[2] = v[2] - 2.0 * q0 * c2 + 2.0 * (qv[0] * c1 - qv[1] * c0)
-    return out
-
-
-@jit
-def rot_t_jacobian(qv: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """∂(R(q)ᵀ v)/∂qv with q0 = sqrt(1 − |qv|²), 3×3:
-
-    (2/q0)(qv × v) qvᵀ + 2 q0 [v×] + 2 qv vᵀ + 2 (qv·v) I − 4 v qvᵀ.
-    """
-    q0 = scalar_part(qv)
-    c = np.empty(3)
-    c[0] = qv[1] * v[2] - qv[2] * v[1]
-    c[1] = qv[2] * v[0] - qv[0] * v[2]
-    c[2] = qv[0] * v[1] - qv[1] * v[0]
-    d = qv[0] * v[0] + qv[1] * v[1] + qv[2] * v[2]
-    k = 2.0 / q0
-    out = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = k * c[i] * qv[j] + 2.0 * qv[i] * v[j] - 4.0 * v[i] * qv[j]
-        out[i, i] += 2.0 * d
-    t = 2.0 * q0
-    out[0, 1] -= t * v[2]
-    out[0, 2] += t * v[1]
-    out[1, 0] += t * v[2]
-    out[1, 2] -= t * v[0]
-    out[2, 0] -= t * v[1]
-    out[2, 1] += t * v[0]
-    return out
-
-
-# ----------------------------------------------------------------------------- environment
-
-
-@jit
-def kepler_rv(t_s: float, orbit: np.ndarray, pf2eci: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two-body position and velocity in ECI at mission time ``t_s`` (Newton on Kepler's equation)."""
-    a, e, n, m0 = orbit[0], orbit[1], orbit[2], orbit[3]
-    m = m0 + n * t_s
-    ea = m + e * np.sin(m)
-    for _ in range(20):
-        step = (ea - e * np.sin(ea) - m) / (1.0 - e * np.cos(ea))
-        ea -= step
-        if abs(step) < 1e-15:
-            break
-    ce, se = np.cos(ea), np.sin(ea)
-    s = np.sqrt(1.0 - e * e)
-    edot = n / (1.0 - e * ce)
-    r = mv(pf2eci, np.array([a * (ce - e), a * s * se, 0.0]))
-    v = mv(pf2eci, np.array([-a * se * edot, a * s * ce * edot, 0.0]))
-    return r, v
-
-
-@jit
-def environment(
-    t_s: float, orbit: np.ndarray, pf2eci: np.ndarray, aero: np.ndarray, field: np.ndarray
-) -> np.ndarray:
-    """What the filter's model needs of the world at ``t_s``, as one array of 11:
-
-    ``[ω_ORB/ECI in ORB (3), n² = μ/r³, v in ORB (3), ρ, B in ORB in µT (3)]``.
-    With ``orbit[5] = 1`` the rate, n² and v take MODEL.md's circular values.
-    """
-    r, v = kepler_rv(t_s, orbit, pf2eci)
-    rn = np.sqrt(dot(r, r))
-    h = cross3(r, v)
-    hn = np.sqrt(dot(h, h))
-    a_in2orb = dcm_eci2orb(r, v)
-    out = np.empty(11)
-    mu = orbit[4]
-    if orbit[5] != 0.0:
-        n0 = orbit[2]
-        out[0:3] = np.array([0.0, n0, 0.0])
-        out[3] = n0 * n0
-        out[4:7] = np.array([np.sqrt(mu / orbit[0]), 0.0, 0.0])
-        alt = orbit[0] - orbit[6]
-    else:
-        out[0:3] = np.array([0.0, hn / (rn * rn), 0.0])
-        out[3] = mu / (rn * rn * rn)
-        out[4:7] = mv(a_in2orb, v)
-        alt = rn - orbit[6]
-    out[7] = aero[1] * np.exp(-(alt - aero[2]) / aero[3])
-    k = field[1:4].copy()
-    if field[4] != 0.0:
-        k = tilted_dipole_eci(k, t_s, field[5])
-    out[8:11] = mv(a_in2orb, dipole_field(r, k, field[0], field[6])) * 1e6
-    return out
-
-
-# ----------------------------------------------------------------------------- dynamics
-
-
-@jit
 def _rot_t3(a0: float, a1: float, a2: float, q0: float, v0: float, v1: float, v2: float):
-    """:func:`rot_t` on scalars (no arrays: the RK4 stages call it a dozen times a step)."""
+    """R(q)ᵀ v = v − 2 q0 (qv × v) + 2 qv × (qv × v) on scalars: a vector from the outer
+    frame to the body, q = [q0, a0, a1, a2]."""
     c0 = a1 * v2 - a2 * v1
     c1 = a2 * v0 - a0 * v2
     c2 = a0 * v1 - a1 * v0
@@ -241,37 +148,135 @@ def _rot_t3(a0: float, a1: float, a2: float, q0: float, v0: float, v1: float, v2
 
 
 @jit
-def dynamics(
-    x: np.ndarray,
-    c_ref: np.ndarray,
-    env: np.ndarray,
-    inertia: np.ndarray,
-    inertia_inv: np.ndarray,
-    aero: np.ndarray,
-) -> np.ndarray:
-    """f(x): [vector part of ½ q ⊗ [0, ω_orb] ; I⁻¹(M_ext − ω × Iω)], MODEL.md's filter model.
+def rot_t(qv: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R(q)ᵀ v with q0 = sqrt(1 − |qv|²)."""
+    out = np.empty(3)
+    out[0], out[1], out[2] = _rot_t3(qv[0], qv[1], qv[2], scalar_part(qv), v[0], v[1], v[2])
+    return out
 
-    ``c_ref = A_orb2b(q_ref)``: ORB vectors enter as ``R(q_rel)ᵀ c_ref v_orb``. Written on
-    scalars, it allocates only its result.
+
+@jit
+def _rot_t_jacobian_into(
+    a0: float, a1: float, a2: float, q0: float, v0: float, v1: float, v2: float, out: np.ndarray
+) -> None:
+    """∂(R(q)ᵀ v)/∂qv with q0 = sqrt(1 − |qv|²), 3×3:
+
+    (2/q0)(qv × v) qvᵀ + 2 q0 [v×] + 2 qv vᵀ + 2 (qv·v) I − 4 v qvᵀ.
     """
-    a0, a1, a2 = x[0], x[1], x[2]
-    w0, w1, w2 = x[3], x[4], x[5]
-    q0 = scalar_part(x[0:3])
+    a = (a0, a1, a2)
+    v = (v0, v1, v2)
+    c = (a1 * v2 - a2 * v1, a2 * v0 - a0 * v2, a0 * v1 - a1 * v0)
+    d2 = 2.0 * (a0 * v0 + a1 * v1 + a2 * v2)
+    k = 2.0 / q0
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = k * c[i] * a[j] + 2.0 * a[i] * v[j] - 4.0 * v[i] * a[j]
+        out[i, i] += d2
+    t = 2.0 * q0
+    out[0, 1] -= t * v2
+    out[0, 2] += t * v1
+    out[1, 0] += t * v2
+    out[1, 2] -= t * v0
+    out[2, 0] -= t * v1
+    out[2, 1] += t * v0
+
+
+@jit
+def rot_t_jacobian(qv: np.ndarray, v: np.ndarray) -> np.ndarray:
+    out = np.empty((3, 3))
+    _rot_t_jacobian_into(qv[0], qv[1], qv[2], scalar_part(qv), v[0], v[1], v[2], out)
+    return out
+
+
+@jit
+def _mv3(m: np.ndarray, v0: float, v1: float, v2: float):
+    """m @ v for the top-left 3×3 of ``m``, on scalars."""
+    return (
+        m[0, 0] * v0 + m[0, 1] * v1 + m[0, 2] * v2,
+        m[1, 0] * v0 + m[1, 1] * v1 + m[1, 2] * v2,
+        m[2, 0] * v0 + m[2, 1] * v1 + m[2, 2] * v2,
+    )
+
+
+# ----------------------------------------------------------------------------- environment
+
+
+@jit
+def environment_into(
+    t_s: float, orbit: np.ndarray, pf2eci: np.ndarray, aero: np.ndarray, field: np.ndarray, out: np.ndarray
+) -> None:
+    """What the filter's model needs of the world at ``t_s``, into ``out`` (N_ENV):
+
+    ``[ω_ORB/ECI in ORB (3), n² = μ/r³, v in ORB (3), ρ, B in ORB in µT (3), r_ECI (3), v_ECI (3)]``,
+    from the two-body orbit (Newton on Kepler's equation). With ``orbit[5] = 1`` the rate,
+    n² and v take MODEL.md's circular values.
+    """
+    a, e, n, m0 = orbit[0], orbit[1], orbit[2], orbit[3]
+    m = m0 + n * t_s
+    ea = m + e * np.sin(m)
+    for _ in range(20):
+        step = (ea - e * np.sin(ea) - m) / (1.0 - e * np.cos(ea))
+        ea -= step
+        if abs(step) < 1e-10:  # Newton converges quadratically: what is left is below 1e-19
+            break
+    ce, se = np.cos(ea), np.sin(ea)
+    s = np.sqrt(1.0 - e * e)
+    edot = n / (1.0 - e * ce)
+    px, py = a * (ce - e), a * s * se
+    vx, vy = -a * se * edot, a * s * ce * edot
+    for i in range(3):
+        out[11 + i] = pf2eci[i, 0] * px + pf2eci[i, 1] * py
+        out[14 + i] = pf2eci[i, 0] * vx + pf2eci[i, 1] * vy
+    r = out[11:14]
+    v = out[14:17]
+    r0, r1, r2 = r[0], r[1], r[2]
+    rn = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+    h0, h1, h2 = r1 * v[2] - r2 * v[1], r2 * v[0] - r0 * v[2], r0 * v[1] - r1 * v[0]
+    hn = np.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
+    a_in2orb = dcm_eci2orb(r, v)
+    mu = orbit[4]
+    if orbit[5] != 0.0:
+        out[0], out[1], out[2] = 0.0, n, 0.0
+        out[3] = n * n
+        out[4], out[5], out[6] = np.sqrt(mu / a), 0.0, 0.0
+        alt = a - orbit[6]
+    else:
+        out[0], out[1], out[2] = 0.0, hn / (rn * rn), 0.0
+        out[3] = mu / (rn * rn * rn)
+        out[4], out[5], out[6] = _mv3(a_in2orb, v[0], v[1], v[2])
+        alt = rn - orbit[6]
+    out[7] = aero[1] * np.exp(-(alt - aero[2]) / aero[3])
+    k = tilted_dipole_eci(field[1:4], t_s, field[5]) if field[4] != 0.0 else field[1:4]
+    b = dipole_field(r, k, field[0], field[6])
+    b0, b1, b2 = _mv3(a_in2orb, b[0], b[1], b[2])
+    out[8], out[9], out[10] = b0 * 1e6, b1 * 1e6, b2 * 1e6
+
+
+@jit
+def environment(
+    t_s: float, orbit: np.ndarray, pf2eci: np.ndarray, aero: np.ndarray, field: np.ndarray
+) -> np.ndarray:
+    out = np.empty(N_ENV)
+    environment_into(t_s, orbit, pf2eci, aero, field, out)
+    return out
+
+
+# ----------------------------------------------------------------------------- dynamics
+
+
+@jit
+def _dynamics6(y, c_ref: np.ndarray, env: np.ndarray, inertia: np.ndarray, inertia_inv: np.ndarray, aero: np.ndarray):
+    """f(x) on a 6-tuple: [vector part of ½ q ⊗ [0, ω_orb] ; I⁻¹(M_ext − ω × Iω)], MODEL.md's
+    filter model. ``c_ref = A_orb2b(q_ref)``: ORB vectors enter as ``R(q_rel)ᵀ c_ref v_orb``."""
+    a0, a1, a2, w0, w1, w2 = y
+    q0 = np.sqrt(max(1e-12, 1.0 - (a0 * a0 + a1 * a1 + a2 * a2)))
     # ω_orb = ω_B − A_orb2b ω_ORB/ECI
-    u0 = c_ref[0, 0] * env[0] + c_ref[0, 1] * env[1] + c_ref[0, 2] * env[2]
-    u1 = c_ref[1, 0] * env[0] + c_ref[1, 1] * env[1] + c_ref[1, 2] * env[2]
-    u2 = c_ref[2, 0] * env[0] + c_ref[2, 1] * env[1] + c_ref[2, 2] * env[2]
+    u0, u1, u2 = _mv3(c_ref, env[0], env[1], env[2])
     r0, r1, r2 = _rot_t3(a0, a1, a2, q0, u0, u1, u2)
     o0, o1, o2 = w0 - r0, w1 - r1, w2 - r2
-    out = np.empty(6)
-    out[0] = 0.5 * (q0 * o0 + a1 * o2 - a2 * o1)
-    out[1] = 0.5 * (q0 * o1 + a2 * o0 - a0 * o2)
-    out[2] = 0.5 * (q0 * o2 + a0 * o1 - a1 * o0)
     # Gravity gradient: 3 n² e × I e, e the local vertical in body axes.
     e0, e1, e2 = _rot_t3(a0, a1, a2, q0, c_ref[0, 2], c_ref[1, 2], c_ref[2, 2])
-    ie0 = inertia[0, 0] * e0 + inertia[0, 1] * e1 + inertia[0, 2] * e2
-    ie1 = inertia[1, 0] * e0 + inertia[1, 1] * e1 + inertia[1, 2] * e2
-    ie2 = inertia[2, 0] * e0 + inertia[2, 1] * e1 + inertia[2, 2] * e2
+    ie0, ie1, ie2 = _mv3(inertia, e0, e1, e2)
     g = aero[7] * 3.0 * env[3]
     t0 = g * (e1 * ie2 - e2 * ie1)
     t1 = g * (e2 * ie0 - e0 * ie2)
@@ -279,48 +284,63 @@ def dynamics(
     v2 = env[4] * env[4] + env[5] * env[5] + env[6] * env[6]
     if aero[0] > 0.0 and v2 > 0.0:  # drag −½ρC_D S v² e_v at the centre of pressure r_a
         vn = np.sqrt(v2)
-        h0, h1, h2 = env[4] / vn, env[5] / vn, env[6] / vn
-        s0 = c_ref[0, 0] * h0 + c_ref[0, 1] * h1 + c_ref[0, 2] * h2
-        s1 = c_ref[1, 0] * h0 + c_ref[1, 1] * h1 + c_ref[1, 2] * h2
-        s2 = c_ref[2, 0] * h0 + c_ref[2, 1] * h1 + c_ref[2, 2] * h2
+        s0, s1, s2 = _mv3(c_ref, env[4] / vn, env[5] / vn, env[6] / vn)
         ev0, ev1, ev2 = _rot_t3(a0, a1, a2, q0, s0, s1, s2)
         k = -0.5 * env[7] * aero[0] * v2
         t0 += k * (aero[5] * ev2 - aero[6] * ev1)
         t1 += k * (aero[6] * ev0 - aero[4] * ev2)
         t2 += k * (aero[4] * ev1 - aero[5] * ev0)
-    iw0 = inertia[0, 0] * w0 + inertia[0, 1] * w1 + inertia[0, 2] * w2
-    iw1 = inertia[1, 0] * w0 + inertia[1, 1] * w1 + inertia[1, 2] * w2
-    iw2 = inertia[2, 0] * w0 + inertia[2, 1] * w1 + inertia[2, 2] * w2
-    m0 = t0 - (w1 * iw2 - w2 * iw1)
-    m1 = t1 - (w2 * iw0 - w0 * iw2)
-    m2 = t2 - (w0 * iw1 - w1 * iw0)
-    for i in range(3):
-        out[3 + i] = inertia_inv[i, 0] * m0 + inertia_inv[i, 1] * m1 + inertia_inv[i, 2] * m2
+    iw0, iw1, iw2 = _mv3(inertia, w0, w1, w2)
+    d0, d1, d2 = _mv3(inertia_inv, t0 - (w1 * iw2 - w2 * iw1), t1 - (w2 * iw0 - w0 * iw2), t2 - (w0 * iw1 - w1 * iw0))
+    return (
+        0.5 * (q0 * o0 + a1 * o2 - a2 * o1),
+        0.5 * (q0 * o1 + a2 * o0 - a0 * o2),
+        0.5 * (q0 * o2 + a0 * o1 - a1 * o0),
+        d0,
+        d1,
+        d2,
+    )
+
+
+@jit
+def _tuple6(x: np.ndarray):
+    return (x[0], x[1], x[2], x[3], x[4], x[5])
+
+
+@jit
+def _axpy6(y, a: float, k):
+    """y + a k on 6-tuples."""
+    return (y[0] + a * k[0], y[1] + a * k[1], y[2] + a * k[2], y[3] + a * k[3], y[4] + a * k[4], y[5] + a * k[5])
+
+
+@jit
+def dynamics(x, c_ref, env, inertia, inertia_inv, aero) -> np.ndarray:
+    """f(x) as an array (see :func:`_dynamics6`)."""
+    out = np.empty(6)
+    out[0], out[1], out[2], out[3], out[4], out[5] = _dynamics6(_tuple6(x), c_ref, env, inertia, inertia_inv, aero)
     return out
 
 
 @jit
-def _skew_entry(v0: float, v1: float, v2: float, i: int, j: int) -> float:
-    """[v ×] at row i, column j."""
-    if i == j:
-        return 0.0
-    if i == 0:
-        return -v2 if j == 1 else v1
-    if i == 1:
-        return v2 if j == 0 else -v0
-    return -v1 if j == 0 else v0
+def _cross_columns_minus_skew(e0: float, e1: float, e2: float, m: np.ndarray, out: np.ndarray) -> None:
+    """out = [e ×] M − [(M e) ×], 3×3: the derivative of e × M e in e."""
+    for c in range(3):
+        m0, m1, m2 = m[0, c], m[1, c], m[2, c]
+        out[0, c] = e1 * m2 - e2 * m1
+        out[1, c] = e2 * m0 - e0 * m2
+        out[2, c] = e0 * m1 - e1 * m0
+    me0, me1, me2 = _mv3(m, e0, e1, e2)
+    out[0, 1] += me2
+    out[0, 2] -= me1
+    out[1, 0] -= me2
+    out[1, 2] += me0
+    out[2, 0] += me1
+    out[2, 1] -= me0
 
 
 @jit
-def dynamics_jacobian(
-    x: np.ndarray,
-    c_ref: np.ndarray,
-    env: np.ndarray,
-    inertia: np.ndarray,
-    inertia_inv: np.ndarray,
-    aero: np.ndarray,
-) -> np.ndarray:
-    """F = ∂f/∂x, analytic, 6×6:
+def _dynamics_jacobian_into(y, c_ref, env, inertia, inertia_inv, aero, jac: np.ndarray, scratch: np.ndarray) -> None:
+    """F = ∂f/∂x, analytic, 6×6, into ``jac`` (``scratch``: a 6×6 it may overwrite):
 
     ∂q̇/∂qv = ½(−ω_orb qvᵀ/q0 − [ω_orb ×] − (q0 I + [qv ×]) J(u)),  ∂q̇/∂ω = ½(q0 I + [qv ×]),
     ∂ω̇/∂qv = I⁻¹(3n² ([e ×] I − [Ie ×]) J(e_ref) + k_a [r_a ×] J(v_ref)),
@@ -329,181 +349,255 @@ def dynamics_jacobian(
     J(v) = ∂(R(q)ᵀ v)/∂qv (:func:`rot_t_jacobian`), u the ORB rate, e_ref the vertical and
     v_ref the velocity direction, all in reference-body axes.
     """
-    a0, a1, a2 = x[0], x[1], x[2]
-    w0, w1, w2 = x[3], x[4], x[5]
-    qv = x[0:3]
-    q0 = scalar_part(qv)
-    u = mv(c_ref, env[0:3])
-    r0, r1, r2 = _rot_t3(a0, a1, a2, q0, u[0], u[1], u[2])
-    o0, o1, o2 = w0 - r0, w1 - r1, w2 - r2
-    ju = rot_t_jacobian(qv, u)
-    jac = np.zeros((6, 6))
+    a0, a1, a2, w0, w1, w2 = y
+    a = (a0, a1, a2)
+    q0 = np.sqrt(max(1e-12, 1.0 - (a0 * a0 + a1 * a1 + a2 * a2)))
+    jj = scratch[0:3, 0:3]  # J(·)
+    dt = scratch[0:3, 3:6]  # torque sensitivity to the attitude, body axes
+    dd = scratch[3:6, 0:3]  # [e ×] I − [Ie ×], then [ω ×] I − [Iω ×]
+    u0, u1, u2 = _mv3(c_ref, env[0], env[1], env[2])
+    r0, r1, r2 = _rot_t3(a0, a1, a2, q0, u0, u1, u2)
+    o = (w0 - r0, w1 - r1, w2 - r2)
+    _rot_t_jacobian_into(a0, a1, a2, q0, u0, u1, u2, jj)
+    for j in range(3):
+        j0, j1, j2 = jj[0, j], jj[1, j], jj[2, j]  # column j of (q0 I + [qv ×]) J(u):
+        l0 = q0 * j0 + a1 * j2 - a2 * j1
+        l1 = q0 * j1 + a2 * j0 - a0 * j2
+        l2 = q0 * j2 + a0 * j1 - a1 * j0
+        aj = a[j] / q0
+        jac[0, j] = 0.5 * (-o[0] * aj - l0)
+        jac[1, j] = 0.5 * (-o[1] * aj - l1)
+        jac[2, j] = 0.5 * (-o[2] * aj - l2)
+        jac[j, 3] = jac[j, 4] = jac[j, 5] = 0.0
+    jac[0, 1] += 0.5 * o[2]  # − ½ [ω_orb ×]
+    jac[0, 2] -= 0.5 * o[1]
+    jac[1, 0] -= 0.5 * o[2]
+    jac[1, 2] += 0.5 * o[0]
+    jac[2, 0] += 0.5 * o[1]
+    jac[2, 1] -= 0.5 * o[0]
     for i in range(3):
-        oi = (o0, o1, o2)[i]
-        for j in range(3):
-            lj = 0.0  # ((q0 I + [qv ×]) J(u))[i, j]
-            for c in range(3):
-                left = (q0 if i == c else 0.0) + _skew_entry(a0, a1, a2, i, c)
-                lj += left * ju[c, j]
-            jac[i, j] = 0.5 * (-oi * qv[j] / q0 - _skew_entry(o0, o1, o2, i, j) - lj)
-            jac[i, 3 + j] = 0.5 * ((q0 if i == j else 0.0) + _skew_entry(a0, a1, a2, i, j))
-    # Torque sensitivity to the attitude, body axes: 3×3.
-    dt = np.zeros((3, 3))
-    e0, e1, e2 = _rot_t3(a0, a1, a2, q0, c_ref[0, 2], c_ref[1, 2], c_ref[2, 2])
-    ie = (inertia[0, 0] * e0 + inertia[0, 1] * e1 + inertia[0, 2] * e2,
-          inertia[1, 0] * e0 + inertia[1, 1] * e1 + inertia[1, 2] * e2,
-          inertia[2, 0] * e0 + inertia[2, 1] * e1 + inertia[2, 2] * e2)  # fmt: skip
+        jac[i, 3 + i] = 0.5 * q0
+    jac[0, 4], jac[0, 5] = -0.5 * a2, 0.5 * a1
+    jac[1, 3], jac[1, 5] = 0.5 * a2, -0.5 * a0
+    jac[2, 3], jac[2, 4] = -0.5 * a1, 0.5 * a0
+    dt[:, :] = 0.0
     g = aero[7] * 3.0 * env[3]
     if g != 0.0:
-        jz = rot_t_jacobian(qv, c_ref[:, 2].copy())
+        e0, e1, e2 = _rot_t3(a0, a1, a2, q0, c_ref[0, 2], c_ref[1, 2], c_ref[2, 2])
+        _cross_columns_minus_skew(e0, e1, e2, inertia, dd)
+        _rot_t_jacobian_into(a0, a1, a2, q0, c_ref[0, 2], c_ref[1, 2], c_ref[2, 2], jj)
         for i in range(3):
-            for c in range(3):
-                d_ic = 0.0  # ([e ×] I − [Ie ×])[i, c]
-                for m in range(3):
-                    d_ic += _skew_entry(e0, e1, e2, i, m) * inertia[m, c]
-                d_ic -= _skew_entry(ie[0], ie[1], ie[2], i, c)
-                for j in range(3):
-                    dt[i, j] += g * d_ic * jz[c, j]
+            for j in range(3):
+                dt[i, j] = g * (dd[i, 0] * jj[0, j] + dd[i, 1] * jj[1, j] + dd[i, 2] * jj[2, j])
     v2 = env[4] * env[4] + env[5] * env[5] + env[6] * env[6]
     if aero[0] > 0.0 and v2 > 0.0:
-        jv = rot_t_jacobian(qv, mv(c_ref, env[4:7] / np.sqrt(v2)))
+        vn = np.sqrt(v2)
+        s0, s1, s2 = _mv3(c_ref, env[4] / vn, env[5] / vn, env[6] / vn)
+        _rot_t_jacobian_into(a0, a1, a2, q0, s0, s1, s2, jj)
         k = -0.5 * env[7] * aero[0] * v2
-        for i in range(3):
-            for c in range(3):
-                s_ic = k * _skew_entry(aero[4], aero[5], aero[6], i, c)
-                if s_ic != 0.0:
-                    for j in range(3):
-                        dt[i, j] += s_ic * jv[c, j]
-    iw = (inertia[0, 0] * w0 + inertia[0, 1] * w1 + inertia[0, 2] * w2,
-          inertia[1, 0] * w0 + inertia[1, 1] * w1 + inertia[1, 2] * w2,
-          inertia[2, 0] * w0 + inertia[2, 1] * w1 + inertia[2, 2] * w2)  # fmt: skip
+        ra0, ra1, ra2 = aero[4], aero[5], aero[6]
+        for j in range(3):  # k [r_a ×] J(v_ref), column by column
+            c0, c1, c2 = jj[0, j], jj[1, j], jj[2, j]
+            dt[0, j] += k * (ra1 * c2 - ra2 * c1)
+            dt[1, j] += k * (ra2 * c0 - ra0 * c2)
+            dt[2, j] += k * (ra0 * c1 - ra1 * c0)
+    _cross_columns_minus_skew(w0, w1, w2, inertia, dd)
     for i in range(3):
         for j in range(3):
             acc_q = 0.0
             acc_w = 0.0
             for c in range(3):
                 acc_q += inertia_inv[i, c] * dt[c, j]
-                b_cj = 0.0  # ([ω ×] I − [Iω ×])[c, j]
-                for m in range(3):
-                    b_cj += _skew_entry(w0, w1, w2, c, m) * inertia[m, j]
-                b_cj -= _skew_entry(iw[0], iw[1], iw[2], c, j)
-                acc_w += inertia_inv[i, c] * b_cj
+                acc_w += inertia_inv[i, c] * dd[c, j]
             jac[3 + i, j] = acc_q
             jac[3 + i, 3 + j] = -acc_w
+
+
+@jit
+def dynamics_jacobian(x, c_ref, env, inertia, inertia_inv, aero) -> np.ndarray:
+    jac = np.empty((6, 6))
+    _dynamics_jacobian_into(_tuple6(x), c_ref, env, inertia, inertia_inv, aero, jac, np.empty((6, 6)))
     return jac
 
 
 @jit
-def propagate(
-    x: np.ndarray,
-    dt_s: float,
-    max_step_s: float,
-    c_ref: np.ndarray,
-    env: np.ndarray,
-    inertia: np.ndarray,
-    inertia_inv: np.ndarray,
-    aero: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """x(t + dt) = x + ∫f dt by RK4 (steps ≤ max_step_s), and the transition matrix Φ.
-
-    Φ is Π (I + F h + (F h)²/2) over the steps, F at each step's midpoint; ``env`` is
-    held over the interval (it changes at the orbital rate, far slower than a step).
-    """
+def propagate_into(x, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, phi, mats) -> None:
+    """x ← x(t + dt) = x + ∫f dt by RK4 (steps ≤ max_step_s), and the transition matrix Φ
+    into ``phi``: Π (I + F h + (F h)²/2) over the steps, F at each step's midpoint. ``env``
+    is held over the interval (it changes at the orbital rate, far slower than a step).
+    Uses mats[0:4]."""
+    phi[:, :] = 0.0
+    for i in range(6):
+        phi[i, i] = 1.0
     if dt_s <= 0.0:
-        return x.copy(), np.eye(6)
+        return
     n = int(np.ceil(dt_s / max_step_s - 1e-9))
     h = dt_s / n
-    y = x.copy()
-    phi = np.eye(6)
-    for _ in range(n):
-        k1 = dynamics(y, c_ref, env, inertia, inertia_inv, aero)
-        k2 = dynamics(y + 0.5 * h * k1, c_ref, env, inertia, inertia_inv, aero)
-        k3 = dynamics(y + 0.5 * h * k2, c_ref, env, inertia, inertia_inv, aero)
-        k4 = dynamics(y + h * k3, c_ref, env, inertia, inertia_inv, aero)
-        fh = dynamics_jacobian(y + 0.5 * h * k2, c_ref, env, inertia, inertia_inv, aero) * h
-        phi = mm(np.eye(6) + fh + 0.5 * mm(fh, fh), phi)
-        y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    fh, step, tmp = mats[0], mats[1], mats[2]
+    y = _tuple6(x)
+    for k in range(n):
+        k1 = _dynamics6(y, c_ref, env, inertia, inertia_inv, aero)
+        k2 = _dynamics6(_axpy6(y, 0.5 * h, k1), c_ref, env, inertia, inertia_inv, aero)
+        mid = _axpy6(y, 0.5 * h, k2)
+        k3 = _dynamics6(mid, c_ref, env, inertia, inertia_inv, aero)
+        k4 = _dynamics6(_axpy6(y, h, k3), c_ref, env, inertia, inertia_inv, aero)
+        _dynamics_jacobian_into(mid, c_ref, env, inertia, inertia_inv, aero, fh, mats[3])
+        for i in range(6):
+            for j in range(6):
+                fh[i, j] *= h
+        matmul66_into(fh, fh, step)
+        for i in range(6):
+            for j in range(6):
+                step[i, j] = 0.5 * step[i, j] + fh[i, j]
+            step[i, i] += 1.0
+        if k == 0:
+            phi[:, :] = step
+        else:
+            matmul66_into(step, phi, tmp)
+            phi[:, :] = tmp
+        y = _axpy6(y, h / 6.0, _axpy6(_axpy6(k1, 2.0, k2), 2.0, _axpy6(k3, 0.5, k4)))
+    for i in range(6):
+        x[i] = y[i]
+
+
+@jit
+def propagate(x, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero) -> tuple[np.ndarray, np.ndarray]:
+    """The pure form of :func:`propagate_into`: (x(t + dt), Φ)."""
+    y, phi = x.copy(), np.empty((6, 6))
+    mats, _ = new_workspace()
+    propagate_into(y, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, phi, mats)
     return y, phi
 
 
 @jit
-def predict(
-    x: np.ndarray,
-    p: np.ndarray,
-    dt_s: float,
-    max_step_s: float,
-    c_ref: np.ndarray,
-    env: np.ndarray,
-    inertia: np.ndarray,
-    inertia_inv: np.ndarray,
-    aero: np.ndarray,
-    q_diag_per_s: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The time update: x⁻ by :func:`propagate`, P⁻ = Φ P Φᵀ + Q·dt."""
-    y, phi = propagate(x, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero)
-    p_new = mmt(mm(phi, p), phi)
+def predict_into(x, p, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_diag_per_s, mats) -> None:
+    """The time update in place: x⁻ by :func:`propagate_into`, P⁻ = Φ P Φᵀ + Q·dt."""
+    phi, tmp = mats[4], mats[2]
+    propagate_into(x, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, phi, mats)
+    matmul66_into(phi, p, tmp)
+    matmul66_t_into(tmp, phi, p)
     for i in range(6):
-        p_new[i, i] += q_diag_per_s[i] * max(dt_s, 0.0)
-    return y, 0.5 * (p_new + p_new.T)
+        p[i, i] += q_diag_per_s[i] * max(dt_s, 0.0)
+    symmetrize(p)
+
+
+@jit
+def predict(x, p, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_diag_per_s):
+    y, p_new = x.copy(), p.copy()
+    mats, _ = new_workspace()
+    predict_into(y, p_new, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_diag_per_s, mats)
+    return y, p_new
 
 
 # ----------------------------------------------------------------------------- measurements
 
 
 @jit
-def mag_model(x: np.ndarray, c_ref: np.ndarray, b_orb_ut: np.ndarray, m_inv: np.ndarray, x0_ut: np.ndarray):
+def mag_model_into(x, c_ref, b_orb_ut, m_inv, x0_ut, hx, jac, scratch) -> None:
     """h = M⁻¹ B_B + x0 and its Jacobian H (3×6), B_B = R(q_rel)ᵀ c_ref B_orb, in µT."""
-    v = mv(c_ref, b_orb_ut)
-    hx = mv(m_inv, rot_t(x[0:3], v)) + x0_ut
-    jac = np.zeros((3, 6))
-    jac[:, 0:3] = mm(m_inv, rot_t_jacobian(x[0:3], v))
+    a0, a1, a2 = x[0], x[1], x[2]
+    q0 = scalar_part(x[0:3])
+    v0, v1, v2 = _mv3(c_ref, b_orb_ut[0], b_orb_ut[1], b_orb_ut[2])
+    b0, b1, b2 = _rot_t3(a0, a1, a2, q0, v0, v1, v2)
+    m0, m1, m2 = _mv3(m_inv, b0, b1, b2)
+    hx[0], hx[1], hx[2] = m0 + x0_ut[0], m1 + x0_ut[1], m2 + x0_ut[2]
+    jj = scratch[0:3, 0:3]
+    _rot_t_jacobian_into(a0, a1, a2, q0, v0, v1, v2, jj)
+    for i in range(3):
+        for j in range(3):
+            jac[i, j] = m_inv[i, 0] * jj[0, j] + m_inv[i, 1] * jj[1, j] + m_inv[i, 2] * jj[2, j]
+            jac[i, 3 + j] = 0.0
+
+
+@jit
+def mag_model(x, c_ref, b_orb_ut, m_inv, x0_ut):
+    hx, jac = np.empty(3), np.empty((3, 6))
+    mag_model_into(x, c_ref, b_orb_ut, m_inv, x0_ut, hx, jac, np.empty((6, 6)))
     return hx, jac
 
 
 @jit
-def gyro_model(x: np.ndarray, a_inv: np.ndarray, drift_rad_s: np.ndarray):
+def gyro_model_into(x, a_inv, drift_rad_s, hx, jac) -> None:
     """h = A⁻¹ ω_B + α(T) and its Jacobian H (3×6)."""
-    jac = np.zeros((3, 6))
-    jac[:, 3:6] = a_inv
-    return mv(a_inv, x[3:6]) + drift_rad_s, jac
+    w0, w1, w2 = _mv3(a_inv, x[3], x[4], x[5])
+    hx[0], hx[1], hx[2] = w0 + drift_rad_s[0], w1 + drift_rad_s[1], w2 + drift_rad_s[2]
+    for i in range(3):
+        for j in range(3):
+            jac[i, j] = 0.0
+            jac[i, 3 + j] = a_inv[i, j]
 
 
 @jit
-def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, hx: np.ndarray, jac: np.ndarray, r_diag: np.ndarray):
-    """Kalman correction in Joseph form. Returns x⁺, P⁺, innovation ν, its covariance S, NIS.
+def gyro_model(x, a_inv, drift_rad_s):
+    hx, jac = np.empty(3), np.empty((3, 6))
+    gyro_model_into(x, a_inv, drift_rad_s, hx, jac)
+    return hx, jac
+
+
+@jit
+def update_into(x, p, z, hx, jac, r_diag, nu, mats) -> tuple[float, float]:
+    """Kalman correction in Joseph form, in place; the innovation into ``nu``. Returns
+    (NIS νᵀS⁻¹ν, det S); S is left in mats[5][3:6, 0:3].
 
     K = P Hᵀ S⁻¹, S = H P Hᵀ + R; P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ stays symmetric
     positive definite where the textbook (I − K H) P drifts.
     """
-    nu = z - hx
-    pht = mmt(p, jac)
-    s = mm(jac, pht)
-    for i in range(s.shape[0]):
+    pht, k = mats[6][:, 0:3], mats[6][:, 3:6]
+    s, s_inv = mats[5][3:6, 0:3], mats[5][3:6, 3:6]
+    ikh, tmp = mats[7], mats[2]
+    for i in range(3):
+        nu[i] = z[i] - hx[i]
+    matmul_t_into(p, jac, pht)
+    matmul_into(jac, pht, s)
+    for i in range(3):
         s[i, i] += r_diag[i]
-    s_inv, _ = inv3(s)
-    k = mm(pht, s_inv)
-    ikh = np.eye(6) - mm(k, jac)
-    p_new = mmt(mm(ikh, p), ikh)
-    for i in range(s.shape[0]):
-        for a in range(6):
-            for b in range(6):
-                p_new[a, b] += r_diag[i] * k[a, i] * k[b, i]
-    nis = dot(nu, mv(s_inv, nu))
-    return x + mv(k, nu), 0.5 * (p_new + p_new.T), nu, s, nis
+    det = inv3_into(s, s_inv)
+    matmul_into(pht, s_inv, k)
+    for a in range(6):
+        for b in range(6):
+            ikh[a, b] = (1.0 if a == b else 0.0) - (k[a, 0] * jac[0, b] + k[a, 1] * jac[1, b] + k[a, 2] * jac[2, b])
+    matmul66_into(ikh, p, tmp)
+    matmul66_t_into(tmp, ikh, p)
+    for a in range(6):
+        for b in range(6):
+            p[a, b] += r_diag[0] * k[a, 0] * k[b, 0] + r_diag[1] * k[a, 1] * k[b, 1] + r_diag[2] * k[a, 2] * k[b, 2]
+    symmetrize(p)
+    nis = 0.0
+    for i in range(3):
+        nis += nu[i] * (s_inv[i, 0] * nu[0] + s_inv[i, 1] * nu[1] + s_inv[i, 2] * nu[2])
+    for a in range(6):
+        x[a] += k[a, 0] * nu[0] + k[a, 1] * nu[1] + k[a, 2] * nu[2]
+    return nis, det
+
+
+@jit
+def update(x, p, z, hx, jac, r_diag):
+    """The pure form of :func:`update_into`: x⁺, P⁺, innovation ν, its covariance S, NIS."""
+    x_new, p_new, nu = x.copy(), p.copy(), np.empty(3)
+    mats, _ = new_workspace()
+    nis, _ = update_into(x_new, p_new, z, hx, jac, r_diag, nu, mats)
+    return x_new, p_new, nu, mats[5][3:6, 0:3].copy(), nis
+
+
+@jit
+def _attitude4(x: np.ndarray, q_ref: np.ndarray):
+    """The full attitude q_ref ⊗ [q0, qv], unit, orbital frame → body, on scalars."""
+    q = quat_mul4(q_ref[0], q_ref[1], q_ref[2], q_ref[3], scalar_part(x[0:3]), x[0], x[1], x[2])
+    k = 1.0 / np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return q[0] * k, q[1] * k, q[2] * k, q[3] * k
 
 
 @jit
 def attitude(x: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
-    """The full attitude q_ref ⊗ [q0, qv], unit, orbital frame → body."""
-    q = quat_mul(q_ref, np.array([scalar_part(x[0:3]), x[0], x[1], x[2]]))
-    return q / np.sqrt(dot(q, q))
+    out = np.empty(4)
+    out[0], out[1], out[2], out[3] = _attitude4(x, q_ref)
+    return out
 
 
 @jit
-def reset_reference(
-    x: np.ndarray, p: np.ndarray, q_ref: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Fold the vector part into the reference: q_ref ← q_ref ⊗ q_rel, qv ← 0, and carry P over.
+def reset_reference_into(x: np.ndarray, p: np.ndarray, q_ref: np.ndarray, scratch: np.ndarray) -> None:
+    """Fold the vector part into the reference, in place: q_ref ← q_ref ⊗ q_rel, qv ← 0,
+    and carry P over.
 
     The new attitude error is vec(q̂_rel⁻¹ ⊗ q_rel); its Jacobian with respect to the
     old coordinates is G = q̂0 I + x xᵀ / q̂0 − [x ×] (x the folded vector part), so
@@ -512,26 +606,42 @@ def reset_reference(
     ellipsoid (the attitude about the field is the least known) that makes the
     filter overconfident.
     """
-    qv = x[0:3]
-    q0 = scalar_part(qv)
-    g = q0 * np.eye(3) + outer3(qv, qv) / q0 - skew(qv)
-    q = attitude(x, q_ref)
-    x_new = x.copy()
-    x_new[0:3] = 0.0
-    # diag(G, I) P diag(G, I)ᵀ by blocks: [[G Pqq Gᵀ, G Pqω], [(G Pqω)ᵀ, Pωω]].
-    p_new = p.copy()
-    pqq = mmt(mm(g, p[0:3, 0:3]), g)
-    pqw = mm(g, p[0:3, 3:6])
+    a0, a1, a2 = x[0], x[1], x[2]
+    q0 = scalar_part(x[0:3])
+    g, gp, gpq = scratch[0:3, 0:3], scratch[0:3, 3:6], scratch[3:6, 0:3]
+    a = (a0, a1, a2)
     for i in range(3):
         for j in range(3):
-            p_new[i, j] = 0.5 * (pqq[i, j] + pqq[j, i])
-            p_new[i, 3 + j] = pqw[i, j]
-            p_new[3 + j, i] = pqw[i, j]
-    return x_new, p_new, q
+            g[i, j] = a[i] * a[j] / q0
+        g[i, i] += q0
+    g[0, 1] += a2  # − [x ×]
+    g[0, 2] -= a1
+    g[1, 0] -= a2
+    g[1, 2] += a0
+    g[2, 0] += a1
+    g[2, 1] -= a0
+    q_ref[0], q_ref[1], q_ref[2], q_ref[3] = _attitude4(x, q_ref)
+    x[0] = x[1] = x[2] = 0.0
+    # diag(G, I) P diag(G, I)ᵀ by blocks: [[G Pqq Gᵀ, G Pqω], [(G Pqω)ᵀ, Pωω]].
+    matmul_into(g, p[0:3, 0:3], gp)
+    matmul_into(g, p[0:3, 3:6], gpq)
+    matmul_t_into(gp, g, p[0:3, 0:3])
+    for i in range(3):
+        for j in range(3):
+            p[i, 3 + j] = gpq[i, j]
+            p[3 + j, i] = gpq[i, j]
+    symmetrize(p)
 
 
 @jit
-def ekf_step(
+def reset_reference(x, p, q_ref) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    x_new, p_new, q_new = x.copy(), p.copy(), q_ref.copy()
+    reset_reference_into(x_new, p_new, q_new, np.empty((6, 6)))
+    return x_new, p_new, q_new
+
+
+@jit
+def ekf_step_into(
     x: np.ndarray,
     p: np.ndarray,
     q_ref: np.ndarray,
@@ -555,24 +665,43 @@ def ekf_step(
     alpha: np.ndarray,
     ref_temp_degc: float,
     r_gyro: np.ndarray,
-):
-    """One whole filter step, as the service, replay and the demo run it: predict from
-    ``t_from_s`` to the frame's sample time ``t_to_s`` (the environment held at the
-    midpoint), update with the frame's three rows, fold the attitude into the reference.
-
-    Returns x, P, q_ref, the innovation ν, NIS νᵀS⁻¹ν and log det S.
+    mats: np.ndarray,
+    vecs: np.ndarray,
+) -> tuple[float, float]:
+    """One whole filter step, in place on x, P and q_ref, as the service, replay and the
+    tuner run it: predict from ``t_from_s`` to the frame's sample time ``t_to_s`` (the
+    environment held at the midpoint), update with the frame's three rows, fold the
+    attitude into the reference. Returns NIS νᵀS⁻¹ν and log det S; ν is left in vecs[2][3:6].
     """
     dt = t_to_s - t_from_s
-    env = environment(t_from_s + 0.5 * dt, orbit, pf2eci, aero, field)
-    c_ref = dcm_orb2b(q_ref)
-    x, p = predict(x, p, dt, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_diag_per_s)
+    env, hx, nu = vecs[0], vecs[2][0:3], vecs[2][3:6]
+    environment_into(t_from_s + 0.5 * dt, orbit, pf2eci, aero, field, env)
+    c_ref = mats[8][0:3, 0:3]
+    dcm_orb2b_into(q_ref, c_ref)
+    predict_into(x, p, dt, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_diag_per_s, mats)
+    jac = mats[5][0:3, :]
     if is_mag:
-        b_orb = environment(t_to_s, orbit, pf2eci, aero, field)[8:11] if dt > 0.0 else env[8:11]
-        hx, jac = mag_model(x, c_ref, b_orb, m_inv, x0_ut)
-        x, p, nu, s, nis = update(x, p, z, hx, jac, r_mag)
+        env_end = vecs[1]
+        if dt > 0.0:
+            environment_into(t_to_s, orbit, pf2eci, aero, field, env_end)
+        else:
+            env_end[:] = env
+        mag_model_into(x, c_ref, env_end[8:11], m_inv, x0_ut, hx, jac, mats[3])
+        nis, det = update_into(x, p, z, hx, jac, r_mag, nu, mats)
     else:
-        hx, jac = gyro_model(x, a_inv, gyro_drift_rad_s(temp_gyro_degc, alpha, ref_temp_degc))
-        x, p, nu, s, nis = update(x, p, z, hx, jac, r_gyro)
-    _, det = inv3(s)
-    x, p, q_ref = reset_reference(x, p, q_ref)
-    return x, p, q_ref, nu, nis, np.log(det)
+        gyro_model_into(x, a_inv, gyro_drift_rad_s(temp_gyro_degc, alpha, ref_temp_degc), hx, jac)
+        nis, det = update_into(x, p, z, hx, jac, r_gyro, nu, mats)
+    reset_reference_into(x, p, q_ref, mats[3])
+    return nis, np.log(det)
+
+
+@jit
+def ekf_step(x, p, q_ref, t_from_s, t_to_s, is_mag, z, temp_gyro_degc, orbit, pf2eci, field, max_step_s, inertia,
+             inertia_inv, aero, q_diag_per_s, m_inv, x0_ut, r_mag, a_inv, alpha, ref_temp_degc, r_gyro):  # fmt: skip
+    """The pure form of :func:`ekf_step_into`: returns x, P, q_ref, ν, NIS and log det S."""
+    x, p, q_ref = x.copy(), p.copy(), q_ref.copy()
+    mats, vecs = new_workspace()
+    nis, logdet = ekf_step_into(x, p, q_ref, t_from_s, t_to_s, is_mag, z, temp_gyro_degc, orbit, pf2eci, field,
+                                max_step_s, inertia, inertia_inv, aero, q_diag_per_s, m_inv, x0_ut, r_mag, a_inv,
+                                alpha, ref_temp_degc, r_gyro, mats, vecs)  # fmt: skip
+    return x, p, q_ref, vecs[2][3:6].copy(), nis, logdet

@@ -89,10 +89,13 @@ def filter_inputs(n_steps: int) -> dict[str, Any]:
 @jit
 def _run_steps(x, p, q_ref, t_from, t_to, is_mag, z, temp, orbit, pf2eci, field, max_step, inertia, inertia_inv,
                aero, qd, m_inv, x0, r_mag, a_inv, alpha, ref_temp, r_gyro):  # fmt: skip
+    """The replay engine's call pattern: one workspace, every step in place."""
+    x, p, q_ref = x.copy(), p.copy(), q_ref.copy()
+    mats, vecs = kernel.new_workspace()
     for i in range(t_to.shape[0]):
-        x, p, q_ref, _, _, _ = kernel.ekf_step(x, p, q_ref, t_from[i], t_to[i], is_mag[i], z[i], temp[i], orbit,
-                                               pf2eci, field, max_step, inertia, inertia_inv, aero, qd, m_inv, x0,
-                                               r_mag, a_inv, alpha, ref_temp, r_gyro)  # fmt: skip
+        kernel.ekf_step_into(x, p, q_ref, t_from[i], t_to[i], is_mag[i], z[i], temp[i], orbit, pf2eci, field,
+                             max_step, inertia, inertia_inv, aero, qd, m_inv, x0, r_mag, a_inv, alpha, ref_temp,
+                             r_gyro, mats, vecs)  # fmt: skip
     return x, p, q_ref
 
 

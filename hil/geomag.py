@@ -26,10 +26,17 @@ R_GEOMAG_REF_M = 6371200.0  # IGRF reference radius
 
 @jit
 def dipole_field(r_m: np.ndarray, k_unit: np.ndarray, b0_t: float, r_ref_m: float) -> np.ndarray:
-    """Dipole field (T) at position ``r_m``, both in the frame of ``k_unit``."""
-    r2 = np.sum(r_m * r_m)
-    r5 = r2 * r2 * np.sqrt(r2)
-    return -(b0_t * r_ref_m**3 / r5) * (k_unit * r2 - 3.0 * np.sum(k_unit * r_m) * r_m)
+    """Dipole field (T) at position ``r_m``, both in the frame of ``k_unit``:
+    B = −B0 R³/r⁵ (k r² − 3 (k·r) r)."""
+    x, y, z = r_m[0], r_m[1], r_m[2]
+    r2 = x * x + y * y + z * z
+    c = -b0_t * r_ref_m**3 / (r2 * r2 * np.sqrt(r2))
+    kr3 = 3.0 * (k_unit[0] * x + k_unit[1] * y + k_unit[2] * z)
+    out = np.empty(3)
+    out[0] = c * (k_unit[0] * r2 - kr3 * x)
+    out[1] = c * (k_unit[1] * r2 - kr3 * y)
+    out[2] = c * (k_unit[2] * r2 - kr3 * z)
+    return out
 
 
 def igrf_dipole_ecef(

@@ -130,15 +130,22 @@ def gravity_accel_eci(r_eci_m: np.ndarray, mu_m3_s2: float, j2: float, r_ref_m: 
 
 @jit
 def dcm_eci2orb(r_eci_m: np.ndarray, v_eci_m_s: np.ndarray) -> np.ndarray:
-    """``A_in2orb``, rows the ORB axes in ECI: x along-track, y = r×v normal, z radial."""
-    z = r_eci_m / np.sqrt(np.sum(r_eci_m * r_eci_m))
-    h = np.cross(r_eci_m, v_eci_m_s)
-    y = h / np.sqrt(np.sum(h * h))
-    x = np.cross(y, z)
+    """``A_in2orb``, rows the ORB axes in ECI: x along-track, y = r×v normal, z radial.
+
+    Written on scalars: the filter evaluates it twice a step, and numba allocates
+    every temporary array.
+    """
+    r0, r1, r2 = r_eci_m[0], r_eci_m[1], r_eci_m[2]
+    v0, v1, v2 = v_eci_m_s[0], v_eci_m_s[1], v_eci_m_s[2]
+    kr = 1.0 / np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+    z0, z1, z2 = r0 * kr, r1 * kr, r2 * kr
+    h0, h1, h2 = r1 * v2 - r2 * v1, r2 * v0 - r0 * v2, r0 * v1 - r1 * v0
+    kh = 1.0 / np.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
+    y0, y1, y2 = h0 * kh, h1 * kh, h2 * kh
     out = np.empty((3, 3))
-    out[0, :] = x
-    out[1, :] = y
-    out[2, :] = z
+    out[0, 0], out[0, 1], out[0, 2] = y1 * z2 - y2 * z1, y2 * z0 - y0 * z2, y0 * z1 - y1 * z0
+    out[1, 0], out[1, 1], out[1, 2] = y0, y1, y2
+    out[2, 0], out[2, 1], out[2, 2] = z0, z1, z2
     return out
 
 

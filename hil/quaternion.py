@@ -15,18 +15,24 @@ from hil._jit import jit
 
 
 @jit
+def quat_mul4(
+    p0: float, p1: float, p2: float, p3: float, q0: float, q1: float, q2: float, q3: float
+) -> tuple[float, float, float, float]:
+    """Hamilton product ``p ⊗ q`` on scalars, for compiled callers that must not allocate."""
+    return (
+        p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3,
+        p0 * q1 + p1 * q0 + p2 * q3 - p3 * q2,
+        p0 * q2 - p1 * q3 + p2 * q0 + p3 * q1,
+        p0 * q3 + p1 * q2 - p2 * q1 + p3 * q0,
+    )
+
+
+@jit
 def quat_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Hamilton product ``p ⊗ q`` of two scalar-first quaternions."""
-    p0, p1, p2, p3 = p[0], p[1], p[2], p[3]
-    q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
-    return np.array(
-        [
-            p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3,
-            p0 * q1 + p1 * q0 + p2 * q3 - p3 * q2,
-            p0 * q2 - p1 * q3 + p2 * q0 + p3 * q1,
-            p0 * q3 + p1 * q2 - p2 * q1 + p3 * q0,
-        ]
-    )
+    out = np.empty(4)
+    out[0], out[1], out[2], out[3] = quat_mul4(p[0], p[1], p[2], p[3], q[0], q[1], q[2], q[3])
+    return out
 
 
 @jit
@@ -61,9 +67,20 @@ def quat_to_dcm(q: np.ndarray) -> np.ndarray:
 
 
 @jit
+def dcm_orb2b_into(q_orb2b: np.ndarray, out: np.ndarray) -> None:
+    """:func:`dcm_orb2b` into ``out`` (3×3), for compiled callers that must not allocate."""
+    q0, q1, q2, q3 = q_orb2b[0], q_orb2b[1], q_orb2b[2], q_orb2b[3]
+    out[0, 0], out[1, 0], out[2, 0] = 1 - 2 * (q2 * q2 + q3 * q3), 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)
+    out[0, 1], out[1, 1], out[2, 1] = 2 * (q1 * q2 + q0 * q3), 1 - 2 * (q1 * q1 + q3 * q3), 2 * (q2 * q3 - q0 * q1)
+    out[0, 2], out[1, 2], out[2, 2] = 2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), 1 - 2 * (q1 * q1 + q2 * q2)
+
+
+@jit
 def dcm_orb2b(q_orb2b: np.ndarray) -> np.ndarray:
     """Attitude matrix ``A_orb2b = R(q)ᵀ``: ``v_b = A_orb2b @ v_orb``."""
-    return quat_to_dcm(q_orb2b).T.copy()
+    out = np.empty((3, 3))
+    dcm_orb2b_into(q_orb2b, out)
+    return out
 
 
 def quat_from_axis_angle(axis: np.ndarray, angle_rad: float) -> np.ndarray:

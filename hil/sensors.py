@@ -11,8 +11,11 @@ from hil._jit import jit
 def gyro_drift_rad_s(temp_degc: float, alpha_coeffs_rad_s: np.ndarray, ref_temp_degc: float) -> np.ndarray:
     """Zero drift α(T) = Σ_k c_k (T − T_ref)^k, one row of ``alpha_coeffs`` per power k (Horner)."""
     dt = temp_degc - ref_temp_degc
-    n = alpha_coeffs_rad_s.shape[0]
-    out = alpha_coeffs_rad_s[n - 1].copy()
-    for k in range(n - 2, -1, -1):
-        out = out * dt + alpha_coeffs_rad_s[k]
+    n, m = alpha_coeffs_rad_s.shape
+    out = np.empty(m)
+    for j in range(m):
+        acc = alpha_coeffs_rad_s[n - 1, j]
+        for k in range(n - 2, -1, -1):
+            acc = acc * dt + alpha_coeffs_rad_s[k, j]
+        out[j] = acc
     return out
