@@ -265,7 +265,9 @@ def environment(
 
 
 @jit
-def _dynamics6(y, c_ref: np.ndarray, env: np.ndarray, inertia: np.ndarray, inertia_inv: np.ndarray, aero: np.ndarray):
+def _dynamics6(
+    y, c_ref: np.ndarray, env: np.ndarray, inertia: np.ndarray, inertia_inv: np.ndarray, aero: np.ndarray
+):
     """f(x) on a 6-tuple: [vector part of ½ q ⊗ [0, ω_orb] ; I⁻¹(M_ext − ω × Iω)], MODEL.md's
     filter model. ``c_ref = A_orb2b(q_ref)``: ORB vectors enter as ``R(q_rel)ᵀ c_ref v_orb``."""
     a0, a1, a2, w0, w1, w2 = y
@@ -291,7 +293,9 @@ def _dynamics6(y, c_ref: np.ndarray, env: np.ndarray, inertia: np.ndarray, inert
         t1 += k * (aero[6] * ev0 - aero[4] * ev2)
         t2 += k * (aero[4] * ev1 - aero[5] * ev0)
     iw0, iw1, iw2 = _mv3(inertia, w0, w1, w2)
-    d0, d1, d2 = _mv3(inertia_inv, t0 - (w1 * iw2 - w2 * iw1), t1 - (w2 * iw0 - w0 * iw2), t2 - (w0 * iw1 - w1 * iw0))
+    d0, d1, d2 = _mv3(
+        inertia_inv, t0 - (w1 * iw2 - w2 * iw1), t1 - (w2 * iw0 - w0 * iw2), t2 - (w0 * iw1 - w1 * iw0)
+    )
     return (
         0.5 * (q0 * o0 + a1 * o2 - a2 * o1),
         0.5 * (q0 * o1 + a2 * o0 - a0 * o2),
@@ -310,14 +314,23 @@ def _tuple6(x: np.ndarray):
 @jit
 def _axpy6(y, a: float, k):
     """y + a k on 6-tuples."""
-    return (y[0] + a * k[0], y[1] + a * k[1], y[2] + a * k[2], y[3] + a * k[3], y[4] + a * k[4], y[5] + a * k[5])
+    return (
+        y[0] + a * k[0],
+        y[1] + a * k[1],
+        y[2] + a * k[2],
+        y[3] + a * k[3],
+        y[4] + a * k[4],
+        y[5] + a * k[5],
+    )
 
 
 @jit
 def dynamics(x, c_ref, env, inertia, inertia_inv, aero) -> np.ndarray:
     """f(x) as an array (see :func:`_dynamics6`)."""
     out = np.empty(6)
-    out[0], out[1], out[2], out[3], out[4], out[5] = _dynamics6(_tuple6(x), c_ref, env, inertia, inertia_inv, aero)
+    out[0], out[1], out[2], out[3], out[4], out[5] = _dynamics6(
+        _tuple6(x), c_ref, env, inertia, inertia_inv, aero
+    )
     return out
 
 
@@ -339,7 +352,9 @@ def _cross_columns_minus_skew(e0: float, e1: float, e2: float, m: np.ndarray, ou
 
 
 @jit
-def _dynamics_jacobian_into(y, c_ref, env, inertia, inertia_inv, aero, jac: np.ndarray, scratch: np.ndarray) -> None:
+def _dynamics_jacobian_into(
+    y, c_ref, env, inertia, inertia_inv, aero, jac: np.ndarray, scratch: np.ndarray
+) -> None:
     """F = ∂f/∂x, analytic, 6×6, into ``jac`` (``scratch``: a 6×6 it may overwrite):
 
     ∂q̇/∂qv = ½(−ω_orb qvᵀ/q0 − [ω_orb ×] − (q0 I + [qv ×]) J(u)),  ∂q̇/∂ω = ½(q0 I + [qv ×]),
@@ -555,12 +570,16 @@ def update_into(x, p, z, hx, jac, r_diag, nu, mats) -> tuple[float, float]:
     matmul_into(pht, s_inv, k)
     for a in range(6):
         for b in range(6):
-            ikh[a, b] = (1.0 if a == b else 0.0) - (k[a, 0] * jac[0, b] + k[a, 1] * jac[1, b] + k[a, 2] * jac[2, b])
+            ikh[a, b] = (1.0 if a == b else 0.0) - (
+                k[a, 0] * jac[0, b] + k[a, 1] * jac[1, b] + k[a, 2] * jac[2, b]
+            )
     matmul66_into(ikh, p, tmp)
     matmul66_t_into(tmp, ikh, p)
     for a in range(6):
         for b in range(6):
-            p[a, b] += r_diag[0] * k[a, 0] * k[b, 0] + r_diag[1] * k[a, 1] * k[b, 1] + r_diag[2] * k[a, 2] * k[b, 2]
+            p[a, b] += (
+                r_diag[0] * k[a, 0] * k[b, 0] + r_diag[1] * k[a, 1] * k[b, 1] + r_diag[2] * k[a, 2] * k[b, 2]
+            )
     symmetrize(p)
     nis = 0.0
     for i in range(3):

@@ -70,9 +70,21 @@ def quat_to_dcm(q: np.ndarray) -> np.ndarray:
 def dcm_orb2b_into(q_orb2b: np.ndarray, out: np.ndarray) -> None:
     """:func:`dcm_orb2b` into ``out`` (3×3), for compiled callers that must not allocate."""
     q0, q1, q2, q3 = q_orb2b[0], q_orb2b[1], q_orb2b[2], q_orb2b[3]
-    out[0, 0], out[1, 0], out[2, 0] = 1 - 2 * (q2 * q2 + q3 * q3), 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)
-    out[0, 1], out[1, 1], out[2, 1] = 2 * (q1 * q2 + q0 * q3), 1 - 2 * (q1 * q1 + q3 * q3), 2 * (q2 * q3 - q0 * q1)
-    out[0, 2], out[1, 2], out[2, 2] = 2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), 1 - 2 * (q1 * q1 + q2 * q2)
+    out[0, 0], out[1, 0], out[2, 0] = (
+        1 - 2 * (q2 * q2 + q3 * q3),
+        2 * (q1 * q2 - q0 * q3),
+        2 * (q1 * q3 + q0 * q2),
+    )
+    out[0, 1], out[1, 1], out[2, 1] = (
+        2 * (q1 * q2 + q0 * q3),
+        1 - 2 * (q1 * q1 + q3 * q3),
+        2 * (q2 * q3 - q0 * q1),
+    )
+    out[0, 2], out[1, 2], out[2, 2] = (
+        2 * (q1 * q3 - q0 * q2),
+        2 * (q2 * q3 + q0 * q1),
+        1 - 2 * (q1 * q1 + q2 * q2),
+    )
 
 
 @jit
