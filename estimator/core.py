@@ -1,37 +1,32 @@
 """The estimator's stateful shell: decoded records in, estimates and estimate frames out.
 
-One :class:`Estimator` serves the live service, replay and the demo alike; it
-does no I/O. It maps each frame's timestamp to mission time through the OBC_TIME
-frames, predicts the filter to that sample time, updates it with the rows that
-frame carries (gyro or magnetometer), and publishes ATT_* records at the
-configured rate. Rows of the estimate history go to the ``sinks`` it is given.
+One :class:`Estimator` serves the live service, replay, the demo and the tuner
+alike; it does no I/O. It maps each frame's timestamp to mission time through the
+OBC_TIME frames, predicts the filter to that sample time, updates it with the rows
+that frame carries (gyro or magnetometer), and publishes ATT_* records at the
+configured rate. Rows of the estimate history go, a block at a time, to the
+``sinks`` it is given.
+
+The per-frame work is compiled (estimator.engine) and takes frames one at a time
+(:meth:`Estimator.process`, the live service) or a decoded block at a time
+(:meth:`Estimator.process_block`, replay); this class keeps what is better said in
+Python: the start-up bank of hypotheses and the choice between them, warm starts
+and restarts.
 """
 
 from __future__ import annotations
 
 import math
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from estimator import kernel
+from estimator import engine, kernel
 from estimator.config import FilterConfig
 from estimator.model import FilterModel
-from hil.codec import (
-    AttQuat,
-    AttRate,
-    AttStatus,
-    Flags,
-    GyroHk,
-    GyroRate,
-    MagField,
-    MagHk,
-    Mode,
-    ObcTime,
-    Record,
-)
+from hil.codec import MAX_SIGNALS, RECORD_TYPES, AttQuat, AttRate, AttStatus, Mode, Record
 from hil.quaternion import quat_mul
 
 ROW_FIELDS = (
@@ -40,57 +35,45 @@ ROW_FIELDS = (
     "p_q1", "p_q2", "p_q3", "p_wx", "p_wy", "p_wz",
     "nu_x", "nu_y", "nu_z", "nis", "mode", "flags", "hypotheses",
 )  # fmt: skip
-KIND_GYRO, KIND_MAG = 0, 1
+assert len(ROW_FIELDS) == engine.N_ROW
+KIND_GYRO, KIND_MAG = 0, 1  # the row's "kind"
 # A reading at the end of its frame's range (ICD: ±2 rad/s, ±163.84 µT, one step short of
 # the end) is saturated: the true value lies somewhere beyond it, so it is not used.
-SATURATED_AT = {KIND_GYRO: 2.0 - 2.0**-14, KIND_MAG: 163.835}
+SATURATED_GYRO_RAD_S, SATURATED_MAG_UT = 2.0 - 2.0**-14, 163.835
+
+RowSink = Callable[[np.ndarray], None]  # takes a block of rows, one per filter step
 
 
 class ClockMap:
-    """Mission time from a frame timestamp: a line fitted to the recent OBC_TIME frames.
-
-    Offset and rate are both fitted, so the estimator needs no shared clock with the
-    boards, and a bus running faster or slower than real time is followed.
-    """
+    """Mission time from a frame timestamp: a line fitted to the recent OBC_TIME frames
+    (estimator.engine.clock_add), over the array the compiled loop reads."""
 
     def __init__(self, window: int) -> None:
-        self._stamps: deque[float] = deque(maxlen=window)
-        self._mission: deque[float] = deque(maxlen=window)
-        self._ref = 0.0
-        self._offset = 0.0
-        self._rate = 1.0
+        self.array = engine.new_clock(window)
 
     @property
     def ready(self) -> bool:
-        return bool(self._stamps)
+        return bool(self.array[engine.K_N] > 0)
 
     @property
     def last_mission_time_s(self) -> float | None:
-        return self._mission[-1] if self._mission else None
+        last = self.array[engine.K_LAST]
+        return None if math.isnan(last) else float(last)
 
     def clear(self) -> None:
-        self._stamps.clear()
-        self._mission.clear()
+        engine.clock_clear(self.array)
 
     def add(self, timestamp_s: float, mission_time_s: float) -> None:
-        self._stamps.append(timestamp_s)
-        self._mission.append(mission_time_s)
-        ts = np.fromiter(self._stamps, float)
-        ms = np.fromiter(self._mission, float)
-        self._ref = ts[-1]
-        dts = ts - self._ref
-        if len(ts) >= 2 and np.ptp(dts) > 0:
-            self._rate, self._offset = np.polyfit(dts, ms, 1)
-        else:
-            self._rate, self._offset = 1.0, ms[-1] - dts[-1]
+        engine.clock_add(self.array, timestamp_s, mission_time_s)
 
     def mission_time(self, timestamp_s: float) -> float:
-        return float(self._offset + self._rate * (timestamp_s - self._ref))
+        return float(engine.clock_time(self.array, timestamp_s))
 
 
 @dataclass
 class Hypothesis:
-    """One filter of the start-up bank (a single one once the attitude is known)."""
+    """One filter of the start-up bank (a single one once the attitude is known, which the
+    compiled loop then steps in place)."""
 
     x: np.ndarray
     p: np.ndarray
@@ -112,6 +95,30 @@ class WarmStart:
     study_state: bool = False  # start as the study's filter: qv the attitude's own vector part, no reference
 
 
+@dataclass(frozen=True)
+class Estimates:
+    """What a block of frames produced: the rows of every filter step, and which of them
+    were published (row index, the frame's timestamp), their SEQ counting from ``first_seq``."""
+
+    rows: np.ndarray
+    published_rows: np.ndarray
+    published_stamps_s: np.ndarray
+    first_seq: int
+
+    def records(self) -> list[Record]:
+        """ATT_QUAT, ATT_RATE and ATT_STATUS of each published estimate, sharing one SEQ."""
+        out: list[Record] = []
+        for j, (r, stamp) in enumerate(zip(self.published_rows, self.published_stamps_s, strict=True)):
+            row = self.rows[r]
+            seq = (self.first_seq + j) & 0xFF
+            out += [
+                AttQuat(float(stamp), seq, (float(row[3]), float(row[4]), float(row[5]))),
+                AttRate(float(stamp), seq, (float(row[6]), float(row[7]), float(row[8]))),
+                AttStatus(float(stamp), seq, float(row[9]), float(row[10]), int(row[21]), int(row[22])),
+            ]
+        return out
+
+
 def quat_between(u: np.ndarray, w: np.ndarray) -> np.ndarray:
     """The smallest rotation q with R(q) u = w (unit vectors), scalar first."""
     d = float(u @ w)
@@ -122,13 +129,8 @@ def quat_between(u: np.ndarray, w: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
-def sigma_att_deg(p: np.ndarray) -> float:
-    """Per-axis RMS 1-σ attitude uncertainty: rotation angle ≈ 2 |δqv|."""
-    return math.degrees(2.0 * math.sqrt(max(0.0, (p[0, 0] + p[1, 1] + p[2, 2]) / 3.0)))
-
-
-def sigma_rate_rad_s(p: np.ndarray) -> float:
-    return math.sqrt(max(0.0, (p[3, 3] + p[4, 4] + p[5, 5]) / 3.0))
+def _unused() -> Hypothesis:
+    return Hypothesis(np.zeros(6), np.eye(6), np.array([1.0, 0.0, 0.0, 0.0]))
 
 
 class Estimator:
@@ -138,7 +140,7 @@ class Estimator:
         model: FilterModel | None = None,
         *,
         warm_start: WarmStart | None = None,
-        sinks: list[Callable[[tuple[float, ...]], None]] | None = None,
+        sinks: list[RowSink] | None = None,
     ) -> None:
         self.cfg = cfg
         self.model = model or FilterModel.from_config(cfg)
@@ -146,77 +148,99 @@ class Estimator:
         self.warm_start = warm_start
         self.sinks = sinks or []
         self.clock = ClockMap(cfg.service.clock_window)
-        self.counts: Counter[str] = Counter()
+        self.state = engine.new_state()
+        self._counts = np.zeros(len(engine.COUNT_NAMES), dtype=np.int64)
+        self._py_counts: Counter[str] = Counter()
+        sv = cfg.service
+        self.settings = np.array([1.0 / sv.publish_rate_hz, sv.stale_timeout_s, sv.track_sigma_deg,
+                                  sv.late_tolerance_s, SATURATED_GYRO_RAD_S, SATURATED_MAG_UT,
+                                  self.model.gyro_ref_temp_degc])  # fmt: skip
+        self._mats, self._vecs = kernel.new_workspace()
         self.bank: list[Hypothesis] = []
-        self.t_s: float | None = None  # the filter's time (mission seconds)
-        self.t_init_s: float | None = None
-        self.temp_gyro_degc: float | None = None
-        self._last_gyro_s: float | None = None
-        self._last_mag_s: float | None = None
+        self._idle = _unused()  # what the loop is handed while it is not tracking
         self._pending_gyro: np.ndarray | None = None
         self._pending_mag: np.ndarray | None = None
-        self._next_publish_s: float | None = None
-        self._publish_period_s = 1.0 / cfg.service.publish_rate_hz
-        self._seq = 0
-        self._reset_flag = False
-        self._rejected_flag = False
-        self.published = 0
+        self._one_kind = np.zeros(1, dtype=np.int64)
+        self._one_stamp = np.zeros(1)
+        self._one_values = np.zeros((1, MAX_SIGNALS))
+
+    # ------------------------------------------------------------------ views
+
+    @property
+    def counts(self) -> Counter[str]:
+        out = Counter({k: int(v) for k, v in zip(engine.COUNT_NAMES, self._counts, strict=True) if v})
+        return out + self._py_counts
+
+    @property
+    def t_s(self) -> float | None:
+        """The filter's time (mission seconds), None before it starts."""
+        t = self.state[engine.S_T]
+        return None if math.isnan(t) else float(t)
+
+    @property
+    def temp_gyro_degc(self) -> float | None:
+        t = self.state[engine.S_TEMP_GYRO]
+        return None if math.isnan(t) else float(t)
+
+    @property
+    def published(self) -> int:
+        return int(self.state[engine.S_PUBLISHED])
 
     # ------------------------------------------------------------------ inputs
 
     def process(self, rec: Record) -> list[Record]:
         """Take one decoded record; return the estimate records to publish now (maybe none)."""
-        if isinstance(rec, GyroRate):
-            return self._measurement(rec.timestamp_s, KIND_GYRO, np.array(rec.rate_rad_s))
-        if isinstance(rec, MagField):
-            return self._measurement(rec.timestamp_s, KIND_MAG, np.array(rec.field_ut))
-        if isinstance(rec, ObcTime):
-            last = self.clock.last_mission_time_s
-            if last is not None and rec.mission_time_s < last - 1e-3:  # the boards restarted
-                self._restart()
-            self.clock.add(rec.timestamp_s, rec.mission_time_s)
-        elif isinstance(rec, GyroHk):
-            self.temp_gyro_degc = rec.temp_degc
-        elif isinstance(rec, MagHk):
-            pass  # the magnetometer's model has no temperature term
-        else:
-            self.counts["estimate_frames_ignored"] += 1
-        return []
+        self._one_kind[0] = RECORD_TYPES.index(type(rec))
+        self._one_stamp[0] = rec.timestamp_s
+        values = rec.values()
+        self._one_values[0, : len(values)] = values
+        return self.process_block(self._one_kind, self._one_stamp, self._one_values).records()
 
-    def _measurement(self, timestamp_s: float, kind: int, z: np.ndarray) -> list[Record]:
-        if not self.clock.ready:
-            self.counts["awaiting_clock"] += 1
-            return []
-        if max(abs(z[0]), abs(z[1]), abs(z[2])) >= SATURATED_AT[kind] - 1e-9:
-            self.counts["saturated_rejected"] += 1
-            self._rejected_flag = True
-            return []
-        t = self.clock.mission_time(timestamp_s)
-        if kind == KIND_GYRO:
-            if self.temp_gyro_degc is None:
-                self.counts["awaiting_temperature"] += 1
-                return []
-            self._last_gyro_s = t
-        else:
-            self._last_mag_s = t
-        if not self.bank and not self._initialise(t, kind, z):
-            return []
-        assert self.t_s is not None
-        if t < self.t_s - self.cfg.service.late_tolerance_s:
-            self.counts["late"] += 1
-            return []
-        self._step(max(t, self.t_s), kind, z)
-        return self._maybe_publish(timestamp_s)
+    def process_block(self, kinds: np.ndarray, stamps_s: np.ndarray, values: np.ndarray) -> Estimates:
+        """Take a block of decoded frames (kind: index in RECORD_TYPES, −1 for a frame not to
+        use; frame timestamps; signal values, n×MAX_SIGNALS) and return what it produced."""
+        n = len(kinds)
+        rows = np.empty((n, engine.N_ROW))
+        pub_rows = np.empty(n, dtype=np.int64)
+        pub_frames = np.empty(n, dtype=np.int64)
+        st = self.state
+        st[engine.S_ROWS] = st[engine.S_PUBS] = 0
+        first_seq = self.published
+        i = 0
+        while i < n:
+            h = self.bank[0] if len(self.bank) == 1 else self._idle
+            i, need = engine.run_block(i, kinds, stamps_s, values, st, self.clock.array, self._counts,
+                                       self.settings, h.x, h.p, h.q_ref, h.last_nu, self._step_args, self._mats,
+                                       self._vecs, rows, pub_rows, pub_frames)  # fmt: skip
+            if need == engine.DONE:
+                break
+            t, kind, z = float(st[engine.S_T_FRAME]), int(kinds[i]), values[i, :3].copy()
+            if need == engine.NEED_RESTART:
+                self._restart()  # then the same OBC_TIME frame again, into the cleared clock
+            elif need == engine.NEED_INIT:
+                if not self._initialise(t, kind, z):
+                    i += 1
+            else:
+                self._bank_step(t, kind, z, i, rows, pub_rows, pub_frames)
+                i += 1
+        m, k = int(st[engine.S_ROWS]), int(st[engine.S_PUBS])
+        out = Estimates(rows[:m], pub_rows[:k], stamps_s[pub_frames[:k]], first_seq)
+        if m:
+            for sink in self.sinks:
+                sink(out.rows)
+        return out
 
     def _restart(self) -> None:
         """Mission time went backwards (the boards or the OBC restarted): start afresh."""
-        self.counts["restarts"] += 1
+        self._py_counts["restarts"] += 1
         self.clock.clear()
         self.bank = []
-        self.t_s = self.t_init_s = None
-        self._last_gyro_s = self._last_mag_s = None
+        st = self.state
+        st[[engine.S_T, engine.S_T_INIT, engine.S_LAST_GYRO, engine.S_LAST_MAG, engine.S_NEXT_PUBLISH]] = (
+            np.nan
+        )
+        st[engine.S_N_BANK] = 0
         self._pending_gyro = self._pending_mag = None
-        self._next_publish_s = None
         self.warm_start = None  # a warm start belongs to the first run only
 
     # ------------------------------------------------------------------ filter
@@ -225,32 +249,33 @@ class Estimator:
         if self.warm_start is not None:
             ws = self.warm_start
             if t < ws.t_s:
-                self.counts["before_warm_start"] += 1
+                self._py_counts["before_warm_start"] += 1
                 return False
             q = np.asarray(ws.q_orb2b, float) / np.linalg.norm(ws.q_orb2b)
             q = -q if q[0] < 0 else q
             s_q = math.sin(math.radians(ws.sigma_att_deg) / 2)
             p = np.diag([s_q**2] * 3 + [ws.sigma_rate_rad_s**2] * 3)
+            w = np.asarray(ws.omega_b_rad_s, float)
             if ws.study_state:
-                x = np.concatenate((q[1:4], ws.omega_b_rad_s))
-                self.bank = [Hypothesis(x, p, np.array([1.0, 0.0, 0.0, 0.0]))]
+                self.bank = [Hypothesis(np.concatenate((q[1:4], w)), p, np.array([1.0, 0.0, 0.0, 0.0]))]
             else:
-                x = np.concatenate((np.zeros(3), ws.omega_b_rad_s))
-                self.bank = [Hypothesis(x, p, q)]
-            self.t_s = ws.t_s
+                self.bank = [Hypothesis(np.concatenate((np.zeros(3), w)), p, q)]
+            t0 = ws.t_s
         else:
-            if kind == KIND_GYRO:
+            if kind == engine.KIND_GYRO:
                 self._pending_gyro = z
             else:
                 self._pending_mag = z
             if self._pending_gyro is None or self._pending_mag is None:
-                self.counts["awaiting_both_sensors"] += 1
+                self._py_counts["awaiting_both_sensors"] += 1
                 return False
             self.bank = self._cold_bank(t)
-            self.t_s = t
-        self.t_init_s = self.t_s
-        self._reset_flag = True
-        self.counts["initialisations"] += 1
+            t0 = t
+        st = self.state
+        st[engine.S_T] = st[engine.S_T_INIT] = t0
+        st[engine.S_RESET] = 1.0
+        st[engine.S_N_BANK] = len(self.bank)
+        self._py_counts["initialisations"] += 1
         return True
 
     def _cold_bank(self, t: float) -> list[Hypothesis]:
@@ -274,28 +299,29 @@ class Estimator:
             bank.append(Hypothesis(np.concatenate((np.zeros(3), omega)), p0.copy(), q))
         return bank
 
-    def _step(self, t: float, kind: int, z: np.ndarray) -> None:
-        m = self.model
-        assert self.t_s is not None
-        is_mag = kind == KIND_MAG
-        temp = self.temp_gyro_degc if self.temp_gyro_degc is not None else m.gyro_ref_temp_degc
-        scoring = is_mag and len(self.bank) > 1
-        args = self._step_args
+    def _bank_step(self, t: float, kind: int, z: np.ndarray, frame: int, rows: np.ndarray, pub_rows: np.ndarray,
+                   pub_frames: np.ndarray) -> None:  # fmt: skip
+        """One step of every hypothesis of the start-up bank, scored by the magnetometer."""
+        st = self.state
+        is_mag = kind == engine.KIND_MAG
+        temp = self.temp_gyro_degc if self.temp_gyro_degc is not None else self.model.gyro_ref_temp_degc
+        t_from = float(st[engine.S_T])
         for h in self.bank:
             h.x, h.p, h.q_ref, nu, nis, logdet = kernel.ekf_step(
-                h.x, h.p, h.q_ref, self.t_s, t, is_mag, z, temp, *args
+                h.x, h.p, h.q_ref, t_from, t, is_mag, z, temp, *self._step_args
             )
-            if scoring:  # −2 log-likelihood of the innovations
+            if is_mag:  # −2 log-likelihood of the innovations
                 h.score += nis + logdet
             h.last_nu, h.last_nis = nu, nis
-        self.t_s = t
-        self.counts["gyro_updates" if kind == KIND_GYRO else "mag_updates"] += 1
-        if len(self.bank) > 1 and kind == KIND_MAG:
+        st[engine.S_T] = t
+        self._counts[engine.C_MAG if is_mag else engine.C_GYRO] += 1
+        if is_mag:
             self._select(t)
-        if self.sinks:
-            row = self._row(t, kind)
-            for sink in self.sinks:
-                sink(row)
+        st[engine.S_N_BANK] = len(self.bank)
+        b = self.best
+        st[engine.S_NIS] = b.last_nis
+        engine.emit(st, self.settings, t, kind, frame, b.x, b.p, b.q_ref, b.last_nu, b.last_nis, rows, pub_rows,
+                    pub_frames)  # fmt: skip
 
     def _select(self, t: float) -> None:
         """Thin the start-up bank: merge hypotheses that agree, then keep a clear winner.
@@ -312,8 +338,7 @@ class Estimator:
             q = kernel.attitude(h.x, h.q_ref)
             if all(abs(q @ kernel.attitude(k.x, k.q_ref)) < math.cos(math.radians(3.0) / 2) for k in kept):
                 kept.append(h)
-        assert self.t_init_s is not None
-        age = t - self.t_init_s
+        age = t - float(self.state[engine.S_T_INIT])
         init = self.cfg.init
         if age >= init.prune_after_s:  # drop the hopeless early: each one costs a whole filter
             best = kept[0].score
@@ -323,11 +348,11 @@ class Estimator:
             clear = self.bank[1].score - self.bank[0].score > init.select_margin
             if clear or age >= init.select_by_s:
                 self.bank = self.bank[:1]
-                self._reset_flag = True
-                self.counts["hypothesis_selected"] += 1
-        if len(self.bank) == 1 and self.counts["hypothesis_selected"] == 0:
-            self._reset_flag = True
-            self.counts["hypothesis_selected"] += 1
+                self.state[engine.S_RESET] = 1.0
+                self._py_counts["hypothesis_selected"] += 1
+        if len(self.bank) == 1 and self._py_counts["hypothesis_selected"] == 0:
+            self.state[engine.S_RESET] = 1.0
+            self._py_counts["hypothesis_selected"] += 1
 
     # ------------------------------------------------------------------ outputs
 
@@ -344,53 +369,5 @@ class Estimator:
     def mode_and_flags(self, t: float) -> tuple[int, int]:
         if not self.bank:
             return Mode.INIT, 0
-        flags = 0
-        timeout = self.cfg.service.stale_timeout_s
-        if self._last_gyro_s is None or t - self._last_gyro_s > timeout:
-            flags |= Flags.GYRO_STALE
-        if self._last_mag_s is None or t - self._last_mag_s > timeout:
-            flags |= Flags.MAG_STALE
-        if self._reset_flag:
-            flags |= Flags.RESET
-        if self._rejected_flag:
-            flags |= Flags.MEAS_REJECTED
-        if flags & (Flags.GYRO_STALE | Flags.MAG_STALE):
-            return Mode.DEGRADED, flags
-        if len(self.bank) > 1 or sigma_att_deg(self.best.p) > self.cfg.service.track_sigma_deg:
-            return Mode.CONVERGING, flags
-        return Mode.TRACKING, flags
-
-    def _row(self, t: float, kind: int) -> tuple[float, ...]:
-        h = self.best
-        q = self.attitude()
-        mode, flags = self.mode_and_flags(t)
-        nu = h.last_nu
-        return (t, float(kind), *q, *h.x[3:6], sigma_att_deg(h.p), sigma_rate_rad_s(h.p), *np.diag(h.p),
-                *nu, float(h.last_nis), float(mode), float(flags), float(len(self.bank)))  # fmt: skip
-
-    def _maybe_publish(self, timestamp_s: float) -> list[Record]:
-        assert self.t_s is not None
-        t = self.t_s
-        if self._next_publish_s is None:
-            self._next_publish_s = t
-        if t + 1e-9 < self._next_publish_s:
-            return []
-        self._next_publish_s += self._publish_period_s
-        if self._next_publish_s <= t:  # fell behind (a gap in the data): do not burst
-            self._next_publish_s = t + self._publish_period_s
-        return self.estimate_records(t, timestamp_s)
-
-    def estimate_records(self, t: float, timestamp_s: float = 0.0) -> list[Record]:
-        """ATT_QUAT, ATT_RATE and ATT_STATUS of the current estimate, sharing one SEQ."""
-        h = self.best
-        q = self.attitude()
-        mode, flags = self.mode_and_flags(t)
-        seq = self._seq
-        self._seq = (self._seq + 1) & 0xFF
-        self._reset_flag = self._rejected_flag = False
-        self.published += 1
-        return [
-            AttQuat(timestamp_s, seq, (float(q[1]), float(q[2]), float(q[3]))),
-            AttRate(timestamp_s, seq, (float(h.x[3]), float(h.x[4]), float(h.x[5]))),
-            AttStatus(timestamp_s, seq, sigma_att_deg(h.p), sigma_rate_rad_s(h.p), mode, flags),
-        ]
+        mode, flags = engine.mode_and_flags(self.state, self.settings, t, self.best.p)
+        return int(mode), int(flags)

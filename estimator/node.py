@@ -104,7 +104,7 @@ class EstimatorNode(can.Listener):
 
 
 class CsvSink:
-    """Writes estimate rows (:data:`ROW_FIELDS`) to CSV, flushed at least once a second."""
+    """Writes blocks of estimate rows (:data:`ROW_FIELDS`) to CSV, flushed at least once a second."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
@@ -113,8 +113,8 @@ class CsvSink:
         self._writer.writerow(ROW_FIELDS)
         self._last_flush = time.monotonic()
 
-    def __call__(self, row: tuple[float, ...]) -> None:
-        self._writer.writerow([f"{v:.10g}" for v in row])
+    def __call__(self, rows: np.ndarray) -> None:
+        self._writer.writerows([f"{v:.10g}" for v in row] for row in rows.tolist())
         now = time.monotonic()
         if now - self._last_flush >= 1.0:
             self._file.flush()
@@ -129,13 +129,13 @@ class RowCollector:
     """Keeps estimate rows in memory, for metrics at the end of a run."""
 
     def __init__(self) -> None:
-        self.rows: list[tuple[float, ...]] = []
+        self.blocks: list[np.ndarray] = []
 
-    def __call__(self, row: tuple[float, ...]) -> None:
-        self.rows.append(row)
+    def __call__(self, rows: np.ndarray) -> None:
+        self.blocks.append(rows)
 
     def array(self) -> np.ndarray:
-        return np.array(self.rows, dtype=float).reshape(-1, len(ROW_FIELDS))
+        return np.concatenate(self.blocks) if self.blocks else np.empty((0, len(ROW_FIELDS)))
 
 
 def read_estimates(path: str | Path) -> dict[str, np.ndarray]:

@@ -112,7 +112,7 @@ def run_in_process(
         collector = RowCollector()
         csv_sink = CsvSink(files.estimates)
         closers.append(csv_sink.close)
-        sinks = [collector, csv_sink] + ([rerun.row] if rerun else [])
+        sinks = [collector, csv_sink] + ([rerun.rows] if rerun else [])
         estimator = Estimator(cfg, warm_start=warm_start, sinks=sinks)
         node = EstimatorNode(codec, estimator, publish=est_bus.send, rerun=rerun)
 

@@ -119,7 +119,8 @@ class RerunLog:
             raise
         except Exception as exc:  # rerun raises a variety of runtime errors
             raise HilError(f"--rerun {target}: {exc}") from None
-        self._rows: list[tuple[float, ...]] = []
+        self._rows: list[np.ndarray] = []
+        self._n_rows = 0
         self._gyro: list[tuple[float, ...]] = []
         self._mag: list[tuple[float, ...]] = []
         self._bus: list[tuple[float, float, float, float]] = []
@@ -148,11 +149,12 @@ class RerunLog:
 
     # ------------------------------------------------------------------ sinks
 
-    def row(self, row: tuple[float, ...]) -> None:
-        """An estimate row; batches go out every ``batch_rows`` rows or every second, whichever
-        comes first, so a live viewer follows within a second."""
-        self._rows.append(row)
-        if len(self._rows) >= self._batch or time.monotonic() - self._last_flush >= 1.0:
+    def rows(self, rows: np.ndarray) -> None:
+        """A block of estimate rows; batches go out every ``batch_rows`` rows or every second,
+        whichever comes first, so a live viewer follows within a second."""
+        self._rows.append(rows)
+        self._n_rows += len(rows)
+        if self._n_rows >= self._batch or time.monotonic() - self._last_flush >= 1.0:
             self.flush()
 
     def gyro(self, t_s: float, omega_b_rad_s: np.ndarray) -> None:
@@ -175,8 +177,9 @@ class RerunLog:
         rr = self.rr
         self._last_flush = time.monotonic()
         if self._rows:
-            a = np.array(self._rows)
+            a = np.concatenate(self._rows)
             self._rows.clear()
+            self._n_rows = 0
             t = a[:, _COL["t_s"]]
             q = a[:, [_COL["q1"], _COL["q2"], _COL["q3"], _COL["q0"]]]  # rerun: x, y, z, w
             self.rec.send_columns("/orbit/estimate", indexes=[rr.TimeColumn(TIMELINE, duration=t)],

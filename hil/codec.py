@@ -21,7 +21,9 @@ from typing import ClassVar
 
 import can
 import cantools
+import numpy as np
 
+from hil._jit import jit
 from hil.errors import DbcError
 
 DEFAULT_DBC = Path(__file__).resolve().parents[1] / "dbc" / "adcs.dbc"
@@ -45,6 +47,7 @@ def _crc8_table(poly: int) -> tuple[int, ...]:
 
 
 _CRC8_J1850 = _crc8_table(0x1D)
+CRC8_TABLE = np.array(_CRC8_J1850, dtype=np.uint8)
 
 
 def crc8_sae_j1850(data: bytes | bytearray, crc: int = 0xFF) -> int:
@@ -315,6 +318,127 @@ class RejectReason(str, Enum):
     REPEATED_SEQ = "repeated_seq"
 
 
+# The codes the compiled decoder returns: 0 accepted, else 1 + the index in REJECT_REASONS.
+REJECT_REASONS: tuple[RejectReason, ...] = tuple(RejectReason)
+ACCEPTED = 0
+MAX_SIGNALS = 4  # payload signals per frame in the ICD
+FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR = 1, 2, 4
+
+
+def frame_flags(msg: can.Message) -> int:
+    return (
+        FLAG_EXTENDED * msg.is_extended_id
+        | FLAG_REMOTE * msg.is_remote_frame
+        | FLAG_ERROR * msg.is_error_frame
+    )
+
+
+def frame_bytes(data: bytes | bytearray) -> bytes:
+    """The first 8 data bytes, zero-padded (the DLC is checked separately)."""
+    return bytes(data[:FRAME_DLC]).ljust(FRAME_DLC, b"\0")
+
+
+@jit
+def decode_one(
+    frame_id: int,
+    dlc: int,
+    flags: int,
+    data: np.ndarray,
+    id_kind: np.ndarray,
+    signals: np.ndarray,
+    n_signals: np.ndarray,
+    crc_table: np.ndarray,
+    values_out: np.ndarray,
+) -> tuple[int, int]:
+    """One frame: its kind (index in RECORD_TYPES, −1 if not ours) and reason code (0 if
+    accepted); the scaled signal values go to ``values_out``. ``signals[kind, i]`` holds
+    (start bit, length, signed, scale, offset) of payload signal i, compiled from the DBC."""
+    kind = id_kind[frame_id] if 0 <= frame_id < id_kind.shape[0] else -1
+    if kind < 0:
+        return -1, 1
+    if flags != 0:
+        return kind, 2
+    if dlc != 8:
+        return kind, 3
+    crc = crc_table[0xFF ^ (frame_id & 0xFF)]
+    crc = crc_table[crc ^ (frame_id >> 8)]
+    word = 0
+    for b in range(7):
+        crc = crc_table[crc ^ data[b]]
+        if b < 6:
+            word |= np.int64(data[b]) << (8 * b)
+    if (crc ^ 0xFF) != data[7]:
+        return kind, 4
+    for i in range(n_signals[kind]):
+        start, length = np.int64(signals[kind, i, 0]), np.int64(signals[kind, i, 1])
+        raw = (word >> start) & ((np.int64(1) << length) - 1)
+        if signals[kind, i, 2] != 0.0 and (raw >> (length - 1)) != 0:
+            raw -= np.int64(1) << length
+        values_out[i] = raw * signals[kind, i, 3] + signals[kind, i, 4]
+    return kind, 0
+
+
+@jit
+def seq_gap(last_seq: np.ndarray, kind: int, seq: int) -> int:
+    """The ICD's SEQ rule for an accepted frame: frames lost before it, or −1 if it repeats
+    the last SEQ (then it is not used). The first frame of a kind only sets the SEQ."""
+    last = last_seq[kind]
+    if last >= 0:
+        gap = (seq - last - 1) & 0xFF
+        if gap == 0xFF:
+            return -1
+    else:
+        gap = 0
+    last_seq[kind] = seq
+    return gap
+
+
+@jit
+def accept_one(
+    frame_id: int,
+    dlc: int,
+    flags: int,
+    data: np.ndarray,
+    id_kind: np.ndarray,
+    signals: np.ndarray,
+    n_signals: np.ndarray,
+    crc_table: np.ndarray,
+    last_seq: np.ndarray,
+    values_out: np.ndarray,
+) -> tuple[int, int, int]:
+    """:func:`decode_one` then :func:`seq_gap`: (kind, reason code, frames lost before it)."""
+    kind, reason = decode_one(frame_id, dlc, flags, data, id_kind, signals, n_signals, crc_table, values_out)
+    if reason != 0:
+        return kind, reason, 0
+    gap = seq_gap(last_seq, kind, data[SEQ_BYTE])
+    if gap < 0:
+        return kind, 5, 0  # REPEATED_SEQ
+    return kind, 0, gap
+
+
+@jit
+def decode_block(
+    ids: np.ndarray,
+    dlc: np.ndarray,
+    flags: np.ndarray,
+    data: np.ndarray,
+    id_kind: np.ndarray,
+    signals: np.ndarray,
+    n_signals: np.ndarray,
+    crc_table: np.ndarray,
+    last_seq: np.ndarray,
+    kind_out: np.ndarray,
+    reason_out: np.ndarray,
+    values_out: np.ndarray,
+    lost_out: np.ndarray,
+) -> None:
+    """:func:`accept_one` over a block of frames (``data`` n×8)."""
+    for j in range(ids.shape[0]):
+        kind_out[j], reason_out[j], lost_out[j] = accept_one(
+            ids[j], dlc[j], flags[j], data[j], id_kind, signals, n_signals, crc_table, last_seq, values_out[j]
+        )
+
+
 class Codec:
     """Encodes records to ICD frames and decodes frames to records, per the DBC."""
 
@@ -322,6 +446,17 @@ class Codec:
         self.db = db
         self.layouts = compile_layouts(db)
         self._by_type = {lay.record_type: lay for lay in self.layouts.values()}
+        # The layouts as the compiled decoder's tables.
+        self.id_kind = np.full(2048, -1, dtype=np.int64)
+        self.signals = np.zeros((len(RECORD_TYPES), MAX_SIGNALS, 5))
+        self.n_signals = np.zeros(len(RECORD_TYPES), dtype=np.int64)
+        for lay in self.layouts.values():
+            kind = RECORD_TYPES.index(lay.record_type)
+            self.id_kind[lay.frame_id] = kind
+            self.n_signals[kind] = len(lay.signals)
+            for i, sig in enumerate(lay.signals):
+                self.signals[kind, i] = (sig.start_bit, sig.length, float(sig.signed), sig.scale, sig.offset)
+        self.tables = (self.id_kind, self.signals, self.n_signals, CRC8_TABLE)
 
     @classmethod
     def load(cls, path: str | Path = DEFAULT_DBC) -> Codec:
@@ -385,23 +520,16 @@ class Codec:
         is_error_frame: bool = False,
     ) -> Record | RejectReason:
         """The record a frame carries, or why it cannot be used. Never raises."""
-        layout = self.layouts.get(arbitration_id)
-        if layout is None:
-            return RejectReason.UNKNOWN_ID
-        if is_extended_id or is_remote_frame or is_error_frame:
-            return RejectReason.NOT_DATA
-        if len(data) != FRAME_DLC:
-            return RejectReason.WRONG_DLC
-        if e2e_crc(arbitration_id, data) != data[CRC_BYTE]:
-            return RejectReason.BAD_CRC
-        word = int.from_bytes(data[:SEQ_BYTE], "little")
-        values = []
-        for sig in layout.signals:
-            raw = (word >> sig.start_bit) & ((1 << sig.length) - 1)
-            if sig.signed and raw >> (sig.length - 1):
-                raw -= 1 << sig.length
-            values.append(raw * sig.scale + sig.offset)
-        return layout.record_type.from_values(timestamp_s, data[SEQ_BYTE], values)  # type: ignore[no-any-return]
+        flags = FLAG_EXTENDED * is_extended_id | FLAG_REMOTE * is_remote_frame | FLAG_ERROR * is_error_frame
+        data8 = frame_bytes(data)
+        values = np.empty(MAX_SIGNALS)
+        kind, reason = decode_one(arbitration_id, len(data), flags, np.frombuffer(data8, np.uint8), *self.tables,
+                                  values)  # fmt: skip
+        if reason:
+            return REJECT_REASONS[reason - 1]
+        record_type = RECORD_TYPES[kind]
+        n = int(self.n_signals[kind])
+        return record_type.from_values(timestamp_s, data8[SEQ_BYTE], values[:n].tolist())  # type: ignore[no-any-return]
 
 
 # ----------------------------------------------------------------------------- receiving
@@ -427,40 +555,100 @@ class RxStats:
         }
 
 
+@dataclass(frozen=True)
+class FrameBlock:
+    """Frames as columns: what the compiled decoder takes (see :func:`frames_to_block`)."""
+
+    timestamp_s: np.ndarray  # float64
+    ids: np.ndarray  # int64
+    dlc: np.ndarray  # int64
+    flags: np.ndarray  # int64, FLAG_* bits
+    data: np.ndarray  # uint8, n×8, zero-padded
+
+    def __len__(self) -> int:
+        return int(self.ids.shape[0])
+
+
+def frames_to_block(messages: list[can.Message]) -> FrameBlock:
+    n = len(messages)
+    return FrameBlock(
+        np.fromiter((m.timestamp for m in messages), float, n),
+        np.fromiter((m.arbitration_id for m in messages), np.int64, n),
+        np.fromiter((len(m.data) for m in messages), np.int64, n),
+        np.fromiter((frame_flags(m) for m in messages), np.int64, n),
+        np.frombuffer(b"".join(frame_bytes(m.data) for m in messages), np.uint8).reshape(n, FRAME_DLC),
+    )
+
+
+@dataclass(frozen=True)
+class DecodedBlock:
+    """A decoded :class:`FrameBlock`: per frame its kind (index in RECORD_TYPES, −1 if not
+    ours), reason code (0 if accepted) and up to MAX_SIGNALS values."""
+
+    timestamp_s: np.ndarray
+    kind: np.ndarray
+    reason: np.ndarray
+    values: np.ndarray
+    seq: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.kind.shape[0])
+
+
 class Receiver:
     """Decodes messages and applies the ICD's SEQ rule, keeping :class:`RxStats`.
 
     A repeated SEQ rejects the frame; a jump counts the skipped frames as lost and
     the frame itself is used. The first frame of an identifier only sets the SEQ.
+    Frames come one at a time (:meth:`accept`) or as a block (:meth:`accept_block`),
+    through the same compiled decoder.
     """
 
     def __init__(self, codec: Codec) -> None:
         self.codec = codec
         self.stats = RxStats()
-        self._last_seq: dict[int, int] = {}
+        self._last_seq = np.full(len(RECORD_TYPES), -1, dtype=np.int64)
+        self._values = np.empty(MAX_SIGNALS)
 
     def accept(self, msg: can.Message) -> Record | None:
         self.stats.received += 1
-        result = self.codec.decode(
-            msg.arbitration_id,
-            msg.data,
-            msg.timestamp,
-            is_extended_id=msg.is_extended_id,
-            is_remote_frame=msg.is_remote_frame,
-            is_error_frame=msg.is_error_frame,
-        )
-        if isinstance(result, RejectReason):
-            self.stats.rejected[result.value] += 1
+        data8 = frame_bytes(msg.data)
+        kind, reason, lost = accept_one(msg.arbitration_id, len(msg.data), frame_flags(msg),
+                                        np.frombuffer(data8, np.uint8), *self.codec.tables, self._last_seq,
+                                        self._values)  # fmt: skip
+        if reason:
+            self.stats.rejected[REJECT_REASONS[reason - 1].value] += 1
             return None
-        last = self._last_seq.get(msg.arbitration_id)
-        if last is not None:
-            gap = (result.seq - last - 1) & 0xFF
-            if gap == 0xFF:  # seq == last
-                self.stats.rejected[RejectReason.REPEATED_SEQ.value] += 1
-                return None
-            if gap:
-                self.stats.lost[result.FRAME] += gap
-        self._last_seq[msg.arbitration_id] = result.seq
+        record_type = RECORD_TYPES[kind]
+        if lost:
+            self.stats.lost[record_type.FRAME] += lost
         self.stats.accepted += 1
-        self.stats.accepted_by_frame[result.FRAME] += 1
-        return result
+        self.stats.accepted_by_frame[record_type.FRAME] += 1
+        values = self._values[: self.codec.n_signals[kind]].tolist()
+        return record_type.from_values(msg.timestamp, data8[SEQ_BYTE], values)  # type: ignore[no-any-return]
+
+    def accept_block(self, block: FrameBlock) -> DecodedBlock:
+        n = len(block)
+        kind = np.empty(n, np.int64)
+        reason = np.empty(n, np.int64)
+        values = np.zeros((n, MAX_SIGNALS))
+        lost = np.empty(n, np.int64)
+        decode_block(block.ids, block.dlc, block.flags, block.data, *self.codec.tables, self._last_seq, kind, reason,
+                     values, lost)  # fmt: skip
+        s = self.stats
+        s.received += n
+        ok = reason == 0
+        s.accepted += int(ok.sum())
+        for code, count in enumerate(np.bincount(reason, minlength=1 + len(REJECT_REASONS))):
+            if code and count:
+                s.rejected[REJECT_REASONS[code - 1].value] += int(count)
+        for k, (count, gone) in enumerate(zip(np.bincount(kind[ok], minlength=len(RECORD_TYPES)),
+                                              np.bincount(kind[ok], lost[ok], minlength=len(RECORD_TYPES)),
+                                              strict=True)):  # fmt: skip
+            if count:
+                s.accepted_by_frame[RECORD_TYPES[k].FRAME] += int(count)
+            if gone:
+                s.lost[RECORD_TYPES[k].FRAME] += int(gone)
+        return DecodedBlock(
+            block.timestamp_s, np.where(ok, kind, -1), reason, values, block.data[:, SEQ_BYTE]
+        )

@@ -8,6 +8,7 @@ from estimator import kernel
 from estimator.config import load_filter
 from estimator.core import Estimator, WarmStart
 from estimator.metrics import convergence_time_s, interpolate_truth
+from estimator.node import RowCollector
 from hil.codec import Codec, Receiver
 from hil.quaternion import attitude_error_deg, quat_conj, quat_from_axis_angle, quat_mul
 from hil.scenario import with_overrides
@@ -36,8 +37,8 @@ def run_filter(sc, cfg, warm, *, on_step=None):
     codec = Codec.load()
     tap = TruthTap()
     rx = Receiver(codec)
-    rows = []
-    est = Estimator(cfg, warm_start=warm, sinks=[rows.append])
+    rows = RowCollector()
+    est = Estimator(cfg, warm_start=warm, sinks=[rows])
     for _, frames in Emulator(sc, codec, truth_writer=tap).frames(sc.simulation.duration_s):
         for msg in frames:
             rec = rx.accept(msg)
@@ -45,7 +46,7 @@ def run_filter(sc, cfg, warm, *, on_step=None):
                 est.process(rec)
         if on_step is not None and est.bank:
             on_step(est, tap)
-    return est, np.array(rows), tap.as_truth()
+    return est, rows.array(), tap.as_truth()
 
 
 def test_nees_over_monte_carlo_runs_lies_in_its_chi_square_band(seed):

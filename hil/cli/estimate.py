@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
         writer = SafeWriter(args.record) if args.record else None
         rerun = open_rerun(args.rerun, out / "run.rrd")
         csv_sink = CsvSink(out / "estimates.csv")
-        estimator = Estimator(cfg, sinks=[csv_sink] + ([rerun.row] if rerun else []))
+        estimator = Estimator(cfg, sinks=[csv_sink] + ([rerun.rows] if rerun else []))
 
         def publish(msg: can.Message) -> None:
             bus.send(msg)

@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     rerun = open_rerun(args.rerun, out / "run.rrd")
     collector, csv_sink = RowCollector(), CsvSink(out / "estimates.csv")
     warm = _warm_from_truth(truth) if args.warm_start and truth is not None else None
-    estimator = Estimator(cfg, warm_start=warm, sinks=[collector, csv_sink] + ([rerun.row] if rerun else []))
+    estimator = Estimator(cfg, warm_start=warm, sinks=[collector, csv_sink] + ([rerun.rows] if rerun else []))
     bus = (
         open_bus(resolve_bus_config(args.interface, args.channel, bitrate=args.bitrate))
         if args.to_bus

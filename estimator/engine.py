@@ -1,0 +1,294 @@
+"""The estimator's per-frame logic, compiled: mission time from the OBC clock, the gyro
+temperature, the checks on each measurement, the filter step, estimate rows and the
+publishing schedule, over a block of decoded frames in one call.
+
+The live service calls :func:`run_block` with a block of one frame, replay and the
+tuner with blocks of thousands; either way each frame meets the same code. The loop
+hands a frame back to Python (estimator.core) only where Python decides: the first
+measurement (the start-up bank is built there), every step while the bank holds more
+than one hypothesis, and mission time going backwards (a restart). All state lives in
+a few flat arrays owned by the Python :class:`~estimator.core.Estimator`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from estimator import kernel
+from hil._jit import jit
+
+# ----------------------------------------------------------------------------- layouts
+
+# state: the estimator's scalars
+S_T = 0  # filter time, mission s (NaN before the first measurement)
+S_T_INIT = 1  # when the filter started
+S_LAST_GYRO = 2  # mission time of the last gyro / magnetometer measurement (NaN: none)
+S_LAST_MAG = 3
+S_NEXT_PUBLISH = 4  # NaN: nothing published yet
+S_TEMP_GYRO = 5  # latest gyro temperature, °C (NaN: none yet)
+S_RESET = 6  # 1: FLAGS.RESET on the next estimate
+S_REJECTED = 7  # 1: FLAGS.MEAS_REJECTED on the next estimate
+S_N_BANK = 8  # hypotheses: 0 none yet, 1 tracking (here), >1 the start-up bank (in Python)
+S_T_FRAME = 9  # mission time of the frame handed back to Python
+S_PUBLISHED = 10  # estimates published so far (their SEQ is this count mod 256)
+S_ROWS = 11  # rows and publications written into the current block's outputs
+S_PUBS = 12
+S_NIS = 13  # NIS of the last update
+N_STATE = 14
+
+# counts, by name
+COUNT_NAMES = ("gyro_updates", "mag_updates", "late", "saturated_rejected", "awaiting_clock",
+               "awaiting_temperature", "estimate_frames_ignored")  # fmt: skip
+C_GYRO, C_MAG, C_LATE, C_SATURATED, C_AWAIT_CLOCK, C_AWAIT_TEMP, C_IGNORED = range(len(COUNT_NAMES))
+
+# settings (from the filter file's [service]), see settings_array
+G_PUBLISH_PERIOD, G_STALE_TIMEOUT, G_TRACK_SIGMA, G_LATE_TOL, G_SAT_GYRO, G_SAT_MAG, G_REF_TEMP = range(7)
+
+# clock: [n, head, ref stamp, offset, rate, last mission time, stamps (W), mission times (W)]
+K_N, K_HEAD, K_REF, K_OFFSET, K_RATE, K_LAST = range(6)
+
+# frame kinds: indices in hil.codec.RECORD_TYPES
+KIND_OBC, KIND_GYRO, KIND_MAG, KIND_GYRO_HK, KIND_MAG_HK = 0, 1, 2, 3, 4
+
+# rows: estimator.core.ROW_FIELDS
+N_ROW = 24
+
+# what run_block stopped for
+DONE, NEED_INIT, NEED_BANK_STEP, NEED_RESTART = 0, 1, 2, 3
+
+# estimate flags and modes (hil.codec.Flags, Mode)
+GYRO_STALE, MAG_STALE, MEAS_REJECTED, RESET = 0x01, 0x02, 0x04, 0x08
+INIT, CONVERGING, TRACKING, DEGRADED = 0, 1, 2, 3
+
+
+def new_state() -> np.ndarray:
+    s = np.zeros(N_STATE)
+    s[[S_T, S_T_INIT, S_LAST_GYRO, S_LAST_MAG, S_NEXT_PUBLISH, S_TEMP_GYRO, S_T_FRAME]] = np.nan
+    return s
+
+
+def new_clock(window: int) -> np.ndarray:
+    c = np.zeros(6 + 2 * window)
+    c[K_RATE] = 1.0
+    c[K_LAST] = np.nan
+    return c
+
+
+# ----------------------------------------------------------------------------- clock
+
+
+@jit
+def clock_clear(clock: np.ndarray) -> None:
+    clock[K_N] = clock[K_HEAD] = clock[K_REF] = clock[K_OFFSET] = 0.0
+    clock[K_RATE] = 1.0
+    clock[K_LAST] = np.nan
+
+
+@jit
+def clock_add(clock: np.ndarray, stamp_s: float, mission_s: float) -> None:
+    """Take one OBC_TIME frame and refit mission time = offset + rate (stamp − ref), least
+    squares over the last W frames, ref the newest stamp. Offset and rate are both fitted,
+    so the estimator needs no clock shared with the boards, and follows a bus that runs
+    faster or slower than real time."""
+    w = (clock.shape[0] - 6) // 2
+    head = int(clock[K_HEAD])
+    clock[6 + head] = stamp_s
+    clock[6 + w + head] = mission_s
+    clock[K_HEAD] = (head + 1) % w
+    n = min(int(clock[K_N]) + 1, w)
+    clock[K_N] = n
+    clock[K_REF] = stamp_s
+    clock[K_LAST] = mission_s
+    mean_x = mean_y = 0.0
+    for i in range(n):
+        mean_x += clock[6 + i] - stamp_s
+        mean_y += clock[6 + w + i]
+    mean_x /= n
+    mean_y /= n
+    sxx = sxy = 0.0
+    for i in range(n):
+        dx = clock[6 + i] - stamp_s - mean_x
+        sxx += dx * dx
+        sxy += dx * (clock[6 + w + i] - mean_y)
+    if n >= 2 and sxx > 0.0:
+        clock[K_RATE] = sxy / sxx
+        clock[K_OFFSET] = mean_y - clock[K_RATE] * mean_x
+    else:
+        clock[K_RATE] = 1.0
+        clock[K_OFFSET] = mission_s
+
+
+@jit
+def clock_time(clock: np.ndarray, stamp_s: float) -> float:
+    """Mission time of a frame stamped ``stamp_s``."""
+    return clock[K_OFFSET] + clock[K_RATE] * (stamp_s - clock[K_REF])
+
+
+# ----------------------------------------------------------------------------- outputs
+
+
+@jit
+def sigma_att_deg(p: np.ndarray) -> float:
+    """Per-axis RMS 1-σ attitude uncertainty: rotation angle ≈ 2 |δqv|."""
+    return math.degrees(2.0 * math.sqrt(max(0.0, (p[0, 0] + p[1, 1] + p[2, 2]) / 3.0)))
+
+
+@jit
+def sigma_rate_rad_s(p: np.ndarray) -> float:
+    return math.sqrt(max(0.0, (p[3, 3] + p[4, 4] + p[5, 5]) / 3.0))
+
+
+@jit
+def mode_and_flags(state: np.ndarray, settings: np.ndarray, t: float, p: np.ndarray) -> tuple[int, int]:
+    """MODE and FLAGS of the estimate at mission time ``t`` (ICD ATT_STATUS)."""
+    n_bank = state[S_N_BANK]
+    if n_bank == 0:
+        return INIT, 0
+    flags = 0
+    timeout = settings[G_STALE_TIMEOUT]
+    if not (t - state[S_LAST_GYRO] <= timeout):  # NaN (never seen) is stale too
+        flags |= GYRO_STALE
+    if not (t - state[S_LAST_MAG] <= timeout):
+        flags |= MAG_STALE
+    if state[S_RESET] != 0.0:
+        flags |= RESET
+    if state[S_REJECTED] != 0.0:
+        flags |= MEAS_REJECTED
+    if flags & (GYRO_STALE | MAG_STALE):
+        return DEGRADED, flags
+    if n_bank > 1 or sigma_att_deg(p) > settings[G_TRACK_SIGMA]:
+        return CONVERGING, flags
+    return TRACKING, flags
+
+
+@jit
+def write_row(out: np.ndarray, t: float, kind: int, x: np.ndarray, p: np.ndarray, q_ref: np.ndarray,
+              nu: np.ndarray, nis: float, mode: int, flags: int, n_hypotheses: int) -> None:  # fmt: skip
+    """One row of the estimate history (estimator.core.ROW_FIELDS); q with q0 ≥ 0."""
+    q = kernel.attitude(x, q_ref)
+    sign = -1.0 if q[0] < 0.0 else 1.0
+    out[0], out[1] = t, kind - KIND_GYRO  # 0 gyro, 1 magnetometer
+    for i in range(4):
+        out[2 + i] = sign * q[i]
+    for i in range(3):
+        out[6 + i] = x[3 + i]
+    out[9], out[10] = sigma_att_deg(p), sigma_rate_rad_s(p)
+    for i in range(6):
+        out[11 + i] = p[i, i]
+    for i in range(3):
+        out[17 + i] = nu[i]
+    out[20], out[21], out[22], out[23] = nis, mode, flags, n_hypotheses
+
+
+@jit
+def emit(state: np.ndarray, settings: np.ndarray, t: float, kind: int, frame: int, x, p, q_ref, nu, nis: float,
+         rows: np.ndarray, pub_rows: np.ndarray, pub_frames: np.ndarray) -> None:  # fmt: skip
+    """After a step: the row, and an estimate if one is due (at the publish rate, never in
+    a burst after a gap); publishing clears the one-shot flags."""
+    mode, flags = mode_and_flags(state, settings, t, p)
+    r = int(state[S_ROWS])
+    write_row(rows[r], t, kind, x, p, q_ref, nu, nis, mode, flags, int(state[S_N_BANK]))
+    state[S_ROWS] = r + 1
+    if np.isnan(state[S_NEXT_PUBLISH]):
+        state[S_NEXT_PUBLISH] = t
+    if t + 1e-9 < state[S_NEXT_PUBLISH]:
+        return
+    period = settings[G_PUBLISH_PERIOD]
+    state[S_NEXT_PUBLISH] += period
+    if state[S_NEXT_PUBLISH] <= t:  # fell behind (a gap in the data): do not burst
+        state[S_NEXT_PUBLISH] = t + period
+    k = int(state[S_PUBS])
+    pub_rows[k] = r
+    pub_frames[k] = frame
+    state[S_PUBS] = k + 1
+    state[S_PUBLISHED] += 1
+    state[S_RESET] = state[S_REJECTED] = 0.0
+
+
+# ----------------------------------------------------------------------------- the loop
+
+
+@jit
+def run_block(
+    start: int,
+    kinds: np.ndarray,
+    stamps_s: np.ndarray,
+    values: np.ndarray,
+    state: np.ndarray,
+    clock: np.ndarray,
+    counts: np.ndarray,
+    settings: np.ndarray,
+    x: np.ndarray,
+    p: np.ndarray,
+    q_ref: np.ndarray,
+    nu: np.ndarray,
+    model: tuple,
+    mats: np.ndarray,
+    vecs: np.ndarray,
+    rows: np.ndarray,
+    pub_rows: np.ndarray,
+    pub_frames: np.ndarray,
+) -> tuple[int, int]:
+    """Process frames ``start…`` of a decoded block (kind −1: not used) until the end or
+    a frame Python must take; returns (that frame's index, DONE or what it needs).
+
+    ``x, p, q_ref, nu`` are the single hypothesis, stepped in place while tracking;
+    ``model`` is estimator.model.FilterModel.step_args().
+    """
+    n = kinds.shape[0]
+    for i in range(start, n):
+        kind = kinds[i]
+        if kind == KIND_OBC:
+            mission = values[i, 0]
+            if mission < clock[K_LAST] - 1e-3:  # the boards or the OBC restarted
+                return i, NEED_RESTART
+            clock_add(clock, stamps_s[i], mission)
+            continue
+        if kind == KIND_GYRO_HK:
+            state[S_TEMP_GYRO] = values[i, 0]
+            continue
+        if kind == KIND_MAG_HK or kind < 0:  # the magnetometer's model has no temperature term
+            continue
+        if kind != KIND_GYRO and kind != KIND_MAG:
+            counts[C_IGNORED] += 1  # estimates, ours or another estimator's
+            continue
+        if clock[K_N] == 0:
+            counts[C_AWAIT_CLOCK] += 1
+            continue
+        z = values[i, 0:3]
+        limit = settings[G_SAT_GYRO] if kind == KIND_GYRO else settings[G_SAT_MAG]
+        if max(abs(z[0]), abs(z[1]), abs(z[2])) >= limit - 1e-9:  # beyond the range: not used
+            counts[C_SATURATED] += 1
+            state[S_REJECTED] = 1.0
+            continue
+        t = clock_time(clock, stamps_s[i])
+        if kind == KIND_GYRO:
+            if np.isnan(state[S_TEMP_GYRO]):
+                counts[C_AWAIT_TEMP] += 1
+                continue
+            state[S_LAST_GYRO] = t
+        else:
+            state[S_LAST_MAG] = t
+        state[S_T_FRAME] = t
+        if state[S_N_BANK] == 0:
+            return i, NEED_INIT
+        if t < state[S_T] - settings[G_LATE_TOL]:
+            counts[C_LATE] += 1
+            continue
+        t = max(t, state[S_T])
+        state[S_T_FRAME] = t
+        if state[S_N_BANK] > 1:
+            return i, NEED_BANK_STEP
+        temp = settings[G_REF_TEMP] if np.isnan(state[S_TEMP_GYRO]) else state[S_TEMP_GYRO]
+        nis, _ = kernel.ekf_step_into(
+            x, p, q_ref, state[S_T], t, kind == KIND_MAG, z, temp, *model, mats, vecs
+        )
+        for j in range(3):
+            nu[j] = vecs[2, 3 + j]
+        state[S_T] = t
+        state[S_NIS] = nis
+        counts[C_GYRO if kind == KIND_GYRO else C_MAG] += 1
+        emit(state, settings, t, kind, i, x, p, q_ref, nu, nis, rows, pub_rows, pub_frames)
+    return n, DONE
