@@ -72,8 +72,8 @@ class ClockMap:
 
 @dataclass
 class Hypothesis:
-    """One filter of the start-up bank (a single one once the attitude is known, which the
-    compiled loop then steps in place)."""
+    """One filter of the start-up bank (a single one once the attitude is known): views of
+    the bank's arrays, which the compiled loop steps in place."""
 
     x: np.ndarray
     p: np.ndarray
@@ -104,6 +104,7 @@ class Estimates:
     published_rows: np.ndarray
     published_stamps_s: np.ndarray
     first_seq: int
+    frame_t_s: np.ndarray  # per frame: the mission time of a measurement used (NaN for other frames)
 
     def records(self) -> list[Record]:
         """ATT_QUAT, ATT_RATE and ATT_STATUS of each published estimate, sharing one SEQ."""
@@ -129,10 +130,6 @@ def quat_between(u: np.ndarray, w: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
-def _unused() -> Hypothesis:
-    return Hypothesis(np.zeros(6), np.eye(6), np.array([1.0, 0.0, 0.0, 0.0]))
-
-
 class Estimator:
     def __init__(
         self,
@@ -156,8 +153,10 @@ class Estimator:
                                   sv.late_tolerance_s, SATURATED_GYRO_RAD_S, SATURATED_MAG_UT,
                                   self.model.gyro_ref_temp_degc])  # fmt: skip
         self._mats, self._vecs = kernel.new_workspace()
-        self.bank: list[Hypothesis] = []
-        self._idle = _unused()  # what the loop is handed while it is not tracking
+        # The bank of hypotheses, the first state[S_N_BANK] rows of these.
+        m = max(1, cfg.init.hypotheses)
+        self._xs, self._ps, self._qs = np.zeros((m, 6)), np.zeros((m, 6, 6)), np.zeros((m, 4))
+        self._scores, self._nus, self._niss = np.zeros(m), np.zeros((m, 3)), np.zeros(m)
         self._pending_gyro: np.ndarray | None = None
         self._pending_mag: np.ndarray | None = None
         self._one_kind = np.zeros(1, dtype=np.int64)
@@ -186,15 +185,55 @@ class Estimator:
     def published(self) -> int:
         return int(self.state[engine.S_PUBLISHED])
 
+    @property
+    def bank(self) -> list[Hypothesis]:
+        """The hypotheses, best first once chosen between (views: they follow the filter)."""
+        n = int(self.state[engine.S_N_BANK])
+        return [Hypothesis(self._xs[h], self._ps[h], self._qs[h], float(self._scores[h]), self._nus[h],
+                           float(self._niss[h])) for h in range(n)]  # fmt: skip
+
+    def _set_bank(self, hypotheses: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> None:
+        for h, (x, p, q) in enumerate(hypotheses):
+            self._xs[h], self._ps[h], self._qs[h] = x, p, q
+        self._scores[:] = self._nus[:] = self._niss[:] = 0.0
+        self.state[engine.S_N_BANK] = len(hypotheses)
+
+    def _keep(self, kept: list[int]) -> None:
+        """Keep these hypotheses, in this order."""
+        for a in (self._xs, self._ps, self._qs, self._scores, self._nus, self._niss):
+            a[: len(kept)] = a[kept]
+        self.state[engine.S_N_BANK] = len(kept)
+
+    def warm_up(self) -> None:
+        """Compile (or load from the cache) everything the estimator calls, before any frame
+        arrives: a live service must not spend its first frame's deadline in the compiler."""
+        self.process_block(np.full(1, -1, dtype=np.int64), np.zeros(1), np.zeros((1, MAX_SIGNALS)))
+        self.model.field_orb_ut(0.0)
+        self.model.calibrated_gyro_rad_s(np.zeros(3), 20.0)
+        x, q = np.zeros(6), np.array([1.0, 0.0, 0.0, 0.0])
+        kernel.attitude(x, q)
+        scratch = [
+            a.copy() for a in (self.state, self._xs, self._ps, self._qs, self._nus, self._niss, self._scores)
+        ]
+        scratch[0][engine.S_N_BANK] = 1
+        scratch[3][0] = q
+        one = np.zeros(1, dtype=np.int64)
+        engine.emit(scratch[0], self.settings, 0.0, engine.KIND_MAG, 0, *scratch[1:], np.zeros((1, engine.N_ROW)), one,
+                    one.copy())  # fmt: skip
+
     # ------------------------------------------------------------------ inputs
 
     def process(self, rec: Record) -> list[Record]:
         """Take one decoded record; return the estimate records to publish now (maybe none)."""
+        return self.process_one(rec).records()
+
+    def process_one(self, rec: Record) -> Estimates:
+        """:meth:`process_block` for one decoded record."""
         self._one_kind[0] = RECORD_TYPES.index(type(rec))
         self._one_stamp[0] = rec.timestamp_s
         values = rec.values()
         self._one_values[0, : len(values)] = values
-        return self.process_block(self._one_kind, self._one_stamp, self._one_values).records()
+        return self.process_block(self._one_kind, self._one_stamp, self._one_values)
 
     def process_block(self, kinds: np.ndarray, stamps_s: np.ndarray, values: np.ndarray) -> Estimates:
         """Take a block of decoded frames (kind: index in RECORD_TYPES, −1 for a frame not to
@@ -203,28 +242,31 @@ class Estimator:
         rows = np.empty((n, engine.N_ROW))
         pub_rows = np.empty(n, dtype=np.int64)
         pub_frames = np.empty(n, dtype=np.int64)
+        frame_t = np.full(n, np.nan)
         st = self.state
         st[engine.S_ROWS] = st[engine.S_PUBS] = 0
         first_seq = self.published
         i = 0
         while i < n:
-            h = self.bank[0] if len(self.bank) == 1 else self._idle
             i, need = engine.run_block(i, kinds, stamps_s, values, st, self.clock.array, self._counts,
-                                       self.settings, h.x, h.p, h.q_ref, h.last_nu, self._step_args, self._mats,
-                                       self._vecs, rows, pub_rows, pub_frames)  # fmt: skip
+                                       self.settings, self._xs, self._ps, self._qs, self._scores, self._nus,
+                                       self._niss, self._step_args, self._mats, self._vecs, rows, pub_rows,
+                                       pub_frames, frame_t)  # fmt: skip
             if need == engine.DONE:
                 break
-            t, kind, z = float(st[engine.S_T_FRAME]), int(kinds[i]), values[i, :3].copy()
+            t = float(st[engine.S_T_FRAME])
             if need == engine.NEED_RESTART:
                 self._restart()  # then the same OBC_TIME frame again, into the cleared clock
             elif need == engine.NEED_INIT:
-                if not self._initialise(t, kind, z):
-                    i += 1
-            else:
-                self._bank_step(t, kind, z, i, rows, pub_rows, pub_frames)
+                if not self._initialise(t, int(kinds[i]), values[i, :3].copy()):
+                    i += 1  # else the same frame again, now with a filter
+            else:  # NEED_SELECT: the bank has taken a magnetometer update
+                self._select(t)
+                engine.emit(st, self.settings, t, int(kinds[i]), i, self._xs, self._ps, self._qs, self._nus,
+                            self._niss, self._scores, rows, pub_rows, pub_frames)  # fmt: skip
                 i += 1
         m, k = int(st[engine.S_ROWS]), int(st[engine.S_PUBS])
-        out = Estimates(rows[:m], pub_rows[:k], stamps_s[pub_frames[:k]], first_seq)
+        out = Estimates(rows[:m], pub_rows[:k], stamps_s[pub_frames[:k]], first_seq, frame_t)
         if m:
             for sink in self.sinks:
                 sink(out.rows)
@@ -234,7 +276,6 @@ class Estimator:
         """Mission time went backwards (the boards or the OBC restarted): start afresh."""
         self._py_counts["restarts"] += 1
         self.clock.clear()
-        self.bank = []
         st = self.state
         st[[engine.S_T, engine.S_T_INIT, engine.S_LAST_GYRO, engine.S_LAST_MAG, engine.S_NEXT_PUBLISH]] = (
             np.nan
@@ -257,9 +298,9 @@ class Estimator:
             p = np.diag([s_q**2] * 3 + [ws.sigma_rate_rad_s**2] * 3)
             w = np.asarray(ws.omega_b_rad_s, float)
             if ws.study_state:
-                self.bank = [Hypothesis(np.concatenate((q[1:4], w)), p, np.array([1.0, 0.0, 0.0, 0.0]))]
+                self._set_bank([(np.concatenate((q[1:4], w)), p, np.array([1.0, 0.0, 0.0, 0.0]))])
             else:
-                self.bank = [Hypothesis(np.concatenate((np.zeros(3), w)), p, q)]
+                self._set_bank([(np.concatenate((np.zeros(3), w)), p, q)])
             t0 = ws.t_s
         else:
             if kind == engine.KIND_GYRO:
@@ -269,16 +310,15 @@ class Estimator:
             if self._pending_gyro is None or self._pending_mag is None:
                 self._py_counts["awaiting_both_sensors"] += 1
                 return False
-            self.bank = self._cold_bank(t)
+            self._set_bank(self._cold_bank(t))
             t0 = t
         st = self.state
         st[engine.S_T] = st[engine.S_T_INIT] = t0
         st[engine.S_RESET] = 1.0
-        st[engine.S_N_BANK] = len(self.bank)
         self._py_counts["initialisations"] += 1
         return True
 
-    def _cold_bank(self, t: float) -> list[Hypothesis]:
+    def _cold_bank(self, t: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Hypotheses that all explain the first field measurement, spread about its axis."""
         m = self.model
         assert self._pending_gyro is not None and self._pending_mag is not None
@@ -296,32 +336,8 @@ class Estimator:
             phi = 2 * math.pi * k / n
             about_field = np.concatenate(([math.cos(phi / 2)], math.sin(phi / 2) * u))
             q = quat_mul(q_align, about_field)
-            bank.append(Hypothesis(np.concatenate((np.zeros(3), omega)), p0.copy(), q))
+            bank.append((np.concatenate((np.zeros(3), omega)), p0, q))
         return bank
-
-    def _bank_step(self, t: float, kind: int, z: np.ndarray, frame: int, rows: np.ndarray, pub_rows: np.ndarray,
-                   pub_frames: np.ndarray) -> None:  # fmt: skip
-        """One step of every hypothesis of the start-up bank, scored by the magnetometer."""
-        st = self.state
-        is_mag = kind == engine.KIND_MAG
-        temp = self.temp_gyro_degc if self.temp_gyro_degc is not None else self.model.gyro_ref_temp_degc
-        t_from = float(st[engine.S_T])
-        for h in self.bank:
-            h.x, h.p, h.q_ref, nu, nis, logdet = kernel.ekf_step(
-                h.x, h.p, h.q_ref, t_from, t, is_mag, z, temp, *self._step_args
-            )
-            if is_mag:  # −2 log-likelihood of the innovations
-                h.score += nis + logdet
-            h.last_nu, h.last_nis = nu, nis
-        st[engine.S_T] = t
-        self._counts[engine.C_MAG if is_mag else engine.C_GYRO] += 1
-        if is_mag:
-            self._select(t)
-        st[engine.S_N_BANK] = len(self.bank)
-        b = self.best
-        st[engine.S_NIS] = b.last_nis
-        engine.emit(st, self.settings, t, kind, frame, b.x, b.p, b.q_ref, b.last_nu, b.last_nis, rows, pub_rows,
-                    pub_frames)  # fmt: skip
 
     def _select(self, t: float) -> None:
         """Thin the start-up bank: merge hypotheses that agree, then keep a clear winner.
@@ -332,33 +348,36 @@ class Estimator:
         best are dropped as soon as ``prune_after_s`` has passed; the winner is kept once
         it leads the next by ``select_margin`` after ``select_after_s``.
         """
-        self.bank.sort(key=lambda h: h.score)
-        kept: list[Hypothesis] = []
-        for h in self.bank:
-            q = kernel.attitude(h.x, h.q_ref)
-            if all(abs(q @ kernel.attitude(k.x, k.q_ref)) < math.cos(math.radians(3.0) / 2) for k in kept):
+        n = int(self.state[engine.S_N_BANK])
+        scores = self._scores
+        order = [int(h) for h in np.argsort(scores[:n], kind="stable")]
+        attitudes = {h: kernel.attitude(self._xs[h], self._qs[h]) for h in order}
+        kept: list[int] = []
+        for h in order:
+            if all(abs(attitudes[h] @ attitudes[k]) < math.cos(math.radians(3.0) / 2) for k in kept):
                 kept.append(h)
         age = t - float(self.state[engine.S_T_INIT])
         init = self.cfg.init
         if age >= init.prune_after_s:  # drop the hopeless early: each one costs a whole filter
-            best = kept[0].score
-            kept = [h for h in kept if h.score - best <= init.prune_margin]
-        self.bank = kept
-        if len(self.bank) > 1 and age >= init.select_after_s:
-            clear = self.bank[1].score - self.bank[0].score > init.select_margin
+            best = scores[kept[0]]
+            kept = [h for h in kept if scores[h] - best <= init.prune_margin]
+        if len(kept) > 1 and age >= init.select_after_s:
+            clear = scores[kept[1]] - scores[kept[0]] > init.select_margin
             if clear or age >= init.select_by_s:
-                self.bank = self.bank[:1]
+                kept = kept[:1]
                 self.state[engine.S_RESET] = 1.0
                 self._py_counts["hypothesis_selected"] += 1
-        if len(self.bank) == 1 and self._py_counts["hypothesis_selected"] == 0:
+        if len(kept) == 1 and self._py_counts["hypothesis_selected"] == 0:
             self.state[engine.S_RESET] = 1.0
             self._py_counts["hypothesis_selected"] += 1
+        self._keep(kept)
 
     # ------------------------------------------------------------------ outputs
 
     @property
     def best(self) -> Hypothesis:
-        return self.bank[0] if len(self.bank) == 1 else min(self.bank, key=lambda h: h.score)
+        n = int(self.state[engine.S_N_BANK])
+        return self.bank[engine.best_index(n, self._scores)]
 
     def attitude(self) -> np.ndarray:
         """The current estimate's unit quaternion (orbital frame → body), scalar part ≥ 0."""

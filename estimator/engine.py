@@ -5,9 +5,10 @@ publishing schedule, over a block of decoded frames in one call.
 The live service calls :func:`run_block` with a block of one frame, replay and the
 tuner with blocks of thousands; either way each frame meets the same code. The loop
 hands a frame back to Python (estimator.core) only where Python decides: the first
-measurement (the start-up bank is built there), every step while the bank holds more
-than one hypothesis, and mission time going backwards (a restart). All state lives in
-a few flat arrays owned by the Python :class:`~estimator.core.Estimator`.
+measurement (the start-up bank is built there), each magnetometer update while the
+bank holds more than one hypothesis (to choose between them), and mission time going
+backwards (a restart). All state lives in a few flat arrays owned by the Python
+:class:`~estimator.core.Estimator`.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import math
 import numpy as np
 
 from estimator import kernel
-from hil._jit import jit
+from hil._jit import inline, jit
 
 # ----------------------------------------------------------------------------- layouts
 
@@ -30,13 +31,12 @@ S_NEXT_PUBLISH = 4  # NaN: nothing published yet
 S_TEMP_GYRO = 5  # latest gyro temperature, °C (NaN: none yet)
 S_RESET = 6  # 1: FLAGS.RESET on the next estimate
 S_REJECTED = 7  # 1: FLAGS.MEAS_REJECTED on the next estimate
-S_N_BANK = 8  # hypotheses: 0 none yet, 1 tracking (here), >1 the start-up bank (in Python)
+S_N_BANK = 8  # hypotheses: 0 none yet, 1 tracking, >1 the start-up bank
 S_T_FRAME = 9  # mission time of the frame handed back to Python
 S_PUBLISHED = 10  # estimates published so far (their SEQ is this count mod 256)
 S_ROWS = 11  # rows and publications written into the current block's outputs
 S_PUBS = 12
-S_NIS = 13  # NIS of the last update
-N_STATE = 14
+N_STATE = 13
 
 # counts, by name
 COUNT_NAMES = ("gyro_updates", "mag_updates", "late", "saturated_rejected", "awaiting_clock",
@@ -56,7 +56,7 @@ KIND_OBC, KIND_GYRO, KIND_MAG, KIND_GYRO_HK, KIND_MAG_HK = 0, 1, 2, 3, 4
 N_ROW = 24
 
 # what run_block stopped for
-DONE, NEED_INIT, NEED_BANK_STEP, NEED_RESTART = 0, 1, 2, 3
+DONE, NEED_INIT, NEED_SELECT, NEED_RESTART = 0, 1, 2, 3
 
 # estimate flags and modes (hil.codec.Flags, Mode)
 GYRO_STALE, MAG_STALE, MEAS_REJECTED, RESET = 0x01, 0x02, 0x04, 0x08
@@ -120,7 +120,7 @@ def clock_add(clock: np.ndarray, stamp_s: float, mission_s: float) -> None:
         clock[K_OFFSET] = mission_s
 
 
-@jit
+@inline
 def clock_time(clock: np.ndarray, stamp_s: float) -> float:
     """Mission time of a frame stamped ``stamp_s``."""
     return clock[K_OFFSET] + clock[K_RATE] * (stamp_s - clock[K_REF])
@@ -129,13 +129,13 @@ def clock_time(clock: np.ndarray, stamp_s: float) -> float:
 # ----------------------------------------------------------------------------- outputs
 
 
-@jit
+@inline
 def sigma_att_deg(p: np.ndarray) -> float:
     """Per-axis RMS 1-σ attitude uncertainty: rotation angle ≈ 2 |δqv|."""
     return math.degrees(2.0 * math.sqrt(max(0.0, (p[0, 0] + p[1, 1] + p[2, 2]) / 3.0)))
 
 
-@jit
+@inline
 def sigma_rate_rad_s(p: np.ndarray) -> float:
     return math.sqrt(max(0.0, (p[3, 3] + p[4, 4] + p[5, 5]) / 3.0))
 
@@ -167,7 +167,7 @@ def mode_and_flags(state: np.ndarray, settings: np.ndarray, t: float, p: np.ndar
 def write_row(out: np.ndarray, t: float, kind: int, x: np.ndarray, p: np.ndarray, q_ref: np.ndarray,
               nu: np.ndarray, nis: float, mode: int, flags: int, n_hypotheses: int) -> None:  # fmt: skip
     """One row of the estimate history (estimator.core.ROW_FIELDS); q with q0 ≥ 0."""
-    q = kernel.attitude(x, q_ref)
+    q = kernel.attitude4(x, q_ref)
     sign = -1.0 if q[0] < 0.0 else 1.0
     out[0], out[1] = t, kind - KIND_GYRO  # 0 gyro, 1 magnetometer
     for i in range(4):
@@ -182,14 +182,26 @@ def write_row(out: np.ndarray, t: float, kind: int, x: np.ndarray, p: np.ndarray
     out[20], out[21], out[22], out[23] = nis, mode, flags, n_hypotheses
 
 
+@inline
+def best_index(n_bank: int, scores: np.ndarray) -> int:
+    """The hypothesis the estimate reports: the lowest −2 log-likelihood."""
+    best = 0
+    for h in range(1, n_bank):
+        if scores[h] < scores[best]:
+            best = h
+    return best
+
+
 @jit
-def emit(state: np.ndarray, settings: np.ndarray, t: float, kind: int, frame: int, x, p, q_ref, nu, nis: float,
+def emit(state: np.ndarray, settings: np.ndarray, t: float, kind: int, frame: int, xs, ps, qs, nus, niss, scores,
          rows: np.ndarray, pub_rows: np.ndarray, pub_frames: np.ndarray) -> None:  # fmt: skip
-    """After a step: the row, and an estimate if one is due (at the publish rate, never in
-    a burst after a gap); publishing clears the one-shot flags."""
-    mode, flags = mode_and_flags(state, settings, t, p)
+    """After a step: the best hypothesis's row, and an estimate if one is due (at the
+    publish rate, never in a burst after a gap); publishing clears the one-shot flags."""
+    n_bank = int(state[S_N_BANK])
+    b = best_index(n_bank, scores)
+    mode, flags = mode_and_flags(state, settings, t, ps[b])
     r = int(state[S_ROWS])
-    write_row(rows[r], t, kind, x, p, q_ref, nu, nis, mode, flags, int(state[S_N_BANK]))
+    write_row(rows[r], t, kind, xs[b], ps[b], qs[b], nus[b], niss[b], mode, flags, n_bank)
     state[S_ROWS] = r + 1
     if np.isnan(state[S_NEXT_PUBLISH]):
         state[S_NEXT_PUBLISH] = t
@@ -220,23 +232,31 @@ def run_block(
     clock: np.ndarray,
     counts: np.ndarray,
     settings: np.ndarray,
-    x: np.ndarray,
-    p: np.ndarray,
-    q_ref: np.ndarray,
-    nu: np.ndarray,
+    xs: np.ndarray,
+    ps: np.ndarray,
+    qs: np.ndarray,
+    scores: np.ndarray,
+    nus: np.ndarray,
+    niss: np.ndarray,
     model: tuple,
     mats: np.ndarray,
     vecs: np.ndarray,
     rows: np.ndarray,
     pub_rows: np.ndarray,
     pub_frames: np.ndarray,
+    frame_t: np.ndarray,
 ) -> tuple[int, int]:
     """Process frames ``start…`` of a decoded block (kind −1: not used) until the end or
     a frame Python must take; returns (that frame's index, DONE or what it needs).
 
-    ``x, p, q_ref, nu`` are the single hypothesis, stepped in place while tracking;
-    ``model`` is estimator.model.FilterModel.step_args().
+    The filter is a bank of ``state[S_N_BANK]`` hypotheses (one once the attitude is
+    known), rows of ``xs, ps, qs`` (n×6, n×6×6, n×4), each stepped in place, with its
+    −2 log-likelihood score (from the magnetometer, while there are several), last
+    innovation and NIS. ``model`` is estimator.model.FilterModel.step_args().
+    ``frame_t`` gets the mission time of each measurement that passed its checks.
     """
+    orbit, pf2eci, field, max_step_s, inertia, inertia_inv, aero, q_diag, m_inv, x0_ut, r_mag, a_inv, alpha, \
+        ref_temp_degc, r_gyro = model  # fmt: skip
     n = kinds.shape[0]
     for i in range(start, n):
         kind = kinds[i]
@@ -271,24 +291,29 @@ def run_block(
             state[S_LAST_GYRO] = t
         else:
             state[S_LAST_MAG] = t
-        state[S_T_FRAME] = t
-        if state[S_N_BANK] == 0:
+        state[S_T_FRAME] = frame_t[i] = t
+        n_bank = int(state[S_N_BANK])
+        if n_bank == 0:
             return i, NEED_INIT
         if t < state[S_T] - settings[G_LATE_TOL]:
             counts[C_LATE] += 1
             continue
         t = max(t, state[S_T])
-        state[S_T_FRAME] = t
-        if state[S_N_BANK] > 1:
-            return i, NEED_BANK_STEP
+        is_mag = kind == KIND_MAG
         temp = settings[G_REF_TEMP] if np.isnan(state[S_TEMP_GYRO]) else state[S_TEMP_GYRO]
-        nis, _ = kernel.ekf_step_into(
-            x, p, q_ref, state[S_T], t, kind == KIND_MAG, z, temp, *model, mats, vecs
-        )
-        for j in range(3):
-            nu[j] = vecs[2, 3 + j]
+        for h in range(n_bank):
+            nis, logdet = kernel.ekf_step_into(xs[h], ps[h], qs[h], state[S_T], t, is_mag, z, temp, orbit, pf2eci,
+                                               field, max_step_s, inertia, inertia_inv, aero, q_diag, m_inv, x0_ut,
+                                               r_mag, a_inv, alpha, ref_temp_degc, r_gyro, mats, vecs)  # fmt: skip
+            for j in range(3):
+                nus[h, j] = vecs[2, 3 + j]
+            niss[h] = nis
+            if is_mag and n_bank > 1:  # −2 log-likelihood of the innovations
+                scores[h] += nis + logdet
         state[S_T] = t
-        state[S_NIS] = nis
-        counts[C_GYRO if kind == KIND_GYRO else C_MAG] += 1
-        emit(state, settings, t, kind, i, x, p, q_ref, nu, nis, rows, pub_rows, pub_frames)
+        counts[C_MAG if is_mag else C_GYRO] += 1
+        if is_mag and n_bank > 1:
+            state[S_T_FRAME] = t
+            return i, NEED_SELECT
+        emit(state, settings, t, kind, i, xs, ps, qs, nus, niss, scores, rows, pub_rows, pub_frames)
     return n, DONE

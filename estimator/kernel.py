@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hil._jit import jit
+from hil._jit import inline, jit
 from hil.geomag import dipole_field, tilted_dipole_eci
 from hil.orbit import dcm_eci2orb
 from hil.quaternion import dcm_orb2b_into, quat_mul4
@@ -50,7 +50,7 @@ def new_workspace() -> tuple[np.ndarray, np.ndarray]:
 # ----------------------------------------------------------------------------- small algebra
 
 
-@jit
+@inline
 def dot(a: np.ndarray, b: np.ndarray) -> float:
     acc = 0.0
     for i in range(a.shape[0]):
@@ -58,7 +58,7 @@ def dot(a: np.ndarray, b: np.ndarray) -> float:
     return acc
 
 
-@jit
+@inline
 def matmul_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     """out = a @ b for small matrices, by loops: numba hands ``@`` to BLAS, whose call
     overhead dwarfs a 6×6 product. ``out`` must not overlap ``a`` or ``b``."""
@@ -72,7 +72,7 @@ def matmul_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
             out[i, j] = acc
 
 
-@jit
+@inline
 def matmul_t_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     """out = a @ b.T for small matrices."""
     n, k = a.shape
@@ -85,7 +85,7 @@ def matmul_t_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
             out[i, j] = acc
 
 
-@jit
+@inline
 def matmul66_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     """out = a @ b for 6×6 matrices: constant trip counts let the compiler unroll and vectorise."""
     for i in range(6):
@@ -94,7 +94,7 @@ def matmul66_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
                          + a[i, 3] * b[3, j] + a[i, 4] * b[4, j] + a[i, 5] * b[5, j])  # fmt: skip
 
 
-@jit
+@inline
 def matmul66_t_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     """out = a @ b.T for 6×6 matrices."""
     for i in range(6):
@@ -103,7 +103,7 @@ def matmul66_t_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
                          + a[i, 3] * b[j, 3] + a[i, 4] * b[j, 4] + a[i, 5] * b[j, 5])  # fmt: skip
 
 
-@jit
+@inline
 def symmetrize(p: np.ndarray) -> None:
     n = p.shape[0]
     for i in range(n):
@@ -113,7 +113,7 @@ def symmetrize(p: np.ndarray) -> None:
             p[j, i] = s
 
 
-@jit
+@inline
 def inv3_into(s: np.ndarray, out: np.ndarray) -> float:
     """Inverse of a 3×3 matrix by its adjugate into ``out``; returns the determinant."""
     a, b, c = s[0, 0], s[0, 1], s[0, 2]
@@ -128,12 +128,12 @@ def inv3_into(s: np.ndarray, out: np.ndarray) -> float:
     return det
 
 
-@jit
+@inline
 def scalar_part(qv: np.ndarray) -> float:
     return np.sqrt(max(1e-12, 1.0 - (qv[0] * qv[0] + qv[1] * qv[1] + qv[2] * qv[2])))
 
 
-@jit
+@inline
 def _rot_t3(a0: float, a1: float, a2: float, q0: float, v0: float, v1: float, v2: float):
     """R(q)ᵀ v = v − 2 q0 (qv × v) + 2 qv × (qv × v) on scalars: a vector from the outer
     frame to the body, q = [q0, a0, a1, a2]."""
@@ -188,7 +188,7 @@ def rot_t_jacobian(qv: np.ndarray, v: np.ndarray) -> np.ndarray:
     return out
 
 
-@jit
+@inline
 def _mv3(m: np.ndarray, v0: float, v1: float, v2: float):
     """m @ v for the top-left 3×3 of ``m``, on scalars."""
     return (
@@ -201,7 +201,7 @@ def _mv3(m: np.ndarray, v0: float, v1: float, v2: float):
 # ----------------------------------------------------------------------------- environment
 
 
-@jit
+@inline
 def environment_into(
     t_s: float, orbit: np.ndarray, pf2eci: np.ndarray, aero: np.ndarray, field: np.ndarray, out: np.ndarray
 ) -> None:
@@ -306,12 +306,12 @@ def _dynamics6(
     )
 
 
-@jit
+@inline
 def _tuple6(x: np.ndarray):
     return (x[0], x[1], x[2], x[3], x[4], x[5])
 
 
-@jit
+@inline
 def _axpy6(y, a: float, k):
     """y + a k on 6-tuples."""
     return (
@@ -351,7 +351,7 @@ def _cross_columns_minus_skew(e0: float, e1: float, e2: float, m: np.ndarray, ou
     out[2, 1] -= me0
 
 
-@jit
+@inline
 def _dynamics_jacobian_into(
     y, c_ref, env, inertia, inertia_inv, aero, jac: np.ndarray, scratch: np.ndarray
 ) -> None:
@@ -435,7 +435,7 @@ def dynamics_jacobian(x, c_ref, env, inertia, inertia_inv, aero) -> np.ndarray:
     return jac
 
 
-@jit
+@inline
 def propagate_into(x, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, phi, mats) -> None:
     """x ← x(t + dt) = x + ∫f dt by RK4 (steps ≤ max_step_s), and the transition matrix Φ
     into ``phi``: Π (I + F h + (F h)²/2) over the steps, F at each step's midpoint. ``env``
@@ -484,7 +484,7 @@ def propagate(x, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero) -> tu
     return y, phi
 
 
-@jit
+@inline
 def predict_into(x, p, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_diag_per_s, mats) -> None:
     """The time update in place: x⁻ by :func:`propagate_into`, P⁻ = Φ P Φᵀ + Q·dt."""
     phi, tmp = mats[4], mats[2]
@@ -507,7 +507,7 @@ def predict(x, p, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_di
 # ----------------------------------------------------------------------------- measurements
 
 
-@jit
+@inline
 def mag_model_into(x, c_ref, b_orb_ut, m_inv, x0_ut, hx, jac, scratch) -> None:
     """h = M⁻¹ B_B + x0 and its Jacobian H (3×6), B_B = R(q_rel)ᵀ c_ref B_orb, in µT."""
     a0, a1, a2 = x[0], x[1], x[2]
@@ -531,7 +531,7 @@ def mag_model(x, c_ref, b_orb_ut, m_inv, x0_ut):
     return hx, jac
 
 
-@jit
+@inline
 def gyro_model_into(x, a_inv, drift_rad_s, hx, jac) -> None:
     """h = A⁻¹ ω_B + α(T) and its Jacobian H (3×6)."""
     w0, w1, w2 = _mv3(a_inv, x[3], x[4], x[5])
@@ -549,7 +549,7 @@ def gyro_model(x, a_inv, drift_rad_s):
     return hx, jac
 
 
-@jit
+@inline
 def update_into(x, p, z, hx, jac, r_diag, nu, mats) -> tuple[float, float]:
     """Kalman correction in Joseph form, in place; the innovation into ``nu``. Returns
     (NIS νᵀS⁻¹ν, det S); S is left in mats[5][3:6, 0:3].
@@ -598,8 +598,8 @@ def update(x, p, z, hx, jac, r_diag):
     return x_new, p_new, nu, mats[5][3:6, 0:3].copy(), nis
 
 
-@jit
-def _attitude4(x: np.ndarray, q_ref: np.ndarray):
+@inline
+def attitude4(x: np.ndarray, q_ref: np.ndarray):
     """The full attitude q_ref ⊗ [q0, qv], unit, orbital frame → body, on scalars."""
     q = quat_mul4(q_ref[0], q_ref[1], q_ref[2], q_ref[3], scalar_part(x[0:3]), x[0], x[1], x[2])
     k = 1.0 / np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
@@ -609,11 +609,11 @@ def _attitude4(x: np.ndarray, q_ref: np.ndarray):
 @jit
 def attitude(x: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
     out = np.empty(4)
-    out[0], out[1], out[2], out[3] = _attitude4(x, q_ref)
+    out[0], out[1], out[2], out[3] = attitude4(x, q_ref)
     return out
 
 
-@jit
+@inline
 def reset_reference_into(x: np.ndarray, p: np.ndarray, q_ref: np.ndarray, scratch: np.ndarray) -> None:
     """Fold the vector part into the reference, in place: q_ref ← q_ref ⊗ q_rel, qv ← 0,
     and carry P over.
@@ -639,7 +639,7 @@ def reset_reference_into(x: np.ndarray, p: np.ndarray, q_ref: np.ndarray, scratc
     g[1, 2] += a0
     g[2, 0] += a1
     g[2, 1] -= a0
-    q_ref[0], q_ref[1], q_ref[2], q_ref[3] = _attitude4(x, q_ref)
+    q_ref[0], q_ref[1], q_ref[2], q_ref[3] = attitude4(x, q_ref)
     x[0] = x[1] = x[2] = 0.0
     # diag(G, I) P diag(G, I)ᵀ by blocks: [[G Pqq Gᵀ, G Pqω], [(G Pqω)ᵀ, Pωω]].
     matmul_into(g, p[0:3, 0:3], gp)
@@ -659,7 +659,7 @@ def reset_reference(x, p, q_ref) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return x_new, p_new, q_new
 
 
-@jit
+@inline
 def ekf_step_into(
     x: np.ndarray,
     p: np.ndarray,

@@ -82,15 +82,6 @@ class FilterModel:
         q = np.array([q_att_per_s] * 3 + [q_rate_per_s] * 3)
         return replace(self, q_diag_per_s=q)
 
-    def warm_up(self) -> None:
-        """Compile (or load from the cache) every kernel the estimator calls, before any frame
-        arrives: a live service must not spend its first frame's deadline in the compiler."""
-        x, p, q = np.zeros(6), np.eye(6) * 1e-4, np.array([1.0, 0.0, 0.0, 0.0])
-        for is_mag in (True, False):
-            kernel.ekf_step(x, p, q, 0.0, 0.05, is_mag, np.ones(3), 20.0, *self.step_args())
-        gyro_drift_rad_s(20.0, self.gyro_alpha, self.gyro_ref_temp_degc)
-        kernel.attitude(x, q)
-
     # Thin conveniences over the kernel, for the estimator and the tests.
 
     def environment(self, t_s: float) -> np.ndarray:

@@ -16,9 +16,10 @@ from typing import IO
 import can
 import numpy as np
 
-from estimator.core import ROW_FIELDS, Estimator
+from estimator.core import ROW_FIELDS, Estimates, Estimator
+from estimator.engine import KIND_GYRO, KIND_GYRO_HK, KIND_MAG
 from estimator.rerun_log import RerunLog
-from hil.codec import Codec, GyroRate, MagField, Receiver
+from hil.codec import MAX_SIGNALS, RECORD_TYPES, Codec, FrameBlock, Receiver
 
 STATS_WINDOW = 200_000
 
@@ -48,44 +49,74 @@ class EstimatorNode(can.Listener):
         self.publish_errors = 0
         self._last_bus_log = -1.0
 
+    def warm_up(self) -> None:
+        """Compile (or load) the decoder and the estimator before the first frame arrives."""
+        Receiver(self.codec).accept(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=bytes(8)))
+        self.estimator.warm_up()
+
     def on_message_received(self, msg: can.Message) -> None:
         start = time.perf_counter()
         rec = self.receiver.accept(msg)
         if rec is None:
             return
-        if self.rerun is not None:
-            self._log_measurement(rec)
-        out = self.estimator.process(rec)
-        if not out:
+        kind = RECORD_TYPES.index(type(rec))
+        out = self.estimator.process_one(rec)
+        if self.rerun is not None and kind in (KIND_GYRO, KIND_MAG):
+            values = np.zeros((1, MAX_SIGNALS))
+            values[0, :3] = rec.values()
+            self._log_measurements(np.array([kind]), values, out.frame_t_s, self.estimator.temp_gyro_degc)
+        if not len(out.published_rows):
             return
-        if self.publish is not None:  # replay without a bus encodes nothing
-            for record in out:
-                frame, _ = self.codec.to_message(record)
-                frame.timestamp = msg.timestamp
-                try:
-                    self.publish(frame)
-                except can.CanError:
-                    self.publish_errors += 1
+        self._publish(out)
         self.latencies_s.append(time.perf_counter() - start)
         self.ages_s.append(time.time() - msg.timestamp)
         self.age_banked.append(len(self.estimator.bank) > 1)
 
-    def _log_measurement(self, rec: object) -> None:
+    def on_block(self, block: FrameBlock) -> Estimates:
+        """A block of frames at once (replay, the demo): the same decoder and estimator,
+        one call each for the whole block."""
+        temp_before = self.estimator.temp_gyro_degc
+        dec = self.receiver.accept_block(block)
+        out = self.estimator.process_block(dec.kind, dec.timestamp_s, dec.values)
+        if self.rerun is not None:
+            self._log_measurements(dec.kind, dec.values, out.frame_t_s, temp_before)
+        if len(out.published_rows):
+            self._publish(out)
+        return out
+
+    def _publish(self, out: Estimates) -> None:
+        if self.publish is None:  # replay without a bus encodes nothing
+            return
+        for record in out.records():
+            frame, _ = self.codec.to_message(record)
+            try:
+                self.publish(frame)
+            except can.CanError:
+                self.publish_errors += 1
+
+    def _log_measurements(
+        self, kinds: np.ndarray, values: np.ndarray, frame_t_s: np.ndarray, temp_before: float | None
+    ) -> None:
+        """The measurements the filter used, calibrated into body axes, to rerun; the gyro's
+        with the temperature of the latest GYRO_HK before each frame."""
         est, rr = self.estimator, self.rerun
         assert rr is not None
-        if not est.clock.ready or not isinstance(rec, GyroRate | MagField):
-            return
-        t = est.clock.mission_time(rec.timestamp_s)
-        if isinstance(rec, GyroRate):
-            temp = est.temp_gyro_degc if est.temp_gyro_degc is not None else est.model.gyro_ref_temp_degc
-            rr.gyro(t, est.model.calibrated_gyro_rad_s(np.array(rec.rate_rad_s), temp))
-        else:
-            field = np.array(rec.field_ut)
-            rr.mag(t, field, est.model.calibrated_mag_ut(field))
-        if t - self._last_bus_log >= 1.0:
-            s = self.receiver.stats
-            rr.bus(t, s.accepted, sum(s.rejected.values()), sum(s.lost.values()))
-            self._last_bus_log = t
+        m = est.model
+        temps = np.where(kinds == KIND_GYRO_HK, values[:, 0], np.nan)
+        if temp_before is not None and len(temps):
+            temps[0] = temps[0] if kinds[0] == KIND_GYRO_HK else temp_before
+        filled = _forward_fill(temps)
+        used = ~np.isnan(frame_t_s)
+        for i in np.flatnonzero(used & (kinds == KIND_GYRO)):
+            rr.gyro(frame_t_s[i], m.calibrated_gyro_rad_s(values[i, :3], filled[i]))
+        for i in np.flatnonzero(used & (kinds == KIND_MAG)):
+            rr.mag(frame_t_s[i], values[i, :3], m.calibrated_mag_ut(values[i, :3]))
+        if used.any():
+            t = float(frame_t_s[used][-1])
+            if t - self._last_bus_log >= 1.0:
+                s = self.receiver.stats
+                rr.bus(t, s.accepted, sum(s.rejected.values()), sum(s.lost.values()))
+                self._last_bus_log = t
 
     def stats(self) -> dict[str, object]:
         lat = np.array(self.latencies_s) * 1e3
@@ -101,6 +132,13 @@ class EstimatorNode(can.Listener):
                 "p99": float(np.percentile(lat, 99)),
             }
         return out
+
+
+def _forward_fill(a: np.ndarray) -> np.ndarray:
+    """Each NaN replaced by the last value before it (NaN before the first)."""
+    idx = np.where(np.isnan(a), 0, np.arange(len(a)))
+    np.maximum.accumulate(idx, out=idx)
+    return a[idx]
 
 
 class CsvSink:

@@ -1,25 +1,33 @@
 """Replay: the estimator's code path over a python-can capture (.log, .blf, .asc, ...).
 
 Captures are streamed through python-can's readers, never loaded whole. By default
-as fast as possible; ``realtime`` keeps the original timing (python-can's
-MessageSync), ``speed`` plays at a factor of it against absolute deadlines, and
-``to_bus`` also puts every frame, and the estimates, onto a bus.
+as fast as possible, in blocks of frames that the compiled decoder and estimator take
+in one call each; ``realtime`` keeps the original timing (python-can's MessageSync),
+``speed`` plays at a factor of it against absolute deadlines, and ``to_bus`` also puts
+every frame, and the estimates, onto a bus: those go frame by frame, as live.
 """
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from itertools import islice
 from pathlib import Path
 
 import can
 
 from estimator.node import EstimatorNode
+from hil.codec import FrameBlock, frames_to_block
 from hil.errors import HilError
 
+BLOCK_FRAMES = 4096  # big enough to make the per-call cost vanish, small enough to stay in cache
 
-def read_capture(path: str | Path) -> Iterator[can.Message]:
-    """The frames of a capture, in order; a file python-can cannot read is one clear error."""
+
+@contextmanager
+def _reader(path: str | Path) -> Iterator[Iterator[can.Message]]:
+    """python-can's reader of a capture, its format's errors turned into one clear line."""
     path = Path(path)
     if not path.is_file():
         raise HilError(f"{path}: no such capture file")
@@ -27,16 +35,56 @@ def read_capture(path: str | Path) -> Iterator[can.Message]:
         reader = can.LogReader(str(path))
     except Exception as exc:  # python-can's readers raise what their format's parser raises
         raise HilError(f"{path}: cannot open capture ({exc})") from None
-    count = 0
     with reader:
+        yield iter(reader)
+
+
+@contextmanager
+def _gc_paused() -> Iterator[None]:
+    """The cyclic garbage collector off while a block of frames is read: the thousands of
+    young Message objects held at once make it run over and over (a quarter of the
+    reading time), and reading creates no cycles for it to find."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+def _unreadable(path: str | Path, count: int, exc: Exception) -> HilError:
+    return HilError(f"{path}: unreadable after frame {count} ({type(exc).__name__}: {exc})")
+
+
+def read_capture(path: str | Path) -> Iterator[can.Message]:
+    """The frames of a capture, in order; a file python-can cannot read is one clear error."""
+    count = 0
+    with _reader(path) as frames:
         try:
-            for msg in reader:
+            for msg in frames:
                 count += 1
                 yield msg
         except HilError:
             raise
         except Exception as exc:  # struct.error, ValueError, zlib.error, … from the format's parser
-            raise HilError(f"{path}: unreadable after frame {count} ({type(exc).__name__}: {exc})") from None
+            raise _unreadable(path, count, exc) from None
+
+
+def read_blocks(path: str | Path, size: int = BLOCK_FRAMES) -> Iterator[FrameBlock]:
+    """The frames of a capture as blocks of ``size`` (the last one shorter)."""
+    count = 0
+    with _reader(path) as frames:
+        while True:
+            try:
+                with _gc_paused():
+                    batch = list(islice(frames, size))
+            except Exception as exc:  # as in read_capture; the frames before the block were delivered
+                raise _unreadable(path, count, exc) from None
+            if not batch:
+                return
+            count += len(batch)
+            yield frames_to_block(batch)
 
 
 def paced(messages: Iterator[can.Message], *, realtime: bool, speed: float | None) -> Iterator[can.Message]:
@@ -70,6 +118,15 @@ def replay_into(
 ) -> int:
     """Feed a capture to ``node`` (and onto ``to_bus``); returns the number of frames read."""
     n = 0
+    if not realtime and speed is None and to_bus is None:
+        for block in read_blocks(capture):
+            if should_stop():
+                break
+            node.on_block(block)
+            n += len(block)
+            if on_progress is not None:
+                on_progress(n)
+        return n
     for msg in paced(read_capture(capture), realtime=realtime, speed=speed):
         if should_stop():
             break

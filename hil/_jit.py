@@ -51,7 +51,16 @@ if JIT_ENABLED:
     def jit(fn: F) -> F:
         """Compile ``fn`` in nopython mode, cached on disk."""
         return njit(cache=True)(fn)  # type: ignore[no-any-return]
+
+    def inline(fn: F) -> F:
+        """:func:`jit`, and inlined into compiled callers at numba's IR level. For the small
+        pieces of the per-frame path: a call that passes arrays, or takes a view, costs
+        ~20 ns of reference counting unless numba can see through it; inlined, those pairs
+        are pruned (a 6×6 product on views went from 90 to 45 ns)."""
+        return njit(cache=True, inline="always")(fn)  # type: ignore[no-any-return]
 else:
 
     def jit(fn: F) -> F:
         return fn
+
+    inline = jit

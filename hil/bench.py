@@ -26,7 +26,7 @@ from estimator.config import load_filter
 from estimator.core import Estimator
 from estimator.model import FilterModel
 from estimator.node import EstimatorNode
-from estimator.replay import read_capture
+from estimator.replay import read_capture, replay_into
 from hil import jsonout
 from hil._jit import jit
 from hil.bus import Recorder, open_bus, resolve_bus_config
@@ -179,13 +179,8 @@ def make_capture(folder: Path, orbits: float = 1.0) -> tuple[Path, Path]:
 
 
 def replay_frames(path: Path) -> int:
-    codec = Codec.load()
-    node = EstimatorNode(codec, Estimator(load_filter()))
-    n = 0
-    for msg in read_capture(path):
-        node.on_message_received(msg)
-        n += 1
-    return n
+    """Read, decode and filter a capture as ``hil replay`` does (blocks, no output files)."""
+    return replay_into(EstimatorNode(Codec.load(), Estimator(load_filter())), path)
 
 
 def read_frames(path: Path) -> int:
@@ -289,8 +284,8 @@ def bench_live(folder: Path, frames_per_s: float = 8000.0) -> dict[str, Any]:
         config = resolve_bus_config("virtual", f"live-{time.monotonic_ns()}")
         tx, svc_bus = open_bus(config), open_bus(config)
         est = Estimator(load_filter())
-        est.model.warm_up()
         node = EstimatorNode(Codec.load(), est, publish=svc_bus.send)
+        node.warm_up()
         counted = [0]
         listener = _Counter(counted) if counting_only else node
         notifier = can.Notifier(svc_bus, [listener])

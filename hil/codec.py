@@ -571,12 +571,17 @@ class FrameBlock:
 
 def frames_to_block(messages: list[can.Message]) -> FrameBlock:
     n = len(messages)
+    dlc = np.array([len(m.data) for m in messages], dtype=np.int64)
+    if n and (dlc == FRAME_DLC).all():
+        payload = b"".join([m.data for m in messages])
+    else:
+        payload = b"".join([frame_bytes(m.data) for m in messages])
     return FrameBlock(
-        np.fromiter((m.timestamp for m in messages), float, n),
-        np.fromiter((m.arbitration_id for m in messages), np.int64, n),
-        np.fromiter((len(m.data) for m in messages), np.int64, n),
-        np.fromiter((frame_flags(m) for m in messages), np.int64, n),
-        np.frombuffer(b"".join(frame_bytes(m.data) for m in messages), np.uint8).reshape(n, FRAME_DLC),
+        np.array([m.timestamp for m in messages], dtype=float),
+        np.array([m.arbitration_id for m in messages], dtype=np.int64),
+        dlc,
+        np.array([frame_flags(m) for m in messages], dtype=np.int64),
+        np.frombuffer(payload, np.uint8).reshape(n, FRAME_DLC),
     )
 
 

@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from hil._jit import jit
+from hil._jit import inline, jit
 
 
-@jit
+@inline
 def quat_mul4(
     p0: float, p1: float, p2: float, p3: float, q0: float, q1: float, q2: float, q3: float
 ) -> tuple[float, float, float, float]:
@@ -66,7 +66,7 @@ def quat_to_dcm(q: np.ndarray) -> np.ndarray:
     )
 
 
-@jit
+@inline
 def dcm_orb2b_into(q_orb2b: np.ndarray, out: np.ndarray) -> None:
     """:func:`dcm_orb2b` into ``out`` (3×3), for compiled callers that must not allocate."""
     q0, q1, q2, q3 = q_orb2b[0], q_orb2b[1], q_orb2b[2], q_orb2b[3]

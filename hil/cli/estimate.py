@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
                 writer.on_message_received(msg)
 
         node = EstimatorNode(codec, estimator, publish=publish, rerun=rerun)
-        estimator.model.warm_up()
+        node.warm_up()
         listeners: list[can.Listener] = [node] + ([writer] if writer else [])
         sys.setswitchinterval(0.0005)  # the Notifier thread gets the GIL within 0.5 ms of a frame
         notifier = can.Notifier(bus, listeners)
