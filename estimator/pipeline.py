@@ -1,8 +1,8 @@
 """The whole chain in one process on python-can's virtual bus: emulator → estimator → bus.
 
-Every node has a bus of its own on one virtual channel: the emulator's boards, the
-estimator (which publishes ATT_* back onto the channel), an independent listener
-that decodes everything, and the recorder. The nodes are drained synchronously
+Two nodes share one virtual channel: the emulator's boards, and the estimator (which
+publishes ATT_* back onto the channel). The recorder and an independent listener that
+decodes everything ride on the boards' node. The nodes are drained synchronously
 after each instant, so the run is deterministic and as fast as the code allows.
 """
 
@@ -99,10 +99,12 @@ def run_in_process(
         buses.append(emu_bus)
         est_bus = open_bus(config, preserve_timestamps=True)
         buses.append(est_bus)
-        # The recorder's node also runs the independent listener: on the virtual bus every
-        # receiving node costs a deep copy of every frame.
+        # Two nodes: the boards' and the estimator's. The recorder and an independent
+        # listener ride on the boards' node (on the virtual bus every receiving node costs a
+        # deep copy of every frame): they take the boards' frames as sent and the
+        # estimates as received.
         monitor = BusMonitor(codec, keep=(AttQuat, AttRate, AttStatus))
-        recorder = Recorder(config, files.capture, listeners=(monitor,))
+        recorder = Recorder(config, files.capture, listeners=(monitor,), node=emu_bus)
         closers.append(recorder.close)
         truth_writer = TruthWriter(files.truth, truth_metadata(sc))
         closers.append(truth_writer.close)
@@ -123,14 +125,10 @@ def run_in_process(
 
             return _drain
 
-        def discard_echoes() -> None:  # the boards' own bus also receives the estimates: drop them
-            while emu_bus.recv(0.0) is not None:
-                pass
-
         emulation = run_on_bus(
             Emulator(sc, codec, truth_writer=truth_writer), emu_bus, sc.simulation.duration_s,
             recorder=recorder, should_stop=should_stop, on_progress=on_progress,
-            after_send=(drain(est_bus, node), discard_echoes),
+            after_send=(drain(est_bus, node),),
         )  # fmt: skip
         truth_writer.close()
         rows = collector.array()

@@ -108,9 +108,13 @@ class SafeWriter(can.Listener):
 class Recorder:
     """Records everything on a bus with python-can's writer for the file's extension.
 
-    It listens on a bus of its own, so it sees the traffic as any other node does
-    (with kernel timestamps on SocketCAN). It is drained synchronously by its
-    owner: ``drain()`` between sends, ``wait(timeout)`` instead of a sleep.
+    By default it listens on a bus of its own, so it sees the traffic as any other
+    node does (with kernel timestamps on SocketCAN). Given ``node``, it shares that
+    node's bus instead, recording what the node sends (:meth:`sent`) and what it
+    receives: on python-can's virtual bus every receiving node costs a deep copy of
+    every frame, so the in-process demo runs one node fewer. It is drained
+    synchronously by its owner: ``drain()`` between sends, ``wait(timeout)``
+    instead of a sleep.
     """
 
     def __init__(
@@ -119,14 +123,17 @@ class Recorder:
         path: str | Path,
         flush_interval_s: float = 1.0,
         listeners: tuple[can.Listener, ...] = (),
+        node: can.BusABC | None = None,
     ) -> None:
         self.path = check_record_path(path)
-        self.listeners = listeners  # other listeners on the same node (each bus costs a copy per frame)
-        self.bus = open_bus(config, preserve_timestamps=True)
+        self.listeners = listeners  # other listeners on the same node
+        self.shares_node = node is not None
+        self.bus = node if node is not None else open_bus(config, preserve_timestamps=True)
         try:
             self.writer = SafeWriter(self.path)
         except (OSError, ValueError, NotImplementedError) as exc:
-            self.bus.shutdown()
+            if not self.shares_node:
+                self.bus.shutdown()
             raise BusError(
                 f"{self.path}: cannot write capture ({getattr(exc, 'strerror', None) or exc})"
             ) from None
@@ -137,6 +144,13 @@ class Recorder:
     def drain(self) -> None:
         """Write every frame already received."""
         self.wait(0.0)
+
+    def sent(self, msg: can.Message) -> None:
+        """A frame the shared node has just sent (a bus does not receive its own)."""
+        self.writer.on_message_received(msg)
+        for listener in self.listeners:
+            listener.on_message_received(msg)
+        self.count += 1
 
     def wait(self, timeout_s: float) -> None:
         """Write frames as they arrive until ``timeout_s`` has passed."""
@@ -165,4 +179,5 @@ class Recorder:
             self.wait(quiet_s)
         finally:
             self.writer.stop()
-            self.bus.shutdown()
+            if not self.shares_node:
+                self.bus.shutdown()

@@ -379,6 +379,43 @@ def decode_one(
 
 
 @jit
+def encode_one(
+    frame_id: int,
+    kind: int,
+    values: np.ndarray,
+    seq: int,
+    signals: np.ndarray,
+    crc_table: np.ndarray,
+    out: np.ndarray,
+) -> bool:
+    """The 8 data bytes of a frame into ``out`` (SEQ and CRC included); returns whether a
+    value was beyond its signal's range (it is then clamped to the range end). Values are
+    rounded to the nearest step, halves to even."""
+    word = np.int64(0)
+    saturated = False
+    for i in range(values.shape[0]):
+        start, length = np.int64(signals[kind, i, 0]), np.int64(signals[kind, i, 1])
+        raw_min, raw_max = signals[kind, i, 5], signals[kind, i, 6]
+        scaled = (values[i] - signals[kind, i, 4]) / signals[kind, i, 3]
+        if scaled > raw_max:
+            raw, saturated = np.int64(raw_max), True
+        elif scaled < raw_min:
+            raw, saturated = np.int64(raw_min), True
+        else:
+            raw = np.int64(np.rint(scaled))
+        word |= (raw & ((np.int64(1) << length) - 1)) << start
+    crc = crc_table[0xFF ^ (frame_id & 0xFF)]
+    crc = crc_table[crc ^ (frame_id >> 8)]
+    for b in range(SEQ_BYTE):
+        out[b] = (word >> (8 * b)) & 0xFF
+        crc = crc_table[crc ^ out[b]]
+    out[SEQ_BYTE] = seq & 0xFF
+    crc = crc_table[crc ^ out[SEQ_BYTE]]
+    out[CRC_BYTE] = crc ^ 0xFF
+    return saturated
+
+
+@jit
 def seq_gap(last_seq: np.ndarray, kind: int, seq: int) -> int:
     """The ICD's SEQ rule for an accepted frame: frames lost before it, or −1 if it repeats
     the last SEQ (then it is not used). The first frame of a kind only sets the SEQ."""
@@ -448,14 +485,15 @@ class Codec:
         self._by_type = {lay.record_type: lay for lay in self.layouts.values()}
         # The layouts as the compiled decoder's tables.
         self.id_kind = np.full(2048, -1, dtype=np.int64)
-        self.signals = np.zeros((len(RECORD_TYPES), MAX_SIGNALS, 5))
+        self.signals = np.zeros((len(RECORD_TYPES), MAX_SIGNALS, 7))
         self.n_signals = np.zeros(len(RECORD_TYPES), dtype=np.int64)
         for lay in self.layouts.values():
             kind = RECORD_TYPES.index(lay.record_type)
             self.id_kind[lay.frame_id] = kind
             self.n_signals[kind] = len(lay.signals)
             for i, sig in enumerate(lay.signals):
-                self.signals[kind, i] = (sig.start_bit, sig.length, float(sig.signed), sig.scale, sig.offset)
+                self.signals[kind, i] = (sig.start_bit, sig.length, float(sig.signed), sig.scale, sig.offset,
+                                         sig.raw_min, sig.raw_max)  # fmt: skip
         self.tables = (self.id_kind, self.signals, self.n_signals, CRC8_TABLE)
 
     @classmethod
@@ -480,21 +518,15 @@ class Codec:
         clamped to the range end. NaN raises ValueError: it has no raw value.
         """
         layout = self._by_type[type(record)]
-        word = 0
-        saturated = False
-        for sig, value in zip(layout.signals, record.values(), strict=True):
+        values = record.values()
+        for sig, value in zip(layout.signals, values, strict=True):
             if math.isnan(value):
                 raise ValueError(f"{layout.name}.{sig.name}: cannot encode NaN")
-            scaled = (value - sig.offset) / sig.scale
-            if scaled > sig.raw_max:
-                raw, saturated = sig.raw_max, True
-            elif scaled < sig.raw_min:
-                raw, saturated = sig.raw_min, True
-            else:
-                raw = round(scaled)
-            word |= (raw & ((1 << sig.length) - 1)) << sig.start_bit
-        payload = word.to_bytes(SEQ_BYTE, "little") + bytes((record.seq & 0xFF,))
-        return payload + bytes((e2e_crc(layout.frame_id, payload),)), saturated
+        out = np.empty(FRAME_DLC, dtype=np.uint8)
+        kind = RECORD_TYPES.index(type(record))
+        saturated = encode_one(layout.frame_id, kind, np.array(values, dtype=float), record.seq, self.signals,
+                               CRC8_TABLE, out)  # fmt: skip
+        return out.tobytes(), bool(saturated)
 
     def to_message(self, record: Record) -> tuple[can.Message, bool]:
         """A python-can message carrying ``record``, timestamped with its ``timestamp_s``."""

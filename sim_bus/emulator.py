@@ -171,6 +171,9 @@ def run_on_bus(
                 summary.sent[_NAMES.get(msg.arbitration_id, hex(msg.arbitration_id))] += 1
             except can.CanError:
                 summary.send_errors += 1
+                continue
+            if recorder is not None and recorder.shares_node:
+                recorder.sent(msg)
         for hook in after_send:
             hook()
         if recorder is not None:
