@@ -142,8 +142,24 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
                        R=np.diag(r))  # fmt: skip
         return n_reference
 
-    ours, python, ref = timed(compiled, repeat), timed(from_python, repeat), timed(filterpy_reference, repeat)
+    def filterpy_floor() -> int:
+        """filterpy's own linear algebra alone: F, H and h(x) given, nothing of ours called."""
+        from filterpy.kalman import ExtendedKalmanFilter
+
+        ekf = ExtendedKalmanFilter(dim_x=6, dim_z=3)
+        ekf.x, ekf.P = d["x0"].reshape(6, 1).copy(), p0.copy()
+        phi, q = np.eye(6), np.diag(m.q_diag_per_s * 0.05)
+        jac, hx, r = np.hstack((np.zeros((3, 3)), m.gyro_a_inv)), np.zeros((3, 1)), np.diag(m.r_gyro)
+        ekf.F, ekf.Q = phi, q
+        for i in range(n_reference):
+            ekf.predict()
+            ekf.update(d["z"][i].reshape(3, 1), HJacobian=lambda _x: jac, Hx=lambda _x: hx, R=r)
+        return n_reference
+
+    ours, python = timed(compiled, repeat), timed(from_python, repeat)
+    ref, floor = timed(filterpy_reference, repeat), timed(filterpy_floor, repeat)
     return {"compiled_loop_steps_s": ours, "python_driven_steps_s": python, "filterpy_steps_s": ref,
+            "filterpy_linear_algebra_only_steps_s": floor,
             "ratio_compiled": ours["median"] / ref["median"], "ratio_python_driven": python["median"] / ref["median"],
             "target": "≥ 50× filterpy and ≥ 300,000 steps/s"}  # fmt: skip
 
@@ -232,23 +248,32 @@ def tile_capture(src: Path, dst: Path, factor: float) -> int:
 def bench_growth(
     log: Path, folder: Path, factors: tuple[float, ...] = (0.25, 1.0, 4.0, 16.0)
 ) -> dict[str, Any]:
+    """Replay time and peak memory by capture length, each in a fresh process that first
+    replays a tiny capture (so loading the compiled code is not counted as length)."""
+    warm = folder / "tiled-0.02.log"
+    if not warm.exists():
+        tile_capture(log, warm, 0.02)
     rows = []
     for f in factors:
         path = log if f == 1.0 else folder / f"tiled-{f:g}.log"
         if not path.exists():
             tile_capture(log, path, f)
-        code = ("import resource, sys, time; from hil.bench import replay_frames; t = time.perf_counter(); "
-                "n = replay_frames(sys.argv[1]); dt = time.perf_counter() - t; "
+        code = ("import resource, sys, time; from hil.bench import replay_frames; replay_frames(sys.argv[2]); "
+                "t = time.perf_counter(); n = replay_frames(sys.argv[1]); dt = time.perf_counter() - t; "
                 "print(n, dt, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")  # fmt: skip
         done = subprocess.run(
-            [sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True
+            [sys.executable, "-c", code, str(path), str(warm)], capture_output=True, text=True, check=True
         )
         n, dt, rss_kb = done.stdout.split()
         rows.append({"orbits": f, "frames": int(n), "seconds": float(dt), "us_per_frame": float(dt) / int(n) * 1e6,
                      "peak_rss_mb": int(rss_kb) / 1024})  # fmt: skip
     base = next(r for r in rows if r["orbits"] == 1.0)
-    for r in rows:
+    for prev, r in zip([None, *rows[:-1]], rows, strict=True):
         r["time_per_frame_vs_1_orbit"] = r["us_per_frame"] / base["us_per_frame"]
+        if prev is not None:  # the cost of the frames this length adds, free of any fixed cost
+            r["marginal_us_per_frame"] = (
+                (r["seconds"] - prev["seconds"]) / (r["frames"] - prev["frames"]) * 1e6
+            )
     return {"rows": rows, "target": "time linear in length (within 10 %), peak memory flat"}
 
 
@@ -353,16 +378,21 @@ class _Watcher(can.Listener):
 
 
 def bench_startup(repeat: int = 5) -> dict[str, Any]:
-    def wall(cmd: list[str]) -> float:
+    def wall(cmd: list[str], env: dict[str, str] | None = None) -> float:
         t0 = time.perf_counter()
-        subprocess.run(cmd, capture_output=True, check=True)
+        subprocess.run(cmd, capture_output=True, check=True, env=env)
         return time.perf_counter() - t0
 
     hil = [sys.executable, "-m", "hil"]
     import_can = spread([wall([sys.executable, "-c", "import can"]) for _ in range(repeat)])
     replay_help = spread([wall([*hil, "replay", "--help"]) for _ in range(repeat)])
-    demo = [wall([*hil, "demo", "-d", "5", "--no-rerun", "--json", "-o", str(Path(".cache/bench/demo"))])
-            for _ in range(2)]  # fmt: skip
+    import os
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as cache:  # a machine that has never compiled, then the same again
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        demo = [wall([*hil, "demo", "-d", "5", "--no-rerun", "--json", "-o", str(Path(".cache/bench/demo"))], env)
+                for _ in range(2)]  # fmt: skip
     return {
         "import_can_s": import_can,
         "hil_replay_help_s": replay_help,
@@ -370,6 +400,40 @@ def bench_startup(repeat: int = 5) -> dict[str, Any]:
         "demo_5s_second_s": demo[1],
         "target": "hil replay --help under 1 s; a second demo pays no compile time",
     }
+
+
+def bench_demo(folder: Path, repeat: int = 3) -> dict[str, Any]:
+    """``hil demo`` for one orbit, beside the bare bus: the same frames (the boards' and the
+    estimates, from the demo's own capture) sent by one virtual-bus node to another that
+    only receives them."""
+    out = folder / "demo-orbit"
+    cmd = [sys.executable, "-m", "hil", "demo", "--no-rerun", "--json", "-o", str(out)]
+    subprocess.run(cmd, capture_output=True, check=True)  # compiled and cached before timing
+    walls = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, capture_output=True, check=True)
+        walls.append(time.perf_counter() - t0)
+    frames = list(read_capture(out / "capture.log"))
+
+    def bare_bus() -> int:
+        config = resolve_bus_config("virtual", f"demo-floor-{time.monotonic_ns()}")
+        a, b = open_bus(config, preserve_timestamps=True), open_bus(config, preserve_timestamps=True)
+        try:
+            for msg in frames:
+                a.send(msg)
+                b.recv(0.0)
+        finally:
+            a.shutdown()
+            b.shutdown()
+        return len(frames)
+
+    floor = timed(bare_bus, repeat)
+    demo = spread(walls)
+    return {"demo_one_orbit_wall_s": demo, "frames_on_the_bus": len(frames),
+            "bare_bus_same_frames_s": len(frames) / floor["median"],
+            "ratio_demo_to_bare_bus": demo["median"] / (len(frames) / floor["median"]),
+            "target": "hil demo for one orbit a few seconds"}  # fmt: skip
 
 
 def run_all(out: Path, quick: bool = False) -> dict[str, Any]:
@@ -380,7 +444,8 @@ def run_all(out: Path, quick: bool = False) -> dict[str, Any]:
              ("replay", lambda: bench_replay(log, blf, repeat=1 if quick else 3)),
              ("live", lambda: bench_live(folder)),
              ("growth", lambda: bench_growth(log, folder, (0.25, 1.0, 4.0) if quick else (0.25, 1.0, 4.0, 16.0))),
-             ("startup", bench_startup)]  # fmt: skip
+             ("startup", bench_startup),
+             ("demo", lambda: bench_demo(folder, repeat=1 if quick else 3))]  # fmt: skip
     for name, fn in steps:
         print(f"bench: {name} …", file=sys.stderr, flush=True)
         results[name] = fn()

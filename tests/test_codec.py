@@ -150,3 +150,30 @@ def test_a_seq_jump_counts_lost_frames_and_uses_the_frame_and_seq_wraps(codec):
     # SEQ is per identifier: the gyro's own count starts afresh.
     assert rx.accept(_frame(codec, GyroRate(0.0, 5, (0.0, 0.0, 0.0)))) is not None
     assert rx.stats.lost == {"MAG_FIELD": 5}
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from([0x010, 0x0A0, 0x0A1, 0x0B0, 0x0B1, 0x0C0, 0x0C2, 0x123, 0x7FF]),
+                          st.integers(0, 8), st.binary(min_size=8, max_size=8), st.booleans()),
+                min_size=1, max_size=60))  # fmt: skip
+def test_a_block_decodes_as_its_frames_do_one_by_one(codec, frames):
+    """Half the frames get a valid CRC (so SEQ and values are exercised), the rest are garbage."""
+    from hil.codec import RECORD_TYPES, frames_to_block
+
+    msgs = []
+    for frame_id, dlc, payload, fix_crc in frames:
+        data = bytearray(payload)
+        if fix_crc:
+            data[7] = e2e_crc(frame_id, data)
+        msgs.append(can.Message(arbitration_id=frame_id, is_extended_id=False, data=bytes(data[:dlc])))
+    one_by_one = Receiver(codec)
+    records = [one_by_one.accept(m) for m in msgs]
+    block = Receiver(codec)
+    dec = block.accept_block(frames_to_block(msgs))
+    assert block.stats.as_dict() == one_by_one.stats.as_dict()
+    for i, rec in enumerate(records):
+        if rec is None:
+            assert dec.kind[i] == -1
+        else:
+            assert RECORD_TYPES[dec.kind[i]] is type(rec) and dec.seq[i] == rec.seq
+            assert list(dec.values[i, : len(rec.values())]) == list(rec.values())

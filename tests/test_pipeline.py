@@ -195,3 +195,26 @@ def test_replay_reads_candump_blf_and_asc_captures_of_one_run_alike(tmp_path):
         for name in ("t_s", "q0", "q1", "q2", "q3", "omega_x_rad_s", "sigma_att_deg"):
             np.testing.assert_allclose(results[suffix][name], reference[name], rtol=1e-6, atol=1e-7,
                                        err_msg=f"{suffix} {name}")  # fmt: skip
+
+
+def test_block_boundaries_do_not_change_the_estimates(live):
+    """Replay cuts a capture into blocks for the compiled loop; where the cuts fall (one
+    frame each, as the live service takes them, or thousands) must not show in any output."""
+    from estimator.core import Estimator
+    from estimator.node import EstimatorNode, RowCollector
+    from estimator.replay import read_blocks
+
+    outputs = []
+    for size in (1, 97, 4096):
+        rows = RowCollector()
+        node = EstimatorNode(Codec.load(), Estimator(load_filter(), sinks=[rows]))
+        for block in read_blocks(live.files.capture, size):
+            node.on_block(block)
+        outputs.append(
+            (rows.array(), node.estimator.published, node.estimator.counts, node.receiver.stats.as_dict())
+        )
+    first = outputs[0]
+    assert len(first[0]) > 3000 and first[1] > 1000
+    for other in outputs[1:]:
+        np.testing.assert_array_equal(other[0], first[0])
+        assert other[1:] == first[1:]

@@ -36,7 +36,7 @@ def _r(d: dict) -> str:
 
 
 def format_table(r: dict) -> str:
-    f, rp, lv, g, st = r["filter"], r["replay"], r["live"], r["growth"], r["startup"]
+    f, rp, lv, g, st, dm = r["filter"], r["replay"], r["live"], r["growth"], r["startup"], r["demo"]
     svc, base = lv["service"], lv["baseline_counting_listener"]
     lines = [
         "| what | baseline in the same run | measured | ratio | target |",
@@ -45,6 +45,8 @@ def format_table(r: dict) -> str:
         f"| {_r(f['compiled_loop_steps_s'])} | {f['ratio_compiled']:.0f}× | ≥ 50× and ≥ 300,000 |",
         f"| filter steps/s, one kernel call per frame from Python | same | {_r(f['python_driven_steps_s'])} "
         f"| {f['ratio_python_driven']:.0f}× | |",
+        f"| (filterpy's own linear algebra, F, H, h(x) given) | | {_r(f['filterpy_linear_algebra_only_steps_s'])} "
+        "| | |",
     ]
     for fmt in ("log", "blf"):
         x = rp[fmt]
@@ -58,13 +60,18 @@ def format_table(r: dict) -> str:
                  f"frame age at estimate, tracking, p50 {svc['age_ms_p50']:.2f} ms, p99 {svc['age_ms_p99']:.2f} ms "
                  f"(p99 {svc['age_ms_p99_during_start_up_bank'] or 0:.0f} ms while the 8-filter start-up bank runs) | | "
                  "no drop, p50 and p99 ≤ 1 ms |")  # fmt: skip
-    growth = ", ".join(f"{row['orbits']:g}: {row['us_per_frame']:.1f} µs/frame ({row['time_per_frame_vs_1_orbit']:.2f}×), "
-                       f"{row['peak_rss_mb']:.0f} MB" for row in g["rows"])  # fmt: skip
+    growth = ", ".join(f"{row['orbits']:g}: {row['us_per_frame']:.1f} µs/frame ({row['time_per_frame_vs_1_orbit']:.2f}×"
+                       + (f", the added frames {row['marginal_us_per_frame']:.1f}" if "marginal_us_per_frame" in row else "")
+                       + f"), {row['peak_rss_mb']:.0f} MB" for row in g["rows"])  # fmt: skip
     lines.append(
         f"| replay cost per frame and peak memory by orbits | 1 orbit | {growth} | | linear ±10 %, flat |"
     )
     lines.append(f"| start-up, `hil replay --help` | `import can`: {st['import_can_s']['median']:.2f} s | "
                  f"{st['hil_replay_help_s']['median']:.2f} s | | < 1 s |")  # fmt: skip
-    lines.append(f"| `hil demo -d 5`, first and second run | | {st['demo_5s_first_s']:.2f} s, "
-                 f"{st['demo_5s_second_s']:.2f} s | | no compile on the second |")  # fmt: skip
+    lines.append(f"| `hil demo -d 5`, first run (empty compile cache) and second | | {st['demo_5s_first_s']:.1f} s, "
+                 f"{st['demo_5s_second_s']:.1f} s | | no compile on the second |")  # fmt: skip
+    d = dm["demo_one_orbit_wall_s"]
+    lines.append(f"| `hil demo`, one orbit, wall | the same {dm['frames_on_the_bus']:,} frames node to node on the bare "
+                 f"virtual bus: {dm['bare_bus_same_frames_s']:.1f} s | {d['median']:.1f} s ({d['min']:.1f}–{d['max']:.1f}) "
+                 f"| {dm['ratio_demo_to_bare_bus']:.1f}× | a few seconds |")  # fmt: skip
     return "\n".join(lines)
