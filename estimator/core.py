@@ -21,12 +21,13 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import can
 import numpy as np
 
 from estimator import engine, kernel
 from estimator.config import FilterConfig
 from estimator.model import FilterModel
-from hil.codec import MAX_SIGNALS, RECORD_TYPES, AttQuat, AttRate, AttStatus, Mode, Record
+from hil.codec import MAX_SIGNALS, RECORD_TYPES, AttQuat, AttRate, AttStatus, Codec, Mode, Record
 from hil.quaternion import quat_mul
 
 ROW_FIELDS = (
@@ -105,6 +106,17 @@ class Estimates:
     published_stamps_s: np.ndarray
     first_seq: int
     frame_t_s: np.ndarray  # per frame: the mission time of a measurement used (NaN for other frames)
+
+    def messages(self, codec: Codec) -> list[can.Message]:
+        """The published estimates as frames (:meth:`records`, encoded a kind at a time)."""
+        k = len(self.published_rows)
+        if not k:
+            return []
+        rows = self.rows[self.published_rows]
+        stamps = np.asarray(self.published_stamps_s, dtype=float)
+        kinds = ((AttQuat, rows[:, 3:6]), (AttRate, rows[:, 6:9]), (AttStatus, rows[:, [9, 10, 21, 22]]))
+        encoded = [codec.encode_many(t, stamps, v, self.first_seq)[0] for t, v in kinds]
+        return [m for triple in zip(*encoded, strict=True) for m in triple]
 
     def records(self) -> list[Record]:
         """ATT_QUAT, ATT_RATE and ATT_STATUS of each published estimate, sharing one SEQ."""

@@ -6,7 +6,6 @@ synchronously by the demo and by replay, so every path shares one code path.
 
 from __future__ import annotations
 
-import csv
 import time
 from collections import deque
 from collections.abc import Callable
@@ -87,8 +86,7 @@ class EstimatorNode(can.Listener):
     def _publish(self, out: Estimates) -> None:
         if self.publish is None:  # replay without a bus encodes nothing
             return
-        for record in out.records():
-            frame, _ = self.codec.to_message(record)
+        for frame in out.messages(self.codec):
             try:
                 self.publish(frame)
             except can.CanError:
@@ -147,12 +145,13 @@ class CsvSink:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self._file: IO[str] = open(self.path, "w", newline="", encoding="utf-8")  # noqa: SIM115
-        self._writer = csv.writer(self._file)
-        self._writer.writerow(ROW_FIELDS)
+        self._file.write(",".join(ROW_FIELDS) + "\n")
+        self._row_format = ",".join(["%.10g"] * len(ROW_FIELDS)) + "\n"
         self._last_flush = time.monotonic()
 
     def __call__(self, rows: np.ndarray) -> None:
-        self._writer.writerows([f"{v:.10g}" for v in row] for row in rows.tolist())
+        fmt = self._row_format
+        self._file.write("".join([fmt % tuple(row) for row in rows.tolist()]))
         now = time.monotonic()
         if now - self._last_flush >= 1.0:
             self._file.flush()

@@ -24,11 +24,13 @@ from estimator.node import CsvSink, EstimatorNode, RowCollector
 from estimator.rerun_log import open_rerun
 from hil import jsonout
 from hil.bus import Recorder, ensure_folder, open_bus, resolve_bus_config
-from hil.codec import AttQuat, AttRate, AttStatus, Codec
+from hil.codec import AttQuat, AttRate, AttStatus, Codec, frames_to_block
 from hil.monitor import BusMonitor
 from hil.scenario import Scenario
 from hil.truth import TruthWriter, read_truth, truth_metadata, truth_paths
 from sim_bus.emulator import Emulator, RunSummary, run_on_bus
+
+BLOCK_INSTANTS = 32  # about 1.6 s of mission time at the seed scenario's rates
 
 
 @dataclass
@@ -118,18 +120,28 @@ def run_in_process(
         estimator = Estimator(cfg, warm_start=warm_start, sinks=sinks)
         node = EstimatorNode(codec, estimator, publish=est_bus.send, rerun=rerun)
 
-        def drain(bus: can.BusABC, listener: can.Listener) -> Callable[[], None]:
-            def _drain() -> None:
-                while (msg := bus.recv(0.0)) is not None:
-                    listener.on_message_received(msg)
+        # The estimator takes the frames of BLOCK_INSTANTS instants at a time (one compiled
+        # call instead of one per frame); the recorder then merges the boards' frames and
+        # the estimates in timestamp order.
+        pending: list[can.Message] = []
+        instants = [0]
 
-            return _drain
+        def estimate(final: bool = False) -> None:
+            while (msg := est_bus.recv(0.0)) is not None:
+                pending.append(msg)
+            instants[0] += 1
+            if pending and (final or instants[0] % BLOCK_INSTANTS == 0):
+                node.on_block(frames_to_block(pending))
+                pending.clear()
+                recorder.drain()
 
         emulation = run_on_bus(
             Emulator(sc, codec, truth_writer=truth_writer), emu_bus, sc.simulation.duration_s,
-            recorder=recorder, should_stop=should_stop, on_progress=on_progress,
-            after_send=(drain(est_bus, node),),
+            should_stop=should_stop, on_progress=on_progress, after_send=(estimate,), on_sent=recorder.sent,
         )  # fmt: skip
+        estimate(final=True)
+        recorder.drain()
+        emulation.recorded = recorder.count
         truth_writer.close()
         rows = collector.array()
         acc = evaluate(rows, read_truth(files.truth), rerun) if len(rows) else None

@@ -258,9 +258,12 @@ def bench_growth(
         path = log if f == 1.0 else folder / f"tiled-{f:g}.log"
         if not path.exists():
             tile_capture(log, path, f)
-        code = ("import resource, sys, time; from hil.bench import replay_frames; replay_frames(sys.argv[2]); "
+        # Peak memory from VmHWM, this process image's own: ru_maxrss carries over the peak
+        # of the (much larger, compiling) parent it was forked from.
+        code = ("import sys, time; from hil.bench import replay_frames; replay_frames(sys.argv[2]); "
                 "t = time.perf_counter(); n = replay_frames(sys.argv[1]); dt = time.perf_counter() - t; "
-                "print(n, dt, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")  # fmt: skip
+                "hwm = next(ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')).split()[1]; "
+                "print(n, dt, hwm)")  # fmt: skip
         done = subprocess.run(
             [sys.executable, "-c", code, str(path), str(warm)], capture_output=True, text=True, check=True
         )

@@ -110,11 +110,11 @@ class Recorder:
 
     By default it listens on a bus of its own, so it sees the traffic as any other
     node does (with kernel timestamps on SocketCAN). Given ``node``, it shares that
-    node's bus instead, recording what the node sends (:meth:`sent`) and what it
-    receives: on python-can's virtual bus every receiving node costs a deep copy of
-    every frame, so the in-process demo runs one node fewer. It is drained
-    synchronously by its owner: ``drain()`` between sends, ``wait(timeout)``
-    instead of a sleep.
+    node's bus instead, recording what the node sends (:meth:`sent`, held until the
+    next drain) and what it receives, written in timestamp order: on python-can's
+    virtual bus every receiving node costs a deep copy of every frame, so the
+    in-process demo runs one node fewer. It is drained synchronously by its owner:
+    ``drain()`` between sends, ``wait(timeout)`` instead of a sleep.
     """
 
     def __init__(
@@ -138,6 +138,7 @@ class Recorder:
                 f"{self.path}: cannot write capture ({getattr(exc, 'strerror', None) or exc})"
             ) from None
         self.count = 0
+        self._held: list[can.Message] = []
         self._flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
 
@@ -147,22 +148,25 @@ class Recorder:
 
     def sent(self, msg: can.Message) -> None:
         """A frame the shared node has just sent (a bus does not receive its own)."""
-        self.writer.on_message_received(msg)
-        for listener in self.listeners:
-            listener.on_message_received(msg)
-        self.count += 1
+        self._held.append(msg)
 
     def wait(self, timeout_s: float) -> None:
         """Write frames as they arrive until ``timeout_s`` has passed."""
         deadline = time.monotonic() + timeout_s
+        received = []
         while True:
             msg = self.bus.recv(timeout=max(0.0, deadline - time.monotonic()))
             if msg is None:
                 break
+            received.append(msg)
+        if self._held:  # what the shared node sent, merged in (a stable sort: sent first on a tie)
+            received = sorted(self._held + received, key=lambda m: m.timestamp)
+            self._held = []
+        for msg in received:
             self.writer.on_message_received(msg)
             for listener in self.listeners:
                 listener.on_message_received(msg)
-            self.count += 1
+        self.count += len(received)
         self._maybe_flush()
 
     def _maybe_flush(self) -> None:

@@ -416,6 +416,24 @@ def encode_one(
 
 
 @jit
+def encode_block(
+    frame_id: int,
+    kind: int,
+    values: np.ndarray,
+    first_seq: int,
+    signals: np.ndarray,
+    crc_table: np.ndarray,
+    out: np.ndarray,
+) -> np.ndarray:
+    """:func:`encode_one` for each row of ``values`` (one frame kind), SEQ counting on from
+    ``first_seq``: the data bytes into ``out`` (n×8), whether each saturated."""
+    saturated = np.zeros(values.shape[0], dtype=np.bool_)
+    for r in range(values.shape[0]):
+        saturated[r] = encode_one(frame_id, kind, values[r], first_seq + r, signals, crc_table, out[r])
+    return saturated
+
+
+@jit
 def seq_gap(last_seq: np.ndarray, kind: int, seq: int) -> int:
     """The ICD's SEQ rule for an accepted frame: frames lost before it, or −1 if it repeats
     the last SEQ (then it is not used). The first frame of a kind only sets the SEQ."""
@@ -527,6 +545,23 @@ class Codec:
         saturated = encode_one(layout.frame_id, kind, np.array(values, dtype=float), record.seq, self.signals,
                                CRC8_TABLE, out)  # fmt: skip
         return out.tobytes(), bool(saturated)
+
+    def encode_many(
+        self, record_type: type, stamps_s: np.ndarray, values: np.ndarray, first_seq: int
+    ) -> tuple[list[can.Message], np.ndarray]:
+        """Frames of one kind from rows of values (NaN-free), SEQ counting on from
+        ``first_seq``, and whether each saturated: :meth:`to_message` for many at once."""
+        layout = self._by_type[record_type]
+        n = len(stamps_s)
+        data = np.empty((n, FRAME_DLC), dtype=np.uint8)
+        values = np.ascontiguousarray(values, dtype=float).reshape(n, len(layout.signals))
+        saturated = encode_block(layout.frame_id, RECORD_TYPES.index(record_type), values, first_seq, self.signals,
+                                 CRC8_TABLE, data)  # fmt: skip
+        raw = data.tobytes()
+        fid = layout.frame_id
+        msgs = [can.Message(timestamp=t, arbitration_id=fid, is_extended_id=False, data=raw[8 * i : 8 * i + 8])
+                for i, t in enumerate(stamps_s.tolist())]  # fmt: skip
+        return msgs, saturated
 
     def to_message(self, record: Record) -> tuple[can.Message, bool]:
         """A python-can message carrying ``record``, timestamped with its ``timestamp_s``."""

@@ -19,3 +19,14 @@ def gyro_drift_rad_s(temp_degc: float, alpha_coeffs_rad_s: np.ndarray, ref_temp_
             acc = acc * dt + alpha_coeffs_rad_s[k, j]
         out[j] = acc
     return out
+
+
+@jit
+def gyro_drift_many_rad_s(
+    temps_degc: np.ndarray, alpha_coeffs_rad_s: np.ndarray, ref_temp_degc: float
+) -> np.ndarray:
+    """:func:`gyro_drift_rad_s` at each temperature: n×3."""
+    out = np.empty((temps_degc.shape[0], alpha_coeffs_rad_s.shape[1]))
+    for i in range(temps_degc.shape[0]):
+        out[i] = gyro_drift_rad_s(temps_degc[i], alpha_coeffs_rad_s, ref_temp_degc)
+    return out

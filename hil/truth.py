@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import IO
 
@@ -33,19 +33,6 @@ from hil.quaternion import dcm_orb2b
 from hil.scenario import Scenario
 
 
-@dataclass(frozen=True, slots=True)
-class TruthSample:
-    """Everything true at one instant. Field in tesla, positions in metres."""
-
-    t_s: float
-    q_orb2b: np.ndarray  # (4,)
-    omega_b_rad_s: np.ndarray  # (3,)
-    r_eci_m: np.ndarray  # (3,)
-    v_eci_m_s: np.ndarray  # (3,)
-    b_eci_t: np.ndarray  # (3,)
-    b_b_t: np.ndarray  # (3,)
-
-
 @jit
 def field_eci_and_body(
     x: np.ndarray, k_eci: np.ndarray, b0_t: float, r_ref_m: float
@@ -55,6 +42,38 @@ def field_eci_and_body(
     r, v = x[0:3].copy(), x[3:6].copy()
     b_eci = dipole_field(r, k_eci, b0_t, r_ref_m)
     return b_eci, dcm_orb2b(x[6:10].copy()) @ (dcm_eci2orb(r, v) @ b_eci)
+
+
+@jit
+def propagate_truth_through(
+    x: np.ndarray, t0_s: float, times_s: np.ndarray, max_step_s: float, inertia_kg_m2: np.ndarray,
+    inertia_inv: np.ndarray, mu_m3_s2: float, j2: float, r_ref_m: float, cd_area_m2: float, r_cp_b_m: np.ndarray,
+    atmosphere: np.ndarray, gravity_gradient_on: float,
+) -> np.ndarray:  # fmt: skip
+    """The truth state at each of ``times_s`` (ascending, ≥ t0), stepping from one to the
+    next exactly as successive :func:`propagate_truth` calls would: n×13."""
+    out = np.empty((times_s.shape[0], x.shape[0]))
+    y, t = x, t0_s
+    for i in range(times_s.shape[0]):
+        y = propagate_truth(y, times_s[i] - t, max_step_s, inertia_kg_m2, inertia_inv, mu_m3_s2, j2, r_ref_m,
+                            cd_area_m2, r_cp_b_m, atmosphere, gravity_gradient_on)  # fmt: skip
+        t = times_s[i]
+        out[i] = y
+    return out
+
+
+@jit
+def fields_eci_and_body(
+    states: np.ndarray, times_s: np.ndarray, k: np.ndarray, tilted: bool, gmst0_rad: float, b0_t: float,
+    r_ref_m: float,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """:func:`field_eci_and_body` at each state (the tilted dipole turned to each time)."""
+    n = states.shape[0]
+    b_eci, b_b = np.empty((n, 3)), np.empty((n, 3))
+    for i in range(n):
+        k_i = tilted_dipole_eci(k, times_s[i], gmst0_rad) if tilted else k
+        b_eci[i], b_b[i] = field_eci_and_body(states[i], k_i, b0_t, r_ref_m)
+    return b_eci, b_b
 
 
 class TruthPropagator:
@@ -96,13 +115,17 @@ class TruthPropagator:
             self._x = propagate_truth(self._x, t_s - self.t_s, self._max_step_s, *self._args)
             self.t_s = t_s
 
-    def sample(self) -> TruthSample:
-        x = self._x
-        k = tilted_dipole_eci(self._k, self.t_s, self._gmst0_rad) if self._tilted else self._k
-        b_eci, b_b = field_eci_and_body(x, k, self._b0_t, R_GEOMAG_REF_M)
-        return TruthSample(
-            self.t_s, x[6:10].copy(), x[10:13].copy(), x[0:3].copy(), x[3:6].copy(), b_eci, b_b
-        )
+    def advance_through(self, times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Advance through ``times_s`` in one compiled call: the state at each (n×13) and the
+        field there in ECI and in body axes (n×3 each, T)."""
+        if len(times_s) and times_s[0] < self.t_s:
+            raise ValueError(f"truth cannot go back in time ({times_s[0]} < {self.t_s})")
+        states = propagate_truth_through(self._x, self.t_s, times_s, self._max_step_s, *self._args)
+        if len(times_s):
+            self._x, self.t_s = states[-1].copy(), float(times_s[-1])
+        b_eci, b_b = fields_eci_and_body(states, times_s, self._k, self._tilted, self._gmst0_rad, self._b0_t,
+                                         R_GEOMAG_REF_M)  # fmt: skip
+        return states, b_eci, b_b
 
 
 # ----------------------------------------------------------------------------- truth file
@@ -159,23 +182,9 @@ class TruthWriter:
         self._last_flush = time.monotonic()
         self.rows = 0
 
-    def write(
-        self, s: TruthSample, temp_gyro_degc: float, temp_mag_degc: float, gyro_drift: np.ndarray
-    ) -> None:
-        values = np.concatenate(
-            (
-                [s.t_s],
-                s.q_orb2b,
-                s.omega_b_rad_s,
-                s.r_eci_m,
-                s.v_eci_m_s,
-                s.b_eci_t,
-                s.b_b_t,
-                [temp_gyro_degc, temp_mag_degc],
-                gyro_drift,
-            )
-        )
-        self._file.write(",".join(f"{v:.12g}" for v in values) + "\n")
+    def write_row(self, values: np.ndarray) -> None:
+        """One row of :data:`TRUTH_COLUMNS` values."""
+        self._file.write(",".join(f"{v:.12g}" for v in values.tolist()) + "\n")
         self.rows += 1
         now = time.monotonic()
         if now - self._last_flush >= self._flush_interval_s:

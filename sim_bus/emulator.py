@@ -26,6 +26,7 @@ from hil.truth import TruthPropagator, TruthWriter
 from sim_bus.boards import GyroBoard, MagBoard, ObcClock, board_temperatures_degc
 
 NS_PER_S = 1_000_000_000
+CHUNK_INSTANTS = 256  # instants made together (~13 s of mission time at the seed scenario's rates)
 
 
 class Event(Enum):
@@ -78,41 +79,67 @@ class Emulator:
 
         Each frame's timestamp is ``timestamp_base_s`` + mission time, rounded to the
         microsecond that capture formats keep, so a replay sees exactly the live stamps.
+        The frames are made CHUNK_INSTANTS instants at a time (one compiled truth call and
+        one block per board), and handed out instant by instant; a truth row is written
+        when its instant is handed out, so a run cut short has no truth beyond its frames.
         """
         end_ns = round(duration_s * NS_PER_S)
         heap = [(self._next_ns(ev), ev.value, ev) for ev in self._streams]
         heapq.heapify(heap)
         while heap and heap[0][0] <= end_ns:
-            t_ns = heap[0][0]
-            due = []
-            while heap and heap[0][0] == t_ns:
-                _, _, ev = heapq.heappop(heap)
-                due.append(ev)
-                self._counts[ev] += 1
-                heapq.heappush(heap, (self._next_ns(ev), ev.value, ev))
-            t_s = t_ns / NS_PER_S
-            yield t_s, self._emit(t_s, round(timestamp_base_s + t_s, 6), due)
+            chunk: list[tuple[float, list[Event]]] = []
+            while heap and heap[0][0] <= end_ns and len(chunk) < CHUNK_INSTANTS:
+                t_ns = heap[0][0]
+                due = []
+                while heap and heap[0][0] == t_ns:
+                    _, _, ev = heapq.heappop(heap)
+                    due.append(ev)
+                    self._counts[ev] += 1
+                    heapq.heappush(heap, (self._next_ns(ev), ev.value, ev))
+                chunk.append((t_ns / NS_PER_S, due))
+            yield from self._emit(chunk, timestamp_base_s)
 
-    def _emit(self, t_s: float, stamp_s: float, due: list[Event]) -> list[can.Message]:
-        self.truth.advance_to(t_s)
-        sample = self.truth.sample()
-        temp_gyro, temp_mag = board_temperatures_degc(self.scenario, t_s)
-        out = []
-        for ev in due:
-            if ev is Event.TRUTH:
-                assert self.truth_writer is not None
-                self.truth_writer.write(sample, temp_gyro, temp_mag, self.gyro.drift_rad_s(temp_gyro))
-            elif ev is Event.OBC_TIME:
-                out.append(self.obc.time_frame(stamp_s, t_s))
-            elif ev is Event.GYRO_RATE:
-                out.append(self.gyro.rate_frame(stamp_s, sample.omega_b_rad_s, temp_gyro))
-            elif ev is Event.MAG_FIELD:
-                out.append(self.mag.field_frame(stamp_s, sample.b_b_t))
-            elif ev is Event.GYRO_HK:
-                out.append(self.gyro.hk_frame(stamp_s, temp_gyro))
-            elif ev is Event.MAG_HK:
-                out.append(self.mag.hk_frame(stamp_s, temp_mag))
-        return out
+    def _emit(
+        self, chunk: list[tuple[float, list[Event]]], timestamp_base_s: float
+    ) -> Iterator[tuple[float, list[can.Message]]]:
+        times = np.array([t for t, _ in chunk])
+        stamps = np.array([round(timestamp_base_s + t, 6) for t, _ in chunk])
+        states, b_eci, b_b = self.truth.advance_through(times)
+        temps = np.array([board_temperatures_degc(self.scenario, t) for t, _ in chunk]).reshape(-1, 2)
+        # Each source's events in time order, and where each frame goes: (instant, event order).
+        where: dict[Event, list[int]] = {ev: [] for ev in Event}
+        for i, (_, due) in enumerate(chunk):
+            for ev in due:
+                where[ev].append(i)
+        placed: list[tuple[int, int, can.Message]] = []
+
+        def place(events: tuple[Event, ...], msgs: list[can.Message]) -> None:
+            order = sorted((i, ev.value) for ev in events for i in where[ev])
+            placed.extend((i, v, m) for (i, v), m in zip(order, msgs, strict=True))
+
+        obc = np.array(where[Event.OBC_TIME], dtype=int)
+        place((Event.OBC_TIME,), self.obc.frames(stamps[obc], times[obc]))
+        for board, reading, hk, truth, column in ((self.gyro, Event.GYRO_RATE, Event.GYRO_HK, states[:, 10:13], 0),
+                                                   (self.mag, Event.MAG_FIELD, Event.MAG_HK, b_b, 1)):  # fmt: skip
+            events = sorted((i, ev.value) for ev in (reading, hk) for i in where[ev])
+            idx = np.array([i for i, _ in events], dtype=int)
+            is_hk = np.array([v == hk.value for _, v in events], dtype=bool)
+            place((reading, hk), board.frames(stamps[idx], is_hk, truth[idx], temps[idx, column]))
+        placed.sort(key=lambda p: (p[0], p[1]))
+        truth_rows = set(where[Event.TRUTH])
+        drift = self.gyro.drift_rad_s(temps[:, 0]) if truth_rows else None
+        k = 0
+        for i, (t_s, _) in enumerate(chunk):
+            if i in truth_rows:
+                assert self.truth_writer is not None and drift is not None
+                x = states[i]
+                self.truth_writer.write_row(np.concatenate(([t_s], x[6:10], x[10:13], x[0:3], x[3:6], b_eci[i], b_b[i],
+                                                            temps[i], drift[i])))  # fmt: skip
+            msgs = []
+            while k < len(placed) and placed[k][0] == i:
+                msgs.append(placed[k][2])
+                k += 1
+            yield t_s, msgs
 
 
 @dataclass
@@ -142,6 +169,7 @@ def run_on_bus(
     should_stop: Callable[[], bool] = lambda: False,
     on_progress: Callable[[float], None] | None = None,
     after_send: tuple[Callable[[], None], ...] = (),
+    on_sent: Callable[[can.Message], None] | None = None,
 ) -> RunSummary:
     """Send the emulator's frames on ``bus``.
 
@@ -149,7 +177,7 @@ def run_on_bus(
     ``start + t / speed`` on the monotonic clock, so pacing never accumulates drift;
     without it, frames go out as fast as the bus takes them. ``after_send`` hooks run
     after each instant's frames (in-process nodes drain their buses there), before the
-    recorder takes what is on the bus.
+    recorder takes what is on the bus; ``on_sent`` sees each frame sent.
     """
     summary = RunSummary()
     wall0 = time.monotonic()
@@ -172,8 +200,8 @@ def run_on_bus(
             except can.CanError:
                 summary.send_errors += 1
                 continue
-            if recorder is not None and recorder.shares_node:
-                recorder.sent(msg)
+            if on_sent is not None:
+                on_sent(msg)
         for hook in after_send:
             hook()
         if recorder is not None:

@@ -21,10 +21,10 @@ class TruthTap:
     def __init__(self):
         self.t, self.q, self.w = [], [], []
 
-    def write(self, sample, *_):
-        self.t.append(sample.t_s)
-        self.q.append(sample.q_orb2b)
-        self.w.append(sample.omega_b_rad_s)
+    def write_row(self, values):  # TRUTH_COLUMNS: t, q0..q3, ω, ...
+        self.t.append(values[0])
+        self.q.append(values[1:5])
+        self.w.append(values[5:8])
 
     def as_truth(self):
         q, w = np.array(self.q), np.array(self.w)
