@@ -178,13 +178,14 @@ class TruthWriter:
         except OSError as exc:
             raise HilError(f"{self.csv_path}: cannot write the truth file ({exc.strerror})") from None
         self._file.write(",".join(TRUTH_COLUMNS) + "\n")
+        self._row_format = ",".join(["%.12g"] * len(TRUTH_COLUMNS)) + "\n"
         self._flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
         self.rows = 0
 
     def write_row(self, values: np.ndarray) -> None:
         """One row of :data:`TRUTH_COLUMNS` values."""
-        self._file.write(",".join(f"{v:.12g}" for v in values.tolist()) + "\n")
+        self._file.write(self._row_format % tuple(values.tolist()))
         self.rows += 1
         now = time.monotonic()
         if now - self._last_flush >= self._flush_interval_s:
