@@ -42,7 +42,9 @@ def spread(values: list[float]) -> dict[str, float]:
 
 
 def timed(fn: Callable[[], int], repeat: int) -> dict[str, float]:
-    """Rates (items per second) of ``fn``, which returns how many items it processed."""
+    """Rates (items per second) of ``fn``, which returns how many items it processed; after
+    one untimed run, so imports and first calls are not counted."""
+    fn()
     rates = []
     for _ in range(repeat):
         gc.collect()
