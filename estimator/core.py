@@ -34,7 +34,7 @@ ROW_FIELDS = (
     "t_s", "kind", "q0", "q1", "q2", "q3", "omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s",
     "sigma_att_deg", "sigma_rate_rad_s",
     "p_q1", "p_q2", "p_q3", "p_wx", "p_wy", "p_wz",
-    "nu_x", "nu_y", "nu_z", "nis", "mode", "flags", "hypotheses",
+    "nu_x", "nu_y", "nu_z", "nis", "logdet_s", "mode", "flags", "hypotheses",
 )  # fmt: skip
 assert len(ROW_FIELDS) == engine.N_ROW
 KIND_GYRO, KIND_MAG = 0, 1  # the row's "kind"
@@ -114,7 +114,7 @@ class Estimates:
             return []
         rows = self.rows[self.published_rows]
         stamps = np.asarray(self.published_stamps_s, dtype=float)
-        kinds = ((AttQuat, rows[:, 3:6]), (AttRate, rows[:, 6:9]), (AttStatus, rows[:, [9, 10, 21, 22]]))
+        kinds = ((AttQuat, rows[:, 3:6]), (AttRate, rows[:, 6:9]), (AttStatus, rows[:, [9, 10, 22, 23]]))
         encoded = [codec.encode_many(t, stamps, v, self.first_seq)[0] for t, v in kinds]
         return [m for triple in zip(*encoded, strict=True) for m in triple]
 
@@ -127,7 +127,7 @@ class Estimates:
             out += [
                 AttQuat(float(stamp), seq, (float(row[3]), float(row[4]), float(row[5]))),
                 AttRate(float(stamp), seq, (float(row[6]), float(row[7]), float(row[8]))),
-                AttStatus(float(stamp), seq, float(row[9]), float(row[10]), int(row[21]), int(row[22])),
+                AttStatus(float(stamp), seq, float(row[9]), float(row[10]), int(row[22]), int(row[23])),
             ]
         return out
 
@@ -168,7 +168,7 @@ class Estimator:
         # The bank of hypotheses, the first state[S_N_BANK] rows of these.
         m = max(1, cfg.init.hypotheses)
         self._xs, self._ps, self._qs = np.zeros((m, 6)), np.zeros((m, 6, 6)), np.zeros((m, 4))
-        self._scores, self._nus, self._niss = np.zeros(m), np.zeros((m, 3)), np.zeros(m)
+        self._scores, self._nus, self._niss = np.zeros(m), np.zeros((m, 3)), np.zeros((m, 2))
         self._pending_gyro: np.ndarray | None = None
         self._pending_mag: np.ndarray | None = None
         self._one_kind = np.zeros(1, dtype=np.int64)
@@ -202,7 +202,7 @@ class Estimator:
         """The hypotheses, best first once chosen between (views: they follow the filter)."""
         n = int(self.state[engine.S_N_BANK])
         return [Hypothesis(self._xs[h], self._ps[h], self._qs[h], float(self._scores[h]), self._nus[h],
-                           float(self._niss[h])) for h in range(n)]  # fmt: skip
+                           float(self._niss[h, 0])) for h in range(n)]  # fmt: skip
 
     def _set_bank(self, hypotheses: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> None:
         for h, (x, p, q) in enumerate(hypotheses):

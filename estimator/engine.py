@@ -53,7 +53,7 @@ K_N, K_HEAD, K_REF, K_OFFSET, K_RATE, K_LAST = range(6)
 KIND_OBC, KIND_GYRO, KIND_MAG, KIND_GYRO_HK, KIND_MAG_HK = 0, 1, 2, 3, 4
 
 # rows: estimator.core.ROW_FIELDS
-N_ROW = 24
+N_ROW = 25
 
 # what run_block stopped for
 DONE, NEED_INIT, NEED_SELECT, NEED_RESTART = 0, 1, 2, 3
@@ -165,7 +165,7 @@ def mode_and_flags(state: np.ndarray, settings: np.ndarray, t: float, p: np.ndar
 
 @jit
 def write_row(out: np.ndarray, t: float, kind: int, x: np.ndarray, p: np.ndarray, q_ref: np.ndarray,
-              nu: np.ndarray, nis: float, mode: int, flags: int, n_hypotheses: int) -> None:  # fmt: skip
+              nu: np.ndarray, nis: np.ndarray, mode: int, flags: int, n_hypotheses: int) -> None:  # fmt: skip
     """One row of the estimate history (estimator.core.ROW_FIELDS); q with q0 ≥ 0."""
     q = kernel.attitude4(x, q_ref)
     sign = -1.0 if q[0] < 0.0 else 1.0
@@ -179,7 +179,8 @@ def write_row(out: np.ndarray, t: float, kind: int, x: np.ndarray, p: np.ndarray
         out[11 + i] = p[i, i]
     for i in range(3):
         out[17 + i] = nu[i]
-    out[20], out[21], out[22], out[23] = nis, mode, flags, n_hypotheses
+    out[20], out[21] = nis[0], nis[1]  # NIS, log det S
+    out[22], out[23], out[24] = mode, flags, n_hypotheses
 
 
 @inline
@@ -307,7 +308,8 @@ def run_block(
                                                r_mag, a_inv, alpha, ref_temp_degc, r_gyro, mats, vecs)  # fmt: skip
             for j in range(3):
                 nus[h, j] = vecs[2, 3 + j]
-            niss[h] = nis
+            niss[h, 0] = nis
+            niss[h, 1] = logdet
             if is_mag and n_bank > 1:  # −2 log-likelihood of the innovations
                 scores[h] += nis + logdet
         state[S_T] = t
