@@ -42,7 +42,11 @@ METHODS = ("nelder-mead", "grid", "manual")
 MANUAL_Q = (1e-10, 1e-10)
 # Nelder–Mead's start: the manual point and a step of two decades in each direction.
 START_SIMPLEX_LOG10 = ((-10.0, -10.0), (-8.0, -10.0), (-10.0, -8.0))
-GRID_LOG10 = ((-14.0, -6.0), (-15.0, -7.0))  # Qq, Qω ranges of the grid
+GRID_LOG10 = ((-14.0, -6.0), (-14.0, -6.0))  # Qq, Qω ranges of the grid: the manual point at its centre
+# Where any method may look: two decades beyond the grid. With a filter whose model equals
+# the truth's, both objectives fall on towards Q = 0 (nothing is left for Q to cover), and
+# a filter that trusts its model that blindly is no filter to fly.
+SEARCH_BOX_LOG10 = ((-16.0, -4.0), (-16.0, -4.0))
 
 
 @dataclass(frozen=True)
@@ -155,6 +159,9 @@ class Objective:
         return self._cache[key]
 
     def __call__(self, log_q: np.ndarray) -> float:
+        (lo_q, hi_q), (lo_w, hi_w) = SEARCH_BOX_LOG10
+        if not (lo_q <= log_q[0] <= hi_q and lo_w <= log_q[1] <= hi_w):
+            return 1e300  # outside the box: Nelder–Mead contracts back into it
         value = self.evaluation((log_q[0], log_q[1])).objective(self.name)
         return value if np.isfinite(value) else 1e300
 
@@ -173,7 +180,13 @@ def _path_since(objective: Objective, start: int) -> list[tuple[float, float, fl
             for e in objective.evaluations[start:]]  # fmt: skip
 
 
+def simplex_around(log_q: tuple[float, float], step: float) -> tuple[tuple[float, float], ...]:
+    """A start for Nelder–Mead: a point (the grid's best, say) and a step along each axis."""
+    return (log_q, (log_q[0] + step, log_q[1]), (log_q[0], log_q[1] + step))
+
+
 def nelder_mead(objective: Objective, max_evals: int = 60, simplex=START_SIMPLEX_LOG10) -> MethodResult:
+    """Nelder–Mead from ``simplex``; the result is never worse than its best vertex."""
     from scipy.optimize import minimize
 
     start = len(objective.evaluations)
