@@ -51,3 +51,67 @@ def test_armse_without_truth_is_one_clear_error(capture, tmp_path, capsys):
     assert main(["tune", str(alone), "--objective", "armse", "-o", str(tmp_path / "x"), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "needs the truth" in err[0] and str(alone) in err[0]
+
+
+def samples_from_capture(capture, out):
+    """A lab's sample table, made from a capture's decoded frames (gyro and mag pair up by
+    time: the magnetometer's 0.05 s phase is dropped to the gyro's instants)."""
+    import numpy as np
+
+    from estimator.replay import read_capture
+    from hil.codec import Codec, GyroHk, GyroRate, MagField, Receiver
+
+    rx, gyro, mag, temp = Receiver(Codec.load()), [], [], 20.0
+    t0 = None
+    for msg in read_capture(capture):
+        rec = rx.accept(msg)
+        t0 = msg.timestamp if t0 is None else t0
+        if isinstance(rec, GyroHk):
+            temp = rec.temp_degc
+        elif isinstance(rec, GyroRate):
+            gyro.append((msg.timestamp - t0, *rec.rate_rad_s, temp))
+        elif isinstance(rec, MagField):
+            mag.append(rec.field_ut)
+    n = min(len(gyro), len(mag))
+    lines = ["t_s,gyro_x_rad_s,gyro_y_rad_s,gyro_z_rad_s,mag_x_ut,mag_y_ut,mag_z_ut,temp_degc"]
+    lines += [",".join(f"{v:.9g}" for v in (*gyro[i][:4], *mag[i], gyro[i][4])) for i in range(n)]
+    out.write_text("\n".join(lines) + "\n")
+    return np.array([g[0] for g in gyro[:n]])
+
+
+def test_a_sample_table_becomes_a_capture_that_replay_and_tune_take(capture, tmp_path):
+    table = tmp_path / "lab.csv"
+    samples_from_capture(capture, table)
+    out = tmp_path / "lab.log"
+    assert main(["convert", str(table), "-o", str(out)]) == 0
+    assert main(["replay", str(out), "-o", str(tmp_path / "r"), "--rerun", "none"]) == 0
+    from estimator.node import read_estimates
+
+    est = read_estimates(tmp_path / "r" / "estimates.csv")
+    assert len(est["t_s"]) > 5000 and est["sigma_att_deg"][-1] < 1.0  # it converged on the lab's data
+    assert main(["tune", str(out), "--objective", "nll", "--method", "manual", "-o", str(tmp_path / "t"),
+                 "--no-progress", "--burn-in", "100"]) == 0  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("change", "expected"),
+    [
+        (lambda lines: [lines[0].replace("mag_y_ut", "mag_y"), *lines[1:]], "line 1: no column 'mag_y_ut'"),
+        (
+            lambda lines: [*lines[:5], lines[5].replace(lines[5].split(",")[1], "57.3", 1), *lines[6:]],
+            "line 6: gyro_x_rad_s = 57.3 is outside ±2 rad/s",
+        ),
+        (lambda lines: [*lines[:8], lines[3], *lines[9:]], "line 9: t_s"),
+    ],
+    ids=["missing column", "degrees per second", "time going back"],
+)
+def test_a_bad_sample_table_is_one_line_naming_the_file_the_line_and_the_problem(
+    capture, tmp_path, capsys, change, expected
+):
+    table = tmp_path / "lab.csv"
+    samples_from_capture(capture, table)
+    lines = table.read_text().splitlines()
+    table.write_text("\n".join(change(lines)) + "\n")
+    assert main(["convert", str(table), "-o", str(tmp_path / "x.log")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(table) in err[0] and expected in err[0], err

@@ -11,10 +11,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from hil.cli import accuracy, bench, demo, emulate, estimate, replay, tune
+from hil.cli import accuracy, bench, convert, demo, emulate, estimate, replay, tune
 from hil.errors import HilError
 
-SUBCOMMANDS = (demo, emulate, estimate, replay, tune, accuracy, bench)
+SUBCOMMANDS = (demo, emulate, estimate, replay, tune, convert, accuracy, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:
