@@ -1,6 +1,6 @@
 # Shortcuts for those who have make; each calls dev.py, which sets up .venv on first use.
 # `make bench` runs the performance suite (a few minutes), `make accuracy` the 10-seed accuracy report.
-.PHONY: demo test lint bench accuracy
+.PHONY: demo test lint bench accuracy tune-validation
 demo:
 	python3 dev.py demo
 test:
@@ -11,3 +11,6 @@ bench:
 	python3 dev.py hil bench
 accuracy:
 	python3 dev.py hil accuracy -n 10
+
+tune-validation:
+	python3 dev.py python -m estimator.tune_validation

@@ -5,6 +5,7 @@
     python3 dev.py test [ARGS]    # the test suite (pytest)
     python3 dev.py hil ARGS       # any `hil` command
     python3 dev.py lint           # ruff
+    python3 dev.py python ARGS    # the environment's Python (e.g. -m estimator.tune_validation)
 
 The first run makes `.venv/` and installs the project into it (editable, with its
 test extras); later runs reuse it until `pyproject.toml` changes.
@@ -54,6 +55,7 @@ def main(argv: list[str]) -> int:
         "test": [str(BIN / "python"), "-m", "pytest", *rest],
         "hil": [str(BIN / "hil"), *rest],
         "lint": [str(BIN / "ruff"), "check", ".", *rest],
+        "python": [str(BIN / "python"), *rest],
     }
     if command not in programs:
         print(f"dev.py: unknown command {command!r} (expected one of {', '.join(programs)})", file=sys.stderr)
