@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from estimator.config import load_filter
@@ -115,3 +116,20 @@ def test_a_bad_sample_table_is_one_line_naming_the_file_the_line_and_the_problem
     assert main(["convert", str(table), "-o", str(tmp_path / "x.log")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(table) in err[0] and expected in err[0], err
+
+
+def test_the_nll_optimum_is_within_1_5_times_the_armse_optimum(capture, tmp_path):
+    """Tuned from the frames alone, Q must do nearly as well as Q tuned against the truth:
+    the ARMSE it achieves within 1.5× (the validation issue's factor)."""
+    from estimator import tune as t
+
+    cfg = load_filter()
+    rec = t.load_recording(capture, capture.with_name("run.truth.csv"))
+    by_armse = t.grid(t.Objective([rec], cfg, "armse"), 5).best
+    hidden = t.Recording(rec.path, rec.kinds, rec.stamps_s, rec.values, None)
+    by_nll = t.grid(t.Objective([hidden], cfg, "nll", burn_in_s=100.0), 5).best
+    judged = t.Objective([rec], cfg, "armse").evaluation(
+        (np.log10(by_nll.q_att_per_s), np.log10(by_nll.q_rate_per_s))
+    )
+    assert np.isnan(by_nll.armse)  # the nll tuner never saw the truth
+    assert judged.armse <= 1.5 * by_armse.armse
