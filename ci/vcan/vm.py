@@ -1,0 +1,130 @@
+#!/usr/bin/env python3
+"""Run a command on a real SocketCAN ``vcan0``, inside a small QEMU virtual machine when
+this host's kernel has no CAN (a prototype for the vcan CI issue; not yet in .ci/run).
+
+    python3 ci/vcan/vm.py [--timeout S] -- COMMAND...
+
+The command runs in this repository, as root, in the host's own root file system
+(mounted read-only over virtio-9p, /tmp a tmpfs), with ``vcan0`` up. Its output is
+printed and its exit status is this script's; a VM that fails to boot or hangs is exit
+status 3 within ``--timeout``. Needs Debian's qemu-system-x86, linux-image-amd64 and
+busybox-static, installed here if missing.
+
+Two things make it usable. Under TCG the emulated CPU must be ``-cpu max``: numpy's
+wheels need x86-64-v2 (SSE4.2, POPCNT), and the default qemu64 CPU dies with SIGILL. And
+Python runs ~20-50× slower in the VM, so numba must not compile there (a warm-up that
+takes 0.6 s on the host compiles for 8 minutes in the VM): the host compiles first with
+a CPU name and feature list both sides share (numba keys its cache on them), and the VM
+gets a writable copy of that cache (numba ignores a cache folder it cannot write to).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+WORK = REPO / ".cache" / "vm"
+PACKAGES = {"qemu-system-x86_64": "qemu-system-x86", "busybox": "busybox-static"}
+NUMBA_ENV = {
+    "NUMBA_CPU_NAME": "generic",
+    "NUMBA_CPU_FEATURES": "+sse2,+sse3,+ssse3,+sse4.1,+sse4.2,+popcnt,+cx16",
+}
+
+
+def kernel_version() -> str | None:
+    kernels = sorted(Path("/boot").glob("vmlinuz-*"))
+    for k in reversed(kernels):
+        version = k.name.removeprefix("vmlinuz-")
+        if (Path("/lib/modules") / version / "kernel/drivers/net/can/vcan.ko").exists():
+            return version
+    return None
+
+
+def ensure_packages() -> str:
+    missing = [pkg for tool, pkg in PACKAGES.items() if shutil.which(tool) is None]
+    if kernel_version() is None:
+        missing.append("linux-image-amd64")
+    if missing:
+        print(f"vm: installing {' '.join(missing)}", file=sys.stderr)
+        env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
+        subprocess.run(["apt-get", "update", "-qq"], check=True, env=env)
+        subprocess.run(
+            ["apt-get", "install", "-y", "-qq", "--no-install-recommends", *missing], check=True, env=env
+        )
+    version = kernel_version()
+    if version is None:
+        raise SystemExit("vm: no kernel with vcan.ko in /boot and /lib/modules")
+    return version
+
+
+def host_has_vcan() -> bool:
+    return Path("/sys/class/net/vcan0").exists()
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--timeout", type=float, default=1200.0, help="seconds before the VM counts as hung")
+    p.add_argument("command", nargs=argparse.REMAINDER)
+    args = p.parse_args(argv)
+    command = args.command[1:] if args.command[:1] == ["--"] else args.command
+    if not command:
+        p.error("no command given")
+    if host_has_vcan():  # a kernel with CAN: no VM needed
+        return subprocess.run(command, cwd=REPO).returncode
+    version = ensure_packages()
+    results = WORK / "results"
+    shutil.rmtree(results, ignore_errors=True)
+    results.mkdir(parents=True)
+    initrd = WORK / "initramfs.cpio.gz"
+    subprocess.run(
+        [sys.executable, str(REPO / "ci/vcan/initramfs.py"), str(initrd), version, str(results)], check=True
+    )
+    python = REPO / ".venv" / "bin" / "python"
+    env = {**os.environ, **NUMBA_ENV}
+    # Compile (or load) on the host what the VM will run: the estimator's and the codec's kernels.
+    warm = "from hil.codec import Codec; from estimator.core import Estimator; from estimator.config import " \
+           "load_filter; from estimator.node import EstimatorNode; EstimatorNode(Codec.load(), Estimator(load_filter())).warm_up()"  # fmt: skip
+    subprocess.run([str(python), "-c", warm], check=True, cwd=REPO, env=env)
+    cache = subprocess.run([str(python), "-c", "import os, hil._jit; print(os.environ['NUMBA_CACHE_DIR'])"],
+                           check=True, cwd=REPO, env=env, capture_output=True, text=True).stdout.strip()  # fmt: skip
+    exports = " ".join(f"{k}={v}" for k, v in NUMBA_ENV.items())
+    quoted = " ".join("'" + c.replace("'", "'\\''") + "'" for c in command)
+    (results / "run.sh").write_text(
+        f"cd {REPO}\ncp -r {cache} /tmp/numba-cache\n"
+        f"export NUMBA_CACHE_DIR=/tmp/numba-cache {exports} HOME=/tmp PATH={python.parent}:$PATH\n{quoted}\n"
+    )
+    qemu = ["qemu-system-x86_64", "-accel", "tcg", "-cpu", "max", "-m", "2048", "-smp", "2", "-nographic",
+            "-no-reboot", "-kernel", f"/boot/vmlinuz-{version}", "-initrd", str(initrd),
+            "-append", "console=ttyS0 quiet panic=-1",
+            "-virtfs", "local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap",
+            "-virtfs", f"local,path={results},mount_tag=results,security_model=none"]  # fmt: skip
+    started = time.monotonic()
+    try:
+        with open(WORK / "console.txt", "wb") as console:
+            subprocess.run(qemu, stdout=console, stderr=subprocess.STDOUT, timeout=args.timeout, check=False)
+    except subprocess.TimeoutExpired:
+        print(f"vm: no result within {args.timeout:.0f} s (console: {WORK / 'console.txt'})", file=sys.stderr)
+        return 3
+    took = time.monotonic() - started
+    out = results / "run.out"
+    if out.exists():
+        sys.stdout.write(out.read_text(errors="replace"))
+    rc_file = results / "run.rc"
+    if not rc_file.exists():
+        print(
+            f"vm: the VM stopped without a result after {took:.0f} s (console: {WORK / 'console.txt'})",
+            file=sys.stderr,
+        )
+        return 3
+    print(f"vm: the command ran in the VM; the VM took {took:.0f} s", file=sys.stderr)
+    return int(rc_file.read_text().strip() or 3)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
