@@ -91,6 +91,8 @@ def main(argv: list[str]) -> int:
     warm = "from hil.codec import Codec; from estimator.core import Estimator; from estimator.config import " \
            "load_filter; from estimator.node import EstimatorNode; EstimatorNode(Codec.load(), Estimator(load_filter())).warm_up()"  # fmt: skip
     subprocess.run([str(python), "-c", warm], check=True, cwd=REPO, env=env)
+    subprocess.run([str(python), "-m", "hil", "demo", "-d", "5", "--no-rerun", "--json", "-o", str(WORK / "warm-demo")],
+                   check=True, cwd=REPO, env=env, capture_output=True)  # the emulator's kernels too  # fmt: skip
     cache = subprocess.run([str(python), "-c", "import os, hil._jit; print(os.environ['NUMBA_CACHE_DIR'])"],
                            check=True, cwd=REPO, env=env, capture_output=True, text=True).stdout.strip()  # fmt: skip
     exports = " ".join(f"{k}={v}" for k, v in NUMBA_ENV.items())
