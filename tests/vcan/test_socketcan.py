@@ -3,6 +3,7 @@
 python3 ci/vcan/vm.py -- python -m pytest -p no:cacheprovider tests/vcan
 """
 
+import json
 import signal
 import subprocess
 import sys
@@ -58,7 +59,9 @@ def test_emulate_and_estimate_as_separate_processes_match_the_in_process_run(see
         est.send_signal(signal.SIGTERM)
         est.wait(120)
     assert est.returncode == 0
-    assert len(monitor.kept) > 0.9 * duration * 10  # the estimates at 10 Hz, decoded by an independent node
+    stats = json.loads((tmp_path / "est" / "stats.json").read_text())
+    # The estimates at 10 Hz, decoded by an independent node (the service's own count beside).
+    assert len(monitor.kept) > 0.9 * duration * 10, {k: stats[k] for k in ("received", "estimates_published")}
     rows_dict = read_estimates(tmp_path / "est" / "estimates.csv")
     rows = np.column_stack([rows_dict[name] for name in ROW_FIELDS])
     live = evaluate(rows, read_truth(tmp_path / "cap.truth.csv"))
