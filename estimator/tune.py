@@ -197,6 +197,15 @@ def nelder_mead(objective: Objective, max_evals: int = 60, simplex=START_SIMPLEX
     return MethodResult("nelder-mead", best, _path_since(objective, start))
 
 
+def refine_from_grid(objective: Objective, grid_result: MethodResult, max_evals: int = 60) -> MethodResult:
+    """Nelder–Mead from the grid's best point with a one-cell step along each axis: the
+    study's graphical choice refined, so never worse than it."""
+    assert grid_result.grid_axes is not None
+    step = float(grid_result.grid_axes[0][1] - grid_result.grid_axes[0][0])
+    start = (math.log10(grid_result.best.q_att_per_s), math.log10(grid_result.best.q_rate_per_s))
+    return nelder_mead(objective, max_evals, simplex_around(start, step))
+
+
 def grid(objective: Objective, n: int = 9, ranges=GRID_LOG10) -> MethodResult:
     start = len(objective.evaluations)
     axes = (np.linspace(*ranges[0], n), np.linspace(*ranges[1], n))
@@ -236,9 +245,13 @@ def filter_toml(base: dict[str, object], base_dir: Path, q_att: float, q_rate: f
     if model.get("scenario"):
         model["scenario"] = str((base_dir / str(model["scenario"])).resolve())
     data["noise"] = {"q_att_per_s": q_att, "q_rate_per_s": q_rate}
-    lines = [f"# {line}" for line in comment.splitlines()]
+    return "\n".join([f"# {line}" for line in comment.splitlines()] + toml_sections(data)) + "\n"
+
+
+def toml_sections(data: dict[str, object]) -> list[str]:
+    """The lines of a TOML file of sections of values (a filter file, a scenario)."""
+    lines: list[str] = []
     for section, body in data.items():
-        if not isinstance(body, dict):
-            continue
-        lines += ["", f"[{section}]"] + [f"{k} = {_toml_value(v)}" for k, v in body.items()]
-    return "\n".join(lines) + "\n"
+        if isinstance(body, dict):
+            lines += ["", f"[{section}]"] + [f"{k} = {_toml_value(v)}" for k, v in body.items()]
+    return lines

@@ -53,10 +53,7 @@ def scenarios() -> list[tuple[str, str, Scenario, Scenario]]:
 
 def write_scenario(sc: Scenario, path: Path) -> Path:
     data = {k: v for k, v in dataclasses.asdict(sc).items() if k != "source"}
-    lines = []
-    for section, body in data.items():
-        lines += [f"[{section}]"] + [f"{k} = {tune._toml_value(v)}" for k, v in body.items()] + [""]
-    path.write_text("\n".join(lines), encoding="utf-8")
+    path.write_text("\n".join(tune.toml_sections(data)) + "\n", encoding="utf-8")
     return path
 
 
@@ -75,11 +72,8 @@ def simulate(sc: Scenario, capture: Path) -> None:
 
 
 def tuned(objective: tune.Objective, grid_points: int, max_evals: int) -> tune.MethodResult:
-    g = tune.grid(objective, grid_points)
-    step = float(g.grid_axes[0][1] - g.grid_axes[0][0]) if g.grid_axes else 1.0
-    start = (math.log10(g.best.q_att_per_s), math.log10(g.best.q_rate_per_s))
-    nm = tune.nelder_mead(objective, max_evals, tune.simplex_around(start, step))
-    return nm if nm.best.objective(objective.name) <= g.best.objective(objective.name) else g
+    """The grid, then Nelder–Mead from its best point (as ``hil tune`` does)."""
+    return tune.refine_from_grid(objective, tune.grid(objective, grid_points), max_evals)
 
 
 def main(out: Path = Path("runs/tune-validation"), grid_points: int = 7, max_evals: int = 25) -> list[dict]:

@@ -46,21 +46,34 @@ def _crc8_table(poly: int) -> tuple[int, ...]:
     return tuple(table)
 
 
-_CRC8_J1850 = _crc8_table(0x1D)
-CRC8_TABLE = np.array(_CRC8_J1850, dtype=np.uint8)
+CRC8_TABLE = np.array(_crc8_table(0x1D), dtype=np.uint8)
+
+
+@jit
+def crc8_update(crc: int, data: np.ndarray, n: int, table: np.ndarray) -> int:
+    """CRC-8/SAE-J1850's register after ``data[:n]`` (poly 0x1D by ``table``, not reflected)."""
+    for b in range(n):
+        crc = table[crc ^ data[b]]
+    return crc
+
+
+@jit
+def e2e_crc_of(frame_id: int, data: np.ndarray, table: np.ndarray) -> int:
+    """The ICD's CRC: over the 11-bit identifier as little-endian uint16, then bytes 0..6."""
+    crc = table[0xFF ^ (frame_id & 0xFF)]
+    crc = table[crc ^ ((frame_id >> 8) & 0xFF)]
+    return crc8_update(crc, data, 7, table) ^ 0xFF
 
 
 def crc8_sae_j1850(data: bytes | bytearray, crc: int = 0xFF) -> int:
     """CRC-8/SAE-J1850: poly 0x1D, init 0xFF, not reflected, xorout 0xFF."""
-    table = _CRC8_J1850
-    for byte in data:
-        crc = table[crc ^ byte]
-    return crc ^ 0xFF
+    raw = np.frombuffer(bytes(data), np.uint8)
+    return int(crc8_update(crc, raw, len(raw), CRC8_TABLE)) ^ 0xFF
 
 
 def e2e_crc(arbitration_id: int, payload7: bytes | bytearray) -> int:
-    """The ICD's CRC: over the 11-bit identifier as little-endian uint16, then bytes 0..6."""
-    return crc8_sae_j1850(bytes((arbitration_id & 0xFF, arbitration_id >> 8)) + bytes(payload7[:7]))
+    """:func:`e2e_crc_of` for Python callers."""
+    return int(e2e_crc_of(arbitration_id, np.frombuffer(bytes(payload7[:7]), np.uint8), CRC8_TABLE))
 
 
 # ----------------------------------------------------------------------------- records
@@ -320,17 +333,19 @@ class RejectReason(str, Enum):
 
 # The codes the compiled decoder returns: 0 accepted, else 1 + the index in REJECT_REASONS.
 REJECT_REASONS: tuple[RejectReason, ...] = tuple(RejectReason)
-ACCEPTED = 0
+R_UNKNOWN_ID, R_NOT_DATA, R_WRONG_DLC, R_BAD_CRC, R_REPEATED_SEQ = (1 + REJECT_REASONS.index(r) for r in (
+    RejectReason.UNKNOWN_ID, RejectReason.NOT_DATA, RejectReason.WRONG_DLC, RejectReason.BAD_CRC,
+    RejectReason.REPEATED_SEQ))  # fmt: skip
 MAX_SIGNALS = 4  # payload signals per frame in the ICD
 FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR = 1, 2, 4
 
 
+def flag_bits(is_extended_id: bool, is_remote_frame: bool, is_error_frame: bool) -> int:
+    return FLAG_EXTENDED * is_extended_id | FLAG_REMOTE * is_remote_frame | FLAG_ERROR * is_error_frame
+
+
 def frame_flags(msg: can.Message) -> int:
-    return (
-        FLAG_EXTENDED * msg.is_extended_id
-        | FLAG_REMOTE * msg.is_remote_frame
-        | FLAG_ERROR * msg.is_error_frame
-    )
+    return flag_bits(msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame)
 
 
 def frame_bytes(data: bytes | bytearray) -> bytes:
@@ -355,20 +370,16 @@ def decode_one(
     (start bit, length, signed, scale, offset) of payload signal i, compiled from the DBC."""
     kind = id_kind[frame_id] if 0 <= frame_id < id_kind.shape[0] else -1
     if kind < 0:
-        return -1, 1
+        return -1, R_UNKNOWN_ID
     if flags != 0:
-        return kind, 2
-    if dlc != 8:
-        return kind, 3
-    crc = crc_table[0xFF ^ (frame_id & 0xFF)]
-    crc = crc_table[crc ^ (frame_id >> 8)]
-    word = 0
-    for b in range(7):
-        crc = crc_table[crc ^ data[b]]
-        if b < 6:
-            word |= np.int64(data[b]) << (8 * b)
-    if (crc ^ 0xFF) != data[7]:
-        return kind, 4
+        return kind, R_NOT_DATA
+    if dlc != FRAME_DLC:
+        return kind, R_WRONG_DLC
+    if e2e_crc_of(frame_id, data, crc_table) != data[CRC_BYTE]:
+        return kind, R_BAD_CRC
+    word = np.int64(0)
+    for b in range(SEQ_BYTE):
+        word |= np.int64(data[b]) << (8 * b)
     for i in range(n_signals[kind]):
         start, length = np.int64(signals[kind, i, 0]), np.int64(signals[kind, i, 1])
         raw = (word >> start) & ((np.int64(1) << length) - 1)
@@ -404,14 +415,10 @@ def encode_one(
         else:
             raw = np.int64(np.rint(scaled))
         word |= (raw & ((np.int64(1) << length) - 1)) << start
-    crc = crc_table[0xFF ^ (frame_id & 0xFF)]
-    crc = crc_table[crc ^ (frame_id >> 8)]
     for b in range(SEQ_BYTE):
         out[b] = (word >> (8 * b)) & 0xFF
-        crc = crc_table[crc ^ out[b]]
     out[SEQ_BYTE] = seq & 0xFF
-    crc = crc_table[crc ^ out[SEQ_BYTE]]
-    out[CRC_BYTE] = crc ^ 0xFF
+    out[CRC_BYTE] = e2e_crc_of(frame_id, out, crc_table)
     return saturated
 
 
@@ -467,7 +474,7 @@ def accept_one(
         return kind, reason, 0
     gap = seq_gap(last_seq, kind, data[SEQ_BYTE])
     if gap < 0:
-        return kind, 5, 0  # REPEATED_SEQ
+        return kind, R_REPEATED_SEQ, 0
     return kind, 0, gap
 
 
@@ -587,7 +594,7 @@ class Codec:
         is_error_frame: bool = False,
     ) -> Record | RejectReason:
         """The record a frame carries, or why it cannot be used. Never raises."""
-        flags = FLAG_EXTENDED * is_extended_id | FLAG_REMOTE * is_remote_frame | FLAG_ERROR * is_error_frame
+        flags = flag_bits(is_extended_id, is_remote_frame, is_error_frame)
         data8 = frame_bytes(data)
         values = np.empty(MAX_SIGNALS)
         kind, reason = decode_one(arbitration_id, len(data), flags, np.frombuffer(data8, np.uint8), *self.tables,

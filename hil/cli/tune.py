@@ -78,10 +78,8 @@ def run(args: argparse.Namespace) -> int:
     for m in methods:
         if m == "nelder-mead":
             grid = next((r for r in results if r.method == "grid"), None)
-            if grid is not None and grid.grid_axes is not None:
-                step = float(grid.grid_axes[0][1] - grid.grid_axes[0][0])
-                start = (math.log10(grid.best.q_att_per_s), math.log10(grid.best.q_rate_per_s))
-                results.append(tune.nelder_mead(objective, args.max_evals, tune.simplex_around(start, step)))
+            if grid is not None:
+                results.append(tune.refine_from_grid(objective, grid, args.max_evals))
             else:
                 results.append(tune.nelder_mead(objective, args.max_evals))
         elif m == "grid":
