@@ -44,6 +44,14 @@ SATURATED_GYRO_RAD_S, SATURATED_MAG_UT = 2.0 - 2.0**-14, 163.835
 
 RowSink = Callable[[np.ndarray], None]  # takes a block of rows, one per filter step
 
+# What each published estimate frame carries, as columns of a row.
+_COLUMN = {name: i for i, name in enumerate(ROW_FIELDS)}
+PUBLISHED_COLUMNS: tuple[tuple[type, list[int]], ...] = tuple(
+    (rtype, [_COLUMN[name] for name in names])
+    for rtype, names in ((AttQuat, ("q1", "q2", "q3")), (AttRate, ("omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s")),
+                         (AttStatus, ("sigma_att_deg", "sigma_rate_rad_s", "mode", "flags")))
+)  # fmt: skip
+
 
 class ClockMap:
     """Mission time from a frame timestamp: a line fitted to the recent OBC_TIME frames
@@ -114,20 +122,19 @@ class Estimates:
             return []
         rows = self.rows[self.published_rows]
         stamps = np.asarray(self.published_stamps_s, dtype=float)
-        kinds = ((AttQuat, rows[:, 3:6]), (AttRate, rows[:, 6:9]), (AttStatus, rows[:, [9, 10, 22, 23]]))
-        encoded = [codec.encode_many(t, stamps, v, self.first_seq)[0] for t, v in kinds]
+        encoded = [
+            codec.encode_many(t, stamps, rows[:, cols], self.first_seq)[0] for t, cols in PUBLISHED_COLUMNS
+        ]
         return [m for triple in zip(*encoded, strict=True) for m in triple]
 
     def records(self) -> list[Record]:
         """ATT_QUAT, ATT_RATE and ATT_STATUS of each published estimate, sharing one SEQ."""
         out: list[Record] = []
         for j, (r, stamp) in enumerate(zip(self.published_rows, self.published_stamps_s, strict=True)):
-            row = self.rows[r]
             seq = (self.first_seq + j) & 0xFF
             out += [
-                AttQuat(float(stamp), seq, (float(row[3]), float(row[4]), float(row[5]))),
-                AttRate(float(stamp), seq, (float(row[6]), float(row[7]), float(row[8]))),
-                AttStatus(float(stamp), seq, float(row[9]), float(row[10]), int(row[22]), int(row[23])),
+                rtype.from_values(float(stamp), seq, self.rows[r, cols].tolist())
+                for rtype, cols in PUBLISHED_COLUMNS
             ]
         return out
 
