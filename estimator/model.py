@@ -11,7 +11,7 @@ from estimator import kernel
 from estimator.config import FilterConfig
 from hil.geomag import R_GEOMAG_REF_M, dipole_model
 from hil.orbit import MU_EARTH_M3_S2, R_EARTH_M, _perifocal_to_eci, mean_motion_rad_s, true_to_mean_anomaly
-from hil.sensors import gyro_drift_rad_s
+from hil.sensors import gyro_drift_many_rad_s
 
 
 @dataclass(frozen=True)
@@ -90,11 +90,15 @@ class FilterModel:
     def field_orb_ut(self, t_s: float) -> np.ndarray:
         return self.environment(t_s)[8:11]
 
-    def calibrated_gyro_rad_s(self, raw_rad_s: np.ndarray, temp_degc: float) -> np.ndarray:
-        """Invert the gyro model: ω_B = A (ω_gyro − α(T))."""
-        drift = gyro_drift_rad_s(temp_degc, self.gyro_alpha, self.gyro_ref_temp_degc)
-        return np.linalg.solve(self.gyro_a_inv, np.asarray(raw_rad_s) - drift)
+    def calibrated_gyro_rad_s(self, raw_rad_s: np.ndarray, temp_degc: float | np.ndarray) -> np.ndarray:
+        """Invert the gyro model: ω_B = A (ω_gyro − α(T)); one reading (3,) at one temperature,
+        or n readings (n, 3) at n temperatures."""
+        raw = np.asarray(raw_rad_s, dtype=float)
+        temps = np.atleast_1d(np.asarray(temp_degc, dtype=float))
+        drift = gyro_drift_many_rad_s(temps, self.gyro_alpha, self.gyro_ref_temp_degc)
+        return np.linalg.solve(self.gyro_a_inv, (raw.reshape(-1, 3) - drift).T).T.reshape(raw.shape)
 
     def calibrated_mag_ut(self, raw_ut: np.ndarray) -> np.ndarray:
-        """Invert the magnetometer model: B_B = M (m − x0)."""
-        return np.linalg.solve(self.mag_m_inv, np.asarray(raw_ut) - self.mag_x0_ut)
+        """Invert the magnetometer model: B_B = M (m − x0); (3,) or (n, 3)."""
+        raw = np.asarray(raw_ut, dtype=float)
+        return np.linalg.solve(self.mag_m_inv, (raw.reshape(-1, 3) - self.mag_x0_ut).T).T.reshape(raw.shape)

@@ -105,10 +105,12 @@ class EstimatorNode(can.Listener):
             temps[0] = temps[0] if kinds[0] == KIND_GYRO_HK else temp_before
         filled = _forward_fill(temps)
         used = ~np.isnan(frame_t_s)
-        for i in np.flatnonzero(used & (kinds == KIND_GYRO)):
-            rr.gyro(frame_t_s[i], m.calibrated_gyro_rad_s(values[i, :3], filled[i]))
-        for i in np.flatnonzero(used & (kinds == KIND_MAG)):
-            rr.mag(frame_t_s[i], values[i, :3], m.calibrated_mag_ut(values[i, :3]))
+        gyro = used & (kinds == KIND_GYRO)
+        if gyro.any():
+            rr.gyro(frame_t_s[gyro], m.calibrated_gyro_rad_s(values[gyro, :3], filled[gyro]))
+        mag = used & (kinds == KIND_MAG)
+        if mag.any():
+            rr.mag(frame_t_s[mag], values[mag, :3], m.calibrated_mag_ut(values[mag, :3]))
         if used.any():
             t = float(frame_t_s[used][-1])
             if t - self._last_bus_log >= 1.0:

@@ -121,8 +121,8 @@ class RerunLog:
             raise HilError(f"--rerun {target}: {exc}") from None
         self._rows: list[np.ndarray] = []
         self._n_rows = 0
-        self._gyro: list[tuple[float, ...]] = []
-        self._mag: list[tuple[float, ...]] = []
+        self._gyro: list[np.ndarray] = []
+        self._mag: list[np.ndarray] = []
         self._bus: list[tuple[float, float, float, float]] = []
         self._batch = batch_rows
         self._last_flush = time.monotonic()
@@ -157,11 +157,13 @@ class RerunLog:
         if self._n_rows >= self._batch or time.monotonic() - self._last_flush >= 1.0:
             self.flush()
 
-    def gyro(self, t_s: float, omega_b_rad_s: np.ndarray) -> None:
-        self._gyro.append((t_s, *omega_b_rad_s))
+    def gyro(self, t_s: np.ndarray, omega_b_rad_s: np.ndarray) -> None:
+        """n calibrated gyro readings (n, 3) at mission times ``t_s`` (n,)."""
+        self._gyro.append(np.column_stack((t_s, omega_b_rad_s)))
 
-    def mag(self, t_s: float, field_ut: np.ndarray, field_b_ut: np.ndarray) -> None:
-        self._mag.append((t_s, *field_ut, *field_b_ut))
+    def mag(self, t_s: np.ndarray, field_ut: np.ndarray, field_b_ut: np.ndarray) -> None:
+        """n magnetometer readings, raw and calibrated into body axes, (n, 3) each."""
+        self._mag.append(np.column_stack((t_s, field_ut, field_b_ut)))
 
     def bus(self, t_s: float, accepted: int, rejected: int, lost: int) -> None:
         self._bus.append((t_s, accepted, rejected, lost))
@@ -197,12 +199,12 @@ class RerunLog:
             self._send("/status/mode", t, a[:, _COL["mode"]])
             self._send("/status/hypotheses", t, a[:, _COL["hypotheses"]])
         if self._gyro:
-            g = np.array(self._gyro)
+            g = np.concatenate(self._gyro)
             self._gyro.clear()
             for i, a_ in enumerate(AXES):
                 self._send(f"/rates/measured/{a_}", g[:, 0], g[:, 1 + i])
         if self._mag:
-            m = np.array(self._mag)
+            m = np.concatenate(self._mag)
             self._mag.clear()
             for i, a_ in enumerate(AXES):
                 self._send(f"/field/{a_}", m[:, 0], m[:, 1 + i])

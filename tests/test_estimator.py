@@ -193,3 +193,30 @@ def test_a_restart_of_the_boards_restarts_the_estimate(seed):
     assert est.counts["restarts"] == 1
     assert est.counts["late"] < 5
     assert all(n > 350 for n in published_per_run)
+
+
+def test_calibration_inverts_the_sensor_models_row_by_row_and_in_blocks():
+    """The calibrated readings the service logs are the sensor models run backwards: for
+    readings made by the filter's own h (gyro at several temperatures, magnetometer), the
+    block form returns the body vectors that made them, and each row as the single form does."""
+    from estimator.model import FilterModel
+
+    m = FilterModel.from_config(load_filter())
+    rng = np.random.default_rng(7)
+    omega_b = rng.normal(0.0, 0.02, (5, 3))
+    temps = np.array([-20.0, 0.0, 20.0, 45.0, 70.0])
+    x = np.zeros(6)
+    raw = np.empty((5, 3))
+    for i in range(5):
+        x[3:] = omega_b[i]
+        drift = kernel.gyro_drift_rad_s(temps[i], m.gyro_alpha, m.gyro_ref_temp_degc)
+        raw[i], _ = kernel.gyro_model(x, m.gyro_a_inv, drift)
+    block = m.calibrated_gyro_rad_s(raw, temps)
+    np.testing.assert_allclose(block, omega_b, atol=1e-15)
+    for i in range(5):
+        np.testing.assert_allclose(m.calibrated_gyro_rad_s(raw[i], temps[i]), block[i], rtol=1e-14, atol=1e-18)
+
+    b_body = rng.normal(0.0, 30.0, (4, 3))
+    raw_mag = b_body @ m.mag_m_inv.T + m.mag_x0_ut
+    np.testing.assert_allclose(m.calibrated_mag_ut(raw_mag), b_body, atol=1e-12)
+    np.testing.assert_allclose(m.calibrated_mag_ut(raw_mag[2]), b_body[2], atol=1e-12)
