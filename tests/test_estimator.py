@@ -220,3 +220,29 @@ def test_calibration_inverts_the_sensor_models_row_by_row_and_in_blocks():
     raw_mag = b_body @ m.mag_m_inv.T + m.mag_x0_ut
     np.testing.assert_allclose(m.calibrated_mag_ut(raw_mag), b_body, atol=1e-12)
     np.testing.assert_allclose(m.calibrated_mag_ut(raw_mag[2]), b_body[2], atol=1e-12)
+
+
+def test_estimates_keep_their_rate_when_the_bus_stamps_jitter(seed):
+    """On a live bus the frames of each instant arrive late by a varying few ms (the boards'
+    node wakes late, the kernel stamps on receipt), so the mission times of the steps
+    jitter about the publish grid: still one estimate per 0.1 s slot, none lost, no burst."""
+    from hil.codec import AttQuat
+
+    duration = 60.0
+    sc = with_overrides(seed, simulation={"duration_s": duration})
+    codec = Codec.load()
+    rx = Receiver(codec)
+    est = Estimator(load_filter())
+    rng = np.random.default_rng(3)
+    stamps = []
+    for _, frames in Emulator(sc, codec).frames(duration):
+        delay_s = rng.uniform(0.0, 0.03)  # the whole instant late by the same wake-up delay
+        for msg in frames:
+            msg.timestamp += delay_s
+            rec = rx.accept(msg)
+            if rec is not None:
+                stamps += [r.timestamp_s for r in est.process(rec) if isinstance(r, AttQuat)]
+    gaps = np.diff(stamps)
+    assert est.counts["late"] == 0
+    assert len(stamps) == pytest.approx(10 * (stamps[-1] - stamps[0]) + 1, abs=1)
+    assert gaps.min() > 0.02 and gaps.max() < 0.18, (gaps.min(), gaps.max())  # the jitter, not a slot
