@@ -1,10 +1,12 @@
 # Shortcuts for those who have make; each calls dev.py, which sets up .venv on first use.
 # `make bench` runs the performance suite (a few minutes), `make accuracy` the 10-seed accuracy report.
-.PHONY: demo test lint bench accuracy tune-validation
+.PHONY: demo test test-vcan lint bench accuracy tune-validation
 demo:
 	python3 dev.py demo
 test:
 	python3 dev.py test
+test-vcan:
+	python3 dev.py test-vcan
 lint:
 	python3 dev.py lint
 bench:

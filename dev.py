@@ -3,6 +3,7 @@
 
     python3 dev.py demo [ARGS]    # the main job: `hil demo` on the in-process virtual bus
     python3 dev.py test [ARGS]    # the test suite (pytest)
+    python3 dev.py test-vcan      # the vcan suite on a real vcan0 (in a QEMU VM if need be)
     python3 dev.py hil ARGS       # any `hil` command
     python3 dev.py lint           # ruff
     python3 dev.py python ARGS    # the environment's Python (e.g. -m estimator.tune_validation)
@@ -53,6 +54,7 @@ def main(argv: list[str]) -> int:
     programs = {
         "demo": [str(BIN / "hil"), "demo", *rest],
         "test": [str(BIN / "python"), "-m", "pytest", *rest],
+        "test-vcan": [sys.executable, str(ROOT / "ci" / "vcan" / "vm.py"), *rest],
         "hil": [str(BIN / "hil"), *rest],
         "lint": [str(BIN / "ruff"), "check", ".", *rest],
         "python": [str(BIN / "python"), *rest],

@@ -40,14 +40,15 @@ N_STATE = 13
 
 # counts, by name
 COUNT_NAMES = ("gyro_updates", "mag_updates", "late", "saturated_rejected", "awaiting_clock",
-               "awaiting_temperature", "estimate_frames_ignored")  # fmt: skip
-C_GYRO, C_MAG, C_LATE, C_SATURATED, C_AWAIT_CLOCK, C_AWAIT_TEMP, C_IGNORED = range(len(COUNT_NAMES))
+               "awaiting_temperature", "estimate_frames_ignored", "clock_jumps")  # fmt: skip
+C_GYRO, C_MAG, C_LATE, C_SATURATED, C_AWAIT_CLOCK, C_AWAIT_TEMP, C_IGNORED, C_CLOCK_JUMPS = range(len(COUNT_NAMES))
 
 # settings (from the filter file's [service]), see settings_array
 G_PUBLISH_PERIOD, G_STALE_TIMEOUT, G_TRACK_SIGMA, G_LATE_TOL, G_SAT_GYRO, G_SAT_MAG, G_REF_TEMP = range(7)
 
 # clock: [n, head, ref stamp, offset, rate, last mission time, stamps (W), mission times (W)]
 K_N, K_HEAD, K_REF, K_OFFSET, K_RATE, K_LAST = range(6)
+CLOCK_JUMP_S = 0.1  # an OBC_TIME this far off the fit restarts it (clock_add)
 
 # frame kinds: indices in hil.codec.RECORD_TYPES
 KIND_OBC, KIND_GYRO, KIND_MAG, KIND_GYRO_HK, KIND_MAG_HK = 0, 1, 2, 3, 4
@@ -87,12 +88,20 @@ def clock_clear(clock: np.ndarray) -> None:
 
 
 @jit
-def clock_add(clock: np.ndarray, stamp_s: float, mission_s: float) -> None:
+def clock_add(clock: np.ndarray, stamp_s: float, mission_s: float) -> bool:
     """Take one OBC_TIME frame and refit mission time = offset + rate (stamp − ref), least
     squares over the last W frames, ref the newest stamp. Offset and rate are both fitted,
     so the estimator needs no clock shared with the boards, and follows a bus that runs
-    faster or slower than real time."""
+    faster or slower than real time.
+
+    A frame more than CLOCK_JUMP_S off the current fit means the boards' clock jumped
+    against the bus's (a stalled sender resuming, a pause): the fit starts again from it,
+    keeping the rate, rather than mixing both sides of the jump for W frames and mapping
+    the frames between to wrong times. Returns whether it did."""
     w = (clock.shape[0] - 6) // 2
+    jumped = clock[K_N] >= 2 and abs(clock_time(clock, stamp_s) - mission_s) > CLOCK_JUMP_S
+    if jumped:
+        clock[K_N] = clock[K_HEAD] = 0.0
     head = int(clock[K_HEAD])
     clock[6 + head] = stamp_s
     clock[6 + w + head] = mission_s
@@ -115,9 +124,9 @@ def clock_add(clock: np.ndarray, stamp_s: float, mission_s: float) -> None:
     if n >= 2 and sxx > 0.0:
         clock[K_RATE] = sxy / sxx
         clock[K_OFFSET] = mean_y - clock[K_RATE] * mean_x
-    else:
-        clock[K_RATE] = 1.0
+    else:  # one point: the rate as it was (1 at the start)
         clock[K_OFFSET] = mission_s
+    return jumped
 
 
 @inline
@@ -265,7 +274,8 @@ def run_block(
             mission = values[i, 0]
             if mission < clock[K_LAST] - 1e-3:  # the boards or the OBC restarted
                 return i, NEED_RESTART
-            clock_add(clock, stamps_s[i], mission)
+            if clock_add(clock, stamps_s[i], mission):
+                counts[C_CLOCK_JUMPS] += 1
             continue
         if kind == KIND_GYRO_HK:
             state[S_TEMP_GYRO] = values[i, 0]

@@ -148,6 +148,8 @@ class RunSummary:
     wall_time_s: float = 0.0
     sent: Counter[str] = field(default_factory=Counter)
     send_errors: int = 0
+    stalls: int = 0  # times pacing fell more than MAX_LAG_S behind and resumed from there
+    stalled_s: float = 0.0  # wall time those stalls took
     interrupted: bool = False
     recorded: int = 0
 
@@ -155,6 +157,11 @@ class RunSummary:
     def frames_sent(self) -> int:
         return sum(self.sent.values())
 
+
+# Behind its deadline by more than this, a paced run resumes from where it is instead of
+# sending the missed instants in a burst: real boards never burst, and a burst of OBC_TIME
+# frames a few ms apart tells the estimator's clock fit that mission time runs 40× fast.
+MAX_LAG_S = 0.25
 
 _NAMES = {0x010: "OBC_TIME", 0x0A0: "GYRO_RATE", 0x0A1: "GYRO_HK", 0x0B0: "MAG_FIELD", 0x0B1: "MAG_HK"}
 
@@ -174,21 +181,31 @@ def run_on_bus(
     """Send the emulator's frames on ``bus``.
 
     With ``speed`` (1.0 = real time), each instant is sent at its absolute deadline
-    ``start + t / speed`` on the monotonic clock, so pacing never accumulates drift;
-    without it, frames go out as fast as the bus takes them. ``after_send`` hooks run
+    ``start + t / speed`` on the monotonic clock, so pacing never accumulates drift; the
+    clock starts when the first instant is ready, and a stall of more than
+    :data:`MAX_LAG_S` (a slow machine, a paused process) moves the start instead of
+    bursting (counted in ``stalls``); without it, frames go out as fast as the bus takes them. ``after_send`` hooks run
     after each instant's frames (in-process nodes drain their buses there), before the
     recorder takes what is on the bus; ``on_sent`` sees each frame sent.
     """
     summary = RunSummary()
-    wall0 = time.monotonic()
+    started = time.monotonic()
+    wall0: float | None = None  # the wall time of mission time 0 when paced
     stamp_base = float(int(time.time()))  # whole seconds: stamps stay exact in µs
     for t_s, messages in emulator.frames(duration_s, stamp_base):
         if should_stop():
             summary.interrupted = True
             break
         if speed is not None:
-            remaining = wall0 + t_s / speed - time.monotonic()
-            if remaining > 0:
+            now = time.monotonic()
+            if wall0 is None:
+                wall0 = now - t_s / speed
+            remaining = wall0 + t_s / speed - now
+            if remaining < -MAX_LAG_S:
+                wall0 -= remaining
+                summary.stalls += 1
+                summary.stalled_s -= remaining
+            elif remaining > 0:
                 if recorder is not None:
                     recorder.wait(remaining)
                 else:
@@ -209,7 +226,7 @@ def run_on_bus(
         summary.mission_time_s = t_s
         if on_progress is not None:
             on_progress(t_s)
-    summary.wall_time_s = time.monotonic() - wall0
+    summary.wall_time_s = time.monotonic() - started
     if recorder is not None:
         summary.recorded = recorder.count
     return summary

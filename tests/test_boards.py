@@ -188,7 +188,42 @@ def test_real_time_pacing_follows_absolute_deadlines(noiseless, codec):
         listen.shutdown()
     rx = Receiver(codec)
     gyro = [(wall, rx.accept(m)) for wall, m in arrivals if m.arbitration_id == 0x0A0]
-    lateness = [wall - start - (rec.seq * 0.1) / 4.0 for wall, rec in gyro]
+    # The clock starts with the first instant (after the emulator's start-up, ``start``).
+    first = gyro[0][0]
+    lateness = [wall - first - (rec.seq * 0.1) / 4.0 for wall, rec in gyro]
     assert len(gyro) == 41
+    assert first > start
     assert min(lateness) > -0.002  # never early
     assert np.median(lateness) < 0.02 and lateness[-1] - lateness[0] < 0.03  # no accumulated drift
+
+
+def test_a_stalled_paced_run_resumes_its_pace_instead_of_bursting(noiseless, codec):
+    """A sender that stalls (a slow start, a paused process) sends the instants it missed
+    at the pace of real boards from where it resumes, not in a burst, and counts the stall:
+    a burst of frames ms apart would tell the estimator's clock fit that time runs fast."""
+    sc = with_overrides(noiseless, simulation={"duration_s": 4.0})
+    config = resolve_bus_config("virtual", f"stall-{time.monotonic_ns()}")
+    arrivals = []
+    listen = open_bus(config)
+    notifier = can.Notifier(listen, [lambda msg: arrivals.append((time.monotonic(), msg))])
+    bus = open_bus(config, preserve_timestamps=True)
+    instants = [0]
+
+    def stall_once():  # after the 10th instant's frames, 0.6 s of nothing
+        instants[0] += 1
+        if instants[0] == 10:
+            time.sleep(0.6)
+
+    try:
+        summary = run_on_bus(Emulator(sc, codec), bus, sc.simulation.duration_s, speed=4.0, after_send=(stall_once,))
+        time.sleep(0.05)
+    finally:
+        notifier.stop()
+        bus.shutdown()
+        listen.shutdown()
+    gyro_walls = np.array([wall for wall, m in arrivals if m.arbitration_id == 0x0A0])
+    gaps = np.diff(gyro_walls)
+    assert summary.stalls == 1 and 0.5 < summary.stalled_s < 0.65
+    assert len(gyro_walls) == 41
+    assert gaps.max() > 0.55  # the stall itself
+    assert np.sort(gaps)[-2] < 0.04 and gaps.min() > 0.015  # elsewhere 0.025 s apart: no burst

@@ -246,3 +246,18 @@ def test_estimates_keep_their_rate_when_the_bus_stamps_jitter(seed):
     assert est.counts["late"] == 0
     assert len(stamps) == pytest.approx(10 * (stamps[-1] - stamps[0]) + 1, abs=1)
     assert gaps.min() > 0.02 and gaps.max() < 0.18, (gaps.min(), gaps.max())  # the jitter, not a slot
+
+
+def test_the_clock_map_starts_again_when_the_boards_clock_jumps():
+    """OBC_TIME that jumps against the bus clock (a stalled sender resuming 3 s later) starts
+    a new fit from the first frame after the jump, keeping the rate: the frames between are
+    mapped right at once, not after a window of frames that mixes both sides."""
+    from estimator.core import ClockMap
+
+    clock = ClockMap(window=8)
+    for k in range(10):  # 1.5× real time: mission = 1.5 (stamp − t0)
+        clock.add(1.7e9 + k / 1.5, float(k))
+    for k in range(10, 14):  # the sender stalled 3 s of bus time before mission second 10
+        stamp = 1.7e9 + 3.0 + k / 1.5
+        clock.add(stamp, float(k))
+        assert clock.mission_time(stamp + 0.2 / 1.5) == pytest.approx(k + 0.2, abs=1e-6)

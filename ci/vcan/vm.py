@@ -1,16 +1,19 @@
 #!/usr/bin/env python3
-"""Run a command on a real SocketCAN ``vcan0``, inside a small QEMU virtual machine when
-this host's kernel has no CAN (a prototype for the vcan CI issue; not yet in .ci/run).
+"""Run the vcan suite (or any command) on a real SocketCAN ``vcan0``, inside a small QEMU
+virtual machine when this host's kernel has no CAN.
 
-    python3 ci/vcan/vm.py [--timeout S] -- COMMAND...
+    python3 ci/vcan/vm.py [--timeout S] [-- COMMAND...]
 
-The command runs in this repository, as root, in the host's own root file system
-(mounted read-only over virtio-9p, /tmp a tmpfs), with ``vcan0`` up. Its output is
-printed and its exit status is this script's; a VM that fails to boot or hangs is exit
-status 3 within ``--timeout``. Needs Debian's qemu-system-x86, linux-image-amd64 and
-busybox-static, installed here if missing.
+Without a command it runs the vcan suite, ``python -m pytest tests/vcan``. On a host whose
+kernel has CAN, the command runs here, on ``vcan0`` (created with modprobe and ip if it is
+missing and this is root). Otherwise it runs in a VM: as root, in this repository, in the
+host's own root file system (mounted read-only over virtio-9p, /tmp a tmpfs), with
+``vcan0`` up and a writable share for results. Its output is printed and its exit status
+is this script's; a VM that fails to boot, or hangs, is exit status 3 within
+``--timeout``. Needs Debian's qemu-system-x86, linux-image-amd64, busybox-static and
+can-utils, installed here if missing.
 
-Two things make it usable. Under TCG the emulated CPU must be ``-cpu max``: numpy's
+Two things make the VM usable. Under TCG the emulated CPU must be ``-cpu max``: numpy's
 wheels need x86-64-v2 (SSE4.2, POPCNT), and the default qemu64 CPU dies with SIGILL. And
 Python runs ~20-50× slower in the VM, so numba must not compile there (a warm-up that
 takes 0.6 s on the host compiles for 8 minutes in the VM): the host compiles first with
@@ -30,7 +33,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 WORK = REPO / ".cache" / "vm"
-PACKAGES = {"qemu-system-x86_64": "qemu-system-x86", "busybox": "busybox-static"}
+PACKAGES = {"qemu-system-x86_64": "qemu-system-x86", "busybox": "busybox-static", "candump": "can-utils"}
+SUITE = ["python", "-m", "pytest", "-p", "no:cacheprovider", "-q", "tests/vcan"]
 NUMBA_ENV = {
     "NUMBA_CPU_NAME": "generic",
     "NUMBA_CPU_FEATURES": "+sse2,+sse3,+ssse3,+sse4.1,+sse4.2,+popcnt,+cx16",
@@ -46,9 +50,11 @@ def kernel_version() -> str | None:
     return None
 
 
-def ensure_packages() -> str:
-    missing = [pkg for tool, pkg in PACKAGES.items() if shutil.which(tool) is None]
-    if kernel_version() is None:
+def ensure_packages(for_vm: bool) -> None:
+    """The Debian packages the VM (or, on a host with vcan0, only can-utils) needs."""
+    wanted = PACKAGES if for_vm else {"candump": "can-utils"}
+    missing = [pkg for tool, pkg in wanted.items() if shutil.which(tool) is None]
+    if for_vm and kernel_version() is None:
         missing.append("linux-image-amd64")
     if missing:
         print(f"vm: installing {' '.join(missing)}", file=sys.stderr)
@@ -57,27 +63,41 @@ def ensure_packages() -> str:
         subprocess.run(
             ["apt-get", "install", "-y", "-qq", "--no-install-recommends", *missing], check=True, env=env
         )
-    version = kernel_version()
-    if version is None:
-        raise SystemExit("vm: no kernel with vcan.ko in /boot and /lib/modules")
-    return version
 
 
-def host_has_vcan() -> bool:
+def host_vcan0() -> bool:
+    """Whether this host has a vcan0, creating it when the kernel has CAN and this is root."""
+    if Path("/sys/class/net/vcan0").exists():
+        return True
+    if os.geteuid() != 0 or shutil.which("ip") is None:
+        return False
+    steps = [
+        ["modprobe", "vcan"],
+        ["ip", "link", "add", "dev", "vcan0", "type", "vcan"],
+        ["ip", "link", "set", "up", "vcan0"],
+    ]
+    for step in steps:
+        if subprocess.run(step, capture_output=True).returncode != 0:
+            return False
     return Path("/sys/class/net/vcan0").exists()
 
 
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--timeout", type=float, default=1200.0, help="seconds before the VM counts as hung")
+    p.add_argument("--timeout", type=float, default=900.0, help="seconds before the VM counts as hung")
     p.add_argument("command", nargs=argparse.REMAINDER)
     args = p.parse_args(argv)
-    command = args.command[1:] if args.command[:1] == ["--"] else args.command
-    if not command:
-        p.error("no command given")
-    if host_has_vcan():  # a kernel with CAN: no VM needed
-        return subprocess.run(command, cwd=REPO).returncode
-    version = ensure_packages()
+    command = (args.command[1:] if args.command[:1] == ["--"] else args.command) or SUITE
+    if host_vcan0():  # a kernel with CAN: no VM needed
+        print("vm: this host has vcan0; running here", file=sys.stderr)
+        ensure_packages(for_vm=False)
+        python = REPO / ".venv" / "bin"
+        env = {**os.environ, "PATH": f"{python}:{os.environ.get('PATH', '')}"}
+        return subprocess.run(command, cwd=REPO, env=env).returncode
+    ensure_packages(for_vm=True)
+    version = kernel_version()
+    if version is None:
+        raise SystemExit("vm: no kernel with vcan.ko in /boot and /lib/modules")
     results = WORK / "results"
     shutil.rmtree(results, ignore_errors=True)
     results.mkdir(parents=True)
@@ -99,7 +119,8 @@ def main(argv: list[str]) -> int:
     quoted = " ".join("'" + c.replace("'", "'\\''") + "'" for c in command)
     (results / "run.sh").write_text(
         f"cd {REPO}\ncp -r {cache} /tmp/numba-cache\n"
-        f"export NUMBA_CACHE_DIR=/tmp/numba-cache {exports} HOME=/tmp PATH={python.parent}:$PATH\n{quoted}\n"
+        f"export NUMBA_CACHE_DIR=/tmp/numba-cache {exports} HOME=/tmp PATH={python.parent}:$PATH "
+        f"HIL_VCAN_ARTIFACTS={results / 'artifacts'}\n{quoted}\n"
     )
     qemu = ["qemu-system-x86_64", "-accel", "tcg", "-cpu", "max", "-m", "2048", "-smp", "2", "-nographic",
             "-no-reboot", "-kernel", f"/boot/vmlinuz-{version}", "-initrd", str(initrd),

@@ -117,6 +117,8 @@ def format_summary(s: RunSummary, record: Path | None, truth_csv: Path | None) -
     ]
     if s.send_errors:
         lines.append(f"send errors: {s.send_errors}")
+    if s.stalls:
+        lines.append(f"pacing stalled {s.stalls} times ({s.stalled_s:.2f} s in all): resumed from there, no burst")
     if record:
         lines.append(f"capture: {record} ({s.recorded} frames)")
     if truth_csv:

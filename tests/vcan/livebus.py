@@ -1,0 +1,68 @@
+"""The vcan suite's helpers: the live service and the `hil` commands as processes on vcan0."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from estimator.core import ROW_FIELDS
+from estimator.node import read_estimates
+
+BUS = ("-i", "socketcan", "-c", "vcan0")
+
+
+def hil(*args: str) -> list[str]:
+    return [sys.executable, "-m", "hil", *args]
+
+
+def rows_of(folder: Path) -> np.ndarray:
+    """The estimate rows a service or replay wrote to ``folder``/estimates.csv."""
+    columns = read_estimates(folder / "estimates.csv")
+    return np.column_stack([columns[name] for name in ROW_FIELDS])
+
+
+class Live:
+    """Processes on vcan0, stopped (SIGTERM, then SIGKILL) if a test leaves them running."""
+
+    def __init__(self) -> None:
+        self.procs: list[subprocess.Popen] = []
+
+    def start_service(self, out: Path, *extra: str) -> subprocess.Popen:
+        """``hil estimate`` on vcan0, returned once it says it listens (after its warm-up)."""
+        proc = subprocess.Popen(hil("estimate", *BUS, "--rerun", "none", "-o", str(out), *extra),
+                                stderr=subprocess.PIPE, text=True)  # fmt: skip
+        self.procs.append(proc)
+        line = proc.stderr.readline()
+        assert "listening" in line, line + proc.stderr.read()
+        return proc
+
+    def stop_service(self, proc: subprocess.Popen, out: Path) -> dict:
+        """SIGTERM, as a lab's supervisor would: the service must exit 0 with its stats written."""
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(120) == 0, proc.stderr.read()
+        return json.loads((out / "stats.json").read_text())
+
+    def run(self, *cmd: str, timeout: float = 600) -> subprocess.CompletedProcess:
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+        assert done.returncode == 0, (cmd, done.stdout, done.stderr)
+        return done
+
+    def replay(self, capture: Path, out: Path) -> dict:
+        """``hil replay`` of a capture offline; its JSON summary."""
+        return json.loads(
+            self.run(*hil("replay", str(capture), "--rerun", "none", "--json", "-o", str(out))).stdout
+        )
+
+    def close(self) -> None:
+        for proc in self.procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(30)
+                except subprocess.TimeoutExpired:
+                    proc.kill()

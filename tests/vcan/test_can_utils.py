@@ -1,0 +1,113 @@
+"""can-utils as real peers on vcan0: candump records, canplayer plays, cangen floods."""
+
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+from livebus import BUS, hil, rows_of
+
+from estimator.core import ROW_FIELDS
+from estimator.evaluate import evaluate
+from hil.codec import e2e_crc
+from hil.quaternion import attitude_error_deg
+from hil.truth import read_truth
+
+pytestmark = pytest.mark.skipif(not Path("/sys/class/net/vcan0").exists(), reason="needs a real vcan0: make test-vcan")
+
+COL = {name: i for i, name in enumerate(ROW_FIELDS)}
+QUAT = [COL["q0"], COL["q1"], COL["q2"], COL["q3"]]
+
+
+def frames_in(path: Path) -> int:
+    return sum(1 for line in path.read_text().splitlines() if line.startswith("("))
+
+
+def disagreement_deg(rows_a: np.ndarray, rows_b: np.ndarray, after_s: float) -> np.ndarray:
+    """Angle between two runs' attitudes at each row of ``rows_a`` after ``after_s``
+    (the nearest row of ``rows_b`` in mission time)."""
+    ta, tb = rows_a[:, COL["t_s"]], rows_b[:, COL["t_s"]]
+    sel = ta > after_s
+    j = np.clip(np.searchsorted(tb, ta[sel]), 0, len(tb) - 1)
+    return attitude_error_deg(rows_a[sel][:, QUAT], rows_b[j][:, QUAT])
+
+
+def test_a_candump_capture_replays_to_the_estimates_of_python_can_s_own_capture(tmp_path, live):
+    """``candump -l vcan0`` and a python-can Logger record the same session; ``hil replay``
+    of either gives the same estimates (to the µs the two files round their stamps to)."""
+    candump = subprocess.Popen(["candump", "-l", "vcan0"], cwd=tmp_path)
+    bus = can.Bus(interface="socketcan", channel="vcan0")
+    logger = can.Logger(str(tmp_path / "python-can.log"))
+    notifier = can.Notifier(bus, [logger])
+    try:
+        time.sleep(0.5)  # candump's socket bound
+        live.run(*hil("emulate", *BUS, "-d", "60", "--speed", "3", "--truth", str(tmp_path / "truth.csv")))
+        time.sleep(1.0)
+    finally:
+        notifier.stop()
+        logger.stop()
+        bus.shutdown()
+        candump.send_signal(signal.SIGINT)
+        candump.wait(10)
+    (dump,) = tmp_path.glob("candump-*.log")
+    assert frames_in(dump) == frames_in(tmp_path / "python-can.log") > 1300
+    from_dump = live.replay(dump, tmp_path / "dump.replay")
+    from_python_can = live.replay(tmp_path / "python-can.log", tmp_path / "python-can.replay")
+    assert from_dump["bus"] == from_python_can["bus"]
+    a, b = rows_of(tmp_path / "dump.replay"), rows_of(tmp_path / "python-can.replay")
+    assert a.shape == b.shape
+    np.testing.assert_array_equal(a[:, COL["kind"]], b[:, COL["kind"]])
+    np.testing.assert_allclose(a[:, COL["t_s"]], b[:, COL["t_s"]], atol=5e-6)
+    assert disagreement_deg(a, b, 0.0).max() < 1e-3
+
+
+def test_canplayer_plays_a_capture_into_a_live_estimate(tmp_path, live):
+    """A capture made elsewhere (python-can's virtual bus) played by ``canplayer`` onto
+    vcan0 into ``hil estimate``: the live estimates are the offline replay's of that file."""
+    capture = tmp_path / "cap.log"
+    live.run(*hil("emulate", "-i", "virtual", "-c", "made-elsewhere", "-d", "60", "--record", str(capture)))
+    service = live.start_service(tmp_path / "live")
+    live.run("canplayer", "-I", str(capture), timeout=300)  # the file's own timing, onto vcan0 (its interface)
+    time.sleep(1.0)
+    stats = live.stop_service(service, tmp_path / "live")
+    offline = live.replay(capture, tmp_path / "offline")
+    assert stats["received"] == stats["accepted"] == frames_in(capture)
+    assert stats["lost"] == {} and "late" not in stats["estimator"], stats
+    assert stats["estimates_published"] == pytest.approx(offline["bus"]["estimates_published"], abs=3)
+    on_bus, off = rows_of(tmp_path / "live"), rows_of(tmp_path / "offline")
+    assert np.median(disagreement_deg(on_bus, off, 30.0)) < 0.1
+
+
+def test_the_estimator_keeps_its_accuracy_through_a_cangen_flood(tmp_path, live):
+    """``cangen`` floods random frames (random identifiers, lengths and payloads) and frames on
+    MAG_FIELD's identifier with a bad CRC beside the boards: every one is counted as foreign
+    or bad, none is used, and the attitude is the clean capture's."""
+    random_frames, bad_crc_frames = 1500, 100
+    garbage = bytes.fromhex("0102030405060708")
+    assert e2e_crc(0x0B0, garbage[:7]) != garbage[7]  # so the CRC check must reject it
+    service = live.start_service(tmp_path / "live")
+    floods = [
+        subprocess.Popen(["cangen", "vcan0", "-g", "20", "-I", "r", "-L", "r", "-D", "r", "-n", str(random_frames)]),
+        subprocess.Popen(["cangen", "vcan0", "-g", "300", "-I", "0B0", "-L", "8", "-D", garbage.hex(), "-n",
+                          str(bad_crc_frames)]),
+    ]  # fmt: skip
+    try:
+        live.run(*hil("emulate", *BUS, "-d", "60", "--speed", "1.5", "--record", str(tmp_path / "cap.log")))
+    finally:
+        for flood in floods:
+            assert flood.wait(120) == 0
+    time.sleep(1.0)
+    stats = live.stop_service(service, tmp_path / "live")
+    sent = frames_in(tmp_path / "cap.log")
+    rejected = stats["rejected"]
+    assert stats["received"] == sent + random_frames + bad_crc_frames, stats
+    assert sum(rejected.values()) == random_frames + bad_crc_frames, stats
+    assert rejected["bad_crc"] >= bad_crc_frames and rejected["unknown_id"] > 0.9 * random_frames, stats
+    truth = read_truth(tmp_path / "cap.truth.csv")
+    flooded = evaluate(rows_of(tmp_path / "live"), truth)
+    live.replay(tmp_path / "cap.log", tmp_path / "clean")
+    clean = evaluate(rows_of(tmp_path / "clean"), truth)
+    assert flooded.attitude_error_rms_deg < 1.2 * clean.attitude_error_rms_deg + 0.05
