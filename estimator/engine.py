@@ -41,14 +41,18 @@ N_STATE = 13
 # counts, by name
 COUNT_NAMES = ("gyro_updates", "mag_updates", "late", "saturated_rejected", "awaiting_clock",
                "awaiting_temperature", "estimate_frames_ignored", "clock_jumps")  # fmt: skip
-C_GYRO, C_MAG, C_LATE, C_SATURATED, C_AWAIT_CLOCK, C_AWAIT_TEMP, C_IGNORED, C_CLOCK_JUMPS = range(len(COUNT_NAMES))
+C_GYRO, C_MAG, C_LATE, C_SATURATED, C_AWAIT_CLOCK, C_AWAIT_TEMP, C_IGNORED, C_CLOCK_JUMPS = range(
+    len(COUNT_NAMES)
+)
 
 # settings (from the filter file's [service]), see settings_array
 G_PUBLISH_PERIOD, G_STALE_TIMEOUT, G_TRACK_SIGMA, G_LATE_TOL, G_SAT_GYRO, G_SAT_MAG, G_REF_TEMP = range(7)
 
-# clock: [n, head, ref stamp, offset, rate, last mission time, stamps (W), mission times (W)]
-K_N, K_HEAD, K_REF, K_OFFSET, K_RATE, K_LAST = range(6)
-CLOCK_JUMP_S = 0.1  # an OBC_TIME this far off the fit restarts it (clock_add)
+# clock: [n, head, ref stamp, offset, rate, last mission time, held-back stamp and mission
+# time (NaN: none), stamps (W), mission times (W)]
+K_N, K_HEAD, K_REF, K_OFFSET, K_RATE, K_LAST, K_HELD_STAMP, K_HELD_MISSION = range(8)
+K_HEADER = 8
+CLOCK_JUMP_S = 0.1  # an OBC_TIME this far off the fit is an outlier, or a jump if the next is too
 
 # frame kinds: indices in hil.codec.RECORD_TYPES
 KIND_OBC, KIND_GYRO, KIND_MAG, KIND_GYRO_HK, KIND_MAG_HK = 0, 1, 2, 3, 4
@@ -71,9 +75,9 @@ def new_state() -> np.ndarray:
 
 
 def new_clock(window: int) -> np.ndarray:
-    c = np.zeros(6 + 2 * window)
+    c = np.zeros(K_HEADER + 2 * window)
     c[K_RATE] = 1.0
-    c[K_LAST] = np.nan
+    c[K_LAST] = c[K_HELD_STAMP] = c[K_HELD_MISSION] = np.nan
     return c
 
 
@@ -84,7 +88,17 @@ def new_clock(window: int) -> np.ndarray:
 def clock_clear(clock: np.ndarray) -> None:
     clock[K_N] = clock[K_HEAD] = clock[K_REF] = clock[K_OFFSET] = 0.0
     clock[K_RATE] = 1.0
-    clock[K_LAST] = np.nan
+    clock[K_LAST] = clock[K_HELD_STAMP] = clock[K_HELD_MISSION] = np.nan
+
+
+@inline
+def _clock_push(clock: np.ndarray, stamp_s: float, mission_s: float) -> None:
+    w = (clock.shape[0] - K_HEADER) // 2
+    head = int(clock[K_HEAD])
+    clock[K_HEADER + head] = stamp_s
+    clock[K_HEADER + w + head] = mission_s
+    clock[K_HEAD] = (head + 1) % w
+    clock[K_N] = min(int(clock[K_N]) + 1, w)
 
 
 @jit
@@ -94,33 +108,38 @@ def clock_add(clock: np.ndarray, stamp_s: float, mission_s: float) -> bool:
     so the estimator needs no clock shared with the boards, and follows a bus that runs
     faster or slower than real time.
 
-    A frame more than CLOCK_JUMP_S off the current fit means the boards' clock jumped
-    against the bus's (a stalled sender resuming, a pause): the fit starts again from it,
-    keeping the rate, rather than mixing both sides of the jump for W frames and mapping
-    the frames between to wrong times. Returns whether it did."""
-    w = (clock.shape[0] - 6) // 2
-    jumped = clock[K_N] >= 2 and abs(clock_time(clock, stamp_s) - mission_s) > CLOCK_JUMP_S
-    if jumped:
-        clock[K_N] = clock[K_HEAD] = 0.0
-    head = int(clock[K_HEAD])
-    clock[6 + head] = stamp_s
-    clock[6 + w + head] = mission_s
-    clock[K_HEAD] = (head + 1) % w
-    n = min(int(clock[K_N]) + 1, w)
-    clock[K_N] = n
-    clock[K_REF] = stamp_s
+    A frame more than CLOCK_JUMP_S off the fit is held back: alone it is an outlier (a
+    sender that woke late) and is dropped. If the next frame is off too, on the same new
+    line, the boards' clock jumped against the bus's (a stalled sender resuming, a pause):
+    the fit starts again from the two, rather than mixing both sides of the jump for W
+    frames. Returns whether it did."""
     clock[K_LAST] = mission_s
+    jumped = False
+    if clock[K_N] >= 2 and abs(clock_time(clock, stamp_s) - mission_s) > CLOCK_JUMP_S:
+        held_t, held_m = clock[K_HELD_STAMP], clock[K_HELD_MISSION]
+        same_line = abs(held_m + clock[K_RATE] * (stamp_s - held_t) - mission_s) <= CLOCK_JUMP_S
+        if np.isnan(held_t) or not same_line:
+            clock[K_HELD_STAMP], clock[K_HELD_MISSION] = stamp_s, mission_s
+            return False
+        clock[K_N] = clock[K_HEAD] = 0.0
+        _clock_push(clock, held_t, held_m)
+        jumped = True
+    clock[K_HELD_STAMP] = clock[K_HELD_MISSION] = np.nan
+    _clock_push(clock, stamp_s, mission_s)
+    w = (clock.shape[0] - K_HEADER) // 2
+    n = int(clock[K_N])
+    clock[K_REF] = stamp_s
     mean_x = mean_y = 0.0
     for i in range(n):
-        mean_x += clock[6 + i] - stamp_s
-        mean_y += clock[6 + w + i]
+        mean_x += clock[K_HEADER + i] - stamp_s
+        mean_y += clock[K_HEADER + w + i]
     mean_x /= n
     mean_y /= n
     sxx = sxy = 0.0
     for i in range(n):
-        dx = clock[6 + i] - stamp_s - mean_x
+        dx = clock[K_HEADER + i] - stamp_s - mean_x
         sxx += dx * dx
-        sxy += dx * (clock[6 + w + i] - mean_y)
+        sxy += dx * (clock[K_HEADER + w + i] - mean_y)
     if n >= 2 and sxx > 0.0:
         clock[K_RATE] = sxy / sxx
         clock[K_OFFSET] = mean_y - clock[K_RATE] * mean_x

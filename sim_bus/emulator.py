@@ -27,6 +27,9 @@ from sim_bus.boards import GyroBoard, MagBoard, ObcClock, board_temperatures_deg
 
 NS_PER_S = 1_000_000_000
 CHUNK_INSTANTS = 256  # instants made together (~13 s of mission time at the seed scenario's rates)
+# Paced, a chunk is made while the bus waits: small enough that making one never holds
+# the next instant past its deadline, even on a machine 50× slower than this one.
+PACED_CHUNK_INSTANTS = 8
 
 
 class Event(Enum):
@@ -73,13 +76,13 @@ class Emulator:
         return phase + self._counts[ev] * period
 
     def frames(
-        self, duration_s: float, timestamp_base_s: float = 0.0
+        self, duration_s: float, timestamp_base_s: float = 0.0, chunk_instants: int = CHUNK_INSTANTS
     ) -> Iterator[tuple[float, list[can.Message]]]:
         """``(mission time, frames sent at that instant)`` up to and including ``duration_s``.
 
         Each frame's timestamp is ``timestamp_base_s`` + mission time, rounded to the
         microsecond that capture formats keep, so a replay sees exactly the live stamps.
-        The frames are made CHUNK_INSTANTS instants at a time (one compiled truth call and
+        The frames are made ``chunk_instants`` instants at a time (one compiled truth call and
         one block per board), and handed out instant by instant; a truth row is written
         when its instant is handed out, so a run cut short has no truth beyond its frames.
         """
@@ -88,7 +91,7 @@ class Emulator:
         heapq.heapify(heap)
         while heap and heap[0][0] <= end_ns:
             chunk: list[tuple[float, list[Event]]] = []
-            while heap and heap[0][0] <= end_ns and len(chunk) < CHUNK_INSTANTS:
+            while heap and heap[0][0] <= end_ns and len(chunk) < chunk_instants:
                 t_ns = heap[0][0]
                 due = []
                 while heap and heap[0][0] == t_ns:
@@ -192,7 +195,8 @@ def run_on_bus(
     started = time.monotonic()
     wall0: float | None = None  # the wall time of mission time 0 when paced
     stamp_base = float(int(time.time()))  # whole seconds: stamps stay exact in µs
-    for t_s, messages in emulator.frames(duration_s, stamp_base):
+    chunk = CHUNK_INSTANTS if speed is None else PACED_CHUNK_INSTANTS
+    for t_s, messages in emulator.frames(duration_s, stamp_base, chunk):
         if should_stop():
             summary.interrupted = True
             break

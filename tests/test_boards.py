@@ -215,7 +215,9 @@ def test_a_stalled_paced_run_resumes_its_pace_instead_of_bursting(noiseless, cod
             time.sleep(0.6)
 
     try:
-        summary = run_on_bus(Emulator(sc, codec), bus, sc.simulation.duration_s, speed=4.0, after_send=(stall_once,))
+        summary = run_on_bus(
+            Emulator(sc, codec), bus, sc.simulation.duration_s, speed=4.0, after_send=(stall_once,)
+        )
         time.sleep(0.05)
     finally:
         notifier.stop()

@@ -214,7 +214,9 @@ def test_calibration_inverts_the_sensor_models_row_by_row_and_in_blocks():
     block = m.calibrated_gyro_rad_s(raw, temps)
     np.testing.assert_allclose(block, omega_b, atol=1e-15)
     for i in range(5):
-        np.testing.assert_allclose(m.calibrated_gyro_rad_s(raw[i], temps[i]), block[i], rtol=1e-14, atol=1e-18)
+        np.testing.assert_allclose(
+            m.calibrated_gyro_rad_s(raw[i], temps[i]), block[i], rtol=1e-14, atol=1e-18
+        )
 
     b_body = rng.normal(0.0, 30.0, (4, 3))
     raw_mag = b_body @ m.mag_m_inv.T + m.mag_x0_ut
@@ -248,16 +250,20 @@ def test_estimates_keep_their_rate_when_the_bus_stamps_jitter(seed):
     assert gaps.min() > 0.02 and gaps.max() < 0.18, (gaps.min(), gaps.max())  # the jitter, not a slot
 
 
-def test_the_clock_map_starts_again_when_the_boards_clock_jumps():
+def test_the_clock_map_starts_again_when_the_boards_clock_jumps_and_drops_a_lone_outlier():
     """OBC_TIME that jumps against the bus clock (a stalled sender resuming 3 s later) starts
-    a new fit from the first frame after the jump, keeping the rate: the frames between are
-    mapped right at once, not after a window of frames that mixes both sides."""
+    a new fit once a second frame confirms the new line, keeping the rate: from then the
+    frames are mapped right at once, not after a window of frames that mixes both sides.
+    A single frame that arrived late (an outlier) changes nothing."""
     from estimator.core import ClockMap
 
     clock = ClockMap(window=8)
     for k in range(10):  # 1.5× real time: mission = 1.5 (stamp − t0)
         clock.add(1.7e9 + k / 1.5, float(k))
-    for k in range(10, 14):  # the sender stalled 3 s of bus time before mission second 10
+    clock.add(1.7e9 + 10 / 1.5 + 0.3, 10.0)  # one frame 0.3 s late
+    assert clock.mission_time(1.7e9 + 10.2 / 1.5) == pytest.approx(10.2, abs=1e-6)
+    for k in range(11, 16):  # the sender stalled 3 s of bus time before mission second 11
         stamp = 1.7e9 + 3.0 + k / 1.5
         clock.add(stamp, float(k))
-        assert clock.mission_time(stamp + 0.2 / 1.5) == pytest.approx(k + 0.2, abs=1e-6)
+        if k > 11:
+            assert clock.mission_time(stamp + 0.2 / 1.5) == pytest.approx(k + 0.2, abs=1e-6)

@@ -16,7 +16,9 @@ from hil.codec import e2e_crc
 from hil.quaternion import attitude_error_deg
 from hil.truth import read_truth
 
-pytestmark = pytest.mark.skipif(not Path("/sys/class/net/vcan0").exists(), reason="needs a real vcan0: make test-vcan")
+pytestmark = pytest.mark.skipif(
+    not Path("/sys/class/net/vcan0").exists(), reason="needs a real vcan0: make test-vcan"
+)
 
 COL = {name: i for i, name in enumerate(ROW_FIELDS)}
 QUAT = [COL["q0"], COL["q1"], COL["q2"], COL["q3"]]
@@ -37,7 +39,10 @@ def disagreement_deg(rows_a: np.ndarray, rows_b: np.ndarray, after_s: float) -> 
 
 def test_a_candump_capture_replays_to_the_estimates_of_python_can_s_own_capture(tmp_path, live):
     """``candump -l vcan0`` and a python-can Logger record the same session; ``hil replay``
-    of either gives the same estimates (to the µs the two files round their stamps to)."""
+    of either gives the same estimates. The files hold the same frames with the kernel's
+    stamps, but candump truncates them to the µs and python-can rounds, so about half the
+    stamps differ by 1 µs: mission times (3× the bus's at this speed) agree to 20 µs, the
+    attitudes to 1e-3°."""
     candump = subprocess.Popen(["candump", "-l", "vcan0"], cwd=tmp_path)
     bus = can.Bus(interface="socketcan", channel="vcan0")
     logger = can.Logger(str(tmp_path / "python-can.log"))
@@ -57,10 +62,11 @@ def test_a_candump_capture_replays_to_the_estimates_of_python_can_s_own_capture(
     from_dump = live.replay(dump, tmp_path / "dump.replay")
     from_python_can = live.replay(tmp_path / "python-can.log", tmp_path / "python-can.replay")
     assert from_dump["bus"] == from_python_can["bus"]
+    assert "late" not in from_dump["bus"]["estimator"], from_dump["bus"]
     a, b = rows_of(tmp_path / "dump.replay"), rows_of(tmp_path / "python-can.replay")
     assert a.shape == b.shape
     np.testing.assert_array_equal(a[:, COL["kind"]], b[:, COL["kind"]])
-    np.testing.assert_allclose(a[:, COL["t_s"]], b[:, COL["t_s"]], atol=5e-6)
+    np.testing.assert_allclose(a[:, COL["t_s"]], b[:, COL["t_s"]], atol=2e-5)
     assert disagreement_deg(a, b, 0.0).max() < 1e-3
 
 
@@ -70,7 +76,9 @@ def test_canplayer_plays_a_capture_into_a_live_estimate(tmp_path, live):
     capture = tmp_path / "cap.log"
     live.run(*hil("emulate", "-i", "virtual", "-c", "made-elsewhere", "-d", "60", "--record", str(capture)))
     service = live.start_service(tmp_path / "live")
-    live.run("canplayer", "-I", str(capture), timeout=300)  # the file's own timing, onto vcan0 (its interface)
+    live.run(
+        "canplayer", "-I", str(capture), timeout=300
+    )  # the file's own timing, onto vcan0 (its interface)
     time.sleep(1.0)
     stats = live.stop_service(service, tmp_path / "live")
     offline = live.replay(capture, tmp_path / "offline")
