@@ -48,16 +48,22 @@ if JIT_ENABLED:
         os.environ["NUMBA_CACHE_DIR"] = _cache_dir()
     from numba import njit
 
+    # error_model="numpy": a float division by zero gives inf or NaN as numpy does, where
+    # numba's default raises ZeroDivisionError, which inside the service's per-frame loop
+    # would take the service down on one degenerate state; the loop checks for non-finite
+    # states instead and resets the filter.
+    _OPTIONS = {"cache": True, "error_model": "numpy"}
+
     def jit(fn: F) -> F:
         """Compile ``fn`` in nopython mode, cached on disk."""
-        return njit(cache=True)(fn)  # type: ignore[no-any-return]
+        return njit(**_OPTIONS)(fn)  # type: ignore[no-any-return]
 
     def inline(fn: F) -> F:
         """:func:`jit`, and inlined into compiled callers at numba's IR level. For the small
         pieces of the per-frame path: a call that passes arrays, or takes a view, costs
         ~20 ns of reference counting unless numba can see through it; inlined, those pairs
         are pruned (a 6×6 product on views went from 90 to 45 ns)."""
-        return njit(cache=True, inline="always")(fn)  # type: ignore[no-any-return]
+        return njit(inline="always", **_OPTIONS)(fn)  # type: ignore[no-any-return]
 else:
 
     def jit(fn: F) -> F:

@@ -66,3 +66,21 @@ class Live:
                     proc.wait(30)
                 except subprocess.TimeoutExpired:
                     proc.kill()
+
+
+def attitude_errors_deg(rows: np.ndarray, truth: dict[str, np.ndarray], after_s: float) -> np.ndarray:
+    """Each row's attitude error against the truth, for the rows after mission time ``after_s``
+    (a cold start of the seed scenario is within a few degrees by 30 s and converges by
+    ~160 s: a short run is compared on its errors, not on a convergence time)."""
+    from estimator.metrics import interpolate_truth
+    from hil.quaternion import attitude_error_deg
+
+    t = rows[:, ROW_FIELDS.index("t_s")]
+    rows = rows[(t > after_s) & (t <= truth["t_s"][-1])]
+    q_true, _ = interpolate_truth(truth, rows[:, ROW_FIELDS.index("t_s")])
+    q_est = rows[:, [ROW_FIELDS.index(f"q{i}") for i in range(4)]]
+    return attitude_error_deg(q_true, q_est)
+
+
+def rms(a: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(a))))

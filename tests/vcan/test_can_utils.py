@@ -1,5 +1,6 @@
 """can-utils as real peers on vcan0: candump records, canplayer plays, cangen floods."""
 
+import re
 import signal
 import subprocess
 import time
@@ -8,12 +9,14 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from livebus import BUS, hil, rows_of
+from livebus import BUS, attitude_errors_deg, hil, rms, rows_of
 
+from estimator.config import load_filter
 from estimator.core import ROW_FIELDS
-from estimator.evaluate import evaluate
+from estimator.pipeline import run_in_process
 from hil.codec import e2e_crc
 from hil.quaternion import attitude_error_deg
+from hil.scenario import with_overrides
 from hil.truth import read_truth
 
 pytestmark = pytest.mark.skipif(
@@ -42,7 +45,7 @@ def test_a_candump_capture_replays_to_the_estimates_of_python_can_s_own_capture(
     of either gives the same estimates. The files hold the same frames with the kernel's
     stamps, but candump truncates them to the µs and python-can rounds, so about half the
     stamps differ by 1 µs: mission times (3× the bus's at this speed) agree to 20 µs, the
-    attitudes to 1e-3°."""
+    quaternions to 1e-6."""
     candump = subprocess.Popen(["candump", "-l", "vcan0"], cwd=tmp_path)
     bus = can.Bus(interface="socketcan", channel="vcan0")
     logger = can.Logger(str(tmp_path / "python-can.log"))
@@ -66,8 +69,13 @@ def test_a_candump_capture_replays_to_the_estimates_of_python_can_s_own_capture(
     a, b = rows_of(tmp_path / "dump.replay"), rows_of(tmp_path / "python-can.replay")
     assert a.shape == b.shape
     np.testing.assert_array_equal(a[:, COL["kind"]], b[:, COL["kind"]])
+    np.testing.assert_array_equal(a[:, COL["hypotheses"]], b[:, COL["hypotheses"]])
     np.testing.assert_allclose(a[:, COL["t_s"]], b[:, COL["t_s"]], atol=2e-5)
-    assert disagreement_deg(a, b, 0.0).max() < 1e-3
+    # Once one hypothesis is left (while several are, two with equal scores may swap places
+    # as the best on a µs), the quaternions agree to 1e-6 (~1e-4°; an angle from acos is noisier).
+    one = a[:, COL["hypotheses"]] == 1
+    assert one.sum() > 0.9 * len(a)
+    assert np.abs(a[one][:, QUAT] - b[one][:, QUAT]).max() < 1e-6
 
 
 def test_canplayer_plays_a_capture_into_a_live_estimate(tmp_path, live):
@@ -89,7 +97,7 @@ def test_canplayer_plays_a_capture_into_a_live_estimate(tmp_path, live):
     assert np.median(disagreement_deg(on_bus, off, 30.0)) < 0.1
 
 
-def test_the_estimator_keeps_its_accuracy_through_a_cangen_flood(tmp_path, live):
+def test_the_estimator_keeps_its_accuracy_through_a_cangen_flood(seed, tmp_path, live):
     """``cangen`` floods random frames (random identifiers, lengths and payloads) and frames on
     MAG_FIELD's identifier with a bad CRC beside the boards: every one is counted as foreign
     or bad, none is used, and the attitude is the clean capture's."""
@@ -103,19 +111,22 @@ def test_the_estimator_keeps_its_accuracy_through_a_cangen_flood(tmp_path, live)
                           str(bad_crc_frames)]),
     ]  # fmt: skip
     try:
-        live.run(*hil("emulate", *BUS, "-d", "60", "--speed", "1.5", "--record", str(tmp_path / "cap.log")))
+        emulated = live.run(
+            *hil("emulate", *BUS, "-d", "60", "--speed", "1.5", "--truth", str(tmp_path / "truth.csv"))
+        )
     finally:
         for flood in floods:
             assert flood.wait(120) == 0
     time.sleep(1.0)
     stats = live.stop_service(service, tmp_path / "live")
-    sent = frames_in(tmp_path / "cap.log")
+    sent = int(re.search(r"\(total (\d+)\)", emulated.stdout + emulated.stderr).group(1))
     rejected = stats["rejected"]
     assert stats["received"] == sent + random_frames + bad_crc_frames, stats
     assert sum(rejected.values()) == random_frames + bad_crc_frames, stats
     assert rejected["bad_crc"] >= bad_crc_frames and rejected["unknown_id"] > 0.9 * random_frames, stats
-    truth = read_truth(tmp_path / "cap.truth.csv")
-    flooded = evaluate(rows_of(tmp_path / "live"), truth)
-    live.replay(tmp_path / "cap.log", tmp_path / "clean")
-    clean = evaluate(rows_of(tmp_path / "clean"), truth)
-    assert flooded.attitude_error_rms_deg < 1.2 * clean.attitude_error_rms_deg + 0.05
+    assert stats["accepted"] == sent and "late" not in stats["estimator"], stats
+    truth = read_truth(tmp_path / "truth.csv")
+    run_in_process(with_overrides(seed, simulation={"duration_s": 60.0}), load_filter(), tmp_path / "clean",
+                   rerun_target=None)  # the same frames, no flood  # fmt: skip
+    flooded, clean = (attitude_errors_deg(rows_of(tmp_path / d), truth, 30.0) for d in ("live", "clean"))
+    assert rms(flooded) < 1.2 * rms(clean) + 0.1, (rms(flooded), rms(clean))

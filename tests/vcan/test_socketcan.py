@@ -6,10 +6,9 @@ from pathlib import Path
 
 import can
 import pytest
-from livebus import BUS, hil, rows_of
+from livebus import BUS, attitude_errors_deg, hil, rms, rows_of
 
 from estimator.config import load_filter
-from estimator.evaluate import evaluate
 from estimator.pipeline import run_in_process
 from hil.codec import AttStatus, Codec
 from hil.monitor import BusMonitor
@@ -23,7 +22,8 @@ pytestmark = pytest.mark.skipif(
 
 def test_emulate_and_estimate_as_separate_processes_match_the_in_process_run(seed, tmp_path, live):
     """``hil emulate`` and ``hil estimate`` on vcan0 with kernel timestamps, a third python-can
-    listener decoding the estimates: the accuracy is the in-process run's."""
+    listener decoding the estimates: the accuracy is the in-process run's of the same
+    scenario and duration (the same frames, the same seed), from 30 s on."""
     duration, speed = 90.0, 1.5
     service = live.start_service(tmp_path / "est")
     bus = can.Bus(interface="socketcan", channel="vcan0")
@@ -50,9 +50,11 @@ def test_emulate_and_estimate_as_separate_processes_match_the_in_process_run(see
     # Every frame received and used, estimates at 10 Hz decoded by an independent node.
     assert stats["rejected"] == {} and stats["lost"] == {} and "late" not in stats["estimator"], stats
     assert len(monitor.kept) == stats["estimates_published"] > 0.97 * duration * 10, stats
-    live_acc = evaluate(rows_of(tmp_path / "est"), read_truth(tmp_path / "cap.truth.csv"))
+    truth = read_truth(tmp_path / "cap.truth.csv")
     inproc = run_in_process(with_overrides(seed, simulation={"duration_s": duration}), load_filter(),
-                            tmp_path / "inproc", rerun_target=None).accuracy  # fmt: skip
-    assert inproc is not None and live_acc.convergence_time_s is not None
-    assert abs(live_acc.convergence_time_s - inproc.convergence_time_s) < 10.0
-    assert live_acc.attitude_error_rms_deg < 1.5 * inproc.attitude_error_rms_deg
+                            tmp_path / "inproc", rerun_target=None)  # fmt: skip
+    assert inproc.node_stats["estimates_published"] == pytest.approx(stats["estimates_published"], abs=3)
+    live_err = attitude_errors_deg(rows_of(tmp_path / "est"), truth, 30.0)
+    inproc_err = attitude_errors_deg(rows_of(tmp_path / "inproc"), truth, 30.0)
+    assert len(live_err) == pytest.approx(len(inproc_err), abs=5)
+    assert rms(live_err) < 1.2 * rms(inproc_err) + 0.1, (rms(live_err), rms(inproc_err))
