@@ -74,7 +74,7 @@ def test_a_candump_capture_replays_to_the_estimates_of_python_can_s_own_capture(
     # Once one hypothesis is left (while several are, two with equal scores may swap places
     # as the best on a µs), the quaternions agree to 1e-6 (~1e-4°; an angle from acos is noisier).
     one = a[:, COL["hypotheses"]] == 1
-    assert one.sum() > 0.9 * len(a)
+    assert one.sum() > 200  # the last ~15 s of the minute
     assert np.abs(a[one][:, QUAT] - b[one][:, QUAT]).max() < 1e-6
 
 

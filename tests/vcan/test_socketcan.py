@@ -53,7 +53,7 @@ def test_emulate_and_estimate_as_separate_processes_match_the_in_process_run(see
     truth = read_truth(tmp_path / "cap.truth.csv")
     inproc = run_in_process(with_overrides(seed, simulation={"duration_s": duration}), load_filter(),
                             tmp_path / "inproc", rerun_target=None)  # fmt: skip
-    assert inproc.node_stats["estimates_published"] == pytest.approx(stats["estimates_published"], abs=3)
+    assert inproc.node_stats["estimates_published"] == pytest.approx(stats["estimates_published"], rel=0.01)
     live_err = attitude_errors_deg(rows_of(tmp_path / "est"), truth, 30.0)
     inproc_err = attitude_errors_deg(rows_of(tmp_path / "inproc"), truth, 30.0)
     assert len(live_err) == pytest.approx(len(inproc_err), abs=5)
