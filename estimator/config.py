@@ -88,6 +88,12 @@ class Service:
     track_sigma_deg: float = spec(lo=0.0, lo_open=True, default=1.0)
     clock_window: int = spec(lo=1, hi=1000, default=16)
     late_tolerance_s: float = spec(lo=0.0, hi=10.0, default=0.002)
+    # χ²(3) at 99.9 %: a measurement with a larger NIS is not used; 0: no gate.
+    gate_nis: float = spec(lo=0.0, default=16.27)
+    # This many of one sensor in a row beyond the gate: the filter diverged; start again.
+    reset_after_gated: int = spec(lo=1, default=20)
+    # Measurements this far apart (every sensor silent): start again rather than propagate blind.
+    max_gap_s: float = spec(lo=0.1, default=60.0)
 
 
 @dataclass(frozen=True, kw_only=True)

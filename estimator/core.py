@@ -170,7 +170,8 @@ class Estimator:
         sv = cfg.service
         self.settings = np.array([1.0 / sv.publish_rate_hz, sv.stale_timeout_s, sv.track_sigma_deg,
                                   sv.late_tolerance_s, SATURATED_GYRO_RAD_S, SATURATED_MAG_UT,
-                                  self.model.gyro_ref_temp_degc])  # fmt: skip
+                                  self.model.gyro_ref_temp_degc, sv.gate_nis, sv.reset_after_gated, sv.max_gap_s,
+                                  *np.diag(self._start_p())[[0, 3]]])  # fmt: skip
         self._mats, self._vecs = kernel.new_workspace()
         # The bank of hypotheses, the first state[S_N_BANK] rows of these.
         m = max(1, cfg.init.hypotheses)
@@ -276,6 +277,9 @@ class Estimator:
             t = float(st[engine.S_T_FRAME])
             if need == engine.NEED_RESTART:
                 self._restart()  # then the same OBC_TIME frame again, into the cleared clock
+            elif need == engine.NEED_RESET:  # the filter diverged: start again from the next measurements
+                self._pending_gyro = self._pending_mag = None
+                self.warm_start = None  # a warm start belongs to the first start only
             elif need == engine.NEED_INIT:
                 if not self._initialise(t, int(kinds[i]), values[i, :3].copy()):
                     i += 1  # else the same frame again, now with a filter
@@ -337,6 +341,11 @@ class Estimator:
         self._py_counts["initialisations"] += 1
         return True
 
+    def _start_p(self) -> np.ndarray:
+        """A cold start's covariance: half the spacing of the hypotheses about the field."""
+        s_q = math.sin(min(math.pi / 2, math.pi / self.cfg.init.hypotheses) / 2)
+        return np.diag([s_q**2] * 3 + [self.cfg.init.sigma_rate_rad_s**2] * 3)
+
     def _cold_bank(self, t: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Hypotheses that all explain the first field measurement, spread about its axis."""
         m = self.model
@@ -348,8 +357,7 @@ class Estimator:
         temp = self.temp_gyro_degc if self.temp_gyro_degc is not None else m.gyro_ref_temp_degc
         omega = m.calibrated_gyro_rad_s(self._pending_gyro, temp)
         n = self.cfg.init.hypotheses
-        s_q = math.sin(min(math.pi / 2, math.pi / n) / 2)
-        p0 = np.diag([s_q**2] * 3 + [self.cfg.init.sigma_rate_rad_s**2] * 3)
+        p0 = self._start_p()
         bank = []
         for k in range(n):
             phi = 2 * math.pi * k / n

@@ -36,23 +36,32 @@ S_T_FRAME = 9  # mission time of the frame handed back to Python
 S_PUBLISHED = 10  # estimates published so far (their SEQ is this count mod 256)
 S_ROWS = 11  # rows and publications written into the current block's outputs
 S_PUBS = 12
-N_STATE = 13
+S_GATED_GYRO = 13  # measurements in a row the χ² gate turned away, per sensor
+S_GATED_MAG = 14
+S_SOFT_GYRO = 15  # soft resets since a measurement of that sensor last passed the gate
+S_SOFT_MAG = 16
+N_STATE = 17
 
 # counts, by name
 COUNT_NAMES = ("gyro_updates", "mag_updates", "late", "saturated_rejected", "awaiting_clock",
-               "awaiting_temperature", "estimate_frames_ignored", "clock_jumps")  # fmt: skip
-C_GYRO, C_MAG, C_LATE, C_SATURATED, C_AWAIT_CLOCK, C_AWAIT_TEMP, C_IGNORED, C_CLOCK_JUMPS = range(
-    len(COUNT_NAMES)
-)
+               "awaiting_temperature", "estimate_frames_ignored", "clock_jumps", "clock_frames_held", "gated_gyro",
+               "gated_mag", "divergence_resets", "divergence_restarts", "non_finite_resets", "gap_resets")  # fmt: skip
+(C_GYRO, C_MAG, C_LATE, C_SATURATED, C_AWAIT_CLOCK, C_AWAIT_TEMP, C_IGNORED, C_CLOCK_JUMPS, C_CLOCK_HELD, C_GATED_GYRO,
+ C_GATED_MAG, C_DIVERGED, C_RESTARTED, C_NON_FINITE, C_GAP) = range(len(COUNT_NAMES))  # fmt: skip
+SOFT_RESETS = 3  # soft resets in a row that did not bring the estimate back: start again from cold
 
 # settings (from the filter file's [service]), see settings_array
-G_PUBLISH_PERIOD, G_STALE_TIMEOUT, G_TRACK_SIGMA, G_LATE_TOL, G_SAT_GYRO, G_SAT_MAG, G_REF_TEMP = range(7)
+(G_PUBLISH_PERIOD, G_STALE_TIMEOUT, G_TRACK_SIGMA, G_LATE_TOL, G_SAT_GYRO, G_SAT_MAG, G_REF_TEMP, G_GATE_NIS,
+ G_RESET_AFTER, G_MAX_GAP, G_P0_ATT, G_P0_RATE) = range(12)  # fmt: skip
 
 # clock: [n, head, ref stamp, offset, rate, last mission time, held-back stamp and mission
-# time (NaN: none), stamps (W), mission times (W)]
-K_N, K_HEAD, K_REF, K_OFFSET, K_RATE, K_LAST, K_HELD_STAMP, K_HELD_MISSION = range(8)
-K_HEADER = 8
+# time (NaN: none), frames held in a row, stamps (W), mission times (W)]
+K_N, K_HEAD, K_REF, K_OFFSET, K_RATE, K_LAST, K_HELD_STAMP, K_HELD_MISSION, K_HOLDS = range(9)
+K_HEADER = 9
 CLOCK_JUMP_S = 0.1  # an OBC_TIME this far off the fit is an outlier, or a jump if the next is too
+CLOCK_RATE_RANGE = (1e-3, 1e4)  # mission seconds per bus second that can be real
+CLOCK_HOLDS = 3  # after this many held in a row, the fit is what is wrong
+CLOCK_OK, CLOCK_JUMPED, CLOCK_HELD, CLOCK_BACK = 0, 1, 2, 3
 
 # frame kinds: indices in hil.codec.RECORD_TYPES
 KIND_OBC, KIND_GYRO, KIND_MAG, KIND_GYRO_HK, KIND_MAG_HK = 0, 1, 2, 3, 4
@@ -61,7 +70,7 @@ KIND_OBC, KIND_GYRO, KIND_MAG, KIND_GYRO_HK, KIND_MAG_HK = 0, 1, 2, 3, 4
 N_ROW = 25
 
 # what run_block stopped for
-DONE, NEED_INIT, NEED_SELECT, NEED_RESTART = 0, 1, 2, 3
+DONE, NEED_INIT, NEED_SELECT, NEED_RESTART, NEED_RESET = 0, 1, 2, 3, 4
 
 # estimate flags and modes (hil.codec.Flags, Mode)
 GYRO_STALE, MAG_STALE, MEAS_REJECTED, RESET = 0x01, 0x02, 0x04, 0x08
@@ -86,7 +95,7 @@ def new_clock(window: int) -> np.ndarray:
 
 @jit
 def clock_clear(clock: np.ndarray) -> None:
-    clock[K_N] = clock[K_HEAD] = clock[K_REF] = clock[K_OFFSET] = 0.0
+    clock[K_N] = clock[K_HEAD] = clock[K_REF] = clock[K_OFFSET] = clock[K_HOLDS] = 0.0
     clock[K_RATE] = 1.0
     clock[K_LAST] = clock[K_HELD_STAMP] = clock[K_HELD_MISSION] = np.nan
 
@@ -101,30 +110,59 @@ def _clock_push(clock: np.ndarray, stamp_s: float, mission_s: float) -> None:
     clock[K_N] = min(int(clock[K_N]) + 1, w)
 
 
+@inline
+def _plausible_rate(rate: float) -> bool:
+    return CLOCK_RATE_RANGE[0] < rate < CLOCK_RATE_RANGE[1]
+
+
 @jit
-def clock_add(clock: np.ndarray, stamp_s: float, mission_s: float) -> bool:
+def clock_add(clock: np.ndarray, stamp_s: float, mission_s: float) -> int:
     """Take one OBC_TIME frame and refit mission time = offset + rate (stamp − ref), least
     squares over the last W frames, ref the newest stamp. Offset and rate are both fitted,
     so the estimator needs no clock shared with the boards, and follows a bus that runs
-    faster or slower than real time.
+    faster or slower than real time. Returns CLOCK_OK, or:
 
-    A frame more than CLOCK_JUMP_S off the fit is held back: alone it is an outlier (a
-    sender that woke late) and is dropped. If the next frame is off too, on the same new
-    line, the boards' clock jumped against the bus's (a stalled sender resuming, a pause):
-    the fit starts again from the two, rather than mixing both sides of the jump for W
-    frames. Returns whether it did."""
-    clock[K_LAST] = mission_s
-    jumped = False
-    if clock[K_N] >= 2 and abs(clock_time(clock, stamp_s) - mission_s) > CLOCK_JUMP_S:
+    CLOCK_HELD: the frame is more than CLOCK_JUMP_S off the fit, earlier than the last, or
+    implies a rate outside CLOCK_RATE_RANGE. Alone it is an outlier (a sender that woke
+    late, a corrupted frame that passed the CRC) and is dropped: one frame moves nothing.
+    CLOCK_JUMPED: the next frame is off too, on a line with it at the fit's rate (or at
+    any plausible rate once CLOCK_HOLDS frames in a row were held: the fit itself was
+    wrong): the boards' clock jumped forward against the bus's (a stalled sender
+    resuming), and the fit starts again from the two.
+    CLOCK_BACK: the same, backwards: the boards or the OBC restarted; the caller starts afresh.
+    """
+    n0 = int(clock[K_N])
+    backwards = mission_s < clock[K_LAST] - 1e-3
+    off = backwards
+    if n0 >= 2:
+        off = off or abs(clock_time(clock, stamp_s) - mission_s) > CLOCK_JUMP_S
+    elif n0 == 1:
+        ds = stamp_s - clock[K_REF]
+        off = off or not (ds > 0.0 and _plausible_rate((mission_s - clock[K_LAST]) / ds))
+    code = CLOCK_OK
+    if off:
         held_t, held_m = clock[K_HELD_STAMP], clock[K_HELD_MISSION]
-        same_line = abs(held_m + clock[K_RATE] * (stamp_s - held_t) - mission_s) <= CLOCK_JUMP_S
-        if np.isnan(held_t) or not same_line:
+        confirmed = False
+        if not np.isnan(held_t) and stamp_s > held_t:
+            rate = (mission_s - held_m) / (stamp_s - held_t)
+            trusted = n0 >= 2 and clock[K_HOLDS] < CLOCK_HOLDS
+            confirmed = _plausible_rate(rate) and (
+                not trusted or abs(rate - clock[K_RATE]) < 0.2 * clock[K_RATE]
+            )
+        if not confirmed:
             clock[K_HELD_STAMP], clock[K_HELD_MISSION] = stamp_s, mission_s
-            return False
+            clock[K_HOLDS] += 1
+            return CLOCK_HELD
+        if backwards:  # it and the held one before the last frame kept: a restart
+            clock[K_HELD_STAMP] = clock[K_HELD_MISSION] = np.nan
+            clock[K_HOLDS] = 0.0
+            return CLOCK_BACK
+        code = CLOCK_JUMPED
         clock[K_N] = clock[K_HEAD] = 0.0
         _clock_push(clock, held_t, held_m)
-        jumped = True
     clock[K_HELD_STAMP] = clock[K_HELD_MISSION] = np.nan
+    clock[K_HOLDS] = 0.0
+    clock[K_LAST] = mission_s
     _clock_push(clock, stamp_s, mission_s)
     w = (clock.shape[0] - K_HEADER) // 2
     n = int(clock[K_N])
@@ -145,7 +183,7 @@ def clock_add(clock: np.ndarray, stamp_s: float, mission_s: float) -> bool:
         clock[K_OFFSET] = mean_y - clock[K_RATE] * mean_x
     else:  # one point: the rate as it was (1 at the start)
         clock[K_OFFSET] = mission_s
-    return jumped
+    return code
 
 
 @inline
@@ -248,6 +286,56 @@ def emit(state: np.ndarray, settings: np.ndarray, t: float, kind: int, frame: in
     state[S_RESET] = state[S_REJECTED] = 0.0
 
 
+# ----------------------------------------------------------------------------- defences
+
+
+@inline
+def finite_state(x: np.ndarray, p: np.ndarray) -> bool:
+    """x and P finite, and P's diagonal positive: what every later step relies on."""
+    for i in range(6):
+        if not (np.isfinite(x[i]) and p[i, i] > 0.0):
+            return False
+        for j in range(6):
+            if not np.isfinite(p[i, j]):
+                return False
+    return True
+
+
+@jit
+def diverged(state, settings, counts, x, p, gated: bool, is_mag: bool) -> bool:
+    """After a step of the one filter: count a gated measurement (FLAGS MEAS_REJECTED), and
+    deal with divergence (FLAGS RESET). G_RESET_AFTER measurements of one sensor in a row
+    beyond the gate mean the estimate is wrong, not the sensor: P is reset to the start-up
+    uncertainty, keeping the estimate, so the measurements pull it back within seconds.
+    If SOFT_RESETS of those in a row do not bring it back (the estimate is too far off for
+    the start-up uncertainty), or the state is no longer finite, the filter is dropped
+    (returns True) for Python to start again from the measurements, as from cold."""
+    run = S_GATED_MAG if is_mag else S_GATED_GYRO
+    soft = S_SOFT_MAG if is_mag else S_SOFT_GYRO
+    if gated:
+        counts[C_GATED_MAG if is_mag else C_GATED_GYRO] += 1
+        state[S_REJECTED] = 1.0
+        state[run] += 1.0
+    else:
+        state[run] = state[soft] = 0.0
+    finite = finite_state(x, p)
+    if finite and state[run] < settings[G_RESET_AFTER]:
+        return False
+    state[S_GATED_GYRO] = state[S_GATED_MAG] = 0.0
+    state[S_RESET] = 1.0
+    if finite and state[soft] < SOFT_RESETS:
+        state[soft] += 1
+        counts[C_DIVERGED] += 1
+        p[:, :] = 0.0
+        for i in range(3):
+            p[i, i] = settings[G_P0_ATT]
+            p[3 + i, 3 + i] = settings[G_P0_RATE]
+        return False
+    counts[C_RESTARTED if finite else C_NON_FINITE] += 1
+    state[S_N_BANK] = state[S_SOFT_GYRO] = state[S_SOFT_MAG] = 0.0
+    return True
+
+
 # ----------------------------------------------------------------------------- the loop
 
 
@@ -290,11 +378,11 @@ def run_block(
     for i in range(start, n):
         kind = kinds[i]
         if kind == KIND_OBC:
-            mission = values[i, 0]
-            if mission < clock[K_LAST] - 1e-3:  # the boards or the OBC restarted
+            code = clock_add(clock, stamps_s[i], values[i, 0])
+            if code == CLOCK_BACK:  # the boards or the OBC restarted
                 return i, NEED_RESTART
-            if clock_add(clock, stamps_s[i], mission):
-                counts[C_CLOCK_JUMPS] += 1
+            counts[C_CLOCK_JUMPS] += code == CLOCK_JUMPED
+            counts[C_CLOCK_HELD] += code == CLOCK_HELD
             continue
         if kind == KIND_GYRO_HK:
             state[S_TEMP_GYRO] = values[i, 0]
@@ -328,13 +416,20 @@ def run_block(
         if t < state[S_T] - settings[G_LATE_TOL]:
             counts[C_LATE] += 1
             continue
+        if t - state[S_T] > settings[G_MAX_GAP]:  # not propagated blind across a long gap: start again
+            counts[C_GAP] += 1
+            state[S_N_BANK] = 0.0
+            state[S_RESET] = 1.0
+            return i, NEED_RESET
         t = max(t, state[S_T])
         is_mag = kind == KIND_MAG
         temp = settings[G_REF_TEMP] if np.isnan(state[S_TEMP_GYRO]) else state[S_TEMP_GYRO]
+        # The χ² gate once one hypothesis is left; the start-up bank scores every innovation.
+        gate = settings[G_GATE_NIS] if n_bank == 1 and settings[G_GATE_NIS] > 0.0 else np.inf
         for h in range(n_bank):
             nis, logdet = kernel.ekf_step_into(xs[h], ps[h], qs[h], state[S_T], t, is_mag, z, temp, orbit, pf2eci,
                                                field, max_step_s, inertia, inertia_inv, aero, q_diag, m_inv, x0_ut,
-                                               r_mag, a_inv, alpha, ref_temp_degc, r_gyro, mats, vecs)  # fmt: skip
+                                               r_mag, a_inv, alpha, ref_temp_degc, r_gyro, gate, mats, vecs)  # fmt: skip
             for j in range(3):
                 nus[h, j] = vecs[2, 3 + j]
             niss[h, 0] = nis
@@ -342,6 +437,8 @@ def run_block(
             if is_mag and n_bank > 1:  # −2 log-likelihood of the innovations
                 scores[h] += nis + logdet
         state[S_T] = t
+        if n_bank == 1 and diverged(state, settings, counts, xs[0], ps[0], niss[0, 0] > gate, is_mag):
+            return i + 1, NEED_RESET
         counts[C_MAG if is_mag else C_GYRO] += 1
         if is_mag and n_bank > 1:
             state[S_T_FRAME] = t

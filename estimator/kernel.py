@@ -550,9 +550,10 @@ def gyro_model(x, a_inv, drift_rad_s):
 
 
 @inline
-def update_into(x, p, z, hx, jac, r_diag, nu, mats) -> tuple[float, float]:
+def update_into(x, p, z, hx, jac, r_diag, nu, mats, gate_nis: float) -> tuple[float, float]:
     """Kalman correction in Joseph form, in place; the innovation into ``nu``. Returns
-    (NIS νᵀS⁻¹ν, det S); S is left in mats[5][3:6, 0:3].
+    (NIS νᵀS⁻¹ν, det S); S is left in mats[5][3:6, 0:3]. A measurement whose NIS exceeds
+    ``gate_nis`` (χ²-gating; inf: none) is not used: x and P are left as they were.
 
     K = P Hᵀ S⁻¹, S = H P Hᵀ + R; P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ stays symmetric
     positive definite where the textbook (I − K H) P drifts.
@@ -567,6 +568,11 @@ def update_into(x, p, z, hx, jac, r_diag, nu, mats) -> tuple[float, float]:
     for i in range(3):
         s[i, i] += r_diag[i]
     det = inv3_into(s, s_inv)
+    nis = 0.0
+    for i in range(3):
+        nis += nu[i] * (s_inv[i, 0] * nu[0] + s_inv[i, 1] * nu[1] + s_inv[i, 2] * nu[2])
+    if not nis <= gate_nis:  # beyond the gate, or NaN
+        return nis, det
     matmul_into(pht, s_inv, k)
     for a in range(6):
         for b in range(6):
@@ -581,9 +587,6 @@ def update_into(x, p, z, hx, jac, r_diag, nu, mats) -> tuple[float, float]:
                 r_diag[0] * k[a, 0] * k[b, 0] + r_diag[1] * k[a, 1] * k[b, 1] + r_diag[2] * k[a, 2] * k[b, 2]
             )
     symmetrize(p)
-    nis = 0.0
-    for i in range(3):
-        nis += nu[i] * (s_inv[i, 0] * nu[0] + s_inv[i, 1] * nu[1] + s_inv[i, 2] * nu[2])
     for a in range(6):
         x[a] += k[a, 0] * nu[0] + k[a, 1] * nu[1] + k[a, 2] * nu[2]
     return nis, det
@@ -594,7 +597,7 @@ def update(x, p, z, hx, jac, r_diag):
     """The pure form of :func:`update_into`: x⁺, P⁺, innovation ν, its covariance S, NIS."""
     x_new, p_new, nu = x.copy(), p.copy(), np.empty(3)
     mats, _ = new_workspace()
-    nis, _ = update_into(x_new, p_new, z, hx, jac, r_diag, nu, mats)
+    nis, _ = update_into(x_new, p_new, z, hx, jac, r_diag, nu, mats, np.inf)
     return x_new, p_new, nu, mats[5][3:6, 0:3].copy(), nis
 
 
@@ -684,6 +687,7 @@ def ekf_step_into(
     alpha: np.ndarray,
     ref_temp_degc: float,
     r_gyro: np.ndarray,
+    gate_nis: float,
     mats: np.ndarray,
     vecs: np.ndarray,
 ) -> tuple[float, float]:
@@ -691,6 +695,7 @@ def ekf_step_into(
     tuner run it: predict from ``t_from_s`` to the frame's sample time ``t_to_s`` (the
     environment held at the midpoint), update with the frame's three rows, fold the
     attitude into the reference. Returns NIS νᵀS⁻¹ν and log det S; ν is left in vecs[2][3:6].
+    A measurement with NIS beyond ``gate_nis`` is not used (the step only predicts).
     """
     dt = t_to_s - t_from_s
     env, hx, nu = vecs[0], vecs[2][0:3], vecs[2][3:6]
@@ -706,21 +711,22 @@ def ekf_step_into(
         else:
             env_end[:] = env
         mag_model_into(x, c_ref, env_end[8:11], m_inv, x0_ut, hx, jac, mats[3])
-        nis, det = update_into(x, p, z, hx, jac, r_mag, nu, mats)
+        nis, det = update_into(x, p, z, hx, jac, r_mag, nu, mats, gate_nis)
     else:
         gyro_model_into(x, a_inv, gyro_drift_rad_s(temp_gyro_degc, alpha, ref_temp_degc), hx, jac)
-        nis, det = update_into(x, p, z, hx, jac, r_gyro, nu, mats)
+        nis, det = update_into(x, p, z, hx, jac, r_gyro, nu, mats, gate_nis)
     reset_reference_into(x, p, q_ref, mats[3])
     return nis, np.log(det)
 
 
 @jit
 def ekf_step(x, p, q_ref, t_from_s, t_to_s, is_mag, z, temp_gyro_degc, orbit, pf2eci, field, max_step_s, inertia,
-             inertia_inv, aero, q_diag_per_s, m_inv, x0_ut, r_mag, a_inv, alpha, ref_temp_degc, r_gyro):  # fmt: skip
+             inertia_inv, aero, q_diag_per_s, m_inv, x0_ut, r_mag, a_inv, alpha, ref_temp_degc, r_gyro,
+             gate_nis=np.inf):  # fmt: skip
     """The pure form of :func:`ekf_step_into`: returns x, P, q_ref, ν, NIS and log det S."""
     x, p, q_ref = x.copy(), p.copy(), q_ref.copy()
     mats, vecs = new_workspace()
     nis, logdet = ekf_step_into(x, p, q_ref, t_from_s, t_to_s, is_mag, z, temp_gyro_degc, orbit, pf2eci, field,
                                 max_step_s, inertia, inertia_inv, aero, q_diag_per_s, m_inv, x0_ut, r_mag, a_inv,
-                                alpha, ref_temp_degc, r_gyro, mats, vecs)  # fmt: skip
+                                alpha, ref_temp_degc, r_gyro, gate_nis, mats, vecs)  # fmt: skip
     return x, p, q_ref, vecs[2][3:6].copy(), nis, logdet

@@ -97,7 +97,7 @@ def _run_steps(x, p, q_ref, t_from, t_to, is_mag, z, temp, orbit, pf2eci, field,
     for i in range(t_to.shape[0]):
         kernel.ekf_step_into(x, p, q_ref, t_from[i], t_to[i], is_mag[i], z[i], temp[i], orbit, pf2eci, field,
                              max_step, inertia, inertia_inv, aero, qd, m_inv, x0, r_mag, a_inv, alpha, ref_temp,
-                             r_gyro, mats, vecs)  # fmt: skip
+                             r_gyro, np.inf, mats, vecs)  # fmt: skip
     return x, p, q_ref
 
 

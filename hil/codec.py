@@ -329,13 +329,17 @@ class RejectReason(str, Enum):
     WRONG_DLC = "wrong_dlc"
     BAD_CRC = "bad_crc"
     REPEATED_SEQ = "repeated_seq"
+    OUT_OF_ORDER = "out_of_order"  # a SEQ a little behind the last: a frame that arrived late
 
 
 # The codes the compiled decoder returns: 0 accepted, else 1 + the index in REJECT_REASONS.
 REJECT_REASONS: tuple[RejectReason, ...] = tuple(RejectReason)
-R_UNKNOWN_ID, R_NOT_DATA, R_WRONG_DLC, R_BAD_CRC, R_REPEATED_SEQ = (1 + REJECT_REASONS.index(r) for r in (
-    RejectReason.UNKNOWN_ID, RejectReason.NOT_DATA, RejectReason.WRONG_DLC, RejectReason.BAD_CRC,
-    RejectReason.REPEATED_SEQ))  # fmt: skip
+R_UNKNOWN_ID, R_NOT_DATA, R_WRONG_DLC, R_BAD_CRC, R_REPEATED_SEQ, R_OUT_OF_ORDER = (
+    1 + REJECT_REASONS.index(r) for r in (RejectReason.UNKNOWN_ID, RejectReason.NOT_DATA, RejectReason.WRONG_DLC,
+                                          RejectReason.BAD_CRC, RejectReason.REPEATED_SEQ, RejectReason.OUT_OF_ORDER))  # fmt: skip
+# A SEQ up to this far behind the last is a late frame (rejected, the last SEQ kept); further
+# behind, it is a jump forward after a silence (counted as lost, the frame used).
+SEQ_BEHIND = 16
 MAX_SIGNALS = 4  # payload signals per frame in the ICD
 FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR = 1, 2, 4
 
@@ -443,12 +447,15 @@ def encode_block(
 @jit
 def seq_gap(last_seq: np.ndarray, kind: int, seq: int) -> int:
     """The ICD's SEQ rule for an accepted frame: frames lost before it, or −1 if it repeats
-    the last SEQ (then it is not used). The first frame of a kind only sets the SEQ."""
+    the last SEQ, −2 if it is up to SEQ_BEHIND behind it (out of order); neither is used.
+    The first frame of a kind only sets the SEQ."""
     last = last_seq[kind]
     if last >= 0:
         gap = (seq - last - 1) & 0xFF
         if gap == 0xFF:
             return -1
+        if gap >= 0xFF - SEQ_BEHIND:
+            return -2
     else:
         gap = 0
     last_seq[kind] = seq
@@ -474,7 +481,7 @@ def accept_one(
         return kind, reason, 0
     gap = seq_gap(last_seq, kind, data[SEQ_BYTE])
     if gap < 0:
-        return kind, R_REPEATED_SEQ, 0
+        return kind, R_REPEATED_SEQ if gap == -1 else R_OUT_OF_ORDER, 0
     return kind, 0, gap
 
 
