@@ -22,6 +22,7 @@ from hil.orbit import KeplerElements, orbital_period_s
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SEED_SCENARIO = REPO_ROOT / "scenarios" / "seed.toml"
+MAX_TOML_BYTES = 1 << 20
 
 
 def spec(
@@ -177,6 +178,7 @@ class Scenario:
     field: Field = dataclasses.field(default_factory=Field)
     torques: Torques = dataclasses.field(default_factory=Torques)
     residuals: Residuals = dataclasses.field(default_factory=Residuals)
+    faults: tuple[Any, ...] = dataclasses.field(default=())  # sim_bus.faults.Fault, from [[faults]] tables
     source: str = dataclasses.field(default="<memory>", compare=False)
 
     @property
@@ -248,7 +250,7 @@ def build_dataclass(cls: type, table: Any, where: str, source: str) -> Any:
     """Instantiate dataclass ``cls`` from a TOML table, checking every field."""
     if not isinstance(table, dict):
         raise ScenarioError(f"{source}: {where}: expected a table ([{where}])")
-    hints = {f.name: f for f in dataclasses.fields(cls) if f.init and f.name != "source"}
+    hints = {f.name: f for f in dataclasses.fields(cls) if f.init and f.name not in ("source", "faults")}
     unknown = sorted(set(table) - set(hints))
     if unknown:
         known = ", ".join(hints)
@@ -338,10 +340,20 @@ def _validate_physics(sc: Scenario, source: str) -> None:
         )
 
 
+def _faults(items: Any, source: str) -> tuple[Any, ...]:
+    from sim_bus.faults import Fault
+
+    if not isinstance(items, list):
+        raise ScenarioError(f"{source}: faults: expected [[faults]] tables")
+    return tuple(build_dataclass(Fault, item, f"faults[{i}]", source) for i, item in enumerate(items))
+
+
 def scenario_from_dict(data: dict[str, Any], source: str = "<memory>") -> Scenario:
     """Build and validate a scenario from an already-parsed TOML document."""
+    data = dict(data)
+    faults = _faults(data.pop("faults"), source) if "faults" in data else ()
     sc = build_dataclass(Scenario, data, "", source)
-    sc = dataclasses.replace(sc, source=source)
+    sc = dataclasses.replace(sc, source=source, faults=faults)
     _validate_physics(sc, source)
     return sc
 
@@ -350,6 +362,9 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     """A TOML file's document, or :class:`ScenarioError` naming the file and the problem."""
     path = Path(path)
     try:
+        if path.stat().st_size > MAX_TOML_BYTES:  # a hostile or mistaken file must not exhaust memory
+            raise ScenarioError(f"{path}: {path.stat().st_size} bytes: larger than a scenario or filter file can be "
+                                f"({MAX_TOML_BYTES} bytes)")  # fmt: skip
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read file ({exc.strerror})") from None

@@ -24,6 +24,7 @@ from hil.codec import Codec
 from hil.scenario import Scenario
 from hil.truth import TruthPropagator, TruthWriter
 from sim_bus.boards import GyroBoard, MagBoard, ObcClock, board_temperatures_degc
+from sim_bus.faults import FaultInjector, temperature_offsets_degc
 
 NS_PER_S = 1_000_000_000
 CHUNK_INSTANTS = 256  # instants made together (~13 s of mission time at the seed scenario's rates)
@@ -58,6 +59,7 @@ class Emulator:
         self.mag = MagBoard(sc.mag, codec, np.random.default_rng(mag_seed), sc.residuals)
         self.obc = ObcClock(codec)
         self.truth_writer = truth_writer
+        self.faults = FaultInjector(sc.faults, codec, sc.simulation.seed) if sc.faults else None
         # (period, phase) per event stream, in nanoseconds of mission time.
         self._streams = {
             Event.TRUTH: (_period_ns(sc.simulation.truth_rate_hz), 0),
@@ -109,6 +111,10 @@ class Emulator:
         stamps = np.array([round(timestamp_base_s + t, 6) for t, _ in chunk])
         states, b_eci, b_b = self.truth.advance_through(times)
         temps = np.array([board_temperatures_degc(self.scenario, t) for t, _ in chunk]).reshape(-1, 2)
+        if self.scenario.faults:  # a temperature excursion is physics: the true drift follows it
+            temps += np.array([temperature_offsets_degc(self.scenario.faults, t) for t, _ in chunk]).reshape(
+                -1, 2
+            )
         # Each source's events in time order, and where each frame goes: (instant, event order).
         where: dict[Event, list[int]] = {ev: [] for ev in Event}
         for i, (_, due) in enumerate(chunk):
@@ -142,7 +148,7 @@ class Emulator:
             while k < len(placed) and placed[k][0] == i:
                 msgs.append(placed[k][2])
                 k += 1
-            yield t_s, msgs
+            yield t_s, (msgs if self.faults is None else self.faults.apply(t_s, msgs))
 
 
 @dataclass

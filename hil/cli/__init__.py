@@ -11,10 +11,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from hil.cli import accuracy, bench, convert, demo, emulate, estimate, replay, tune
+from hil.cli import accuracy, bench, convert, demo, emulate, estimate, faults, replay, tune
 from hil.errors import HilError
 
-SUBCOMMANDS = (demo, emulate, estimate, replay, tune, convert, accuracy, bench)
+SUBCOMMANDS = (demo, emulate, estimate, replay, tune, convert, accuracy, faults, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,6 +35,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except HilError as exc:
         print(f"hil {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a full disk, a folder gone: the file and the reason, not a traceback
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"hil {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"hil {args.command}: interrupted", file=sys.stderr)

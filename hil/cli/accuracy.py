@@ -27,7 +27,7 @@ from hil.cli.common import add_scenario_arguments, scenario_from_args
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("accuracy", help="accuracy over random seeds, warm and cold start", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    add_scenario_arguments(p)
+    add_scenario_arguments(p, faults=False)
     p.add_argument("-f", "--filter", type=Path,
                    help="filter file (default: filters/seed.toml, or for another scenario its own model)")  # fmt: skip
     p.add_argument("-n", "--seeds", type=int, default=10, help="number of seeds (default 10)")

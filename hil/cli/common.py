@@ -9,6 +9,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from hil.errors import ScenarioError
 from hil.scenario import SEED_SCENARIO, Scenario, load_scenario, with_overrides
 
 
@@ -19,7 +20,7 @@ def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("-b", "--bitrate", type=int, help="bit rate for adapters that set it (500000 per the ICD)")
 
 
-def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
+def add_scenario_arguments(p: argparse.ArgumentParser, *, faults: bool = True) -> None:
     p.add_argument(
         "-s",
         "--scenario",
@@ -33,6 +34,17 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
         type=positive_float,
         metavar="S",
         help="mission seconds to run (default: the scenario's duration_s)",
+    )
+    if not faults:
+        return
+    p.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="KIND[:KEY=VALUE,...]",
+        help="inject a fault, beside the scenario's [[faults]] (repeatable); KIND one of "
+        "loss, silent, stuck, spike, bitflip, wrong_dlc, duplicate, late, temperature, bus_off (socketcan); keys sensor "
+        "(gyro, mag, both), start_s, end_s, probability, magnitude; e.g. spike:sensor=gyro,probability=0.01,magnitude=0.5",
     )
 
 
@@ -49,10 +61,20 @@ def filter_from_args(args: argparse.Namespace):
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    import dataclasses
+
+    from sim_bus.faults import parse_fault
+
     sc = load_scenario(args.scenario)
     if args.duration is not None:
         sc = with_overrides(sc, simulation={"duration_s": args.duration})
-    return sc
+    faults = []
+    for text in getattr(args, "fault", []):
+        try:
+            faults.append(parse_fault(text))
+        except ValueError as exc:
+            raise ScenarioError(str(exc)) from None
+    return dataclasses.replace(sc, faults=sc.faults + tuple(faults)) if faults else sc
 
 
 def positive_float(text: str) -> float:

@@ -18,6 +18,7 @@ from hil.codec import Codec
 from hil.shutdown import StopRequested
 from hil.truth import TruthWriter, truth_metadata, truth_paths
 from sim_bus.emulator import Emulator, RunSummary, run_on_bus
+from sim_bus.faults import BusOff
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -81,6 +82,15 @@ def emulate(
         update, close_bar = (
             progress_bar(sc.simulation.duration_s, "emulate") if show_progress else (None, None)
         )
+        bus_off = BusOff(sc.faults, config)
+        if bus_off.windows:
+            bar = update
+
+            def update(t_s: float) -> None:  # type: ignore[misc]
+                bus_off.at(t_s)
+                if bar is not None:
+                    bar(t_s)
+
         with StopRequested() as stop:
             try:
                 summary = run_on_bus(
@@ -118,7 +128,9 @@ def format_summary(s: RunSummary, record: Path | None, truth_csv: Path | None) -
     if s.send_errors:
         lines.append(f"send errors: {s.send_errors}")
     if s.stalls:
-        lines.append(f"pacing stalled {s.stalls} times ({s.stalled_s:.2f} s in all): resumed from there, no burst")
+        lines.append(
+            f"pacing stalled {s.stalls} times ({s.stalled_s:.2f} s in all): resumed from there, no burst"
+        )
     if record:
         lines.append(f"capture: {record} ({s.recorded} frames)")
     if truth_csv:

@@ -1,0 +1,197 @@
+"""The reliability figures: random frames through the decoder and the filter, and each
+emulator fault's effect on the attitude against the clean run (``hil faults``).
+
+Each case is the seed scenario from a warm start with one fault in a window; the
+estimator runs on the emulator's frames through the receiver, exactly as on a bus, and
+its attitude error is compared, instant by instant, with the clean run's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimator.config import FilterConfig
+from estimator.core import ROW_FIELDS, Estimator
+from estimator.metrics import interpolate_truth
+from estimator.node import RowCollector
+from estimator.pipeline import warm_start_from_truth
+from hil.codec import Codec, FrameBlock, Receiver, frames_to_block
+from hil.quaternion import attitude_error_deg
+from hil.scenario import Scenario, with_overrides
+from sim_bus.faults import Fault
+
+RECOVERED_DEG = 0.5  # back within this of the clean run's error, and staying there
+_T, _Q = ROW_FIELDS.index("t_s"), [ROW_FIELDS.index(f"q{i}") for i in range(4)]
+
+
+def fault_cases(start_s: float, end_s: float) -> dict[str, tuple[Fault, ...]]:
+    """One case per fault kind, in the window [start_s, end_s)."""
+    w = {"start_s": start_s, "end_s": end_s}
+    return {
+        "random loss 30 %": (Fault(kind="loss", probability=0.3, **w),),
+        "burst loss (all frames, 10 s)": (Fault(kind="loss", start_s=start_s, end_s=start_s + 10.0),),
+        "magnetometer silent": (Fault(kind="silent", sensor="mag", **w),),
+        "gyro silent": (Fault(kind="silent", sensor="gyro", **w),),
+        "magnetometer stuck": (Fault(kind="stuck", sensor="mag", **w),),
+        "gyro stuck": (Fault(kind="stuck", sensor="gyro", **w),),
+        "gyro spikes 5 %, 0.2 rad/s": (
+            Fault(kind="spike", sensor="gyro", probability=0.05, magnitude=0.2, **w),
+        ),
+        "magnetometer spikes 5 %, 20 µT": (
+            Fault(kind="spike", sensor="mag", probability=0.05, magnitude=20.0, **w),
+        ),
+        "bit flips 10 %": (Fault(kind="bitflip", probability=0.1, **w),),
+        "wrong DLC 10 %": (Fault(kind="wrong_dlc", probability=0.1, **w),),
+        "duplicates 10 %": (Fault(kind="duplicate", probability=0.1, **w),),
+        "late by 0.25 s, 10 %": (Fault(kind="late", probability=0.1, magnitude=0.25, **w),),
+        "gyro board +50 °C": (Fault(kind="temperature", sensor="gyro", magnitude=50.0, **w),),
+    }
+
+
+@dataclass(frozen=True)
+class CaseResult:
+    name: str
+    error_after_deg: float  # mean attitude error over the last third of the run
+    clean_error_after_deg: float
+    max_error_in_fault_deg: float
+    recovery_s: float  # from the fault's end until within RECOVERED_DEG of the clean run for good; NaN: never
+    counts: dict[str, int]
+
+
+class TruthInMemory:
+    """The emulator's truth rows kept in memory (a TruthWriter's call, no file)."""
+
+    def __init__(self) -> None:
+        self.rows: list[np.ndarray] = []
+
+    def write_row(self, values: np.ndarray) -> None:
+        self.rows.append(values[:8])  # TRUTH_COLUMNS: t, q0..q3, ω
+
+    def truth(self) -> dict[str, np.ndarray]:
+        a = np.array(self.rows)
+        return {"t_s": a[:, 0], **{f"q{i}": a[:, 1 + i] for i in range(4)},
+                **{f"omega_{x}_rad_s": a[:, 5 + i] for i, x in enumerate("xyz")}}  # fmt: skip
+
+
+def run_case(sc: Scenario, cfg: FilterConfig, codec: Codec) -> tuple[np.ndarray, dict[str, np.ndarray], dict]:
+    """The estimator over the scenario's frames (warm start): rows, truth, the bus and filter counts."""
+    tap = TruthInMemory()
+    rows = RowCollector()
+    est = Estimator(cfg, warm_start=warm_start_from_truth(sc, seed=3), sinks=[rows])
+    rx = Receiver(codec)
+    from sim_bus.emulator import Emulator
+
+    batch = []
+    for _, frames in Emulator(sc, codec, truth_writer=tap).frames(sc.simulation.duration_s):
+        batch += frames
+        if len(batch) >= 4096:
+            _feed(est, rx, frames_to_block(batch))
+            batch = []
+    if batch:
+        _feed(est, rx, frames_to_block(batch))
+    counts = {**{k: v for k, v in rx.stats.as_dict()["rejected"].items()},
+              **{f"lost_{k}": v for k, v in rx.stats.lost.items()}, **dict(est.counts)}  # fmt: skip
+    return rows.array(), tap.truth(), counts
+
+
+def _feed(est: Estimator, rx: Receiver, block: FrameBlock) -> None:
+    dec = rx.accept_block(block)
+    est.process_block(dec.kind, dec.timestamp_s, dec.values)
+
+
+def errors_deg(rows: np.ndarray, truth: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    t = rows[:, _T]
+    q_true, _ = interpolate_truth(truth, t)
+    return t, attitude_error_deg(q_true, rows[:, _Q])
+
+
+def compare(
+    name: str, faulted: tuple, clean: tuple, start_s: float, end_s: float, duration_s: float
+) -> CaseResult:
+    (t, err), (tc, errc) = errors_deg(*faulted[:2]), errors_deg(*clean[:2])
+    ref = np.interp(t, tc, errc)
+    late = t >= duration_s * 2 / 3
+    during = (t >= start_s) & (t < end_s)
+    off = np.nonzero(err > ref + RECOVERED_DEG)[0]
+    if len(off) == 0 or t[off[-1]] < end_s:
+        recovery = 0.0
+    elif off[-1] == len(t) - 1:
+        recovery = math.nan
+    else:
+        recovery = float(t[off[-1] + 1] - end_s)
+    return CaseResult(name, float(err[late].mean()), float(errc[(tc >= duration_s * 2 / 3)].mean()),
+                      float(err[during].max()) if during.any() else math.nan, recovery, faulted[2])  # fmt: skip
+
+
+def fault_table(sc: Scenario, cfg: FilterConfig, *, duration_s: float = 900.0, start_s: float = 300.0,
+                end_s: float = 420.0, on_case: Callable[[str], None] | None = None) -> list[CaseResult]:  # fmt: skip
+    codec = Codec.load()
+    base = with_overrides(dataclasses.replace(sc, faults=()), simulation={"duration_s": duration_s})
+    clean = run_case(base, cfg, codec)
+    out = []
+    for name, faults in fault_cases(start_s, end_s).items():
+        if on_case is not None:
+            on_case(name)
+        faulted = run_case(dataclasses.replace(base, faults=faults), cfg, codec)
+        out.append(compare(name, faulted, clean, start_s, end_s, duration_s))
+    return out
+
+
+@dataclass(frozen=True)
+class FuzzResult:
+    random_frames: int
+    sensor_frames: int
+    received: int
+    accepted: int
+    rejected: dict[str, int]
+    crashes: int
+    non_finite_rows: int
+    state_finite: bool
+    counts: dict[str, int]
+    seconds: float
+
+
+def fuzz(sc: Scenario, cfg: FilterConfig, n_random: int = 1_000_000, seed: int = 1) -> FuzzResult:
+    """``n_random`` random frames (half on random identifiers, half on the ICD's with random
+    lengths and payloads) mixed at random times into the scenario's own frames, through
+    the block decoder and the filter."""
+    from sim_bus.emulator import Emulator
+
+    codec = Codec.load()
+    rng = np.random.default_rng(seed)
+    frames = [m for _, fs in Emulator(sc, codec).frames(sc.simulation.duration_s) for m in fs]
+    good = frames_to_block(frames)
+    ours = np.array([0x010, 0x0A0, 0x0A1, 0x0B0, 0x0B1, 0x0C0, 0x0C1, 0x0C2])
+    ids = np.where(rng.random(n_random) < 0.5, rng.integers(0, 0x800, n_random), rng.choice(ours, n_random))
+    dlc = rng.integers(0, 9, n_random)
+    data = rng.integers(0, 256, (n_random, 8), dtype=np.uint8)
+    data[np.arange(8)[None, :] >= dlc[:, None]] = 0
+    stamps = rng.uniform(good.timestamp_s[0], good.timestamp_s[-1], n_random)
+    ts = np.concatenate((good.timestamp_s, stamps))
+    order = np.argsort(ts, kind="stable")
+    block = FrameBlock(ts[order], np.concatenate((good.ids, ids))[order], np.concatenate((good.dlc, dlc))[order],
+                       np.zeros(len(ts), dtype=np.int64), np.concatenate((good.data, data))[order])  # fmt: skip
+    rows = RowCollector()
+    est = Estimator(cfg, warm_start=warm_start_from_truth(sc, seed=3), sinks=[rows])
+    rx = Receiver(codec)
+    crashes = 0
+    start = time.perf_counter()
+    for i in range(0, len(block), 4096):
+        part = FrameBlock(block.timestamp_s[i : i + 4096], block.ids[i : i + 4096], block.dlc[i : i + 4096],
+                          block.flags[i : i + 4096], block.data[i : i + 4096])  # fmt: skip
+        try:
+            _feed(est, rx, part)
+        except Exception:  # counting crashes is the point
+            crashes += 1
+    seconds = time.perf_counter() - start
+    r = rows.array()
+    bank_finite = all(np.all(np.isfinite(h.x)) and np.all(np.isfinite(h.p)) for h in est.bank)
+    s = rx.stats
+    return FuzzResult(n_random, len(good), s.received, s.accepted, dict(s.rejected), crashes,
+                      int((~np.isfinite(r)).any(axis=1).sum()), bank_finite, dict(est.counts), seconds)  # fmt: skip

@@ -1,0 +1,75 @@
+"""``hil faults``: the reliability figures.
+
+1. Random frames: N random frames (random identifiers, lengths and payloads, half of them
+   on the ICD's identifiers) mixed into the seed scenario's own frames, through the
+   decoder and the filter: crashes, non-finite states, and every frame counted.
+2. Faults: for each of the emulator's faults, the seed scenario from a warm start with
+   the fault in a window: the attitude error after recovery beside the clean run's, the
+   largest error during the fault, and the time from the fault's end until the error is
+   back within 0.5° of the clean run's for good.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+from hil import jsonout
+from hil.bus import ensure_folder
+from hil.cli.common import add_scenario_arguments, filter_from_args, positive_float, scenario_from_args
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("faults", help="reliability figures: random frames and injected faults", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    add_scenario_arguments(p, faults=False)
+    p.add_argument("-f", "--filter", type=Path, help="filter file (default: filters/seed.toml)")
+    p.add_argument(
+        "-n", "--random-frames", type=int, default=1_000_000, help="random frames (default 1,000,000)"
+    )
+    p.add_argument("--window", type=positive_float, nargs=2, default=(300.0, 420.0), metavar=("START", "END"),
+                   help="the fault's window, mission s (default 300 420)")  # fmt: skip
+    p.add_argument("-o", "--out", type=Path, help="output folder (default: runs/faults-<date>-<time>)")
+    p.set_defaults(func=run, duration=None)
+
+
+def _f(v: float, fmt: str) -> str:
+    return "never" if math.isnan(v) else format(v, fmt)
+
+
+def run(args: argparse.Namespace) -> int:
+    from estimator.robustness import fault_table, fuzz
+    from hil.scenario import with_overrides
+
+    sc = scenario_from_args(args)
+    cfg = filter_from_args(args)
+    out = ensure_folder(args.out or Path("runs") / time.strftime("faults-%Y%m%d-%H%M%S"))
+    duration = args.duration or 900.0
+    fz = fuzz(with_overrides(sc, simulation={"duration_s": min(600.0, duration)}), cfg, args.random_frames)
+    lines = [
+        f"random frames: {fz.random_frames:,} among {fz.sensor_frames:,} of the boards' in {fz.seconds:.1f} s: "
+        f"crashes {fz.crashes}, rows with a non-finite value {fz.non_finite_rows}, "
+        f"final state {'finite' if fz.state_finite else 'NOT finite'}",
+        f"  counted: received {fz.received:,} = accepted {fz.accepted:,} + rejected "
+        f"{sum(fz.rejected.values()):,} ({', '.join(f'{k} {v:,}' for k, v in sorted(fz.rejected.items()))})",
+        f"  filter: {', '.join(f'{k} {v}' for k, v in sorted(fz.counts.items()))}",
+        "",
+    ]
+    start, end = args.window
+    results = fault_table(sc, cfg, duration_s=duration, start_s=start, end_s=end)
+    lines.append(f"faults in [{start:g}, {end:g}) s of {duration:g} s, warm start:")
+    lines.append(
+        f"{'fault':34} {'error after, deg':>17} {'clean, deg':>11} {'max during':>11} {'recovery, s':>12}"
+    )
+    for r in results:
+        lines.append(f"{r.name:34} {r.error_after_deg:17.3f} {r.clean_error_after_deg:11.3f} "
+                     f"{_f(r.max_error_in_fault_deg, '11.2f')} {_f(r.recovery_s, '12.1f')}")  # fmt: skip
+    print("\n".join(lines))
+    report = {"random_frames": dataclasses.asdict(fz), "faults": [dataclasses.asdict(r) for r in results],
+              "window_s": [start, end], "duration_s": duration}  # fmt: skip
+    (out / "faults.json").write_text(jsonout.dumps(report) + "\n")
+    print(f"written: {out / 'faults.json'}")
+    return 0 if fz.crashes == 0 and fz.non_finite_rows == 0 and fz.state_finite else 1

@@ -1,0 +1,192 @@
+"""Faults the emulator can inject, for the estimator's defences to be tested against.
+
+A scenario lists them as ``[[faults]]`` tables (or ``hil emulate --fault KIND:key=value,...``)::
+
+    [[faults]]
+    kind = "spike"        # what (FAULT_KINDS)
+    sensor = "gyro"       # whose frames: gyro, mag or both
+    start_s = 600.0       # mission-time window [start_s, end_s)
+    end_s = 900.0
+    probability = 0.01    # per frame, for the random kinds
+    magnitude = 0.5       # spike: added to each axis (rad/s or µT); temperature: °C; late: delay, s
+
+The boards' own readings are made first, exactly as without faults (the faults draw from
+their own random stream), and then changed on their way to the bus, except a temperature
+excursion, which is physics: it changes the true board temperature and so the true drift.
+A changed value (stuck, spike) is re-encoded with its own SEQ and a valid CRC, as a board
+with that fault would send it; a bit flip or a wrong length is done to the frame as sent.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import can
+import numpy as np
+
+from hil.codec import FRAME_DLC, Codec, GyroRate, MagField
+from hil.scenario import spec
+
+FAULT_KINDS = ("loss", "silent", "stuck", "spike", "bitflip", "wrong_dlc", "duplicate", "late", "temperature",
+               "bus_off")  # fmt: skip
+SENSOR_IDS = {"gyro": (0x0A0, 0x0A1), "mag": (0x0B0, 0x0B1)}  # readings, housekeeping
+
+
+@dataclass(frozen=True, kw_only=True)
+class Fault:
+    kind: str = spec(choices=FAULT_KINDS)
+    sensor: str = spec(choices=("gyro", "mag", "both"), default="both")
+    start_s: float = spec(lo=0.0, default=0.0)
+    end_s: float = spec(lo=0.0, default=1e12)
+    probability: float = spec(lo=0.0, hi=1.0, default=1.0)
+    magnitude: float = spec(lo=-1e6, hi=1e6, default=0.0)
+
+    def active(self, t_s: float) -> bool:
+        return self.start_s <= t_s < self.end_s
+
+    def hits(self, frame_id: int, readings_only: bool) -> bool:
+        sensors = ("gyro", "mag") if self.sensor == "both" else (self.sensor,)
+        ids = (
+            [SENSOR_IDS[s][0] for s in sensors]
+            if readings_only
+            else [i for s in sensors for i in SENSOR_IDS[s]]
+        )
+        return frame_id in ids
+
+
+def temperature_offsets_degc(faults: tuple[Fault, ...], t_s: float) -> tuple[float, float]:
+    """The (gyro, magnetometer) board temperature excursions at ``t_s``."""
+    gyro = mag = 0.0
+    for f in faults:
+        if f.kind == "temperature" and f.active(t_s):
+            gyro += f.magnitude if f.sensor in ("gyro", "both") else 0.0
+            mag += f.magnitude if f.sensor in ("mag", "both") else 0.0
+    return gyro, mag
+
+
+class FaultInjector:
+    """Applies a scenario's faults to each instant's frames; ``counts`` says what it did."""
+
+    def __init__(self, faults: tuple[Fault, ...], codec: Codec, seed: int) -> None:
+        self.faults = tuple(f for f in faults if f.kind not in ("temperature", "bus_off"))
+        self.codec = codec
+        self.rng = np.random.default_rng([seed, 0xFA17])  # its own stream: the readings stay as without
+        self.counts: Counter[str] = Counter()
+        self._stuck: dict[tuple[int, int], tuple[float, ...]] = {}  # (fault, id) → the values it froze at
+        self._held: list[tuple[float, int, float, can.Message]] = []  # late: (release, order, made at, frame)
+        self._order = 0
+
+    def apply(self, t_s: float, msgs: list[can.Message]) -> list[can.Message]:
+        out: list[can.Message] = []
+        for msg in msgs:
+            out += self._one(t_s, msg)
+        due = [h for h in self._held if h[0] <= t_s]
+        if due:
+            self._held = [h for h in self._held if h[0] > t_s]
+            for _, _, made_s, msg in sorted(due, key=lambda h: h[:2]):
+                msg.timestamp += t_s - made_s  # sent now, with this instant's stamp
+                out.append(msg)
+        return out
+
+    def _one(self, t_s: float, msg: can.Message) -> list[can.Message]:
+        for k, f in enumerate(self.faults):
+            if not f.active(t_s):
+                self._stuck.pop((k, msg.arbitration_id), None)
+                continue
+            readings_only = f.kind in ("stuck", "spike")
+            if not f.hits(msg.arbitration_id, readings_only):
+                continue
+            if f.kind == "silent":
+                self.counts["silent"] += 1
+                return []
+            if f.kind == "stuck":
+                msg = self._with_values(
+                    msg, self._stuck.setdefault((k, msg.arbitration_id), self._values(msg))
+                )
+                self.counts["stuck"] += 1
+                continue
+            if self.rng.random() >= f.probability:
+                continue
+            self.counts[f.kind] += 1
+            if f.kind == "loss":
+                return []
+            if f.kind == "spike":
+                msg = self._with_values(msg, tuple(v + f.magnitude for v in self._values(msg)))
+            elif f.kind == "bitflip":
+                bit = int(self.rng.integers(0, 8 * msg.dlc))
+                data = bytearray(msg.data)
+                data[bit // 8] ^= 1 << (bit % 8)
+                msg = _copy(msg, data=data)
+            elif f.kind == "wrong_dlc":
+                dlc = int(self.rng.integers(0, FRAME_DLC))
+                msg = _copy(msg, data=bytes(msg.data[:dlc]))
+            elif f.kind == "duplicate":
+                return [msg, _copy(msg)]
+            elif f.kind == "late":
+                self._order += 1
+                self._held.append((t_s + abs(f.magnitude), self._order, t_s, _copy(msg)))
+                return []
+        return [msg]
+
+    def _record(self, msg: can.Message) -> GyroRate | MagField:
+        rec = self.codec.decode(msg.arbitration_id, msg.data, msg.timestamp)
+        assert isinstance(rec, GyroRate | MagField), rec  # the boards' own frames decode
+        return rec
+
+    def _values(self, msg: can.Message) -> tuple[float, ...]:
+        return tuple(self._record(msg).values())
+
+    def _with_values(self, msg: can.Message, values: tuple[float, ...]) -> can.Message:
+        """The frame re-encoded with other values: its SEQ, a valid CRC, saturated at the range."""
+        rec = self._record(msg)
+        new, _ = self.codec.to_message(type(rec).from_values(msg.timestamp, rec.seq, list(values)))
+        return _copy(msg, data=new.data)
+
+
+def _copy(msg: can.Message, data: bytes | bytearray | None = None) -> can.Message:
+    return can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id, is_extended_id=False,
+                       data=bytes(msg.data if data is None else data))  # fmt: skip
+
+
+def parse_fault(text: str) -> Fault:
+    """``KIND[:key=value,...]`` (the CLI's --fault) into a :class:`Fault`; ValueError naming the part."""
+    from hil.scenario import build_dataclass
+
+    kind, _, rest = text.partition(":")
+    table: dict[str, object] = {"kind": kind}
+    for item in filter(None, rest.split(",")):
+        key, eq, value = item.partition("=")
+        if not eq:
+            raise ValueError(f"--fault {text}: expected key=value, got {item!r}")
+        try:
+            table[key] = value if key == "sensor" else float(value)
+        except ValueError:
+            raise ValueError(f"--fault {text}: {key}: expected a number, got {value!r}") from None
+    return build_dataclass(Fault, table, "fault", f"--fault {text}")
+
+
+class BusOff:
+    """``bus_off`` faults on SocketCAN: the interface taken down at each window's start and
+    brought up at its end (``ip link``, as root), which is what the nodes on the bus see of
+    a controller that went bus-off and restarts. ``at(t_s)`` is called with mission time."""
+
+    def __init__(self, faults: tuple[Fault, ...], config: dict) -> None:
+        self.windows = [(f.start_s, f.end_s) for f in faults if f.kind == "bus_off"]
+        self.channel = str(config.get("channel"))
+        if self.windows and config.get("interface") != "socketcan":
+            from hil.errors import ScenarioError
+
+            raise ScenarioError(
+                "a bus_off fault needs a SocketCAN interface (-i socketcan): it takes the link down"
+            )
+        self.down = False
+
+    def at(self, t_s: float) -> None:
+        want_down = any(a <= t_s < b for a, b in self.windows)
+        if want_down != self.down:
+            import subprocess
+
+            state = "down" if want_down else "up"
+            subprocess.run(["ip", "link", "set", self.channel, state], check=True, capture_output=True)
+            self.down = want_down

@@ -1,0 +1,97 @@
+"""The estimator's defences against faults on the bus, each against the clean run of the
+same scenario (the emulator's faults draw from their own random stream, so every other
+frame is the clean run's)."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from estimator.config import load_filter
+from estimator.core import ROW_FIELDS
+from estimator.robustness import compare, fuzz, run_case
+from hil.codec import Codec
+from hil.scenario import with_overrides
+from sim_bus.faults import Fault
+
+MODE, FLAGS = ROW_FIELDS.index("mode"), ROW_FIELDS.index("flags")
+DEGRADED, GYRO_STALE, MEAS_REJECTED, RESET = 3, 0x01, 0x04, 0x08  # ICD ATT_STATUS
+
+
+@pytest.fixture(scope="module")
+def base(seed):
+    return with_overrides(seed, simulation={"duration_s": 600.0})
+
+
+@pytest.fixture(scope="module")
+def clean(base):
+    return run_case(base, load_filter(), Codec.load())
+
+
+def faulted(base, *faults):
+    return run_case(dataclasses.replace(base, faults=faults), load_filter(), Codec.load())
+
+
+def test_gyro_spikes_are_gated_one_for_one_and_leave_the_attitude_as_clean(base, clean):
+    """0.2 rad/s spikes on 5 % of the gyro frames: each is turned away by the χ² gate
+    (MEAS_REJECTED), none is used, and the attitude stays the clean run's."""
+    run = faulted(
+        base, Fault(kind="spike", sensor="gyro", start_s=200, end_s=400, probability=0.05, magnitude=0.2)
+    )
+    r = compare("spikes", run, clean, 200, 400, 600)
+    rows, _, counts = run
+    assert 60 < counts["gated_gyro"] < 140  # 2,000 gyro frames in the window at 5 %
+    assert counts.get("divergence_resets", 0) == 0
+    assert r.max_error_in_fault_deg < r.clean_error_after_deg + 0.5 and r.recovery_s == 0.0
+    flagged = (rows[:, FLAGS].astype(int) & MEAS_REJECTED) != 0
+    assert flagged.sum() >= 0.9 * counts["gated_gyro"]  # on the rows after each
+
+
+def test_without_the_gate_the_same_spikes_pull_the_attitude_off(base, clean):
+    """The control: the gate off (gate_nis = 0), the spikes are used and the error grows."""
+    cfg = load_filter()
+    cfg = dataclasses.replace(cfg, service=dataclasses.replace(cfg.service, gate_nis=0.0))
+    spikes = Fault(kind="spike", sensor="gyro", start_s=200, end_s=400, probability=0.05, magnitude=0.2)
+    run = run_case(dataclasses.replace(base, faults=(spikes,)), cfg, Codec.load())
+    r = compare("spikes, no gate", run, clean, 200, 400, 600)
+    assert run[2].get("gated_gyro", 0) == 0
+    assert r.max_error_in_fault_deg > r.clean_error_after_deg + 1.0
+
+
+def test_a_stuck_magnetometer_resets_the_filter_which_converges_again_after(seed):
+    """A magnetometer stuck for 100 s: its readings soon disagree with the estimate beyond
+    the gate, the filter is declared diverged and reset (FLAGS RESET; from cold once resets
+    of P alone do not bring it back), and once the sensor recovers the attitude comes back
+    to the clean run's."""
+    base = with_overrides(seed, simulation={"duration_s": 900.0})
+    clean = run_case(base, load_filter(), Codec.load())
+    run = faulted(base, Fault(kind="stuck", sensor="mag", start_s=150, end_s=250))
+    r = compare("mag stuck", run, clean, 150, 250, 900)
+    rows, _, counts = run
+    assert counts["divergence_resets"] >= 1 and counts["gated_mag"] >= 20
+    assert not math.isnan(r.recovery_s) and r.recovery_s < 450, r
+    assert r.error_after_deg < r.clean_error_after_deg + 0.5
+    assert np.all(np.isfinite(rows))
+    assert np.any(rows[:, FLAGS].astype(int) & RESET)
+
+
+def test_a_silent_sensor_degrades_the_mode_and_the_filter_propagates_meanwhile(base, clean):
+    run = faulted(base, Fault(kind="silent", sensor="gyro", start_s=200, end_s=230))
+    rows = run[0]
+    t, mode, flags = rows[:, 0], rows[:, MODE].astype(int), rows[:, FLAGS].astype(int)
+    silent = (t > 201.5) & (t < 230)  # the stale timeout is 1 s
+    assert np.all(mode[silent] == DEGRADED) and np.all(flags[silent] & GYRO_STALE)
+    assert np.all(mode[t > 232] != DEGRADED)
+    r = compare("gyro silent", run, clean, 200, 230, 600)
+    assert r.max_error_in_fault_deg < 5.0 and r.error_after_deg < r.clean_error_after_deg + 0.5
+
+
+def test_a_million_random_frames_crash_nothing_and_are_all_counted(seed):
+    """Random identifiers, lengths and payloads (half on the ICD's identifiers) among the
+    boards' frames: no exception, no non-finite value anywhere, every frame counted."""
+    fz = fuzz(with_overrides(seed, simulation={"duration_s": 120.0}), load_filter(), n_random=1_000_000)
+    assert fz.crashes == 0 and fz.non_finite_rows == 0 and fz.state_finite
+    assert fz.received == fz.random_frames + fz.sensor_frames
+    assert fz.accepted + sum(fz.rejected.values()) == fz.received
+    assert fz.accepted >= fz.sensor_frames  # the boards' frames all pass (a random one rarely does)
