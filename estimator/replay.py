@@ -37,6 +37,18 @@ def _reader(path: str | Path) -> Iterator[Iterator[can.Message]]:
         raise HilError(f"{path}: cannot open capture ({exc})") from None
     with reader:
         yield iter(reader)
+        _check_complete(path, reader)
+
+
+def _check_complete(path: Path, reader: object) -> None:
+    """After the last frame: python-can's BLF reader stops quietly where a file was cut;
+    the file's header says how long it was written."""
+    written = getattr(reader, "file_size", 0) if isinstance(reader, can.BLFReader) else 0
+    size = path.stat().st_size
+    if written and size < written:
+        raise HilError(
+            f"{path}: truncated: {size} of the {written} bytes written; the frames before the cut were used"
+        )
 
 
 @contextmanager
@@ -76,15 +88,21 @@ def read_blocks(path: str | Path, size: int = BLOCK_FRAMES) -> Iterator[FrameBlo
     count = 0
     with _reader(path) as frames:
         while True:
+            batch: list[can.Message] = []
+            error = None
             try:
                 with _gc_paused():
-                    batch = list(islice(frames, size))
-            except Exception as exc:  # as in read_capture; the frames before the block were delivered
-                raise _unreadable(path, count, exc) from None
-            if not batch:
+                    for msg in islice(frames, size):
+                        batch.append(msg)
+            except Exception as exc:  # as in read_capture: every frame before it is still delivered
+                error = _unreadable(path, count + len(batch), exc)
+            if batch:
+                count += len(batch)
+                yield frames_to_block(batch)
+            if error is not None:
+                raise error
+            if len(batch) < size:
                 return
-            count += len(batch)
-            yield frames_to_block(batch)
 
 
 def paced(messages: Iterator[can.Message], *, realtime: bool, speed: float | None) -> Iterator[can.Message]:

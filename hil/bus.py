@@ -7,7 +7,9 @@ channel fall back to python-can's own configuration (``CAN_INTERFACE``,
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -84,10 +86,12 @@ class SafeWriter(can.Listener):
     recorded as the default channel.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, flush_interval_s: float = 1.0) -> None:
         self.writer = can.Logger(str(path))
         self.file = getattr(self.writer, "file", None)
         self._stopped = False
+        self._flush_interval_s = flush_interval_s
+        self._last_flush = time.monotonic()
 
     def on_message_received(self, msg: can.Message) -> None:
         if (
@@ -97,6 +101,15 @@ class SafeWriter(can.Listener):
         ):
             msg.channel = None
         self.writer.on_message_received(msg)
+        now = time.monotonic()
+        if now - self._last_flush >= self._flush_interval_s:  # a SIGKILL loses at most the last second
+            self._last_flush = now
+            if (
+                self.file is not None
+                and hasattr(self.file, "flush")
+                and not getattr(self.file, "closed", True)
+            ):
+                self.file.flush()
 
     def stop(self) -> None:
         """Close the file; safe to call twice (a Notifier stops its listeners itself)."""
@@ -185,3 +198,65 @@ class Recorder:
             self.writer.stop()
             if not self.shares_node:
                 self.bus.shutdown()
+
+
+class ReopeningBus:
+    """A live service's bus and its receive thread, reopened with back-off when the bus
+    errors or disappears (an adapter unplugged, an interface taken down, bus-off).
+
+    The owner calls :meth:`check` from its main loop; a receive thread that died is
+    reported once through ``say`` (not once per attempt), the bus is reopened after
+    0.1, 0.2, 0.4 … up to 5 s, and its return is reported once too. ``reopens`` counts them.
+    """
+
+    BACKOFF_S = (0.1, 5.0)  # first delay, longest delay
+
+    def __init__(
+        self, config: dict[str, Any], listeners: list[can.Listener], say: Callable[[str], None]
+    ) -> None:
+        self.config = config
+        self.listeners = listeners
+        self.say = say
+        self.reopens = 0
+        self.bus: can.BusABC = open_bus(config, preserve_timestamps=True)
+        self.notifier = can.Notifier(self.bus, [self._forward])
+
+    def _forward(self, msg: can.Message) -> None:
+        """The listeners behind one plain callable: the Notifier then neither stops them
+        with a bus it replaces nor takes their on_error as handling a dead bus."""
+        for listener in self.listeners:
+            listener.on_message_received(msg)
+
+    def send(self, msg: can.Message) -> None:
+        self.bus.send(msg)
+
+    def check(self, should_stop: Callable[[], bool]) -> None:
+        """If the receive thread died, reopen the bus (until it opens or ``should_stop``)."""
+        exc = self.notifier.exception
+        if exc is None:
+            return
+        where = f"{self.config.get('interface')}:{self.config.get('channel')}"
+        self.say(f"bus {where} failed ({type(exc).__name__}: {exc}); reopening it, with back-off")
+        self._close()
+        lost_at, delay, attempts = time.monotonic(), self.BACKOFF_S[0], 0
+        while not should_stop():
+            time.sleep(delay)
+            attempts += 1
+            try:
+                self.bus = open_bus(self.config, preserve_timestamps=True)
+            except BusError:
+                delay = min(2 * delay, self.BACKOFF_S[1])
+                continue
+            self.notifier = can.Notifier(self.bus, [self._forward])
+            self.reopens += 1
+            self.say(f"bus {where} reopened after {time.monotonic() - lost_at:.1f} s ({attempts} attempts)")
+            return
+
+    def _close(self) -> None:
+        with contextlib.suppress(Exception):  # a bus that died may complain on the way out too
+            self.notifier.stop()
+        with contextlib.suppress(Exception):
+            self.bus.shutdown()
+
+    def close(self) -> None:
+        self._close()

@@ -19,10 +19,9 @@ from estimator.core import Estimator
 from estimator.node import CsvSink, EstimatorNode
 from estimator.rerun_log import open_rerun
 from hil import jsonout
-from hil.bus import SafeWriter, check_record_path, ensure_folder, open_bus, resolve_bus_config
+from hil.bus import ReopeningBus, SafeWriter, check_record_path, ensure_folder, resolve_bus_config
 from hil.cli.common import add_bus_arguments, positive_float
 from hil.codec import Codec
-from hil.errors import HilError
 from hil.shutdown import StopRequested
 
 
@@ -55,45 +54,49 @@ def run(args: argparse.Namespace) -> int:
     if args.record:
         check_record_path(args.record)
     codec = Codec.load()
-    bus = open_bus(config, preserve_timestamps=True)
-    writer = rerun = csv_sink = notifier = None
-    try:
-        writer = SafeWriter(args.record) if args.record else None
-        rerun = open_rerun(args.rerun, out / "run.rrd")
-        csv_sink = CsvSink(out / "estimates.csv")
-        estimator = Estimator(cfg, sinks=[csv_sink] + ([rerun.rows] if rerun else []))
+    writer = rerun = csv_sink = live = None
+    # Signals are taken from here on: a SIGTERM during the warm-up still ends with every
+    # file complete and the stats written.
+    with StopRequested() as stop:
+        try:
+            writer = SafeWriter(args.record) if args.record else None
+            rerun = open_rerun(args.rerun, out / "run.rrd")
+            csv_sink = CsvSink(out / "estimates.csv")
+            estimator = Estimator(cfg, sinks=[csv_sink] + ([rerun.rows] if rerun else []))
 
-        def publish(msg: can.Message) -> None:
-            bus.send(msg)
-            if writer is not None:
-                writer.on_message_received(msg)
+            def publish(msg: can.Message) -> None:
+                assert live is not None
+                live.send(msg)
+                if writer is not None:
+                    writer.on_message_received(msg)
 
-        node = EstimatorNode(codec, estimator, publish=publish, rerun=rerun)
-        node.warm_up()
-        listeners: list[can.Listener] = [node] + ([writer] if writer else [])
-        sys.setswitchinterval(0.0005)  # the Notifier thread gets the GIL within 0.5 ms of a frame
-        notifier = can.Notifier(bus, listeners)
-        print(f"hil estimate: listening on {config['interface']}:{config.get('channel')} "
-              f"(filter {cfg.source}); Ctrl-C to stop", file=sys.stderr)  # fmt: skip
-        started = time.monotonic()
-        with StopRequested() as stop:
-            while not stop.requested and (
-                args.duration is None or time.monotonic() - started < args.duration
-            ):
-                if notifier.exception is not None:  # the receive thread died: say so, do not idle on
-                    break
+            node = EstimatorNode(codec, estimator, publish=publish, rerun=rerun)
+            node.warm_up()
+            listeners: list[can.Listener] = [node] + ([writer] if writer else [])
+            sys.setswitchinterval(0.0005)  # the Notifier thread gets the GIL within 0.5 ms of a frame
+            live = ReopeningBus(
+                config, listeners, say=lambda text: print(f"hil estimate: {text}", file=sys.stderr)
+            )
+            print(f"hil estimate: listening on {config['interface']}:{config.get('channel')} "
+                  f"(filter {cfg.source}); Ctrl-C to stop", file=sys.stderr)  # fmt: skip
+            started = time.monotonic()
+
+            def done() -> bool:
+                return stop.requested or (
+                    args.duration is not None and time.monotonic() - started >= args.duration
+                )
+
+            while not done():
+                live.check(done)  # a bus that failed is reopened (said once), not idled on
                 time.sleep(0.05)
-    finally:
-        if notifier is not None:
-            notifier.stop()
-        for closer in (writer.stop if writer else None, rerun.close if rerun else None,
-                       csv_sink.close if csv_sink else None):  # fmt: skip
-            if closer is not None:
-                closer()
-        bus.shutdown()
-    if notifier is not None and notifier.exception is not None:
-        raise HilError(f"the bus listener stopped: {type(notifier.exception).__name__}: {notifier.exception}")
-    stats = node.stats()
+        finally:
+            if live is not None:
+                live.close()
+            for closer in (writer.stop if writer else None, rerun.close if rerun else None,
+                           csv_sink.close if csv_sink else None):  # fmt: skip
+                if closer is not None:
+                    closer()
+    stats = {**node.stats(), "bus_reopens": live.reopens}
     (out / "stats.json").write_text(jsonout.dumps(stats) + "\n", encoding="utf-8")
     rejected = ", ".join(f"{k} {v}" for k, v in stats["rejected"].items()) or "none"
     lost = ", ".join(f"{k} {v}" for k, v in stats["lost"].items()) or "none"

@@ -58,3 +58,22 @@ def test_emulate_and_estimate_as_separate_processes_match_the_in_process_run(see
     inproc_err = attitude_errors_deg(rows_of(tmp_path / "inproc"), truth, 30.0)
     assert len(live_err) == pytest.approx(len(inproc_err), abs=5)
     assert rms(live_err) < 1.2 * rms(inproc_err) + 0.1, (rms(live_err), rms(inproc_err))
+
+
+def test_a_bus_off_under_the_service_is_reopened_and_said_once(tmp_path, live):
+    """The emulator's bus_off fault takes vcan0 down for 3 s (what the nodes see of a
+    controller gone bus-off that restarts): the service says so once, reopens the bus with
+    back-off when it is back, says that once, and goes on estimating from the frames after."""
+    service = live.start_service(tmp_path / "est")
+    done = live.run(
+        *hil("emulate", *BUS, "-d", "30", "--speed", "1", "--fault", "bus_off:start_s=10,end_s=13")
+    )
+    assert "send errors" in done.stdout  # the boards' frames while the link was down: counted, not fatal
+    time.sleep(1.0)
+    stats = live.stop_service(service, tmp_path / "est")
+    said = service.stderr.read()
+    assert said.count("reopening it, with back-off") == 1 and said.count("reopened after") == 1, said
+    assert stats["bus_reopens"] == 1
+    t = rows_of(tmp_path / "est")[:, 0]
+    assert t.max() > 25.0  # estimates from the frames after the outage
+    assert stats["lost"], stats  # the frames not sent meanwhile, counted as lost by SEQ

@@ -1,0 +1,102 @@
+"""Files under faults: a cut or corrupt capture is one line naming the file and where, with
+the readable part used; a recording cut by SIGKILL is readable up to its last second; a
+full disk is one line; input files are bounded in size."""
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from estimator.node import read_estimates
+from hil.cli import main
+from hil.errors import ScenarioError
+from hil.scenario import MAX_TOML_BYTES, load_scenario
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    """Two minutes of the seed scenario as .log and .blf."""
+    folder = tmp_path_factory.mktemp("cap")
+    assert main(["emulate", "-i", "virtual", "-d", "120", "-r", str(folder / "cap.log")]) == 0
+    with can.LogReader(str(folder / "cap.log")) as r, can.Logger(str(folder / "cap.blf")) as w:
+        for m in r:
+            m.channel = None
+            w.on_message_received(m)
+    return folder
+
+
+def replay(path, out, capsys):
+    rc = main(["replay", str(path), "--rerun", "none", "-o", str(out)])
+    return rc, capsys.readouterr().err.strip(), read_estimates(out / "estimates.csv")["t_s"]
+
+
+def test_a_truncated_blf_is_one_line_and_its_first_part_is_still_replayed(capture, tmp_path, capsys):
+    data = (capture / "cap.blf").read_bytes()
+    cut = tmp_path / "cut.blf"
+    cut.write_bytes(data[: len(data) // 2])
+    rc, err, t = replay(cut, tmp_path / "out", capsys)
+    assert rc == 2 and len(err.splitlines()) == 1
+    assert err.startswith(f"hil replay: error: {cut}: truncated: {len(data) // 2} of the {len(data)} bytes")
+    assert 20 < t[-1] < 100  # the frames before the cut
+
+
+def test_a_corrupt_line_in_a_candump_log_is_named_and_the_frames_before_it_are_used(
+    capture, tmp_path, capsys
+):
+    lines = (capture / "cap.log").read_text().splitlines()
+    lines.insert(1500, "(1797320000.000000) vcan0 0A0#ZZ")
+    bad = tmp_path / "bad.log"
+    bad.write_text("\n".join(lines) + "\n")
+    rc, err, t = replay(bad, tmp_path / "out", capsys)
+    assert rc == 2 and len(err.splitlines()) == 1
+    assert err.startswith(f"hil replay: error: {bad}: unreadable after frame 1500 (ValueError")
+    assert len(t) > 1200  # ~1,500 frames, a minute of mission time, before it
+
+
+def test_a_recording_cut_by_sigkill_is_readable_up_to_its_last_second(tmp_path):
+    """SIGKILL leaves no chance to close files: what was flushed (at least every second) is there."""
+    rec = tmp_path / "killed.log"
+    proc = subprocess.Popen([sys.executable, "-m", "hil", "emulate", "-i", "virtual", "--speed", "1", "-d", "600",
+                             "-r", str(rec)], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    truth = tmp_path / "killed.truth.csv"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not rec.exists() or rec.stat().st_size < 2000):
+        time.sleep(0.05)  # the first flush: the emulator has started
+    time.sleep(4.0)
+    proc.kill()
+    proc.wait(10)
+    frames = []
+    try:
+        for m in can.LogReader(str(rec)):
+            frames.append(m)
+    except ValueError:  # a last line cut half-way
+        pass
+    span = frames[-1].timestamp - frames[0].timestamp
+    assert span > 3.0  # ≥ 4 s ran, at most the last second unflushed
+    rows = truth.read_text().splitlines()
+    assert len(rows) > 30  # the truth, flushed the same way (10 Hz)
+
+
+def test_a_full_disk_is_one_line_not_a_traceback(tmp_path, capsys):
+    if not Path("/dev/full").exists():
+        pytest.skip("needs /dev/full")
+    rec = tmp_path / "full.log"
+    os.symlink("/dev/full", rec)  # every write: ENOSPC
+    rc = main(["emulate", "-i", "virtual", "-d", "30", "-r", str(rec)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and "No space left on device" in err, err
+
+
+def test_a_scenario_file_bigger_than_any_real_one_is_refused_before_it_is_read(tmp_path):
+    big = tmp_path / "big.toml"
+    big.write_text("# " + "x" * MAX_TOML_BYTES + "\n")
+    with pytest.raises(
+        ScenarioError, match=r"big.toml: \d+ bytes: larger than a scenario or filter file can be"
+    ):
+        load_scenario(big)
