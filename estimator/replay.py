@@ -10,6 +10,7 @@ every frame, and the estimates, onto a bus: those go frame by frame, as live.
 from __future__ import annotations
 
 import gc
+import io
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -23,6 +24,29 @@ from hil.codec import FrameBlock, frames_to_block
 from hil.errors import HilError
 
 BLOCK_FRAMES = 4096  # big enough to make the per-call cost vanish, small enough to stay in cache
+MAX_LINE_CHARS = 4096  # a text capture's line; candump's longest (CAN FD, 64 bytes) is ~170
+
+
+class _BoundedLines:
+    """A text capture's lines, none longer than MAX_LINE_CHARS: python-can's text readers
+    take a line whole, so a hostile file of one endless line would be read into memory."""
+
+    def __init__(self, file: io.TextIOBase) -> None:
+        self._file = file
+
+    def __iter__(self) -> _BoundedLines:
+        return self
+
+    def __next__(self) -> str:
+        line = self._file.readline(MAX_LINE_CHARS + 1)
+        if not line:
+            raise StopIteration
+        if len(line) > MAX_LINE_CHARS:
+            raise ValueError(f"a line longer than {MAX_LINE_CHARS} characters")
+        return line
+
+    def __getattr__(self, name: str) -> object:  # close(), closed, … of the file itself
+        return getattr(self._file, name)
 
 
 @contextmanager
@@ -35,6 +59,8 @@ def _reader(path: str | Path) -> Iterator[Iterator[can.Message]]:
         reader = can.LogReader(str(path))
     except Exception as exc:  # python-can's readers raise what their format's parser raises
         raise HilError(f"{path}: cannot open capture ({exc})") from None
+    if isinstance(getattr(reader, "file", None), io.TextIOBase):
+        reader.file = _BoundedLines(reader.file)  # type: ignore[attr-defined]
     with reader:
         yield iter(reader)
         _check_complete(path, reader)

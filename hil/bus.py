@@ -204,9 +204,11 @@ class ReopeningBus:
     """A live service's bus and its receive thread, reopened with back-off when the bus
     errors or disappears (an adapter unplugged, an interface taken down, bus-off).
 
-    The owner calls :meth:`check` from its main loop; a receive thread that died is
-    reported once through ``say`` (not once per attempt), the bus is reopened after
-    0.1, 0.2, 0.4 … up to 5 s, and its return is reported once too. ``reopens`` counts them.
+    The owner calls :meth:`check` from its main loop. A failure is said once through
+    ``say``; the bus is then reopened after 0.1, 0.2, 0.4 … up to 5 s, as often as it
+    fails again (a SocketCAN interface that is down opens fine and fails at the first
+    read), and only the first frame received after that is said, once, as its return.
+    ``reopens`` counts the outages that ended.
     """
 
     BACKOFF_S = (0.1, 5.0)  # first delay, longest delay
@@ -217,13 +219,20 @@ class ReopeningBus:
         self.config = config
         self.listeners = listeners
         self.say = say
+        self.where = f"{config.get('interface')}:{config.get('channel')}"
         self.reopens = 0
+        self.received = 0
+        self._outage_since: float | None = None
+        self._received_at_open = 0
+        self._attempts = 0
+        self._delay = self.BACKOFF_S[0]
         self.bus: can.BusABC = open_bus(config, preserve_timestamps=True)
         self.notifier = can.Notifier(self.bus, [self._forward])
 
     def _forward(self, msg: can.Message) -> None:
         """The listeners behind one plain callable: the Notifier then neither stops them
         with a bus it replaces nor takes their on_error as handling a dead bus."""
+        self.received += 1
         for listener in self.listeners:
             listener.on_message_received(msg)
 
@@ -231,25 +240,32 @@ class ReopeningBus:
         self.bus.send(msg)
 
     def check(self, should_stop: Callable[[], bool]) -> None:
-        """If the receive thread died, reopen the bus (until it opens or ``should_stop``)."""
+        """Say the bus is back if a frame came since it was reopened; if the receive thread
+        died, reopen the bus (until it opens or ``should_stop``)."""
+        if self._outage_since is not None and self.received > self._received_at_open:
+            took = time.monotonic() - self._outage_since
+            self.say(f"bus {self.where} reopened after {took:.1f} s ({self._attempts} attempts)")
+            self.reopens += 1
+            self._outage_since = None
+            self._delay = self.BACKOFF_S[0]
         exc = self.notifier.exception
         if exc is None:
             return
-        where = f"{self.config.get('interface')}:{self.config.get('channel')}"
-        self.say(f"bus {where} failed ({type(exc).__name__}: {exc}); reopening it, with back-off")
+        if self._outage_since is None:
+            self.say(f"bus {self.where} failed ({type(exc).__name__}: {exc}); reopening it, with back-off")
+            self._outage_since = time.monotonic()
+            self._attempts = 0
         self._close()
-        lost_at, delay, attempts = time.monotonic(), self.BACKOFF_S[0], 0
         while not should_stop():
-            time.sleep(delay)
-            attempts += 1
+            time.sleep(self._delay)
+            self._delay = min(2 * self._delay, self.BACKOFF_S[1])
+            self._attempts += 1
             try:
                 self.bus = open_bus(self.config, preserve_timestamps=True)
             except BusError:
-                delay = min(2 * delay, self.BACKOFF_S[1])
                 continue
             self.notifier = can.Notifier(self.bus, [self._forward])
-            self.reopens += 1
-            self.say(f"bus {where} reopened after {time.monotonic() - lost_at:.1f} s ({attempts} attempts)")
+            self._received_at_open = self.received
             return
 
     def _close(self) -> None:

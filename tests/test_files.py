@@ -100,3 +100,15 @@ def test_a_scenario_file_bigger_than_any_real_one_is_refused_before_it_is_read(t
         ScenarioError, match=r"big.toml: \d+ bytes: larger than a scenario or filter file can be"
     ):
         load_scenario(big)
+
+
+def test_a_capture_line_longer_than_any_frame_is_refused_without_reading_it_whole(capture, tmp_path, capsys):
+    lines = (capture / "cap.log").read_text().splitlines()
+    lines.insert(100, "(1797320000.000000) vcan0 0A0#" + "00" * 5_000_000)  # 10 MB on one line
+    hostile = tmp_path / "hostile.log"
+    hostile.write_text("\n".join(lines) + "\n")
+    rc, err, _ = replay(hostile, tmp_path / "out", capsys)
+    assert rc == 2 and len(err.splitlines()) == 1
+    assert err.startswith(
+        f"hil replay: error: {hostile}: unreadable after frame 100 (ValueError: a line longer than 4096"
+    )
