@@ -6,7 +6,8 @@ vcan and a virtio-9p share of the host's root need (with their dependencies, in 
 order, from the kernel's modules.dep), and an ``/init`` that loads them, creates
 ``vcan0``, mounts the host's root read-only and a writable results folder over it,
 chroots into the host's root and runs ``run.sh`` from the results folder, writing its
-exit status beside it, then powers off. Nothing binary is kept in the repository.
+exit status beside it, then powers off. Scratch space is a tmpfs on /dev/shm: a tmpfs on
+/tmp would hide a repository (or a results folder) that lives under the host's /tmp. Nothing binary is kept in the repository.
 
     python3 ci/vcan/initramfs.py OUT.cpio.gz KERNEL_VERSION RESULTS_DIR
 """
@@ -32,12 +33,11 @@ for m in $(cat /modules.order); do insmod /modules/$m || echo "init: insmod $m f
 ip link add dev vcan0 type vcan && ip link set up vcan0
 mkdir -p /host
 mount -t 9p -o trans=virtio,version=9p2000.L,ro hostroot /host || echo "init: no host root"
-mount -t 9p -o trans=virtio,version=9p2000.L results /host{results} || echo "init: no results share"
 mount -t proc proc /host/proc
 mount -t sysfs sys /host/sys
 mount -o bind /dev /host/dev
-mount -t tmpfs tmp /host/tmp
-mount -t tmpfs run /host/run 2>/dev/null
+mkdir -p /host/dev/shm && mount -t tmpfs shm /host/dev/shm
+mount -t 9p -o trans=virtio,version=9p2000.L results /host{results} || echo "init: no results share"
 echo "init: vcan0 $(cat /sys/class/net/vcan0/operstate 2>/dev/null)"
 chroot /host /bin/sh -c 'cd {results} && /bin/sh ./run.sh > ./run.out 2>&1; echo $? > ./run.rc'
 sync

@@ -7,7 +7,7 @@ virtual machine when this host's kernel has no CAN.
 Without a command it runs the vcan suite, ``python -m pytest tests/vcan``. On a host whose
 kernel has CAN, the command runs here, on ``vcan0`` (created with modprobe and ip if it is
 missing and this is root). Otherwise it runs in a VM: as root, in this repository, in the
-host's own root file system (mounted read-only over virtio-9p, /tmp a tmpfs), with
+host's own root file system (mounted read-only over virtio-9p, TMPDIR a tmpfs on /dev/shm), with
 ``vcan0`` up and a writable share for results. Its output is printed and its exit status
 is this script's; a VM that fails to boot, or hangs, is exit status 3 within
 ``--timeout``. Needs Debian's qemu-system-x86, linux-image-amd64, busybox-static and
@@ -117,10 +117,12 @@ def main(argv: list[str]) -> int:
                            check=True, cwd=REPO, env=env, capture_output=True, text=True).stdout.strip()  # fmt: skip
     exports = " ".join(f"{k}={v}" for k, v in NUMBA_ENV.items())
     quoted = " ".join("'" + c.replace("'", "'\\''") + "'" for c in command)
+    # The VM's scratch is a tmpfs on /dev/shm (the host's root, /tmp included, is read-only there).
+    scratch = "/dev/shm/hil"
     (results / "run.sh").write_text(
-        f"cd {REPO}\ncp -r {cache} /tmp/numba-cache\n"
-        f"export NUMBA_CACHE_DIR=/tmp/numba-cache {exports} HOME=/tmp PATH={python.parent}:$PATH "
-        f"HIL_VCAN_ARTIFACTS={results / 'artifacts'}\n{quoted}\n"
+        f"mkdir -p {scratch}/home && cd {REPO} && cp -r {cache} {scratch}/numba-cache\n"
+        f"export NUMBA_CACHE_DIR={scratch}/numba-cache {exports} TMPDIR={scratch} HOME={scratch}/home "
+        f"PATH={python.parent}:$PATH HIL_VCAN_ARTIFACTS={results / 'artifacts'}\n{quoted}\n"
     )
     qemu = ["qemu-system-x86_64", "-accel", "tcg", "-cpu", "max", "-m", "2048", "-smp", "2", "-nographic",
             "-no-reboot", "-kernel", f"/boot/vmlinuz-{version}", "-initrd", str(initrd),
