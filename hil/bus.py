@@ -101,8 +101,12 @@ class SafeWriter(can.Listener):
         ):
             msg.channel = None
         self.writer.on_message_received(msg)
+        self.maybe_flush()
+
+    def maybe_flush(self) -> None:
+        """Flush if a flush interval has passed: a SIGKILL loses at most the last one."""
         now = time.monotonic()
-        if now - self._last_flush >= self._flush_interval_s:  # a SIGKILL loses at most the last second
+        if now - self._last_flush >= self._flush_interval_s:
             self._last_flush = now
             if (
                 self.file is not None
@@ -143,7 +147,7 @@ class Recorder:
         self.shares_node = node is not None
         self.bus = node if node is not None else open_bus(config, preserve_timestamps=True)
         try:
-            self.writer = SafeWriter(self.path)
+            self.writer = SafeWriter(self.path, flush_interval_s)
         except (OSError, ValueError, NotImplementedError) as exc:
             if not self.shares_node:
                 self.bus.shutdown()
@@ -152,8 +156,6 @@ class Recorder:
             ) from None
         self.count = 0
         self._held: list[can.Message] = []
-        self._flush_interval_s = flush_interval_s
-        self._last_flush = time.monotonic()
 
     def drain(self) -> None:
         """Write every frame already received."""
@@ -180,15 +182,7 @@ class Recorder:
             for listener in self.listeners:
                 listener.on_message_received(msg)
         self.count += len(received)
-        self._maybe_flush()
-
-    def _maybe_flush(self) -> None:
-        now = time.monotonic()
-        if now - self._last_flush >= self._flush_interval_s:
-            file = getattr(self.writer, "file", None)
-            if file is not None and hasattr(file, "flush") and not getattr(file, "closed", True):
-                file.flush()
-            self._last_flush = now
+        self.writer.maybe_flush()  # also when nothing came: what came before reaches the disk
 
     def close(self, quiet_s: float = 0.05) -> None:
         """Take the last frames in flight (until the bus is quiet), then close the file."""
