@@ -170,22 +170,28 @@ def test_noise_has_the_configured_spread(seed, codec, tmp_path):
     np.testing.assert_allclose(std, sc.mag.noise_ut, rtol=0.1)  # 600 samples: ±6 % at 2σ
 
 
-def test_real_time_pacing_follows_absolute_deadlines(noiseless, codec):
-    """At 4× real time, every instant is sent on its deadline: no drift accumulates."""
-    sc = with_overrides(noiseless, simulation={"duration_s": 4.0})
-    config = resolve_bus_config("virtual", f"pacing-{time.monotonic_ns()}")
+def paced_arrivals(sc, codec, **run_kwargs):
+    """Run ``sc`` at 4× real time on a fresh virtual channel; the run's summary, the wall
+    time it started and each frame a listener received with its wall arrival time."""
+    config = resolve_bus_config("virtual", f"paced-{time.monotonic_ns()}")
     arrivals = []
     listen = open_bus(config)
     notifier = can.Notifier(listen, [lambda msg: arrivals.append((time.monotonic(), msg))])
     bus = open_bus(config, preserve_timestamps=True)
     try:
         start = time.monotonic()
-        run_on_bus(Emulator(sc, codec), bus, sc.simulation.duration_s, speed=4.0)
+        summary = run_on_bus(Emulator(sc, codec), bus, sc.simulation.duration_s, speed=4.0, **run_kwargs)
         time.sleep(0.05)
     finally:
         notifier.stop()
         bus.shutdown()
         listen.shutdown()
+    return summary, start, arrivals
+
+
+def test_real_time_pacing_follows_absolute_deadlines(noiseless, codec):
+    """At 4× real time, every instant is sent on its deadline: no drift accumulates."""
+    _, start, arrivals = paced_arrivals(with_overrides(noiseless, simulation={"duration_s": 4.0}), codec)
     rx = Receiver(codec)
     gyro = [(wall, rx.accept(m)) for wall, m in arrivals if m.arbitration_id == 0x0A0]
     # The clock starts with the first instant (after the emulator's start-up, ``start``).
@@ -201,12 +207,6 @@ def test_a_stalled_paced_run_resumes_its_pace_instead_of_bursting(noiseless, cod
     """A sender that stalls (a slow start, a paused process) sends the instants it missed
     at the pace of real boards from where it resumes, not in a burst, and counts the stall:
     a burst of frames ms apart would tell the estimator's clock fit that time runs fast."""
-    sc = with_overrides(noiseless, simulation={"duration_s": 4.0})
-    config = resolve_bus_config("virtual", f"stall-{time.monotonic_ns()}")
-    arrivals = []
-    listen = open_bus(config)
-    notifier = can.Notifier(listen, [lambda msg: arrivals.append((time.monotonic(), msg))])
-    bus = open_bus(config, preserve_timestamps=True)
     instants = [0]
 
     def stall_once():  # after the 10th instant's frames, 0.6 s of nothing
@@ -214,15 +214,8 @@ def test_a_stalled_paced_run_resumes_its_pace_instead_of_bursting(noiseless, cod
         if instants[0] == 10:
             time.sleep(0.6)
 
-    try:
-        summary = run_on_bus(
-            Emulator(sc, codec), bus, sc.simulation.duration_s, speed=4.0, after_send=(stall_once,)
-        )
-        time.sleep(0.05)
-    finally:
-        notifier.stop()
-        bus.shutdown()
-        listen.shutdown()
+    sc = with_overrides(noiseless, simulation={"duration_s": 4.0})
+    summary, _, arrivals = paced_arrivals(sc, codec, after_send=(stall_once,))
     gyro_walls = np.array([wall for wall, m in arrivals if m.arbitration_id == 0x0A0])
     gaps = np.diff(gyro_walls)
     assert summary.stalls == 1 and 0.5 < summary.stalled_s < 0.65

@@ -9,33 +9,17 @@ from estimator.config import load_filter
 from estimator.core import Estimator, WarmStart
 from estimator.metrics import convergence_time_s, interpolate_truth
 from estimator.node import RowCollector
+from estimator.robustness import TruthInMemory
 from hil.codec import Codec, Receiver
 from hil.quaternion import attitude_error_deg, quat_conj, quat_from_axis_angle, quat_mul
 from hil.scenario import with_overrides
 from sim_bus.emulator import Emulator
 
 
-class TruthTap:
-    """Collects the emulator's truth samples in memory (a TruthWriter stand-in with the same call)."""
-
-    def __init__(self):
-        self.t, self.q, self.w = [], [], []
-
-    def write_row(self, values):  # TRUTH_COLUMNS: t, q0..q3, ω, ...
-        self.t.append(values[0])
-        self.q.append(values[1:5])
-        self.w.append(values[5:8])
-
-    def as_truth(self):
-        q, w = np.array(self.q), np.array(self.w)
-        return {"t_s": np.array(self.t), **{f"q{i}": q[:, i] for i in range(4)},
-                **{f"omega_{a}_rad_s": w[:, i] for i, a in enumerate("xyz")}}  # fmt: skip
-
-
 def run_filter(sc, cfg, warm, *, on_step=None):
     """Frames straight from the emulator into the estimator (the codec in between)."""
     codec = Codec.load()
-    tap = TruthTap()
+    tap = TruthInMemory()
     rx = Receiver(codec)
     rows = RowCollector()
     est = Estimator(cfg, warm_start=warm, sinks=[rows])
@@ -46,7 +30,7 @@ def run_filter(sc, cfg, warm, *, on_step=None):
                 est.process(rec)
         if on_step is not None and est.bank:
             on_step(est, tap)
-    return est, rows.array(), tap.as_truth()
+    return est, rows.array(), tap.truth()
 
 
 def test_nees_over_monte_carlo_runs_lies_in_its_chi_square_band(seed):
@@ -69,9 +53,10 @@ def test_nees_over_monte_carlo_runs_lies_in_its_chi_square_band(seed):
         def check(est, tap, pending=pending, run_nees=nees):
             if pending and est.t_s >= pending[0]:
                 h = est.best
-                dq = quat_mul(quat_conj(kernel.attitude(h.x, h.q_ref)), tap.q[-1])
+                last = tap.rows[-1]  # TRUTH_COLUMNS: t, q0..q3, ω
+                dq = quat_mul(quat_conj(kernel.attitude(h.x, h.q_ref)), last[1:5])
                 dq = dq if dq[0] >= 0 else -dq
-                e = np.concatenate([dq[1:], tap.w[-1] - h.x[3:]])
+                e = np.concatenate([dq[1:], last[5:8] - h.x[3:]])
                 run_nees[pending.pop(0)].append(e @ np.linalg.solve(h.p, e))
 
         run_filter(sc, cfg, warm, on_step=check)
