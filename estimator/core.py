@@ -300,7 +300,7 @@ class Estimator:
         self._py_counts["restarts"] += 1
         self.clock.clear()
         st = self.state
-        st[[engine.S_T, engine.S_T_INIT, engine.S_LAST_GYRO, engine.S_LAST_MAG, engine.S_NEXT_PUBLISH]] = (
+        st[[engine.S_T, engine.S_T_INIT, engine.S_LAST_GYRO, engine.S_LAST_MAG, engine.S_NEXT_PUBLISH, engine.S_STAMP]] = (
             np.nan
         )
         st[engine.S_N_BANK] = 0

@@ -40,7 +40,8 @@ S_GATED_GYRO = 13  # measurements in a row the χ² gate turned away, per sensor
 S_GATED_MAG = 14
 S_SOFT_GYRO = 15  # soft resets since a measurement of that sensor last passed the gate
 S_SOFT_MAG = 16
-N_STATE = 17
+S_STAMP = 17  # bus stamp of the last measurement used, s (NaN: none)
+N_STATE = 18
 
 # counts, by name
 COUNT_NAMES = ("gyro_updates", "mag_updates", "late", "saturated_rejected", "awaiting_clock",
@@ -79,7 +80,7 @@ INIT, CONVERGING, TRACKING, DEGRADED = 0, 1, 2, 3
 
 def new_state() -> np.ndarray:
     s = np.zeros(N_STATE)
-    s[[S_T, S_T_INIT, S_LAST_GYRO, S_LAST_MAG, S_NEXT_PUBLISH, S_TEMP_GYRO, S_T_FRAME]] = np.nan
+    s[[S_T, S_T_INIT, S_LAST_GYRO, S_LAST_MAG, S_NEXT_PUBLISH, S_TEMP_GYRO, S_T_FRAME, S_STAMP]] = np.nan
     return s
 
 
@@ -413,7 +414,11 @@ def run_block(
         n_bank = int(state[S_N_BANK])
         if n_bank == 0:
             return i, NEED_INIT
-        if t < state[S_T] - settings[G_LATE_TOL]:
+        # Late: stamped before the last measurement used, i.e. the capture's time runs back.
+        # Judged on the stamp, not on mission time: a refit of the clock that moves mission
+        # time back a few ms (jittery stamps) is no fault of the frame, which is used at the
+        # filter's time below instead of being dropped.
+        if stamps_s[i] < state[S_STAMP] - settings[G_LATE_TOL] / clock[K_RATE]:
             counts[C_LATE] += 1
             continue
         if t - state[S_T] > settings[G_MAX_GAP]:  # not propagated blind across a long gap: start again
@@ -437,6 +442,7 @@ def run_block(
             if is_mag and n_bank > 1:  # −2 log-likelihood of the innovations
                 scores[h] += nis + logdet
         state[S_T] = t
+        state[S_STAMP] = stamps_s[i]
         if n_bank == 1 and diverged(state, settings, counts, xs[0], ps[0], niss[0, 0] > gate, is_mag):
             return i + 1, NEED_RESET
         counts[C_MAG if is_mag else C_GYRO] += 1

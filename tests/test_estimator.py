@@ -10,7 +10,7 @@ from estimator.core import Estimator, WarmStart
 from estimator.metrics import convergence_time_s, interpolate_truth
 from estimator.node import RowCollector
 from estimator.robustness import TruthInMemory
-from hil.codec import Codec, Receiver
+from hil.codec import Codec, GyroRate, MagField, Receiver
 from hil.quaternion import attitude_error_deg, quat_conj, quat_from_axis_angle, quat_mul
 from hil.scenario import with_overrides
 from sim_bus.emulator import Emulator
@@ -233,6 +233,41 @@ def test_estimates_keep_their_rate_when_the_bus_stamps_jitter(seed):
     assert est.counts["late"] == 0
     assert len(stamps) == pytest.approx(10 * (stamps[-1] - stamps[0]) + 1, abs=1)
     assert gaps.min() > 0.02 and gaps.max() < 0.18, (gaps.min(), gaps.max())  # the jitter, not a slot
+
+
+def test_frames_delayed_one_by_one_are_used_and_only_a_stamp_that_runs_back_is_late(seed):
+    """A slow node (the VM, a loaded lab PC) delays each frame by its own few ms and now and
+    then stalls up to 0.2 s; the bus keeps their order. The clock fit then moves mission time
+    back a few ms at some OBC_TIME frames, which is no fault of the next frame: every
+    measurement is used. A frame stamped before the last one used (a capture whose time runs
+    back) is late: counted and not used."""
+    duration = 120.0
+    sc = with_overrides(seed, simulation={"duration_s": duration})
+    codec = Codec.load()
+    rx = Receiver(codec)
+    est = Estimator(load_filter())
+    rng = np.random.default_rng(5)
+    stamp_s = -np.inf
+    sensor_frames = 0
+    old = None
+    for _, frames in Emulator(sc, codec).frames(duration):
+        for msg in frames:
+            stall_s = rng.uniform(0.0, 0.2) if rng.random() < 0.02 else 0.0
+            stamp_s = msg.timestamp = max(stamp_s + 1e-6, msg.timestamp + rng.exponential(0.01) + stall_s)
+            rec = rx.accept(msg)
+            if rec is not None:
+                est.process(rec)
+                if isinstance(rec, (GyroRate, MagField)):
+                    sensor_frames += 1
+                    old = old or rec
+    counts = est.counts
+    assert counts["clock_frames_held"] > 0  # the stalls did move the fit
+    assert counts["late"] == 0
+    unused = counts["awaiting_temperature"] + counts["awaiting_both_sensors"]  # before the start
+    assert counts["gyro_updates"] + counts["mag_updates"] == sensor_frames - unused
+    t_before = est.t_s
+    est.process(old)  # stamped two minutes back
+    assert est.counts["late"] == 1 and est.t_s == t_before
 
 
 def test_the_clock_map_starts_again_when_the_boards_clock_jumps_and_drops_a_lone_outlier():
