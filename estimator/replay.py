@@ -12,12 +12,14 @@ from __future__ import annotations
 import gc
 import io
 import time
+import zlib
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from itertools import islice
 from pathlib import Path
 
 import can
+from can.io import blf
 
 from estimator.node import EstimatorNode
 from hil.codec import FrameBlock, frames_to_block
@@ -25,6 +27,7 @@ from hil.errors import HilError
 
 BLOCK_FRAMES = 4096  # big enough to make the per-call cost vanish, small enough to stay in cache
 MAX_LINE_CHARS = 4096  # a text capture's line; candump's longest (CAN FD, 64 bytes) is ~170
+MAX_BLF_OBJECT_BYTES = 16 * 2**20  # a BLF object, packed or unpacked; loggers write 128 KiB containers
 
 
 class _BoundedLines:
@@ -49,6 +52,62 @@ class _BoundedLines:
         return getattr(self._file, name)
 
 
+class _BoundedReads:
+    """A binary file that refuses a read of no stated size or of more than
+    MAX_BLF_OBJECT_BYTES: python-can's BLF reader reads each object whole, by the size its
+    header claims (a size below the header's own reads the rest of the file)."""
+
+    def __init__(self, file: io.BufferedIOBase) -> None:
+        self._file = file
+
+    def read(self, size: int = -1) -> bytes:
+        if not 0 <= size <= MAX_BLF_OBJECT_BYTES:
+            raise blf.BLFParseError(f"an object of {size} bytes at byte {self._file.tell()}")
+        return self._file.read(size)
+
+    def __getattr__(self, name: str) -> object:  # tell(), close(), closed, … of the file itself
+        return getattr(self._file, name)
+
+
+class _BoundedBLFReader(can.BLFReader):
+    """python-can's BLF reader with its memory bounded: each container unpacked to at most
+    MAX_BLF_OBJECT_BYTES (python-can unpacks it whole, so a zlib bomb of a few hundred kB
+    would take gigabytes) and the part of an object carried over to the next container too."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(_BoundedReads(path.open("rb")))
+
+    def __iter__(self) -> Iterator[can.Message]:
+        # python-can 4.6's BLFReader.__iter__, with the two bounds added
+        header = blf.OBJ_HEADER_BASE_STRUCT
+        while True:
+            at = self.file.tell()
+            data = self.file.read(header.size)
+            if not data:
+                break
+            signature, _, _, obj_size, obj_type = header.unpack(data)
+            if signature != b"LOBJ":
+                raise blf.BLFParseError(f"no object at byte {at}")
+            obj_data = self.file.read(obj_size - header.size)
+            self.file.read(obj_size % 4)  # padding
+            if obj_type != blf.LOG_CONTAINER:
+                continue
+            method, _ = blf.LOG_CONTAINER_STRUCT.unpack_from(obj_data)
+            packed = obj_data[blf.LOG_CONTAINER_STRUCT.size :]
+            if method == blf.NO_COMPRESSION:
+                data = packed
+            elif method == blf.ZLIB_DEFLATE:
+                data = zlib.decompressobj().decompress(packed, MAX_BLF_OBJECT_BYTES + 1)
+            else:
+                continue  # a compression python-can does not know either
+            if len(data) > MAX_BLF_OBJECT_BYTES:
+                raise blf.BLFParseError(f"the container at byte {at} unpacks to more than {MAX_BLF_OBJECT_BYTES} bytes")
+            yield from self._parse_container(data)
+            if len(self._tail) > MAX_BLF_OBJECT_BYTES:
+                raise blf.BLFParseError(f"an object at byte {at} spans more than {MAX_BLF_OBJECT_BYTES} bytes")
+        self.stop()
+
+
 @contextmanager
 def _reader(path: str | Path) -> Iterator[Iterator[can.Message]]:
     """python-can's reader of a capture, its format's errors turned into one clear line."""
@@ -56,7 +115,7 @@ def _reader(path: str | Path) -> Iterator[Iterator[can.Message]]:
     if not path.is_file():
         raise HilError(f"{path}: no such capture file")
     try:
-        reader = can.LogReader(str(path))
+        reader = _BoundedBLFReader(path) if path.suffix.lower() == ".blf" else can.LogReader(str(path))
     except Exception as exc:  # python-can's readers raise what their format's parser raises
         raise HilError(f"{path}: cannot open capture ({exc})") from None
     if isinstance(getattr(reader, "file", None), io.TextIOBase):

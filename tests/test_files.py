@@ -2,16 +2,21 @@
 the readable part used; a recording cut by SIGKILL is readable up to its last second; a
 full disk is one line; input files are bounded in size."""
 
+import contextlib
 import os
 import subprocess
 import sys
 import time
+import tracemalloc
+import zlib
 from pathlib import Path
 
 import can
 import pytest
+from can.io import blf
 
 from estimator.node import read_estimates
+from estimator.replay import MAX_BLF_OBJECT_BYTES, read_blocks
 from hil.cli import main
 from hil.errors import ScenarioError
 from hil.scenario import MAX_TOML_BYTES, load_scenario
@@ -112,3 +117,58 @@ def test_a_capture_line_longer_than_any_frame_is_refused_without_reading_it_whol
     assert err.startswith(
         f"hil replay: error: {hostile}: unreadable after frame 100 (ValueError: a line longer than 4096"
     )
+
+
+def _blf_container(packed: bytes, unpacked_size: int) -> bytes:
+    """One BLF LOG_CONTAINER object, zlib-packed (the layout python-can writes)."""
+    body = blf.LOG_CONTAINER_STRUCT.pack(blf.ZLIB_DEFLATE, unpacked_size) + packed
+    size = blf.OBJ_HEADER_BASE_STRUCT.size + len(body)
+    header = blf.OBJ_HEADER_BASE_STRUCT.pack(b"LOBJ", blf.OBJ_HEADER_BASE_STRUCT.size, 1, size, blf.LOG_CONTAINER)
+    return header + body + b"\0" * (size % 4)
+
+
+def _peak_bytes(read) -> int:
+    tracemalloc.start()
+    with contextlib.suppress(Exception):  # the bomb's own error
+        read()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak
+
+
+def test_a_blf_zlib_bomb_is_refused_within_bounded_memory(capture, tmp_path, capsys):
+    """A container of 256 MiB of zeros packs to ~250 kB. python-can unpacks it whole; the
+    replay stops at it with one line, having held at most a few times MAX_BLF_OBJECT_BYTES,
+    and the frames before it are used."""
+    zeros = 256 * 2**20
+    z = zlib.compressobj(9)
+    packed = b"".join(z.compress(bytes(2**20)) for _ in range(zeros // 2**20)) + z.flush()
+    bomb = tmp_path / "bomb.blf"
+    good = (capture / "cap.blf").read_bytes()
+    bomb.write_bytes(good + _blf_container(packed, zeros))
+    at = len(good)
+
+    rc, err, t = replay(bomb, tmp_path / "out", capsys)
+    assert rc == 2 and len(err.splitlines()) == 1
+    assert f"{bomb}: unreadable after frame " in err
+    assert f"the container at byte {at} unpacks to more than {MAX_BLF_OBJECT_BYTES} bytes" in err
+    assert t[-1] > 110  # the whole two minutes before it
+
+    ours = _peak_bytes(lambda: sum(1 for _ in read_blocks(bomb)))
+    theirs = _peak_bytes(lambda: sum(1 for _ in can.BLFReader(str(bomb))))
+    assert theirs > zeros  # the bomb is one: python-can's own reader holds all of it
+    print(f"peak: ours {ours / 2**20:.1f} MiB, python-can's {theirs / 2**20:.1f} MiB")
+    assert ours < 3 * MAX_BLF_OBJECT_BYTES, ours
+
+
+def test_a_blf_object_of_an_impossible_size_is_refused_before_it_is_read(capture, tmp_path, capsys):
+    """An object header claiming less than its own size would make python-can read the rest
+    of the file at once; one claiming gigabytes would read that much."""
+    good = (capture / "cap.blf").read_bytes()
+    for name, size in (("small", 4), ("huge", 2**32 - 1)):
+        bad = tmp_path / f"{name}.blf"
+        bad.write_bytes(good + blf.OBJ_HEADER_BASE_STRUCT.pack(b"LOBJ", 16, 1, size, blf.LOG_CONTAINER))
+        rc, err, t = replay(bad, tmp_path / name, capsys)
+        assert rc == 2 and len(err.splitlines()) == 1
+        assert f"{bad}: unreadable after frame " in err and f"an object of {size - 16} bytes at byte" in err
+        assert t[-1] > 110
