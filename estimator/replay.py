@@ -24,9 +24,9 @@ from can.io import blf
 from estimator.node import EstimatorNode
 from hil.codec import FrameBlock, frames_to_block
 from hil.errors import HilError
+from hil.textio import MAX_LINE_CHARS  # also a text capture's: candump's longest (CAN FD, 64 bytes) is ~170
 
 BLOCK_FRAMES = 4096  # big enough to make the per-call cost vanish, small enough to stay in cache
-MAX_LINE_CHARS = 4096  # a text capture's line; candump's longest (CAN FD, 64 bytes) is ~170
 MAX_BLF_OBJECT_BYTES = 16 * 2**20  # a BLF object, packed or unpacked; loggers write 128 KiB containers
 
 

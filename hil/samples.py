@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import csv
 import math
+from array import array
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,7 @@ import numpy as np
 from hil.bus import SafeWriter, check_record_path
 from hil.codec import Codec, GyroHk, GyroRate, MagField, MagHk, ObcTime
 from hil.errors import HilError
+from hil.textio import bounded_lines
 
 COLUMNS = (
     "t_s",
@@ -54,18 +56,19 @@ def read_samples(path: str | Path) -> dict[str, np.ndarray]:
     except OSError as exc:
         raise HilError(f"{path}: cannot read ({exc.strerror})") from None
     with f:
-        reader = csv.reader(f)
+        reader = csv.reader(bounded_lines(f, path))
         header = [h.strip() for h in next(reader, [])]
         missing = [c for c in COLUMNS if c not in header]
         if missing:
             raise HilError(f"{path}, line 1: no column {missing[0]!r} (expected {', '.join(COLUMNS)})")
         index = [header.index(c) for c in COLUMNS]
-        rows: list[list[float]] = []
+        rows = array("d")  # 8 bytes a value: never more memory than the file's own size
+        n_rows = 0
         last_t = -math.inf
         for line, row in enumerate(reader, start=2):
             if not row or all(not cell.strip() for cell in row):
                 continue
-            if len(rows) >= MAX_ROWS:
+            if n_rows >= MAX_ROWS:
                 raise HilError(f"{path}, line {line}: more than {MAX_ROWS:,} rows")
             try:
                 values = [float(row[i]) for i in index]
@@ -77,10 +80,11 @@ def read_samples(path: str | Path) -> dict[str, np.ndarray]:
                 raise HilError(f"{path}, line {line}: not a number ({exc})") from None
             _check(path, line, values, last_t)
             last_t = values[0]
-            rows.append(values)
-    if not rows:
+            rows.extend(values)
+            n_rows += 1
+    if not n_rows:
         raise HilError(f"{path}: no sample rows after the header")
-    data = np.array(rows)
+    data = np.frombuffer(rows, dtype=float).reshape(n_rows, len(COLUMNS))
     return {c: data[:, i] for i, c in enumerate(COLUMNS)}
 
 

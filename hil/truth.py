@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import warnings
 from dataclasses import asdict
 from pathlib import Path
 from typing import IO
@@ -31,6 +32,7 @@ from hil.orbit import (
 )
 from hil.quaternion import dcm_orb2b
 from hil.scenario import Scenario
+from hil.textio import bounded_lines
 
 
 @jit
@@ -213,21 +215,23 @@ def truth_metadata(sc: Scenario) -> dict[str, object]:
 def read_truth(csv_path: str | Path) -> dict[str, np.ndarray]:
     """Columns of a truth CSV as arrays, keyed by :data:`TRUTH_COLUMNS` names.
 
-    A file cut short by a crash is read up to its last complete row.
+    Streamed (the arrays are all it holds); a file cut short by a crash is read up to its
+    last complete row.
     """
     path = Path(csv_path)
     try:
-        lines = path.read_text(encoding="utf-8").splitlines()
+        with open(path, encoding="utf-8") as f:
+            lines = bounded_lines(f, path)
+            header = next(lines, "").rstrip("\n").split(",")
+            missing = [c for c in ("t_s", "q0", "q1", "q2", "q3", "omega_x_rad_s") if c not in header]
+            if missing:
+                raise HilError(f"{path}: not a truth file (no column {missing[0]!r} in its first line)")
+            complete = (ln for ln in lines if ln.count(",") == len(header) - 1)
+            with warnings.catch_warnings():  # no rows at all: said below
+                warnings.simplefilter("ignore", UserWarning)
+                data = np.loadtxt(complete, delimiter=",", ndmin=2).reshape(-1, len(header))
     except (OSError, UnicodeDecodeError) as exc:
         raise HilError(f"{path}: cannot read truth file ({getattr(exc, 'strerror', None) or exc})") from None
-    header = lines[0].split(",") if lines else []
-    missing = [c for c in ("t_s", "q0", "q1", "q2", "q3", "omega_x_rad_s") if c not in header]
-    if missing:
-        raise HilError(f"{path}: not a truth file (no column {missing[0]!r} in its first line)")
-    rows = [ln.split(",") for ln in lines[1:]]
-    rows = [r for r in rows if len(r) == len(header)]
-    try:
-        data = np.array(rows, dtype=float).reshape(-1, len(header))
     except ValueError as exc:
         raise HilError(f"{path}: a truth row is not numeric ({exc})") from None
     if len(data) < 2:

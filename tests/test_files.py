@@ -12,6 +12,7 @@ import zlib
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 from can.io import blf
 
@@ -20,6 +21,8 @@ from estimator.replay import MAX_BLF_OBJECT_BYTES, read_blocks
 from hil.cli import main
 from hil.errors import ScenarioError
 from hil.scenario import MAX_TOML_BYTES, load_scenario
+from hil.textio import MAX_LINE_CHARS
+from hil.truth import read_truth
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -172,3 +175,37 @@ def test_a_blf_object_of_an_impossible_size_is_refused_before_it_is_read(capture
         assert rc == 2 and len(err.splitlines()) == 1
         assert f"{bad}: unreadable after frame " in err and f"an object of {size - 16} bytes at byte" in err
         assert t[-1] > 110
+
+
+@pytest.mark.parametrize("kind", ["truth", "samples"])
+def test_a_truth_or_sample_table_with_an_endless_line_is_refused_naming_the_line(capture, tmp_path, capsys, kind):
+    """``--truth`` files (replay, tune) and ``hil convert``'s tables are streamed line by line,
+    none longer than MAX_LINE_CHARS, so one endless line is an error, not a memory fill."""
+    if kind == "truth":
+        lines = (capture / "cap.truth.csv").read_text().splitlines()
+    else:
+        header = "t_s,gyro_x_rad_s,gyro_y_rad_s,gyro_z_rad_s,mag_x_ut,mag_y_ut,mag_z_ut,temp_degc"
+        lines = [header] + [f"{0.05 * i:.2f},0.01,0.02,0.03,20.0,-5.0,30.0,21.0" for i in range(1, 200)]
+    lines.insert(50, "1," * 5_000_000)  # 10 MB on line 51
+    hostile = tmp_path / f"hostile.{kind}.csv"
+    hostile.write_text("\n".join(lines) + "\n")
+    if kind == "truth":
+        args = ["replay", str(capture / "cap.log"), "--truth", str(hostile), "--rerun", "none", "-o", str(tmp_path / "o")]
+    else:
+        args = ["convert", str(hostile), "-o", str(tmp_path / "x.log")]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"hil {args[0]}: error: {hostile}, line 51: longer than {MAX_LINE_CHARS} characters", err
+
+
+def test_a_truth_file_streamed_keeps_every_complete_row_of_a_cut_one(capture, tmp_path):
+    """A truth file cut mid-row by a crash: every row before the cut, as the whole file has them."""
+    whole = read_truth(capture / "cap.truth.csv")
+    text = (capture / "cap.truth.csv").read_text()
+    cut = tmp_path / "cut.truth.csv"
+    cut.write_text(text[: len(text) // 2 + 7])
+    part = read_truth(cut)
+    n = len(part["t_s"])
+    assert 0.4 * len(whole["t_s"]) < n < 0.6 * len(whole["t_s"])
+    for name, column in part.items():
+        np.testing.assert_array_equal(column, whole[name][:n])
