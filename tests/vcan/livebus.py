@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -14,6 +15,10 @@ from estimator.core import ROW_FIELDS
 from estimator.node import read_estimates
 
 BUS = ("-i", "socketcan", "-c", "vcan0")
+# util-linux's setpriv: exec with no capabilities at all, none to gain back (root's are
+# otherwise restored at exec). A uid of 0 then grants nothing beyond owning root's files.
+NO_CAPABILITIES = ("setpriv", "--bounding-set", "-all", "--inh-caps", "-all", "--ambient-caps", "-all",
+                   "--securebits", "+noroot,+noroot_locked", "--")  # fmt: skip
 
 
 def hil(*args: str) -> list[str]:
@@ -32,10 +37,13 @@ class Live:
     def __init__(self) -> None:
         self.procs: list[subprocess.Popen] = []
 
-    def start_service(self, out: Path, *extra: str) -> subprocess.Popen:
-        """``hil estimate`` on vcan0, returned once it says it listens (after its warm-up)."""
-        proc = subprocess.Popen(hil("estimate", *BUS, "--rerun", "none", "-o", str(out), *extra),
-                                stderr=subprocess.PIPE, text=True)  # fmt: skip
+    def start_service(self, out: Path, *extra: str, unprivileged: bool = False) -> subprocess.Popen:
+        """``hil estimate`` on vcan0, returned once it says it listens (after its warm-up).
+        ``unprivileged``: without any capability when we are root (the VM is)."""
+        cmd = hil("estimate", *BUS, "--rerun", "none", "-o", str(out), *extra)
+        if unprivileged and os.geteuid() == 0:
+            cmd = [*NO_CAPABILITIES, *cmd]
+        proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
         self.procs.append(proc)
         line = proc.stderr.readline()
         assert "listening" in line, line + proc.stderr.read()
@@ -46,6 +54,12 @@ class Live:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(120) == 0, proc.stderr.read()
         return json.loads((out / "stats.json").read_text())
+
+    @staticmethod
+    def capabilities_of(proc: subprocess.Popen) -> dict[str, int]:
+        """A running process's capability sets (CapEff, CapPrm, ...), from /proc."""
+        status = Path(f"/proc/{proc.pid}/status").read_text().splitlines()
+        return {k: int(v, 16) for k, v in (line.split(":\t") for line in status if line.startswith("Cap"))}
 
     def run(self, *cmd: str, timeout: float = 600) -> subprocess.CompletedProcess:
         done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)

@@ -1,6 +1,8 @@
 """The vcan suite: the real SocketCAN path on a kernel vcan0 (inside ci/vcan/vm.py's VM
 when this host's kernel has no CAN). `make test-vcan` runs it."""
 
+import dataclasses
+import json
 import time
 from pathlib import Path
 
@@ -10,6 +12,7 @@ from livebus import BUS, attitude_errors_deg, hil, rms, rows_of
 
 from estimator.config import load_filter
 from estimator.pipeline import run_in_process
+from estimator.robustness import compare
 from hil.codec import AttStatus, Codec
 from hil.monitor import BusMonitor
 from hil.scenario import with_overrides
@@ -23,9 +26,13 @@ pytestmark = pytest.mark.skipif(
 def test_emulate_and_estimate_as_separate_processes_match_the_in_process_run(seed, tmp_path, live):
     """``hil emulate`` and ``hil estimate`` on vcan0 with kernel timestamps, a third python-can
     listener decoding the estimates: the accuracy is the in-process run's of the same
-    scenario and duration (the same frames, the same seed), from 30 s on."""
+    scenario and duration (the same frames, the same seed), from 30 s on. The service runs
+    with no privilege (no capability at all): a raw CAN socket needs none, only making
+    vcan0 does."""
     duration, speed = 90.0, 1.5
-    service = live.start_service(tmp_path / "est")
+    service = live.start_service(tmp_path / "est", unprivileged=True)
+    caps = live.capabilities_of(service)
+    assert caps["CapEff"] == caps["CapPrm"] == 0, caps
     bus = can.Bus(interface="socketcan", channel="vcan0")
     monitor = BusMonitor(Codec.load(), keep=(AttStatus,))
     notifier = can.Notifier(bus, [monitor])
@@ -60,20 +67,31 @@ def test_emulate_and_estimate_as_separate_processes_match_the_in_process_run(see
     assert rms(live_err) < 1.2 * rms(inproc_err) + 0.1, (rms(live_err), rms(inproc_err))
 
 
-def test_a_bus_off_under_the_service_is_reopened_and_said_once(tmp_path, live):
+def test_a_bus_off_under_the_service_is_reopened_and_said_once(seed, tmp_path, live):
     """The emulator's bus_off fault takes vcan0 down for 3 s (what the nodes see of a
     controller gone bus-off that restarts): the service says so once, reopens the bus with
-    back-off when it is back, says that once, and goes on estimating from the frames after."""
+    back-off when it is back, says that once, and goes on estimating from the frames after,
+    back to the error of the in-process run without the fault (the figures ``hil faults``
+    gives for the other faults, in bus_off.json)."""
+    duration, speed, start_s, end_s = 90.0, 1.5, 20.0, 23.0
     service = live.start_service(tmp_path / "est")
-    done = live.run(
-        *hil("emulate", *BUS, "-d", "30", "--speed", "1", "--fault", "bus_off:start_s=10,end_s=13")
-    )
+    fault = f"bus_off:start_s={start_s},end_s={end_s}"
+    emulate = ("emulate", *BUS, "-d", str(duration), "--speed", str(speed), "--record", str(tmp_path / "cap.log"))
+    done = live.run(*hil(*emulate, "--fault", fault))
     assert "send errors" in done.stdout  # the boards' frames while the link was down: counted, not fatal
     time.sleep(1.0)
     stats = live.stop_service(service, tmp_path / "est")
     said = service.stderr.read()
     assert said.count("reopening it, with back-off") == 1 and said.count("reopened after") == 1, said
     assert stats["bus_reopens"] == 1
-    t = rows_of(tmp_path / "est")[:, 0]
-    assert t.max() > 25.0  # estimates from the frames after the outage
     assert stats["lost"], stats  # the frames not sent meanwhile, counted as lost by SEQ
+
+    truth = read_truth(tmp_path / "cap.truth.csv")
+    clean = run_in_process(with_overrides(seed, simulation={"duration_s": duration}), load_filter(),
+                           tmp_path / "clean", rerun_target=None)  # fmt: skip
+    assert clean.node_stats["lost"] == {}
+    result = compare("bus_off, 3 s (vcan0, cold start)", (rows_of(tmp_path / "est"), truth, stats["estimator"]),
+                     (rows_of(tmp_path / "clean"), truth, {}), start_s, end_s, duration)  # fmt: skip
+    (tmp_path / "bus_off.json").write_text(json.dumps(dataclasses.asdict(result), indent=2))
+    print(result)
+    assert result.recovery_s < duration - end_s - 10.0, result  # back for good, well before the end
