@@ -94,6 +94,9 @@ class Service:
     reset_after_gated: int = spec(lo=1, default=20)
     # Measurements this far apart (every sensor silent): start again rather than propagate blind.
     max_gap_s: float = spec(lo=0.1, default=60.0)
+    # A sensor repeating its exact reading this many times in a row is stuck: not used until
+    # it changes. 0: off (for a board whose noise is below its resolution, e.g. at rest).
+    stuck_after: int = spec(lo=0, default=20)
 
 
 @dataclass(frozen=True, kw_only=True)

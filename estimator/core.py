@@ -171,7 +171,7 @@ class Estimator:
         self.settings = np.array([1.0 / sv.publish_rate_hz, sv.stale_timeout_s, sv.track_sigma_deg,
                                   sv.late_tolerance_s, SATURATED_GYRO_RAD_S, SATURATED_MAG_UT,
                                   self.model.gyro_ref_temp_degc, sv.gate_nis, sv.reset_after_gated, sv.max_gap_s,
-                                  *np.diag(self._start_p())[[0, 3]]])  # fmt: skip
+                                  sv.stuck_after, *np.diag(self._start_p())[[0, 3]]])  # fmt: skip
         self._mats, self._vecs = kernel.new_workspace()
         # The bank of hypotheses, the first state[S_N_BANK] rows of these.
         m = max(1, cfg.init.hypotheses)

@@ -41,19 +41,24 @@ S_GATED_MAG = 14
 S_SOFT_GYRO = 15  # soft resets since a measurement of that sensor last passed the gate
 S_SOFT_MAG = 16
 S_STAMP = 17  # bus stamp of the last measurement used, s (NaN: none)
-N_STATE = 18
+S_REPEATS_GYRO = 18  # how many readings in a row were the one before, exactly, per sensor
+S_REPEATS_MAG = 19
+S_Z_GYRO = 20  # the last reading (3), per sensor (NaN: none)
+S_Z_MAG = 23
+N_STATE = 26
 
 # counts, by name
 COUNT_NAMES = ("gyro_updates", "mag_updates", "late", "saturated_rejected", "awaiting_clock",
                "awaiting_temperature", "estimate_frames_ignored", "clock_jumps", "clock_frames_held", "gated_gyro",
-               "gated_mag", "divergence_resets", "divergence_restarts", "non_finite_resets", "gap_resets")  # fmt: skip
+               "gated_mag", "divergence_resets", "divergence_restarts", "non_finite_resets", "gap_resets", "stuck_gyro",
+               "stuck_mag")  # fmt: skip
 (C_GYRO, C_MAG, C_LATE, C_SATURATED, C_AWAIT_CLOCK, C_AWAIT_TEMP, C_IGNORED, C_CLOCK_JUMPS, C_CLOCK_HELD, C_GATED_GYRO,
- C_GATED_MAG, C_DIVERGED, C_RESTARTED, C_NON_FINITE, C_GAP) = range(len(COUNT_NAMES))  # fmt: skip
+ C_GATED_MAG, C_DIVERGED, C_RESTARTED, C_NON_FINITE, C_GAP, C_STUCK_GYRO, C_STUCK_MAG) = range(len(COUNT_NAMES))  # fmt: skip
 SOFT_RESETS = 3  # soft resets in a row that did not bring the estimate back: start again from cold
 
 # settings (from the filter file's [service]), see settings_array
 (G_PUBLISH_PERIOD, G_STALE_TIMEOUT, G_TRACK_SIGMA, G_LATE_TOL, G_SAT_GYRO, G_SAT_MAG, G_REF_TEMP, G_GATE_NIS,
- G_RESET_AFTER, G_MAX_GAP, G_P0_ATT, G_P0_RATE) = range(12)  # fmt: skip
+ G_RESET_AFTER, G_MAX_GAP, G_STUCK_AFTER, G_P0_ATT, G_P0_RATE) = range(13)  # fmt: skip
 
 # clock: [n, head, ref stamp, offset, rate, last mission time, held-back stamp and mission
 # time (NaN: none), frames held in a row, stamps (W), mission times (W)]
@@ -81,6 +86,7 @@ INIT, CONVERGING, TRACKING, DEGRADED = 0, 1, 2, 3
 def new_state() -> np.ndarray:
     s = np.zeros(N_STATE)
     s[[S_T, S_T_INIT, S_LAST_GYRO, S_LAST_MAG, S_NEXT_PUBLISH, S_TEMP_GYRO, S_T_FRAME, S_STAMP]] = np.nan
+    s[S_Z_GYRO : S_Z_GYRO + 3] = s[S_Z_MAG : S_Z_MAG + 3] = np.nan
     return s
 
 
@@ -302,6 +308,21 @@ def finite_state(x: np.ndarray, p: np.ndarray) -> bool:
     return True
 
 
+@inline
+def stuck(state: np.ndarray, settings: np.ndarray, is_mag: bool, z: np.ndarray) -> bool:
+    """A sensor whose reading repeats exactly, on all three axes, G_STUCK_AFTER times in a
+    row is stuck (a hung board resending its last sample). Its frames are valid, so only
+    this catches it. At the seed boards' noise (30 LSB gyro, 176 LSB magnetometer) a live
+    sensor repeats a 3-axis reading about once in a million. 0: never stuck."""
+    last = S_Z_MAG if is_mag else S_Z_GYRO
+    repeats = S_REPEATS_MAG if is_mag else S_REPEATS_GYRO
+    same = z[0] == state[last] and z[1] == state[last + 1] and z[2] == state[last + 2]
+    state[repeats] = state[repeats] + 1.0 if same else 0.0
+    for j in range(3):
+        state[last + j] = z[j]
+    return settings[G_STUCK_AFTER] > 0.0 and state[repeats] >= settings[G_STUCK_AFTER]
+
+
 @jit
 def diverged(state, settings, counts, x, p, gated: bool, is_mag: bool) -> bool:
     """After a step of the one filter: count a gated measurement (FLAGS MEAS_REJECTED), and
@@ -401,6 +422,9 @@ def run_block(
         if max(abs(z[0]), abs(z[1]), abs(z[2])) >= limit - 1e-9:  # beyond the range: not used
             counts[C_SATURATED] += 1
             state[S_REJECTED] = 1.0
+            continue
+        if stuck(state, settings, kind == KIND_MAG, z):  # not used: the sensor goes stale (DEGRADED)
+            counts[C_STUCK_MAG if kind == KIND_MAG else C_STUCK_GYRO] += 1
             continue
         t = clock_time(clock, stamps_s[i])
         if kind == KIND_GYRO:

@@ -155,6 +155,7 @@ class Recorder:
                 f"{self.path}: cannot write capture ({getattr(exc, 'strerror', None) or exc})"
             ) from None
         self.count = 0
+        self.receive_errors = 0  # the bus errored or was down (bus-off) while it was read
         self._held: list[can.Message] = []
 
     def drain(self) -> None:
@@ -170,7 +171,12 @@ class Recorder:
         deadline = time.monotonic() + timeout_s
         received = []
         while True:
-            msg = self.bus.recv(timeout=max(0.0, deadline - time.monotonic()))
+            try:
+                msg = self.bus.recv(timeout=max(0.0, deadline - time.monotonic()))
+            except (can.CanError, OSError):  # nothing to record while it is down; the socket serves again after
+                self.receive_errors += 1
+                time.sleep(max(0.0, deadline - time.monotonic()))
+                break
             if msg is None:
                 break
             received.append(msg)

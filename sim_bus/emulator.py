@@ -161,6 +161,7 @@ class RunSummary:
     stalled_s: float = 0.0  # wall time those stalls took
     interrupted: bool = False
     recorded: int = 0
+    record_errors: int = 0  # the recorder's bus errored or was down while it read
 
     @property
     def frames_sent(self) -> int:
@@ -239,4 +240,5 @@ def run_on_bus(
     summary.wall_time_s = time.monotonic() - started
     if recorder is not None:
         summary.recorded = recorder.count
+        summary.record_errors = recorder.receive_errors
     return summary

@@ -16,7 +16,7 @@ from hil.scenario import with_overrides
 from sim_bus.faults import Fault
 
 MODE, FLAGS = ROW_FIELDS.index("mode"), ROW_FIELDS.index("flags")
-DEGRADED, GYRO_STALE, MEAS_REJECTED, RESET = 3, 0x01, 0x04, 0x08  # ICD ATT_STATUS
+DEGRADED, GYRO_STALE, MAG_STALE, MEAS_REJECTED, RESET = 3, 0x01, 0x02, 0x04, 0x08  # ICD ATT_STATUS
 
 
 @pytest.fixture(scope="module")
@@ -31,6 +31,13 @@ def clean(base):
 
 def faulted(base, *faults):
     return run_case(dataclasses.replace(base, faults=faults), load_filter(), Codec.load())
+
+
+def test_live_sensors_never_trip_the_repeat_check(base, clean):
+    """The clean run's 12,000 readings of noisy boards: none taken for stuck, each used."""
+    counts = clean[2]
+    assert counts.get("stuck_gyro", 0) == counts.get("stuck_mag", 0) == 0
+    assert counts["gyro_updates"] + counts["mag_updates"] >= 2 * 10 * 600 - 2
 
 
 def test_gyro_spikes_are_gated_one_for_one_and_leave_the_attitude_as_clean(base, clean):
@@ -59,18 +66,43 @@ def test_without_the_gate_the_same_spikes_pull_the_attitude_off(base, clean):
     assert r.max_error_in_fault_deg > r.clean_error_after_deg + 1.0
 
 
-def test_a_stuck_magnetometer_resets_the_filter_which_converges_again_after(seed):
-    """A magnetometer stuck for 100 s: its readings soon disagree with the estimate beyond
-    the gate, the filter is declared diverged and reset (FLAGS RESET; from cold once resets
-    of P alone do not bring it back), and once the sensor recovers the attitude comes back
-    to the clean run's."""
+def test_a_stuck_magnetometer_is_caught_by_its_repeats_and_not_used(seed):
+    """A magnetometer stuck for 100 s sends valid frames of one reading. From its
+    ``stuck_after``-th repeat it is not used: MAG_STALE and DEGRADED once the stale timeout
+    passes, the filter propagates on the gyro and the model meanwhile, nothing is reset, and
+    its first fresh reading after brings the attitude back to the clean run's."""
     base = with_overrides(seed, simulation={"duration_s": 900.0})
-    clean = run_case(base, load_filter(), Codec.load())
+    cfg = load_filter()
+    clean = run_case(base, cfg, Codec.load())
     run = faulted(base, Fault(kind="stuck", sensor="mag", start_s=150, end_s=250))
     r = compare("mag stuck", run, clean, 150, 250, 900)
     rows, _, counts = run
+    window = 100 * int(seed.mag.rate_hz)  # the frames in [150, 250)
+    assert counts["stuck_mag"] == window - cfg.service.stuck_after  # all but the first 20 of one reading
+    assert counts.get("divergence_resets", 0) == 0  # none of it used long enough to pull the estimate off
+    t, mode, flags = rows[:, 0], rows[:, MODE].astype(int), rows[:, FLAGS].astype(int)
+    caught = (t > 150 + cfg.service.stuck_after / seed.mag.rate_hz + cfg.service.stale_timeout_s + 0.2) & (t < 250)
+    assert np.all(mode[caught] == DEGRADED) and np.all(flags[caught] & MAG_STALE)
+    assert np.all(mode[t > 252] != DEGRADED)
+    assert r.recovery_s < 15.0 and r.error_after_deg < r.clean_error_after_deg + 0.5, r
+
+
+def test_without_the_repeat_check_a_stuck_magnetometer_resets_the_filter_which_converges_again(seed):
+    """The control, ``stuck_after = 0``: the stuck readings are used, soon disagree with the
+    estimate beyond the gate, the filter is declared diverged and reset (FLAGS RESET; from
+    cold once resets of P alone do not bring it back), and only minutes after the sensor
+    recovers is the attitude back to the clean run's."""
+    base = with_overrides(seed, simulation={"duration_s": 900.0})
+    cfg = load_filter()
+    cfg = dataclasses.replace(cfg, service=dataclasses.replace(cfg.service, stuck_after=0))
+    clean = run_case(base, cfg, Codec.load())
+    run = run_case(dataclasses.replace(base, faults=(Fault(kind="stuck", sensor="mag", start_s=150, end_s=250),)),
+                   cfg, Codec.load())  # fmt: skip
+    r = compare("mag stuck, no repeat check", run, clean, 150, 250, 900)
+    rows, _, counts = run
+    assert counts.get("stuck_mag", 0) == 0
     assert counts["divergence_resets"] >= 1 and counts["gated_mag"] >= 20
-    assert not math.isnan(r.recovery_s) and r.recovery_s < 450, r
+    assert not math.isnan(r.recovery_s) and 30 < r.recovery_s < 450, r
     assert r.error_after_deg < r.clean_error_after_deg + 0.5
     assert np.all(np.isfinite(rows))
     assert np.any(rows[:, FLAGS].astype(int) & RESET)

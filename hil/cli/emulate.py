@@ -132,7 +132,8 @@ def format_summary(s: RunSummary, record: Path | None, truth_csv: Path | None) -
             f"pacing stalled {s.stalls} times ({s.stalled_s:.2f} s in all): resumed from there, no burst"
         )
     if record:
-        lines.append(f"capture: {record} ({s.recorded} frames)")
+        errors = f"; its bus was down or errored {s.record_errors} times" if s.record_errors else ""
+        lines.append(f"capture: {record} ({s.recorded} frames{errors})")
     if truth_csv:
         lines.append(f"truth:   {truth_csv}")
     return "\n".join(lines)

@@ -79,6 +79,7 @@ def test_a_bus_off_under_the_service_is_reopened_and_said_once(seed, tmp_path, l
     emulate = ("emulate", *BUS, "-d", str(duration), "--speed", str(speed), "--record", str(tmp_path / "cap.log"))
     done = live.run(*hil(*emulate, "--fault", fault))
     assert "send errors" in done.stdout  # the boards' frames while the link was down: counted, not fatal
+    assert "its bus was down or errored" in done.stdout  # and the emulator's own recorder went on after it
     time.sleep(1.0)
     stats = live.stop_service(service, tmp_path / "est")
     said = service.stderr.read()
