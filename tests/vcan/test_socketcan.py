@@ -3,6 +3,7 @@ when this host's kernel has no CAN). `make test-vcan` runs it."""
 
 import dataclasses
 import json
+import math
 import time
 from pathlib import Path
 
@@ -93,6 +94,7 @@ def test_a_bus_off_under_the_service_is_reopened_and_said_once(seed, tmp_path, l
     assert clean.node_stats["lost"] == {}
     result = compare("bus_off, 3 s (vcan0, cold start)", (rows_of(tmp_path / "est"), truth, stats["estimator"]),
                      (rows_of(tmp_path / "clean"), truth, {}), start_s, end_s, duration)  # fmt: skip
-    (tmp_path / "bus_off.json").write_text(json.dumps(dataclasses.asdict(result), indent=2))
+    figures = {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in dataclasses.asdict(result).items()}
+    (tmp_path / "bus_off.json").write_text(json.dumps(figures, indent=2))  # NaN: no estimate during the outage
     print(result)
     assert result.recovery_s < duration - end_s - 10.0, result  # back for good, well before the end
