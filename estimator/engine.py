@@ -43,9 +43,9 @@ S_SOFT_MAG = 16
 S_STAMP = 17  # bus stamp of the last measurement used, s (NaN: none)
 S_REPEATS_GYRO = 18  # how many readings in a row were the one before, exactly, per sensor
 S_REPEATS_MAG = 19
-S_Z_GYRO = 20  # the last reading (3), per sensor (NaN: none)
-S_Z_MAG = 23
-N_STATE = 26
+S_Z_GYRO = 20  # the last reading (3) and its stamp, per sensor (NaN: none)
+S_Z_MAG = 24
+N_STATE = 28
 
 # counts, by name
 COUNT_NAMES = ("gyro_updates", "mag_updates", "late", "saturated_rejected", "awaiting_clock",
@@ -86,7 +86,7 @@ INIT, CONVERGING, TRACKING, DEGRADED = 0, 1, 2, 3
 def new_state() -> np.ndarray:
     s = np.zeros(N_STATE)
     s[[S_T, S_T_INIT, S_LAST_GYRO, S_LAST_MAG, S_NEXT_PUBLISH, S_TEMP_GYRO, S_T_FRAME, S_STAMP]] = np.nan
-    s[S_Z_GYRO : S_Z_GYRO + 3] = s[S_Z_MAG : S_Z_MAG + 3] = np.nan
+    s[S_Z_GYRO : S_Z_GYRO + 4] = s[S_Z_MAG : S_Z_MAG + 4] = np.nan
     return s
 
 
@@ -309,17 +309,20 @@ def finite_state(x: np.ndarray, p: np.ndarray) -> bool:
 
 
 @inline
-def stuck(state: np.ndarray, settings: np.ndarray, is_mag: bool, z: np.ndarray) -> bool:
+def stuck(state: np.ndarray, settings: np.ndarray, is_mag: bool, z: np.ndarray, stamp_s: float) -> bool:
     """A sensor whose reading repeats exactly, on all three axes, G_STUCK_AFTER times in a
     row is stuck (a hung board resending its last sample). Its frames are valid, so only
     this catches it. At the seed boards' noise (30 LSB gyro, 176 LSB magnetometer) a live
-    sensor repeats a 3-axis reading about once in a million. 0: never stuck."""
+    sensor repeats a 3-axis reading about once in a million. 0: never stuck. A frame run
+    again (after the filter starts, or restarts) has its own stamp: not a repeat."""
     last = S_Z_MAG if is_mag else S_Z_GYRO
     repeats = S_REPEATS_MAG if is_mag else S_REPEATS_GYRO
-    same = z[0] == state[last] and z[1] == state[last + 1] and z[2] == state[last + 2]
-    state[repeats] = state[repeats] + 1.0 if same else 0.0
-    for j in range(3):
-        state[last + j] = z[j]
+    if stamp_s != state[last + 3]:
+        same = z[0] == state[last] and z[1] == state[last + 1] and z[2] == state[last + 2]
+        state[repeats] = state[repeats] + 1.0 if same else 0.0
+        for j in range(3):
+            state[last + j] = z[j]
+        state[last + 3] = stamp_s
     return settings[G_STUCK_AFTER] > 0.0 and state[repeats] >= settings[G_STUCK_AFTER]
 
 
@@ -423,7 +426,7 @@ def run_block(
             counts[C_SATURATED] += 1
             state[S_REJECTED] = 1.0
             continue
-        if stuck(state, settings, kind == KIND_MAG, z):  # not used: the sensor goes stale (DEGRADED)
+        if stuck(state, settings, kind == KIND_MAG, z, stamps_s[i]):  # not used: the sensor goes stale (DEGRADED)
             counts[C_STUCK_MAG if kind == KIND_MAG else C_STUCK_GYRO] += 1
             continue
         t = clock_time(clock, stamps_s[i])

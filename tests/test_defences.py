@@ -40,6 +40,18 @@ def test_live_sensors_never_trip_the_repeat_check(base, clean):
     assert counts["gyro_updates"] + counts["mag_updates"] >= 2 * 10 * 600 - 2
 
 
+def test_a_frame_run_again_when_the_filter_starts_is_not_taken_for_a_repeat(seed):
+    """The frame that starts the filter goes through the loop twice (before and after the
+    start); with ``stuck_after = 1`` one repeat is enough to be stuck, so that second pass
+    would drop it, and the readings after, if it counted."""
+    cfg = load_filter()
+    cfg = dataclasses.replace(cfg, service=dataclasses.replace(cfg.service, stuck_after=1))
+    _, _, counts = run_case(with_overrides(seed, simulation={"duration_s": 30.0}), cfg, Codec.load())
+    assert counts["initialisations"] == 1
+    assert counts.get("stuck_gyro", 0) == counts.get("stuck_mag", 0) == 0
+    assert counts["gyro_updates"] + counts["mag_updates"] >= 2 * 10 * 30 - 2
+
+
 def test_gyro_spikes_are_gated_one_for_one_and_leave_the_attitude_as_clean(base, clean):
     """0.2 rad/s spikes on 5 % of the gyro frames: each is turned away by the χ² gate
     (MEAS_REJECTED), none is used, and the attitude stays the clean run's."""
