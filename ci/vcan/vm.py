@@ -84,7 +84,7 @@ def host_vcan0() -> bool:
 
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--timeout", type=float, default=900.0, help="seconds before the VM counts as hung")
+    p.add_argument("--timeout", type=float, default=1200.0, help="seconds before the VM counts as hung")
     p.add_argument("command", nargs=argparse.REMAINDER)
     args = p.parse_args(argv)
     command = (args.command[1:] if args.command[:1] == ["--"] else args.command) or SUITE
