@@ -24,15 +24,16 @@ from can.io import blf
 from estimator.node import EstimatorNode
 from hil.codec import FrameBlock, frames_to_block
 from hil.errors import HilError
-from hil.textio import MAX_LINE_CHARS  # also a text capture's: candump's longest (CAN FD, 64 bytes) is ~170
+from hil.textio import read_line  # its bound serves text captures too: candump's longest line is ~170
 
 BLOCK_FRAMES = 4096  # big enough to make the per-call cost vanish, small enough to stay in cache
 MAX_BLF_OBJECT_BYTES = 16 * 2**20  # a BLF object, packed or unpacked; loggers write 128 KiB containers
 
 
 class _BoundedLines:
-    """A text capture's lines, none longer than MAX_LINE_CHARS: python-can's text readers
-    take a line whole, so a hostile file of one endless line would be read into memory."""
+    """A text capture's lines, none longer than hil.textio.MAX_LINE_CHARS: python-can's
+    text readers take a line whole, so a hostile file of one endless line would be read
+    into memory."""
 
     def __init__(self, file: io.TextIOBase) -> None:
         self._file = file
@@ -41,11 +42,9 @@ class _BoundedLines:
         return self
 
     def __next__(self) -> str:
-        line = self._file.readline(MAX_LINE_CHARS + 1)
+        line = read_line(self._file)
         if not line:
             raise StopIteration
-        if len(line) > MAX_LINE_CHARS:
-            raise ValueError(f"a line longer than {MAX_LINE_CHARS} characters")
         return line
 
     def __getattr__(self, name: str) -> object:  # close(), closed, … of the file itself
