@@ -209,26 +209,39 @@ def test_calibration_inverts_the_sensor_models_row_by_row_and_in_blocks():
     np.testing.assert_allclose(m.calibrated_mag_ut(raw_mag[2]), b_body[2], atol=1e-12)
 
 
+def run_restamped(seed, duration, restamp):
+    """The seed scenario's frames, each instant's stamps changed in place by
+    ``restamp(frames)`` (as a live bus would stamp them), through the receiver into an
+    estimator: it, and each accepted record with what the estimator made of it."""
+    sc = with_overrides(seed, simulation={"duration_s": duration})
+    codec = Codec.load()
+    rx = Receiver(codec)
+    est = Estimator(load_filter())
+    accepted = []
+    for _, frames in Emulator(sc, codec).frames(duration):
+        restamp(frames)
+        for msg in frames:
+            rec = rx.accept(msg)
+            if rec is not None:
+                accepted.append((rec, est.process(rec)))
+    return est, accepted
+
+
 def test_estimates_keep_their_rate_when_the_bus_stamps_jitter(seed):
     """On a live bus the frames of each instant arrive late by a varying few ms (the boards'
     node wakes late, the kernel stamps on receipt), so the mission times of the steps
     jitter about the publish grid: still one estimate per 0.1 s slot, none lost, no burst."""
     from hil.codec import AttQuat
 
-    duration = 60.0
-    sc = with_overrides(seed, simulation={"duration_s": duration})
-    codec = Codec.load()
-    rx = Receiver(codec)
-    est = Estimator(load_filter())
     rng = np.random.default_rng(3)
-    stamps = []
-    for _, frames in Emulator(sc, codec).frames(duration):
+
+    def wake_late(frames):
         delay_s = rng.uniform(0.0, 0.03)  # the whole instant late by the same wake-up delay
         for msg in frames:
             msg.timestamp += delay_s
-            rec = rx.accept(msg)
-            if rec is not None:
-                stamps += [r.timestamp_s for r in est.process(rec) if isinstance(r, AttQuat)]
+
+    est, accepted = run_restamped(seed, 60.0, wake_late)
+    stamps = [r.timestamp_s for _, out in accepted for r in out if isinstance(r, AttQuat)]
     gaps = np.diff(stamps)
     assert est.counts["late"] == 0
     assert len(stamps) == pytest.approx(10 * (stamps[-1] - stamps[0]) + 1, abs=1)
@@ -241,32 +254,24 @@ def test_frames_delayed_one_by_one_are_used_and_only_a_stamp_that_runs_back_is_l
     back a few ms at some OBC_TIME frames, which is no fault of the next frame: every
     measurement is used. A frame stamped before the last one used (a capture whose time runs
     back) is late: counted and not used."""
-    duration = 120.0
-    sc = with_overrides(seed, simulation={"duration_s": duration})
-    codec = Codec.load()
-    rx = Receiver(codec)
-    est = Estimator(load_filter())
     rng = np.random.default_rng(5)
-    stamp_s = -np.inf
-    sensor_frames = 0
-    old = None
-    for _, frames in Emulator(sc, codec).frames(duration):
+    last_s = -np.inf
+
+    def slow_node(frames):
+        nonlocal last_s
         for msg in frames:
             stall_s = rng.uniform(0.0, 0.2) if rng.random() < 0.02 else 0.0
-            stamp_s = msg.timestamp = max(stamp_s + 1e-6, msg.timestamp + rng.exponential(0.01) + stall_s)
-            rec = rx.accept(msg)
-            if rec is not None:
-                est.process(rec)
-                if isinstance(rec, (GyroRate, MagField)):
-                    sensor_frames += 1
-                    old = old or rec
+            last_s = msg.timestamp = max(last_s + 1e-6, msg.timestamp + rng.exponential(0.01) + stall_s)
+
+    est, accepted = run_restamped(seed, 120.0, slow_node)
+    sensor = [rec for rec, _ in accepted if isinstance(rec, (GyroRate, MagField))]
     counts = est.counts
     assert counts["clock_frames_held"] > 0  # the stalls did move the fit
     assert counts["late"] == 0
     unused = counts["awaiting_temperature"] + counts["awaiting_both_sensors"]  # before the start
-    assert counts["gyro_updates"] + counts["mag_updates"] == sensor_frames - unused
+    assert counts["gyro_updates"] + counts["mag_updates"] == len(sensor) - unused
     t_before = est.t_s
-    est.process(old)  # stamped two minutes back
+    est.process(sensor[0])  # stamped two minutes back
     assert est.counts["late"] == 1 and est.t_s == t_before
 
 
