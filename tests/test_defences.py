@@ -29,6 +29,17 @@ def clean(base):
     return run_case(base, load_filter(), Codec.load())
 
 
+@pytest.fixture(scope="module")
+def long_base(seed):
+    """Long enough for a stuck sensor's slowest recovery (the control's cold restart)."""
+    return with_overrides(seed, simulation={"duration_s": 900.0})
+
+
+@pytest.fixture(scope="module")
+def long_clean(long_base):
+    return run_case(long_base, load_filter(), Codec.load())
+
+
 def faulted(base, *faults):
     return run_case(dataclasses.replace(base, faults=faults), load_filter(), Codec.load())
 
@@ -78,16 +89,14 @@ def test_without_the_gate_the_same_spikes_pull_the_attitude_off(base, clean):
     assert r.max_error_in_fault_deg > r.clean_error_after_deg + 1.0
 
 
-def test_a_stuck_magnetometer_is_caught_by_its_repeats_and_not_used(seed):
+def test_a_stuck_magnetometer_is_caught_by_its_repeats_and_not_used(seed, long_base, long_clean):
     """A magnetometer stuck for 100 s sends valid frames of one reading. From its
     ``stuck_after``-th repeat it is not used: MAG_STALE and DEGRADED once the stale timeout
     passes, the filter propagates on the gyro and the model meanwhile, nothing is reset, and
     its first fresh reading after brings the attitude back to the clean run's."""
-    base = with_overrides(seed, simulation={"duration_s": 900.0})
     cfg = load_filter()
-    clean = run_case(base, cfg, Codec.load())
-    run = faulted(base, Fault(kind="stuck", sensor="mag", start_s=150, end_s=250))
-    r = compare("mag stuck", run, clean, 150, 250, 900)
+    run = faulted(long_base, Fault(kind="stuck", sensor="mag", start_s=150, end_s=250))
+    r = compare("mag stuck", run, long_clean, 150, 250, 900)
     rows, _, counts = run
     window = 100 * int(seed.mag.rate_hz)  # the frames in [150, 250)
     assert counts["stuck_mag"] == window - cfg.service.stuck_after  # all but the first 20 of one reading
@@ -99,18 +108,20 @@ def test_a_stuck_magnetometer_is_caught_by_its_repeats_and_not_used(seed):
     assert r.recovery_s < 15.0 and r.error_after_deg < r.clean_error_after_deg + 0.5, r
 
 
-def test_without_the_repeat_check_a_stuck_magnetometer_resets_the_filter_which_converges_again(seed):
+def test_without_the_repeat_check_a_stuck_magnetometer_resets_the_filter_which_converges_again(
+    long_base, long_clean
+):
     """The control, ``stuck_after = 0``: the stuck readings are used, soon disagree with the
     estimate beyond the gate, the filter is declared diverged and reset (FLAGS RESET; from
     cold once resets of P alone do not bring it back), and only minutes after the sensor
-    recovers is the attitude back to the clean run's."""
-    base = with_overrides(seed, simulation={"duration_s": 900.0})
+    recovers is the attitude back to the clean run's (the clean run's readings never repeat,
+    so it is the same run with or without the check)."""
     cfg = load_filter()
     cfg = dataclasses.replace(cfg, service=dataclasses.replace(cfg.service, stuck_after=0))
-    clean = run_case(base, cfg, Codec.load())
-    run = run_case(dataclasses.replace(base, faults=(Fault(kind="stuck", sensor="mag", start_s=150, end_s=250),)),
-                   cfg, Codec.load())  # fmt: skip
-    r = compare("mag stuck, no repeat check", run, clean, 150, 250, 900)
+    stuck = Fault(kind="stuck", sensor="mag", start_s=150, end_s=250)
+    run = run_case(dataclasses.replace(long_base, faults=(stuck,)), cfg, Codec.load())
+    assert long_clean[2].get("stuck_gyro", 0) == long_clean[2].get("stuck_mag", 0) == 0
+    r = compare("mag stuck, no repeat check", run, long_clean, 150, 250, 900)
     rows, _, counts = run
     assert counts.get("stuck_mag", 0) == 0
     assert counts["divergence_resets"] >= 1 and counts["gated_mag"] >= 20
