@@ -25,10 +25,11 @@ import can
 import numpy as np
 
 from estimator import engine, kernel
-from estimator.config import FilterConfig
 from estimator.model import FilterModel
-from hil.codec import MAX_SIGNALS, RECORD_TYPES, AttQuat, AttRate, AttStatus, Codec, Mode, Record
-from hil.quaternion import quat_mul
+from hil.config.filter import FilterConfig
+from hil.icd.codec import Codec
+from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, AttQuat, AttRate, AttStatus, Mode, Record
+from hil.physics.quaternion import quat_mul
 
 ROW_FIELDS = (
     "t_s", "kind", "q0", "q1", "q2", "q3", "omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s",

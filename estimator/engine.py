@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from estimator import kernel
-from hil._jit import inline, jit
+from hil.jit import inline, jit
 
 # ----------------------------------------------------------------------------- layouts
 

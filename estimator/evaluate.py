@@ -7,7 +7,7 @@ import numpy as np
 from estimator.core import ROW_FIELDS
 from estimator.metrics import Accuracy, accuracy, interpolate_truth
 from estimator.rerun_log import RerunLog
-from hil.quaternion import attitude_error_deg
+from hil.physics.quaternion import attitude_error_deg
 
 _COL = {name: i for i, name in enumerate(ROW_FIELDS)}
 

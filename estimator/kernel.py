@@ -22,11 +22,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from hil._jit import inline, jit
-from hil.geomag import dipole_field, tilted_dipole_eci
-from hil.orbit import dcm_eci2orb
-from hil.quaternion import dcm_orb2b_into, quat_mul4
-from hil.sensors import gyro_drift_rad_s
+from hil.jit import inline, jit
+from hil.physics.geomag import dipole_field, tilted_dipole_eci
+from hil.physics.orbit import dcm_eci2orb
+from hil.physics.quaternion import dcm_orb2b_into, quat_mul4
+from hil.physics.sensors import gyro_drift_rad_s
 
 # Layout of the flat parameter arrays (see estimator.model.FilterModel).
 # orbit: a, e, n, M0, mu, circular(0/1), R_e ; plus pf2eci (3×3)

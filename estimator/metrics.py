@@ -6,7 +6,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from hil.quaternion import attitude_error_deg
+from hil.physics.quaternion import attitude_error_deg
 
 CONVERGED_DEG = 2.0
 

@@ -8,10 +8,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimator import kernel
-from estimator.config import FilterConfig
-from hil.geomag import R_GEOMAG_REF_M, dipole_model
-from hil.orbit import MU_EARTH_M3_S2, R_EARTH_M, _perifocal_to_eci, mean_motion_rad_s, true_to_mean_anomaly
-from hil.sensors import gyro_drift_many_rad_s
+from hil.config.filter import FilterConfig
+from hil.physics.geomag import R_GEOMAG_REF_M, dipole_model
+from hil.physics.orbit import (
+    MU_EARTH_M3_S2,
+    R_EARTH_M,
+    _perifocal_to_eci,
+    mean_motion_rad_s,
+    true_to_mean_anomaly,
+)
+from hil.physics.sensors import gyro_drift_many_rad_s
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,9 @@ import numpy as np
 from estimator.core import ROW_FIELDS, Estimates, Estimator
 from estimator.engine import KIND_GYRO, KIND_GYRO_HK, KIND_MAG
 from estimator.rerun_log import RerunLog
-from hil.codec import MAX_SIGNALS, RECORD_TYPES, Codec, FrameBlock, Receiver
+from hil.icd.codec import Codec
+from hil.icd.receiver import FrameBlock, Receiver
+from hil.icd.records import MAX_SIGNALS, RECORD_TYPES
 
 STATS_WINDOW = 200_000
 

@@ -26,14 +26,15 @@ from pathlib import Path
 
 import numpy as np
 
-from estimator.config import FilterConfig
 from estimator.core import ROW_FIELDS, Estimator
 from estimator.evaluate import evaluate
 from estimator.model import FilterModel
-from estimator.replay import read_blocks
-from hil.codec import Codec, Receiver
+from hil.config.filter import FilterConfig
 from hil.errors import HilError
-from hil.truth import read_truth
+from hil.icd.codec import Codec
+from hil.icd.receiver import Receiver
+from hil.io.capture import read_blocks
+from hil.io.truth_file import read_truth
 
 COL = {name: i for i, name in enumerate(ROW_FIELDS)}
 OBJECTIVES = ("armse", "nll")

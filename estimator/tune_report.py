@@ -9,7 +9,7 @@ import numpy as np
 
 from estimator.metrics import interpolate_truth
 from estimator.tune import COL, MethodResult, Objective
-from hil.quaternion import attitude_error_deg
+from hil.physics.quaternion import attitude_error_deg
 
 # MODEL.md, "Tuning Q in the study".
 STUDY = (("Nelder–Mead", 3.788e-11, 1.169e-12, 500.0, 2.209e-2), ("graphical", 9.735e-11, 2.395e-10, 950.0, 6.093e-2),

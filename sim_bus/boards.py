@@ -14,9 +14,10 @@ import math
 import can
 import numpy as np
 
-from hil.codec import Codec, GyroHk, GyroRate, HkStatus, MagField, MagHk, ObcTime
-from hil.scenario import Gyro, Mag, Residuals, Scenario, Thermal
-from hil.sensors import gyro_drift_many_rad_s
+from hil.config.scenario import Gyro, Mag, Residuals, Scenario, Thermal
+from hil.icd.codec import Codec
+from hil.icd.records import GyroHk, GyroRate, HkStatus, MagField, MagHk, ObcTime
+from hil.physics.sensors import gyro_drift_many_rad_s
 
 # ----------------------------------------------------------------------------- board models
 

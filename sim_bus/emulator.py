@@ -19,10 +19,11 @@ from enum import Enum
 import can
 import numpy as np
 
-from hil.bus import Recorder
-from hil.codec import Codec
-from hil.scenario import Scenario
-from hil.truth import TruthPropagator, TruthWriter
+from hil.config.scenario import Scenario
+from hil.icd.codec import Codec
+from hil.io.bus import Recorder
+from hil.io.truth_file import TruthWriter
+from hil.physics.truth import TruthPropagator
 from sim_bus.boards import GyroBoard, MagBoard, ObcClock, board_temperatures_degc
 from sim_bus.faults import FaultInjector, temperature_offsets_degc
 

@@ -1,58 +1,16 @@
-"""Faults the emulator can inject, for the estimator's defences to be tested against.
-
-A scenario lists them as ``[[faults]]`` tables (or ``hil emulate --fault KIND:key=value,...``)::
-
-    [[faults]]
-    kind = "spike"        # what (FAULT_KINDS)
-    sensor = "gyro"       # whose frames: gyro, mag or both
-    start_s = 600.0       # mission-time window [start_s, end_s)
-    end_s = 900.0
-    probability = 0.01    # per frame, for the random kinds
-    magnitude = 0.5       # spike: added to each axis (rad/s or µT); temperature: °C; late: delay, s
-
-The boards' own readings are made first, exactly as without faults (the faults draw from
-their own random stream), and then changed on their way to the bus, except a temperature
-excursion, which is physics: it changes the true board temperature and so the true drift.
-A changed value (stuck, spike) is re-encoded with its own SEQ and a valid CRC, as a board
-with that fault would send it; a bit flip or a wrong length is done to the frame as sent.
-"""
+"""The fault injector: the scenario's ``[[faults]]`` (hil.config.faults) done to the boards'
+frames on their way to the bus, and ``bus_off`` windows done to a SocketCAN link."""
 
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass
 
 import can
 import numpy as np
 
-from hil.codec import FRAME_DLC, Codec, GyroRate, MagField
-from hil.scenario import spec
-
-FAULT_KINDS = ("loss", "silent", "stuck", "spike", "bitflip", "wrong_dlc", "duplicate", "late", "temperature",
-               "bus_off")  # fmt: skip
-SENSOR_IDS = {"gyro": (0x0A0, 0x0A1), "mag": (0x0B0, 0x0B1)}  # readings, housekeeping
-
-
-@dataclass(frozen=True, kw_only=True)
-class Fault:
-    kind: str = spec(choices=FAULT_KINDS)
-    sensor: str = spec(choices=("gyro", "mag", "both"), default="both")
-    start_s: float = spec(lo=0.0, default=0.0)
-    end_s: float = spec(lo=0.0, default=1e12)
-    probability: float = spec(lo=0.0, hi=1.0, default=1.0)
-    magnitude: float = spec(lo=-1e6, hi=1e6, default=0.0)
-
-    def active(self, t_s: float) -> bool:
-        return self.start_s <= t_s < self.end_s
-
-    def hits(self, frame_id: int, readings_only: bool) -> bool:
-        sensors = ("gyro", "mag") if self.sensor == "both" else (self.sensor,)
-        ids = (
-            [SENSOR_IDS[s][0] for s in sensors]
-            if readings_only
-            else [i for s in sensors for i in SENSOR_IDS[s]]
-        )
-        return frame_id in ids
+from hil.config.faults import Fault
+from hil.icd.codec import Codec
+from hil.icd.records import FRAME_DLC, GyroRate, MagField
 
 
 def temperature_offsets_degc(faults: tuple[Fault, ...], t_s: float) -> tuple[float, float]:
@@ -147,23 +105,6 @@ class FaultInjector:
 def _copy(msg: can.Message, data: bytes | bytearray | None = None) -> can.Message:
     return can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id, is_extended_id=False,
                        data=bytes(msg.data if data is None else data))  # fmt: skip
-
-
-def parse_fault(text: str) -> Fault:
-    """``KIND[:key=value,...]`` (the CLI's --fault) into a :class:`Fault`; ValueError naming the part."""
-    from hil.scenario import build_dataclass
-
-    kind, _, rest = text.partition(":")
-    table: dict[str, object] = {"kind": kind}
-    for item in filter(None, rest.split(",")):
-        key, eq, value = item.partition("=")
-        if not eq:
-            raise ValueError(f"--fault {text}: expected key=value, got {item!r}")
-        try:
-            table[key] = value if key == "sensor" else float(value)
-        except ValueError:
-            raise ValueError(f"--fault {text}: {key}: expected a number, got {value!r}") from None
-    return build_dataclass(Fault, table, "fault", f"--fault {text}")
 
 
 class BusOff:

@@ -5,8 +5,9 @@ from __future__ import annotations
 import pytest
 from can.interfaces import virtual
 
-from hil.codec import Codec
-from hil.scenario import SEED_SCENARIO, Scenario, load_scenario, with_overrides
+from hil.config.scenario import Scenario, load_scenario, with_overrides
+from hil.icd.codec import Codec
+from hil.resources import SEED_SCENARIO
 
 
 @pytest.fixture(autouse=True)

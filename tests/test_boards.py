@@ -11,10 +11,11 @@ import can
 import numpy as np
 import pytest
 
-from hil.bus import Recorder, open_bus, resolve_bus_config
-from hil.codec import GyroHk, GyroRate, HkStatus, MagField, MagHk, ObcTime, Receiver
-from hil.scenario import with_overrides
-from hil.truth import TruthWriter, read_truth, truth_metadata
+from hil.config.scenario import with_overrides
+from hil.icd.receiver import Receiver
+from hil.icd.records import GyroHk, GyroRate, HkStatus, MagField, MagHk, ObcTime
+from hil.io.bus import Recorder, open_bus, resolve_bus_config
+from hil.io.truth_file import TruthWriter, read_truth, truth_metadata
 from sim_bus.emulator import Emulator, run_on_bus
 
 

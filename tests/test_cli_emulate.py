@@ -12,8 +12,9 @@ import can
 import pytest
 
 from hil.cli import main
-from hil.codec import Codec, Receiver
-from hil.truth import TRUTH_COLUMNS, read_truth
+from hil.icd.codec import Codec
+from hil.icd.receiver import Receiver
+from hil.io.truth_file import TRUTH_COLUMNS, read_truth
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -5,20 +5,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil.codec import (
-    AttQuat,
-    AttRate,
-    AttStatus,
-    GyroHk,
-    GyroRate,
-    MagField,
-    MagHk,
-    ObcTime,
-    Receiver,
-    RejectReason,
-    crc8_sae_j1850,
-    e2e_crc,
-)
+from hil.icd.codec import RejectReason
+from hil.icd.crc import crc8_sae_j1850, e2e_crc
+from hil.icd.receiver import Receiver
+from hil.icd.records import AttQuat, AttRate, AttStatus, GyroHk, GyroRate, MagField, MagHk, ObcTime
 
 
 def reference_crc8_j1850(data: bytes) -> int:
@@ -158,7 +148,8 @@ def test_a_seq_jump_counts_lost_frames_and_uses_the_frame_and_seq_wraps(codec):
                 min_size=1, max_size=60))  # fmt: skip
 def test_a_block_decodes_as_its_frames_do_one_by_one(codec, frames):
     """Half the frames get a valid CRC (so SEQ and values are exercised), the rest are garbage."""
-    from hil.codec import RECORD_TYPES, frames_to_block
+    from hil.icd.receiver import frames_to_block
+    from hil.icd.records import RECORD_TYPES
 
     msgs = []
     for frame_id, dlc, payload, fix_crc in frames:

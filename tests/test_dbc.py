@@ -3,7 +3,7 @@
 import cantools
 import pytest
 
-from hil.codec import DEFAULT_DBC
+from hil.resources import DEFAULT_DBC
 
 Q15 = 2**-15
 Q14 = 2**-14  # 6.103515625e-05 rad/s

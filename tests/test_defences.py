@@ -8,12 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from estimator.config import load_filter
 from estimator.core import ROW_FIELDS
-from estimator.robustness import compare, fuzz, run_case
-from hil.codec import Codec
-from hil.scenario import with_overrides
-from sim_bus.faults import Fault
+from hil.app.robustness import compare, fuzz, run_case
+from hil.config.faults import Fault
+from hil.config.filter import load_filter
+from hil.config.scenario import with_overrides
+from hil.icd.codec import Codec
 
 MODE, FLAGS = ROW_FIELDS.index("mode"), ROW_FIELDS.index("flags")
 DEGRADED, GYRO_STALE, MAG_STALE, MEAS_REJECTED, RESET = 3, 0x01, 0x02, 0x04, 0x08  # ICD ATT_STATUS

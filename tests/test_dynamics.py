@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from hil.dynamics import aero_torque, exponential_density_kg_m3, gravity_gradient_torque, quat_dot
-from hil.orbit import dcm_eci2orb
-from hil.quaternion import dcm_orb2b, quat_from_axis_angle
-from hil.scenario import with_overrides
-from hil.truth import TruthPropagator
+from hil.config.scenario import with_overrides
+from hil.physics.dynamics import aero_torque, exponential_density_kg_m3, gravity_gradient_torque, quat_dot
+from hil.physics.orbit import dcm_eci2orb
+from hil.physics.quaternion import dcm_orb2b, quat_from_axis_angle
+from hil.physics.truth import TruthPropagator
 
 
 def skew(w):

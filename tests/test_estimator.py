@@ -5,14 +5,16 @@ import pytest
 from scipy import stats
 
 from estimator import kernel
-from estimator.config import load_filter
 from estimator.core import Estimator, WarmStart
 from estimator.metrics import convergence_time_s, interpolate_truth
 from estimator.node import RowCollector
-from estimator.robustness import TruthInMemory
-from hil.codec import Codec, GyroRate, MagField, Receiver
-from hil.quaternion import attitude_error_deg, quat_conj, quat_from_axis_angle, quat_mul
-from hil.scenario import with_overrides
+from hil.app.robustness import TruthInMemory
+from hil.config.filter import load_filter
+from hil.config.scenario import with_overrides
+from hil.icd.codec import Codec
+from hil.icd.receiver import Receiver
+from hil.icd.records import GyroRate, MagField
+from hil.physics.quaternion import attitude_error_deg, quat_conj, quat_from_axis_angle, quat_mul
 from sim_bus.emulator import Emulator
 
 
@@ -97,7 +99,7 @@ def test_an_attitude_through_180_degrees_from_the_orbital_frame_is_tracked(seed)
 
 def test_a_warm_start_converges_within_the_study_s_time_and_accuracy(seed):
     sc = with_overrides(seed, simulation={"duration_s": 400.0, "seed": 7})
-    from estimator.pipeline import warm_start_from_truth
+    from hil.app.pipeline import warm_start_from_truth
 
     _, rows, truth = run_filter(sc, load_filter(), warm_start_from_truth(sc, seed=3))
     t = rows[:, 0]
@@ -138,7 +140,7 @@ def test_the_clock_map_follows_a_bus_that_runs_at_another_rate_and_offset():
 
 def test_a_saturated_reading_is_not_used_and_flags_meas_rejected(seed):
     """A gyro frame at the end of its range says only that the rate is beyond it."""
-    from hil.codec import AttStatus, Flags, GyroRate
+    from hil.icd.records import AttStatus, Flags, GyroRate
 
     sc = with_overrides(seed, simulation={"duration_s": 30.0})
     codec = Codec.load()
@@ -231,7 +233,7 @@ def test_estimates_keep_their_rate_when_the_bus_stamps_jitter(seed):
     """On a live bus the frames of each instant arrive late by a varying few ms (the boards'
     node wakes late, the kernel stamps on receipt), so the mission times of the steps
     jitter about the publish grid: still one estimate per 0.1 s slot, none lost, no burst."""
-    from hil.codec import AttQuat
+    from hil.icd.records import AttQuat
 
     rng = np.random.default_rng(3)
 

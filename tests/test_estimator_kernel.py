@@ -6,10 +6,10 @@ import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
 from estimator import kernel as k
-from estimator.config import load_filter
 from estimator.model import FilterModel
-from hil.quaternion import dcm_orb2b, quat_conj, quat_from_axis_angle, quat_mul
-from hil.sensors import gyro_drift_rad_s
+from hil.config.filter import load_filter
+from hil.physics.quaternion import dcm_orb2b, quat_conj, quat_from_axis_angle, quat_mul
+from hil.physics.sensors import gyro_drift_rad_s
 
 
 @pytest.fixture(scope="module")

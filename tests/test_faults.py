@@ -8,13 +8,15 @@ import can
 import numpy as np
 import pytest
 
-from hil.bus import Recorder, open_bus, resolve_bus_config
-from hil.codec import GyroHk, GyroRate, MagField, Receiver, e2e_crc
+from hil.config.faults import Fault, parse_fault
+from hil.config.scenario import scenario_from_dict, with_overrides
 from hil.errors import ScenarioError
-from hil.scenario import scenario_from_dict, with_overrides
-from hil.truth import TruthWriter, read_truth, truth_metadata
+from hil.icd.crc import e2e_crc
+from hil.icd.receiver import Receiver
+from hil.icd.records import GyroHk, GyroRate, MagField
+from hil.io.bus import Recorder, open_bus, resolve_bus_config
+from hil.io.truth_file import TruthWriter, read_truth, truth_metadata
 from sim_bus.emulator import Emulator, run_on_bus
-from sim_bus.faults import Fault, parse_fault
 
 GYRO, GYRO_HK, MAG, MAG_HK = 0x0A0, 0x0A1, 0x0B0, 0x0B1
 

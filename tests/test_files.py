@@ -17,12 +17,12 @@ import pytest
 from can.io import blf
 
 from estimator.node import read_estimates
-from estimator.replay import MAX_BLF_OBJECT_BYTES, read_blocks
 from hil.cli import main
+from hil.config.scenario import MAX_TOML_BYTES, load_scenario
 from hil.errors import ScenarioError
-from hil.scenario import MAX_TOML_BYTES, load_scenario
-from hil.textio import MAX_LINE_CHARS
-from hil.truth import read_truth
+from hil.io.capture import MAX_BLF_OBJECT_BYTES, read_blocks
+from hil.io.textio import MAX_LINE_CHARS
+from hil.io.truth_file import read_truth
 
 REPO = Path(__file__).resolve().parents[1]
 

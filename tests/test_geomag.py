@@ -1,8 +1,14 @@
 import numpy as np
 import pytest
 
-from hil.geomag import R_GEOMAG_REF_M, axial_dipole_eci, dipole_field, igrf_dipole_ecef, tilted_dipole_eci
-from hil.orbit import OMEGA_EARTH_RAD_S
+from hil.physics.geomag import (
+    R_GEOMAG_REF_M,
+    axial_dipole_eci,
+    dipole_field,
+    igrf_dipole_ecef,
+    tilted_dipole_eci,
+)
+from hil.physics.orbit import OMEGA_EARTH_RAD_S
 
 B0_T = 29404.8e-9
 R = 6771e3

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from hil.dynamics import propagate_truth
-from hil.orbit import (
+from hil.physics.dynamics import propagate_truth
+from hil.physics.orbit import (
     J2_EARTH,
     MU_EARTH_M3_S2,
     R_EARTH_M,

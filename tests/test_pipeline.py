@@ -11,14 +11,15 @@ import can
 import numpy as np
 import pytest
 
-from estimator.config import load_filter
 from estimator.core import ROW_FIELDS
 from estimator.node import read_estimates
-from estimator.pipeline import run_in_process
+from hil.app.pipeline import run_in_process
 from hil.cli import main
-from hil.codec import AttQuat, AttRate, AttStatus, Codec, Flags, Mode
-from hil.monitor import BusMonitor
-from hil.scenario import with_overrides
+from hil.config.filter import load_filter
+from hil.config.scenario import with_overrides
+from hil.icd.codec import Codec
+from hil.icd.records import AttQuat, AttRate, AttStatus, Flags, Mode
+from hil.io.monitor import BusMonitor
 
 COL = {name: i for i, name in enumerate(ROW_FIELDS)}
 
@@ -202,7 +203,7 @@ def test_block_boundaries_do_not_change_the_estimates(live):
     frame each, as the live service takes them, or thousands) must not show in any output."""
     from estimator.core import Estimator
     from estimator.node import EstimatorNode, RowCollector
-    from estimator.replay import read_blocks
+    from hil.io.capture import read_blocks
 
     outputs = []
     for size in (1, 97, 4096):

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from hil.quaternion import (
+from hil.physics.quaternion import (
     attitude_error_deg,
     dcm_orb2b,
     quat_canonical,

@@ -6,8 +6,9 @@ import tomllib
 import pytest
 
 from hil.cli import main
+from hil.config.scenario import load_scenario
 from hil.errors import ScenarioError
-from hil.scenario import SEED_SCENARIO, load_scenario
+from hil.resources import SEED_SCENARIO
 
 
 def test_seed_scenario_has_the_study_s_orbit_and_noise(seed):

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from estimator.config import load_filter
 from hil.cli import main
+from hil.config.filter import load_filter
 
 
 @pytest.fixture(scope="module")
@@ -59,8 +59,10 @@ def samples_from_capture(capture, out):
     time: the magnetometer's 0.05 s phase is dropped to the gyro's instants)."""
     import numpy as np
 
-    from estimator.replay import read_capture
-    from hil.codec import Codec, GyroHk, GyroRate, MagField, Receiver
+    from hil.icd.codec import Codec
+    from hil.icd.receiver import Receiver
+    from hil.icd.records import GyroHk, GyroRate, MagField
+    from hil.io.capture import read_capture
 
     rx, gyro, mag, temp = Receiver(Codec.load()), [], [], 20.0
     t0 = None

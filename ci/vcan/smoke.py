@@ -4,7 +4,9 @@ import sys
 
 import can
 
-from hil.codec import Codec, GyroRate, Receiver
+from hil.icd.codec import Codec
+from hil.icd.receiver import Receiver
+from hil.icd.records import GyroRate
 
 codec = Codec.load()
 tx, rx = can.Bus(interface="socketcan", channel="vcan0"), can.Bus(interface="socketcan", channel="vcan0")

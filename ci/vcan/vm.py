@@ -196,12 +196,12 @@ def main(argv: list[str]) -> int:
     env = {**os.environ, **NUMBA_ENV}
     # Compile (or load) on the host what the VM will run: the estimator's and the codec's
     # kernels, then the emulator's (a short demo).
-    warm = "from hil.codec import Codec; from estimator.core import Estimator; from estimator.config import " \
+    warm = "from hil.icd.codec import Codec; from estimator.core import Estimator; from hil.config.filter import " \
            "load_filter; from estimator.node import EstimatorNode; EstimatorNode(Codec.load(), Estimator(load_filter())).warm_up()"  # fmt: skip
     host_step([str(python), "-c", warm], "compiling the estimator", env)
     host_step([str(python), "-m", "hil", "demo", "-d", "5", "--no-rerun", "--json", "-o", str(WORK / "warm-demo")],
               "compiling the emulator (a 5 s demo)", env)  # fmt: skip
-    cache = host_step([str(python), "-c", "import os, hil._jit; print(os.environ['NUMBA_CACHE_DIR'])"],
+    cache = host_step([str(python), "-c", "import os, hil.jit; print(os.environ['NUMBA_CACHE_DIR'])"],
                       "finding numba's cache", env).strip()  # fmt: skip
     q = shlex.quote
     # The VM's scratch is a tmpfs on /dev/shm (the host's root, /tmp included, is read-only

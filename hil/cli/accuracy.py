@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hil import jsonout
-from hil.bus import ensure_folder
 from hil.cli.common import add_scenario_arguments, scenario_from_args
+from hil.io import jsonout
+from hil.io.bus import ensure_folder
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -49,9 +49,9 @@ def one_run(
 ) -> dict:
     import argparse as _argparse
 
-    from estimator.pipeline import run_in_process, warm_start_from_truth
+    from hil.app.pipeline import run_in_process, warm_start_from_truth
     from hil.cli.common import filter_from_args
-    from hil.scenario import load_scenario, with_overrides
+    from hil.config.scenario import load_scenario, with_overrides
 
     sc = load_scenario(scenario_path)
     changes: dict = {"simulation": {"seed": seed}}

@@ -9,8 +9,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from hil.config.scenario import Scenario, load_scenario, with_overrides
 from hil.errors import ScenarioError
-from hil.scenario import SEED_SCENARIO, Scenario, load_scenario, with_overrides
+from hil.resources import SEED_SCENARIO
 
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
@@ -51,7 +52,8 @@ def add_scenario_arguments(p: argparse.ArgumentParser, *, faults: bool = True) -
 def filter_from_args(args: argparse.Namespace):
     """The filter file given, or, with a scenario other than the seed's and no filter file, a
     filter whose model and calibration are that scenario's (with the default tuning)."""
-    from estimator.config import DEFAULT_FILTER, filter_for_scenario, load_filter
+    from hil.config.filter import filter_for_scenario, load_filter
+    from hil.resources import DEFAULT_FILTER
 
     if args.filter is not None:
         return load_filter(args.filter)
@@ -63,7 +65,7 @@ def filter_from_args(args: argparse.Namespace):
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
     import dataclasses
 
-    from sim_bus.faults import parse_fault
+    from hil.config.faults import parse_fault
 
     sc = load_scenario(args.scenario)
     if args.duration is not None:

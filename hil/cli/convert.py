@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from hil.codec import Codec
+from hil.icd.codec import Codec
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -26,7 +26,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.samples import read_samples, samples_to_capture
+    from hil.io.samples import read_samples, samples_to_capture
 
     samples = read_samples(args.samples)
     n = samples_to_capture(samples, args.out, Codec.load(), args.base_time)

@@ -13,10 +13,10 @@ import time
 from pathlib import Path
 
 from estimator.evaluate import STUDY
-from estimator.pipeline import run_in_process, warm_start_from_truth, write_summary
-from hil import jsonout
+from hil.app.pipeline import run_in_process, warm_start_from_truth, write_summary
+from hil.app.shutdown import StopRequested
 from hil.cli.common import add_scenario_arguments, filter_from_args, progress_bar, scenario_from_args
-from hil.shutdown import StopRequested
+from hil.io import jsonout
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]

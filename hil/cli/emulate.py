@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from hil.bus import Recorder, check_record_path, open_bus, resolve_bus_config
+from hil.app.shutdown import StopRequested
 from hil.cli.common import (
     add_bus_arguments,
     add_scenario_arguments,
@@ -14,9 +14,9 @@ from hil.cli.common import (
     scenario_from_args,
     speed_arg,
 )
-from hil.codec import Codec
-from hil.shutdown import StopRequested
-from hil.truth import TruthWriter, truth_metadata, truth_paths
+from hil.icd.codec import Codec
+from hil.io.bus import Recorder, check_record_path, open_bus, resolve_bus_config
+from hil.io.truth_file import TruthWriter, truth_metadata, truth_paths
 from sim_bus.emulator import Emulator, RunSummary, run_on_bus
 from sim_bus.faults import BusOff
 

@@ -14,15 +14,16 @@ from pathlib import Path
 
 import can
 
-from estimator.config import DEFAULT_FILTER, load_filter
 from estimator.core import Estimator
 from estimator.node import CsvSink, EstimatorNode
 from estimator.rerun_log import open_rerun
-from hil import jsonout
-from hil.bus import ReopeningBus, SafeWriter, check_record_path, ensure_folder, resolve_bus_config
+from hil.app.shutdown import StopRequested
 from hil.cli.common import add_bus_arguments, positive_float
-from hil.codec import Codec
-from hil.shutdown import StopRequested
+from hil.config.filter import load_filter
+from hil.icd.codec import Codec
+from hil.io import jsonout
+from hil.io.bus import ReopeningBus, SafeWriter, check_record_path, ensure_folder, resolve_bus_config
+from hil.resources import DEFAULT_FILTER
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]

@@ -17,9 +17,9 @@ import math
 import time
 from pathlib import Path
 
-from hil import jsonout
-from hil.bus import ensure_folder
 from hil.cli.common import add_scenario_arguments, filter_from_args, positive_float, scenario_from_args
+from hil.io import jsonout
+from hil.io.bus import ensure_folder
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -41,8 +41,8 @@ def _f(v: float, fmt: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from estimator.robustness import fault_table, fuzz
-    from hil.scenario import with_overrides
+    from hil.app.robustness import fault_table, fuzz
+    from hil.config.scenario import with_overrides
 
     sc = scenario_from_args(args)
     cfg = filter_from_args(args)

@@ -8,20 +8,21 @@ from pathlib import Path
 
 import numpy as np
 
-from estimator.config import DEFAULT_FILTER, load_filter
 from estimator.core import Estimator, WarmStart
 from estimator.evaluate import evaluate
 from estimator.node import CsvSink, EstimatorNode, RowCollector
-from estimator.pipeline import warm_start_near
-from estimator.replay import replay_into
 from estimator.rerun_log import open_rerun
-from hil import jsonout
-from hil.bus import ensure_folder, open_bus, resolve_bus_config
+from hil.app.pipeline import warm_start_near
+from hil.app.replay import replay_into
+from hil.app.shutdown import StopRequested
 from hil.cli.common import add_bus_arguments, positive_float
-from hil.codec import Codec
+from hil.config.filter import load_filter
 from hil.errors import HilError
-from hil.shutdown import StopRequested
-from hil.truth import read_truth, truth_paths
+from hil.icd.codec import Codec
+from hil.io import jsonout
+from hil.io.bus import ensure_folder, open_bus, resolve_bus_config
+from hil.io.truth_file import read_truth, truth_paths
+from hil.resources import DEFAULT_FILTER
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]

@@ -14,12 +14,13 @@ import math
 import time
 from pathlib import Path
 
-from estimator.config import DEFAULT_FILTER, load_filter
-from hil import jsonout
-from hil.bus import ensure_folder
+from hil.config.filter import load_filter
+from hil.config.schema import read_toml
 from hil.errors import HilError
-from hil.scenario import read_toml
-from hil.truth import truth_paths
+from hil.io import jsonout
+from hil.io.bus import ensure_folder
+from hil.io.truth_file import truth_paths
+from hil.resources import DEFAULT_FILTER
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]

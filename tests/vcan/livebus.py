@@ -158,7 +158,7 @@ def errors_deg_at(t_s: np.ndarray, q_est: np.ndarray, truth: dict[str, np.ndarra
     """The attitude error of estimates ``q_est`` at mission times ``t_s``, against the truth,
     for those after ``after_s`` and within the truth's span."""
     from estimator.metrics import interpolate_truth
-    from hil.quaternion import attitude_error_deg
+    from hil.physics.quaternion import attitude_error_deg
 
     sel = (t_s > after_s) & (t_s <= truth["t_s"][-1])
     q_true, _ = interpolate_truth(truth, t_s[sel])

@@ -12,13 +12,14 @@ import numpy as np
 import pytest
 from livebus import BUS, START_TIMEOUT_S, attitude_errors_deg, hil, hil_here, needs_vcan0, rms, rows_of
 
-from estimator.config import load_filter
 from estimator.core import ROW_FIELDS
-from estimator.pipeline import run_in_process
-from hil.codec import Codec, e2e_crc
-from hil.quaternion import attitude_error_deg
-from hil.scenario import with_overrides
-from hil.truth import read_truth
+from hil.app.pipeline import run_in_process
+from hil.config.filter import load_filter
+from hil.config.scenario import with_overrides
+from hil.icd.codec import Codec
+from hil.icd.crc import e2e_crc
+from hil.io.truth_file import read_truth
+from hil.physics.quaternion import attitude_error_deg
 
 pytestmark = needs_vcan0
 

@@ -25,13 +25,14 @@ from livebus import (
     rows_of,
 )
 
-from estimator.config import load_filter
-from estimator.pipeline import run_in_process
-from estimator.robustness import compare
-from hil.codec import AttQuat, AttStatus, Codec, ObcTime
-from hil.monitor import BusMonitor
-from hil.scenario import with_overrides
-from hil.truth import read_truth
+from hil.app.pipeline import run_in_process
+from hil.app.robustness import compare
+from hil.config.filter import load_filter
+from hil.config.scenario import with_overrides
+from hil.icd.codec import Codec
+from hil.icd.records import AttQuat, AttStatus, ObcTime
+from hil.io.monitor import BusMonitor
+from hil.io.truth_file import read_truth
 
 pytestmark = needs_vcan0
 

@@ -13,7 +13,7 @@ import gc
 import io
 import time
 import zlib
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from itertools import islice
 from pathlib import Path
@@ -21,10 +21,9 @@ from pathlib import Path
 import can
 from can.io import blf
 
-from estimator.node import EstimatorNode
-from hil.codec import FrameBlock, frames_to_block
 from hil.errors import HilError
-from hil.textio import read_line  # its bound serves text captures too: candump's longest line is ~170
+from hil.icd.receiver import FrameBlock, frames_to_block
+from hil.io.textio import read_line  # its bound serves text captures too: candump's longest line is ~170
 
 BLOCK_FRAMES = 4096  # big enough to make the per-call cost vanish, small enough to stay in cache
 MAX_BLF_OBJECT_BYTES = 16 * 2**20  # a BLF object, packed or unpacked; loggers write 128 KiB containers
@@ -206,39 +205,3 @@ def paced(messages: Iterator[can.Message], *, realtime: bool, speed: float | Non
         if delay > 0:
             time.sleep(delay)
         yield msg
-
-
-def replay_into(
-    node: EstimatorNode,
-    capture: str | Path,
-    *,
-    realtime: bool = False,
-    speed: float | None = None,
-    to_bus: can.BusABC | None = None,
-    should_stop: Callable[[], bool] = lambda: False,
-    on_progress: Callable[[int], None] | None = None,
-) -> int:
-    """Feed a capture to ``node`` (and onto ``to_bus``); returns the number of frames read."""
-    n = 0
-    if not realtime and speed is None and to_bus is None:
-        for block in read_blocks(capture):
-            if should_stop():
-                break
-            node.on_block(block)
-            n += len(block)
-            if on_progress is not None:
-                on_progress(n)
-        return n
-    for msg in paced(read_capture(capture), realtime=realtime, speed=speed):
-        if should_stop():
-            break
-        if to_bus is not None:
-            try:
-                to_bus.send(msg)
-            except can.CanError:
-                node.publish_errors += 1
-        node.on_message_received(msg)
-        n += 1
-        if on_progress is not None and n % 10000 == 0:
-            on_progress(n)
-    return n

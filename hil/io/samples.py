@@ -27,10 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.bus import SafeWriter, check_record_path
-from hil.codec import Codec, GyroHk, GyroRate, MagField, MagHk, ObcTime
 from hil.errors import HilError
-from hil.textio import bounded_lines
+from hil.icd.codec import Codec
+from hil.icd.records import GyroHk, GyroRate, MagField, MagHk, ObcTime
+from hil.io.bus import SafeWriter, check_record_path
+from hil.io.textio import bounded_lines
 
 COLUMNS = (
     "t_s",

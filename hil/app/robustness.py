@@ -16,15 +16,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimator.config import FilterConfig
 from estimator.core import ROW_FIELDS, Estimator
 from estimator.metrics import interpolate_truth
 from estimator.node import RowCollector
-from estimator.pipeline import warm_start_from_truth
-from hil.codec import Codec, FrameBlock, Receiver, frames_to_block
-from hil.quaternion import attitude_error_deg
-from hil.scenario import Scenario, with_overrides
-from sim_bus.faults import Fault
+from hil.app.pipeline import warm_start_from_truth
+from hil.config.faults import Fault
+from hil.config.filter import FilterConfig
+from hil.config.scenario import Scenario, with_overrides
+from hil.icd.codec import Codec
+from hil.icd.receiver import FrameBlock, Receiver, frames_to_block
+from hil.physics.quaternion import attitude_error_deg
 
 RECOVERED_DEG = 0.5  # back within this of the clean run's error, and staying there
 _T, _Q = ROW_FIELDS.index("t_s"), [ROW_FIELDS.index(f"q{i}") for i in range(4)]

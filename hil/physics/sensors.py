@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hil._jit import jit
+from hil.jit import jit
 
 
 @jit

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hil._jit import inline, jit
+from hil.jit import inline, jit
 
 
 @inline

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hil._jit import jit
+from hil.jit import jit
 
 MU_EARTH_M3_S2 = 3.986004418e14  # WGS-84 / EGM-96 gravitational parameter
 R_EARTH_M = 6378137.0  # WGS-84 equatorial radius, also the J2 reference radius

@@ -19,12 +19,13 @@ import time
 from pathlib import Path
 
 from estimator import tune
-from estimator.config import filter_for_scenario
-from hil import jsonout
-from hil.bus import SafeWriter
-from hil.codec import Codec
-from hil.scenario import SEED_SCENARIO, Scenario, load_scenario, with_overrides
-from hil.truth import TruthWriter, truth_metadata, truth_paths
+from hil.config.filter import filter_for_scenario
+from hil.config.scenario import Scenario, load_scenario, with_overrides
+from hil.icd.codec import Codec
+from hil.io import jsonout
+from hil.io.bus import SafeWriter
+from hil.io.truth_file import TruthWriter, truth_metadata, truth_paths
+from hil.resources import SEED_SCENARIO
 from sim_bus.emulator import Emulator
 
 COP_ACTUAL_M = (0.02, -0.01, 0.06)

@@ -16,18 +16,20 @@ from pathlib import Path
 import can
 import numpy as np
 
-from estimator.config import FilterConfig
 from estimator.core import Estimator, WarmStart
 from estimator.evaluate import evaluate
 from estimator.metrics import Accuracy
 from estimator.node import CsvSink, EstimatorNode, RowCollector
 from estimator.rerun_log import open_rerun
-from hil import jsonout
-from hil.bus import Recorder, ensure_folder, open_bus, resolve_bus_config
-from hil.codec import AttQuat, AttRate, AttStatus, Codec, frames_to_block
-from hil.monitor import BusMonitor
-from hil.scenario import Scenario
-from hil.truth import TruthWriter, read_truth, truth_metadata, truth_paths
+from hil.config.filter import FilterConfig
+from hil.config.scenario import Scenario
+from hil.icd.codec import Codec
+from hil.icd.receiver import frames_to_block
+from hil.icd.records import AttQuat, AttRate, AttStatus
+from hil.io import jsonout
+from hil.io.bus import Recorder, ensure_folder, open_bus, resolve_bus_config
+from hil.io.monitor import BusMonitor
+from hil.io.truth_file import TruthWriter, read_truth, truth_metadata, truth_paths
 from sim_bus.emulator import Emulator, RunSummary, run_on_bus
 
 BLOCK_INSTANTS = 32  # about 1.6 s of mission time at the seed scenario's rates
@@ -64,7 +66,7 @@ def warm_start_near(t_s: float, q_true: np.ndarray, omega_true_rad_s: np.ndarray
                     rate_offset_deg_s: float = 0.05, seed: int = 0) -> WarmStart:  # fmt: skip
     """An estimate ``offset_deg`` from the truth at ``t_s`` about a random axis, and the rate
     ``rate_offset_deg_s`` off on every axis, with a covariance to match."""
-    from hil.quaternion import quat_from_axis_angle, quat_mul
+    from hil.physics.quaternion import quat_from_axis_angle, quat_mul
 
     rng = np.random.default_rng(seed)
     q = quat_mul(np.asarray(q_true), quat_from_axis_angle(rng.standard_normal(3), np.radians(offset_deg)))

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from hil._jit import jit
-from hil.orbit import dcm_eci2orb, gravity_accel_eci, omega_orb_eci_orb
-from hil.quaternion import dcm_orb2b
+from hil.jit import jit
+from hil.physics.orbit import dcm_eci2orb, gravity_accel_eci, omega_orb_eci_orb
+from hil.physics.quaternion import dcm_orb2b
 
 
 @jit

@@ -17,25 +17,10 @@ from typing import Any
 
 import numpy as np
 
+from hil.config.scenario import Aero, Field, Mat3, Orbit, Spacecraft, Torques, Vec3, load_scenario
+from hil.config.schema import build_dataclass, check_inertia, check_invertible, read_toml, spec
 from hil.errors import ScenarioError
-from hil.scenario import (
-    REPO_ROOT,
-    Aero,
-    Field,
-    Mat3,
-    Orbit,
-    Spacecraft,
-    Torques,
-    Vec3,
-    build_dataclass,
-    check_inertia,
-    check_invertible,
-    load_scenario,
-    read_toml,
-    spec,
-)
-
-DEFAULT_FILTER = REPO_ROOT / "filters" / "seed.toml"
+from hil.resources import DEFAULT_FILTER
 
 
 @dataclass(frozen=True, kw_only=True)

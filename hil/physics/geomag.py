@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from hil._jit import jit
-from hil.orbit import OMEGA_EARTH_RAD_S
+from hil.jit import jit
+from hil.physics.orbit import OMEGA_EARTH_RAD_S
 
 # IGRF-13, epoch 2020.0, degree-1 Gauss coefficients (nT). Alken et al., Earth Planets
 # Space 73:49 (2021), Table 2.

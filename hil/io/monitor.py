@@ -7,7 +7,9 @@ import threading
 import can
 import numpy as np
 
-from hil.codec import RECORD_TYPES, Codec, Receiver, frames_to_block
+from hil.icd.codec import Codec
+from hil.icd.receiver import Receiver, frames_to_block
+from hil.icd.records import RECORD_TYPES
 
 BLOCK_FRAMES = 4096
 

@@ -22,18 +22,22 @@ import can
 import numpy as np
 
 from estimator import kernel
-from estimator.config import load_filter
 from estimator.core import Estimator
 from estimator.model import FilterModel
 from estimator.node import EstimatorNode
-from estimator.replay import read_capture, replay_into
-from hil import jsonout
-from hil._jit import jit
-from hil.bus import Recorder, open_bus, resolve_bus_config
-from hil.codec import Codec, GyroHk, GyroRate, MagField, ObcTime, Receiver
-from hil.quaternion import dcm_orb2b
-from hil.scenario import SEED_SCENARIO, load_scenario, with_overrides
-from hil.sensors import gyro_drift_rad_s
+from hil.app.replay import replay_into
+from hil.config.filter import load_filter
+from hil.config.scenario import load_scenario, with_overrides
+from hil.icd.codec import Codec
+from hil.icd.receiver import Receiver
+from hil.icd.records import GyroHk, GyroRate, MagField, ObcTime
+from hil.io import jsonout
+from hil.io.bus import Recorder, open_bus, resolve_bus_config
+from hil.io.capture import read_capture
+from hil.jit import jit
+from hil.physics.quaternion import dcm_orb2b
+from hil.physics.sensors import gyro_drift_rad_s
+from hil.resources import SEED_SCENARIO
 from sim_bus.emulator import Emulator, run_on_bus
 
 

@@ -1,0 +1,1 @@
+"""Scenario and filter files: frozen dataclasses loaded from TOML and checked at load time."""

@@ -1,0 +1,178 @@
+"""The TOML loader behind scenario and filter files: dataclass fields that declare what they
+accept (:func:`spec`), and :func:`build_dataclass`, which checks a table against them with
+errors that name the file and the field."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from dataclasses import field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hil.errors import ScenarioError
+
+MAX_TOML_BYTES = 1 << 20
+
+
+def spec(
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    shape: tuple[int, ...] | None = None,
+    choices: tuple[str, ...] | None = None,
+    default: Any = dataclasses.MISSING,
+    lo_open: bool = False,
+) -> Any:
+    """A dataclass field that records what values it accepts, for the loader to check."""
+    meta = {"lo": lo, "hi": hi, "shape": shape, "choices": choices, "lo_open": lo_open}
+    return field(default=default, metadata=meta)
+
+
+def _expected(meta: dict[str, Any], typ: Any) -> str:
+    if meta.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    if meta.get("shape"):
+        shape = meta["shape"]
+        if shape == (-1, 3):
+            return "a list of [x, y, z] rows of numbers"
+        return "an array of numbers of shape " + "×".join(str(s) for s in shape)
+    if typ is bool:
+        return "true or false"
+    kind = "an integer" if typ is int else "a number"
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and hi is not None:
+        return f"{kind} in [{lo:g}, {hi:g}]"
+    if lo is not None:
+        return f"{kind} {'>' if meta.get('lo_open') else '≥'} {lo:g}"
+    return kind
+
+
+def _check_array(value: Any, shape: tuple[int, ...]) -> tuple[Any, ...] | None:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if isinstance(value, str | bytes) or arr.ndim != len(shape):
+        return None
+    if any(want not in (-1, got) for want, got in zip(shape, arr.shape, strict=True)):
+        return None
+    if arr.size == 0 or not np.all(np.isfinite(arr)):
+        return None
+    return tuple(map(tuple, arr.tolist())) if arr.ndim == 2 else tuple(arr.tolist())
+
+
+def _check_scalar(value: Any, typ: Any, meta: dict[str, Any]) -> Any:
+    """The validated value, or raise ValueError."""
+    if typ is bool:
+        if not isinstance(value, bool):
+            raise ValueError
+        return value
+    if typ is str:
+        if not isinstance(value, str) or (meta["choices"] and value not in meta["choices"]):
+            raise ValueError
+        return value
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError
+    if typ is int and not isinstance(value, int):
+        raise ValueError
+    if not math.isfinite(value):
+        raise ValueError
+    lo, hi = meta["lo"], meta["hi"]
+    if lo is not None and (value < lo or (meta["lo_open"] and value == lo)):
+        raise ValueError
+    if hi is not None and value > hi:
+        raise ValueError
+    return typ(value)
+
+
+def build_dataclass(cls: type, table: Any, where: str, source: str) -> Any:
+    """Instantiate dataclass ``cls`` from a TOML table, checking every field."""
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{source}: {where}: expected a table ([{where}])")
+    hints = {f.name: f for f in dataclasses.fields(cls) if f.init and f.name not in ("source", "faults")}
+    unknown = sorted(set(table) - set(hints))
+    if unknown:
+        known = ", ".join(hints)
+        what = f"{where}.{unknown[0]}" if where else unknown[0]
+        kind = "field" if where else "section"
+        raise ScenarioError(f"{source}: {what}: unknown {kind} (expected one of {known})")
+    kwargs: dict[str, Any] = {}
+    for name, f in hints.items():
+        path = f"{where}.{name}" if where else name
+        typ = _resolve(cls, name)
+        if name not in table:
+            has_default = f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
+            if not has_default:
+                raise ScenarioError(f"{source}: {path}: missing (expected {_describe(f, typ)})")
+            continue
+        value = table[name]
+        if dataclasses.is_dataclass(typ):
+            kwargs[name] = build_dataclass(typ, value, path, source)
+            continue
+        meta = dict(f.metadata)
+        if meta.get("shape"):
+            checked = _check_array(value, meta["shape"])
+            if checked is None:
+                raise ScenarioError(f"{source}: {path}: expected {_expected(meta, typ)}, got {value!r}")
+            kwargs[name] = checked
+            continue
+        try:
+            kwargs[name] = _check_scalar(value, typ, meta)
+        except ValueError:
+            raise ScenarioError(f"{source}: {path}: expected {_expected(meta, typ)}, got {value!r}") from None
+    return cls(**kwargs)
+
+
+def _describe(f: dataclasses.Field[Any], typ: Any) -> str:
+    if dataclasses.is_dataclass(typ):
+        return f"a table [{f.name}]"
+    return _expected(dict(f.metadata), typ)
+
+
+def _resolve(cls: type, name: str) -> Any:
+
+    hint = typing.get_type_hints(cls)[name]
+    origin = typing.get_origin(hint)
+    return hint if origin is None else origin
+
+
+def check_invertible(mat: np.ndarray, path: str, source: str) -> None:
+    """A calibration matrix must be invertible: the models use its inverse."""
+    if not np.all(np.isfinite(mat)) or np.linalg.cond(mat) > 1e6:
+        raise ScenarioError(f"{source}: {path}: expected an invertible (well-conditioned) matrix")
+
+
+def check_inertia(inertia: np.ndarray, path: str, source: str) -> None:
+    if not np.allclose(inertia, inertia.T, rtol=0, atol=1e-12 * np.abs(inertia).max()):
+        raise ScenarioError(f"{source}: {path}: expected a symmetric matrix")
+    eig = np.linalg.eigvalsh(inertia)
+    if eig[0] <= 0 or eig[0] + eig[1] < eig[2] * (1 - 1e-9):
+        raise ScenarioError(
+            f"{source}: {path}: expected a positive-definite inertia whose "
+            f"principal moments satisfy the triangle inequality, got moments {eig.round(6).tolist()}"
+        )
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file's document, or :class:`ScenarioError` naming the file and the problem."""
+    path = Path(path)
+    try:
+        if path.stat().st_size > MAX_TOML_BYTES:  # a hostile or mistaken file must not exhaust memory
+            raise ScenarioError(f"{path}: {path.stat().st_size} bytes: larger than a scenario or filter file can be "
+                                f"({MAX_TOML_BYTES} bytes)")  # fmt: skip
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read file ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{path}: not a UTF-8 text file") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: invalid TOML: {exc}") from None
+
+

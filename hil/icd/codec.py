@@ -1,0 +1,252 @@
+"""The codec: the DBC loaded once, frames to typed records and back.
+
+The DBC (``dbc/adcs.dbc``) is the single source of identifiers, bit positions,
+factors and ranges. At load time each message's layout is compiled into a few
+shifts and masks (the ICD puts every signal in bytes 0..5, SEQ in byte 6 and CRC
+in byte 7, little-endian), so decoding a frame costs a handful of integer
+operations instead of a general DBC decode. cantools' own decoder is the
+reference the tests compare against.
+
+Decoding never raises: a frame that cannot be used returns its :class:`RejectReason`.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import Enum
+from pathlib import Path
+
+import can
+import cantools
+import numpy as np
+
+from hil.errors import DbcError
+from hil.icd.crc import CRC8_TABLE, e2e_crc_of
+from hil.icd.layouts import compile_layouts
+from hil.icd.records import CRC_BYTE, FRAME_DLC, MAX_SIGNALS, RECORD_TYPES, SEQ_BYTE, Record
+from hil.jit import jit
+from hil.resources import DEFAULT_DBC
+
+
+class RejectReason(str, Enum):
+    """Why a received frame was not used; each is counted, none is raised."""
+
+    UNKNOWN_ID = "unknown_id"  # a frame that is not ours (foreign traffic)
+    NOT_DATA = "not_data"  # a remote, error or extended-identifier frame on one of our ids
+    WRONG_DLC = "wrong_dlc"
+    BAD_CRC = "bad_crc"
+    REPEATED_SEQ = "repeated_seq"
+    OUT_OF_ORDER = "out_of_order"  # a SEQ a little behind the last: a frame that arrived late
+
+
+# The codes the compiled decoder returns: 0 accepted, else 1 + the index in REJECT_REASONS.
+REJECT_REASONS: tuple[RejectReason, ...] = tuple(RejectReason)
+R_UNKNOWN_ID, R_NOT_DATA, R_WRONG_DLC, R_BAD_CRC, R_REPEATED_SEQ, R_OUT_OF_ORDER = (
+    1 + REJECT_REASONS.index(r) for r in (RejectReason.UNKNOWN_ID, RejectReason.NOT_DATA, RejectReason.WRONG_DLC,
+                                          RejectReason.BAD_CRC, RejectReason.REPEATED_SEQ, RejectReason.OUT_OF_ORDER))  # fmt: skip
+FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR = 1, 2, 4
+
+
+def flag_bits(is_extended_id: bool, is_remote_frame: bool, is_error_frame: bool) -> int:
+    return FLAG_EXTENDED * is_extended_id | FLAG_REMOTE * is_remote_frame | FLAG_ERROR * is_error_frame
+
+
+def frame_flags(msg: can.Message) -> int:
+    return flag_bits(msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame)
+
+
+def frame_bytes(data: bytes | bytearray) -> bytes:
+    """The first 8 data bytes, zero-padded (the DLC is checked separately)."""
+    return bytes(data[:FRAME_DLC]).ljust(FRAME_DLC, b"\0")
+
+
+@jit
+def decode_one(
+    frame_id: int,
+    dlc: int,
+    flags: int,
+    data: np.ndarray,
+    id_kind: np.ndarray,
+    signals: np.ndarray,
+    n_signals: np.ndarray,
+    crc_table: np.ndarray,
+    values_out: np.ndarray,
+) -> tuple[int, int]:
+    """One frame: its kind (index in RECORD_TYPES, −1 if not ours) and reason code (0 if
+    accepted); the scaled signal values go to ``values_out``. ``signals[kind, i]`` holds
+    (start bit, length, signed, scale, offset) of payload signal i, compiled from the DBC."""
+    kind = id_kind[frame_id] if 0 <= frame_id < id_kind.shape[0] else -1
+    if kind < 0:
+        return -1, R_UNKNOWN_ID
+    if flags != 0:
+        return kind, R_NOT_DATA
+    if dlc != FRAME_DLC:
+        return kind, R_WRONG_DLC
+    if e2e_crc_of(frame_id, data, crc_table) != data[CRC_BYTE]:
+        return kind, R_BAD_CRC
+    word = np.int64(0)
+    for b in range(SEQ_BYTE):
+        word |= np.int64(data[b]) << (8 * b)
+    for i in range(n_signals[kind]):
+        start, length = np.int64(signals[kind, i, 0]), np.int64(signals[kind, i, 1])
+        raw = (word >> start) & ((np.int64(1) << length) - 1)
+        if signals[kind, i, 2] != 0.0 and (raw >> (length - 1)) != 0:
+            raw -= np.int64(1) << length
+        values_out[i] = raw * signals[kind, i, 3] + signals[kind, i, 4]
+    return kind, 0
+
+
+@jit
+def encode_one(
+    frame_id: int,
+    kind: int,
+    values: np.ndarray,
+    seq: int,
+    signals: np.ndarray,
+    crc_table: np.ndarray,
+    out: np.ndarray,
+) -> bool:
+    """The 8 data bytes of a frame into ``out`` (SEQ and CRC included); returns whether a
+    value was beyond its signal's range (it is then clamped to the range end). Values are
+    rounded to the nearest step, halves to even."""
+    word = np.int64(0)
+    saturated = False
+    for i in range(values.shape[0]):
+        start, length = np.int64(signals[kind, i, 0]), np.int64(signals[kind, i, 1])
+        raw_min, raw_max = signals[kind, i, 5], signals[kind, i, 6]
+        scaled = (values[i] - signals[kind, i, 4]) / signals[kind, i, 3]
+        if scaled > raw_max:
+            raw, saturated = np.int64(raw_max), True
+        elif scaled < raw_min:
+            raw, saturated = np.int64(raw_min), True
+        else:
+            raw = np.int64(np.rint(scaled))
+        word |= (raw & ((np.int64(1) << length) - 1)) << start
+    for b in range(SEQ_BYTE):
+        out[b] = (word >> (8 * b)) & 0xFF
+    out[SEQ_BYTE] = seq & 0xFF
+    out[CRC_BYTE] = e2e_crc_of(frame_id, out, crc_table)
+    return saturated
+
+
+@jit
+def encode_block(
+    frame_id: int,
+    kind: int,
+    values: np.ndarray,
+    first_seq: int,
+    signals: np.ndarray,
+    crc_table: np.ndarray,
+    out: np.ndarray,
+) -> np.ndarray:
+    """:func:`encode_one` for each row of ``values`` (one frame kind), SEQ counting on from
+    ``first_seq``: the data bytes into ``out`` (n×8), whether each saturated."""
+    saturated = np.zeros(values.shape[0], dtype=np.bool_)
+    for r in range(values.shape[0]):
+        saturated[r] = encode_one(frame_id, kind, values[r], first_seq + r, signals, crc_table, out[r])
+    return saturated
+
+
+class Codec:
+    """Encodes records to ICD frames and decodes frames to records, per the DBC."""
+
+    def __init__(self, db: cantools.database.Database) -> None:
+        self.db = db
+        self.layouts = compile_layouts(db)
+        self._by_type = {lay.record_type: lay for lay in self.layouts.values()}
+        # The layouts as the compiled decoder's tables.
+        self.id_kind = np.full(2048, -1, dtype=np.int64)
+        self.signals = np.zeros((len(RECORD_TYPES), MAX_SIGNALS, 7))
+        self.n_signals = np.zeros(len(RECORD_TYPES), dtype=np.int64)
+        for lay in self.layouts.values():
+            kind = RECORD_TYPES.index(lay.record_type)
+            self.id_kind[lay.frame_id] = kind
+            self.n_signals[kind] = len(lay.signals)
+            for i, sig in enumerate(lay.signals):
+                self.signals[kind, i] = (sig.start_bit, sig.length, float(sig.signed), sig.scale, sig.offset,
+                                         sig.raw_min, sig.raw_max)  # fmt: skip
+        self.tables = (self.id_kind, self.signals, self.n_signals, CRC8_TABLE)
+
+    @classmethod
+    def load(cls, path: str | Path = DEFAULT_DBC) -> Codec:
+        try:
+            db = cantools.database.load_file(str(path), strict=True)
+        except FileNotFoundError:
+            raise DbcError(f"{path}: DBC file not found") from None
+        except Exception as exc:  # cantools raises several parse error types
+            raise DbcError(f"{path}: cannot parse DBC ({exc})") from exc
+        return cls(db)  # type: ignore[arg-type]
+
+    def frame_id(self, record_type: type) -> int:
+        return self._by_type[record_type].frame_id
+
+    # -- encoding
+
+    def encode(self, record: Record) -> tuple[bytes, bool]:
+        """The 8 data bytes of ``record`` (SEQ and CRC included) and whether a value saturated.
+
+        Values are rounded to the nearest step; a value outside the signal's range is
+        clamped to the range end. NaN raises ValueError: it has no raw value.
+        """
+        layout = self._by_type[type(record)]
+        values = record.values()
+        for sig, value in zip(layout.signals, values, strict=True):
+            if math.isnan(value):
+                raise ValueError(f"{layout.name}.{sig.name}: cannot encode NaN")
+        out = np.empty(FRAME_DLC, dtype=np.uint8)
+        kind = RECORD_TYPES.index(type(record))
+        saturated = encode_one(layout.frame_id, kind, np.array(values, dtype=float), record.seq, self.signals,
+                               CRC8_TABLE, out)  # fmt: skip
+        return out.tobytes(), bool(saturated)
+
+    def encode_many(
+        self, record_type: type, stamps_s: np.ndarray, values: np.ndarray, first_seq: int
+    ) -> tuple[list[can.Message], np.ndarray]:
+        """Frames of one kind from rows of values (NaN-free), SEQ counting on from
+        ``first_seq``, and whether each saturated: :meth:`to_message` for many at once."""
+        layout = self._by_type[record_type]
+        n = len(stamps_s)
+        data = np.empty((n, FRAME_DLC), dtype=np.uint8)
+        values = np.ascontiguousarray(values, dtype=float).reshape(n, len(layout.signals))
+        saturated = encode_block(layout.frame_id, RECORD_TYPES.index(record_type), values, first_seq, self.signals,
+                                 CRC8_TABLE, data)  # fmt: skip
+        raw = data.tobytes()
+        fid = layout.frame_id
+        msgs = [can.Message(timestamp=t, arbitration_id=fid, is_extended_id=False, data=raw[8 * i : 8 * i + 8])
+                for i, t in enumerate(stamps_s.tolist())]  # fmt: skip
+        return msgs, saturated
+
+    def to_message(self, record: Record) -> tuple[can.Message, bool]:
+        """A python-can message carrying ``record``, timestamped with its ``timestamp_s``."""
+        data, saturated = self.encode(record)
+        msg = can.Message(
+            timestamp=record.timestamp_s,
+            arbitration_id=self._by_type[type(record)].frame_id,
+            is_extended_id=False,
+            data=data,
+        )
+        return msg, saturated
+
+    # -- decoding
+
+    def decode(
+        self,
+        arbitration_id: int,
+        data: bytes | bytearray,
+        timestamp_s: float,
+        *,
+        is_extended_id: bool = False,
+        is_remote_frame: bool = False,
+        is_error_frame: bool = False,
+    ) -> Record | RejectReason:
+        """The record a frame carries, or why it cannot be used. Never raises."""
+        flags = flag_bits(is_extended_id, is_remote_frame, is_error_frame)
+        data8 = frame_bytes(data)
+        values = np.empty(MAX_SIGNALS)
+        kind, reason = decode_one(arbitration_id, len(data), flags, np.frombuffer(data8, np.uint8), *self.tables,
+                                  values)  # fmt: skip
+        if reason:
+            return REJECT_REASONS[reason - 1]
+        record_type = RECORD_TYPES[kind]
+        n = int(self.n_signals[kind])
+        return record_type.from_values(timestamp_s, data8[SEQ_BYTE], values[:n].tolist())  # type: ignore[no-any-return]

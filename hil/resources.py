@@ -1,0 +1,23 @@
+"""The files the package ships: the DBC, the scenario files and the filter files.
+
+They are top-level folders of the repository (``dbc/``, ``scenarios/``, ``filters/``) and
+data packages of the wheel (``hil.dbc``, ``hil.scenarios``, ``hil.filters``, mapped from
+those folders in pyproject.toml), so the same lookup works from a checkout, an editable
+install and a plain ``pip install``.
+"""
+
+from __future__ import annotations
+
+from importlib.resources import files
+from pathlib import Path
+
+
+def shipped(package: str, name: str) -> Path:
+    """The path of a shipped file, e.g. ``shipped("hil.filters", "seed.toml")``: a real file
+    (wheels install as folders), so relative paths inside it resolve beside it."""
+    return Path(str(files(package).joinpath(name)))
+
+
+DEFAULT_DBC = shipped("hil.dbc", "adcs.dbc")
+SEED_SCENARIO = shipped("hil.scenarios", "seed.toml")
+DEFAULT_FILTER = shipped("hil.filters", "seed.toml")

@@ -1,0 +1,1 @@
+"""A data package: the scenario files, shipped in the wheel as ``hil.scenarios`` (see hil.resources)."""

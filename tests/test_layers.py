@@ -1,0 +1,140 @@
+"""The dependency rule, enforced over the source tree.
+
+hil's leaves (physics, icd, config, io, and the few modules beside them) ← sim_bus, estimator
+← hil.app ← hil.cli: a module imports only its own group or the layers below, and sim_bus
+and estimator never import each other. No import cycle anywhere.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGES = ("hil", "estimator", "sim_bus")
+
+# (layer, group): an import must go to a lower layer, or stay inside its own group.
+LAYERS = {"leaves": 0, "sim_bus": 1, "estimator": 1, "app": 2, "cli": 3}
+
+
+def group_of(module: str) -> str:
+    if module == "hil.__main__" or module.startswith("hil.cli"):
+        return "cli"
+    if module.startswith("hil.app"):
+        return "app"
+    top = module.split(".")[0]
+    return "leaves" if top == "hil" else top
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(REPO).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def project_modules() -> dict[str, Path]:
+    return {module_name(p): p for pkg in PACKAGES for p in sorted((REPO / pkg).rglob("*.py"))}
+
+
+def imports_of(path: Path, modules: set[str]) -> set[str]:
+    """The project modules ``path`` imports, anywhere in it (in functions too)."""
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            # `from hil.io import jsonout` imports the module hil.io.jsonout
+            names = [f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in modules else node.module
+                     for a in node.names]  # fmt: skip
+        else:
+            continue
+        found |= {n for n in names if n in modules}
+    return found
+
+
+def import_graph() -> dict[str, set[str]]:
+    modules = project_modules()
+    return {name: imports_of(path, set(modules)) - {name} for name, path in modules.items()}
+
+
+def edges_against_the_rule(graph: dict[str, set[str]]) -> list[str]:
+    bad = []
+    for src, targets in graph.items():
+        for dst in targets:
+            a, b = group_of(src), group_of(dst)
+            if a != b and LAYERS[b] >= LAYERS[a]:
+                bad.append(f"{src} ({a}) imports {dst} ({b})")
+    return sorted(bad)
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            scc = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                scc.append(w)
+                if w == v:
+                    break
+            if len(scc) > 1:
+                found.append(sorted(scc))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_the_source_tree_has_every_package_and_enough_modules_to_mean_something():
+    graph = import_graph()
+    assert {group_of(m) for m in graph} == set(LAYERS)
+    assert sum(len(t) for t in graph.values()) > 100
+
+
+def test_every_import_follows_the_dependency_rule():
+    assert edges_against_the_rule(import_graph()) == []
+
+
+def test_no_module_imports_itself_back_through_others():
+    assert cycles(import_graph()) == []
+
+
+@pytest.mark.parametrize(
+    ("src", "dst"),
+    [
+        ("hil.physics.orbit", "estimator.kernel"),  # a leaf reaching up
+        ("estimator.core", "sim_bus.emulator"),  # the two middle packages
+        ("sim_bus.boards", "hil.app.pipeline"),  # the middle reaching up
+        ("hil.app.pipeline", "hil.cli.demo"),  # the application reaching into the CLI
+    ],
+)
+def test_the_rule_catches_an_edge_against_it(src, dst):
+    graph = import_graph()
+    graph[src] = graph[src] | {dst}
+    assert edges_against_the_rule(graph) == [f"{src} ({group_of(src)}) imports {dst} ({group_of(dst)})"]
+
+
+def test_the_cycle_check_finds_a_cycle_among_leaves():
+    graph = import_graph()
+    graph["hil.physics.orbit"] = graph["hil.physics.orbit"] | {"hil.physics.geomag"}
+    assert ["hil.physics.geomag", "hil.physics.orbit"] in cycles(graph)
