@@ -25,20 +25,14 @@ import can
 import numpy as np
 
 from estimator import engine, kernel
+from estimator.layout import CLOCK, COUNT_NAMES, N_COUNTS, N_X, SETTINGS, STATE, X, Bank, flat_array, new_bank, new_outputs
 from estimator.model import FilterModel
+from estimator.rows import ROW
 from hil.config.filter import FilterConfig
 from hil.icd.codec import Codec
-from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, AttQuat, AttRate, AttStatus, Mode, Record
+from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, Kind, AttQuat, AttRate, AttStatus, Record
 from hil.physics.quaternion import quat_mul
 
-ROW_FIELDS = (
-    "t_s", "kind", "q0", "q1", "q2", "q3", "omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s",
-    "sigma_att_deg", "sigma_rate_rad_s",
-    "p_q1", "p_q2", "p_q3", "p_wx", "p_wy", "p_wz",
-    "nu_x", "nu_y", "nu_z", "nis", "logdet_s", "mode", "flags", "hypotheses",
-)  # fmt: skip
-assert len(ROW_FIELDS) == engine.N_ROW
-KIND_GYRO, KIND_MAG = 0, 1  # the row's "kind"
 # A reading at the end of its frame's range (ICD: ±2 rad/s, ±163.84 µT, one step short of
 # the end) is saturated: the true value lies somewhere beyond it, so it is not used.
 SATURATED_GYRO_RAD_S, SATURATED_MAG_UT = 2.0 - 2.0**-14, 163.835
@@ -46,12 +40,11 @@ SATURATED_GYRO_RAD_S, SATURATED_MAG_UT = 2.0 - 2.0**-14, 163.835
 RowSink = Callable[[np.ndarray], None]  # takes a block of rows, one per filter step
 
 # What each published estimate frame carries, as columns of a row.
-_COLUMN = {name: i for i, name in enumerate(ROW_FIELDS)}
-PUBLISHED_COLUMNS: tuple[tuple[type, list[int]], ...] = tuple(
-    (rtype, [_COLUMN[name] for name in names])
-    for rtype, names in ((AttQuat, ("q1", "q2", "q3")), (AttRate, ("omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s")),
-                         (AttStatus, ("sigma_att_deg", "sigma_rate_rad_s", "mode", "flags")))
-)  # fmt: skip
+PUBLISHED_COLUMNS: tuple[tuple[type, list[int]], ...] = (
+    (AttQuat, [ROW.q1, ROW.q2, ROW.q3]),
+    (AttRate, [ROW.omega_x_rad_s, ROW.omega_y_rad_s, ROW.omega_z_rad_s]),
+    (AttStatus, [ROW.sigma_att_deg, ROW.sigma_rate_rad_s, ROW.mode, ROW.flags]),
+)
 
 
 class ClockMap:
@@ -63,11 +56,11 @@ class ClockMap:
 
     @property
     def ready(self) -> bool:
-        return bool(self.array[engine.K_N] > 0)
+        return bool(self.array[CLOCK.n] > 0)
 
     @property
     def last_mission_time_s(self) -> float | None:
-        last = self.array[engine.K_LAST]
+        last = self.array[CLOCK.last_mission_s]
         return None if math.isnan(last) else float(last)
 
     def clear(self) -> None:
@@ -161,23 +154,35 @@ class Estimator:
     ) -> None:
         self.cfg = cfg
         self.model = model or FilterModel.from_config(cfg)
-        self._step_args = self.model.step_args()
+        self._model_arrays = self.model.arrays()
         self.warm_start = warm_start
         self.sinks = sinks or []
         self.clock = ClockMap(cfg.service.clock_window)
         self.state = engine.new_state()
-        self._counts = np.zeros(len(engine.COUNT_NAMES), dtype=np.int64)
+        self._counts = np.zeros(N_COUNTS, dtype=np.int64)
         self._py_counts: Counter[str] = Counter()
         sv = cfg.service
-        self.settings = np.array([1.0 / sv.publish_rate_hz, sv.stale_timeout_s, sv.track_sigma_deg,
-                                  sv.late_tolerance_s, SATURATED_GYRO_RAD_S, SATURATED_MAG_UT,
-                                  self.model.gyro_ref_temp_degc, sv.gate_nis, sv.reset_after_gated, sv.max_gap_s,
-                                  sv.stuck_after, *np.diag(self._start_p())[[0, 3]]])  # fmt: skip
-        self._mats, self._vecs = kernel.new_workspace()
-        # The bank of hypotheses, the first state[S_N_BANK] rows of these.
-        m = max(1, cfg.init.hypotheses)
-        self._xs, self._ps, self._qs = np.zeros((m, 6)), np.zeros((m, 6, 6)), np.zeros((m, 4))
-        self._scores, self._nus, self._niss = np.zeros(m), np.zeros((m, 3)), np.zeros((m, 2))
+        p0 = np.diag(self._start_p())
+        self.settings = flat_array(
+            SETTINGS,
+            publish_period_s=1.0 / sv.publish_rate_hz,
+            stale_timeout_s=sv.stale_timeout_s,
+            track_sigma_deg=sv.track_sigma_deg,
+            late_tolerance_s=sv.late_tolerance_s,
+            saturated_gyro_rad_s=SATURATED_GYRO_RAD_S,
+            saturated_mag_ut=SATURATED_MAG_UT,
+            gyro_ref_temp_degc=self.model.gyro_ref_temp_degc,
+            gate_nis=sv.gate_nis,
+            reset_after_gated=sv.reset_after_gated,
+            max_gap_s=sv.max_gap_s,
+            stuck_after=sv.stuck_after,
+            p0_att=p0[X.att],
+            p0_rate=p0[X.rate],
+        )
+        self._work = kernel.new_workspace()
+        # The bank of hypotheses, the first state[STATE.n_bank] rows of its arrays.
+        self._bank = new_bank(max(1, cfg.init.hypotheses))
+        self._xs, self._ps, self._qs, self._scores, self._nus, self._niss = self._bank
         self._pending_gyro: np.ndarray | None = None
         self._pending_mag: np.ndarray | None = None
         self._one_kind = np.zeros(1, dtype=np.int64)
@@ -188,28 +193,28 @@ class Estimator:
 
     @property
     def counts(self) -> Counter[str]:
-        out = Counter({k: int(v) for k, v in zip(engine.COUNT_NAMES, self._counts, strict=True) if v})
+        out = Counter({k: int(v) for k, v in zip(COUNT_NAMES, self._counts, strict=True) if v})
         return out + self._py_counts
 
     @property
     def t_s(self) -> float | None:
         """The filter's time (mission seconds), None before it starts."""
-        t = self.state[engine.S_T]
+        t = self.state[STATE.t_s]
         return None if math.isnan(t) else float(t)
 
     @property
     def temp_gyro_degc(self) -> float | None:
-        t = self.state[engine.S_TEMP_GYRO]
+        t = self.state[STATE.temp_gyro_degc]
         return None if math.isnan(t) else float(t)
 
     @property
     def published(self) -> int:
-        return int(self.state[engine.S_PUBLISHED])
+        return int(self.state[STATE.published])
 
     @property
     def bank(self) -> list[Hypothesis]:
         """The hypotheses, best first once chosen between (views: they follow the filter)."""
-        n = int(self.state[engine.S_N_BANK])
+        n = int(self.state[STATE.n_bank])
         return [Hypothesis(self._xs[h], self._ps[h], self._qs[h], float(self._scores[h]), self._nus[h],
                            float(self._niss[h, 0])) for h in range(n)]  # fmt: skip
 
@@ -217,13 +222,13 @@ class Estimator:
         for h, (x, p, q) in enumerate(hypotheses):
             self._xs[h], self._ps[h], self._qs[h] = x, p, q
         self._scores[:] = self._nus[:] = self._niss[:] = 0.0
-        self.state[engine.S_N_BANK] = len(hypotheses)
+        self.state[STATE.n_bank] = len(hypotheses)
 
     def _keep(self, kept: list[int]) -> None:
         """Keep these hypotheses, in this order."""
         for a in (self._xs, self._ps, self._qs, self._scores, self._nus, self._niss):
             a[: len(kept)] = a[kept]
-        self.state[engine.S_N_BANK] = len(kept)
+        self.state[STATE.n_bank] = len(kept)
 
     def warm_up(self) -> None:
         """Compile (or load from the cache) everything the estimator calls, before any frame
@@ -231,16 +236,13 @@ class Estimator:
         self.process_block(np.full(1, -1, dtype=np.int64), np.zeros(1), np.zeros((1, MAX_SIGNALS)))
         self.model.field_orb_ut(0.0)
         self.model.calibrated_gyro_rad_s(np.zeros(3), 20.0)
-        x, q = np.zeros(6), np.array([1.0, 0.0, 0.0, 0.0])
+        x, q = np.zeros(N_X), np.array([1.0, 0.0, 0.0, 0.0])
         kernel.attitude(x, q)
-        scratch = [
-            a.copy() for a in (self.state, self._xs, self._ps, self._qs, self._nus, self._niss, self._scores)
-        ]
-        scratch[0][engine.S_N_BANK] = 1
-        scratch[3][0] = q
-        one = np.zeros(1, dtype=np.int64)
-        engine.emit(scratch[0], self.settings, 0.0, engine.KIND_MAG, 0, *scratch[1:], np.zeros((1, engine.N_ROW)), one,
-                    one.copy())  # fmt: skip
+        state = self.state.copy()
+        state[STATE.n_bank] = 1
+        bank = Bank(*(a.copy() for a in self._bank))
+        bank.qs[0] = q
+        engine.emit(state, self.settings, 0.0, Kind.MAG_FIELD, 0, bank, new_outputs(1))
 
     # ------------------------------------------------------------------ inputs
 
@@ -260,22 +262,17 @@ class Estimator:
         """Take a block of decoded frames (kind: index in RECORD_TYPES, −1 for a frame not to
         use; frame timestamps; signal values, n×MAX_SIGNALS) and return what it produced."""
         n = len(kinds)
-        rows = np.empty((n, engine.N_ROW))
-        pub_rows = np.empty(n, dtype=np.int64)
-        pub_frames = np.empty(n, dtype=np.int64)
-        frame_t = np.full(n, np.nan)
+        out = new_outputs(n)
         st = self.state
-        st[engine.S_ROWS] = st[engine.S_PUBS] = 0
+        st[STATE.rows] = st[STATE.pubs] = 0
         first_seq = self.published
         i = 0
         while i < n:
-            i, need = engine.run_block(i, kinds, stamps_s, values, st, self.clock.array, self._counts,
-                                       self.settings, self._xs, self._ps, self._qs, self._scores, self._nus,
-                                       self._niss, self._step_args, self._mats, self._vecs, rows, pub_rows,
-                                       pub_frames, frame_t)  # fmt: skip
+            i, need = engine.run_block(i, kinds, stamps_s, values, st, self.clock.array, self._counts, self.settings,
+                                       self._bank, self._model_arrays, self._work, out)  # fmt: skip
             if need == engine.DONE:
                 break
-            t = float(st[engine.S_T_FRAME])
+            t = float(st[STATE.t_frame_s])
             if need == engine.NEED_RESTART:
                 self._restart()  # then the same OBC_TIME frame again, into the cleared clock
             elif need == engine.NEED_RESET:  # the filter diverged: start again from the next measurements
@@ -286,25 +283,24 @@ class Estimator:
                     i += 1  # else the same frame again, now with a filter
             else:  # NEED_SELECT: the bank has taken a magnetometer update
                 self._select(t)
-                engine.emit(st, self.settings, t, int(kinds[i]), i, self._xs, self._ps, self._qs, self._nus,
-                            self._niss, self._scores, rows, pub_rows, pub_frames)  # fmt: skip
+                engine.emit(st, self.settings, t, int(kinds[i]), i, self._bank, out)
                 i += 1
-        m, k = int(st[engine.S_ROWS]), int(st[engine.S_PUBS])
-        out = Estimates(rows[:m], pub_rows[:k], stamps_s[pub_frames[:k]], first_seq, frame_t)
+        m, k = int(st[STATE.rows]), int(st[STATE.pubs])
+        est = Estimates(out.rows[:m], out.pub_rows[:k], stamps_s[out.pub_frames[:k]], first_seq, out.frame_t)
         if m:
             for sink in self.sinks:
-                sink(out.rows)
-        return out
+                sink(est.rows)
+        return est
 
     def _restart(self) -> None:
         """Mission time went backwards (the boards or the OBC restarted): start afresh."""
         self._py_counts["restarts"] += 1
         self.clock.clear()
         st = self.state
-        st[[engine.S_T, engine.S_T_INIT, engine.S_LAST_GYRO, engine.S_LAST_MAG, engine.S_NEXT_PUBLISH, engine.S_STAMP]] = (
+        st[[STATE.t_s, STATE.t_init_s, STATE.last_gyro_s, STATE.last_mag_s, STATE.next_publish_s, STATE.stamp_s]] = (
             np.nan
         )
-        st[engine.S_N_BANK] = 0
+        st[STATE.n_bank] = 0
         self._pending_gyro = self._pending_mag = None
         self.warm_start = None  # a warm start belongs to the first run only
 
@@ -327,7 +323,7 @@ class Estimator:
                 self._set_bank([(np.concatenate((np.zeros(3), w)), p, q)])
             t0 = ws.t_s
         else:
-            if kind == engine.KIND_GYRO:
+            if kind == Kind.GYRO_RATE:
                 self._pending_gyro = z
             else:
                 self._pending_mag = z
@@ -337,8 +333,8 @@ class Estimator:
             self._set_bank(self._cold_bank(t))
             t0 = t
         st = self.state
-        st[engine.S_T] = st[engine.S_T_INIT] = t0
-        st[engine.S_RESET] = 1.0
+        st[STATE.t_s] = st[STATE.t_init_s] = t0
+        st[STATE.reset] = 1.0
         self._py_counts["initialisations"] += 1
         return True
 
@@ -376,7 +372,7 @@ class Estimator:
         best are dropped as soon as ``prune_after_s`` has passed; the winner is kept once
         it leads the next by ``select_margin`` after ``select_after_s``.
         """
-        n = int(self.state[engine.S_N_BANK])
+        n = int(self.state[STATE.n_bank])
         scores = self._scores
         order = [int(h) for h in np.argsort(scores[:n], kind="stable")]
         attitudes = {h: kernel.attitude(self._xs[h], self._qs[h]) for h in order}
@@ -384,7 +380,7 @@ class Estimator:
         for h in order:
             if all(abs(attitudes[h] @ attitudes[k]) < math.cos(math.radians(3.0) / 2) for k in kept):
                 kept.append(h)
-        age = t - float(self.state[engine.S_T_INIT])
+        age = t - float(self.state[STATE.t_init_s])
         init = self.cfg.init
         if age >= init.prune_after_s:  # drop the hopeless early: each one costs a whole filter
             best = scores[kept[0]]
@@ -393,28 +389,9 @@ class Estimator:
             clear = scores[kept[1]] - scores[kept[0]] > init.select_margin
             if clear or age >= init.select_by_s:
                 kept = kept[:1]
-                self.state[engine.S_RESET] = 1.0
+                self.state[STATE.reset] = 1.0
                 self._py_counts["hypothesis_selected"] += 1
         if len(kept) == 1 and self._py_counts["hypothesis_selected"] == 0:
-            self.state[engine.S_RESET] = 1.0
+            self.state[STATE.reset] = 1.0
             self._py_counts["hypothesis_selected"] += 1
         self._keep(kept)
-
-    # ------------------------------------------------------------------ outputs
-
-    @property
-    def best(self) -> Hypothesis:
-        n = int(self.state[engine.S_N_BANK])
-        return self.bank[engine.best_index(n, self._scores)]
-
-    def attitude(self) -> np.ndarray:
-        """The current estimate's unit quaternion (orbital frame → body), scalar part ≥ 0."""
-        h = self.best
-        q = kernel.attitude(h.x, h.q_ref)
-        return -q if q[0] < 0 else q
-
-    def mode_and_flags(self, t: float) -> tuple[int, int]:
-        if not self.bank:
-            return Mode.INIT, 0
-        mode, flags = engine.mode_and_flags(self.state, self.settings, t, self.best.p)
-        return int(mode), int(flags)

@@ -10,8 +10,8 @@ meets the ``q0 → 0`` singularity of the study's parametrisation, whatever the
 attitude (180° from the orbital frame included). Kinematics keep their form under
 a constant ``q_ref`` because body rates multiply on the right: dq_rel/dt = ½ q_rel ⊗ ω.
 
-Everything here is compiled by numba (hil._jit); the model parameters travel as a few
-flat arrays built once by estimator.model. Each piece comes twice over one body: an
+Everything here is compiled by numba (hil.jit); the model travels as one bundle of arrays,
+estimator.layout.ModelArrays, built once by estimator.model. Each piece comes twice over one body: an
 ``*_into`` form that writes into buffers it is given (numba heap-allocates every array,
 and at 6×6 the allocations cost more than the arithmetic), which :func:`ekf_step_into`
 chains without allocating, and a pure form that returns fresh arrays, for readers,
@@ -22,243 +22,35 @@ from __future__ import annotations
 
 import numpy as np
 
+from estimator.algebra import (
+    inv3_into,
+    matmul66_into,
+    matmul66_t_into,
+    matmul_into,
+    matmul_t_into,
+    mv3,
+    rot_t3,
+    rot_t_jacobian_into,
+    scalar_part,
+    symmetrize,
+)
+from estimator.environment import environment_into
+from estimator.layout import AERO, ENV, N_ENV, N_X, ModelArrays, Workspace
 from hil.jit import inline, jit
-from hil.physics.geomag import dipole_field, tilted_dipole_eci
-from hil.physics.orbit import dcm_eci2orb
 from hil.physics.quaternion import dcm_orb2b_into, quat_mul4
 from hil.physics.sensors import gyro_drift_rad_s
 
-# Layout of the flat parameter arrays (see estimator.model.FilterModel).
-# orbit: a, e, n, M0, mu, circular(0/1), R_e ; plus pf2eci (3×3)
-# aero:  cd_area, rho0, h0, H, r_cp x, y, z, gravity_gradient_on
-# field: b0_t, kx, ky, kz, tilted(0/1), gmst0_rad, r_ref
-#
-# Scratch of one filter step (new_workspace): ``mats`` (9, 6, 6) and ``vecs`` (4, 17).
+# The scratch of one filter step (Workspace): ``mats`` (9, 6, 6) and ``vecs`` (4, N_ENV).
 # mats[0] F·h   mats[1] one RK4 step's transition   mats[2] product scratch
 # mats[3] 3×3 blocks: Jacobians, G        mats[4] Φ   mats[5] H (rows 0-2), S, S⁻¹ (rows 3-5)
 # mats[6] P Hᵀ (cols 0-2), K (cols 3-5)   mats[7] I − K H   mats[8] c_ref (rows, cols 0-2)
 # vecs[0] environment at the midpoint     vecs[1] at the sample time
 # vecs[2] h(x) 0-2, ν 3-5, gyro drift 6-8
-N_ENV = 17
 
 
 @jit
-def new_workspace() -> tuple[np.ndarray, np.ndarray]:
-    return np.zeros((9, 6, 6)), np.zeros((4, N_ENV))
-
-
-# ----------------------------------------------------------------------------- small algebra
-
-
-@inline
-def dot(a: np.ndarray, b: np.ndarray) -> float:
-    acc = 0.0
-    for i in range(a.shape[0]):
-        acc += a[i] * b[i]
-    return acc
-
-
-@inline
-def matmul_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
-    """out = a @ b for small matrices, by loops: numba hands ``@`` to BLAS, whose call
-    overhead dwarfs a 6×6 product. ``out`` must not overlap ``a`` or ``b``."""
-    n, k = a.shape
-    m = b.shape[1]
-    for i in range(n):
-        for j in range(m):
-            acc = 0.0
-            for c in range(k):
-                acc += a[i, c] * b[c, j]
-            out[i, j] = acc
-
-
-@inline
-def matmul_t_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
-    """out = a @ b.T for small matrices."""
-    n, k = a.shape
-    m = b.shape[0]
-    for i in range(n):
-        for j in range(m):
-            acc = 0.0
-            for c in range(k):
-                acc += a[i, c] * b[j, c]
-            out[i, j] = acc
-
-
-@inline
-def matmul66_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
-    """out = a @ b for 6×6 matrices: constant trip counts let the compiler unroll and vectorise."""
-    for i in range(6):
-        for j in range(6):
-            out[i, j] = (a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
-                         + a[i, 3] * b[3, j] + a[i, 4] * b[4, j] + a[i, 5] * b[5, j])  # fmt: skip
-
-
-@inline
-def matmul66_t_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
-    """out = a @ b.T for 6×6 matrices."""
-    for i in range(6):
-        for j in range(6):
-            out[i, j] = (a[i, 0] * b[j, 0] + a[i, 1] * b[j, 1] + a[i, 2] * b[j, 2]
-                         + a[i, 3] * b[j, 3] + a[i, 4] * b[j, 4] + a[i, 5] * b[j, 5])  # fmt: skip
-
-
-@inline
-def symmetrize(p: np.ndarray) -> None:
-    n = p.shape[0]
-    for i in range(n):
-        for j in range(i + 1, n):
-            s = 0.5 * (p[i, j] + p[j, i])
-            p[i, j] = s
-            p[j, i] = s
-
-
-@inline
-def inv3_into(s: np.ndarray, out: np.ndarray) -> float:
-    """Inverse of a 3×3 matrix by its adjugate into ``out``; returns the determinant."""
-    a, b, c = s[0, 0], s[0, 1], s[0, 2]
-    d, e, f = s[1, 0], s[1, 1], s[1, 2]
-    g, h, i = s[2, 0], s[2, 1], s[2, 2]
-    co0, co1, co2 = e * i - f * h, f * g - d * i, d * h - e * g
-    det = a * co0 + b * co1 + c * co2
-    k = 1.0 / det
-    out[0, 0], out[0, 1], out[0, 2] = co0 * k, (c * h - b * i) * k, (b * f - c * e) * k
-    out[1, 0], out[1, 1], out[1, 2] = co1 * k, (a * i - c * g) * k, (c * d - a * f) * k
-    out[2, 0], out[2, 1], out[2, 2] = co2 * k, (b * g - a * h) * k, (a * e - b * d) * k
-    return det
-
-
-@inline
-def scalar_part(qv: np.ndarray) -> float:
-    return np.sqrt(max(1e-12, 1.0 - (qv[0] * qv[0] + qv[1] * qv[1] + qv[2] * qv[2])))
-
-
-@inline
-def _rot_t3(a0: float, a1: float, a2: float, q0: float, v0: float, v1: float, v2: float):
-    """R(q)ᵀ v = v − 2 q0 (qv × v) + 2 qv × (qv × v) on scalars: a vector from the outer
-    frame to the body, q = [q0, a0, a1, a2]."""
-    c0 = a1 * v2 - a2 * v1
-    c1 = a2 * v0 - a0 * v2
-    c2 = a0 * v1 - a1 * v0
-    return (
-        v0 - 2.0 * q0 * c0 + 2.0 * (a1 * c2 - a2 * c1),
-        v1 - 2.0 * q0 * c1 + 2.0 * (a2 * c0 - a0 * c2),
-        v2 - 2.0 * q0 * c2 + 2.0 * (a0 * c1 - a1 * c0),
-    )
-
-
-@jit
-def rot_t(qv: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """R(q)ᵀ v with q0 = sqrt(1 − |qv|²)."""
-    out = np.empty(3)
-    out[0], out[1], out[2] = _rot_t3(qv[0], qv[1], qv[2], scalar_part(qv), v[0], v[1], v[2])
-    return out
-
-
-@jit
-def _rot_t_jacobian_into(
-    a0: float, a1: float, a2: float, q0: float, v0: float, v1: float, v2: float, out: np.ndarray
-) -> None:
-    """∂(R(q)ᵀ v)/∂qv with q0 = sqrt(1 − |qv|²), 3×3:
-
-    (2/q0)(qv × v) qvᵀ + 2 q0 [v×] + 2 qv vᵀ + 2 (qv·v) I − 4 v qvᵀ.
-    """
-    a = (a0, a1, a2)
-    v = (v0, v1, v2)
-    c = (a1 * v2 - a2 * v1, a2 * v0 - a0 * v2, a0 * v1 - a1 * v0)
-    d2 = 2.0 * (a0 * v0 + a1 * v1 + a2 * v2)
-    k = 2.0 / q0
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = k * c[i] * a[j] + 2.0 * a[i] * v[j] - 4.0 * v[i] * a[j]
-        out[i, i] += d2
-    t = 2.0 * q0
-    out[0, 1] -= t * v2
-    out[0, 2] += t * v1
-    out[1, 0] += t * v2
-    out[1, 2] -= t * v0
-    out[2, 0] -= t * v1
-    out[2, 1] += t * v0
-
-
-@jit
-def rot_t_jacobian(qv: np.ndarray, v: np.ndarray) -> np.ndarray:
-    out = np.empty((3, 3))
-    _rot_t_jacobian_into(qv[0], qv[1], qv[2], scalar_part(qv), v[0], v[1], v[2], out)
-    return out
-
-
-@inline
-def _mv3(m: np.ndarray, v0: float, v1: float, v2: float):
-    """m @ v for the top-left 3×3 of ``m``, on scalars."""
-    return (
-        m[0, 0] * v0 + m[0, 1] * v1 + m[0, 2] * v2,
-        m[1, 0] * v0 + m[1, 1] * v1 + m[1, 2] * v2,
-        m[2, 0] * v0 + m[2, 1] * v1 + m[2, 2] * v2,
-    )
-
-
-# ----------------------------------------------------------------------------- environment
-
-
-@inline
-def environment_into(
-    t_s: float, orbit: np.ndarray, pf2eci: np.ndarray, aero: np.ndarray, field: np.ndarray, out: np.ndarray
-) -> None:
-    """What the filter's model needs of the world at ``t_s``, into ``out`` (N_ENV):
-
-    ``[ω_ORB/ECI in ORB (3), n² = μ/r³, v in ORB (3), ρ, B in ORB in µT (3), r_ECI (3), v_ECI (3)]``,
-    from the two-body orbit (Newton on Kepler's equation). With ``orbit[5] = 1`` the rate,
-    n² and v take MODEL.md's circular values.
-    """
-    a, e, n, m0 = orbit[0], orbit[1], orbit[2], orbit[3]
-    m = m0 + n * t_s
-    ea = m + e * np.sin(m)
-    for _ in range(20):
-        step = (ea - e * np.sin(ea) - m) / (1.0 - e * np.cos(ea))
-        ea -= step
-        if abs(step) < 1e-10:  # Newton converges quadratically: what is left is below 1e-19
-            break
-    ce, se = np.cos(ea), np.sin(ea)
-    s = np.sqrt(1.0 - e * e)
-    edot = n / (1.0 - e * ce)
-    px, py = a * (ce - e), a * s * se
-    vx, vy = -a * se * edot, a * s * ce * edot
-    for i in range(3):
-        out[11 + i] = pf2eci[i, 0] * px + pf2eci[i, 1] * py
-        out[14 + i] = pf2eci[i, 0] * vx + pf2eci[i, 1] * vy
-    r = out[11:14]
-    v = out[14:17]
-    r0, r1, r2 = r[0], r[1], r[2]
-    rn = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
-    h0, h1, h2 = r1 * v[2] - r2 * v[1], r2 * v[0] - r0 * v[2], r0 * v[1] - r1 * v[0]
-    hn = np.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
-    a_in2orb = dcm_eci2orb(r, v)
-    mu = orbit[4]
-    if orbit[5] != 0.0:
-        out[0], out[1], out[2] = 0.0, n, 0.0
-        out[3] = n * n
-        out[4], out[5], out[6] = np.sqrt(mu / a), 0.0, 0.0
-        alt = a - orbit[6]
-    else:
-        out[0], out[1], out[2] = 0.0, hn / (rn * rn), 0.0
-        out[3] = mu / (rn * rn * rn)
-        out[4], out[5], out[6] = _mv3(a_in2orb, v[0], v[1], v[2])
-        alt = rn - orbit[6]
-    out[7] = aero[1] * np.exp(-(alt - aero[2]) / aero[3])
-    k = tilted_dipole_eci(field[1:4], t_s, field[5]) if field[4] != 0.0 else field[1:4]
-    b = dipole_field(r, k, field[0], field[6])
-    b0, b1, b2 = _mv3(a_in2orb, b[0], b[1], b[2])
-    out[8], out[9], out[10] = b0 * 1e6, b1 * 1e6, b2 * 1e6
-
-
-@jit
-def environment(
-    t_s: float, orbit: np.ndarray, pf2eci: np.ndarray, aero: np.ndarray, field: np.ndarray
-) -> np.ndarray:
-    out = np.empty(N_ENV)
-    environment_into(t_s, orbit, pf2eci, aero, field, out)
-    return out
+def new_workspace() -> Workspace:
+    return Workspace(np.zeros((9, N_X, N_X)), np.zeros((4, N_ENV)))
 
 
 # ----------------------------------------------------------------------------- dynamics
@@ -273,27 +65,27 @@ def _dynamics6(
     a0, a1, a2, w0, w1, w2 = y
     q0 = np.sqrt(max(1e-12, 1.0 - (a0 * a0 + a1 * a1 + a2 * a2)))
     # ω_orb = ω_B − A_orb2b ω_ORB/ECI
-    u0, u1, u2 = _mv3(c_ref, env[0], env[1], env[2])
-    r0, r1, r2 = _rot_t3(a0, a1, a2, q0, u0, u1, u2)
+    u0, u1, u2 = mv3(c_ref, env[ENV.omega_orb], env[ENV.omega_orb + 1], env[ENV.omega_orb + 2])
+    r0, r1, r2 = rot_t3(a0, a1, a2, q0, u0, u1, u2)
     o0, o1, o2 = w0 - r0, w1 - r1, w2 - r2
     # Gravity gradient: 3 n² e × I e, e the local vertical in body axes.
-    e0, e1, e2 = _rot_t3(a0, a1, a2, q0, c_ref[0, 2], c_ref[1, 2], c_ref[2, 2])
-    ie0, ie1, ie2 = _mv3(inertia, e0, e1, e2)
-    g = aero[7] * 3.0 * env[3]
+    e0, e1, e2 = rot_t3(a0, a1, a2, q0, c_ref[0, 2], c_ref[1, 2], c_ref[2, 2])
+    ie0, ie1, ie2 = mv3(inertia, e0, e1, e2)
+    g = aero[AERO.gravity_gradient] * 3.0 * env[ENV.n2]
     t0 = g * (e1 * ie2 - e2 * ie1)
     t1 = g * (e2 * ie0 - e0 * ie2)
     t2 = g * (e0 * ie1 - e1 * ie0)
-    v2 = env[4] * env[4] + env[5] * env[5] + env[6] * env[6]
-    if aero[0] > 0.0 and v2 > 0.0:  # drag −½ρC_D S v² e_v at the centre of pressure r_a
+    v2 = env[ENV.v_orb] * env[ENV.v_orb] + env[ENV.v_orb + 1] * env[ENV.v_orb + 1] + env[ENV.v_orb + 2] * env[ENV.v_orb + 2]
+    if aero[AERO.cd_area_m2] > 0.0 and v2 > 0.0:  # drag −½ρC_D S v² e_v at the centre of pressure r_a
         vn = np.sqrt(v2)
-        s0, s1, s2 = _mv3(c_ref, env[4] / vn, env[5] / vn, env[6] / vn)
-        ev0, ev1, ev2 = _rot_t3(a0, a1, a2, q0, s0, s1, s2)
-        k = -0.5 * env[7] * aero[0] * v2
-        t0 += k * (aero[5] * ev2 - aero[6] * ev1)
-        t1 += k * (aero[6] * ev0 - aero[4] * ev2)
-        t2 += k * (aero[4] * ev1 - aero[5] * ev0)
-    iw0, iw1, iw2 = _mv3(inertia, w0, w1, w2)
-    d0, d1, d2 = _mv3(
+        s0, s1, s2 = mv3(c_ref, env[ENV.v_orb] / vn, env[ENV.v_orb + 1] / vn, env[ENV.v_orb + 2] / vn)
+        ev0, ev1, ev2 = rot_t3(a0, a1, a2, q0, s0, s1, s2)
+        k = -0.5 * env[ENV.rho_kg_m3] * aero[AERO.cd_area_m2] * v2
+        t0 += k * (aero[AERO.r_cp_b_m + 1] * ev2 - aero[AERO.r_cp_b_m + 2] * ev1)
+        t1 += k * (aero[AERO.r_cp_b_m + 2] * ev0 - aero[AERO.r_cp_b_m] * ev2)
+        t2 += k * (aero[AERO.r_cp_b_m] * ev1 - aero[AERO.r_cp_b_m + 1] * ev0)
+    iw0, iw1, iw2 = mv3(inertia, w0, w1, w2)
+    d0, d1, d2 = mv3(
         inertia_inv, t0 - (w1 * iw2 - w2 * iw1), t1 - (w2 * iw0 - w0 * iw2), t2 - (w0 * iw1 - w1 * iw0)
     )
     return (
@@ -342,7 +134,7 @@ def _cross_columns_minus_skew(e0: float, e1: float, e2: float, m: np.ndarray, ou
         out[0, c] = e1 * m2 - e2 * m1
         out[1, c] = e2 * m0 - e0 * m2
         out[2, c] = e0 * m1 - e1 * m0
-    me0, me1, me2 = _mv3(m, e0, e1, e2)
+    me0, me1, me2 = mv3(m, e0, e1, e2)
     out[0, 1] += me2
     out[0, 2] -= me1
     out[1, 0] -= me2
@@ -370,10 +162,10 @@ def _dynamics_jacobian_into(
     jj = scratch[0:3, 0:3]  # J(·)
     dt = scratch[0:3, 3:6]  # torque sensitivity to the attitude, body axes
     dd = scratch[3:6, 0:3]  # [e ×] I − [Ie ×], then [ω ×] I − [Iω ×]
-    u0, u1, u2 = _mv3(c_ref, env[0], env[1], env[2])
-    r0, r1, r2 = _rot_t3(a0, a1, a2, q0, u0, u1, u2)
+    u0, u1, u2 = mv3(c_ref, env[ENV.omega_orb], env[ENV.omega_orb + 1], env[ENV.omega_orb + 2])
+    r0, r1, r2 = rot_t3(a0, a1, a2, q0, u0, u1, u2)
     o = (w0 - r0, w1 - r1, w2 - r2)
-    _rot_t_jacobian_into(a0, a1, a2, q0, u0, u1, u2, jj)
+    rot_t_jacobian_into(a0, a1, a2, q0, u0, u1, u2, jj)
     for j in range(3):
         j0, j1, j2 = jj[0, j], jj[1, j], jj[2, j]  # column j of (q0 I + [qv ×]) J(u):
         l0 = q0 * j0 + a1 * j2 - a2 * j1
@@ -396,21 +188,21 @@ def _dynamics_jacobian_into(
     jac[1, 3], jac[1, 5] = 0.5 * a2, -0.5 * a0
     jac[2, 3], jac[2, 4] = -0.5 * a1, 0.5 * a0
     dt[:, :] = 0.0
-    g = aero[7] * 3.0 * env[3]
+    g = aero[AERO.gravity_gradient] * 3.0 * env[ENV.n2]
     if g != 0.0:
-        e0, e1, e2 = _rot_t3(a0, a1, a2, q0, c_ref[0, 2], c_ref[1, 2], c_ref[2, 2])
+        e0, e1, e2 = rot_t3(a0, a1, a2, q0, c_ref[0, 2], c_ref[1, 2], c_ref[2, 2])
         _cross_columns_minus_skew(e0, e1, e2, inertia, dd)
-        _rot_t_jacobian_into(a0, a1, a2, q0, c_ref[0, 2], c_ref[1, 2], c_ref[2, 2], jj)
+        rot_t_jacobian_into(a0, a1, a2, q0, c_ref[0, 2], c_ref[1, 2], c_ref[2, 2], jj)
         for i in range(3):
             for j in range(3):
                 dt[i, j] = g * (dd[i, 0] * jj[0, j] + dd[i, 1] * jj[1, j] + dd[i, 2] * jj[2, j])
-    v2 = env[4] * env[4] + env[5] * env[5] + env[6] * env[6]
-    if aero[0] > 0.0 and v2 > 0.0:
+    v2 = env[ENV.v_orb] * env[ENV.v_orb] + env[ENV.v_orb + 1] * env[ENV.v_orb + 1] + env[ENV.v_orb + 2] * env[ENV.v_orb + 2]
+    if aero[AERO.cd_area_m2] > 0.0 and v2 > 0.0:
         vn = np.sqrt(v2)
-        s0, s1, s2 = _mv3(c_ref, env[4] / vn, env[5] / vn, env[6] / vn)
-        _rot_t_jacobian_into(a0, a1, a2, q0, s0, s1, s2, jj)
-        k = -0.5 * env[7] * aero[0] * v2
-        ra0, ra1, ra2 = aero[4], aero[5], aero[6]
+        s0, s1, s2 = mv3(c_ref, env[ENV.v_orb] / vn, env[ENV.v_orb + 1] / vn, env[ENV.v_orb + 2] / vn)
+        rot_t_jacobian_into(a0, a1, a2, q0, s0, s1, s2, jj)
+        k = -0.5 * env[ENV.rho_kg_m3] * aero[AERO.cd_area_m2] * v2
+        ra0, ra1, ra2 = aero[AERO.r_cp_b_m], aero[AERO.r_cp_b_m + 1], aero[AERO.r_cp_b_m + 2]
         for j in range(3):  # k [r_a ×] J(v_ref), column by column
             c0, c1, c2 = jj[0, j], jj[1, j], jj[2, j]
             dt[0, j] += k * (ra1 * c2 - ra2 * c1)
@@ -479,7 +271,7 @@ def propagate_into(x, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, 
 def propagate(x, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero) -> tuple[np.ndarray, np.ndarray]:
     """The pure form of :func:`propagate_into`: (x(t + dt), Φ)."""
     y, phi = x.copy(), np.empty((6, 6))
-    mats, _ = new_workspace()
+    mats = new_workspace().mats
     propagate_into(y, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, phi, mats)
     return y, phi
 
@@ -499,7 +291,7 @@ def predict_into(x, p, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero,
 @jit
 def predict(x, p, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_diag_per_s):
     y, p_new = x.copy(), p.copy()
-    mats, _ = new_workspace()
+    mats = new_workspace().mats
     predict_into(y, p_new, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_diag_per_s, mats)
     return y, p_new
 
@@ -512,12 +304,12 @@ def mag_model_into(x, c_ref, b_orb_ut, m_inv, x0_ut, hx, jac, scratch) -> None:
     """h = M⁻¹ B_B + x0 and its Jacobian H (3×6), B_B = R(q_rel)ᵀ c_ref B_orb, in µT."""
     a0, a1, a2 = x[0], x[1], x[2]
     q0 = scalar_part(x[0:3])
-    v0, v1, v2 = _mv3(c_ref, b_orb_ut[0], b_orb_ut[1], b_orb_ut[2])
-    b0, b1, b2 = _rot_t3(a0, a1, a2, q0, v0, v1, v2)
-    m0, m1, m2 = _mv3(m_inv, b0, b1, b2)
+    v0, v1, v2 = mv3(c_ref, b_orb_ut[0], b_orb_ut[1], b_orb_ut[2])
+    b0, b1, b2 = rot_t3(a0, a1, a2, q0, v0, v1, v2)
+    m0, m1, m2 = mv3(m_inv, b0, b1, b2)
     hx[0], hx[1], hx[2] = m0 + x0_ut[0], m1 + x0_ut[1], m2 + x0_ut[2]
     jj = scratch[0:3, 0:3]
-    _rot_t_jacobian_into(a0, a1, a2, q0, v0, v1, v2, jj)
+    rot_t_jacobian_into(a0, a1, a2, q0, v0, v1, v2, jj)
     for i in range(3):
         for j in range(3):
             jac[i, j] = m_inv[i, 0] * jj[0, j] + m_inv[i, 1] * jj[1, j] + m_inv[i, 2] * jj[2, j]
@@ -534,7 +326,7 @@ def mag_model(x, c_ref, b_orb_ut, m_inv, x0_ut):
 @inline
 def gyro_model_into(x, a_inv, drift_rad_s, hx, jac) -> None:
     """h = A⁻¹ ω_B + α(T) and its Jacobian H (3×6)."""
-    w0, w1, w2 = _mv3(a_inv, x[3], x[4], x[5])
+    w0, w1, w2 = mv3(a_inv, x[3], x[4], x[5])
     hx[0], hx[1], hx[2] = w0 + drift_rad_s[0], w1 + drift_rad_s[1], w2 + drift_rad_s[2]
     for i in range(3):
         for j in range(3):
@@ -596,7 +388,7 @@ def update_into(x, p, z, hx, jac, r_diag, nu, mats, gate_nis: float) -> tuple[fl
 def update(x, p, z, hx, jac, r_diag):
     """The pure form of :func:`update_into`: x⁺, P⁺, innovation ν, its covariance S, NIS."""
     x_new, p_new, nu = x.copy(), p.copy(), np.empty(3)
-    mats, _ = new_workspace()
+    mats = new_workspace().mats
     nis, _ = update_into(x_new, p_new, z, hx, jac, r_diag, nu, mats, np.inf)
     return x_new, p_new, nu, mats[5][3:6, 0:3].copy(), nis
 
@@ -672,61 +464,47 @@ def ekf_step_into(
     is_mag: bool,
     z: np.ndarray,
     temp_gyro_degc: float,
-    orbit: np.ndarray,
-    pf2eci: np.ndarray,
-    field: np.ndarray,
-    max_step_s: float,
-    inertia: np.ndarray,
-    inertia_inv: np.ndarray,
-    aero: np.ndarray,
-    q_diag_per_s: np.ndarray,
-    m_inv: np.ndarray,
-    x0_ut: np.ndarray,
-    r_mag: np.ndarray,
-    a_inv: np.ndarray,
-    alpha: np.ndarray,
-    ref_temp_degc: float,
-    r_gyro: np.ndarray,
+    model: ModelArrays,
     gate_nis: float,
-    mats: np.ndarray,
-    vecs: np.ndarray,
+    work: Workspace,
 ) -> tuple[float, float]:
     """One whole filter step, in place on x, P and q_ref, as the service, replay and the
     tuner run it: predict from ``t_from_s`` to the frame's sample time ``t_to_s`` (the
     environment held at the midpoint), update with the frame's three rows, fold the
-    attitude into the reference. Returns NIS νᵀS⁻¹ν and log det S; ν is left in vecs[2][3:6].
-    A measurement with NIS beyond ``gate_nis`` is not used (the step only predicts).
+    attitude into the reference. Returns NIS νᵀS⁻¹ν and log det S; ν is left in
+    ``work.vecs[2][3:6]``. A measurement with NIS beyond ``gate_nis`` is not used (the step
+    only predicts).
     """
+    m = model
+    mats, vecs = work.mats, work.vecs
     dt = t_to_s - t_from_s
     env, hx, nu = vecs[0], vecs[2][0:3], vecs[2][3:6]
-    environment_into(t_from_s + 0.5 * dt, orbit, pf2eci, aero, field, env)
+    environment_into(t_from_s + 0.5 * dt, m.orbit, m.pf2eci, m.aero, m.field, env)
     c_ref = mats[8][0:3, 0:3]
     dcm_orb2b_into(q_ref, c_ref)
-    predict_into(x, p, dt, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_diag_per_s, mats)
+    predict_into(x, p, dt, m.max_step_s, c_ref, env, m.inertia, m.inertia_inv, m.aero, m.q_diag_per_s, mats)
     jac = mats[5][0:3, :]
     if is_mag:
         env_end = vecs[1]
         if dt > 0.0:
-            environment_into(t_to_s, orbit, pf2eci, aero, field, env_end)
+            environment_into(t_to_s, m.orbit, m.pf2eci, m.aero, m.field, env_end)
         else:
             env_end[:] = env
-        mag_model_into(x, c_ref, env_end[8:11], m_inv, x0_ut, hx, jac, mats[3])
-        nis, det = update_into(x, p, z, hx, jac, r_mag, nu, mats, gate_nis)
+        b_orb_ut = env_end[ENV.b_orb_ut : ENV.b_orb_ut + 3]
+        mag_model_into(x, c_ref, b_orb_ut, m.mag_m_inv, m.mag_x0_ut, hx, jac, mats[3])
+        nis, det = update_into(x, p, z, hx, jac, m.r_mag, nu, mats, gate_nis)
     else:
-        gyro_model_into(x, a_inv, gyro_drift_rad_s(temp_gyro_degc, alpha, ref_temp_degc), hx, jac)
-        nis, det = update_into(x, p, z, hx, jac, r_gyro, nu, mats, gate_nis)
+        drift = gyro_drift_rad_s(temp_gyro_degc, m.gyro_alpha, m.gyro_ref_temp_degc)
+        gyro_model_into(x, m.gyro_a_inv, drift, hx, jac)
+        nis, det = update_into(x, p, z, hx, jac, m.r_gyro, nu, mats, gate_nis)
     reset_reference_into(x, p, q_ref, mats[3])
     return nis, np.log(det)
 
 
 @jit
-def ekf_step(x, p, q_ref, t_from_s, t_to_s, is_mag, z, temp_gyro_degc, orbit, pf2eci, field, max_step_s, inertia,
-             inertia_inv, aero, q_diag_per_s, m_inv, x0_ut, r_mag, a_inv, alpha, ref_temp_degc, r_gyro,
-             gate_nis=np.inf):  # fmt: skip
+def ekf_step(x, p, q_ref, t_from_s, t_to_s, is_mag, z, temp_gyro_degc, model, gate_nis=np.inf):
     """The pure form of :func:`ekf_step_into`: returns x, P, q_ref, ν, NIS and log det S."""
     x, p, q_ref = x.copy(), p.copy(), q_ref.copy()
-    mats, vecs = new_workspace()
-    nis, logdet = ekf_step_into(x, p, q_ref, t_from_s, t_to_s, is_mag, z, temp_gyro_degc, orbit, pf2eci, field,
-                                max_step_s, inertia, inertia_inv, aero, q_diag_per_s, m_inv, x0_ut, r_mag, a_inv,
-                                alpha, ref_temp_degc, r_gyro, gate_nis, mats, vecs)  # fmt: skip
-    return x, p, q_ref, vecs[2][3:6].copy(), nis, logdet
+    work = new_workspace()
+    nis, logdet = ekf_step_into(x, p, q_ref, t_from_s, t_to_s, is_mag, z, temp_gyro_degc, model, gate_nis, work)
+    return x, p, q_ref, work.vecs[2][3:6].copy(), nis, logdet

@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from estimator.rows import OMEGA, ROW, Q
 from hil.physics.quaternion import attitude_error_deg
 
 CONVERGED_DEG = 2.0
@@ -18,6 +19,32 @@ def interpolate_truth(truth: dict[str, np.ndarray], t_s: np.ndarray) -> tuple[np
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     w = np.stack([np.interp(t_s, tt, truth[f"omega_{a}_rad_s"]) for a in "xyz"], axis=1)
     return q, w
+
+
+@dataclass(frozen=True)
+class TruthErrors:
+    """Estimates against the truth at their own times: the rows within the truth's span,
+    the truth interpolated there, and the attitude error θ (MODEL.md)."""
+
+    t_s: np.ndarray
+    q_est: np.ndarray  # (n, 4), q0 ≥ 0
+    omega_est_rad_s: np.ndarray  # (n, 3)
+    q_true: np.ndarray
+    omega_true_rad_s: np.ndarray
+    attitude_deg: np.ndarray
+
+    def accuracy(self) -> Accuracy:
+        return accuracy(self.t_s, self.q_est, self.omega_est_rad_s, self.q_true, self.omega_true_rad_s)
+
+
+def errors_against_truth(rows: np.ndarray, truth: dict[str, np.ndarray]) -> TruthErrors:
+    """The one place estimate rows (estimator.rows) meet the truth (hil.io.truth_file columns)."""
+    t = rows[:, ROW.t_s]
+    inside = (t >= truth["t_s"][0]) & (t <= truth["t_s"][-1])
+    rows, t = rows[inside], t[inside]
+    q_est, w_est = rows[:, Q], rows[:, OMEGA]
+    q_true, w_true = interpolate_truth(truth, t)
+    return TruthErrors(t, q_est, w_est, q_true, w_true, attitude_error_deg(q_true, q_est))
 
 
 def convergence_time_s(t_s: np.ndarray, error_deg: np.ndarray, threshold_deg: float = CONVERGED_DEG) -> float:

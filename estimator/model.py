@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from estimator import kernel
+from estimator.environment import environment
+from estimator.layout import AERO, ENV, FIELD, ORBIT, ModelArrays, flat_array
 from hil.config.filter import FilterConfig
 from hil.physics.geomag import R_GEOMAG_REF_M, dipole_model
 from hil.physics.orbit import (
@@ -22,7 +23,7 @@ from hil.physics.sensors import gyro_drift_many_rad_s
 
 @dataclass(frozen=True)
 class FilterModel:
-    """Everything the kernel needs, as numpy arrays (see estimator.kernel for the layouts)."""
+    """Everything the filter step needs, as numpy arrays (layouts: estimator.layout)."""
 
     orbit: np.ndarray
     pf2eci: np.ndarray
@@ -40,27 +41,44 @@ class FilterModel:
     q_diag_per_s: np.ndarray
     max_step_s: float
 
-    def step_args(self) -> tuple:
-        """The model's part of :func:`estimator.kernel.ekf_step`'s arguments, in order."""
-        return (self.orbit, self.pf2eci, self.field, self.max_step_s, self.inertia, self.inertia_inv, self.aero,
-                self.q_diag_per_s, self.mag_m_inv, self.mag_x0_ut, self.r_mag, self.gyro_a_inv, self.gyro_alpha,
-                self.gyro_ref_temp_degc, self.r_gyro)  # fmt: skip
+    def arrays(self) -> ModelArrays:
+        """The model as the compiled filter step takes it (one named bundle)."""
+        return ModelArrays(**{name: getattr(self, name) for name in ModelArrays._fields})
 
     @classmethod
     def from_config(cls, cfg: FilterConfig) -> FilterModel:
         el = cfg.orbit.elements()
         a = el.semi_major_axis_m
-        orbit = np.array([a, el.eccentricity, mean_motion_rad_s(a), true_to_mean_anomaly(el.true_anomaly_rad,
-                          el.eccentricity), MU_EARTH_M3_S2, float(cfg.model.circular_orbit), R_EARTH_M])  # fmt: skip
+        orbit = flat_array(
+            ORBIT,
+            a_m=a,
+            e=el.eccentricity,
+            n_rad_s=mean_motion_rad_s(a),
+            m0_rad=true_to_mean_anomaly(el.true_anomaly_rad, el.eccentricity),
+            mu_m3_s2=MU_EARTH_M3_S2,
+            circular=float(cfg.model.circular_orbit),
+            r_earth_m=R_EARTH_M,
+        )
         ae = cfg.aero
-        aero = np.array([
-            ae.drag_coefficient * ae.area_m2 if cfg.torques.aerodynamic else 0.0,
-            ae.rho0_kg_m3, ae.h0_km * 1e3, ae.scale_height_km * 1e3, *ae.cop_offset_b_m,
-            1.0 if cfg.torques.gravity_gradient else 0.0,
-        ])  # fmt: skip
+        aero = flat_array(
+            AERO,
+            cd_area_m2=ae.drag_coefficient * ae.area_m2 if cfg.torques.aerodynamic else 0.0,
+            rho0_kg_m3=ae.rho0_kg_m3,
+            h0_m=ae.h0_km * 1e3,
+            scale_height_m=ae.scale_height_km * 1e3,
+            r_cp_b_m=ae.cop_offset_b_m,
+            gravity_gradient=1.0 if cfg.torques.gravity_gradient else 0.0,
+        )
         f = cfg.field
         k, b0 = dipole_model(f.model, f.g10_nt, f.g11_nt, f.h11_nt)
-        field = np.array([b0, *k, float(f.model == "tilted"), math.radians(f.gmst0_deg), R_GEOMAG_REF_M])
+        field = flat_array(
+            FIELD,
+            b0_t=b0,
+            k=k,
+            tilted=float(f.model == "tilted"),
+            gmst0_rad=math.radians(f.gmst0_deg),
+            r_ref_m=R_GEOMAG_REF_M,
+        )
         inertia = np.asarray(cfg.spacecraft.inertia_kg_m2, dtype=float)
         nq, nw = cfg.noise.q_att_per_s, cfg.noise.q_rate_per_s
         return cls(
@@ -83,18 +101,17 @@ class FilterModel:
 
     def with_noise(self, q_att_per_s: float, q_rate_per_s: float) -> FilterModel:
         """The same model with another process noise (for a Q study or a tuner)."""
-        from dataclasses import replace
-
         q = np.array([q_att_per_s] * 3 + [q_rate_per_s] * 3)
         return replace(self, q_diag_per_s=q)
 
     # Thin conveniences over the kernel, for the estimator and the tests.
 
     def environment(self, t_s: float) -> np.ndarray:
-        return kernel.environment(t_s, self.orbit, self.pf2eci, self.aero, self.field)
+        """The environment at ``t_s`` (estimator.layout.ENV)."""
+        return environment(t_s, self.orbit, self.pf2eci, self.aero, self.field)
 
     def field_orb_ut(self, t_s: float) -> np.ndarray:
-        return self.environment(t_s)[8:11]
+        return self.environment(t_s)[ENV.b_orb_ut : ENV.b_orb_ut + 3]
 
     def calibrated_gyro_rad_s(self, raw_rad_s: np.ndarray, temp_degc: float | np.ndarray) -> np.ndarray:
         """Invert the gyro model: ω_B = A (ω_gyro − α(T)); one reading (3,) at one temperature,

@@ -10,17 +10,18 @@ import time
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
+from types import TracebackType
 from typing import IO
 
 import can
 import numpy as np
 
-from estimator.core import ROW_FIELDS, Estimates, Estimator
-from estimator.engine import KIND_GYRO, KIND_GYRO_HK, KIND_MAG
+from estimator.rows import CSV_HEADER, CSV_ROW_FORMAT, empty_rows
+from estimator.core import Estimates, Estimator
 from estimator.rerun_log import RerunLog
 from hil.icd.codec import Codec
 from hil.icd.receiver import FrameBlock, Receiver
-from hil.icd.records import MAX_SIGNALS, RECORD_TYPES
+from hil.icd.records import Kind, MAX_SIGNALS, RECORD_TYPES
 
 STATS_WINDOW = 200_000
 
@@ -62,7 +63,7 @@ class EstimatorNode(can.Listener):
             return
         kind = RECORD_TYPES.index(type(rec))
         out = self.estimator.process_one(rec)
-        if self.rerun is not None and kind in (KIND_GYRO, KIND_MAG):
+        if self.rerun is not None and kind in (Kind.GYRO_RATE, Kind.MAG_FIELD):
             values = np.zeros((1, MAX_SIGNALS))
             values[0, :3] = rec.values()
             self._log_measurements(np.array([kind]), values, out.frame_t_s, self.estimator.temp_gyro_degc)
@@ -102,15 +103,15 @@ class EstimatorNode(can.Listener):
         est, rr = self.estimator, self.rerun
         assert rr is not None
         m = est.model
-        temps = np.where(kinds == KIND_GYRO_HK, values[:, 0], np.nan)
+        temps = np.where(kinds == Kind.GYRO_HK, values[:, 0], np.nan)
         if temp_before is not None and len(temps):
-            temps[0] = temps[0] if kinds[0] == KIND_GYRO_HK else temp_before
+            temps[0] = temps[0] if kinds[0] == Kind.GYRO_HK else temp_before
         filled = _forward_fill(temps)
         used = ~np.isnan(frame_t_s)
-        gyro = used & (kinds == KIND_GYRO)
+        gyro = used & (kinds == Kind.GYRO_RATE)
         if gyro.any():
             rr.gyro(frame_t_s[gyro], m.calibrated_gyro_rad_s(values[gyro, :3], filled[gyro]))
-        mag = used & (kinds == KIND_MAG)
+        mag = used & (kinds == Kind.MAG_FIELD)
         if mag.any():
             rr.mag(frame_t_s[mag], values[mag, :3], m.calibrated_mag_ut(values[mag, :3]))
         if used.any():
@@ -144,13 +145,16 @@ def _forward_fill(a: np.ndarray) -> np.ndarray:
 
 
 class CsvSink:
-    """Writes blocks of estimate rows (:data:`ROW_FIELDS`) to CSV, flushed at least once a second."""
+    """Writes blocks of estimate rows (estimator.rows) to CSV, flushed at least once a second.
+
+    A context manager: the file is closed on exit.
+    """
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self._file: IO[str] = open(self.path, "w", newline="", encoding="utf-8")  # noqa: SIM115
-        self._file.write(",".join(ROW_FIELDS) + "\n")
-        self._row_format = ",".join(["%.10g"] * len(ROW_FIELDS)) + "\n"
+        self._file.write(CSV_HEADER)
+        self._row_format = CSV_ROW_FORMAT
         self._last_flush = time.monotonic()
 
     def __call__(self, rows: np.ndarray) -> None:
@@ -162,8 +166,17 @@ class CsvSink:
             self._last_flush = now
 
     def close(self) -> None:
+        """Flush and close the file; safe to call twice."""
         if not self._file.closed:
             self._file.close()
+
+    def __enter__(self) -> CsvSink:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
 
 
 class RowCollector:
@@ -176,10 +189,4 @@ class RowCollector:
         self.blocks.append(rows)
 
     def array(self) -> np.ndarray:
-        return np.concatenate(self.blocks) if self.blocks else np.empty((0, len(ROW_FIELDS)))
-
-
-def read_estimates(path: str | Path) -> dict[str, np.ndarray]:
-    """An estimates CSV as arrays keyed by :data:`ROW_FIELDS`."""
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    return {name: data[:, i] for i, name in enumerate(ROW_FIELDS)}
+        return np.concatenate(self.blocks) if self.blocks else empty_rows()

@@ -14,13 +14,13 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import TracebackType
 
 import numpy as np
 
-from estimator.core import KIND_GYRO, KIND_MAG, ROW_FIELDS
+from estimator.rows import NU, OMEGA, ROW, Sensor
 from hil.errors import HilError
 
-_COL = {name: i for i, name in enumerate(ROW_FIELDS)}
 TIMELINE = "mission_time"
 AXES = "xyz"
 RGB = [[230, 60, 60], [60, 180, 60], [60, 110, 230]]
@@ -96,7 +96,7 @@ class RerunLog:
 
     ``target`` is ``save:PATH`` (the default, a file), ``spawn`` (a local viewer, listening
     on the loopback only) or ``connect:URL`` (a viewer's gRPC proxy; rerun's default is
-    rerun+http://127.0.0.1:9876/proxy).
+    rerun+http://127.0.0.1:9876/proxy). A context manager: closed (:meth:`close`) on exit.
     """
 
     def __init__(self, target: str, application: str = "cubesat_hil", batch_rows: int = 5000) -> None:
@@ -126,6 +126,7 @@ class RerunLog:
         self._bus: list[tuple[float, float, float, float]] = []
         self._batch = batch_rows
         self._last_flush = time.monotonic()
+        self._closed = False
         self._log_static()
 
     def _log_static(self) -> None:
@@ -182,22 +183,22 @@ class RerunLog:
             a = np.concatenate(self._rows)
             self._rows.clear()
             self._n_rows = 0
-            t = a[:, _COL["t_s"]]
-            q = a[:, [_COL["q1"], _COL["q2"], _COL["q3"], _COL["q0"]]]  # rerun: x, y, z, w
+            t = a[:, ROW.t_s]
+            q = a[:, [ROW.q1, ROW.q2, ROW.q3, ROW.q0]]  # rerun: x, y, z, w
             self.rec.send_columns("/orbit/estimate", indexes=[rr.TimeColumn(TIMELINE, duration=t)],
                                   columns=rr.Transform3D.columns(quaternion=q))  # fmt: skip
-            for a_ in AXES:
-                self._send(f"/rates/estimated/{a_}", t, a[:, _COL[f"omega_{a_}_rad_s"]])
-            self._send("/errors/sigma_att_deg", t, a[:, _COL["sigma_att_deg"]])
-            self._send("/errors/sigma_rate_deg_s", t, np.degrees(a[:, _COL["sigma_rate_rad_s"]]))
-            for kind, name in ((KIND_GYRO, "gyro"), (KIND_MAG, "mag")):
-                sel = a[:, _COL["kind"]] == kind
+            for i, a_ in enumerate(AXES):
+                self._send(f"/rates/estimated/{a_}", t, a[:, OMEGA][:, i])
+            self._send("/errors/sigma_att_deg", t, a[:, ROW.sigma_att_deg])
+            self._send("/errors/sigma_rate_deg_s", t, np.degrees(a[:, ROW.sigma_rate_rad_s]))
+            for kind, name in ((Sensor.GYRO, "gyro"), (Sensor.MAG, "mag")):
+                sel = a[:, ROW.kind] == kind
                 if sel.any():
-                    for a_ in AXES:
-                        self._send(f"/innovations/{name}/{a_}", t[sel], a[sel, _COL[f"nu_{a_}"]])
-                    self._send(f"/nis/{name}", t[sel], a[sel, _COL["nis"]])
-            self._send("/status/mode", t, a[:, _COL["mode"]])
-            self._send("/status/hypotheses", t, a[:, _COL["hypotheses"]])
+                    for i, a_ in enumerate(AXES):
+                        self._send(f"/innovations/{name}/{a_}", t[sel], a[sel, NU][:, i])
+                    self._send(f"/nis/{name}", t[sel], a[sel, ROW.nis])
+            self._send("/status/mode", t, a[:, ROW.mode])
+            self._send("/status/hypotheses", t, a[:, ROW.hypotheses])
         if self._gyro:
             g = np.concatenate(self._gyro)
             self._gyro.clear()
@@ -231,9 +232,21 @@ class RerunLog:
             self._send(f"/errors/rate_deg_s/{a}", t_s, rate_error_deg_s[:, i])
 
     def close(self) -> None:
-        """Send what is buffered and close the sink (a saved file gets its footer)."""
+        """Send what is buffered and close the sink (a saved file gets its footer); safe to
+        call twice."""
+        if self._closed:
+            return
+        self._closed = True
         try:
             self.flush()
         finally:
             self.rec.flush()
             self.rec.disconnect()
+
+    def __enter__(self) -> RerunLog:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()

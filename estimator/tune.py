@@ -26,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from estimator.core import ROW_FIELDS, Estimator
+from estimator.core import Estimator
+from estimator.rows import ROW
 from estimator.evaluate import evaluate
 from estimator.model import FilterModel
 from hil.config.filter import FilterConfig
@@ -36,7 +37,6 @@ from hil.icd.receiver import Receiver
 from hil.io.capture import read_blocks
 from hil.io.truth_file import read_truth
 
-COL = {name: i for i, name in enumerate(ROW_FIELDS)}
 OBJECTIVES = ("armse", "nll")
 METHODS = ("nelder-mead", "grid", "manual")
 # The study's manual choice ("by the orders of magnitude of the sensor noise"), MODEL.md.
@@ -102,9 +102,9 @@ def nll_terms(rows: np.ndarray, burn_in_s: float) -> np.ndarray:
     """νᵀS⁻¹ν + log det S of each update after the burn-in, once the bank has chosen."""
     if not len(rows):
         return np.empty(0)
-    t = rows[:, COL["t_s"]]
-    scored = (t >= t[0] + burn_in_s) & (rows[:, COL["hypotheses"]] == 1)
-    return rows[scored, COL["nis"]] + rows[scored, COL["logdet_s"]]
+    t = rows[:, ROW.t_s]
+    scored = (t >= t[0] + burn_in_s) & (rows[:, ROW.hypotheses] == 1)
+    return rows[scored, ROW.nis] + rows[scored, ROW.logdet_s]
 
 
 def evaluate_q(
@@ -220,6 +220,39 @@ def manual(objective: Objective, q: tuple[float, float] = MANUAL_Q) -> MethodRes
     start = len(objective.evaluations)
     best = objective.evaluation((math.log10(q[0]), math.log10(q[1])))
     return MethodResult("manual", best, _path_since(objective, start))
+
+
+# The grid first, so that Nelder–Mead can start from its best point (the study's
+# "graphical" choice) and refine it: then Nelder–Mead ≤ grid ≤ manual, the manual point
+# being on the grid.
+SEQUENCE = ("grid", "nelder-mead", "manual")
+
+
+def evaluation_budget(methods: tuple[str, ...], grid_points: int = 9, max_evals: int = 60) -> int:
+    """The most evaluations :func:`tune_sequence` makes of ``methods`` (fewer if Nelder–Mead
+    converges first or revisits a point)."""
+    return sum({"nelder-mead": max_evals, "grid": grid_points**2, "manual": 1}[m] for m in methods)
+
+
+def tune_sequence(
+    objective: Objective, methods: tuple[str, ...] = SEQUENCE, grid_points: int = 9, max_evals: int = 60
+) -> list[MethodResult]:
+    """Each of ``methods`` in turn, one result each in that order. Nelder–Mead after the grid
+    refines the grid's best point (:func:`refine_from_grid`); without the grid it starts from
+    :data:`START_SIMPLEX_LOG10`."""
+    results: list[MethodResult] = []
+    for method in methods:
+        if method == "nelder-mead":
+            on_grid = next((r for r in results if r.method == "grid"), None)
+            results.append(refine_from_grid(objective, on_grid, max_evals) if on_grid is not None
+                           else nelder_mead(objective, max_evals))  # fmt: skip
+        elif method == "grid":
+            results.append(grid(objective, grid_points))
+        elif method == "manual":
+            results.append(manual(objective))
+        else:
+            raise ValueError(f"tuning method {method!r}: expected one of {', '.join(METHODS)}")
+    return results
 
 
 # ----------------------------------------------------------------------------- output

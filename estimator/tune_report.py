@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from estimator.metrics import interpolate_truth
-from estimator.tune import COL, MethodResult, Objective
-from hil.physics.quaternion import attitude_error_deg
+from estimator.metrics import errors_against_truth
+from estimator.rows import NU, ROW
+from estimator.tune import MethodResult, Objective
 
 # MODEL.md, "Tuning Q in the study".
 STUDY = (("Nelder–Mead", 3.788e-11, 1.169e-12, 500.0, 2.209e-2), ("graphical", 9.735e-11, 2.395e-10, 950.0, 6.093e-2),
@@ -20,9 +20,9 @@ def nis_consistency(rows: np.ndarray, burn_in_s: float) -> dict[str, float]:
     """Mean NIS of the scored updates against the two-sided 95 % band of χ²(3N)/N."""
     from scipy import stats
 
-    t = rows[:, COL["t_s"]]
-    scored = (t >= t[0] + burn_in_s) & (rows[:, COL["hypotheses"]] == 1)
-    nis = rows[scored, COL["nis"]]
+    t = rows[:, ROW.t_s]
+    scored = (t >= t[0] + burn_in_s) & (rows[:, ROW.hypotheses] == 1)
+    nis = rows[scored, ROW.nis]
     n = len(nis)
     lo, hi = (stats.chi2.ppf([0.025, 0.975], 3 * n) / n) if n else (math.nan, math.nan)
     return {
@@ -35,9 +35,9 @@ def nis_consistency(rows: np.ndarray, burn_in_s: float) -> dict[str, float]:
 
 def innovation_autocorrelation(rows: np.ndarray, burn_in_s: float, kind: int, lags: int = 20) -> np.ndarray:
     """Normalised autocorrelation of each innovation axis of one sensor (rows: lag 1…lags)."""
-    t = rows[:, COL["t_s"]]
-    sel = (t >= t[0] + burn_in_s) & (rows[:, COL["hypotheses"]] == 1) & (rows[:, COL["kind"]] == kind)
-    nu = rows[sel][:, [COL["nu_x"], COL["nu_y"], COL["nu_z"]]]
+    t = rows[:, ROW.t_s]
+    sel = (t >= t[0] + burn_in_s) & (rows[:, ROW.hypotheses] == 1) & (rows[:, ROW.kind] == kind)
+    nu = rows[sel][:, NU]
     nu = nu - nu.mean(axis=0)
     var = np.sum(nu**2, axis=0)
     return np.array([np.sum(nu[k:] * nu[:-k], axis=0) / var for k in range(1, lags + 1)])
@@ -95,15 +95,10 @@ def write_report(out: Path, objective: Objective, results: list[MethodResult], s
     if truth is not None:
         fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
         for r in results:
-            rows = r.best.rows[0]
-            t = rows[:, COL["t_s"]]
-            inside = (t >= truth["t_s"][0]) & (t <= truth["t_s"][-1])
-            rows, t = rows[inside], t[inside]
-            q_true, w_true = interpolate_truth(truth, t)
-            q_est = rows[:, [COL["q0"], COL["q1"], COL["q2"], COL["q3"]]]
-            w_est = rows[:, [COL["omega_x_rad_s"], COL["omega_y_rad_s"], COL["omega_z_rad_s"]]]
-            ax1.semilogy(t, np.maximum(attitude_error_deg(q_true, q_est), 1e-4), lw=0.7, label=r.method)
-            ax2.semilogy(t, np.maximum(np.degrees(np.linalg.norm(w_est - w_true, axis=1)), 1e-6), lw=0.7)
+            err = errors_against_truth(r.best.rows[0], truth)
+            rate_err_deg_s = np.degrees(np.linalg.norm(err.omega_est_rad_s - err.omega_true_rad_s, axis=1))
+            ax1.semilogy(err.t_s, np.maximum(err.attitude_deg, 1e-4), lw=0.7, label=r.method)
+            ax2.semilogy(err.t_s, np.maximum(rate_err_deg_s, 1e-6), lw=0.7)
         ax1.set_ylabel("attitude error, deg")
         ax2.set_ylabel("rate error, deg/s")
         ax2.set_xlabel("mission time, s")

@@ -8,14 +8,14 @@ import math
 import numpy as np
 import pytest
 
-from estimator.core import ROW_FIELDS
+from estimator.rows import ROW
 from hil.app.robustness import compare, fuzz, run_case
 from hil.config.faults import Fault
 from hil.config.filter import load_filter
 from hil.config.scenario import with_overrides
 from hil.icd.codec import Codec
 
-MODE, FLAGS = ROW_FIELDS.index("mode"), ROW_FIELDS.index("flags")
+MODE, FLAGS = ROW.mode, ROW.flags
 DEGRADED, GYRO_STALE, MAG_STALE, MEAS_REJECTED, RESET = 3, 0x01, 0x02, 0x04, 0x08  # ICD ATT_STATUS
 
 

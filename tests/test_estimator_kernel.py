@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
+from estimator import algebra
 from estimator import kernel as k
 from estimator.model import FilterModel
 from hil.config.filter import load_filter
@@ -37,7 +38,7 @@ def test_rotation_jacobian_matches_finite_differences():
     for _ in range(10):
         qv, v = rng.standard_normal(3) * 0.3, rng.standard_normal(3)
         np.testing.assert_allclose(
-            k.rot_t_jacobian(qv, v), numeric_jacobian(lambda q: k.rot_t(q, v), qv), atol=1e-7
+            algebra.rot_t_jacobian(qv, v), numeric_jacobian(lambda q: algebra.rot_t(q, v), qv), atol=1e-7
         )
 
 
@@ -78,8 +79,8 @@ def test_the_reference_reset_keeps_the_attitude_and_maps_the_error_exactly_to_fi
 
     # The new error coordinates of a true state x + δ: vec(q̂_rel⁻¹ ⊗ q_rel(x + δ)).
     def new_error(y):
-        q_hat = np.concatenate(([k.scalar_part(x[:3])], x[:3]))
-        q_true = np.concatenate(([k.scalar_part(y[:3])], y[:3]))
+        q_hat = np.concatenate(([algebra.scalar_part(x[:3])], x[:3]))
+        q_true = np.concatenate(([algebra.scalar_part(y[:3])], y[:3]))
         return np.concatenate([quat_mul(quat_conj(q_hat), q_true)[1:], y[3:]])
 
     g = numeric_jacobian(new_error, x)
@@ -148,14 +149,14 @@ def test_the_production_step_equals_filterpy_followed_by_the_same_reference_fold
         t_next = t + 0.05
         is_mag = bool(step % 2)
         truth_like = k.attitude(x, q_ref)
-        env_mid, env_end = model.environment(t + 0.025), model.environment(t_next)
+        env_mid, _env_end = model.environment(t + 0.025), model.environment(t_next)
         c_ref = dcm_orb2b(ref_q)
         if is_mag:
-            z = k.mag_model(np.zeros(6), dcm_orb2b(truth_like), env_end[8:11], model.mag_m_inv,
+            z = k.mag_model(np.zeros(6), dcm_orb2b(truth_like), model.field_orb_ut(t_next), model.mag_m_inv,
                             model.mag_x0_ut)[0] + rng.standard_normal(3) * 0.88  # fmt: skip
         else:
             z = x[3:6] + rng.standard_normal(3) * 1.85e-3
-        x, p, q_ref, _, _, _ = k.ekf_step(x, p, q_ref, t, t_next, is_mag, z, temp, *model.step_args())
+        x, p, q_ref, _, _, _ = k.ekf_step(x, p, q_ref, t, t_next, is_mag, z, temp, model.arrays())
 
         ekf = ReferenceEKF(lambda y, c=c_ref, e=env_mid: k.propagate(y, 0.05, model.max_step_s, c, e, model.inertia,
                                                                      model.inertia_inv, model.aero)[0])  # fmt: skip
@@ -167,7 +168,7 @@ def test_the_production_step_equals_filterpy_followed_by_the_same_reference_fold
         ekf.predict()
         prior = ekf.x.ravel()
         if is_mag:
-            hx, jac = k.mag_model(prior, c_ref, env_end[8:11], model.mag_m_inv, model.mag_x0_ut)
+            hx, jac = k.mag_model(prior, c_ref, model.field_orb_ut(t_next), model.mag_m_inv, model.mag_x0_ut)
             r = model.r_mag
         else:
             drift = gyro_drift_rad_s(temp, model.gyro_alpha, model.gyro_ref_temp_degc)

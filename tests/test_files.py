@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from can.io import blf
 
-from estimator.node import read_estimates
+from estimator.rows import read_estimates
 from hil.cli import main
 from hil.config.scenario import MAX_TOML_BYTES, load_scenario
 from hil.errors import ScenarioError

@@ -11,8 +11,8 @@ import can
 import numpy as np
 import pytest
 
-from estimator.core import ROW_FIELDS
-from estimator.node import read_estimates
+from estimator.rows import OMEGA, ROW, ROW_FIELDS
+from estimator.rows import read_estimates
 from hil.app.pipeline import run_in_process
 from hil.cli import main
 from hil.config.filter import load_filter
@@ -21,7 +21,6 @@ from hil.icd.codec import Codec
 from hil.icd.records import AttQuat, AttRate, AttStatus, Flags, Mode
 from hil.io.monitor import BusMonitor
 
-COL = {name: i for i, name in enumerate(ROW_FIELDS)}
 
 
 @pytest.fixture(scope="module")
@@ -52,8 +51,8 @@ def test_the_estimate_frames_decode_to_the_estimator_s_own_output(live):
     with can.LogReader(live.files.capture) as reader:
         for msg in reader:
             stamps.setdefault(msg.timestamp, len(stamps))
-    by_time = {round(t, 6): i for i, t in enumerate(rows[:, COL["t_s"]])}
-    offset = quats[0].timestamp_s - rows[0, COL["t_s"]]
+    by_time = {round(t, 6): i for i, t in enumerate(rows[:, ROW.t_s])}
+    offset = quats[0].timestamp_s - rows[0, ROW.t_s]
     matched = 0
     for q, r, s in zip(quats, rates, status, strict=True):
         i = by_time.get(round(q.timestamp_s - offset, 6))
@@ -61,13 +60,13 @@ def test_the_estimate_frames_decode_to_the_estimator_s_own_output(live):
             continue
         matched += 1
         row = rows[i]
-        sign = 1.0 if row[COL["q0"]] >= 0 else -1.0
-        np.testing.assert_allclose(q.qv, sign * row[[COL["q1"], COL["q2"], COL["q3"]]], atol=2**-16 + 1e-12)
+        sign = 1.0 if row[ROW.q0] >= 0 else -1.0
+        np.testing.assert_allclose(q.qv, sign * row[[ROW.q1, ROW.q2, ROW.q3]], atol=2**-16 + 1e-12)
         np.testing.assert_allclose(
-            r.omega_b_rad_s, row[[COL[f"omega_{a}_rad_s"] for a in "xyz"]], atol=2**-15
+            r.omega_b_rad_s, row[OMEGA], atol=2**-15
         )
-        assert s.mode == row[COL["mode"]]
-        assert s.sigma_att_deg == pytest.approx(min(row[COL["sigma_att_deg"]], 65.535), abs=0.0005 + 1e-9)
+        assert s.mode == row[ROW.mode]
+        assert s.sigma_att_deg == pytest.approx(min(row[ROW.sigma_att_deg], 65.535), abs=0.0005 + 1e-9)
     assert matched > 0.95 * len(quats)
     modes = [s.mode for s in status]
     assert modes[0] == Mode.CONVERGING and modes[-1] == Mode.TRACKING

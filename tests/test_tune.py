@@ -88,7 +88,7 @@ def test_a_sample_table_becomes_a_capture_that_replay_and_tune_take(capture, tmp
     out = tmp_path / "lab.log"
     assert main(["convert", str(table), "-o", str(out)]) == 0
     assert main(["replay", str(out), "-o", str(tmp_path / "r"), "--rerun", "none"]) == 0
-    from estimator.node import read_estimates
+    from estimator.rows import read_estimates
 
     est = read_estimates(tmp_path / "r" / "estimates.csv")
     assert len(est["t_s"]) > 5000 and est["sigma_att_deg"][-1] < 1.0  # it converged on the lab's data

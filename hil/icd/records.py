@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import IntEnum
 from typing import ClassVar
 
 FRAME_DLC = 8
@@ -64,8 +65,9 @@ class MagField:
         return cls(timestamp_s, seq, (v[0], v[1], v[2]))
 
 
-class HkStatus:
-    """Bits of a board's housekeeping STATUS byte."""
+class HkStatus(IntEnum):
+    """Bits of a board's housekeeping STATUS byte (IntEnum, not IntFlag: numba compiles
+    IntEnum members as integers)."""
 
     SATURATED = 0x01
     SELFTEST_FAIL = 0x02
@@ -147,7 +149,9 @@ class AttRate:
         return cls(timestamp_s, seq, (v[0], v[1], v[2]))
 
 
-class Mode:
+class Mode(IntEnum):
+    """ATT_STATUS MODE: the DBC's value table."""
+
     INIT = 0
     CONVERGING = 1
     TRACKING = 2
@@ -155,11 +159,15 @@ class Mode:
     FAULT = 4
 
 
-class Flags:
+class Flags(IntEnum):
+    """Bits of ATT_STATUS FLAGS."""
+
     GYRO_STALE = 0x01
     MAG_STALE = 0x02
     MEAS_REJECTED = 0x04
     RESET = 0x08
+    MEAS_IMPLAUSIBLE = 0x10
+    STATE_INVALID = 0x20
 
 
 @dataclass(frozen=True, slots=True)
@@ -184,3 +192,11 @@ class AttStatus:
 
 Record = ObcTime | GyroRate | MagField | GyroHk | MagHk | AttQuat | AttRate | AttStatus
 RECORD_TYPES: tuple[type, ...] = (ObcTime, GyroRate, MagField, GyroHk, MagHk, AttQuat, AttRate, AttStatus)
+
+# A frame's kind, as the compiled decoder and estimator pass it: its record type's index in
+# RECORD_TYPES, named by the DBC message (Kind.GYRO_RATE, ...); −1 is a frame not ours.
+Kind = IntEnum("Kind", [(t.FRAME, i) for i, t in enumerate(RECORD_TYPES)])
+
+
+def kind_of(record_type: type) -> Kind:
+    return Kind[record_type.FRAME]

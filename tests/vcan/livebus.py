@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from estimator.core import ROW_FIELDS
-from estimator.node import read_estimates
+from estimator.rows import ROW, ROW_FIELDS, Q
+from estimator.rows import read_estimates
 from hil.cli import main
 
 BUS = ("-i", "socketcan", "-c", "vcan0")
@@ -150,8 +150,7 @@ def attitude_errors_deg(rows: np.ndarray, truth: dict[str, np.ndarray], after_s:
     """Each row's attitude error against the truth, for the rows after mission time ``after_s``
     (a cold start of the seed scenario is within a few degrees by 30 s and converges by
     ~160 s: a short run is compared on its errors, not on a convergence time)."""
-    q_est = rows[:, [ROW_FIELDS.index(f"q{i}") for i in range(4)]]
-    return errors_deg_at(rows[:, ROW_FIELDS.index("t_s")], q_est, truth, after_s)
+    return errors_deg_at(rows[:, ROW.t_s], rows[:, Q], truth, after_s)
 
 
 def errors_deg_at(t_s: np.ndarray, q_est: np.ndarray, truth: dict[str, np.ndarray], after_s: float) -> np.ndarray:

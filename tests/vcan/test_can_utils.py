@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from livebus import BUS, START_TIMEOUT_S, attitude_errors_deg, hil, hil_here, needs_vcan0, rms, rows_of
 
-from estimator.core import ROW_FIELDS
+from estimator.rows import ROW, Q
 from hil.app.pipeline import run_in_process
 from hil.config.filter import load_filter
 from hil.config.scenario import with_overrides
@@ -23,8 +23,6 @@ from hil.physics.quaternion import attitude_error_deg
 
 pytestmark = needs_vcan0
 
-COL = {name: i for i, name in enumerate(ROW_FIELDS)}
-QUAT = [COL["q0"], COL["q1"], COL["q2"], COL["q3"]]
 
 
 def frames_in(path: Path) -> int:
@@ -36,13 +34,13 @@ def disagreement_deg(rows_a: np.ndarray, rows_b: np.ndarray, after_s: float) -> 
     the row of ``rows_b`` of the same kind (a gyro step, a magnetometer update) nearest in
     mission time."""
     out = []
-    for kind in np.unique(rows_a[:, COL["kind"]]):
-        a = rows_a[(rows_a[:, COL["kind"]] == kind) & (rows_a[:, COL["t_s"]] > after_s)]
-        b = rows_b[rows_b[:, COL["kind"]] == kind]
-        ta, tb = a[:, COL["t_s"]], b[:, COL["t_s"]]
+    for kind in np.unique(rows_a[:, ROW.kind]):
+        a = rows_a[(rows_a[:, ROW.kind] == kind) & (rows_a[:, ROW.t_s] > after_s)]
+        b = rows_b[rows_b[:, ROW.kind] == kind]
+        ta, tb = a[:, ROW.t_s], b[:, ROW.t_s]
         j = np.clip(np.searchsorted(tb, ta), 1, len(tb) - 1)
         j -= np.abs(tb[j - 1] - ta) < np.abs(tb[j] - ta)  # the nearer of the two either side
-        out.append(attitude_error_deg(a[:, QUAT], b[j][:, QUAT]))
+        out.append(attitude_error_deg(a[:, Q], b[j][:, Q]))
     return np.concatenate(out)
 
 
@@ -74,14 +72,14 @@ def test_a_candump_capture_replays_to_the_estimates_of_python_can_s_own_capture(
     assert "late" not in from_dump["bus"]["estimator"], from_dump["bus"]
     a, b = rows_of(tmp_path / "dump.replay"), rows_of(tmp_path / "python-can.replay")
     assert a.shape == b.shape
-    np.testing.assert_array_equal(a[:, COL["kind"]], b[:, COL["kind"]])
-    np.testing.assert_array_equal(a[:, COL["hypotheses"]], b[:, COL["hypotheses"]])
-    np.testing.assert_allclose(a[:, COL["t_s"]], b[:, COL["t_s"]], atol=2e-5)
+    np.testing.assert_array_equal(a[:, ROW.kind], b[:, ROW.kind])
+    np.testing.assert_array_equal(a[:, ROW.hypotheses], b[:, ROW.hypotheses])
+    np.testing.assert_allclose(a[:, ROW.t_s], b[:, ROW.t_s], atol=2e-5)
     # Once one hypothesis is left (while several are, two with equal scores may swap places
     # as the best on a µs), the quaternions agree to 1e-6 (~1e-4°; an angle from acos is noisier).
-    one = a[:, COL["hypotheses"]] == 1
+    one = a[:, ROW.hypotheses] == 1
     assert one.sum() > 200  # the last ~15 s of the minute
-    assert np.abs(a[one][:, QUAT] - b[one][:, QUAT]).max() < 1e-6
+    assert np.abs(a[one][:, Q] - b[one][:, Q]).max() < 1e-6
 
 
 def test_canplayer_plays_a_capture_into_a_live_estimate(tmp_path, live):

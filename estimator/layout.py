@@ -1,0 +1,203 @@
+"""The compiled engine's data layouts, each declared once, by name.
+
+The engine keeps its state in flat float arrays (numba passes them without boxing), so each
+array's layout is a set of offsets. They are generated here from ordered (name, size) pairs
+into named tuples of integers, which numba reads as compile-time constants:
+``state[STATE.t_s]``, ``settings[SETTINGS.gate_nis]``. Growing an array is a line here.
+
+The filter state ``x`` (:data:`X`), the model's flat parameter arrays (:data:`ORBIT`,
+:data:`AERO`, :data:`FIELD`) and the model bundle (:class:`ModelArrays`) are declared here
+too. Frame kinds, modes and flags are the bus contract's (hil.icd.records); estimate rows
+are estimator.rows.
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from estimator.rows import N_ROW
+
+
+def offsets(type_name: str, **sizes: int) -> tuple[Any, int]:
+    """Offsets of consecutive fields of the given sizes, as a named tuple, and the total size."""
+    starts, at = [], 0
+    for size in sizes.values():
+        starts.append(at)
+        at += size
+    cls = namedtuple(type_name, tuple(sizes))
+    cls.sizes = tuple(sizes.values())  # for flat_array's check
+    return cls(*starts), at
+
+
+# The filter state x: the vector part of the attitude error (relative to the reference
+# attitude q_ref) and the body rate ω_B, rad/s, as in the study.
+X, N_X = offsets("X", att=3, rate=3)
+
+# The estimator's scalars (one flat array, estimator.engine).
+STATE, N_STATE = offsets(
+    "State",
+    t_s=1,  # filter time, mission s (NaN before the first measurement)
+    t_init_s=1,  # when the filter started
+    last_gyro_s=1,  # mission time of the last gyro / magnetometer measurement (NaN: none)
+    last_mag_s=1,
+    next_publish_s=1,  # NaN: nothing published yet
+    temp_gyro_degc=1,  # latest gyro temperature (NaN: none yet)
+    reset=1,  # 1: FLAGS.RESET on the next estimate
+    rejected=1,  # 1: FLAGS.MEAS_REJECTED on the next estimate
+    n_bank=1,  # hypotheses: 0 none yet, 1 tracking, >1 the start-up bank
+    t_frame_s=1,  # mission time of the frame handed back to Python
+    published=1,  # estimates published so far (their SEQ is this count mod 256)
+    rows=1,  # rows and publications written into the current block's outputs
+    pubs=1,
+    gated_gyro=1,  # measurements in a row the χ² gate turned away, per sensor
+    gated_mag=1,
+    soft_gyro=1,  # soft resets since a measurement of that sensor last passed the gate
+    soft_mag=1,
+    stamp_s=1,  # bus stamp of the last measurement used (NaN: none)
+    repeats_gyro=1,  # how many readings in a row were the one before, exactly, per sensor
+    repeats_mag=1,
+    z_gyro=4,  # the last reading (3) and its stamp, per sensor (NaN: none)
+    z_mag=4,
+)
+
+# What the engine counts (the keys of the summary's counts, in this order).
+COUNTS, N_COUNTS = offsets(
+    "Counts",
+    gyro_updates=1,
+    mag_updates=1,
+    late=1,
+    saturated_rejected=1,
+    awaiting_clock=1,
+    awaiting_temperature=1,
+    estimate_frames_ignored=1,
+    clock_jumps=1,
+    clock_frames_held=1,
+    gated_gyro=1,
+    gated_mag=1,
+    divergence_resets=1,
+    divergence_restarts=1,
+    non_finite_resets=1,
+    gap_resets=1,
+    stuck_gyro=1,
+    stuck_mag=1,
+)
+COUNT_NAMES: tuple[str, ...] = COUNTS._fields
+
+# The service's settings, from the filter file's [service] and the start-up covariance.
+SETTINGS, N_SETTINGS = offsets(
+    "Settings",
+    publish_period_s=1,
+    stale_timeout_s=1,
+    track_sigma_deg=1,
+    late_tolerance_s=1,
+    saturated_gyro_rad_s=1,
+    saturated_mag_ut=1,
+    gyro_ref_temp_degc=1,
+    gate_nis=1,
+    reset_after_gated=1,
+    max_gap_s=1,
+    stuck_after=1,
+    p0_att=1,  # the start-up covariance's attitude and rate variances (a divergence reset's P)
+    p0_rate=1,
+)
+
+
+def flat_array(layout: Any, **values: float | tuple[float, ...] | np.ndarray) -> np.ndarray:
+    """A flat parameter array from every field of ``layout`` (from :func:`offsets`), by name."""
+    missing = set(layout._fields) ^ set(values)
+    if missing:
+        raise TypeError(f"flat_array: expected exactly the fields of {type(layout).__name__}, not {sorted(missing)}")
+    parts = [np.atleast_1d(np.asarray(values[name], dtype=float)) for name in layout._fields]
+    for name, part, size in zip(layout._fields, parts, type(layout).sizes, strict=True):
+        if part.size != size:
+            raise ValueError(f"flat_array: {name} has {part.size} values, the layout {size}")
+    return np.concatenate(parts)
+
+
+# The OBC clock fit: a header, then the last W stamps and the last W mission times.
+CLOCK, CLOCK_HEADER = offsets(
+    "Clock",
+    n=1,  # points in the window
+    head=1,  # where the next one goes
+    ref_stamp_s=1,  # the fit: mission time = offset + rate (stamp − ref)
+    offset_s=1,
+    rate=1,
+    last_mission_s=1,
+    held_stamp_s=1,  # a frame held back as off the fit (NaN: none)
+    held_mission_s=1,
+    holds=1,  # frames held in a row
+)
+
+# The model's flat parameter arrays (built by estimator.model, read by estimator.kernel).
+ORBIT, N_ORBIT = offsets("Orbit", a_m=1, e=1, n_rad_s=1, m0_rad=1, mu_m3_s2=1, circular=1, r_earth_m=1)
+AERO, N_AERO = offsets(
+    "Aero", cd_area_m2=1, rho0_kg_m3=1, h0_m=1, scale_height_m=1, r_cp_b_m=3, gravity_gradient=1
+)
+FIELD, N_FIELD = offsets("Field", b0_t=1, k=3, tilted=1, gmst0_rad=1, r_ref_m=1)
+
+# The environment at a time (estimator.environment): the orbital frame's rate and the orbit's
+# velocity in ORB, n² = μ/r³, the air density, the field in ORB, and r, v in ECI.
+ENV, N_ENV = offsets(
+    "Env", omega_orb=3, n2=1, v_orb=3, rho_kg_m3=1, b_orb_ut=3, r_eci_m=3, v_eci_m_s=3
+)
+
+
+class ModelArrays(NamedTuple):
+    """Everything the filter step needs of the model, as numba takes it (one bundle)."""
+
+    orbit: np.ndarray  # ORBIT
+    pf2eci: np.ndarray  # perifocal → ECI, 3×3
+    field: np.ndarray  # FIELD
+    max_step_s: float  # RK4 step bound
+    inertia: np.ndarray  # kg m², 3×3
+    inertia_inv: np.ndarray
+    aero: np.ndarray  # AERO
+    q_diag_per_s: np.ndarray  # process noise densities, N_X
+    mag_m_inv: np.ndarray  # magnetometer M⁻¹, 3×3
+    mag_x0_ut: np.ndarray  # its zero offset, µT
+    r_mag: np.ndarray  # diagonal of R for one magnetometer frame, µT²
+    gyro_a_inv: np.ndarray  # gyro A⁻¹, 3×3
+    gyro_alpha: np.ndarray  # drift polynomial coefficients, rad/s
+    gyro_ref_temp_degc: float
+    r_gyro: np.ndarray  # diagonal of R for one gyro frame, (rad/s)²
+
+
+class Workspace(NamedTuple):
+    """Scratch of one filter step (estimator.kernel.new_workspace), reused so that the
+    per-frame path allocates nothing."""
+
+    mats: np.ndarray  # (9, N_X, N_X)
+    vecs: np.ndarray  # (4, N_ENV)
+
+
+class Bank(NamedTuple):
+    """The bank of hypotheses: the first ``state[STATE.n_bank]`` rows of each array (one row
+    once the attitude is known), each filter stepped in place by the engine."""
+
+    xs: np.ndarray  # (m, N_X) states
+    ps: np.ndarray  # (m, N_X, N_X) covariances
+    qs: np.ndarray  # (m, 4) reference attitudes
+    scores: np.ndarray  # (m,) −2 log-likelihood of the magnetometer innovations
+    nus: np.ndarray  # (m, 3) last innovation
+    niss: np.ndarray  # (m, 2) last NIS and log det S
+
+
+def new_bank(m: int) -> Bank:
+    return Bank(np.zeros((m, N_X)), np.zeros((m, N_X, N_X)), np.zeros((m, 4)), np.zeros(m), np.zeros((m, 3)),
+                np.zeros((m, 2)))  # fmt: skip
+
+
+class Outputs(NamedTuple):
+    """What one call of the engine writes, for a block of n frames."""
+
+    rows: np.ndarray  # (n, N_ROW) estimate rows (estimator.rows)
+    pub_rows: np.ndarray  # (n,) the rows published, by index
+    pub_frames: np.ndarray  # (n,) the frame each publication is stamped with
+    frame_t: np.ndarray  # (n,) mission time of each measurement used (NaN for other frames)
+
+
+def new_outputs(n: int) -> Outputs:
+    return Outputs(np.empty((n, N_ROW)), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.full(n, np.nan))

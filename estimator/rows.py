@@ -1,0 +1,82 @@
+"""The estimate-row schema: one row per filter step, in memory (n×N_ROW float arrays, written by
+the compiled engine) and in ``estimates.csv`` (the same columns, the names as its header).
+
+Every writer and reader of estimates takes its columns from here: :data:`COLUMNS` names each
+with its unit and meaning, :data:`ROW` gives each column's index by name (``rows[:, ROW.t_s]``),
+and the slices below pick the groups read together.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections import namedtuple
+from enum import IntEnum
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+
+class Column(NamedTuple):
+    name: str
+    unit: str
+    meaning: str
+
+
+class Sensor(IntEnum):
+    """A row's ``kind``: which measurement the filter step took."""
+
+    GYRO = 0
+    MAG = 1
+
+
+COLUMNS: tuple[Column, ...] = (
+    Column("t_s", "s", "mission time of the step (the measurement's sample time)"),
+    Column("kind", "", "the measurement: 0 gyro, 1 magnetometer (Sensor)"),
+    Column("q0", "", "attitude quaternion ORB -> body, scalar part, q0 >= 0"),
+    Column("q1", "", "attitude quaternion, vector part x"),
+    Column("q2", "", "attitude quaternion, vector part y"),
+    Column("q3", "", "attitude quaternion, vector part z"),
+    Column("omega_x_rad_s", "rad/s", "absolute angular velocity in body axes, x"),
+    Column("omega_y_rad_s", "rad/s", "absolute angular velocity in body axes, y"),
+    Column("omega_z_rad_s", "rad/s", "absolute angular velocity in body axes, z"),
+    Column("sigma_att_deg", "deg", "1-sigma attitude uncertainty, per-axis RMS (ATT_STATUS SIGMA_ATT)"),
+    Column("sigma_rate_rad_s", "rad/s", "1-sigma rate uncertainty, per-axis RMS (ATT_STATUS SIGMA_RATE)"),
+    Column("p_q1", "", "covariance diagonal: attitude error vector part x (rad^2/4 for small angles)"),
+    Column("p_q2", "", "covariance diagonal: attitude error vector part y"),
+    Column("p_q3", "", "covariance diagonal: attitude error vector part z"),
+    Column("p_wx", "rad^2/s^2", "covariance diagonal: rate x"),
+    Column("p_wy", "rad^2/s^2", "covariance diagonal: rate y"),
+    Column("p_wz", "rad^2/s^2", "covariance diagonal: rate z"),
+    Column("nu_x", "rad/s or uT", "innovation z - h(x), x (the unit of the row's measurement)"),
+    Column("nu_y", "rad/s or uT", "innovation, y"),
+    Column("nu_z", "rad/s or uT", "innovation, z"),
+    Column("nis", "", "normalised innovation squared, nu' S^-1 nu"),
+    Column("logdet_s", "", "log det S of the innovation covariance (in the measurement's units)"),
+    Column("mode", "", "ATT_STATUS MODE (hil.icd.records.Mode)"),
+    Column("flags", "", "ATT_STATUS FLAGS bits (hil.icd.records.Flags)"),
+    Column("hypotheses", "", "filters in the start-up bank (1 once the attitude is known)"),
+)
+ROW_FIELDS: tuple[str, ...] = tuple(c.name for c in COLUMNS)
+N_ROW = len(COLUMNS)
+ROW = namedtuple("Row", ROW_FIELDS)(*range(N_ROW))
+
+Q = slice(ROW.q0, ROW.q3 + 1)  # q0..q3
+OMEGA = slice(ROW.omega_x_rad_s, ROW.omega_z_rad_s + 1)
+P_DIAG = slice(ROW.p_q1, ROW.p_wz + 1)
+NU = slice(ROW.nu_x, ROW.nu_z + 1)
+
+CSV_HEADER = ",".join(ROW_FIELDS) + "\n"
+CSV_ROW_FORMAT = ",".join(["%.10g"] * N_ROW) + "\n"
+
+
+def empty_rows() -> np.ndarray:
+    return np.empty((0, N_ROW))
+
+
+def read_estimates(path: str | Path) -> dict[str, np.ndarray]:
+    """An estimates CSV as arrays keyed by column name."""
+    with warnings.catch_warnings():  # a run that made no estimate has a header only
+        warnings.simplefilter("ignore", UserWarning)
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2).reshape(-1, N_ROW)
+    return {name: data[:, i] for i, name in enumerate(ROW_FIELDS)}
