@@ -5,7 +5,7 @@
     python3 dev.py test [ARGS]    # the test suite (pytest)
     python3 dev.py test-vcan      # the vcan suite on a real vcan0 (in a QEMU VM if need be)
     python3 dev.py hil ARGS       # any `hil` command
-    python3 dev.py lint           # ruff
+    python3 dev.py lint           # ruff check and ruff format --check
     python3 dev.py python ARGS    # the environment's Python (e.g. -m hil.app.tune_validation)
 
 The first run makes `.venv/` and installs the project into it (editable, with its
@@ -57,6 +57,7 @@ def main(argv: list[str]) -> int:
         "test-vcan": [sys.executable, str(ROOT / "ci" / "vcan" / "vm.py"), *rest],
         "hil": [str(BIN / "hil"), *rest],
         "lint": [str(BIN / "ruff"), "check", ".", *rest],
+        "format-check": [str(BIN / "ruff"), "format", "--check", ".", *rest],
         "python": [str(BIN / "python"), *rest],
     }
     if command not in programs:
@@ -64,6 +65,9 @@ def main(argv: list[str]) -> int:
         return 2
     ensure_env()
     os.chdir(ROOT)
+    if command == "lint":  # both halves always run; either failing fails
+        checked = subprocess.call(programs["lint"])
+        return subprocess.call(programs["format-check"]) or checked
     return subprocess.call(programs[command])
 
 

@@ -395,3 +395,9 @@ class Estimator:
             self.state[STATE.reset] = 1.0
             self._py_counts["hypothesis_selected"] += 1
         self._keep(kept)
+
+    @property
+    def best(self) -> Hypothesis:
+        """The hypothesis the estimate reports (the lowest −2 log-likelihood)."""
+        n = int(self.state[STATE.n_bank])
+        return self.bank[engine.best_index(n, self._scores)]

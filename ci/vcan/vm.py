@@ -19,7 +19,7 @@ wheels need x86-64-v2 (SSE4.2, POPCNT), and the default qemu64 CPU dies with SIG
 Python runs ~20-50× slower in the VM, so numba must not compile there (a warm-up that
 takes 0.6 s on the host compiles for 8 minutes in the VM): the host compiles first with
 a CPU name and feature list both sides share (numba keys its cache on them), and the VM
-gets a writable copy of that cache (numba ignores a cache folder it cannot write to).
+gets a writable copy of that cache (hil.jit does not use a cache folder it cannot write to).
 """
 
 from __future__ import annotations
@@ -201,8 +201,12 @@ def main(argv: list[str]) -> int:
     host_step([str(python), "-c", warm], "compiling the estimator", env)
     host_step([str(python), "-m", "hil", "demo", "-d", "5", "--no-rerun", "--json", "-o", str(WORK / "warm-demo")],
               "compiling the emulator (a 5 s demo)", env)  # fmt: skip
+    # The user's cache folder (hil/jit.py), or NUMBA_CACHE_DIR if set.
     cache = host_step([str(python), "-c", "import os, hil.jit; print(os.environ['NUMBA_CACHE_DIR'])"],
                       "finding numba's cache", env).strip()  # fmt: skip
+    if not Path(cache).is_dir() or not any(Path(cache).iterdir()):  # hil.jit found it unusable, and said why
+        raise SystemExit(f"vm: numba's cache {cache} is empty after compiling on the host, so the VM would compile "
+                         "for longer than its timeout (`python3 dev.py demo -d 5 --no-rerun` says why)")  # fmt: skip
     q = shlex.quote
     # The VM's scratch is a tmpfs on /dev/shm (the host's root, /tmp included, is read-only
     # there). Setting up is all-or-nothing (set -e): a cache not copied would have numba
