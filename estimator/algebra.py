@@ -7,6 +7,7 @@ import numpy as np
 
 from hil.jit import inline, jit
 
+
 @inline
 def dot(a: np.ndarray, b: np.ndarray) -> float:
     acc = 0.0

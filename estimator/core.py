@@ -25,12 +25,24 @@ import can
 import numpy as np
 
 from estimator import engine, kernel
-from estimator.layout import CLOCK, COUNT_NAMES, N_COUNTS, N_X, SETTINGS, STATE, X, Bank, flat_array, new_bank, new_outputs
+from estimator.layout import (
+    CLOCK,
+    COUNT_NAMES,
+    N_COUNTS,
+    N_X,
+    SETTINGS,
+    STATE,
+    Bank,
+    X,
+    flat_array,
+    new_bank,
+    new_outputs,
+)
 from estimator.model import FilterModel
 from estimator.rows import ROW
 from hil.config.filter import FilterConfig
 from hil.icd.codec import Codec
-from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, Kind, AttQuat, AttRate, AttStatus, Record
+from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, AttQuat, AttRate, AttStatus, Kind, Record
 from hil.physics.quaternion import quat_mul
 
 # A reading at the end of its frame's range (ICD: ±2 rad/s, ±163.84 µT, one step short of

@@ -26,11 +26,11 @@ from estimator.layout import (
     N_X,
     SETTINGS,
     STATE,
-    X,
     Bank,
     ModelArrays,
     Outputs,
     Workspace,
+    X,
 )
 from estimator.rows import ROW, Sensor
 from hil.icd.records import Flags, Kind, Mode

@@ -16,12 +16,12 @@ from typing import IO
 import can
 import numpy as np
 
-from estimator.rows import CSV_HEADER, CSV_ROW_FORMAT, empty_rows
 from estimator.core import Estimates, Estimator
 from estimator.rerun_log import RerunLog
+from estimator.rows import CSV_HEADER, CSV_ROW_FORMAT, empty_rows
 from hil.icd.codec import Codec
 from hil.icd.receiver import FrameBlock, Receiver
-from hil.icd.records import Kind, MAX_SIGNALS, RECORD_TYPES
+from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, Kind
 
 STATS_WINDOW = 200_000
 

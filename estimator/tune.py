@@ -27,9 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from estimator.core import Estimator
-from estimator.rows import ROW
 from estimator.evaluate import evaluate
 from estimator.model import FilterModel
+from estimator.rows import ROW
 from hil.config.filter import FilterConfig
 from hil.errors import HilError
 from hil.icd.codec import Codec

@@ -4,6 +4,7 @@ frames on their way to the bus, and ``bus_off`` windows done to a SocketCAN link
 from __future__ import annotations
 
 from collections import Counter
+from types import TracebackType
 
 import can
 import numpy as np
@@ -110,7 +111,8 @@ def _copy(msg: can.Message, data: bytes | bytearray | None = None) -> can.Messag
 class BusOff:
     """``bus_off`` faults on SocketCAN: the interface taken down at each window's start and
     brought up at its end (``ip link``, as root), which is what the nodes on the bus see of
-    a controller that went bus-off and restarts. ``at(t_s)`` is called with mission time."""
+    a controller that went bus-off and restarts. ``at(t_s)`` is called with mission time.
+    A context manager: the link is restored (:meth:`restore`) on exit."""
 
     def __init__(self, faults: tuple[Fault, ...], config: dict) -> None:
         self.windows = [(f.start_s, f.end_s) for f in faults if f.kind == "bus_off"]
@@ -135,6 +137,14 @@ class BusOff:
         if self.down:
             self.down = False
             self._set_link("up")
+
+    def __enter__(self) -> BusOff:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.restore()
 
     def _set_link(self, state: str) -> None:
         import subprocess

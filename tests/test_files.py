@@ -1,6 +1,7 @@
 """Files under faults: a cut or corrupt capture is one line naming the file and where, with
 the readable part used; a recording cut by SIGKILL is readable up to its last second; a
-full disk is one line; input files are bounded in size."""
+full disk is one line; input files are bounded in size; every writer, recorder and bus
+wrapper closes its file or bus on leaving its ``with`` block, also when the block raises."""
 
 import contextlib
 import os
@@ -16,13 +17,16 @@ import numpy as np
 import pytest
 from can.io import blf
 
-from estimator.rows import read_estimates
+from estimator.node import CsvSink
+from estimator.rerun_log import RerunLog
+from estimator.rows import ROW_FIELDS, read_estimates
 from hil.cli import main
 from hil.config.scenario import MAX_TOML_BYTES, load_scenario
 from hil.errors import ScenarioError
+from hil.io.bus import Recorder, ReopeningBus, SafeWriter, resolve_bus_config
 from hil.io.capture import MAX_BLF_OBJECT_BYTES, read_blocks
 from hil.io.textio import MAX_LINE_CHARS
-from hil.io.truth_file import read_truth
+from hil.io.truth_file import TRUTH_COLUMNS, TruthWriter, read_truth, truth_metadata
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -209,3 +213,87 @@ def test_a_truth_file_streamed_keeps_every_complete_row_of_a_cut_one(capture, tm
     assert 0.4 * len(whole["t_s"]) < n < 0.6 * len(whole["t_s"])
     for name, column in part.items():
         np.testing.assert_array_equal(column, whole[name][:n])
+
+
+# ----------------------------------------------------------------------------- with blocks
+
+
+class BodyRaised(Exception):
+    pass
+
+
+def frame(i: int) -> can.Message:
+    return can.Message(timestamp=1797320000.0 + i, arbitration_id=0x0A0, is_extended_id=False, data=bytes([i] * 8))
+
+
+def test_a_safe_writer_left_by_an_error_has_closed_its_capture_with_every_frame_in_it(tmp_path):
+    path = tmp_path / "w.log"
+    with pytest.raises(BodyRaised), SafeWriter(path) as writer:
+        for i in range(3):
+            writer.on_message_received(frame(i))
+        raise BodyRaised
+    assert writer.file.closed
+    assert [m.data[0] for m in can.LogReader(str(path))] == [0, 1, 2]
+    writer.stop()  # a second close does nothing
+
+
+def test_a_recorder_left_by_an_error_has_written_the_frames_in_flight_and_shut_its_bus(tmp_path):
+    config = resolve_bus_config("virtual", f"rec-{time.monotonic_ns()}")
+    path = tmp_path / "r.log"
+    with can.Bus(**config) as sender:
+        with pytest.raises(BodyRaised), Recorder(config, path) as recorder:
+            sender.send(frame(7))  # not drained: closing takes it
+            raise BodyRaised
+        assert recorder.writer.file.closed
+        with pytest.raises(can.CanOperationError):
+            recorder.bus.recv(0.0)
+    assert [m.data[0] for m in can.LogReader(str(path))] == [7]
+    recorder.close()  # a second close does nothing
+
+
+def test_a_reopening_bus_left_by_an_error_has_stopped_its_thread_and_shut_its_bus(tmp_path):
+    config = resolve_bus_config("virtual", f"live-{time.monotonic_ns()}")
+    said: list[str] = []
+    with pytest.raises(BodyRaised), ReopeningBus(config, [], say=said.append) as live:
+        raise BodyRaised
+    assert live.notifier.stopped
+    with pytest.raises(can.CanOperationError):
+        live.send(frame(0))
+    assert said == []
+    live.close()  # a second close does nothing
+
+
+def test_a_truth_writer_left_by_an_error_has_flushed_and_closed_its_file(tmp_path, seed):
+    path = tmp_path / "t.truth.csv"
+    rows = np.arange(2 * len(TRUTH_COLUMNS), dtype=float).reshape(2, -1)
+    with pytest.raises(BodyRaised), TruthWriter(path, truth_metadata(seed)) as writer:
+        for row in rows:
+            writer.write_row(row)  # within the flush interval: still buffered
+        raise BodyRaised
+    np.testing.assert_array_equal(read_truth(path)["t_s"], rows[:, 0])
+    writer.close()
+
+
+def test_a_csv_sink_left_by_an_error_has_flushed_and_closed_its_file(tmp_path):
+    path = tmp_path / "estimates.csv"
+    rows = np.zeros((3, len(ROW_FIELDS)))
+    rows[:, 0] = [0.1, 0.2, 0.3]
+    with pytest.raises(BodyRaised), CsvSink(path) as sink:
+        sink(rows)
+        raise BodyRaised
+    np.testing.assert_array_equal(read_estimates(path)["t_s"], rows[:, 0])
+    sink.close()
+
+
+def test_a_rerun_log_left_by_an_error_has_sent_what_it_buffered_and_closed_its_file(tmp_path):
+    path = tmp_path / "run.rrd"
+    rows = np.zeros((3, len(ROW_FIELDS)))
+    rows[:, 0], rows[:, 2] = [0.1, 0.2, 0.3], 1.0  # three instants, unit quaternions
+    with pytest.raises(BodyRaised), RerunLog(f"save:{path}") as log:
+        log.rows(rows)  # under a batch: buffered, not sent
+        size_open = path.stat().st_size
+        raise BodyRaised
+    assert path.stat().st_size > size_open  # the rows and the footer
+    size_closed = path.stat().st_size
+    log.close()  # a second close does nothing
+    assert path.stat().st_size == size_closed

@@ -82,7 +82,7 @@ def filter_inputs(n_steps: int) -> dict[str, Any]:
     dt = times_a - t_from
     temps = np.array([tp for _, tp in zs[:n_steps]])
     env_mid = np.array([m.environment(t - d / 2) for t, d in zip(times_a, dt, strict=True)])
-    b_orb = np.array([m.environment(t)[8:11] for t in times_a])
+    b_orb = np.array([m.field_orb_ut(t) for t in times_a])
     drift = np.array([gyro_drift_rad_s(tp, m.gyro_alpha, m.gyro_ref_temp_degc) for _, tp in zs[:n_steps]])
     z = np.array([v for v, _ in zs[:n_steps]], dtype=float)
     q0 = np.asarray(sc.initial.q_orb2b, float)
@@ -93,15 +93,12 @@ def filter_inputs(n_steps: int) -> dict[str, Any]:
 
 
 @jit
-def _run_steps(x, p, q_ref, t_from, t_to, is_mag, z, temp, orbit, pf2eci, field, max_step, inertia, inertia_inv,
-               aero, qd, m_inv, x0, r_mag, a_inv, alpha, ref_temp, r_gyro):  # fmt: skip
+def _run_steps(x, p, q_ref, t_from, t_to, is_mag, z, temp, model):
     """The replay engine's call pattern: one workspace, every step in place."""
     x, p, q_ref = x.copy(), p.copy(), q_ref.copy()
-    mats, vecs = kernel.new_workspace()
+    work = kernel.new_workspace()
     for i in range(t_to.shape[0]):
-        kernel.ekf_step_into(x, p, q_ref, t_from[i], t_to[i], is_mag[i], z[i], temp[i], orbit, pf2eci, field,
-                             max_step, inertia, inertia_inv, aero, qd, m_inv, x0, r_mag, a_inv, alpha, ref_temp,
-                             r_gyro, np.inf, mats, vecs)  # fmt: skip
+        kernel.ekf_step_into(x, p, q_ref, t_from[i], t_to[i], is_mag[i], z[i], temp[i], model, np.inf, work)
     return x, p, q_ref
 
 
@@ -109,19 +106,19 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
     d = filter_inputs(n_steps)
     m = d["model"]
     p0 = np.diag([1e-3] * 3 + [1e-6] * 3)
-    consts = m.step_args()
+    model = m.arrays()
     arrays = (d["t_from"], d["t_to"], d["is_mag"], d["z"], d["temp"])
-    _run_steps(d["x0"], p0, d["q0"], *(a[:10] for a in arrays), *consts)  # compile outside the timing
+    _run_steps(d["x0"], p0, d["q0"], *(a[:10] for a in arrays), model)  # compile outside the timing
 
     def compiled() -> int:
-        _run_steps(d["x0"], p0, d["q0"], *arrays, *consts)
+        _run_steps(d["x0"], p0, d["q0"], *arrays, model)
         return n_steps
 
     def from_python() -> int:  # the Estimator's call pattern: one kernel call per frame
         x, p, q = d["x0"], p0, d["q0"]
         for i in range(n_steps):
             x, p, q, _, _, _ = kernel.ekf_step(x, p, q, d["t_from"][i], d["t_to"][i], bool(d["is_mag"][i]),
-                                               d["z"][i], d["temp"][i], *consts)  # fmt: skip
+                                               d["z"][i], d["temp"][i], model)  # fmt: skip
         return n_steps
 
     def filterpy_reference() -> int:
@@ -176,13 +173,8 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
 def record_scenario(sc, path: Path) -> None:
     """Emulate ``sc`` flat out on a virtual bus and record it to ``path``."""
     config = resolve_bus_config("virtual", f"bench-{time.monotonic_ns()}")
-    bus = open_bus(config, preserve_timestamps=True)
-    recorder = Recorder(config, path)
-    try:
+    with open_bus(config, preserve_timestamps=True) as bus, Recorder(config, path) as recorder:
         run_on_bus(Emulator(sc, Codec.load()), bus, sc.simulation.duration_s, recorder=recorder)
-    finally:
-        recorder.close()
-        bus.shutdown()
 
 
 def make_capture(folder: Path, orbits: float = 1.0) -> tuple[Path, Path]:
@@ -266,7 +258,7 @@ def bench_growth(
             tile_capture(log, path, f)
         # Peak memory from VmHWM, this process image's own: ru_maxrss carries over the peak
         # of the (much larger, compiling) parent it was forked from.
-        code = ("import sys, time; from hil.bench import replay_frames; replay_frames(sys.argv[2]); "
+        code = ("import sys, time; from hil.app.bench import replay_frames; replay_frames(sys.argv[2]); "
                 "t = time.perf_counter(); n = replay_frames(sys.argv[1]); dt = time.perf_counter() - t; "
                 "hwm = next(ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')).split()[1]; "
                 "print(n, dt, hwm)")  # fmt: skip
@@ -316,27 +308,22 @@ def bench_live(folder: Path, frames_per_s: float = 8000.0) -> dict[str, Any]:
 
     def one(counting_only: bool) -> dict[str, Any]:
         config = resolve_bus_config("virtual", f"live-{time.monotonic_ns()}")
-        tx, svc_bus = open_bus(config), open_bus(config)
-        est = Estimator(load_filter())
-        node = EstimatorNode(Codec.load(), est, publish=svc_bus.send)
-        node.warm_up()
-        counted = [0]
-        listener = _Counter(counted) if counting_only else node
-        notifier = can.Notifier(svc_bus, [listener])
-        t0_capture = frames[0].timestamp
-        try:
-            wall0 = time.monotonic()
-            for msg in frames:
-                delay = wall0 + (msg.timestamp - t0_capture) / speed - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                tx.send(can.Message(arbitration_id=msg.arbitration_id, data=msg.data, is_extended_id=False))
-            wall = time.monotonic() - wall0
-            time.sleep(0.5)  # what is still queued after that was not kept up with
-        finally:
-            notifier.stop()
-            tx.shutdown()
-            svc_bus.shutdown()
+        with open_bus(config) as tx, open_bus(config) as svc_bus:
+            est = Estimator(load_filter())
+            node = EstimatorNode(Codec.load(), est, publish=svc_bus.send)
+            node.warm_up()
+            counted = [0]
+            listener = _Counter(counted) if counting_only else node
+            t0_capture = frames[0].timestamp
+            with can.Notifier(svc_bus, [listener]):
+                wall0 = time.monotonic()
+                for msg in frames:
+                    delay = wall0 + (msg.timestamp - t0_capture) / speed - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+                    tx.send(can.Message(arbitration_id=msg.arbitration_id, data=msg.data, is_extended_id=False))
+                wall = time.monotonic() - wall0
+                time.sleep(0.5)  # what is still queued after that was not kept up with
         result: dict[str, Any] = {"frames_sent": len(frames), "sensor_frames_per_s": sensor / wall}
         if counting_only:
             result["received"] = counted[0]
@@ -372,15 +359,6 @@ class _Counter(can.Listener):
 
     def on_message_received(self, msg: can.Message) -> None:
         self.box[0] += 1
-
-
-class _Watcher(can.Listener):
-    def __init__(self, out: list[float]) -> None:
-        self.out = out
-
-    def on_message_received(self, msg: can.Message) -> None:
-        if msg.arbitration_id == 0x0C0:
-            self.out.append(time.time() - msg.timestamp)
 
 
 # ----------------------------------------------------------------------------- start-up
@@ -427,14 +405,10 @@ def bench_demo(folder: Path, repeat: int = 3) -> dict[str, Any]:
 
     def bare_bus() -> int:
         config = resolve_bus_config("virtual", f"demo-floor-{time.monotonic_ns()}")
-        a, b = open_bus(config, preserve_timestamps=True), open_bus(config, preserve_timestamps=True)
-        try:
+        with open_bus(config, preserve_timestamps=True) as a, open_bus(config, preserve_timestamps=True) as b:
             for msg in frames:
                 a.send(msg)
                 b.recv(0.0)
-        finally:
-            a.shutdown()
-            b.shutdown()
         return len(frames)
 
     floor = timed(bare_bus, repeat)
@@ -445,7 +419,14 @@ def bench_demo(folder: Path, repeat: int = 3) -> dict[str, Any]:
             "target": "hil demo for one orbit a few seconds"}  # fmt: skip
 
 
-def run_all(out: Path, quick: bool = False) -> dict[str, Any]:
+def run_all(
+    out: Path | None = None, quick: bool = False, say: Callable[[str], None] = lambda text: None
+) -> tuple[dict[str, Any], Path]:
+    """Every benchmark in turn, the results so far written to the JSON file ``out`` (default
+    ``runs/bench-<date>-<time>.json``) after each; ``say`` hears which one starts. Returns
+    the results and the file."""
+    out = out or Path("runs") / time.strftime("bench-%Y%m%d-%H%M%S.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
     folder = Path(".cache/bench")
     results: dict[str, Any] = {"machine": machine()}
     log, blf = make_capture(folder)
@@ -456,10 +437,10 @@ def run_all(out: Path, quick: bool = False) -> dict[str, Any]:
              ("startup", bench_startup),
              ("demo", lambda: bench_demo(folder, repeat=1 if quick else 3))]  # fmt: skip
     for name, fn in steps:
-        print(f"bench: {name} …", file=sys.stderr, flush=True)
+        say(f"{name} …")
         results[name] = fn()
         out.write_text(jsonout.dumps(results) + "\n", encoding="utf-8")
-    return results
+    return results, out
 
 
 def machine() -> dict[str, Any]:

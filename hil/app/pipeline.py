@@ -8,6 +8,7 @@ after each instant, so the run is deterministic and as fast as the code allows.
 
 from __future__ import annotations
 
+import contextlib
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -96,28 +97,21 @@ def run_in_process(
     files = RunFiles.in_folder(folder)
     codec = Codec.load()
     config = resolve_bus_config("virtual", f"hil-{uuid.uuid4().hex[:12]}")
-    buses: list[can.BusABC] = []
-    closers: list[Callable[[], None]] = []
-    try:
-        emu_bus = open_bus(config, preserve_timestamps=True)
-        buses.append(emu_bus)
-        est_bus = open_bus(config, preserve_timestamps=True)
-        buses.append(est_bus)
+    with contextlib.ExitStack() as stack:
+        emu_bus = stack.enter_context(open_bus(config, preserve_timestamps=True))
+        est_bus = stack.enter_context(open_bus(config, preserve_timestamps=True))
         # Two nodes: the boards' and the estimator's. The recorder and an independent
         # listener ride on the boards' node (on the virtual bus every receiving node costs a
         # deep copy of every frame): they take the boards' frames as sent and the
         # estimates as received.
         monitor = BusMonitor(codec, keep=(AttQuat, AttRate, AttStatus))
-        recorder = Recorder(config, files.capture, listeners=(monitor,), node=emu_bus)
-        closers.append(recorder.close)
-        truth_writer = TruthWriter(files.truth, truth_metadata(sc))
-        closers.append(truth_writer.close)
+        recorder = stack.enter_context(Recorder(config, files.capture, listeners=(monitor,), node=emu_bus))
+        truth_writer = stack.enter_context(TruthWriter(files.truth, truth_metadata(sc)))
         rerun = open_rerun(rerun_target, files.rrd)
         if rerun is not None:
-            closers.append(rerun.close)
+            stack.enter_context(rerun)
         collector = RowCollector()
-        csv_sink = CsvSink(files.estimates)
-        closers.append(csv_sink.close)
+        csv_sink = stack.enter_context(CsvSink(files.estimates))
         sinks = [collector, csv_sink] + ([rerun.rows] if rerun else [])
         estimator = Estimator(cfg, warm_start=warm_start, sinks=sinks)
         node = EstimatorNode(codec, estimator, publish=est_bus.send, rerun=rerun)
@@ -144,15 +138,10 @@ def run_in_process(
         estimate(final=True)
         recorder.drain()
         emulation.recorded = recorder.count
-        truth_writer.close()
+        truth_writer.close()  # complete before it is read back
         rows = collector.array()
         acc = evaluate(rows, read_truth(files.truth), rerun) if len(rows) else None
         return RunResult(files, emulation, acc, node.stats(), monitor, rows)
-    finally:
-        for close in reversed(closers):
-            close()
-        for bus in buses:
-            bus.shutdown()
 
 
 def write_summary(result: RunResult, sc: Scenario, cfg: FilterConfig, regime: str) -> dict[str, object]:

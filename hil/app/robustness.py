@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimator.core import ROW_FIELDS, Estimator
-from estimator.metrics import interpolate_truth
+from estimator.core import Estimator
+from estimator.metrics import errors_against_truth
 from estimator.node import RowCollector
 from hil.app.pipeline import warm_start_from_truth
 from hil.config.faults import Fault
@@ -25,10 +25,8 @@ from hil.config.filter import FilterConfig
 from hil.config.scenario import Scenario, with_overrides
 from hil.icd.codec import Codec
 from hil.icd.receiver import FrameBlock, Receiver, frames_to_block
-from hil.physics.quaternion import attitude_error_deg
 
 RECOVERED_DEG = 0.5  # back within this of the clean run's error, and staying there
-_T, _Q = ROW_FIELDS.index("t_s"), [ROW_FIELDS.index(f"q{i}") for i in range(4)]
 
 
 def fault_cases(start_s: float, end_s: float) -> dict[str, tuple[Fault, ...]]:
@@ -107,9 +105,8 @@ def _feed(est: Estimator, rx: Receiver, block: FrameBlock) -> None:
 
 
 def errors_deg(rows: np.ndarray, truth: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    t = rows[:, _T]
-    q_true, _ = interpolate_truth(truth, t)
-    return t, attitude_error_deg(q_true, rows[:, _Q])
+    err = errors_against_truth(rows, truth)
+    return err.t_s, err.attitude_deg
 
 
 def compare(

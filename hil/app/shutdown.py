@@ -1,7 +1,7 @@
 """Ctrl-C and SIGTERM as a flag that loops poll, so files are closed between frames.
 
 Raising from a signal handler could land in the middle of a writer's flush; a
-flag lets the loop stop at a frame boundary and the ``finally`` blocks close
+flag lets the loop stop at a frame boundary and the ``with`` blocks around it close
 every file. A second Ctrl-C raises KeyboardInterrupt for the impatient.
 """
 

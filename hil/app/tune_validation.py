@@ -59,22 +59,18 @@ def write_scenario(sc: Scenario, path: Path) -> Path:
 
 
 def simulate(sc: Scenario, capture: Path) -> None:
-    truth_writer = TruthWriter(truth_paths(capture)[0], truth_metadata(sc))
-    writer = SafeWriter(capture)
-    try:
+    with TruthWriter(truth_paths(capture)[0], truth_metadata(sc)) as truth_writer, SafeWriter(capture) as writer:
         for _, msgs in Emulator(sc, Codec.load(), truth_writer=truth_writer).frames(
             sc.simulation.duration_s, 1e9
         ):
             for m in msgs:
                 writer.on_message_received(m)
-    finally:
-        writer.stop()
-        truth_writer.close()
 
 
 def tuned(objective: tune.Objective, grid_points: int, max_evals: int) -> tune.MethodResult:
-    """The grid, then Nelder–Mead from its best point (as ``hil tune`` does)."""
-    return tune.refine_from_grid(objective, tune.grid(objective, grid_points), max_evals)
+    """The grid, then Nelder–Mead from its best point (``hil tune``'s sequence): Nelder–Mead's result."""
+    results = tune.tune_sequence(objective, ("grid", "nelder-mead"), grid_points, max_evals)
+    return next(r for r in results if r.method == "nelder-mead")
 
 
 def main(out: Path = Path("runs/tune-validation"), grid_points: int = 7, max_evals: int = 25) -> list[dict]:

@@ -13,15 +13,9 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
-
 from hil.cli.common import add_scenario_arguments, scenario_from_args
-from hil.io import jsonout
-from hil.io.bus import ensure_folder
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -38,54 +32,19 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.set_defaults(func=run)
 
 
-def random_attitude(seed: int) -> tuple[float, float, float, float]:
-    q = np.random.default_rng(10_000 + seed).standard_normal(4)
-    q /= np.linalg.norm(q)
-    return tuple(float(v) for v in (q if q[0] >= 0 else -q))  # type: ignore[return-value]
-
-
-def one_run(
-    scenario_path: str, duration: float | None, filter_path: str | None, seed: int, regime: str, folder: str
-) -> dict:
-    import argparse as _argparse
-
-    from hil.app.pipeline import run_in_process, warm_start_from_truth
-    from hil.cli.common import filter_from_args
-    from hil.config.scenario import load_scenario, with_overrides
-
-    sc = load_scenario(scenario_path)
-    changes: dict = {"simulation": {"seed": seed}}
-    if duration:
-        changes["simulation"]["duration_s"] = duration
-    if regime == "cold":
-        changes["initial"] = {"q_orb2b": random_attitude(seed)}
-    sc = with_overrides(sc, **changes)
-    warm = warm_start_from_truth(sc, seed=seed) if regime == "warm" else None
-    cfg = filter_from_args(_argparse.Namespace(filter=filter_path, scenario=scenario_path))
-    result = run_in_process(sc, cfg, Path(folder), warm_start=warm, rerun_target=None)
-    acc = result.accuracy.as_dict() if result.accuracy else {}
-    return {"seed": seed, "regime": regime, **acc, "wall_time_s": result.emulation.wall_time_s}
-
-
 def run(args: argparse.Namespace) -> int:
+    from hil.app.accuracy import accuracy_runs  # in-function, for start-up time: the runs import numba
+
     sc = scenario_from_args(args)
-    out = args.out or Path("runs") / time.strftime("accuracy-%Y%m%d-%H%M%S")
-    ensure_folder(out)
-    jobs = [(str(args.scenario), args.duration, str(args.filter) if args.filter else None, seed, regime, str(out / f"{regime}-seed{seed}"))
-            for regime in ("warm", "cold") for seed in range(1, args.seeds + 1)]  # fmt: skip
-    started = time.monotonic()
-    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        results = list(pool.map(one_run, *zip(*jobs, strict=True)))
-    report = {"scenario": sc.source, "filter": str(args.filter or "default"), "seeds": args.seeds,
-              "duration_s": args.duration or sc.simulation.duration_s, "runs": results,
-              "wall_time_s": time.monotonic() - started}  # fmt: skip
-    (out / "accuracy.json").write_text(jsonout.dumps(report) + "\n", encoding="utf-8")
-    print(format_report(results))
-    print(f"written: {out / 'accuracy.json'}")
+    done = accuracy_runs(sc, args.filter, seeds=args.seeds, jobs=args.jobs, out=args.out)
+    print(format_report(done.runs))
+    print(f"written: {done.path}")
     return 0
 
 
 def _mean(rows: list[dict], key: str) -> float:
+    import numpy as np  # in-function, for start-up time
+
     vals = [r[key] for r in rows if r.get(key) is not None and not math.isnan(r[key])]
     return float(np.mean(vals)) if vals else float("nan")
 

@@ -7,7 +7,7 @@ Prints a table of figures and ratios and writes them to JSON. Takes a few minute
 from __future__ import annotations
 
 import argparse
-import time
+import sys
 from pathlib import Path
 
 
@@ -21,14 +21,16 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.app.bench import run_all
+    from hil.app.bench import run_all  # in-function, for start-up time: the benchmarks import numba
 
-    out = args.out or Path("runs") / time.strftime("bench-%Y%m%d-%H%M%S.json")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    results = run_all(out, quick=args.quick)
+    results, out = run_all(args.out, quick=args.quick, say=say)
     print(format_table(results))
     print(f"written: {out}")
     return 0
+
+
+def say(text: str) -> None:
+    print(f"bench: {text}", file=sys.stderr, flush=True)
 
 
 def _r(d: dict) -> str:

@@ -1,17 +1,25 @@
-"""Arguments and helpers shared by the subcommands."""
+"""Arguments shared by the subcommands, and their interpretation: the scenario, the filter
+and the bus they name, and a progress bar to show.
+
+Loading a scenario or a filter imports the compiled physics, so those imports are made
+when the arguments are read, never when the parser is built: ``hil --help`` starts fast.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from tqdm import tqdm
-
-from hil.config.scenario import Scenario, load_scenario, with_overrides
 from hil.errors import ScenarioError
 from hil.resources import SEED_SCENARIO
+
+if TYPE_CHECKING:
+    from hil.config.filter import FilterConfig
+    from hil.config.scenario import Scenario
 
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
@@ -49,23 +57,27 @@ def add_scenario_arguments(p: argparse.ArgumentParser, *, faults: bool = True) -
     )
 
 
-def filter_from_args(args: argparse.Namespace):
+def bus_config_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """python-can's configuration for ``--interface``, ``--channel`` and ``--bitrate``."""
+    from hil.io.bus import resolve_bus_config  # in-function, for start-up time: it imports python-can
+
+    return resolve_bus_config(args.interface, args.channel, bitrate=args.bitrate)
+
+
+def filter_from_args(args: argparse.Namespace) -> FilterConfig:
     """The filter file given, or, with a scenario other than the seed's and no filter file, a
     filter whose model and calibration are that scenario's (with the default tuning)."""
-    from hil.config.filter import filter_for_scenario, load_filter
-    from hil.resources import DEFAULT_FILTER
+    from hil.config.filter import filter_for_run  # in-function, for start-up time: it imports numba
 
-    if args.filter is not None:
-        return load_filter(args.filter)
-    if Path(args.scenario).resolve() != SEED_SCENARIO.resolve():
-        return filter_for_scenario(args.scenario, load_filter(DEFAULT_FILTER))
-    return load_filter(DEFAULT_FILTER)
+    return filter_for_run(args.filter, args.scenario)
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    """``--scenario`` with ``--duration`` and every ``--fault`` applied."""
     import dataclasses
 
     from hil.config.faults import parse_fault
+    from hil.config.scenario import load_scenario, with_overrides  # in-function, for start-up time: numba
 
     sc = load_scenario(args.scenario)
     if args.duration is not None:
@@ -96,9 +108,37 @@ def speed_arg(text: str) -> float:
     return positive_float(text)
 
 
-def progress_bar(total_s: float, desc: str) -> tuple[Callable[[float], None], Callable[[], None]]:
-    """A mission-time progress bar on stderr (only on a terminal); returns (update, close)."""
-    bar = tqdm(
+@contextlib.contextmanager
+def progress_bar(total_s: float, desc: str, *, shown: bool = True) -> Iterator[Callable[[float], None] | None]:
+    """A mission-time progress bar on stderr (only on a terminal), from the first update on
+    (an error while the run is set up is then the only line), closed on exit. Yields its
+    update(t_s), or None when not ``shown``."""
+    if not shown:
+        yield None
+        return
+    bar: Any = None
+    last = 0
+
+    def update(t_s: float) -> None:
+        nonlocal bar, last
+        if bar is None:
+            bar = _mission_time_bar(total_s, desc)
+        whole = int(t_s)
+        if whole > last:
+            bar.update(whole - last)
+            last = whole
+
+    try:
+        yield update
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _mission_time_bar(total_s: float, desc: str) -> Any:
+    from tqdm import tqdm  # in-function, for start-up time
+
+    return tqdm(
         total=round(total_s),
         desc=desc,
         unit="s",
@@ -108,12 +148,3 @@ def progress_bar(total_s: float, desc: str) -> tuple[Callable[[float], None], Ca
         bar_format="{desc} {percentage:3.0f}%|{bar}| "
         "{n_fmt}/{total_fmt} s mission time [{elapsed}<{remaining}]",
     )
-    state = {"last": 0}
-
-    def update(t_s: float) -> None:
-        whole = int(t_s)
-        if whole > state["last"]:
-            bar.update(whole - state["last"])
-            state["last"] = whole
-
-    return update, bar.close

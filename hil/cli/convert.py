@@ -1,6 +1,6 @@
 """``hil convert SAMPLES.csv -o CAPTURE``: recorded sensor samples into a capture of ICD frames.
 
-The table's columns and units are in ``hil/samples.py`` (and the README); the capture
+The table's columns and units are in ``hil/io/samples.py`` (and the README); the capture
 goes straight into ``hil replay`` and ``hil tune``.
 """
 
@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-
-from hil.icd.codec import Codec
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -26,9 +24,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.io.samples import read_samples, samples_to_capture
+    from hil.app.convert import convert_samples  # in-function, for start-up time: the codec imports numba
 
-    samples = read_samples(args.samples)
-    n = samples_to_capture(samples, args.out, Codec.load(), args.base_time)
-    print(f"hil convert: {len(samples['t_s'])} samples -> {n} frames in {args.out}")
+    samples, frames = convert_samples(args.samples, args.out, args.base_time)
+    print(f"hil convert: {samples} samples -> {frames} frames in {args.out}")
     return 0

@@ -9,12 +9,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
-from estimator.evaluate import STUDY
-from hil.app.pipeline import run_in_process, warm_start_from_truth, write_summary
-from hil.app.shutdown import StopRequested
 from hil.cli.common import add_scenario_arguments, filter_from_args, progress_bar, scenario_from_args
 from hil.io import jsonout
 
@@ -41,22 +37,17 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.app.demo import demo  # in-function, for start-up time: the run imports numba
+
     sc = scenario_from_args(args)
     cfg = filter_from_args(args)
-    out = args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
-    warm = warm_start_from_truth(sc) if args.warm_start else None
-    update, close_bar = progress_bar(sc.simulation.duration_s, "demo") if not args.json else (None, None)
-    with StopRequested() as stop:
-        try:
-            result = run_in_process(sc, cfg, out, warm_start=warm, rerun_target=None if args.no_rerun else "file",
-                                    should_stop=stop, on_progress=update)  # fmt: skip
-        finally:
-            if close_bar:
-                close_bar()
-    summary = write_summary(result, sc, cfg, "warm" if warm else "cold")
-    print(jsonout.dumps(summary) if args.json else format_table(summary, out))
-    if stop.requested:
-        print(f"hil demo: stopped by {stop.signal_name} at {result.emulation.mission_time_s:.0f} s; files closed",
+    with progress_bar(sc.simulation.duration_s, "demo", shown=not args.json) as update:
+        result = demo(sc, cfg, out=args.out, warm_start=args.warm_start, rerun=not args.no_rerun,
+                      on_progress=update)  # fmt: skip
+    summary = result.summary
+    print(jsonout.dumps(summary) if args.json else format_table(summary, result.folder))
+    if result.stopped_by:
+        print(f"hil demo: stopped by {result.stopped_by} at {result.mission_time_s:.0f} s; files closed",
               file=sys.stderr)  # fmt: skip
     lst = summary["bus"]["listener"]
     return 0 if not lst["rejected"] and not lst["lost"] else 1
@@ -67,6 +58,8 @@ def _fmt(v: object, spec: str) -> str:
 
 
 def format_table(s: dict, out: Path) -> str:
+    from estimator.evaluate import STUDY  # in-function, for start-up time: it imports numba
+
     err = s.get("attitude_error_deg", {})
     est = s["bus"]["estimator"]
     rows = [

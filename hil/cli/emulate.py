@@ -5,20 +5,19 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from hil.app.shutdown import StopRequested
 from hil.cli.common import (
     add_bus_arguments,
     add_scenario_arguments,
+    bus_config_from_args,
     progress_bar,
     scenario_from_args,
     speed_arg,
 )
-from hil.icd.codec import Codec
-from hil.io.bus import Recorder, check_record_path, open_bus, resolve_bus_config
-from hil.io.truth_file import TruthWriter, truth_metadata, truth_paths
-from sim_bus.emulator import Emulator, RunSummary, run_on_bus
-from sim_bus.faults import BusOff
+
+if TYPE_CHECKING:
+    from sim_bus.emulator import RunSummary
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -49,72 +48,16 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.app.emulate import emulate  # in-function, for start-up time: the run imports numba
+
     sc = scenario_from_args(args)
-    config = resolve_bus_config(args.interface, args.channel, bitrate=args.bitrate)
-    speed = args.speed or None  # 0 means as fast as possible
-    if args.speed is None:  # real time on real buses; the virtual bus runs flat out
-        speed = None if config["interface"] == "virtual" else 1.0
-    truth_csv = truth_paths(args.record)[0] if args.record else args.truth
-    if args.record:
-        check_record_path(args.record)
-    summary = emulate(sc, config, speed=speed, record=args.record, truth_csv=truth_csv)
-    print(format_summary(summary, args.record, truth_csv))
+    config = bus_config_from_args(args)
+    with progress_bar(sc.simulation.duration_s, "emulate") as update:
+        result = emulate(sc, config, speed=args.speed, record=args.record, truth_csv=args.truth, on_progress=update)
+    if result.stopped_by:
+        print(f"hil emulate: stopped by {result.stopped_by}; files closed", file=sys.stderr)
+    print(format_summary(result.summary, result.capture, result.truth))
     return 0
-
-
-def emulate(
-    sc,
-    config: dict,
-    *,
-    speed: float | None,
-    record: Path | None,
-    truth_csv: Path | None,
-    show_progress: bool = True,
-) -> RunSummary:
-    """Run the emulator on the bus ``config`` describes; every file is complete on return."""
-    codec = Codec.load()
-    bus = open_bus(config, preserve_timestamps=True)
-    recorder = truth = None
-    try:
-        recorder = Recorder(config, record) if record else None
-        truth = TruthWriter(truth_csv, truth_metadata(sc)) if truth_csv else None
-        emulator = Emulator(sc, codec, truth_writer=truth)
-        update, close_bar = (
-            progress_bar(sc.simulation.duration_s, "emulate") if show_progress else (None, None)
-        )
-        bus_off = BusOff(sc.faults, config)
-        if bus_off.windows:
-            bar = update
-
-            def update(t_s: float) -> None:  # type: ignore[misc]
-                bus_off.at(t_s)
-                if bar is not None:
-                    bar(t_s)
-
-        with StopRequested() as stop:
-            try:
-                summary = run_on_bus(
-                    emulator,
-                    bus,
-                    sc.simulation.duration_s,
-                    speed=speed,
-                    recorder=recorder,
-                    should_stop=stop,
-                    on_progress=update,
-                )
-            finally:
-                if close_bar:
-                    close_bar()
-                bus_off.restore()  # a run that ended inside a window leaves the link up
-        if stop.requested:
-            print(f"hil emulate: stopped by {stop.signal_name}; files closed", file=sys.stderr)
-        return summary
-    finally:
-        if recorder is not None:
-            recorder.close()
-        if truth is not None:
-            truth.close()
-        bus.shutdown()
 
 
 def format_summary(s: RunSummary, record: Path | None, truth_csv: Path | None) -> str:

@@ -12,14 +12,10 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
-import time
 from pathlib import Path
 
 from hil.cli.common import add_scenario_arguments, filter_from_args, positive_float, scenario_from_args
-from hil.io import jsonout
-from hil.io.bus import ensure_folder
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -41,14 +37,13 @@ def _f(v: float, fmt: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.app.robustness import fault_table, fuzz
-    from hil.config.scenario import with_overrides
+    from hil.app.reliability import reliability  # in-function, for start-up time: the runs import numba
 
     sc = scenario_from_args(args)
     cfg = filter_from_args(args)
-    out = ensure_folder(args.out or Path("runs") / time.strftime("faults-%Y%m%d-%H%M%S"))
-    duration = args.duration or 900.0
-    fz = fuzz(with_overrides(sc, simulation={"duration_s": min(600.0, duration)}), cfg, args.random_frames)
+    done = reliability(sc, cfg, random_frames=args.random_frames, window_s=tuple(args.window),
+                       duration_s=args.duration, out=args.out)  # fmt: skip
+    fz = done.fuzz
     lines = [
         f"random frames: {fz.random_frames:,} among {fz.sensor_frames:,} of the boards' in {fz.seconds:.1f} s: "
         f"crashes {fz.crashes}, rows with a non-finite value {fz.non_finite_rows}, "
@@ -58,18 +53,14 @@ def run(args: argparse.Namespace) -> int:
         f"  filter: {', '.join(f'{k} {v}' for k, v in sorted(fz.counts.items()))}",
         "",
     ]
-    start, end = args.window
-    results = fault_table(sc, cfg, duration_s=duration, start_s=start, end_s=end)
-    lines.append(f"faults in [{start:g}, {end:g}) s of {duration:g} s, warm start:")
+    start, end = done.window_s
+    lines.append(f"faults in [{start:g}, {end:g}) s of {done.duration_s:g} s, warm start:")
     lines.append(
         f"{'fault':34} {'error after, deg':>17} {'clean, deg':>11} {'max during':>11} {'recovery, s':>12}"
     )
-    for r in results:
+    for r in done.faults:
         lines.append(f"{r.name:34} {r.error_after_deg:17.3f} {r.clean_error_after_deg:11.3f} "
                      f"{_f(r.max_error_in_fault_deg, '11.2f')} {_f(r.recovery_s, '12.1f')}")  # fmt: skip
     print("\n".join(lines))
-    report = {"random_frames": dataclasses.asdict(fz), "faults": [dataclasses.asdict(r) for r in results],
-              "window_s": [start, end], "duration_s": duration}  # fmt: skip
-    (out / "faults.json").write_text(jsonout.dumps(report) + "\n")
-    print(f"written: {out / 'faults.json'}")
-    return 0 if fz.crashes == 0 and fz.non_finite_rows == 0 and fz.state_finite else 1
+    print(f"written: {done.path}")
+    return 0 if done.survived_fuzz else 1

@@ -10,16 +10,11 @@ file that ``hil estimate --filter`` and ``hil replay --filter`` take, and a repo
 from __future__ import annotations
 
 import argparse
-import math
-import time
 from pathlib import Path
+from types import TracebackType
+from typing import Any
 
-from hil.config.filter import load_filter
-from hil.config.schema import read_toml
 from hil.errors import HilError
-from hil.io import jsonout
-from hil.io.bus import ensure_folder
-from hil.io.truth_file import truth_paths
 from hil.resources import DEFAULT_FILTER
 
 
@@ -41,82 +36,47 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.set_defaults(func=run)
 
 
-def _truths(args: argparse.Namespace) -> list[Path | None]:
-    if args.truth is not None:
-        if len(args.truth) != len(args.captures):
-            raise HilError(f"--truth: {len(args.truth)} files for {len(args.captures)} captures")
-        return list(args.truth)
-    return [truth_paths(c)[0] if truth_paths(c)[0].exists() else None for c in args.captures]
-
-
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from estimator import tune
+    from hil.app.tuning import tune_captures  # in-function, for start-up time: the tuner imports numba
 
     if args.grid_points < 2 or args.max_evals < 3:
         raise HilError("--grid-points must be at least 2 and --max-evals at least 3")
-    cfg = load_filter(args.filter)
-    recordings = [tune.load_recording(c, t) for c, t in zip(args.captures, _truths(args), strict=True)]
-    # The grid first, so that Nelder–Mead can start from its best point (the study's
-    # "graphical" choice) and refine it: then Nelder–Mead ≤ grid ≤ manual, the manual point
-    # being on the grid.
-    methods = ("grid", "nelder-mead", "manual") if args.method == "all" else (args.method,)
-    budget = sum(
-        {"nelder-mead": args.max_evals, "grid": args.grid_points**2, "manual": 1}[m] for m in methods
-    )
-    bar = tqdm(total=budget, unit="eval", disable=args.no_progress, desc=f"hil tune ({args.objective})")
-    best_so_far = [math.inf]
-
-    def on_eval(ev: tune.Evaluation) -> None:
-        best_so_far[0] = min(best_so_far[0], ev.objective(args.objective))
-        bar.set_postfix_str(f"best {args.objective} {best_so_far[0]:.4g}")
-        bar.update(1)
-
-    objective = tune.Objective(recordings, cfg, args.objective, args.burn_in, on_eval)
-    started = time.monotonic()
-    results = []
-    for m in methods:
-        if m == "nelder-mead":
-            grid = next((r for r in results if r.method == "grid"), None)
-            if grid is not None:
-                results.append(tune.refine_from_grid(objective, grid, args.max_evals))
-            else:
-                results.append(tune.nelder_mead(objective, args.max_evals))
-        elif m == "grid":
-            results.append(tune.grid(objective, args.grid_points))
-        else:
-            results.append(tune.manual(objective))
-    bar.close()
-    winner = min(results, key=lambda r: r.best.objective(args.objective))
-    out = ensure_folder(args.out or Path("runs") / time.strftime("tune-%Y%m%d-%H%M%S"))
-    comment = (f"Tuned by `hil tune --objective {args.objective}` ({winner.method}) over "
-               + ", ".join(str(c) for c in args.captures) + f"\nfrom {cfg.source}")  # fmt: skip
-    text = tune.filter_toml(read_toml(args.filter), args.filter.parent, winner.best.q_att_per_s,
-                            winner.best.q_rate_per_s, comment)  # fmt: skip
-    (out / "filter.toml").write_text(text, encoding="utf-8")
-    summary = {
-        "objective": args.objective,
-        "captures": [str(c) for c in args.captures],
-        "filter": cfg.source,
-        "wall_time_s": round(time.monotonic() - started, 2),
-        "evaluations": len(objective.evaluations),
-        "winner": winner.method,
-        "methods": [_method_row(r) for r in results],
-    }
-    (out / "tune.json").write_text(jsonout.dumps(summary) + "\n", encoding="utf-8")
-    from estimator.tune_report import write_report
-
-    write_report(out, objective, results, summary)
-    print(format_table(summary))
-    print(f"filter file: {out / 'filter.toml'}   report: {out / 'report.md'}")
+    with EvaluationBar(args.objective, shown=not args.no_progress) as bar:
+        done = tune_captures(args.captures, args.filter, truths=args.truth, objective=args.objective,
+                             method=args.method, grid_points=args.grid_points, max_evals=args.max_evals,
+                             burn_in_s=args.burn_in, out=args.out, on_eval=bar.update)  # fmt: skip
+    print(format_table(done.summary))
+    print(f"filter file: {done.folder / 'filter.toml'}   report: {done.folder / 'report.md'}")
     return 0
 
 
-def _method_row(r) -> dict[str, object]:
-    b = r.best
-    return {"method": r.method, "q_att_per_s": b.q_att_per_s, "q_rate_per_s": b.q_rate_per_s, "armse": b.armse,
-            "nll": b.nll, "convergence_time_s": b.convergence_time_s, "evaluations": len(r.path)}  # fmt: skip
+class EvaluationBar:
+    """tqdm's bar over the tuner's evaluations, with the best objective value so far; made
+    when the tuner gives its budget, closed on exit."""
+
+    def __init__(self, objective: str, *, shown: bool) -> None:
+        self.objective, self.shown = objective, shown
+        self.bar: Any = None
+        self.done = 0
+
+    def update(self, done: int, budget: int, best: float) -> None:
+        if self.bar is None:
+            from tqdm import tqdm  # in-function, for start-up time
+
+            self.bar = tqdm(total=budget, unit="eval", disable=not self.shown, desc=f"hil tune ({self.objective})")
+        if done > self.done:
+            self.bar.set_postfix_str(f"best {self.objective} {best:.4g}")
+            self.bar.update(done - self.done)
+            self.done = done
+
+    def __enter__(self) -> EvaluationBar:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def format_table(summary: dict) -> str:

@@ -20,7 +20,7 @@ import numpy as np
 from hil.config.scenario import Aero, Field, Mat3, Orbit, Spacecraft, Torques, Vec3, load_scenario
 from hil.config.schema import build_dataclass, check_inertia, check_invertible, read_toml, spec
 from hil.errors import ScenarioError
-from hil.resources import DEFAULT_FILTER
+from hil.resources import DEFAULT_FILTER, SEED_SCENARIO
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -152,3 +152,14 @@ def filter_for_scenario(scenario_path: str | Path, base: FilterConfig | None = N
         "service": dataclasses.asdict(base.service),
     }
     return filter_from_dict(data, f"{base.source} with {scenario_path}")
+
+
+def filter_for_run(filter_path: str | Path | None, scenario_path: str | Path) -> FilterConfig:
+    """The filter for a run of a scenario: the filter file given; with none, the default
+    filter, or for a scenario other than the seed's, a filter whose model and calibration
+    are that scenario's (:func:`filter_for_scenario`, with the default tuning)."""
+    if filter_path is not None:
+        return load_filter(filter_path)
+    if Path(scenario_path).resolve() != SEED_SCENARIO.resolve():
+        return filter_for_scenario(scenario_path, load_filter(DEFAULT_FILTER))
+    return load_filter(DEFAULT_FILTER)

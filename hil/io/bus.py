@@ -11,6 +11,7 @@ import contextlib
 import time
 from collections.abc import Callable
 from pathlib import Path
+from types import TracebackType
 from typing import Any
 
 import can
@@ -83,7 +84,7 @@ class SafeWriter(can.Listener):
 
     BLF stores the channel as a small integer and python-can takes the digits of a
     channel name as its number: ``hil-demo-1734`` would overflow it. Such names are
-    recorded as the default channel.
+    recorded as the default channel. A context manager: the file is closed on exit.
     """
 
     def __init__(self, path: str | Path, flush_interval_s: float = 1.0) -> None:
@@ -121,6 +122,14 @@ class SafeWriter(can.Listener):
             self._stopped = True
             self.writer.stop()
 
+    def __enter__(self) -> SafeWriter:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.stop()
+
 
 class Recorder:
     """Records everything on a bus with python-can's writer for the file's extension.
@@ -131,7 +140,8 @@ class Recorder:
     next drain) and what it receives, written in timestamp order: on python-can's
     virtual bus every receiving node costs a deep copy of every frame, so the
     in-process demo runs one node fewer. It is drained synchronously by its owner:
-    ``drain()`` between sends, ``wait(timeout)`` instead of a sleep.
+    ``drain()`` between sends, ``wait(timeout)`` instead of a sleep. A context manager:
+    closed (:meth:`close`) on exit.
     """
 
     def __init__(
@@ -157,6 +167,7 @@ class Recorder:
         self.count = 0
         self.receive_errors = 0  # the bus errored or was down (bus-off) while it was read
         self._held: list[can.Message] = []
+        self._closed = False
 
     def drain(self) -> None:
         """Write every frame already received."""
@@ -191,13 +202,25 @@ class Recorder:
         self.writer.maybe_flush()  # also when nothing came: what came before reaches the disk
 
     def close(self, quiet_s: float = 0.05) -> None:
-        """Take the last frames in flight (until the bus is quiet), then close the file."""
+        """Take the last frames in flight (until the bus is quiet), then close the file;
+        safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
         try:
             self.wait(quiet_s)
         finally:
             self.writer.stop()
             if not self.shares_node:
                 self.bus.shutdown()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
 
 
 class ReopeningBus:
@@ -208,7 +231,8 @@ class ReopeningBus:
     ``say``; the bus is then reopened after 0.1, 0.2, 0.4 … up to 5 s, as often as it
     fails again (a SocketCAN interface that is down opens fine and fails at the first
     read), and only the first frame received after that is said, once, as its return.
-    ``reopens`` counts the outages that ended.
+    ``reopens`` counts the outages that ended. A context manager: the receive thread is
+    stopped and the bus shut down on exit.
     """
 
     BACKOFF_S = (0.1, 5.0)  # first delay, longest delay
@@ -275,4 +299,13 @@ class ReopeningBus:
             self.bus.shutdown()
 
     def close(self) -> None:
+        """Stop the receive thread and shut the bus down; safe to call twice."""
         self._close()
+
+    def __enter__(self) -> ReopeningBus:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()

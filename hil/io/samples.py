@@ -128,9 +128,7 @@ def samples_to_capture(
         writer = SafeWriter(out)
     except (OSError, ValueError) as exc:
         raise HilError(f"{out}: cannot write capture ({getattr(exc, 'strerror', None) or exc})") from None
-    try:
+    with writer:
         for *_, msg in frames:
             writer.on_message_received(msg)
-    finally:
-        writer.stop()
     return len(frames)

@@ -9,6 +9,7 @@ import time
 import warnings
 from dataclasses import asdict
 from pathlib import Path
+from types import TracebackType
 from typing import IO
 
 import numpy as np
@@ -54,7 +55,10 @@ def truth_paths(capture_path: str | Path) -> tuple[Path, Path]:
 
 
 class TruthWriter:
-    """Streams truth rows to CSV, flushed at least once a second so a crash loses little."""
+    """Streams truth rows to CSV, flushed at least once a second so a crash loses little.
+
+    A context manager: the file is flushed and closed on exit.
+    """
 
     def __init__(self, csv_path: str | Path, meta: dict[str, object], flush_interval_s: float = 1.0):
         self.csv_path = Path(csv_path)
@@ -80,9 +84,18 @@ class TruthWriter:
             self._last_flush = now
 
     def close(self) -> None:
+        """Flush and close the file; safe to call twice."""
         if not self._file.closed:
             self._file.flush()
             self._file.close()
+
+    def __enter__(self) -> TruthWriter:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
 
 
 def truth_metadata(sc: Scenario) -> dict[str, object]:

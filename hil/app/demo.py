@@ -1,0 +1,45 @@
+"""The demo (``hil demo``): a scenario's run, emulator and estimator together on python-can's
+in-process virtual bus (:func:`hil.app.pipeline.run_in_process`), and its summary."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hil.app.pipeline import run_in_process, warm_start_from_truth, write_summary
+from hil.app.shutdown import StopRequested
+from hil.config.filter import FilterConfig
+from hil.config.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class Demo:
+    summary: dict[str, Any]  # as in the run folder's summary.json
+    folder: Path
+    mission_time_s: float  # how far the run got (all of it unless stopped)
+    stopped_by: str | None  # the signal that ended the run early (SIGINT, SIGTERM), if one did
+
+
+def demo(
+    sc: Scenario,
+    cfg: FilterConfig,
+    *,
+    out: Path | None = None,
+    warm_start: bool = False,
+    rerun: bool = True,
+    on_progress: Callable[[float], None] | None = None,
+) -> Demo:
+    """Run ``sc`` in process into the run folder ``out`` (default ``runs/demo-<date>-<time>``)
+    and write its summary. ``warm_start``: the filter starts 10° and 0.05 deg/s from the truth
+    instead of from the measurements; ``rerun``: write run.rrd. A signal stops the run at an
+    instant with every file complete."""
+    out = out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
+    warm = warm_start_from_truth(sc) if warm_start else None
+    with StopRequested() as stop:
+        result = run_in_process(sc, cfg, out, warm_start=warm, rerun_target="file" if rerun else None,
+                                should_stop=stop, on_progress=on_progress)  # fmt: skip
+    summary = write_summary(result, sc, cfg, "warm" if warm else "cold")
+    return Demo(summary, out, result.emulation.mission_time_s, stop.signal_name if stop.requested else None)

@@ -1,0 +1,59 @@
+"""The reliability run (``hil faults``): random frames through the decoder and the filter,
+then each emulator fault against the clean run (:mod:`hil.app.robustness`), written to
+faults.json."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from hil.app.robustness import CaseResult, FuzzResult, fault_table, fuzz
+from hil.config.filter import FilterConfig
+from hil.config.scenario import Scenario, with_overrides
+from hil.io import jsonout
+from hil.io.bus import ensure_folder
+
+FUZZ_SECONDS_MAX = 600.0  # the random frames go among at most this much of the scenario's frames
+DURATION_S = 900.0  # the fault table's runs, by default
+
+
+@dataclass(frozen=True)
+class Reliability:
+    fuzz: FuzzResult
+    faults: list[CaseResult]
+    window_s: tuple[float, float]
+    duration_s: float
+    path: Path  # faults.json
+
+    @property
+    def survived_fuzz(self) -> bool:
+        """No crash, no non-finite estimate, a finite state at the end."""
+        f = self.fuzz
+        return f.crashes == 0 and f.non_finite_rows == 0 and f.state_finite
+
+
+def reliability(
+    sc: Scenario,
+    cfg: FilterConfig,
+    *,
+    random_frames: int = 1_000_000,
+    window_s: tuple[float, float] = (300.0, 420.0),
+    duration_s: float | None = None,
+    out: Path | None = None,
+) -> Reliability:
+    """``random_frames`` random frames among the first (up to 600) seconds of ``sc``, then the
+    fault table over ``duration_s`` (default 900) with each fault in ``window_s``; faults.json
+    goes into ``out`` (default ``runs/faults-<date>-<time>``)."""
+    out = ensure_folder(out or Path("runs") / time.strftime("faults-%Y%m%d-%H%M%S"))
+    duration = duration_s or DURATION_S
+    fuzzed = with_overrides(sc, simulation={"duration_s": min(FUZZ_SECONDS_MAX, duration)})
+    fz = fuzz(fuzzed, cfg, random_frames)
+    start, end = window_s
+    results = fault_table(sc, cfg, duration_s=duration, start_s=start, end_s=end)
+    report = {"random_frames": dataclasses.asdict(fz), "faults": [dataclasses.asdict(r) for r in results],
+              "window_s": [start, end], "duration_s": duration}  # fmt: skip
+    path = out / "faults.json"
+    path.write_text(jsonout.dumps(report) + "\n")
+    return Reliability(fz, results, (start, end), duration, path)

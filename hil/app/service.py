@@ -1,0 +1,93 @@
+"""The estimator service on a live CAN bus (``hil estimate``).
+
+Receives and decodes the sensor frames with the DBC, runs the filter, and publishes
+ATT_QUAT, ATT_RATE and ATT_STATUS at the configured rate, until stopped (Ctrl-C, SIGTERM)
+or for a given time. The counts of received, rejected (by reason) and lost frames are
+written as JSON beside the estimates.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+
+from estimator.core import Estimator
+from estimator.node import CsvSink, EstimatorNode
+from estimator.rerun_log import open_rerun
+from hil.app.shutdown import StopRequested
+from hil.config.filter import FilterConfig
+from hil.icd.codec import Codec
+from hil.io import jsonout
+from hil.io.bus import ReopeningBus, SafeWriter, check_record_path, ensure_folder
+
+
+@dataclass(frozen=True)
+class ServiceRun:
+    stats: dict[str, Any]  # the node's counts and the bus's reopens, as in stats.json
+    folder: Path  # estimates.csv, run.rrd (by default) and stats.json
+
+
+def run_service(
+    cfg: FilterConfig,
+    bus_config: dict[str, Any],
+    *,
+    out: Path | None = None,
+    record: Path | None = None,
+    rerun_target: str | None = "file",
+    duration_s: float | None = None,
+    say: Callable[[str], None] = lambda text: None,
+) -> ServiceRun:
+    """Serve on the bus ``bus_config`` describes until a signal, or for ``duration_s``.
+
+    ``out``: the output folder (default ``runs/estimate-<date>-<time>``); ``record``: a
+    capture of the traffic, the estimates sent included; ``say``: where the service's
+    messages go (the bus it listens on, a bus that failed and came back). Every file is
+    complete on return, also after SIGTERM.
+    """
+    out = out or Path("runs") / time.strftime("estimate-%Y%m%d-%H%M%S")
+    ensure_folder(out)
+    if record:
+        check_record_path(record)
+    codec = Codec.load()
+    # Signals are taken from here on: a SIGTERM during the warm-up still ends with every
+    # file complete and the stats written.
+    with StopRequested() as stop, contextlib.ExitStack() as stack:
+        writer = stack.enter_context(SafeWriter(record)) if record else None
+        rerun = open_rerun(rerun_target, out / "run.rrd")
+        if rerun is not None:
+            stack.enter_context(rerun)
+        csv_sink = stack.enter_context(CsvSink(out / "estimates.csv"))
+        estimator = Estimator(cfg, sinks=[csv_sink] + ([rerun.rows] if rerun else []))
+        live: ReopeningBus | None = None
+
+        def publish(msg: can.Message) -> None:
+            assert live is not None
+            live.send(msg)
+            if writer is not None:
+                writer.on_message_received(msg)
+
+        node = EstimatorNode(codec, estimator, publish=publish, rerun=rerun)
+        node.warm_up()
+        listeners: list[can.Listener] = [node] + ([writer] if writer else [])
+        sys.setswitchinterval(0.0005)  # the Notifier thread gets the GIL within 0.5 ms of a frame
+        live = stack.enter_context(ReopeningBus(bus_config, listeners, say=say))
+        say(f"listening on {bus_config['interface']}:{bus_config.get('channel')} (filter {cfg.source}); "
+            "Ctrl-C to stop")  # fmt: skip
+        started = time.monotonic()
+
+        def done() -> bool:
+            return stop.requested or (duration_s is not None and time.monotonic() - started >= duration_s)
+
+        while not done():
+            live.check(done)  # a bus that failed is reopened (said once), not idled on
+            time.sleep(0.05)
+    stats = {**node.stats(), "bus_reopens": live.reopens}
+    (out / "stats.json").write_text(jsonout.dumps(stats) + "\n", encoding="utf-8")
+    return ServiceRun(stats, out)
