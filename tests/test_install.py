@@ -27,8 +27,19 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 # What the copy leaves out: environments, caches, build leftovers, results.
-NOT_COPIED = shutil.ignore_patterns(".git", ".venv", ".cache", "runs", "build", "*.egg-info", "__pycache__",
-                                    ".pytest_cache", ".ruff_cache", "*.nbi", "*.nbc")  # fmt: skip
+NOT_COPIED = shutil.ignore_patterns(
+    ".git",
+    ".venv",
+    ".cache",
+    "runs",
+    "build",
+    "*.egg-info",
+    "__pycache__",
+    ".pytest_cache",
+    ".ruff_cache",
+    "*.nbi",
+    "*.nbc",
+)
 PROBE = """
 import json, os, sys
 import estimator, hil, hil.cli, hil.jit, hil.resources, sim_bus
@@ -56,9 +67,26 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     base = tmp_path_factory.mktemp("install")
     source, site = base / "source", base / "site"
     shutil.copytree(REPO, source, ignore=NOT_COPIED)
-    done = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--disable-pip-version-check",
-                           "--no-deps", "--no-build-isolation", "--no-index", "--target", str(site), str(source)],
-                          capture_output=True, text=True, cwd=base, timeout=300)  # fmt: skip
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "-q",
+            "--disable-pip-version-check",
+            "--no-deps",
+            "--no-build-isolation",
+            "--no-index",
+            "--target",
+            str(site),
+            str(source),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=base,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     return source, site
 
@@ -69,8 +97,14 @@ def environment(work: Path, site: Path) -> dict[str, str]:
 
 
 def python(work: Path, site: Path, *args: str, timeout: float) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-P", "-s", *args], cwd=work, env=environment(work, site),
-                          capture_output=True, text=True, timeout=timeout)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-P", "-s", *args],
+        cwd=work,
+        env=environment(work, site),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def test_the_install_is_what_runs(installed: tuple[Path, Path], tmp_path: Path) -> None:
@@ -84,8 +118,12 @@ def test_the_install_is_what_runs(installed: tuple[Path, Path], tmp_path: Path) 
         assert file.is_relative_to(site) and file.is_file(), file
     assert not any(Path(p).resolve() == REPO for p in probe["path"] if p)
     # Every source file ships, as is (the install also has the data packages' __init__.py).
-    for py in (p.relative_to(source) for pkg in ("hil", "estimator", "sim_bus") for p in (source / pkg).rglob("*.py")):
-        assert (site / py).is_file() and (site / py).read_bytes() == (source / py).read_bytes(), f"{py} not shipped"
+    for py in (
+        p.relative_to(source) for pkg in ("hil", "estimator", "sim_bus") for p in (source / pkg).rglob("*.py")
+    ):
+        assert (site / py).is_file() and (site / py).read_bytes() == (source / py).read_bytes(), (
+            f"{py} not shipped"
+        )
     assert Path(probe["cache"]) == tmp_path / "xdg" / "cubesat-hil" / "numba" / source_hash(site)
     assert not (tmp_path / "xdg").exists()  # importing writes no cache
 

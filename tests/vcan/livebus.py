@@ -15,8 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from estimator.rows import ROW, ROW_FIELDS, Q
-from estimator.rows import read_estimates
+from estimator.rows import ROW, ROW_FIELDS, Q, read_estimates
 from hil.cli import main
 
 BUS = ("-i", "socketcan", "-c", "vcan0")
@@ -33,8 +32,18 @@ needs_vcan0 = pytest.mark.skipif(
 START_TIMEOUT_S = 300.0
 # util-linux's setpriv: exec with no capabilities at all, none to gain back (root's are
 # otherwise restored at exec). A uid of 0 then grants nothing beyond owning root's files.
-NO_CAPABILITIES = ("setpriv", "--bounding-set", "-all", "--inh-caps", "-all", "--ambient-caps", "-all",
-                   "--securebits", "+noroot,+noroot_locked", "--")  # fmt: skip
+NO_CAPABILITIES = (
+    "setpriv",
+    "--bounding-set",
+    "-all",
+    "--inh-caps",
+    "-all",
+    "--ambient-caps",
+    "-all",
+    "--securebits",
+    "+noroot,+noroot_locked",
+    "--",
+)
 
 
 def hil(*args: str) -> list[str]:
@@ -153,7 +162,9 @@ def attitude_errors_deg(rows: np.ndarray, truth: dict[str, np.ndarray], after_s:
     return errors_deg_at(rows[:, ROW.t_s], rows[:, Q], truth, after_s)
 
 
-def errors_deg_at(t_s: np.ndarray, q_est: np.ndarray, truth: dict[str, np.ndarray], after_s: float) -> np.ndarray:
+def errors_deg_at(
+    t_s: np.ndarray, q_est: np.ndarray, truth: dict[str, np.ndarray], after_s: float
+) -> np.ndarray:
     """The attitude error of estimates ``q_est`` at mission times ``t_s``, against the truth,
     for those after ``after_s`` and within the truth's span."""
     from estimator.metrics import interpolate_truth

@@ -24,7 +24,6 @@ from hil.physics.quaternion import attitude_error_deg
 pytestmark = needs_vcan0
 
 
-
 def frames_in(path: Path) -> int:
     return sum(1 for line in path.read_text().splitlines() if line.startswith("("))
 
@@ -141,14 +140,34 @@ def test_the_estimator_keeps_its_accuracy_through_a_cangen_flood(seed, tmp_path,
     seen = Frames()
     notifier = can.Notifier(bus, [seen])
     try:
-        emulate = live.spawn(hil("emulate", *BUS, "-d", "60", "--speed", "1.5", "--truth", str(tmp_path / "truth.csv")),
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+        emulate = live.spawn(
+            hil("emulate", *BUS, "-d", "60", "--speed", "1.5", "--truth", str(tmp_path / "truth.csv")),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         assert seen.boards_on.wait(START_TIMEOUT_S), "no board frame on vcan0"
         floods = [
-            live.spawn(["cangen", "vcan0", "-g", "20", "-I", "r", "-L", "r", "-D", "r", "-n", str(random_frames)]),
-            live.spawn(["cangen", "vcan0", "-g", "250", "-I", "0B0", "-L", "8", "-D", garbage.hex(), "-n",
-                        str(bad_crc_frames)]),
-        ]  # fmt: skip
+            live.spawn(
+                ["cangen", "vcan0", "-g", "20", "-I", "r", "-L", "r", "-D", "r", "-n", str(random_frames)]
+            ),
+            live.spawn(
+                [
+                    "cangen",
+                    "vcan0",
+                    "-g",
+                    "250",
+                    "-I",
+                    "0B0",
+                    "-L",
+                    "8",
+                    "-D",
+                    garbage.hex(),
+                    "-n",
+                    str(bad_crc_frames),
+                ]
+            ),
+        ]
         emulated, _ = emulate.communicate(timeout=300)
         assert emulate.returncode == 0, emulated
         assert all(flood.wait(60) == 0 for flood in floods)
@@ -168,7 +187,11 @@ def test_the_estimator_keeps_its_accuracy_through_a_cangen_flood(seed, tmp_path,
     assert rejected["bad_crc"] >= bad_crc_frames and rejected["unknown_id"] > 0.9 * random_frames, stats
     assert stats["accepted"] == sent and "late" not in stats["estimator"], stats
     truth = read_truth(tmp_path / "truth.csv")
-    run_in_process(with_overrides(seed, simulation={"duration_s": 60.0}), load_filter(), tmp_path / "clean",
-                   rerun_target=None)  # the same frames, no flood  # fmt: skip
+    run_in_process(
+        with_overrides(seed, simulation={"duration_s": 60.0}),
+        load_filter(),
+        tmp_path / "clean",
+        rerun_target=None,
+    )  # the same frames, no flood
     flooded, clean = (attitude_errors_deg(rows_of(tmp_path / d), truth, 30.0) for d in ("live", "clean"))
     assert rms(flooded) < 1.2 * rms(clean) + 0.1, (rms(flooded), rms(clean))

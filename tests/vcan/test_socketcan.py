@@ -84,8 +84,12 @@ def test_emulate_and_estimate_as_separate_processes_match_the_in_process_run(see
     statuses = [r for r in monitor.kept if isinstance(r, AttStatus)]
     assert len(statuses) == stats["estimates_published"] > 0.97 * duration * 10, stats
     truth = read_truth(tmp_path / "cap.truth.csv")
-    inproc = run_in_process(with_overrides(seed, simulation={"duration_s": duration}), load_filter(),
-                            tmp_path / "inproc", rerun_target=None)  # fmt: skip
+    inproc = run_in_process(
+        with_overrides(seed, simulation={"duration_s": duration}),
+        load_filter(),
+        tmp_path / "inproc",
+        rerun_target=None,
+    )
     assert inproc.node_stats["estimates_published"] == pytest.approx(stats["estimates_published"], rel=0.01)
     live_err = attitude_errors_deg(rows_of(tmp_path / "est"), truth, 30.0)
     inproc_err = attitude_errors_deg(rows_of(tmp_path / "inproc"), truth, 30.0)
@@ -106,7 +110,16 @@ def test_a_bus_off_under_the_service_is_reopened_and_said_once(seed, tmp_path, l
     duration, speed, start_s, end_s = 90.0, 1.5, 20.0, 23.0
     service = live.start_service(tmp_path / "est")
     fault = f"bus_off:start_s={start_s},end_s={end_s}"
-    emulate = ("emulate", *BUS, "-d", str(duration), "--speed", str(speed), "--record", str(tmp_path / "cap.log"))
+    emulate = (
+        "emulate",
+        *BUS,
+        "-d",
+        str(duration),
+        "--speed",
+        str(speed),
+        "--record",
+        str(tmp_path / "cap.log"),
+    )
     done = live.run(*hil(*emulate, "--fault", fault))
     assert "send errors" in done.stdout  # the boards' frames while the link was down: counted, not fatal
     assert "its bus was down or errored" in done.stdout  # and the emulator's own recorder went on after it
@@ -118,13 +131,28 @@ def test_a_bus_off_under_the_service_is_reopened_and_said_once(seed, tmp_path, l
     assert stats["lost"], stats  # the frames not sent meanwhile, counted as lost by SEQ
 
     truth = read_truth(tmp_path / "cap.truth.csv")
-    clean = run_in_process(with_overrides(seed, simulation={"duration_s": duration}), load_filter(),
-                           tmp_path / "clean", rerun_target=None)  # fmt: skip
+    clean = run_in_process(
+        with_overrides(seed, simulation={"duration_s": duration}),
+        load_filter(),
+        tmp_path / "clean",
+        rerun_target=None,
+    )
     assert clean.node_stats["lost"] == {}
-    result = compare("bus_off, 3 s (vcan0, cold start)", (rows_of(tmp_path / "est"), truth, stats["estimator"]),
-                     (rows_of(tmp_path / "clean"), truth, {}), start_s, end_s, duration)  # fmt: skip
-    figures = {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in dataclasses.asdict(result).items()}
-    (tmp_path / "bus_off.json").write_text(json.dumps(figures, indent=2))  # NaN: no estimate during the outage
+    result = compare(
+        "bus_off, 3 s (vcan0, cold start)",
+        (rows_of(tmp_path / "est"), truth, stats["estimator"]),
+        (rows_of(tmp_path / "clean"), truth, {}),
+        start_s,
+        end_s,
+        duration,
+    )
+    figures = {
+        k: None if isinstance(v, float) and math.isnan(v) else v
+        for k, v in dataclasses.asdict(result).items()
+    }
+    (tmp_path / "bus_off.json").write_text(
+        json.dumps(figures, indent=2)
+    )  # NaN: no estimate during the outage
     print(result)
     assert result.recovery_s < duration - end_s - 10.0, result  # back for good, well before the end
 

@@ -64,8 +64,9 @@ def test_measurement_jacobians_match_finite_differences(model):
         np.testing.assert_allclose(h_mag, fd, atol=1e-6)
         drift = gyro_drift_rad_s(21.0, model.gyro_alpha, model.gyro_ref_temp_degc)
         _, h_gyro = k.gyro_model(x, model.gyro_a_inv, drift)
-        np.testing.assert_allclose(h_gyro, numeric_jacobian(lambda y: k.gyro_model(y, model.gyro_a_inv, drift)[0], x),
-                                   atol=1e-9)  # fmt: skip
+        np.testing.assert_allclose(
+            h_gyro, numeric_jacobian(lambda y: k.gyro_model(y, model.gyro_a_inv, drift)[0], x), atol=1e-9
+        )
 
 
 def test_the_reference_reset_keeps_the_attitude_and_maps_the_error_exactly_to_first_order():
@@ -107,8 +108,11 @@ def test_the_kernel_equals_filterpy_s_extended_kalman_filter_over_100_steps(mode
     x = np.array([0.01, -0.02, 0.015, 0.01, -0.008, 0.012])
     p = np.diag([1e-3] * 3 + [1e-5] * 3)
     dt = 0.05
-    ref = ReferenceEKF(lambda y: k.propagate(y, dt, model.max_step_s, c_ref, env, model.inertia,
-                                             model.inertia_inv, model.aero)[0])  # fmt: skip
+    ref = ReferenceEKF(
+        lambda y: k.propagate(
+            y, dt, model.max_step_s, c_ref, env, model.inertia, model.inertia_inv, model.aero
+        )[0]
+    )
     ref.x, ref.P = x.reshape(6, 1).copy(), p.copy()
     drift = gyro_drift_rad_s(18.0, model.gyro_alpha, model.gyro_ref_temp_degc)
     for step in range(100):
@@ -117,8 +121,18 @@ def test_the_kernel_equals_filterpy_s_extended_kalman_filter_over_100_steps(mode
         _, phi = k.propagate(
             x, dt, model.max_step_s, c_ref, env, model.inertia, model.inertia_inv, model.aero
         )
-        x, p = k.predict(x, p, dt, model.max_step_s, c_ref, env, model.inertia, model.inertia_inv, model.aero,
-                         model.q_diag_per_s)  # fmt: skip
+        x, p = k.predict(
+            x,
+            p,
+            dt,
+            model.max_step_s,
+            c_ref,
+            env,
+            model.inertia,
+            model.inertia_inv,
+            model.aero,
+            model.q_diag_per_s,
+        )
         ref.F, ref.Q = phi, np.diag(model.q_diag_per_s * dt)
         ref.predict()
         if step % 2:
@@ -152,14 +166,25 @@ def test_the_production_step_equals_filterpy_followed_by_the_same_reference_fold
         env_mid, _env_end = model.environment(t + 0.025), model.environment(t_next)
         c_ref = dcm_orb2b(ref_q)
         if is_mag:
-            z = k.mag_model(np.zeros(6), dcm_orb2b(truth_like), model.field_orb_ut(t_next), model.mag_m_inv,
-                            model.mag_x0_ut)[0] + rng.standard_normal(3) * 0.88  # fmt: skip
+            z = (
+                k.mag_model(
+                    np.zeros(6),
+                    dcm_orb2b(truth_like),
+                    model.field_orb_ut(t_next),
+                    model.mag_m_inv,
+                    model.mag_x0_ut,
+                )[0]
+                + rng.standard_normal(3) * 0.88
+            )
         else:
             z = x[3:6] + rng.standard_normal(3) * 1.85e-3
         x, p, q_ref, _, _, _ = k.ekf_step(x, p, q_ref, t, t_next, is_mag, z, temp, model.arrays())
 
-        ekf = ReferenceEKF(lambda y, c=c_ref, e=env_mid: k.propagate(y, 0.05, model.max_step_s, c, e, model.inertia,
-                                                                     model.inertia_inv, model.aero)[0])  # fmt: skip
+        ekf = ReferenceEKF(
+            lambda y, c=c_ref, e=env_mid: k.propagate(
+                y, 0.05, model.max_step_s, c, e, model.inertia, model.inertia_inv, model.aero
+            )[0]
+        )
         ekf.x, ekf.P = ref_x.reshape(6, 1).copy(), ref_p.copy()
         _, phi = k.propagate(
             ref_x, 0.05, model.max_step_s, c_ref, env_mid, model.inertia, model.inertia_inv, model.aero

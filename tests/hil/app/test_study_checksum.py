@@ -7,11 +7,12 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import io
-from pathlib import Path
+
+from helpers import REPO
 
 from hil.cli import main
 
-DATA = Path(__file__).resolve().parent / "data" / "demo-600-estimates.sha256"
+DATA = REPO / "tests" / "data" / "demo-600-estimates.sha256"
 
 
 def test_the_demo_writes_the_recorded_estimates_bit_for_bit(tmp_path):

@@ -79,7 +79,7 @@ def test_the_engine_arrays_are_as_long_as_their_layouts():
 
 def test_rows_name_each_column_once_and_the_csv_header_is_their_names():
     assert sorted(ROW) == list(range(N_ROW)) and len(set(ROW_FIELDS)) == N_ROW
-    assert CSV_HEADER == ",".join(ROW_FIELDS) + "\n"
+    assert ",".join(ROW_FIELDS) + "\n" == CSV_HEADER
     assert ROW_FIELDS[ROW.nis] == "nis"
 
 
@@ -89,8 +89,19 @@ def test_the_engine_writes_each_row_column_where_the_schema_says():
     x = np.array([0.0, 0.0, 0.0, 0.1, 0.2, 0.3])
     p = np.diag([1e-4, 2e-4, 3e-4, 4e-6, 5e-6, 6e-6])
     q_ref = np.array([0.0, 1.0, 0.0, 0.0])  # 180° about x; the row's q0 ≥ 0 stays 0 here
-    engine.write_row(out, 12.5, Kind.MAG_FIELD, x, p, q_ref, np.array([1.0, 2.0, 3.0]), np.array([4.0, 5.0]),
-                     Mode.TRACKING.value, Flags.RESET.value, 1)  # fmt: skip
+    engine.write_row(
+        out,
+        12.5,
+        Kind.MAG_FIELD,
+        x,
+        p,
+        q_ref,
+        np.array([1.0, 2.0, 3.0]),
+        np.array([4.0, 5.0]),
+        Mode.TRACKING.value,
+        Flags.RESET.value,
+        1,
+    )
     assert out[ROW.t_s] == 12.5 and out[ROW.kind] == 1
     np.testing.assert_allclose(out[[ROW.q0, ROW.q1, ROW.q2, ROW.q3]], [0.0, 1.0, 0.0, 0.0], atol=1e-12)
     assert out[[ROW.omega_x_rad_s, ROW.omega_y_rad_s, ROW.omega_z_rad_s]].tolist() == [0.1, 0.2, 0.3]

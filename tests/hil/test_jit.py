@@ -18,10 +18,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from helpers import REPO
 
 from hil import jit
 
-REPO = Path(__file__).resolve().parents[1]
 COMPILE = (  # prints the answer, the cache hits (0: compiled now) and the cache folder
     "import os; from hil.physics.quaternion import quat_mul; import numpy as np; "
     "print(quat_mul(np.array([1., 0, 0, 0]), np.array([1., 0, 0, 0]))); "
@@ -39,17 +39,28 @@ pytestmark = pytest.mark.skipif(not jit.JIT_ENABLED, reason="HIL_NO_JIT is set: 
 def environment(tmp_path: Path, **extra: str) -> dict[str, str]:
     """The test's environment without what says where the cache goes (pytest's own process set
     NUMBA_CACHE_DIR when it imported hil.jit), HOME and XDG_CACHE_HOME fresh in tmp_path."""
-    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "HIL_NO_JIT", "XDG_CACHE_HOME")}
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "HIL_NO_JIT", "XDG_CACHE_HOME")
+    }
     env["HOME"] = str(tmp_path / "home")
     env["XDG_CACHE_HOME"] = str(tmp_path / "xdg")
     env.update(extra)
     return {k: v for k, v in env.items() if v != ""}  # "" unsets
 
 
-def run(tmp_path: Path, code: str = COMPILE, user: int | None = None, **extra: str) -> subprocess.CompletedProcess[str]:
+def run(
+    tmp_path: Path, code: str = COMPILE, user: int | None = None, **extra: str
+) -> subprocess.CompletedProcess[str]:
     as_user = {} if user is None else {"user": user, "group": user, "extra_groups": []}
-    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=environment(tmp_path, **extra),
-                          capture_output=True, text=True, timeout=300, **as_user)  # type: ignore[call-overload]  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=tmp_path,
+        env=environment(tmp_path, **extra),
+        capture_output=True,
+        text=True,
+        timeout=300,
+        **as_user,
+    )  # type: ignore[call-overload]
     assert done.returncode == 0, done.stderr
     return done
 
@@ -66,8 +77,10 @@ def set_up(level: str, action: str) -> str:
     """Code that makes the default cache folder and applies ``action`` (on ``target``) to one of
     its levels, then compiles: one process, so one hash of the sources."""
     up = {"hash": 0, "numba": 1, "cubesat-hil": 2}[level]
-    return ("import os, hil.jit; hil.jit.CACHE_DIR.mkdir(parents=True); "
-            f"target = ([hil.jit.CACHE_DIR, *hil.jit.CACHE_DIR.parents])[{up}]; {action}; " + COMPILE)  # fmt: skip
+    return (
+        "import os, hil.jit; hil.jit.CACHE_DIR.mkdir(parents=True); "
+        f"target = ([hil.jit.CACHE_DIR, *hil.jit.CACHE_DIR.parents])[{up}]; {action}; " + COMPILE
+    )
 
 
 def disabled_line(done: subprocess.CompletedProcess[str]) -> str:
@@ -164,7 +177,9 @@ def test_an_unwritable_cache_still_runs_with_one_line(tmp_path: Path, reachable:
     before = in_tree_cache()
     done = run(tmp_path, NUMBA_CACHE_DIR=str(folder), user=user)
     assert compiled(done)[0] == 0
-    assert disabled_line(done) == f"{DISABLED}cannot write {folder} {reason}; kernels are compiled on every run"
+    assert (
+        disabled_line(done) == f"{DISABLED}cannot write {folder} {reason}; kernels are compiled on every run"
+    )
     assert not cache_files(tmp_path), "a cache was left behind"
     assert not (tmp_path / "xdg").exists() and not (tmp_path / "home").exists()  # no fallback to them
     assert in_tree_cache() == before  # nor to __pycache__ beside the source
@@ -175,8 +190,10 @@ def test_an_unmakeable_default_cache_still_runs_with_one_line(tmp_path: Path) ->
     done = run(tmp_path)
     assert compiled(done)[0] == 0
     folder = re.escape(str(tmp_path / "xdg" / "cubesat-hil" / "numba")) + "/" + HASH
-    assert re.fullmatch(f"{DISABLED}cannot write {folder} \\(Not a directory\\); kernels are compiled on every run",
-                        disabled_line(done))  # fmt: skip
+    assert re.fullmatch(
+        f"{DISABLED}cannot write {folder} \\(Not a directory\\); kernels are compiled on every run",
+        disabled_line(done),
+    )
 
 
 # --- a cache others could write: refused --------------------------------------------------------
@@ -243,7 +260,10 @@ def test_a_given_world_writable_cache_folder_is_refused(tmp_path: Path) -> None:
     folder.chmod(0o1777)  # even sticky, like /tmp: anyone could plant a cache entry in it
     done = run(tmp_path, NUMBA_CACHE_DIR=str(folder))
     assert compiled(done)[0] == 0
-    assert disabled_line(done) == f"{DISABLED}{folder} is not safe (world-writable, mode 1777); kernels are compiled on every run"
+    assert (
+        disabled_line(done)
+        == f"{DISABLED}{folder} is not safe (world-writable, mode 1777); kernels are compiled on every run"
+    )
     assert not any(folder.iterdir())
 
 
@@ -252,14 +272,22 @@ def test_a_given_world_writable_cache_folder_is_refused(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("argv", [["--help"], ["demo", "--help"]])
 def test_help_compiles_nothing_and_writes_no_cache(tmp_path: Path, argv: list[str]) -> None:
-    done = subprocess.run([sys.executable, "-m", "hil", *argv], cwd=tmp_path, env=environment(tmp_path),
-                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-m", "hil", *argv],
+        cwd=tmp_path,
+        env=environment(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stderr
     assert "usage: hil" in done.stdout
     assert not (tmp_path / "xdg").exists(), "a cache folder was made"
 
 
 def test_building_the_parser_imports_no_numba(tmp_path: Path) -> None:
-    code = "import sys, hil.cli; hil.cli.build_parser(); print(any(m.startswith('numba') for m in sys.modules))"
+    code = (
+        "import sys, hil.cli; hil.cli.build_parser(); print(any(m.startswith('numba') for m in sys.modules))"
+    )
     assert run(tmp_path, code).stdout.strip() == "False"
     assert not (tmp_path / "xdg").exists(), "a cache folder was made"

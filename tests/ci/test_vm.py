@@ -11,8 +11,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from helpers import REPO
 
-CI = Path(__file__).resolve().parents[1] / "ci" / "vcan"
+CI = REPO / "ci" / "vcan"
 
 
 def load(name: str):

@@ -48,8 +48,16 @@ SAMPLES = [
     AttRate(0.0, 5, (0.001, -0.002, 0.003)),
     AttStatus(0.0, 6, 1.234, 0.000456, 2, 0b1001),
 ]
-STEP = {"OBC_TIME": 1e-6, "GYRO_RATE": 2**-14, "GYRO_HK": 0.01, "MAG_FIELD": 0.005, "MAG_HK": 0.01,
-        "ATT_QUAT": 2**-15, "ATT_RATE": 2**-14, "ATT_STATUS": 1e-6}  # fmt: skip
+STEP = {
+    "OBC_TIME": 1e-6,
+    "GYRO_RATE": 2**-14,
+    "GYRO_HK": 0.01,
+    "MAG_FIELD": 0.005,
+    "MAG_HK": 0.01,
+    "ATT_QUAT": 2**-15,
+    "ATT_RATE": 2**-14,
+    "ATT_STATUS": 1e-6,
+}
 
 
 @pytest.mark.parametrize("record", SAMPLES, ids=lambda r: r.FRAME)
@@ -114,8 +122,9 @@ def test_receiver_rejects_and_counts_bad_frames_without_raising(codec):
     rx = Receiver(codec)
     good = _frame(codec, GyroRate(0.0, 7, (0.1, 0.2, 0.3)))
     short = can.Message(arbitration_id=0x0A0, data=good.data[:6], is_extended_id=False)
-    corrupt = can.Message(arbitration_id=0x0A0, data=bytes(good.data[:7]) + bytes((good.data[7] ^ 1,)),
-                          is_extended_id=False)  # fmt: skip
+    corrupt = can.Message(
+        arbitration_id=0x0A0, data=bytes(good.data[:7]) + bytes((good.data[7] ^ 1,)), is_extended_id=False
+    )
     foreign = can.Message(arbitration_id=0x123, data=bytes(8), is_extended_id=False)
     extended = can.Message(arbitration_id=0x0A0, data=good.data, is_extended_id=True)
     for msg in (short, corrupt, foreign, extended, good, good):
@@ -143,9 +152,18 @@ def test_a_seq_jump_counts_lost_frames_and_uses_the_frame_and_seq_wraps(codec):
 
 
 @settings(max_examples=30, deadline=None)
-@given(st.lists(st.tuples(st.sampled_from([0x010, 0x0A0, 0x0A1, 0x0B0, 0x0B1, 0x0C0, 0x0C2, 0x123, 0x7FF]),
-                          st.integers(0, 8), st.binary(min_size=8, max_size=8), st.booleans()),
-                min_size=1, max_size=60))  # fmt: skip
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from([0x010, 0x0A0, 0x0A1, 0x0B0, 0x0B1, 0x0C0, 0x0C2, 0x123, 0x7FF]),
+            st.integers(0, 8),
+            st.binary(min_size=8, max_size=8),
+            st.booleans(),
+        ),
+        min_size=1,
+        max_size=60,
+    )
+)
 def test_a_block_decodes_as_its_frames_do_one_by_one(codec, frames):
     """Half the frames get a valid CRC (so SEQ and values are exercised), the rest are garbage."""
     from hil.icd.receiver import frames_to_block

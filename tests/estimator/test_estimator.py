@@ -2,37 +2,17 @@
 
 import numpy as np
 import pytest
+from helpers import decoded_instants, run_filter
 from scipy import stats
 
 from estimator import kernel
 from estimator.core import Estimator, WarmStart
 from estimator.metrics import convergence_time_s, interpolate_truth
-from estimator.node import RowCollector
-from hil.app.robustness import TruthInMemory
 from hil.config.filter import load_filter
 from hil.config.scenario import with_overrides
 from hil.icd.codec import Codec
-from hil.icd.receiver import Receiver
 from hil.icd.records import GyroRate, MagField
 from hil.physics.quaternion import attitude_error_deg, quat_conj, quat_from_axis_angle, quat_mul
-from sim_bus.emulator import Emulator
-
-
-def run_filter(sc, cfg, warm, *, on_step=None):
-    """Frames straight from the emulator into the estimator (the codec in between)."""
-    codec = Codec.load()
-    tap = TruthInMemory()
-    rx = Receiver(codec)
-    rows = RowCollector()
-    est = Estimator(cfg, warm_start=warm, sinks=[rows])
-    for _, frames in Emulator(sc, codec, truth_writer=tap).frames(sc.simulation.duration_s):
-        for msg in frames:
-            rec = rx.accept(msg)
-            if rec is not None:
-                est.process(rec)
-        if on_step is not None and est.bank:
-            on_step(est, tap)
-    return est, rows.array(), tap.truth()
 
 
 def test_nees_over_monte_carlo_runs_lies_in_its_chi_square_band(seed):
@@ -78,10 +58,19 @@ def test_an_attitude_through_180_degrees_from_the_orbital_frame_is_tracked(seed)
     attitude the filter moves after each update carries it through."""
     axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
     q_start = quat_from_axis_angle(axis, np.radians(170.0))
-    sc = with_overrides(seed, simulation={"duration_s": 200.0},
-                        initial={"q_orb2b": tuple(q_start), "omega_b_rad_s": tuple(axis * np.radians(0.1))})  # fmt: skip
-    warm = WarmStart(0.0, quat_mul(q_start, quat_from_axis_angle(np.array([1.0, 0, 0]), np.radians(2))),
-                     np.asarray(sc.initial.omega_b_rad_s), 3.0, np.radians(0.05), study_state=True)  # fmt: skip
+    sc = with_overrides(
+        seed,
+        simulation={"duration_s": 200.0},
+        initial={"q_orb2b": tuple(q_start), "omega_b_rad_s": tuple(axis * np.radians(0.1))},
+    )
+    warm = WarmStart(
+        0.0,
+        quat_mul(q_start, quat_from_axis_angle(np.array([1.0, 0, 0]), np.radians(2))),
+        np.asarray(sc.initial.omega_b_rad_s),
+        3.0,
+        np.radians(0.05),
+        study_state=True,
+    )
     _, rows, truth = run_filter(sc, load_filter(), warm)
     assert truth["q0"].min() < 0 < truth["q0"].max(), "the truth did not pass 180°"
     t = rows[:, 0]
@@ -143,17 +132,13 @@ def test_a_saturated_reading_is_not_used_and_flags_meas_rejected(seed):
     from hil.icd.records import AttStatus, Flags, GyroRate
 
     sc = with_overrides(seed, simulation={"duration_s": 30.0})
-    codec = Codec.load()
-    rx = Receiver(codec)
     est = Estimator(load_filter())
     statuses = []
-    for _, frames in Emulator(sc, codec).frames(sc.simulation.duration_s):
-        for msg in frames:
-            rec = rx.accept(msg)
+    for _, records in decoded_instants(sc, Codec.load()):
+        for rec in records:
             if isinstance(rec, GyroRate) and rec.seq == 200:
                 rec = GyroRate(rec.timestamp_s, rec.seq, (2.0, rec.rate_rad_s[1], rec.rate_rad_s[2]))
-            if rec is not None:
-                statuses += [r for r in est.process(rec) if isinstance(r, AttStatus)]
+            statuses += [r for r in est.process(rec) if isinstance(r, AttStatus)]
     assert est.counts["saturated_rejected"] == 1
     flagged = [s for s in statuses if s.flags & Flags.MEAS_REJECTED]
     assert len(flagged) == 1
@@ -167,15 +152,11 @@ def test_a_restart_of_the_boards_restarts_the_estimate(seed):
     est = Estimator(load_filter())
     published_per_run = []
     for run in range(2):
-        rx = Receiver(codec)
         before = est.published
-        for _, frames in Emulator(with_overrides(sc, simulation={"seed": 10 + run}), codec).frames(
-            40.0, 1000.0 * run
-        ):
-            for msg in frames:
-                rec = rx.accept(msg)
-                if rec is not None:
-                    est.process(rec)
+        run_sc = with_overrides(sc, simulation={"seed": 10 + run})
+        for _, records in decoded_instants(run_sc, codec, duration_s=40.0, timestamp_base_s=1000.0 * run):
+            for rec in records:
+                est.process(rec)
         published_per_run.append(est.published - before)
     assert est.counts["restarts"] == 1
     assert est.counts["late"] < 5
@@ -216,16 +197,11 @@ def run_restamped(seed, duration, restamp):
     ``restamp(frames)`` (as a live bus would stamp them), through the receiver into an
     estimator: it, and each accepted record with what the estimator made of it."""
     sc = with_overrides(seed, simulation={"duration_s": duration})
-    codec = Codec.load()
-    rx = Receiver(codec)
     est = Estimator(load_filter())
     accepted = []
-    for _, frames in Emulator(sc, codec).frames(duration):
-        restamp(frames)
-        for msg in frames:
-            rec = rx.accept(msg)
-            if rec is not None:
-                accepted.append((rec, est.process(rec)))
+    for _, records in decoded_instants(sc, Codec.load(), duration_s=duration, restamp=restamp):
+        for rec in records:
+            accepted.append((rec, est.process(rec)))
     return est, accepted
 
 

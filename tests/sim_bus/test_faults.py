@@ -7,6 +7,7 @@ import time
 import can
 import numpy as np
 import pytest
+from helpers import emulate_to_capture
 
 from hil.config.faults import Fault, parse_fault
 from hil.config.scenario import scenario_from_dict, with_overrides
@@ -14,9 +15,6 @@ from hil.errors import ScenarioError
 from hil.icd.crc import e2e_crc
 from hil.icd.receiver import Receiver
 from hil.icd.records import GyroHk, GyroRate, MagField
-from hil.io.bus import Recorder, open_bus, resolve_bus_config
-from hil.io.truth_file import TruthWriter, read_truth, truth_metadata
-from sim_bus.emulator import Emulator, run_on_bus
 
 GYRO, GYRO_HK, MAG, MAG_HK = 0x0A0, 0x0A1, 0x0B0, 0x0B1
 
@@ -25,22 +23,12 @@ def capture(sc, codec, tmp_path, *faults):
     """The frames of ``sc`` with ``faults``, as a recording of a virtual bus reads them back;
     and the truth."""
     sc = dataclasses.replace(sc, faults=tuple(faults))
-    name = f"cap-{time.monotonic_ns()}"
-    config = resolve_bus_config("virtual", name)
-    bus = open_bus(config, preserve_timestamps=True)
-    recorder = Recorder(config, tmp_path / f"{name}.log")
-    truth = TruthWriter(tmp_path / f"{name}.truth.csv", truth_metadata(sc))
-    try:
-        run_on_bus(Emulator(sc, codec, truth_writer=truth), bus, sc.simulation.duration_s, recorder=recorder)
-    finally:
-        recorder.close()
-        truth.close()
-        bus.shutdown()
-    msgs = list(can.LogReader(tmp_path / f"{name}.log"))
+    _, path, truth = emulate_to_capture(sc, codec, tmp_path, f"cap-{time.monotonic_ns()}")
+    msgs = list(can.LogReader(path))
     t0 = msgs[0].timestamp  # the first OBC_TIME, at mission time 0 (no fault touches the OBC's frames)
     for m in msgs:
         m.timestamp = round(m.timestamp - t0, 6)  # stamps as mission times, comparable across runs
-    return msgs, read_truth(tmp_path / f"{name}.truth.csv")
+    return msgs, truth
 
 
 def key(msg):
@@ -64,8 +52,20 @@ def clean(short, codec, tmp_path_factory):
 def test_faults_outside_their_window_change_no_frame(short, codec, tmp_path, clean):
     """The faults draw from their own random stream: with every kind configured but no
     window open, the frames are bit-identical to a clean run."""
-    idle = [Fault(kind=k, start_s=1e6, end_s=2e6, probability=0.5, magnitude=1.0)
-            for k in ("loss", "silent", "stuck", "spike", "bitflip", "wrong_dlc", "duplicate", "late", "temperature")]  # fmt: skip
+    idle = [
+        Fault(kind=k, start_s=1e6, end_s=2e6, probability=0.5, magnitude=1.0)
+        for k in (
+            "loss",
+            "silent",
+            "stuck",
+            "spike",
+            "bitflip",
+            "wrong_dlc",
+            "duplicate",
+            "late",
+            "temperature",
+        )
+    ]
     faulted, _ = capture(short, codec, tmp_path, *idle)
     assert list(map(key, faulted)) == list(map(key, clean))
 
@@ -118,8 +118,15 @@ def test_spikes_add_their_magnitude_to_readings_that_stay_valid(short, codec, tm
     assert 25 < hit.sum() < 75  # 500 frames in the window at 10 %
 
 
-@pytest.mark.parametrize("kind, reason", [("bitflip", "bad_crc"), ("wrong_dlc", "wrong_dlc"),
-                                          ("duplicate", "repeated_seq"), ("late", "out_of_order")])  # fmt: skip
+@pytest.mark.parametrize(
+    "kind, reason",
+    [
+        ("bitflip", "bad_crc"),
+        ("wrong_dlc", "wrong_dlc"),
+        ("duplicate", "repeated_seq"),
+        ("late", "out_of_order"),
+    ],
+)
 def test_frames_that_break_the_contract_are_caught_by_the_receiver(
     short, codec, tmp_path, clean, kind, reason
 ):
@@ -151,8 +158,9 @@ def test_frames_that_break_the_contract_are_caught_by_the_receiver(
 def test_a_temperature_excursion_heats_the_board_and_its_true_drift(short, codec, tmp_path, clean):
     """+40 °C on the gyro board for 20 s: its GYRO_HK reports it, and the truth's drift
     follows the drift polynomial at the hotter temperature."""
-    faulted, truth = capture(short, codec, tmp_path, Fault(kind="temperature", sensor="gyro", start_s=20, end_s=40,
-                                                           magnitude=40.0))  # fmt: skip
+    faulted, truth = capture(
+        short, codec, tmp_path, Fault(kind="temperature", sensor="gyro", start_s=20, end_s=40, magnitude=40.0)
+    )
     rx_a, rx_b = Receiver(codec), Receiver(codec)
     hk_a = [r for r in map(rx_a.accept, clean) if isinstance(r, GyroHk)]
     hk_b = [r for r in map(rx_b.accept, faulted) if isinstance(r, GyroHk)]

@@ -10,31 +10,21 @@ import time
 import can
 import numpy as np
 import pytest
+from helpers import emulate_to_capture
 
 from hil.config.scenario import with_overrides
 from hil.icd.receiver import Receiver
 from hil.icd.records import GyroHk, GyroRate, HkStatus, MagField, MagHk, ObcTime
-from hil.io.bus import Recorder, open_bus, resolve_bus_config
-from hil.io.truth_file import TruthWriter, read_truth, truth_metadata
+from hil.io.bus import open_bus, resolve_bus_config
 from sim_bus.emulator import Emulator, run_on_bus
 
 
 def run_capture(sc, codec, tmp_path, name, speed=None):
     """Run the emulator on a fresh virtual channel, recording it; return decoded records, truth."""
-    config = resolve_bus_config("virtual", f"test-{name}-{time.monotonic_ns()}")
-    bus = open_bus(config, preserve_timestamps=True)
-    recorder = Recorder(config, tmp_path / f"{name}.log")
-    truth = TruthWriter(tmp_path / f"{name}.truth.csv", truth_metadata(sc))
-    try:
-        summary = run_on_bus(Emulator(sc, codec, truth_writer=truth), bus, sc.simulation.duration_s,
-                             speed=speed, recorder=recorder)  # fmt: skip
-    finally:
-        recorder.close()
-        truth.close()
-        bus.shutdown()
+    summary, capture, truth = emulate_to_capture(sc, codec, tmp_path, name, speed=speed)
     rx = Receiver(codec)
-    records = [r for r in map(rx.accept, can.LogReader(tmp_path / f"{name}.log")) if r is not None]
-    return summary, rx, records, read_truth(tmp_path / f"{name}.truth.csv")
+    records = [r for r in map(rx.accept, can.LogReader(capture)) if r is not None]
+    return summary, rx, records, truth
 
 
 def by_type(records, cls):
@@ -58,8 +48,13 @@ def test_frames_arrive_at_the_configured_rates_with_consecutive_seq_and_valid_cr
     assert rx.stats.received == summary.frames_sent
     assert not rx.stats.rejected and not rx.stats.lost
     duration = noiseless.simulation.duration_s
-    expected = {ObcTime: 1.0, GyroRate: noiseless.gyro.rate_hz, GyroHk: 1.0,
-                MagField: noiseless.mag.rate_hz, MagHk: 1.0}  # fmt: skip
+    expected = {
+        ObcTime: 1.0,
+        GyroRate: noiseless.gyro.rate_hz,
+        GyroHk: 1.0,
+        MagField: noiseless.mag.rate_hz,
+        MagHk: 1.0,
+    }
     for cls, rate in expected.items():
         frames = by_type(records, cls)
         assert abs(len(frames) - duration * rate) <= 1, cls.FRAME
@@ -126,16 +121,21 @@ def test_the_truth_field_in_body_axes_follows_from_position_and_attitude(noisele
         y = np.cross(r, v) / np.linalg.norm(np.cross(r, v))
         a_in2orb = np.array([np.cross(y, z), y, z])
         # R(q) of a scalar-first Hamilton quaternion; the attitude matrix is its transpose.
-        rq = np.array([[q0*q0+q1*q1-q2*q2-q3*q3, 2*(q1*q2-q0*q3), 2*(q1*q3+q0*q2)],
-                       [2*(q1*q2+q0*q3), q0*q0-q1*q1+q2*q2-q3*q3, 2*(q2*q3-q0*q1)],
-                       [2*(q1*q3-q0*q2), 2*(q2*q3+q0*q1), q0*q0-q1*q1-q2*q2+q3*q3]])  # fmt: skip
+        rq = np.array(
+            [
+                [q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3, 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)],
+                [2 * (q1 * q2 + q0 * q3), q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3, 2 * (q2 * q3 - q0 * q1)],
+                [2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3],
+            ]
+        )
         b0 = 29404.8e-9 * 6371.2e3**3
         k = np.array([0.0, 0.0, -1.0])
         rn = np.linalg.norm(r)
         b_eci = -(b0 / rn**5) * (k * rn**2 - 3 * np.dot(k, r) * r)
         np.testing.assert_allclose([truth[f"b_eci_{a}_t"][i] for a in "xyz"], b_eci, rtol=1e-9)
-        np.testing.assert_allclose([truth[f"b_b_{a}_t"][i] for a in "xyz"], rq.T @ a_in2orb @ b_eci,
-                                   rtol=1e-8, atol=1e-15)  # fmt: skip
+        np.testing.assert_allclose(
+            [truth[f"b_b_{a}_t"][i] for a in "xyz"], rq.T @ a_in2orb @ b_eci, rtol=1e-8, atol=1e-15
+        )
 
 
 def test_housekeeping_reports_the_board_temperatures(noiseless, noiseless_run):
@@ -148,8 +148,12 @@ def test_housekeeping_reports_the_board_temperatures(noiseless, noiseless_run):
 
 
 def test_saturation_and_overtemperature_set_the_next_housekeeping_status(noiseless, codec, tmp_path):
-    sc = with_overrides(noiseless, simulation={"duration_s": 3.0},
-                        initial={"omega_b_rad_s": (2.5, 0.0, 0.0)}, gyro={"overtemp_degc": 10.0})  # fmt: skip
+    sc = with_overrides(
+        noiseless,
+        simulation={"duration_s": 3.0},
+        initial={"omega_b_rad_s": (2.5, 0.0, 0.0)},
+        gyro={"overtemp_degc": 10.0},
+    )
     _, rx, records, _ = run_capture(sc, codec, tmp_path, "saturated")
     rates = by_type(records, GyroRate)
     assert all(r.rate_rad_s[0] == pytest.approx(2.0, abs=2**-14) for r in rates[1:])
@@ -165,8 +169,12 @@ def test_noise_has_the_configured_spread(seed, codec, tmp_path):
     _, _, records, truth = run_capture(sc, codec, tmp_path, "noisy")
     t_of = mission_time(records)
     m = np.array(sc.mag.calibration)
-    residuals = [np.array(f.field_ut) - np.linalg.solve(m, _vec(_truth_at(truth, t_of(f)), "b_b_{}_t") * 1e6)
-                 - np.array(sc.mag.offset_ut) for f in by_type(records, MagField)]  # fmt: skip
+    residuals = [
+        np.array(f.field_ut)
+        - np.linalg.solve(m, _vec(_truth_at(truth, t_of(f)), "b_b_{}_t") * 1e6)
+        - np.array(sc.mag.offset_ut)
+        for f in by_type(records, MagField)
+    ]
     std = np.std(residuals, axis=0)
     np.testing.assert_allclose(std, sc.mag.noise_ut, rtol=0.1)  # 600 samples: ±6 % at 2σ
 

@@ -54,8 +54,12 @@ def _seed_with(tmp_path, old, new):
 @pytest.mark.parametrize(
     ("old", "new", "field", "expected"),
     [
-        ("rate_hz = 10.0             # ICD default\nphase_s = 0.0", "rate_hz = 500.0\nphase_s = 0.0",
-         "gyro.rate_hz", "a number in [1, 200]"),
+        (
+            "rate_hz = 10.0             # ICD default\nphase_s = 0.0",
+            "rate_hz = 500.0\nphase_s = 0.0",
+            "gyro.rate_hz",
+            "a number in [1, 200]",
+        ),
         ("eccentricity = 0.004", 'eccentricity = "small"', "orbit.eccentricity", "a number in [0, 0.9]"),
         ("offset_ut = [3.2, -1.8, 2.5]", "offset_ut = [3.2, -1.8]", "mag.offset_ut", "shape 3"),
         ("seed = 1", "seed = 1.5", "simulation.seed", "an integer"),
@@ -65,7 +69,7 @@ def _seed_with(tmp_path, old, new):
         ("[0.0, 0.0, 0.0067]]", "[0.0, 0.0, 0.5]]", "spacecraft.inertia_kg_m2", "triangle inequality"),
         ("q_orb2b = [0.93969262,", "q_orb2b = [0.5,", "initial.q_orb2b", "unit quaternion"),
     ],
-)  # fmt: skip
+)
 def test_a_bad_field_is_named_with_what_was_expected(tmp_path, old, new, field, expected):
     path = _seed_with(tmp_path, old, new)
     with pytest.raises(ScenarioError) as err:

@@ -16,6 +16,7 @@ import can
 import numpy as np
 import pytest
 from can.io import blf
+from helpers import REPO
 
 from estimator.node import CsvSink
 from estimator.rerun_log import RerunLog
@@ -27,8 +28,6 @@ from hil.io.bus import Recorder, ReopeningBus, SafeWriter, resolve_bus_config
 from hil.io.capture import MAX_BLF_OBJECT_BYTES, read_blocks
 from hil.io.textio import MAX_LINE_CHARS
 from hil.io.truth_file import TRUTH_COLUMNS, TruthWriter, read_truth, truth_metadata
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -74,8 +73,25 @@ def test_a_corrupt_line_in_a_candump_log_is_named_and_the_frames_before_it_are_u
 def test_a_recording_cut_by_sigkill_is_readable_up_to_its_last_second(tmp_path):
     """SIGKILL leaves no chance to close files: what was flushed (at least every second) is there."""
     rec = tmp_path / "killed.log"
-    proc = subprocess.Popen([sys.executable, "-m", "hil", "emulate", "-i", "virtual", "--speed", "1", "-d", "600",
-                             "-r", str(rec)], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "hil",
+            "emulate",
+            "-i",
+            "virtual",
+            "--speed",
+            "1",
+            "-d",
+            "600",
+            "-r",
+            str(rec),
+        ],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     truth = tmp_path / "killed.truth.csv"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and (not rec.exists() or rec.stat().st_size < 2000):
@@ -130,7 +146,9 @@ def _blf_container(packed: bytes, unpacked_size: int) -> bytes:
     """One BLF LOG_CONTAINER object, zlib-packed (the layout python-can writes)."""
     body = blf.LOG_CONTAINER_STRUCT.pack(blf.ZLIB_DEFLATE, unpacked_size) + packed
     size = blf.OBJ_HEADER_BASE_STRUCT.size + len(body)
-    header = blf.OBJ_HEADER_BASE_STRUCT.pack(b"LOBJ", blf.OBJ_HEADER_BASE_STRUCT.size, 1, size, blf.LOG_CONTAINER)
+    header = blf.OBJ_HEADER_BASE_STRUCT.pack(
+        b"LOBJ", blf.OBJ_HEADER_BASE_STRUCT.size, 1, size, blf.LOG_CONTAINER
+    )
     return header + body + b"\0" * (size % 4)
 
 
@@ -182,7 +200,9 @@ def test_a_blf_object_of_an_impossible_size_is_refused_before_it_is_read(capture
 
 
 @pytest.mark.parametrize("kind", ["truth", "samples"])
-def test_a_truth_or_sample_table_with_an_endless_line_is_refused_naming_the_line(capture, tmp_path, capsys, kind):
+def test_a_truth_or_sample_table_with_an_endless_line_is_refused_naming_the_line(
+    capture, tmp_path, capsys, kind
+):
     """``--truth`` files (replay, tune) and ``hil convert``'s tables are streamed line by line,
     none longer than MAX_LINE_CHARS, so one endless line is an error, not a memory fill."""
     if kind == "truth":
@@ -194,7 +214,16 @@ def test_a_truth_or_sample_table_with_an_endless_line_is_refused_naming_the_line
     hostile = tmp_path / f"hostile.{kind}.csv"
     hostile.write_text("\n".join(lines) + "\n")
     if kind == "truth":
-        args = ["replay", str(capture / "cap.log"), "--truth", str(hostile), "--rerun", "none", "-o", str(tmp_path / "o")]
+        args = [
+            "replay",
+            str(capture / "cap.log"),
+            "--truth",
+            str(hostile),
+            "--rerun",
+            "none",
+            "-o",
+            str(tmp_path / "o"),
+        ]
     else:
         args = ["convert", str(hostile), "-o", str(tmp_path / "x.log")]
     assert main(args) == 2
@@ -223,7 +252,9 @@ class BodyRaised(Exception):
 
 
 def frame(i: int) -> can.Message:
-    return can.Message(timestamp=1797320000.0 + i, arbitration_id=0x0A0, is_extended_id=False, data=bytes([i] * 8))
+    return can.Message(
+        timestamp=1797320000.0 + i, arbitration_id=0x0A0, is_extended_id=False, data=bytes([i] * 8)
+    )
 
 
 def test_a_safe_writer_left_by_an_error_has_closed_its_capture_with_every_frame_in_it(tmp_path):

@@ -18,8 +18,23 @@ def capture(tmp_path_factory):
 
 
 def tune(capture, out, *extra):
-    assert main(["tune", str(capture), "-o", str(out), "--no-progress", "--grid-points", "5", "--max-evals", "15",
-                 *extra]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "tune",
+                str(capture),
+                "-o",
+                str(out),
+                "--no-progress",
+                "--grid-points",
+                "5",
+                "--max-evals",
+                "15",
+                *extra,
+            ]
+        )
+        == 0
+    )
     return json.loads((out / "tune.json").read_text())
 
 
@@ -41,8 +56,21 @@ def test_the_tuned_filter_file_is_what_replay_takes(capture, tmp_path):
     cfg = load_filter(tmp_path / "t" / "filter.toml")
     grid = summary["methods"][0]
     assert (cfg.noise.q_att_per_s, cfg.noise.q_rate_per_s) == (grid["q_att_per_s"], grid["q_rate_per_s"])
-    assert main(["replay", str(capture), "--filter", str(tmp_path / "t" / "filter.toml"), "-o", str(tmp_path / "r"),
-                 "--rerun", "none"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "replay",
+                str(capture),
+                "--filter",
+                str(tmp_path / "t" / "filter.toml"),
+                "-o",
+                str(tmp_path / "r"),
+                "--rerun",
+                "none",
+            ]
+        )
+        == 0
+    )
     assert (tmp_path / "t" / "autocorrelation.png").is_file()
 
 
@@ -92,8 +120,24 @@ def test_a_sample_table_becomes_a_capture_that_replay_and_tune_take(capture, tmp
 
     est = read_estimates(tmp_path / "r" / "estimates.csv")
     assert len(est["t_s"]) > 5000 and est["sigma_att_deg"][-1] < 1.0  # it converged on the lab's data
-    assert main(["tune", str(out), "--objective", "nll", "--method", "manual", "-o", str(tmp_path / "t"),
-                 "--no-progress", "--burn-in", "100"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "tune",
+                str(out),
+                "--objective",
+                "nll",
+                "--method",
+                "manual",
+                "-o",
+                str(tmp_path / "t"),
+                "--no-progress",
+                "--burn-in",
+                "100",
+            ]
+        )
+        == 0
+    )
 
 
 @pytest.mark.parametrize(

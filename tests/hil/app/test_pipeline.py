@@ -11,8 +11,7 @@ import can
 import numpy as np
 import pytest
 
-from estimator.rows import OMEGA, ROW, ROW_FIELDS
-from estimator.rows import read_estimates
+from estimator.rows import OMEGA, ROW, ROW_FIELDS, read_estimates
 from hil.app.pipeline import run_in_process
 from hil.cli import main
 from hil.config.filter import load_filter
@@ -20,7 +19,6 @@ from hil.config.scenario import with_overrides
 from hil.icd.codec import Codec
 from hil.icd.records import AttQuat, AttRate, AttStatus, Flags, Mode
 from hil.io.monitor import BusMonitor
-
 
 
 @pytest.fixture(scope="module")
@@ -62,9 +60,7 @@ def test_the_estimate_frames_decode_to_the_estimator_s_own_output(live):
         row = rows[i]
         sign = 1.0 if row[ROW.q0] >= 0 else -1.0
         np.testing.assert_allclose(q.qv, sign * row[[ROW.q1, ROW.q2, ROW.q3]], atol=2**-16 + 1e-12)
-        np.testing.assert_allclose(
-            r.omega_b_rad_s, row[OMEGA], atol=2**-15
-        )
+        np.testing.assert_allclose(r.omega_b_rad_s, row[OMEGA], atol=2**-15)
         assert s.mode == row[ROW.mode]
         assert s.sigma_att_deg == pytest.approx(min(row[ROW.sigma_att_deg], 65.535), abs=0.0005 + 1e-9)
     assert matched > 0.95 * len(quats)
@@ -94,10 +90,23 @@ def test_the_rrd_verifies_and_holds_the_expected_entities(live):
     import rerun as rr
 
     entities = set(rr.chunk.RrdReader(str(live.files.rrd)).store().schema().entity_paths())
-    expected = {"/orbit/estimate", "/orbit/estimate/axes", "/orbit/estimate/field", "/orbit/truth",
-                "/rates/measured/x", "/rates/estimated/z", "/field/y", "/errors/attitude_deg",
-                "/errors/sigma_att_deg", "/errors/rate_deg_s/x", "/innovations/mag/x", "/nis/mag", "/nis/gyro",
-                "/bus/accepted", "/bus/rejected"}  # fmt: skip
+    expected = {
+        "/orbit/estimate",
+        "/orbit/estimate/axes",
+        "/orbit/estimate/field",
+        "/orbit/truth",
+        "/rates/measured/x",
+        "/rates/estimated/z",
+        "/field/y",
+        "/errors/attitude_deg",
+        "/errors/sigma_att_deg",
+        "/errors/rate_deg_s/x",
+        "/innovations/mag/x",
+        "/nis/mag",
+        "/nis/gyro",
+        "/bus/accepted",
+        "/bus/rejected",
+    }
     assert expected <= entities, sorted(expected - entities)
     assert len(rr.chunk.RrdReader(str(live.files.rrd)).blueprints()) == 1
 
@@ -116,8 +125,10 @@ def test_a_silent_magnetometer_makes_the_mode_degraded(live, tmp_path):
                 continue
             writer.on_message_received(msg)
     out = tmp_path / "r"
-    assert main(["replay", str(cut), "--out", str(out), "--rerun", "none", "--truth",
-                 str(live.files.truth)]) == 0  # fmt: skip
+    assert (
+        main(["replay", str(cut), "--out", str(out), "--rerun", "none", "--truth", str(live.files.truth)])
+        == 0
+    )
     est = read_estimates(out / "estimates.csv")
     late = est["t_s"] > 152.0
     assert np.all(est["mode"][late] == Mode.DEGRADED)
@@ -133,9 +144,28 @@ def test_the_service_on_a_notifier_estimates_what_the_emulator_sends(tmp_path):
     notifier = can.Notifier(watcher_bus, [watcher])
     out = tmp_path / "service"
     results = {}
-    service = threading.Thread(target=lambda: results.setdefault("rc", main(
-        ["estimate", "-i", "virtual", "-c", channel, "--duration", "8", "--out", str(out), "--rerun", "none",
-         "--record", str(tmp_path / "service.blf")])))  # fmt: skip
+    service = threading.Thread(
+        target=lambda: results.setdefault(
+            "rc",
+            main(
+                [
+                    "estimate",
+                    "-i",
+                    "virtual",
+                    "-c",
+                    channel,
+                    "--duration",
+                    "8",
+                    "--out",
+                    str(out),
+                    "--rerun",
+                    "none",
+                    "--record",
+                    str(tmp_path / "service.blf"),
+                ]
+            ),
+        )
+    )
     service.start()
     try:
         time.sleep(1.0)  # let the service open its bus
@@ -158,10 +188,24 @@ def test_the_service_on_a_notifier_estimates_what_the_emulator_sends(tmp_path):
 def test_sigterm_stops_the_service_with_every_file_complete(tmp_path):
     out = tmp_path / "svc"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "hil", "estimate", "-i", "virtual", "-c", "lonely", "--out", str(out),
-         "--record", str(tmp_path / "svc.blf")],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "hil",
+            "estimate",
+            "-i",
+            "virtual",
+            "-c",
+            "lonely",
+            "--out",
+            str(out),
+            "--record",
+            str(tmp_path / "svc.blf"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 60
     while not (out / "estimates.csv").exists() and time.monotonic() < deadline:
         time.sleep(0.1)
@@ -193,8 +237,9 @@ def test_replay_reads_candump_blf_and_asc_captures_of_one_run_alike(tmp_path):
     assert len(reference["t_s"]) > 2000
     for suffix in (".blf", ".asc"):
         for name in ("t_s", "q0", "q1", "q2", "q3", "omega_x_rad_s", "sigma_att_deg"):
-            np.testing.assert_allclose(results[suffix][name], reference[name], rtol=1e-6, atol=1e-7,
-                                       err_msg=f"{suffix} {name}")  # fmt: skip
+            np.testing.assert_allclose(
+                results[suffix][name], reference[name], rtol=1e-6, atol=1e-7, err_msg=f"{suffix} {name}"
+            )
 
 
 def test_block_boundaries_do_not_change_the_estimates(live):

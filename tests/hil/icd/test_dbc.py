@@ -11,23 +11,61 @@ Q14 = 2**-14  # 6.103515625e-05 rad/s
 # (id, name, sender, cycle ms, [(signal, start bit, length, signed, factor, min, max, unit)])
 ICD = [
     (0x010, "OBC_TIME", "OBC", 1000, [("MISSION_TIME", 0, 48, False, 1e-6, 0, (2**48 - 1) * 1e-6, "s")]),
-    (0x0A0, "GYRO_RATE", "GYRO", 100, [(f"RATE_{a}", 16 * i, 16, True, Q14, -2, 2 - Q14, "rad/s")
-                                       for i, a in enumerate("XYZ")]),
-    (0x0A1, "GYRO_HK", "GYRO", 1000, [("TEMP", 0, 16, True, 0.01, -327.68, 327.67, "degC"),
-                                      ("STATUS", 16, 8, False, 1, 0, 255, None)]),
-    (0x0B0, "MAG_FIELD", "MAG", 100, [(f"FIELD_{a}", 16 * i, 16, True, 0.005, -163.84, 163.835, "uT")
-                                      for i, a in enumerate("XYZ")]),
-    (0x0B1, "MAG_HK", "MAG", 1000, [("TEMP", 0, 16, True, 0.01, -327.68, 327.67, "degC"),
-                                    ("STATUS", 16, 8, False, 1, 0, 255, None)]),
-    (0x0C0, "ATT_QUAT", "ESTIMATOR", 100, [(f"QV_{a}", 16 * i, 16, True, Q15, -1, 1 - Q15, None)
-                                           for i, a in enumerate("XYZ")]),
-    (0x0C1, "ATT_RATE", "ESTIMATOR", 100, [(f"W_{a}", 16 * i, 16, True, Q14, -2, 2 - Q14, "rad/s")
-                                           for i, a in enumerate("XYZ")]),
-    (0x0C2, "ATT_STATUS", "ESTIMATOR", 100, [("SIGMA_ATT", 0, 16, False, 0.001, 0, 65.535, "deg"),
-                                             ("SIGMA_RATE", 16, 16, False, 1e-6, 0, 0.065535, "rad/s"),
-                                             ("MODE", 32, 8, False, 1, 0, 4, None),
-                                             ("FLAGS", 40, 8, False, 1, 0, 255, None)]),
-]  # fmt: skip
+    (
+        0x0A0,
+        "GYRO_RATE",
+        "GYRO",
+        100,
+        [(f"RATE_{a}", 16 * i, 16, True, Q14, -2, 2 - Q14, "rad/s") for i, a in enumerate("XYZ")],
+    ),
+    (
+        0x0A1,
+        "GYRO_HK",
+        "GYRO",
+        1000,
+        [("TEMP", 0, 16, True, 0.01, -327.68, 327.67, "degC"), ("STATUS", 16, 8, False, 1, 0, 255, None)],
+    ),
+    (
+        0x0B0,
+        "MAG_FIELD",
+        "MAG",
+        100,
+        [(f"FIELD_{a}", 16 * i, 16, True, 0.005, -163.84, 163.835, "uT") for i, a in enumerate("XYZ")],
+    ),
+    (
+        0x0B1,
+        "MAG_HK",
+        "MAG",
+        1000,
+        [("TEMP", 0, 16, True, 0.01, -327.68, 327.67, "degC"), ("STATUS", 16, 8, False, 1, 0, 255, None)],
+    ),
+    (
+        0x0C0,
+        "ATT_QUAT",
+        "ESTIMATOR",
+        100,
+        [(f"QV_{a}", 16 * i, 16, True, Q15, -1, 1 - Q15, None) for i, a in enumerate("XYZ")],
+    ),
+    (
+        0x0C1,
+        "ATT_RATE",
+        "ESTIMATOR",
+        100,
+        [(f"W_{a}", 16 * i, 16, True, Q14, -2, 2 - Q14, "rad/s") for i, a in enumerate("XYZ")],
+    ),
+    (
+        0x0C2,
+        "ATT_STATUS",
+        "ESTIMATOR",
+        100,
+        [
+            ("SIGMA_ATT", 0, 16, False, 0.001, 0, 65.535, "deg"),
+            ("SIGMA_RATE", 16, 16, False, 1e-6, 0, 0.065535, "rad/s"),
+            ("MODE", 32, 8, False, 1, 0, 4, None),
+            ("FLAGS", 40, 8, False, 1, 0, 255, None),
+        ],
+    ),
+]
 
 
 @pytest.fixture(scope="module")

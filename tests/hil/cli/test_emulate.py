@@ -6,17 +6,15 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import can
 import pytest
+from helpers import REPO
 
 from hil.cli import main
 from hil.icd.codec import Codec
 from hil.icd.receiver import Receiver
 from hil.io.truth_file import TRUTH_COLUMNS, read_truth
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def read_capture(path):

@@ -102,7 +102,9 @@ def test_a_stuck_magnetometer_is_caught_by_its_repeats_and_not_used(seed, long_b
     assert counts["stuck_mag"] == window - cfg.service.stuck_after  # all but the first 20 of one reading
     assert counts.get("divergence_resets", 0) == 0  # none of it used long enough to pull the estimate off
     t, mode, flags = rows[:, 0], rows[:, MODE].astype(int), rows[:, FLAGS].astype(int)
-    caught = (t > 150 + cfg.service.stuck_after / seed.mag.rate_hz + cfg.service.stale_timeout_s + 0.2) & (t < 250)
+    caught = (t > 150 + cfg.service.stuck_after / seed.mag.rate_hz + cfg.service.stale_timeout_s + 0.2) & (
+        t < 250
+    )
     assert np.all(mode[caught] == DEGRADED) and np.all(flags[caught] & MAG_STALE)
     assert np.all(mode[t > 252] != DEGRADED)
     assert r.recovery_s < 15.0 and r.error_after_deg < r.clean_error_after_deg + 0.5, r
