@@ -227,8 +227,17 @@ class Estimator:
     def bank(self) -> list[Hypothesis]:
         """The hypotheses, best first once chosen between (views: they follow the filter)."""
         n = int(self.state[STATE.n_bank])
-        return [Hypothesis(self._xs[h], self._ps[h], self._qs[h], float(self._scores[h]), self._nus[h],
-                           float(self._niss[h, 0])) for h in range(n)]  # fmt: skip
+        return [
+            Hypothesis(
+                self._xs[h],
+                self._ps[h],
+                self._qs[h],
+                float(self._scores[h]),
+                self._nus[h],
+                float(self._niss[h, 0]),
+            )
+            for h in range(n)
+        ]
 
     def _set_bank(self, hypotheses: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> None:
         for h, (x, p, q) in enumerate(hypotheses):
@@ -280,8 +289,20 @@ class Estimator:
         first_seq = self.published
         i = 0
         while i < n:
-            i, need = engine.run_block(i, kinds, stamps_s, values, st, self.clock.array, self._counts, self.settings,
-                                       self._bank, self._model_arrays, self._work, out)  # fmt: skip
+            i, need = engine.run_block(
+                i,
+                kinds,
+                stamps_s,
+                values,
+                st,
+                self.clock.array,
+                self._counts,
+                self.settings,
+                self._bank,
+                self._model_arrays,
+                self._work,
+                out,
+            )
             if need == engine.DONE:
                 break
             t = float(st[STATE.t_frame_s])
@@ -309,9 +330,16 @@ class Estimator:
         self._py_counts["restarts"] += 1
         self.clock.clear()
         st = self.state
-        st[[STATE.t_s, STATE.t_init_s, STATE.last_gyro_s, STATE.last_mag_s, STATE.next_publish_s, STATE.stamp_s]] = (
-            np.nan
-        )
+        st[
+            [
+                STATE.t_s,
+                STATE.t_init_s,
+                STATE.last_gyro_s,
+                STATE.last_mag_s,
+                STATE.next_publish_s,
+                STATE.stamp_s,
+            ]
+        ] = np.nan
         st[STATE.n_bank] = 0
         self._pending_gyro = self._pending_mag = None
         self.warm_start = None  # a warm start belongs to the first run only

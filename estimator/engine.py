@@ -49,7 +49,18 @@ DONE, NEED_INIT, NEED_SELECT, NEED_RESTART, NEED_RESET = 0, 1, 2, 3, 4
 
 def new_state() -> np.ndarray:
     s = np.zeros(N_STATE)
-    s[[STATE.t_s, STATE.t_init_s, STATE.last_gyro_s, STATE.last_mag_s, STATE.next_publish_s, STATE.temp_gyro_degc, STATE.t_frame_s, STATE.stamp_s]] = np.nan
+    s[
+        [
+            STATE.t_s,
+            STATE.t_init_s,
+            STATE.last_gyro_s,
+            STATE.last_mag_s,
+            STATE.next_publish_s,
+            STATE.temp_gyro_degc,
+            STATE.t_frame_s,
+            STATE.stamp_s,
+        ]
+    ] = np.nan
     s[STATE.z_gyro : STATE.z_gyro + 4] = s[STATE.z_mag : STATE.z_mag + 4] = np.nan
     return s
 
@@ -66,7 +77,9 @@ def new_clock(window: int) -> np.ndarray:
 
 @jit
 def clock_clear(clock: np.ndarray) -> None:
-    clock[CLOCK.n] = clock[CLOCK.head] = clock[CLOCK.ref_stamp_s] = clock[CLOCK.offset_s] = clock[CLOCK.holds] = 0.0
+    clock[CLOCK.n] = clock[CLOCK.head] = clock[CLOCK.ref_stamp_s] = clock[CLOCK.offset_s] = clock[
+        CLOCK.holds
+    ] = 0.0
     clock[CLOCK.rate] = 1.0
     clock[CLOCK.last_mission_s] = clock[CLOCK.held_stamp_s] = clock[CLOCK.held_mission_s] = np.nan
 
@@ -201,8 +214,19 @@ def mode_and_flags(state: np.ndarray, settings: np.ndarray, t: float, p: np.ndar
 
 
 @jit
-def write_row(out: np.ndarray, t: float, kind: int, x: np.ndarray, p: np.ndarray, q_ref: np.ndarray,
-              nu: np.ndarray, nis: np.ndarray, mode: int, flags: int, n_hypotheses: int) -> None:  # fmt: skip
+def write_row(
+    out: np.ndarray,
+    t: float,
+    kind: int,
+    x: np.ndarray,
+    p: np.ndarray,
+    q_ref: np.ndarray,
+    nu: np.ndarray,
+    nis: np.ndarray,
+    mode: int,
+    flags: int,
+    n_hypotheses: int,
+) -> None:
     """One row of the estimate history (estimator.rows); q with q0 ≥ 0."""
     q = kernel.attitude4(x, q_ref)
     sign = -1.0 if q[0] < 0.0 else 1.0
@@ -232,15 +256,28 @@ def best_index(n_bank: int, scores: np.ndarray) -> int:
 
 
 @jit
-def emit(state: np.ndarray, settings: np.ndarray, t: float, kind: int, frame: int, bank: Bank, out: Outputs) -> None:
+def emit(
+    state: np.ndarray, settings: np.ndarray, t: float, kind: int, frame: int, bank: Bank, out: Outputs
+) -> None:
     """After a step: the best hypothesis's row, and an estimate if one is due (at the
     publish rate, never in a burst after a gap); publishing clears the one-shot flags."""
     n_bank = int(state[STATE.n_bank])
     b = best_index(n_bank, bank.scores)
     mode, flags = mode_and_flags(state, settings, t, bank.ps[b])
     r = int(state[STATE.rows])
-    write_row(out.rows[r], t, kind, bank.xs[b], bank.ps[b], bank.qs[b], bank.nus[b], bank.niss[b], mode, flags,
-              n_bank)  # fmt: skip
+    write_row(
+        out.rows[r],
+        t,
+        kind,
+        bank.xs[b],
+        bank.ps[b],
+        bank.qs[b],
+        bank.nus[b],
+        bank.niss[b],
+        mode,
+        flags,
+        n_bank,
+    )
     state[STATE.rows] = r + 1
     if np.isnan(state[STATE.next_publish_s]):
         state[STATE.next_publish_s] = t
@@ -377,12 +414,18 @@ def run_block(
             counts[COUNTS.awaiting_clock] += 1
             continue
         z = values[i, 0:3]
-        limit = settings[SETTINGS.saturated_gyro_rad_s] if kind == Kind.GYRO_RATE else settings[SETTINGS.saturated_mag_ut]
+        limit = (
+            settings[SETTINGS.saturated_gyro_rad_s]
+            if kind == Kind.GYRO_RATE
+            else settings[SETTINGS.saturated_mag_ut]
+        )
         if max(abs(z[0]), abs(z[1]), abs(z[2])) >= limit - 1e-9:  # beyond the range: not used
             counts[COUNTS.saturated_rejected] += 1
             state[STATE.rejected] = 1.0
             continue
-        if stuck(state, settings, kind == Kind.MAG_FIELD, z, stamps_s[i]):  # not used: the sensor goes stale (DEGRADED)
+        if stuck(
+            state, settings, kind == Kind.MAG_FIELD, z, stamps_s[i]
+        ):  # not used: the sensor goes stale (DEGRADED)
             counts[COUNTS.stuck_mag if kind == Kind.MAG_FIELD else COUNTS.stuck_gyro] += 1
             continue
         t = clock_time(clock, stamps_s[i])
@@ -404,19 +447,26 @@ def run_block(
         if stamps_s[i] < state[STATE.stamp_s] - settings[SETTINGS.late_tolerance_s] / clock[CLOCK.rate]:
             counts[COUNTS.late] += 1
             continue
-        if t - state[STATE.t_s] > settings[SETTINGS.max_gap_s]:  # not propagated blind across a long gap: start again
+        if (
+            t - state[STATE.t_s] > settings[SETTINGS.max_gap_s]
+        ):  # not propagated blind across a long gap: start again
             counts[COUNTS.gap_resets] += 1
             state[STATE.n_bank] = 0.0
             state[STATE.reset] = 1.0
             return i, NEED_RESET
         t = max(t, state[STATE.t_s])
         is_mag = kind == Kind.MAG_FIELD
-        temp = settings[SETTINGS.gyro_ref_temp_degc] if np.isnan(state[STATE.temp_gyro_degc]) else state[STATE.temp_gyro_degc]
+        temp = (
+            settings[SETTINGS.gyro_ref_temp_degc]
+            if np.isnan(state[STATE.temp_gyro_degc])
+            else state[STATE.temp_gyro_degc]
+        )
         # The χ² gate once one hypothesis is left; the start-up bank scores every innovation.
         gate = settings[SETTINGS.gate_nis] if n_bank == 1 and settings[SETTINGS.gate_nis] > 0.0 else np.inf
         for h in range(n_bank):
-            nis, logdet = kernel.ekf_step_into(xs[h], ps[h], qs[h], state[STATE.t_s], t, is_mag, z, temp, model, gate,
-                                               work)  # fmt: skip
+            nis, logdet = kernel.ekf_step_into(
+                xs[h], ps[h], qs[h], state[STATE.t_s], t, is_mag, z, temp, model, gate, work
+            )
             for j in range(3):
                 nus[h, j] = vecs[2, 3 + j]
             niss[h, 0] = nis

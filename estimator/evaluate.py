@@ -14,5 +14,7 @@ STUDY = {"convergence_time_s": 250.0, "sigma_q": 0.008, "sigma_w_deg_s": 0.039}
 def evaluate(rows: np.ndarray, truth: dict[str, np.ndarray], rerun: RerunLog | None = None) -> Accuracy:
     err = errors_against_truth(rows, truth)
     if rerun is not None:
-        rerun.truth(err.t_s, err.q_true, err.attitude_deg, np.degrees(err.omega_est_rad_s - err.omega_true_rad_s))
+        rerun.truth(
+            err.t_s, err.q_true, err.attitude_deg, np.degrees(err.omega_est_rad_s - err.omega_true_rad_s)
+        )
     return err.accuracy()

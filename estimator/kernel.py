@@ -75,7 +75,11 @@ def _dynamics6(
     t0 = g * (e1 * ie2 - e2 * ie1)
     t1 = g * (e2 * ie0 - e0 * ie2)
     t2 = g * (e0 * ie1 - e1 * ie0)
-    v2 = env[ENV.v_orb] * env[ENV.v_orb] + env[ENV.v_orb + 1] * env[ENV.v_orb + 1] + env[ENV.v_orb + 2] * env[ENV.v_orb + 2]
+    v2 = (
+        env[ENV.v_orb] * env[ENV.v_orb]
+        + env[ENV.v_orb + 1] * env[ENV.v_orb + 1]
+        + env[ENV.v_orb + 2] * env[ENV.v_orb + 2]
+    )
     if aero[AERO.cd_area_m2] > 0.0 and v2 > 0.0:  # drag −½ρC_D S v² e_v at the centre of pressure r_a
         vn = np.sqrt(v2)
         s0, s1, s2 = mv3(c_ref, env[ENV.v_orb] / vn, env[ENV.v_orb + 1] / vn, env[ENV.v_orb + 2] / vn)
@@ -196,7 +200,11 @@ def _dynamics_jacobian_into(
         for i in range(3):
             for j in range(3):
                 dt[i, j] = g * (dd[i, 0] * jj[0, j] + dd[i, 1] * jj[1, j] + dd[i, 2] * jj[2, j])
-    v2 = env[ENV.v_orb] * env[ENV.v_orb] + env[ENV.v_orb + 1] * env[ENV.v_orb + 1] + env[ENV.v_orb + 2] * env[ENV.v_orb + 2]
+    v2 = (
+        env[ENV.v_orb] * env[ENV.v_orb]
+        + env[ENV.v_orb + 1] * env[ENV.v_orb + 1]
+        + env[ENV.v_orb + 2] * env[ENV.v_orb + 2]
+    )
     if aero[AERO.cd_area_m2] > 0.0 and v2 > 0.0:
         vn = np.sqrt(v2)
         s0, s1, s2 = mv3(c_ref, env[ENV.v_orb] / vn, env[ENV.v_orb + 1] / vn, env[ENV.v_orb + 2] / vn)
@@ -506,5 +514,7 @@ def ekf_step(x, p, q_ref, t_from_s, t_to_s, is_mag, z, temp_gyro_degc, model, ga
     """The pure form of :func:`ekf_step_into`: returns x, P, q_ref, ν, NIS and log det S."""
     x, p, q_ref = x.copy(), p.copy(), q_ref.copy()
     work = new_workspace()
-    nis, logdet = ekf_step_into(x, p, q_ref, t_from_s, t_to_s, is_mag, z, temp_gyro_degc, model, gate_nis, work)
+    nis, logdet = ekf_step_into(
+        x, p, q_ref, t_from_s, t_to_s, is_mag, z, temp_gyro_degc, model, gate_nis, work
+    )
     return x, p, q_ref, work.vecs[2][3:6].copy(), nis, logdet

@@ -109,7 +109,9 @@ def flat_array(layout: Any, **values: float | tuple[float, ...] | np.ndarray) ->
     """A flat parameter array from every field of ``layout`` (from :func:`offsets`), by name."""
     missing = set(layout._fields) ^ set(values)
     if missing:
-        raise TypeError(f"flat_array: expected exactly the fields of {type(layout).__name__}, not {sorted(missing)}")
+        raise TypeError(
+            f"flat_array: expected exactly the fields of {type(layout).__name__}, not {sorted(missing)}"
+        )
     parts = [np.atleast_1d(np.asarray(values[name], dtype=float)) for name in layout._fields]
     for name, part, size in zip(layout._fields, parts, type(layout).sizes, strict=True):
         if part.size != size:
@@ -140,9 +142,7 @@ FIELD, N_FIELD = offsets("Field", b0_t=1, k=3, tilted=1, gmst0_rad=1, r_ref_m=1)
 
 # The environment at a time (estimator.environment): the orbital frame's rate and the orbit's
 # velocity in ORB, n² = μ/r³, the air density, the field in ORB, and r, v in ECI.
-ENV, N_ENV = offsets(
-    "Env", omega_orb=3, n2=1, v_orb=3, rho_kg_m3=1, b_orb_ut=3, r_eci_m=3, v_eci_m_s=3
-)
+ENV, N_ENV = offsets("Env", omega_orb=3, n2=1, v_orb=3, rho_kg_m3=1, b_orb_ut=3, r_eci_m=3, v_eci_m_s=3)
 
 
 class ModelArrays(NamedTuple):
@@ -186,8 +186,14 @@ class Bank(NamedTuple):
 
 
 def new_bank(m: int) -> Bank:
-    return Bank(np.zeros((m, N_X)), np.zeros((m, N_X, N_X)), np.zeros((m, 4)), np.zeros(m), np.zeros((m, 3)),
-                np.zeros((m, 2)))  # fmt: skip
+    return Bank(
+        np.zeros((m, N_X)),
+        np.zeros((m, N_X, N_X)),
+        np.zeros((m, 4)),
+        np.zeros(m),
+        np.zeros((m, 3)),
+        np.zeros((m, 2)),
+    )
 
 
 class Outputs(NamedTuple):
@@ -200,4 +206,6 @@ class Outputs(NamedTuple):
 
 
 def new_outputs(n: int) -> Outputs:
-    return Outputs(np.empty((n, N_ROW)), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.full(n, np.nan))
+    return Outputs(
+        np.empty((n, N_ROW)), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.full(n, np.nan)
+    )

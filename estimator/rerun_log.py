@@ -72,8 +72,12 @@ def spawn_loopback_viewer(port: int = 9876, timeout_s: float = 20.0) -> str:
     with socket.socket() as probe:
         if probe.connect_ex(("127.0.0.1", port)) == 0:
             return url  # a viewer is already listening there
-    subprocess.Popen([exe, "--bind", "127.0.0.1", "--port", str(port)], stdout=subprocess.DEVNULL,
-                     stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
+    subprocess.Popen(
+        [exe, "--bind", "127.0.0.1", "--port", str(port)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         with socket.socket() as probe:
@@ -132,8 +136,13 @@ class RerunLog:
     def _log_static(self) -> None:
         rr, rec = self.rr, self.rec
         axes = rr.Arrows3D(vectors=np.eye(3), colors=RGB, labels=["x_B", "y_B", "z_B"])
-        rec.log("/orbit/frame", rr.Arrows3D(vectors=np.eye(3) * 1.5, colors=[[120, 120, 120]] * 3,
-                                           labels=["x_ORB", "y_ORB", "z_ORB"]), static=True)  # fmt: skip
+        rec.log(
+            "/orbit/frame",
+            rr.Arrows3D(
+                vectors=np.eye(3) * 1.5, colors=[[120, 120, 120]] * 3, labels=["x_ORB", "y_ORB", "z_ORB"]
+            ),
+            static=True,
+        )
         rec.log("/orbit/estimate/axes", axes, static=True)
         rec.log(
             "/orbit/estimate/field", rr.Arrows3D.from_fields(colors=[255, 200, 0], radii=0.01), static=True
@@ -173,8 +182,9 @@ class RerunLog:
 
     def _send(self, path: str, t: np.ndarray, values: np.ndarray) -> None:
         rr = self.rr
-        self.rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                              columns=rr.Scalars.columns(scalars=values))  # fmt: skip
+        self.rec.send_columns(
+            path, indexes=[rr.TimeColumn(TIMELINE, duration=t)], columns=rr.Scalars.columns(scalars=values)
+        )
 
     def flush(self) -> None:
         rr = self.rr
@@ -185,8 +195,11 @@ class RerunLog:
             self._n_rows = 0
             t = a[:, ROW.t_s]
             q = a[:, [ROW.q1, ROW.q2, ROW.q3, ROW.q0]]  # rerun: x, y, z, w
-            self.rec.send_columns("/orbit/estimate", indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                                  columns=rr.Transform3D.columns(quaternion=q))  # fmt: skip
+            self.rec.send_columns(
+                "/orbit/estimate",
+                indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+                columns=rr.Transform3D.columns(quaternion=q),
+            )
             for i, a_ in enumerate(AXES):
                 self._send(f"/rates/estimated/{a_}", t, a[:, OMEGA][:, i])
             self._send("/errors/sigma_att_deg", t, a[:, ROW.sigma_att_deg])
@@ -210,8 +223,11 @@ class RerunLog:
             for i, a_ in enumerate(AXES):
                 self._send(f"/field/{a_}", m[:, 0], m[:, 1 + i])
             unit = m[:, 4:7] / np.linalg.norm(m[:, 4:7], axis=1, keepdims=True)
-            self.rec.send_columns("/orbit/estimate/field", indexes=[rr.TimeColumn(TIMELINE, duration=m[:, 0])],
-                                  columns=rr.Arrows3D.columns(vectors=unit * 0.8))  # fmt: skip
+            self.rec.send_columns(
+                "/orbit/estimate/field",
+                indexes=[rr.TimeColumn(TIMELINE, duration=m[:, 0])],
+                columns=rr.Arrows3D.columns(vectors=unit * 0.8),
+            )
         if self._bus:
             b = np.array(self._bus, dtype=float)
             self._bus.clear()
@@ -223,10 +239,18 @@ class RerunLog:
     ) -> None:
         """The true body axes and the estimate-minus-truth errors, when the truth is known."""
         rr = self.rr
-        self.rec.log("/orbit/truth/axes", rr.Arrows3D(vectors=np.eye(3) * 0.9, colors=[[200, 200, 200]] * 3,
-                                                     labels=["x_true", "y_true", "z_true"]), static=True)  # fmt: skip
-        self.rec.send_columns("/orbit/truth", indexes=[rr.TimeColumn(TIMELINE, duration=t_s)],
-                              columns=rr.Transform3D.columns(quaternion=q_true[:, [1, 2, 3, 0]]))  # fmt: skip
+        self.rec.log(
+            "/orbit/truth/axes",
+            rr.Arrows3D(
+                vectors=np.eye(3) * 0.9, colors=[[200, 200, 200]] * 3, labels=["x_true", "y_true", "z_true"]
+            ),
+            static=True,
+        )
+        self.rec.send_columns(
+            "/orbit/truth",
+            indexes=[rr.TimeColumn(TIMELINE, duration=t_s)],
+            columns=rr.Transform3D.columns(quaternion=q_true[:, [1, 2, 3, 0]]),
+        )
         self._send("/errors/attitude_deg", t_s, error_deg)
         for i, a in enumerate(AXES):
             self._send(f"/errors/rate_deg_s/{a}", t_s, rate_error_deg_s[:, i])

@@ -108,9 +108,13 @@ def nll_terms(rows: np.ndarray, burn_in_s: float) -> np.ndarray:
 
 
 def evaluate_q(
-    recordings: list[Recording], cfg: FilterConfig, model: FilterModel, q_att: float, q_rate: float,
+    recordings: list[Recording],
+    cfg: FilterConfig,
+    model: FilterModel,
+    q_att: float,
+    q_rate: float,
     burn_in_s: float,
-) -> Evaluation:  # fmt: skip
+) -> Evaluation:
     m = model.with_noise(q_att, q_rate)
     all_rows, sq, n_sq, terms, t_conv = [], 0.0, 0, [], math.nan
     for k, rec in enumerate(recordings):
@@ -132,8 +136,14 @@ def evaluate_q(
 class Objective:
     """The objective over log10(Qq), log10(Qω), with every evaluation kept (for the report)."""
 
-    def __init__(self, recordings: list[Recording], cfg: FilterConfig, name: str, burn_in_s: float = 300.0,
-                 on_eval: Callable[[Evaluation], None] | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        recordings: list[Recording],
+        cfg: FilterConfig,
+        name: str,
+        burn_in_s: float = 300.0,
+        on_eval: Callable[[Evaluation], None] | None = None,
+    ) -> None:
         if name not in OBJECTIVES:
             raise HilError(f"--objective {name!r}: expected one of {', '.join(OBJECTIVES)}")
         if name == "armse" and any(r.truth is None for r in recordings):
@@ -177,8 +187,10 @@ class MethodResult:
 
 
 def _path_since(objective: Objective, start: int) -> list[tuple[float, float, float]]:
-    return [(math.log10(e.q_att_per_s), math.log10(e.q_rate_per_s), e.objective(objective.name))
-            for e in objective.evaluations[start:]]  # fmt: skip
+    return [
+        (math.log10(e.q_att_per_s), math.log10(e.q_rate_per_s), e.objective(objective.name))
+        for e in objective.evaluations[start:]
+    ]
 
 
 def simplex_around(log_q: tuple[float, float], step: float) -> tuple[tuple[float, float], ...]:
@@ -192,8 +204,12 @@ def nelder_mead(objective: Objective, max_evals: int = 60, simplex=START_SIMPLEX
 
     start = len(objective.evaluations)
     simplex = np.asarray(simplex, dtype=float)
-    res = minimize(objective, simplex[0], method="Nelder-Mead",
-                   options={"initial_simplex": simplex, "maxfev": max_evals, "xatol": 0.02, "fatol": 0.0})  # fmt: skip
+    res = minimize(
+        objective,
+        simplex[0],
+        method="Nelder-Mead",
+        options={"initial_simplex": simplex, "maxfev": max_evals, "xatol": 0.02, "fatol": 0.0},
+    )
     best = objective.evaluation((res.x[0], res.x[1]))
     return MethodResult("nelder-mead", best, _path_since(objective, start))
 
@@ -244,8 +260,11 @@ def tune_sequence(
     for method in methods:
         if method == "nelder-mead":
             on_grid = next((r for r in results if r.method == "grid"), None)
-            results.append(refine_from_grid(objective, on_grid, max_evals) if on_grid is not None
-                           else nelder_mead(objective, max_evals))  # fmt: skip
+            results.append(
+                refine_from_grid(objective, on_grid, max_evals)
+                if on_grid is not None
+                else nelder_mead(objective, max_evals)
+            )
         elif method == "grid":
             results.append(grid(objective, grid_points))
         elif method == "manual":

@@ -12,8 +12,11 @@ from estimator.rows import NU, ROW
 from estimator.tune import MethodResult, Objective
 
 # MODEL.md, "Tuning Q in the study".
-STUDY = (("Nelder–Mead", 3.788e-11, 1.169e-12, 500.0, 2.209e-2), ("graphical", 9.735e-11, 2.395e-10, 950.0, 6.093e-2),
-         ("manual", 1.000e-10, 1.000e-10, 1000.0, 1.108))  # fmt: skip
+STUDY = (
+    ("Nelder–Mead", 3.788e-11, 1.169e-12, 500.0, 2.209e-2),
+    ("graphical", 9.735e-11, 2.395e-10, 950.0, 6.093e-2),
+    ("manual", 1.000e-10, 1.000e-10, 1000.0, 1.108),
+)
 
 
 def nis_consistency(rows: np.ndarray, burn_in_s: float) -> dict[str, float]:
@@ -55,15 +58,28 @@ def _plt():
 def write_report(out: Path, objective: Objective, results: list[MethodResult], summary: dict) -> None:
     plt = _plt()
     name = objective.name
-    lines = [f"# Tuning Q: {name}", "", f"Captures: {', '.join(summary['captures'])}. Filter: {summary['filter']}. "
-             f"{summary['evaluations']} evaluations in {summary['wall_time_s']:.1f} s.", "",
-             "| method | Qq | Qω | convergence time, s | ARMSE | NLL per update |", "|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        f"# Tuning Q: {name}",
+        "",
+        f"Captures: {', '.join(summary['captures'])}. Filter: {summary['filter']}. "
+        f"{summary['evaluations']} evaluations in {summary['wall_time_s']:.1f} s.",
+        "",
+        "| method | Qq | Qω | convergence time, s | ARMSE | NLL per update |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in results:
         b = r.best
-        lines.append(f"| {r.method} | {b.q_att_per_s:.3e} | {b.q_rate_per_s:.3e} | {b.convergence_time_s:.1f} | "
-                     f"{b.armse:.4g} | {b.nll:.4g} |")  # fmt: skip
-    lines += ["", "The study's own (MODEL.md; its scenario and filter, not this run's):", "",
-              "| method | Qq | Qω | convergence time, s | ARMSE |", "|---|---|---|---|---|"]  # fmt: skip
+        lines.append(
+            f"| {r.method} | {b.q_att_per_s:.3e} | {b.q_rate_per_s:.3e} | {b.convergence_time_s:.1f} | "
+            f"{b.armse:.4g} | {b.nll:.4g} |"
+        )
+    lines += [
+        "",
+        "The study's own (MODEL.md; its scenario and filter, not this run's):",
+        "",
+        "| method | Qq | Qω | convergence time, s | ARMSE |",
+        "|---|---|---|---|---|",
+    ]
     lines += [f"| {m} | {q:.3e} | {w:.3e} | {c:.0f} | {a:.4g} |" for m, q, w, c, a in STUDY]
     grid = next((r for r in results if r.grid is not None), None)
     if grid is not None and grid.grid_axes is not None:
@@ -111,8 +127,11 @@ def write_report(out: Path, objective: Objective, results: list[MethodResult], s
         best = min(results, key=lambda r: r.best.nll)
         rows = best.best.rows[0]
         c = nis_consistency(rows, objective.burn_in_s)
-        lines += ["", f"Consistency of the {best.method} result: mean NIS {c['nis_mean']:.3f} over {c['updates']} "
-                  f"updates (3 per update expected; the 95 % band of χ²(3N)/N is [{c['band_lo']:.3f}, {c['band_hi']:.3f}])."]  # fmt: skip
+        lines += [
+            "",
+            f"Consistency of the {best.method} result: mean NIS {c['nis_mean']:.3f} over {c['updates']} "
+            f"updates (3 per update expected; the 95 % band of χ²(3N)/N is [{c['band_lo']:.3f}, {c['band_hi']:.3f}]).",
+        ]
         fig, ax = plt.subplots(figsize=(7, 3.6))
         for kind, label in ((0, "gyro"), (1, "magnetometer")):
             ac = innovation_autocorrelation(rows, objective.burn_in_s, kind)

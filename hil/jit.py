@@ -135,8 +135,15 @@ def _drop_old(numba_root: Path, current: Path) -> None:
     import shutil
 
     os.utime(current)  # "used now", for the next clean-up
-    others = [p for p in numba_root.iterdir() if p != current and p.is_dir() and not p.is_symlink()
-              and len(p.name) == 16 and all(c in "0123456789abcdef" for c in p.name)]  # fmt: skip
+    others = [
+        p
+        for p in numba_root.iterdir()
+        if p != current
+        and p.is_dir()
+        and not p.is_symlink()
+        and len(p.name) == 16
+        and all(c in "0123456789abcdef" for c in p.name)
+    ]
     others.sort(key=lambda p: p.stat().st_mtime, reverse=True)
     for old in others[KEEP - 1 :]:
         shutil.rmtree(old, ignore_errors=True)

@@ -59,8 +59,15 @@ class _Board:
     reading_type: type
     hk_type: type
 
-    def __init__(self, codec: Codec, rng: np.random.Generator, noise: float, temp_noise_degc: float,
-                 overtemp_degc: float, full_scale: float) -> None:  # fmt: skip
+    def __init__(
+        self,
+        codec: Codec,
+        rng: np.random.Generator,
+        noise: float,
+        temp_noise_degc: float,
+        overtemp_degc: float,
+        full_scale: float,
+    ) -> None:
         self.codec = codec
         self.rng = rng
         self._seq: dict[type, int] = {}
@@ -122,8 +129,9 @@ class GyroBoard(_Board):
     def __init__(
         self, params: Gyro, codec: Codec, rng: np.random.Generator, residuals: Residuals | None = None
     ) -> None:
-        super().__init__(codec, rng, params.noise_rad_s, params.temp_noise_degc, params.overtemp_degc,
-                         params.range_rad_s)  # fmt: skip
+        super().__init__(
+            codec, rng, params.noise_rad_s, params.temp_noise_degc, params.overtemp_degc, params.range_rad_s
+        )
         self.params = params
         res = residuals or Residuals()
         misalignment = np.asarray(params.misalignment, dtype=float) + np.asarray(res.gyro_misalignment)

@@ -129,8 +129,10 @@ class Emulator:
 
         obc = np.array(where[Event.OBC_TIME], dtype=int)
         place((Event.OBC_TIME,), self.obc.frames(stamps[obc], times[obc]))
-        for board, reading, hk, truth, column in ((self.gyro, Event.GYRO_RATE, Event.GYRO_HK, states[:, 10:13], 0),
-                                                   (self.mag, Event.MAG_FIELD, Event.MAG_HK, b_b, 1)):  # fmt: skip
+        for board, reading, hk, truth, column in (
+            (self.gyro, Event.GYRO_RATE, Event.GYRO_HK, states[:, 10:13], 0),
+            (self.mag, Event.MAG_FIELD, Event.MAG_HK, b_b, 1),
+        ):
             events = sorted((i, ev.value) for ev in (reading, hk) for i in where[ev])
             idx = np.array([i for i, _ in events], dtype=int)
             is_hk = np.array([v == hk.value for _, v in events], dtype=bool)
@@ -143,8 +145,11 @@ class Emulator:
             if i in truth_rows:
                 assert self.truth_writer is not None and drift is not None
                 x = states[i]
-                self.truth_writer.write_row(np.concatenate(([t_s], x[6:10], x[10:13], x[0:3], x[3:6], b_eci[i], b_b[i],
-                                                            temps[i], drift[i])))  # fmt: skip
+                self.truth_writer.write_row(
+                    np.concatenate(
+                        ([t_s], x[6:10], x[10:13], x[0:3], x[3:6], b_eci[i], b_b[i], temps[i], drift[i])
+                    )
+                )
             msgs = []
             while k < len(placed) and placed[k][0] == i:
                 msgs.append(placed[k][2])

@@ -104,8 +104,12 @@ class FaultInjector:
 
 
 def _copy(msg: can.Message, data: bytes | bytearray | None = None) -> can.Message:
-    return can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id, is_extended_id=False,
-                       data=bytes(msg.data if data is None else data))  # fmt: skip
+    return can.Message(
+        timestamp=msg.timestamp,
+        arbitration_id=msg.arbitration_id,
+        is_extended_id=False,
+        data=bytes(msg.data if data is None else data),
+    )
 
 
 class BusOff:

@@ -119,11 +119,31 @@ def boot(
     the exit status its /init wrote for ``results``/run.sh (None if it wrote none: it did not
     boot, or it hung and was killed at ``timeout_s``) and the seconds it ran. ``echo`` gets
     run.sh's output as it comes (the share is the host's folder)."""
-    qemu = ["qemu-system-x86_64", "-accel", "tcg", "-cpu", "max", "-m", "2048", "-smp", "2", "-nographic",
-            "-nic", "none", "-no-reboot", "-kernel", f"/boot/vmlinuz-{version}", "-initrd", str(initrd),
-            "-append", "console=ttyS0 quiet panic=-1",
-            "-virtfs", "local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap",
-            "-virtfs", f"local,path={results},mount_tag=results,security_model=none"]  # fmt: skip
+    qemu = [
+        "qemu-system-x86_64",
+        "-accel",
+        "tcg",
+        "-cpu",
+        "max",
+        "-m",
+        "2048",
+        "-smp",
+        "2",
+        "-nographic",
+        "-nic",
+        "none",
+        "-no-reboot",
+        "-kernel",
+        f"/boot/vmlinuz-{version}",
+        "-initrd",
+        str(initrd),
+        "-append",
+        "console=ttyS0 quiet panic=-1",
+        "-virtfs",
+        "local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap",
+        "-virtfs",
+        f"local,path={results},mount_tag=results,security_model=none",
+    ]
     output, shown = results / "run.out", 0
 
     def show_new() -> None:
@@ -190,30 +210,48 @@ def main(argv: list[str]) -> int:
     shutil.rmtree(results, ignore_errors=True)
     results.mkdir(parents=True)
     initrd = WORK / "initramfs.cpio.gz"
-    host_step([sys.executable, str(REPO / "ci/vcan/initramfs.py"), str(initrd), version, str(results)],
-              "building the initramfs")  # fmt: skip
+    host_step(
+        [sys.executable, str(REPO / "ci/vcan/initramfs.py"), str(initrd), version, str(results)],
+        "building the initramfs",
+    )
     python = REPO / ".venv" / "bin" / "python"
     env = {**os.environ, **NUMBA_ENV}
     # Compile (or load) on the host what the VM will run: the estimator's and the codec's
     # kernels, then the emulator's (a short demo).
-    warm = "from hil.icd.codec import Codec; from estimator.core import Estimator; from hil.config.filter import " \
-           "load_filter; from estimator.node import EstimatorNode; EstimatorNode(Codec.load(), Estimator(load_filter())).warm_up()"  # fmt: skip
+    warm = (
+        "from hil.icd.codec import Codec; from estimator.core import Estimator; from hil.config.filter import "
+        "load_filter; from estimator.node import EstimatorNode; EstimatorNode(Codec.load(), Estimator(load_filter())).warm_up()"
+    )
     host_step([str(python), "-c", warm], "compiling the estimator", env)
-    host_step([str(python), "-m", "hil", "demo", "-d", "5", "--no-rerun", "--json", "-o", str(WORK / "warm-demo")],
-              "compiling the emulator (a 5 s demo)", env)  # fmt: skip
+    host_step(
+        [str(python), "-m", "hil", "demo", "-d", "5", "--no-rerun", "--json", "-o", str(WORK / "warm-demo")],
+        "compiling the emulator (a 5 s demo)",
+        env,
+    )
     # The user's cache folder (hil/jit.py), or NUMBA_CACHE_DIR if set.
-    cache = host_step([str(python), "-c", "import os, hil.jit; print(os.environ['NUMBA_CACHE_DIR'])"],
-                      "finding numba's cache", env).strip()  # fmt: skip
+    cache = host_step(
+        [str(python), "-c", "import os, hil.jit; print(os.environ['NUMBA_CACHE_DIR'])"],
+        "finding numba's cache",
+        env,
+    ).strip()
     if not Path(cache).is_dir() or not any(Path(cache).iterdir()):  # hil.jit found it unusable, and said why
-        raise SystemExit(f"vm: numba's cache {cache} is empty after compiling on the host, so the VM would compile "
-                         "for longer than its timeout (`python3 dev.py demo -d 5 --no-rerun` says why)")  # fmt: skip
+        raise SystemExit(
+            f"vm: numba's cache {cache} is empty after compiling on the host, so the VM would compile "
+            "for longer than its timeout (`python3 dev.py demo -d 5 --no-rerun` says why)"
+        )
     q = shlex.quote
     # The VM's scratch is a tmpfs on /dev/shm (the host's root, /tmp included, is read-only
     # there). Setting up is all-or-nothing (set -e): a cache not copied would have numba
     # compile in the VM, for longer than the timeout.
     scratch = "/dev/shm/hil"
-    variables = {"NUMBA_CACHE_DIR": f"{scratch}/numba-cache", **NUMBA_ENV, "TMPDIR": scratch, "HOME": f"{scratch}/home",
-                 "HIL_VCAN_ARTIFACTS": str(results / "artifacts"), "HIL_VCAN_REQUIRED": "1"}  # fmt: skip
+    variables = {
+        "NUMBA_CACHE_DIR": f"{scratch}/numba-cache",
+        **NUMBA_ENV,
+        "TMPDIR": scratch,
+        "HOME": f"{scratch}/home",
+        "HIL_VCAN_ARTIFACTS": str(results / "artifacts"),
+        "HIL_VCAN_REQUIRED": "1",
+    }
     (results / "run.sh").write_text(
         f"set -e\nmkdir -p {scratch}/home\ncd {q(str(REPO))}\ncp -r {q(cache)} {scratch}/numba-cache\n"
         + "".join(f"export {k}={q(v)}\n" for k, v in variables.items())
@@ -226,8 +264,10 @@ def main(argv: list[str]) -> int:
     if took >= args.timeout:
         print(f"vm: no result within {args.timeout:.0f} s (console: {WORK / 'console.txt'})", file=sys.stderr)
     else:
-        print(f"vm: the VM stopped without a result after {took:.0f} s (console: {WORK / 'console.txt'})",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"vm: the VM stopped without a result after {took:.0f} s (console: {WORK / 'console.txt'})",
+            file=sys.stderr,
+        )
     return 3
 
 

@@ -67,14 +67,22 @@ def accuracy_runs(
     out = out or Path("runs") / time.strftime("accuracy-%Y%m%d-%H%M%S")
     ensure_folder(out)
     fpath = str(filter_path) if filter_path else None
-    jobs_args = [(sc, fpath, seed, regime, str(out / f"{regime}-seed{seed}"))
-                 for regime in REGIMES for seed in range(1, seeds + 1)]  # fmt: skip
+    jobs_args = [
+        (sc, fpath, seed, regime, str(out / f"{regime}-seed{seed}"))
+        for regime in REGIMES
+        for seed in range(1, seeds + 1)
+    ]
     started = time.monotonic()
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
         results = list(pool.map(one_run, *zip(*jobs_args, strict=True)))
-    report = {"scenario": sc.source, "filter": str(filter_path or "default"), "seeds": seeds,
-              "duration_s": sc.simulation.duration_s, "runs": results,
-              "wall_time_s": time.monotonic() - started}  # fmt: skip
+    report = {
+        "scenario": sc.source,
+        "filter": str(filter_path or "default"),
+        "seeds": seeds,
+        "duration_s": sc.simulation.duration_s,
+        "runs": results,
+        "wall_time_s": time.monotonic() - started,
+    }
     path = out / "accuracy.json"
     path.write_text(jsonout.dumps(report) + "\n", encoding="utf-8")
     return AccuracyRuns(report, path)

@@ -87,9 +87,20 @@ def filter_inputs(n_steps: int) -> dict[str, Any]:
     z = np.array([v for v, _ in zs[:n_steps]], dtype=float)
     q0 = np.asarray(sc.initial.q_orb2b, float)
     x0 = np.concatenate((np.zeros(3), sc.initial.omega_b_rad_s))
-    return {"model": m, "dt": dt, "t_from": t_from, "t_to": times_a, "temp": temps,
-            "is_mag": np.array(is_mag[:n_steps]), "z": z, "env_mid": env_mid, "b_orb": b_orb, "drift": drift,
-            "q0": q0, "x0": x0}  # fmt: skip
+    return {
+        "model": m,
+        "dt": dt,
+        "t_from": t_from,
+        "t_to": times_a,
+        "temp": temps,
+        "is_mag": np.array(is_mag[:n_steps]),
+        "z": z,
+        "env_mid": env_mid,
+        "b_orb": b_orb,
+        "drift": drift,
+        "q0": q0,
+        "x0": x0,
+    }
 
 
 @jit
@@ -117,8 +128,9 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
     def from_python() -> int:  # the Estimator's call pattern: one kernel call per frame
         x, p, q = d["x0"], p0, d["q0"]
         for i in range(n_steps):
-            x, p, q, _, _, _ = kernel.ekf_step(x, p, q, d["t_from"][i], d["t_to"][i], bool(d["is_mag"][i]),
-                                               d["z"][i], d["temp"][i], model)  # fmt: skip
+            x, p, q, _, _, _ = kernel.ekf_step(
+                x, p, q, d["t_from"][i], d["t_to"][i], bool(d["is_mag"][i]), d["z"][i], d["temp"][i], model
+            )
         return n_steps
 
     def filterpy_reference() -> int:
@@ -141,8 +153,12 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
             else:
                 hx, jac = kernel.gyro_model(ekf.x.ravel(), m.gyro_a_inv, d["drift"][i])
                 r = m.r_gyro
-            ekf.update(d["z"][i].reshape(3, 1), HJacobian=lambda _x, j=jac: j, Hx=lambda _x, h=hx: h.reshape(3, 1),
-                       R=np.diag(r))  # fmt: skip
+            ekf.update(
+                d["z"][i].reshape(3, 1),
+                HJacobian=lambda _x, j=jac: j,
+                Hx=lambda _x, h=hx: h.reshape(3, 1),
+                R=np.diag(r),
+            )
         return n_reference
 
     def filterpy_floor() -> int:
@@ -161,10 +177,15 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
 
     ours, python = timed(compiled, repeat), timed(from_python, repeat)
     ref, floor = timed(filterpy_reference, repeat), timed(filterpy_floor, repeat)
-    return {"compiled_loop_steps_s": ours, "python_driven_steps_s": python, "filterpy_steps_s": ref,
-            "filterpy_linear_algebra_only_steps_s": floor,
-            "ratio_compiled": ours["median"] / ref["median"], "ratio_python_driven": python["median"] / ref["median"],
-            "target": "≥ 50× filterpy and ≥ 300,000 steps/s"}  # fmt: skip
+    return {
+        "compiled_loop_steps_s": ours,
+        "python_driven_steps_s": python,
+        "filterpy_steps_s": ref,
+        "filterpy_linear_algebra_only_steps_s": floor,
+        "ratio_compiled": ours["median"] / ref["median"],
+        "ratio_python_driven": python["median"] / ref["median"],
+        "target": "≥ 50× filterpy and ≥ 300,000 steps/s",
+    }
 
 
 # ----------------------------------------------------------------------------- replay
@@ -229,8 +250,12 @@ def tile_capture(src: Path, dst: Path, factor: float) -> int:
         for i in range(n_total):
             base = frames[i % len(frames)]
             shift = (i // len(frames)) * span
-            msg = can.Message(timestamp=base.timestamp + shift, arbitration_id=base.arbitration_id,
-                              is_extended_id=False, data=base.data)  # fmt: skip
+            msg = can.Message(
+                timestamp=base.timestamp + shift,
+                arbitration_id=base.arbitration_id,
+                is_extended_id=False,
+                data=base.data,
+            )
             rec = codec.decode(base.arbitration_id, base.data, msg.timestamp)
             s = seq.get(base.arbitration_id, -1) + 1
             seq[base.arbitration_id] = s & 0xFF
@@ -258,16 +283,25 @@ def bench_growth(
             tile_capture(log, path, f)
         # Peak memory from VmHWM, this process image's own: ru_maxrss carries over the peak
         # of the (much larger, compiling) parent it was forked from.
-        code = ("import sys, time; from hil.app.bench import replay_frames; replay_frames(sys.argv[2]); "
-                "t = time.perf_counter(); n = replay_frames(sys.argv[1]); dt = time.perf_counter() - t; "
-                "hwm = next(ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')).split()[1]; "
-                "print(n, dt, hwm)")  # fmt: skip
+        code = (
+            "import sys, time; from hil.app.bench import replay_frames; replay_frames(sys.argv[2]); "
+            "t = time.perf_counter(); n = replay_frames(sys.argv[1]); dt = time.perf_counter() - t; "
+            "hwm = next(ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')).split()[1]; "
+            "print(n, dt, hwm)"
+        )
         done = subprocess.run(
             [sys.executable, "-c", code, str(path), str(warm)], capture_output=True, text=True, check=True
         )
         n, dt, rss_kb = done.stdout.split()
-        rows.append({"orbits": f, "frames": int(n), "seconds": float(dt), "us_per_frame": float(dt) / int(n) * 1e6,
-                     "peak_rss_mb": int(rss_kb) / 1024})  # fmt: skip
+        rows.append(
+            {
+                "orbits": f,
+                "frames": int(n),
+                "seconds": float(dt),
+                "us_per_frame": float(dt) / int(n) * 1e6,
+                "peak_rss_mb": int(rss_kb) / 1024,
+            }
+        )
     base = next(r for r in rows if r["orbits"] == 1.0)
     for prev, r in zip([None, *rows[:-1]], rows, strict=True):
         r["time_per_frame_vs_1_orbit"] = r["us_per_frame"] / base["us_per_frame"]
@@ -321,7 +355,9 @@ def bench_live(folder: Path, frames_per_s: float = 8000.0) -> dict[str, Any]:
                     delay = wall0 + (msg.timestamp - t0_capture) / speed - time.monotonic()
                     if delay > 0:
                         time.sleep(delay)
-                    tx.send(can.Message(arbitration_id=msg.arbitration_id, data=msg.data, is_extended_id=False))
+                    tx.send(
+                        can.Message(arbitration_id=msg.arbitration_id, data=msg.data, is_extended_id=False)
+                    )
                 wall = time.monotonic() - wall0
                 time.sleep(0.5)  # what is still queued after that was not kept up with
         result: dict[str, Any] = {"frames_sent": len(frames), "sensor_frames_per_s": sensor / wall}
@@ -332,14 +368,22 @@ def bench_live(folder: Path, frames_per_s: float = 8000.0) -> dict[str, Any]:
         lat, age = np.array(node.latencies_s) * 1e3, np.array(node.ages_s) * 1e3
         banked = np.array(node.age_banked)
         tracking_age = age[~banked] if (~banked).any() else age
-        result.update({"received": stats["received"], "filter_updates": est.counts["gyro_updates"]
-                       + est.counts["mag_updates"], "dropped": len(frames) - stats["received"],
-                       "estimates_published": est.published,
-                       "latency_ms_p50": float(np.percentile(lat, 50)), "latency_ms_p99": float(np.percentile(lat, 99)),
-                       "age_ms_p50": float(np.percentile(tracking_age, 50)),
-                       "age_ms_p99": float(np.percentile(tracking_age, 99)),
-                       "age_ms_p99_during_start_up_bank": float(np.percentile(age[banked], 99)) if banked.any() else None,
-                       "late_frames": est.counts["late"]})  # fmt: skip
+        result.update(
+            {
+                "received": stats["received"],
+                "filter_updates": est.counts["gyro_updates"] + est.counts["mag_updates"],
+                "dropped": len(frames) - stats["received"],
+                "estimates_published": est.published,
+                "latency_ms_p50": float(np.percentile(lat, 50)),
+                "latency_ms_p99": float(np.percentile(lat, 99)),
+                "age_ms_p50": float(np.percentile(tracking_age, 50)),
+                "age_ms_p99": float(np.percentile(tracking_age, 99)),
+                "age_ms_p99_during_start_up_bank": float(np.percentile(age[banked], 99))
+                if banked.any()
+                else None,
+                "late_frames": est.counts["late"],
+            }
+        )
         return result
 
     import sys as _sys
@@ -347,8 +391,11 @@ def bench_live(folder: Path, frames_per_s: float = 8000.0) -> dict[str, Any]:
     previous = _sys.getswitchinterval()
     _sys.setswitchinterval(0.0005)  # as the service does: hand the GIL over within 0.5 ms
     try:
-        return {"baseline_counting_listener": one(True), "service": one(False),
-                "target": "every frame filtered, estimates published, no drop, latency p50 and p99 ≤ 1 ms"}  # fmt: skip
+        return {
+            "baseline_counting_listener": one(True),
+            "service": one(False),
+            "target": "every frame filtered, estimates published, no drop, latency p50 and p99 ≤ 1 ms",
+        }
     finally:
         _sys.setswitchinterval(previous)
 
@@ -378,8 +425,10 @@ def bench_startup(repeat: int = 5) -> dict[str, Any]:
 
     with tempfile.TemporaryDirectory() as cache:  # a machine that has never compiled, then the same again
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
-        demo = [wall([*hil, "demo", "-d", "5", "--no-rerun", "--json", "-o", str(Path(".cache/bench/demo"))], env)
-                for _ in range(2)]  # fmt: skip
+        demo = [
+            wall([*hil, "demo", "-d", "5", "--no-rerun", "--json", "-o", str(Path(".cache/bench/demo"))], env)
+            for _ in range(2)
+        ]
     return {
         "import_can_s": import_can,
         "hil_replay_help_s": replay_help,
@@ -413,10 +462,13 @@ def bench_demo(folder: Path, repeat: int = 3) -> dict[str, Any]:
 
     floor = timed(bare_bus, repeat)
     demo = spread(walls)
-    return {"demo_one_orbit_wall_s": demo, "frames_on_the_bus": len(frames),
-            "bare_bus_same_frames_s": len(frames) / floor["median"],
-            "ratio_demo_to_bare_bus": demo["median"] / (len(frames) / floor["median"]),
-            "target": "hil demo for one orbit a few seconds"}  # fmt: skip
+    return {
+        "demo_one_orbit_wall_s": demo,
+        "frames_on_the_bus": len(frames),
+        "bare_bus_same_frames_s": len(frames) / floor["median"],
+        "ratio_demo_to_bare_bus": demo["median"] / (len(frames) / floor["median"]),
+        "target": "hil demo for one orbit a few seconds",
+    }
 
 
 def run_all(
@@ -430,12 +482,14 @@ def run_all(
     folder = Path(".cache/bench")
     results: dict[str, Any] = {"machine": machine()}
     log, blf = make_capture(folder)
-    steps = [("filter", lambda: bench_filter(repeat=3 if quick else 5)),
-             ("replay", lambda: bench_replay(log, blf, repeat=1 if quick else 3)),
-             ("live", lambda: bench_live(folder)),
-             ("growth", lambda: bench_growth(log, folder, (0.25, 1.0, 4.0) if quick else (0.25, 1.0, 4.0, 16.0))),
-             ("startup", bench_startup),
-             ("demo", lambda: bench_demo(folder, repeat=1 if quick else 3))]  # fmt: skip
+    steps = [
+        ("filter", lambda: bench_filter(repeat=3 if quick else 5)),
+        ("replay", lambda: bench_replay(log, blf, repeat=1 if quick else 3)),
+        ("live", lambda: bench_live(folder)),
+        ("growth", lambda: bench_growth(log, folder, (0.25, 1.0, 4.0) if quick else (0.25, 1.0, 4.0, 16.0))),
+        ("startup", bench_startup),
+        ("demo", lambda: bench_demo(folder, repeat=1 if quick else 3)),
+    ]
     for name, fn in steps:
         say(f"{name} …")
         results[name] = fn()
@@ -447,5 +501,11 @@ def machine() -> dict[str, Any]:
     import os
     import platform
 
-    return {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
-            "processor": platform.processor(), "numpy": np.__version__, "python_can": can.__version__}  # fmt: skip
+    return {
+        "python": platform.python_version(),
+        "cpus": os.cpu_count(),
+        "platform": platform.platform(),
+        "processor": platform.processor(),
+        "numpy": np.__version__,
+        "python_can": can.__version__,
+    }

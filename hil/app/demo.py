@@ -39,7 +39,14 @@ def demo(
     out = out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
     warm = warm_start_from_truth(sc) if warm_start else None
     with StopRequested() as stop:
-        result = run_in_process(sc, cfg, out, warm_start=warm, rerun_target="file" if rerun else None,
-                                should_stop=stop, on_progress=on_progress)  # fmt: skip
+        result = run_in_process(
+            sc,
+            cfg,
+            out,
+            warm_start=warm,
+            rerun_target="file" if rerun else None,
+            should_stop=stop,
+            on_progress=on_progress,
+        )
     summary = write_summary(result, sc, cfg, "warm" if warm else "cold")
     return Demo(summary, out, result.emulation.mission_time_s, stop.signal_name if stop.requested else None)

@@ -71,6 +71,13 @@ def emulate(
         # A run that ends inside a bus-off window (its duration, a signal, an error) leaves the
         # link up again.
         with StopRequested() as stop, bus_off:
-            summary = run_on_bus(emulator, bus, sc.simulation.duration_s, speed=pace, recorder=recorder,
-                                 should_stop=stop, on_progress=progress)  # fmt: skip
+            summary = run_on_bus(
+                emulator,
+                bus,
+                sc.simulation.duration_s,
+                speed=pace,
+                recorder=recorder,
+                should_stop=stop,
+                on_progress=progress,
+            )
     return Emulation(summary, record, truth_csv, stop.signal_name if stop.requested else None)

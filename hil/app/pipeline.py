@@ -48,8 +48,14 @@ class RunFiles:
     @classmethod
     def in_folder(cls, folder: Path, capture_name: str = "capture.log") -> RunFiles:
         capture = folder / capture_name
-        return cls(folder, capture, truth_paths(capture)[0], folder / "estimates.csv", folder / "run.rrd",
-                   folder / "summary.json")  # fmt: skip
+        return cls(
+            folder,
+            capture,
+            truth_paths(capture)[0],
+            folder / "estimates.csv",
+            folder / "run.rrd",
+            folder / "summary.json",
+        )
 
 
 @dataclass
@@ -63,8 +69,14 @@ class RunResult:
     extra: dict[str, object] = field(default_factory=dict)
 
 
-def warm_start_near(t_s: float, q_true: np.ndarray, omega_true_rad_s: np.ndarray, offset_deg: float = 10.0,
-                    rate_offset_deg_s: float = 0.05, seed: int = 0) -> WarmStart:  # fmt: skip
+def warm_start_near(
+    t_s: float,
+    q_true: np.ndarray,
+    omega_true_rad_s: np.ndarray,
+    offset_deg: float = 10.0,
+    rate_offset_deg_s: float = 0.05,
+    seed: int = 0,
+) -> WarmStart:
     """An estimate ``offset_deg`` from the truth at ``t_s`` about a random axis, and the rate
     ``rate_offset_deg_s`` off on every axis, with a covariance to match."""
     from hil.physics.quaternion import quat_from_axis_angle, quat_mul
@@ -132,9 +144,14 @@ def run_in_process(
                 recorder.drain()
 
         emulation = run_on_bus(
-            Emulator(sc, codec, truth_writer=truth_writer), emu_bus, sc.simulation.duration_s,
-            should_stop=should_stop, on_progress=on_progress, after_send=(estimate,), on_sent=recorder.sent,
-        )  # fmt: skip
+            Emulator(sc, codec, truth_writer=truth_writer),
+            emu_bus,
+            sc.simulation.duration_s,
+            should_stop=should_stop,
+            on_progress=on_progress,
+            after_send=(estimate,),
+            on_sent=recorder.sent,
+        )
         estimate(final=True)
         recorder.drain()
         emulation.recorded = recorder.count

@@ -52,8 +52,12 @@ def reliability(
     fz = fuzz(fuzzed, cfg, random_frames)
     start, end = window_s
     results = fault_table(sc, cfg, duration_s=duration, start_s=start, end_s=end)
-    report = {"random_frames": dataclasses.asdict(fz), "faults": [dataclasses.asdict(r) for r in results],
-              "window_s": [start, end], "duration_s": duration}  # fmt: skip
+    report = {
+        "random_frames": dataclasses.asdict(fz),
+        "faults": [dataclasses.asdict(r) for r in results],
+        "window_s": [start, end],
+        "duration_s": duration,
+    }
     path = out / "faults.json"
     path.write_text(jsonout.dumps(report) + "\n")
     return Reliability(fz, results, (start, end), duration, path)

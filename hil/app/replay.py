@@ -110,7 +110,9 @@ def replay_capture(
             stack.enter_context(rerun)
         collector, csv_sink = RowCollector(), stack.enter_context(CsvSink(out / "estimates.csv"))
         warm = _warm_from_truth(truth) if warm_start and truth is not None else None
-        estimator = Estimator(cfg, warm_start=warm, sinks=[collector, csv_sink] + ([rerun.rows] if rerun else []))
+        estimator = Estimator(
+            cfg, warm_start=warm, sinks=[collector, csv_sink] + ([rerun.rows] if rerun else [])
+        )
         bus = stack.enter_context(open_bus(bus_config)) if bus_config is not None else None
         node = EstimatorNode(codec, estimator, publish=bus.send if bus else None, rerun=rerun)
         with StopRequested() as stop:
@@ -127,8 +129,15 @@ def replay_capture(
         "files": {"estimates": str(out / "estimates.csv"), "rrd": str(out / "run.rrd") if rerun else None},
     }
     (out / "summary.json").write_text(jsonout.dumps(summary) + "\n", encoding="utf-8")
-    return Replay(summary, frames, len(rows), node.estimator.published, acc.as_dict() if acc else None, out,
-                  stop.signal_name if stop.requested else None)  # fmt: skip
+    return Replay(
+        summary,
+        frames,
+        len(rows),
+        node.estimator.published,
+        acc.as_dict() if acc else None,
+        out,
+        stop.signal_name if stop.requested else None,
+    )
 
 
 def _warm_from_truth(truth: dict[str, np.ndarray]) -> WarmStart:

@@ -74,8 +74,11 @@ class TruthInMemory:
 
     def truth(self) -> dict[str, np.ndarray]:
         a = np.array(self.rows)
-        return {"t_s": a[:, 0], **{f"q{i}": a[:, 1 + i] for i in range(4)},
-                **{f"omega_{x}_rad_s": a[:, 5 + i] for i, x in enumerate("xyz")}}  # fmt: skip
+        return {
+            "t_s": a[:, 0],
+            **{f"q{i}": a[:, 1 + i] for i in range(4)},
+            **{f"omega_{x}_rad_s": a[:, 5 + i] for i, x in enumerate("xyz")},
+        }
 
 
 def run_case(sc: Scenario, cfg: FilterConfig, codec: Codec) -> tuple[np.ndarray, dict[str, np.ndarray], dict]:
@@ -94,8 +97,11 @@ def run_case(sc: Scenario, cfg: FilterConfig, codec: Codec) -> tuple[np.ndarray,
             batch = []
     if batch:
         _feed(est, rx, frames_to_block(batch))
-    counts = {**{k: v for k, v in rx.stats.as_dict()["rejected"].items()},
-              **{f"lost_{k}": v for k, v in rx.stats.lost.items()}, **dict(est.counts)}  # fmt: skip
+    counts = {
+        **{k: v for k, v in rx.stats.as_dict()["rejected"].items()},
+        **{f"lost_{k}": v for k, v in rx.stats.lost.items()},
+        **dict(est.counts),
+    }
     return rows.array(), tap.truth(), counts
 
 
@@ -123,12 +129,25 @@ def compare(
         recovery = math.nan
     else:
         recovery = float(t[off[-1] + 1] - end_s)
-    return CaseResult(name, float(err[late].mean()), float(errc[(tc >= duration_s * 2 / 3)].mean()),
-                      float(err[during].max()) if during.any() else math.nan, recovery, faulted[2])  # fmt: skip
+    return CaseResult(
+        name,
+        float(err[late].mean()),
+        float(errc[(tc >= duration_s * 2 / 3)].mean()),
+        float(err[during].max()) if during.any() else math.nan,
+        recovery,
+        faulted[2],
+    )
 
 
-def fault_table(sc: Scenario, cfg: FilterConfig, *, duration_s: float = 900.0, start_s: float = 300.0,
-                end_s: float = 420.0, on_case: Callable[[str], None] | None = None) -> list[CaseResult]:  # fmt: skip
+def fault_table(
+    sc: Scenario,
+    cfg: FilterConfig,
+    *,
+    duration_s: float = 900.0,
+    start_s: float = 300.0,
+    end_s: float = 420.0,
+    on_case: Callable[[str], None] | None = None,
+) -> list[CaseResult]:
     codec = Codec.load()
     base = with_overrides(dataclasses.replace(sc, faults=()), simulation={"duration_s": duration_s})
     clean = run_case(base, cfg, codec)
@@ -173,16 +192,26 @@ def fuzz(sc: Scenario, cfg: FilterConfig, n_random: int = 1_000_000, seed: int =
     stamps = rng.uniform(good.timestamp_s[0], good.timestamp_s[-1], n_random)
     ts = np.concatenate((good.timestamp_s, stamps))
     order = np.argsort(ts, kind="stable")
-    block = FrameBlock(ts[order], np.concatenate((good.ids, ids))[order], np.concatenate((good.dlc, dlc))[order],
-                       np.zeros(len(ts), dtype=np.int64), np.concatenate((good.data, data))[order])  # fmt: skip
+    block = FrameBlock(
+        ts[order],
+        np.concatenate((good.ids, ids))[order],
+        np.concatenate((good.dlc, dlc))[order],
+        np.zeros(len(ts), dtype=np.int64),
+        np.concatenate((good.data, data))[order],
+    )
     rows = RowCollector()
     est = Estimator(cfg, warm_start=warm_start_from_truth(sc, seed=3), sinks=[rows])
     rx = Receiver(codec)
     crashes = 0
     start = time.perf_counter()
     for i in range(0, len(block), 4096):
-        part = FrameBlock(block.timestamp_s[i : i + 4096], block.ids[i : i + 4096], block.dlc[i : i + 4096],
-                          block.flags[i : i + 4096], block.data[i : i + 4096])  # fmt: skip
+        part = FrameBlock(
+            block.timestamp_s[i : i + 4096],
+            block.ids[i : i + 4096],
+            block.dlc[i : i + 4096],
+            block.flags[i : i + 4096],
+            block.data[i : i + 4096],
+        )
         try:
             _feed(est, rx, part)
         except Exception:  # counting crashes is the point
@@ -191,5 +220,15 @@ def fuzz(sc: Scenario, cfg: FilterConfig, n_random: int = 1_000_000, seed: int =
     r = rows.array()
     bank_finite = all(np.all(np.isfinite(h.x)) and np.all(np.isfinite(h.p)) for h in est.bank)
     s = rx.stats
-    return FuzzResult(n_random, len(good), s.received, s.accepted, dict(s.rejected), crashes,
-                      int((~np.isfinite(r)).any(axis=1).sum()), bank_finite, dict(est.counts), seconds)  # fmt: skip
+    return FuzzResult(
+        n_random,
+        len(good),
+        s.received,
+        s.accepted,
+        dict(s.rejected),
+        crashes,
+        int((~np.isfinite(r)).any(axis=1).sum()),
+        bank_finite,
+        dict(est.counts),
+        seconds,
+    )

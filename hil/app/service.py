@@ -78,8 +78,10 @@ def run_service(
         listeners: list[can.Listener] = [node] + ([writer] if writer else [])
         sys.setswitchinterval(0.0005)  # the Notifier thread gets the GIL within 0.5 ms of a frame
         live = stack.enter_context(ReopeningBus(bus_config, listeners, say=say))
-        say(f"listening on {bus_config['interface']}:{bus_config.get('channel')} (filter {cfg.source}); "
-            "Ctrl-C to stop")  # fmt: skip
+        say(
+            f"listening on {bus_config['interface']}:{bus_config.get('channel')} (filter {cfg.source}); "
+            "Ctrl-C to stop"
+        )
         started = time.monotonic()
 
         def done() -> bool:

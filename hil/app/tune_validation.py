@@ -35,21 +35,38 @@ def scenarios() -> list[tuple[str, str, Scenario, Scenario]]:
     """(name, description, what the filter is told, the truth)."""
     seed = load_scenario(SEED_SCENARIO)
     period = seed.orbit.period_s
-    noisy = with_overrides(seed, simulation={"duration_s": period, "seed": 21},
-                           gyro={"rate_hz": 5.0, "noise_rad_s": 3 * seed.gyro.noise_rad_s},
-                           mag={"rate_hz": 5.0, "noise_ut": 2 * seed.mag.noise_ut, "phase_s": 0.1})  # fmt: skip
-    fast = with_overrides(seed, simulation={"duration_s": 0.3 * period, "seed": 22},
-                          gyro={"rate_hz": 50.0, "noise_rad_s": 0.5 * seed.gyro.noise_rad_s},
-                          mag={"rate_hz": 50.0, "noise_ut": 0.5 * seed.mag.noise_ut, "phase_s": 0.01})  # fmt: skip
+    noisy = with_overrides(
+        seed,
+        simulation={"duration_s": period, "seed": 21},
+        gyro={"rate_hz": 5.0, "noise_rad_s": 3 * seed.gyro.noise_rad_s},
+        mag={"rate_hz": 5.0, "noise_ut": 2 * seed.mag.noise_ut, "phase_s": 0.1},
+    )
+    fast = with_overrides(
+        seed,
+        simulation={"duration_s": 0.3 * period, "seed": 22},
+        gyro={"rate_hz": 50.0, "noise_rad_s": 0.5 * seed.gyro.noise_rad_s},
+        mag={"rate_hz": 50.0, "noise_ut": 0.5 * seed.mag.noise_ut, "phase_s": 0.01},
+    )
     return [
-        ("seed", "the study's: 10 Hz, σ_ω 1.85 mrad/s, σ_B 0.88 µT; the filter's model exact",
-         with_overrides(seed, simulation={"duration_s": period, "seed": 20}),
-         with_overrides(seed, simulation={"duration_s": period, "seed": 20})),
-        ("noisy-slow", "5 Hz, σ_ω ×3, σ_B ×2; centre of pressure off", noisy,
-         with_overrides(noisy, aero={"cop_offset_b_m": COP_ACTUAL_M})),
-        ("fast-quiet", "50 Hz, σ_ω and σ_B ×½, 0.3 orbit; centre of pressure off, J2", fast,
-         with_overrides(fast, aero={"cop_offset_b_m": COP_ACTUAL_M}, orbit={"j2": True})),
-    ]  # fmt: skip
+        (
+            "seed",
+            "the study's: 10 Hz, σ_ω 1.85 mrad/s, σ_B 0.88 µT; the filter's model exact",
+            with_overrides(seed, simulation={"duration_s": period, "seed": 20}),
+            with_overrides(seed, simulation={"duration_s": period, "seed": 20}),
+        ),
+        (
+            "noisy-slow",
+            "5 Hz, σ_ω ×3, σ_B ×2; centre of pressure off",
+            noisy,
+            with_overrides(noisy, aero={"cop_offset_b_m": COP_ACTUAL_M}),
+        ),
+        (
+            "fast-quiet",
+            "50 Hz, σ_ω and σ_B ×½, 0.3 orbit; centre of pressure off, J2",
+            fast,
+            with_overrides(fast, aero={"cop_offset_b_m": COP_ACTUAL_M}, orbit={"j2": True}),
+        ),
+    ]
 
 
 def write_scenario(sc: Scenario, path: Path) -> Path:
@@ -59,7 +76,10 @@ def write_scenario(sc: Scenario, path: Path) -> Path:
 
 
 def simulate(sc: Scenario, capture: Path) -> None:
-    with TruthWriter(truth_paths(capture)[0], truth_metadata(sc)) as truth_writer, SafeWriter(capture) as writer:
+    with (
+        TruthWriter(truth_paths(capture)[0], truth_metadata(sc)) as truth_writer,
+        SafeWriter(capture) as writer,
+    ):
         for _, msgs in Emulator(sc, Codec.load(), truth_writer=truth_writer).frames(
             sc.simulation.duration_s, 1e9
         ):
@@ -89,12 +109,23 @@ def main(out: Path = Path("runs/tune-validation"), grid_points: int = 7, max_eva
         judged = tune.Objective([with_truth], cfg, "armse").evaluation(
             (math.log10(by_nll.q_att_per_s), math.log10(by_nll.q_rate_per_s))
         )
-        row = {"scenario": name, "description": description,
-               "armse_tuned": {"q_att_per_s": by_armse.q_att_per_s, "q_rate_per_s": by_armse.q_rate_per_s,
-                               "armse": by_armse.armse},
-               "nll_tuned": {"q_att_per_s": by_nll.q_att_per_s, "q_rate_per_s": by_nll.q_rate_per_s,
-                             "armse": judged.armse, "nll": by_nll.nll},
-               "ratio": judged.armse / by_armse.armse, "wall_time_s": round(time.monotonic() - started, 1)}  # fmt: skip
+        row = {
+            "scenario": name,
+            "description": description,
+            "armse_tuned": {
+                "q_att_per_s": by_armse.q_att_per_s,
+                "q_rate_per_s": by_armse.q_rate_per_s,
+                "armse": by_armse.armse,
+            },
+            "nll_tuned": {
+                "q_att_per_s": by_nll.q_att_per_s,
+                "q_rate_per_s": by_nll.q_rate_per_s,
+                "armse": judged.armse,
+                "nll": by_nll.nll,
+            },
+            "ratio": judged.armse / by_armse.armse,
+            "wall_time_s": round(time.monotonic() - started, 1),
+        }
         rows.append(row)
         print(json.dumps(row), file=sys.stderr, flush=True)
     (out / "tune-validation.json").write_text(jsonout.dumps(rows) + "\n", encoding="utf-8")
@@ -103,13 +134,17 @@ def main(out: Path = Path("runs/tune-validation"), grid_points: int = 7, max_eva
 
 
 def format_table(rows: list[dict]) -> str:
-    lines = ["| scenario | armse-tuned Qq, Qω | its ARMSE | nll-tuned Qq, Qω (truth unseen) | its ARMSE | ratio |",
-             "|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "| scenario | armse-tuned Qq, Qω | its ARMSE | nll-tuned Qq, Qω (truth unseen) | its ARMSE | ratio |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in rows:
         a, n = r["armse_tuned"], r["nll_tuned"]
-        lines.append(f"| {r['scenario']}: {r['description']} | {a['q_att_per_s']:.2e}, {a['q_rate_per_s']:.2e} | "
-                     f"{a['armse']:.4g} | {n['q_att_per_s']:.2e}, {n['q_rate_per_s']:.2e} | {n['armse']:.4g} | "
-                     f"{r['ratio']:.2f} |")  # fmt: skip
+        lines.append(
+            f"| {r['scenario']}: {r['description']} | {a['q_att_per_s']:.2e}, {a['q_rate_per_s']:.2e} | "
+            f"{a['armse']:.4g} | {n['q_att_per_s']:.2e}, {n['q_rate_per_s']:.2e} | {n['armse']:.4g} | "
+            f"{r['ratio']:.2f} |"
+        )
     return "\n".join(lines)
 
 

@@ -79,10 +79,14 @@ def tune_captures(
     results = tune.tune_sequence(scored, methods, grid_points, max_evals)
     winner = min(results, key=lambda r: r.best.objective(objective))
     out = ensure_folder(out or Path("runs") / time.strftime("tune-%Y%m%d-%H%M%S"))
-    comment = (f"Tuned by `hil tune --objective {objective}` ({winner.method}) over "
-               + ", ".join(str(c) for c in captures) + f"\nfrom {cfg.source}")  # fmt: skip
-    text = tune.filter_toml(read_toml(filter_path), filter_path.parent, winner.best.q_att_per_s,
-                            winner.best.q_rate_per_s, comment)  # fmt: skip
+    comment = (
+        f"Tuned by `hil tune --objective {objective}` ({winner.method}) over "
+        + ", ".join(str(c) for c in captures)
+        + f"\nfrom {cfg.source}"
+    )
+    text = tune.filter_toml(
+        read_toml(filter_path), filter_path.parent, winner.best.q_att_per_s, winner.best.q_rate_per_s, comment
+    )
     (out / "filter.toml").write_text(text, encoding="utf-8")
     summary = {
         "objective": objective,
@@ -100,5 +104,12 @@ def tune_captures(
 
 def _method_row(r: tune.MethodResult) -> dict[str, object]:
     b = r.best
-    return {"method": r.method, "q_att_per_s": b.q_att_per_s, "q_rate_per_s": b.q_rate_per_s, "armse": b.armse,
-            "nll": b.nll, "convergence_time_s": b.convergence_time_s, "evaluations": len(r.path)}  # fmt: skip
+    return {
+        "method": r.method,
+        "q_att_per_s": b.q_att_per_s,
+        "q_rate_per_s": b.q_rate_per_s,
+        "armse": b.armse,
+        "nll": b.nll,
+        "convergence_time_s": b.convergence_time_s,
+        "evaluations": len(r.path),
+    }

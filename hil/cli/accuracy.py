@@ -19,11 +19,19 @@ from hil.cli.common import add_scenario_arguments, scenario_from_args
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser("accuracy", help="accuracy over random seeds, warm and cold start", description=__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p = sub.add_parser(
+        "accuracy",
+        help="accuracy over random seeds, warm and cold start",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_scenario_arguments(p, faults=False)
-    p.add_argument("-f", "--filter", type=Path,
-                   help="filter file (default: filters/seed.toml, or for another scenario its own model)")  # fmt: skip
+    p.add_argument(
+        "-f",
+        "--filter",
+        type=Path,
+        help="filter file (default: filters/seed.toml, or for another scenario its own model)",
+    )
     p.add_argument("-n", "--seeds", type=int, default=10, help="number of seeds (default 10)")
     p.add_argument(
         "-j", "--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs (default: all cores)"
@@ -61,22 +69,28 @@ def format_report(results: list[dict]) -> str:
             "warm start (10° and 0.05 deg/s per axis from the truth):",
             "| seed | convergence, s | ⟨σ_q⟩ | ⟨σ_ω⟩, deg/s | attitude error RMS, deg | ARMSE |",
             "|---|---|---|---|---|---|",
-            *(f"| {r['seed']} | {r['convergence_time_s']:.1f} | {r['sigma_q']:.5f} | {r['sigma_w_deg_s']:.5f} "
-              f"| {r['attitude_error_deg']['rms']:.3f} | {r['armse']:.5f} |" for r in warm),
+            *(
+                f"| {r['seed']} | {r['convergence_time_s']:.1f} | {r['sigma_q']:.5f} | {r['sigma_w_deg_s']:.5f} "
+                f"| {r['attitude_error_deg']['rms']:.3f} | {r['armse']:.5f} |"
+                for r in warm
+            ),
             f"| **mean** | **{_mean(warm, 'convergence_time_s'):.1f}** | **{_mean(warm, 'sigma_q'):.5f}** | "
             f"**{_mean(warm, 'sigma_w_deg_s'):.5f}** | | |",
             "| study | 250 | 0.008 | 0.039 | | |",
             f"worst seed: {worst['seed']} (convergence {worst['convergence_time_s']:.1f} s)",
             "",
-        ]  # fmt: skip
+        ]
     if cold:
         lines += [
             "cold start (random true attitude, filter initialised from the first measurements):",
             "| seed | time to < 2° for good, s | ⟨σ_q⟩ | ⟨σ_ω⟩, deg/s | attitude error RMS, deg |",
             "|---|---|---|---|---|",
-            *(f"| {r['seed']} | {r['convergence_time_s']:.1f} | {r['sigma_q']:.5f} | {r['sigma_w_deg_s']:.5f} "
-              f"| {r['attitude_error_deg']['rms']:.3f} |" for r in cold),
+            *(
+                f"| {r['seed']} | {r['convergence_time_s']:.1f} | {r['sigma_q']:.5f} | {r['sigma_w_deg_s']:.5f} "
+                f"| {r['attitude_error_deg']['rms']:.3f} |"
+                for r in cold
+            ),
             f"| **mean** | **{_mean(cold, 'convergence_time_s'):.1f}** | **{_mean(cold, 'sigma_q'):.5f}** | "
             f"**{_mean(cold, 'sigma_w_deg_s'):.5f}** | |",
-        ]  # fmt: skip
+        ]
     return "\n".join(lines)

@@ -52,28 +52,41 @@ def format_table(r: dict) -> str:
     ]
     for fmt in ("log", "blf"):
         x = rp[fmt]
-        lines.append(f"| replay, one orbit `.{fmt}`, read + decode + filter, frames/s | LogReader only reading: "
-                     f"{_r(x['read_only_frames_s'])} | {_r(x['replay_frames_s'])} | {100 * x['ratio']:.0f} % "
-                     "| ≥ 100,000 and ≥ 40 % |")  # fmt: skip
-    lines.append(f"| live, virtual bus, {svc['sensor_frames_per_s']:,.0f} sensor frames/s | counting listener: "
-                 f"{base['received']:,} of {base['frames_sent']:,} received | {svc['received']:,} of "
-                 f"{svc['frames_sent']:,} received, {svc['filter_updates']:,} updates, {svc['dropped']} dropped, "
-                 f"in-node latency p50 {svc['latency_ms_p50']:.3f} ms, p99 {svc['latency_ms_p99']:.3f} ms; "
-                 f"frame age at estimate, tracking, p50 {svc['age_ms_p50']:.2f} ms, p99 {svc['age_ms_p99']:.2f} ms "
-                 f"(p99 {svc['age_ms_p99_during_start_up_bank'] or 0:.0f} ms while the 8-filter start-up bank runs) | | "
-                 "no drop, p50 and p99 ≤ 1 ms |")  # fmt: skip
-    growth = ", ".join(f"{row['orbits']:g}: {row['us_per_frame']:.1f} µs/frame ({row['time_per_frame_vs_1_orbit']:.2f}×"
-                       + (f", the added frames {row['marginal_us_per_frame']:.1f}" if "marginal_us_per_frame" in row else "")
-                       + f"), {row['peak_rss_mb']:.0f} MB" for row in g["rows"])  # fmt: skip
+        lines.append(
+            f"| replay, one orbit `.{fmt}`, read + decode + filter, frames/s | LogReader only reading: "
+            f"{_r(x['read_only_frames_s'])} | {_r(x['replay_frames_s'])} | {100 * x['ratio']:.0f} % "
+            "| ≥ 100,000 and ≥ 40 % |"
+        )
+    lines.append(
+        f"| live, virtual bus, {svc['sensor_frames_per_s']:,.0f} sensor frames/s | counting listener: "
+        f"{base['received']:,} of {base['frames_sent']:,} received | {svc['received']:,} of "
+        f"{svc['frames_sent']:,} received, {svc['filter_updates']:,} updates, {svc['dropped']} dropped, "
+        f"in-node latency p50 {svc['latency_ms_p50']:.3f} ms, p99 {svc['latency_ms_p99']:.3f} ms; "
+        f"frame age at estimate, tracking, p50 {svc['age_ms_p50']:.2f} ms, p99 {svc['age_ms_p99']:.2f} ms "
+        f"(p99 {svc['age_ms_p99_during_start_up_bank'] or 0:.0f} ms while the 8-filter start-up bank runs) | | "
+        "no drop, p50 and p99 ≤ 1 ms |"
+    )
+    growth = ", ".join(
+        f"{row['orbits']:g}: {row['us_per_frame']:.1f} µs/frame ({row['time_per_frame_vs_1_orbit']:.2f}×"
+        + (f", the added frames {row['marginal_us_per_frame']:.1f}" if "marginal_us_per_frame" in row else "")
+        + f"), {row['peak_rss_mb']:.0f} MB"
+        for row in g["rows"]
+    )
     lines.append(
         f"| replay cost per frame and peak memory by orbits | 1 orbit | {growth} | | linear ±10 %, flat |"
     )
-    lines.append(f"| start-up, `hil replay --help` | `import can`: {st['import_can_s']['median']:.2f} s | "
-                 f"{st['hil_replay_help_s']['median']:.2f} s | | < 1 s |")  # fmt: skip
-    lines.append(f"| `hil demo -d 5`, first run (empty compile cache) and second | | {st['demo_5s_first_s']:.1f} s, "
-                 f"{st['demo_5s_second_s']:.1f} s | | no compile on the second |")  # fmt: skip
+    lines.append(
+        f"| start-up, `hil replay --help` | `import can`: {st['import_can_s']['median']:.2f} s | "
+        f"{st['hil_replay_help_s']['median']:.2f} s | | < 1 s |"
+    )
+    lines.append(
+        f"| `hil demo -d 5`, first run (empty compile cache) and second | | {st['demo_5s_first_s']:.1f} s, "
+        f"{st['demo_5s_second_s']:.1f} s | | no compile on the second |"
+    )
     d = dm["demo_one_orbit_wall_s"]
-    lines.append(f"| `hil demo`, one orbit, wall | the same {dm['frames_on_the_bus']:,} frames node to node on the bare "
-                 f"virtual bus: {dm['bare_bus_same_frames_s']:.1f} s | {d['median']:.1f} s ({d['min']:.1f}–{d['max']:.1f}) "
-                 f"| {dm['ratio_demo_to_bare_bus']:.1f}× | a few seconds |")  # fmt: skip
+    lines.append(
+        f"| `hil demo`, one orbit, wall | the same {dm['frames_on_the_bus']:,} frames node to node on the bare "
+        f"virtual bus: {dm['bare_bus_same_frames_s']:.1f} s | {d['median']:.1f} s ({d['min']:.1f}–{d['max']:.1f}) "
+        f"| {dm['ratio_demo_to_bare_bus']:.1f}× | a few seconds |"
+    )
     return "\n".join(lines)

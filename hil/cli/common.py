@@ -109,7 +109,9 @@ def speed_arg(text: str) -> float:
 
 
 @contextlib.contextmanager
-def progress_bar(total_s: float, desc: str, *, shown: bool = True) -> Iterator[Callable[[float], None] | None]:
+def progress_bar(
+    total_s: float, desc: str, *, shown: bool = True
+) -> Iterator[Callable[[float], None] | None]:
     """A mission-time progress bar on stderr (only on a terminal), from the first update on
     (an error while the run is set up is then the only line), closed on exit. Yields its
     update(t_s), or None when not ``shown``."""

@@ -18,8 +18,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.add_argument(
         "-o", "--out", type=Path, required=True, help="capture to write: .log, .blf, .asc, .csv, .trc"
     )
-    p.add_argument("--base-time", type=float, default=0.0, metavar="S",
-                   help="frame timestamps are S + t_s (default 0)")  # fmt: skip
+    p.add_argument(
+        "--base-time", type=float, default=0.0, metavar="S", help="frame timestamps are S + t_s (default 0)"
+    )
     p.set_defaults(func=run)
 
 

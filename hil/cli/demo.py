@@ -16,8 +16,12 @@ from hil.io import jsonout
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser("demo", help="emulator and estimator together on the in-process virtual bus",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p = sub.add_parser(
+        "demo",
+        help="emulator and estimator together on the in-process virtual bus",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_scenario_arguments(p)
     p.add_argument(
         "-f",
@@ -42,13 +46,16 @@ def run(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
     cfg = filter_from_args(args)
     with progress_bar(sc.simulation.duration_s, "demo", shown=not args.json) as update:
-        result = demo(sc, cfg, out=args.out, warm_start=args.warm_start, rerun=not args.no_rerun,
-                      on_progress=update)  # fmt: skip
+        result = demo(
+            sc, cfg, out=args.out, warm_start=args.warm_start, rerun=not args.no_rerun, on_progress=update
+        )
     summary = result.summary
     print(jsonout.dumps(summary) if args.json else format_table(summary, result.folder))
     if result.stopped_by:
-        print(f"hil demo: stopped by {result.stopped_by} at {result.mission_time_s:.0f} s; files closed",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"hil demo: stopped by {result.stopped_by} at {result.mission_time_s:.0f} s; files closed",
+            file=sys.stderr,
+        )
     lst = summary["bus"]["listener"]
     return 0 if not lst["rejected"] and not lst["lost"] else 1
 

@@ -53,7 +53,9 @@ def run(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
     config = bus_config_from_args(args)
     with progress_bar(sc.simulation.duration_s, "emulate") as update:
-        result = emulate(sc, config, speed=args.speed, record=args.record, truth_csv=args.truth, on_progress=update)
+        result = emulate(
+            sc, config, speed=args.speed, record=args.record, truth_csv=args.truth, on_progress=update
+        )
     if result.stopped_by:
         print(f"hil emulate: stopped by {result.stopped_by}; files closed", file=sys.stderr)
     print(format_summary(result.summary, result.capture, result.truth))

@@ -21,8 +21,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.add_argument(
         "-f", "--filter", type=Path, default=DEFAULT_FILTER, help="filter file (default: filters/seed.toml)"
     )
-    p.add_argument("--rerun", default="file", metavar="TARGET",
-                   help="save:PATH, spawn, connect:URL or none (default: run.rrd in the output folder)")  # fmt: skip
+    p.add_argument(
+        "--rerun",
+        default="file",
+        metavar="TARGET",
+        help="save:PATH, spawn, connect:URL or none (default: run.rrd in the output folder)",
+    )
     p.add_argument(
         "-r", "--record", type=Path, metavar="PATH", help="record the traffic (by extension: .log, .blf, ...)"
     )
@@ -42,13 +46,22 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = load_filter(args.filter)
     config = bus_config_from_args(args)
-    served = run_service(cfg, config, out=args.out, record=args.record, rerun_target=args.rerun,
-                         duration_s=args.duration, say=say)  # fmt: skip
+    served = run_service(
+        cfg,
+        config,
+        out=args.out,
+        record=args.record,
+        rerun_target=args.rerun,
+        duration_s=args.duration,
+        say=say,
+    )
     stats = served.stats
     rejected = ", ".join(f"{k} {v}" for k, v in stats["rejected"].items()) or "none"
     lost = ", ".join(f"{k} {v}" for k, v in stats["lost"].items()) or "none"
-    print(f"received {stats['received']} frames, accepted {stats['accepted']}, rejected: {rejected}; lost: {lost}; "
-          f"published {stats['estimates_published']} estimates -> {served.folder}/stats.json")  # fmt: skip
+    print(
+        f"received {stats['received']} frames, accepted {stats['accepted']}, rejected: {rejected}; lost: {lost}; "
+        f"published {stats['estimates_published']} estimates -> {served.folder}/stats.json"
+    )
     return 0
 
 

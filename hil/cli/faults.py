@@ -19,15 +19,25 @@ from hil.cli.common import add_scenario_arguments, filter_from_args, positive_fl
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser("faults", help="reliability figures: random frames and injected faults", description=__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p = sub.add_parser(
+        "faults",
+        help="reliability figures: random frames and injected faults",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_scenario_arguments(p, faults=False)
     p.add_argument("-f", "--filter", type=Path, help="filter file (default: filters/seed.toml)")
     p.add_argument(
         "-n", "--random-frames", type=int, default=1_000_000, help="random frames (default 1,000,000)"
     )
-    p.add_argument("--window", type=positive_float, nargs=2, default=(300.0, 420.0), metavar=("START", "END"),
-                   help="the fault's window, mission s (default 300 420)")  # fmt: skip
+    p.add_argument(
+        "--window",
+        type=positive_float,
+        nargs=2,
+        default=(300.0, 420.0),
+        metavar=("START", "END"),
+        help="the fault's window, mission s (default 300 420)",
+    )
     p.add_argument("-o", "--out", type=Path, help="output folder (default: runs/faults-<date>-<time>)")
     p.set_defaults(func=run, duration=None)
 
@@ -41,8 +51,14 @@ def run(args: argparse.Namespace) -> int:
 
     sc = scenario_from_args(args)
     cfg = filter_from_args(args)
-    done = reliability(sc, cfg, random_frames=args.random_frames, window_s=tuple(args.window),
-                       duration_s=args.duration, out=args.out)  # fmt: skip
+    done = reliability(
+        sc,
+        cfg,
+        random_frames=args.random_frames,
+        window_s=tuple(args.window),
+        duration_s=args.duration,
+        out=args.out,
+    )
     fz = done.fuzz
     lines = [
         f"random frames: {fz.random_frames:,} among {fz.sensor_frames:,} of the boards' in {fz.seconds:.1f} s: "
@@ -59,8 +75,10 @@ def run(args: argparse.Namespace) -> int:
         f"{'fault':34} {'error after, deg':>17} {'clean, deg':>11} {'max during':>11} {'recovery, s':>12}"
     )
     for r in done.faults:
-        lines.append(f"{r.name:34} {r.error_after_deg:17.3f} {r.clean_error_after_deg:11.3f} "
-                     f"{_f(r.max_error_in_fault_deg, '11.2f')} {_f(r.recovery_s, '12.1f')}")  # fmt: skip
+        lines.append(
+            f"{r.name:34} {r.error_after_deg:17.3f} {r.clean_error_after_deg:11.3f} "
+            f"{_f(r.max_error_in_fault_deg, '11.2f')} {_f(r.recovery_s, '12.1f')}"
+        )
     print("\n".join(lines))
     print(f"written: {done.path}")
     return 0 if done.survived_fuzz else 1

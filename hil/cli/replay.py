@@ -12,11 +12,16 @@ from hil.resources import DEFAULT_FILTER
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser("replay", help="run the estimator over a capture (.log, .blf, .asc, ...)",
-                       description=__doc__)  # fmt: skip
+    p = sub.add_parser(
+        "replay", help="run the estimator over a capture (.log, .blf, .asc, ...)", description=__doc__
+    )
     p.add_argument("capture", type=Path, help="python-can capture: candump .log, .blf, .asc, .csv, .trc")
-    p.add_argument("-t", "--truth", type=Path,
-                   help="truth CSV for error metrics (default: the one beside the capture, if there)")  # fmt: skip
+    p.add_argument(
+        "-t",
+        "--truth",
+        type=Path,
+        help="truth CSV for error metrics (default: the one beside the capture, if there)",
+    )
     p.add_argument(
         "-f", "--filter", type=Path, default=DEFAULT_FILTER, help="filter file (default: filters/seed.toml)"
     )
@@ -32,8 +37,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     )
     add_bus_arguments(p)
     p.add_argument("-o", "--out", type=Path, help="output folder (default: CAPTURE-stem.replay/ beside it)")
-    p.add_argument("--rerun", default="file", metavar="TARGET",
-                   help="save:PATH, spawn, connect:URL, or none (default: run.rrd in the output folder)")  # fmt: skip
+    p.add_argument(
+        "--rerun",
+        default="file",
+        metavar="TARGET",
+        help="save:PATH, spawn, connect:URL, or none (default: run.rrd in the output folder)",
+    )
     p.add_argument("--warm-start", action="store_true", help="start from the truth, 10° and 0.05 deg/s off")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
@@ -44,19 +53,31 @@ def run(args: argparse.Namespace) -> int:
     from hil.config.filter import load_filter
 
     cfg = load_filter(args.filter)
-    done = replay_capture(args.capture, cfg, truth_csv=args.truth, out=args.out, realtime=args.realtime,
-                          speed=args.speed, bus_config=bus_config_from_args(args) if args.to_bus else None,
-                          rerun_target=args.rerun, warm_start=args.warm_start)  # fmt: skip
+    done = replay_capture(
+        args.capture,
+        cfg,
+        truth_csv=args.truth,
+        out=args.out,
+        realtime=args.realtime,
+        speed=args.speed,
+        bus_config=bus_config_from_args(args) if args.to_bus else None,
+        rerun_target=args.rerun,
+        warm_start=args.warm_start,
+    )
     if args.json:
         print(jsonout.dumps(done.summary))
     else:
-        print(f"replayed {done.frames} frames of {args.capture}: {done.updates} filter updates, "
-              f"{done.estimates_published} estimates -> {done.folder / 'estimates.csv'}")  # fmt: skip
+        print(
+            f"replayed {done.frames} frames of {args.capture}: {done.updates} filter updates, "
+            f"{done.estimates_published} estimates -> {done.folder / 'estimates.csv'}"
+        )
         if done.accuracy:
             e = done.accuracy
-            print(f"convergence {e['convergence_time_s']:.1f} s, ⟨σ_q⟩ {e['sigma_q']:.5f}, "
-                  f"⟨σ_ω⟩ {e['sigma_w_deg_s']:.5f} deg/s, ARMSE {e['armse']:.5f}, attitude error mean "
-                  f"{e['attitude_error_deg']['mean']:.3f}° RMS {e['attitude_error_deg']['rms']:.3f}°")  # fmt: skip
+            print(
+                f"convergence {e['convergence_time_s']:.1f} s, ⟨σ_q⟩ {e['sigma_q']:.5f}, "
+                f"⟨σ_ω⟩ {e['sigma_w_deg_s']:.5f} deg/s, ARMSE {e['armse']:.5f}, attitude error mean "
+                f"{e['attitude_error_deg']['mean']:.3f}° RMS {e['attitude_error_deg']['rms']:.3f}°"
+            )
     if done.stopped_by:
         print(f"hil replay: stopped by {done.stopped_by}; files closed", file=sys.stderr)
     return 0

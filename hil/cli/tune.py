@@ -21,16 +21,32 @@ from hil.resources import DEFAULT_FILTER
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("tune", help="tune the process noise Q from captures", description=__doc__)
     p.add_argument("captures", type=Path, nargs="+", metavar="CAPTURE", help="python-can captures")
-    p.add_argument("-t", "--truth", type=Path, nargs="+", metavar="FILE",
-                   help="truth CSVs, one per capture (default: the one beside each capture, if there)")  # fmt: skip
+    p.add_argument(
+        "-t",
+        "--truth",
+        type=Path,
+        nargs="+",
+        metavar="FILE",
+        help="truth CSVs, one per capture (default: the one beside each capture, if there)",
+    )
     p.add_argument("--objective", choices=("armse", "nll"), default="armse")
     p.add_argument("--method", choices=("all", "nelder-mead", "grid", "manual"), default="all")
-    p.add_argument("-f", "--filter", type=Path, default=DEFAULT_FILTER,
-                   help="the filter to tune (default: filters/seed.toml); everything but Q is kept")  # fmt: skip
+    p.add_argument(
+        "-f",
+        "--filter",
+        type=Path,
+        default=DEFAULT_FILTER,
+        help="the filter to tune (default: filters/seed.toml); everything but Q is kept",
+    )
     p.add_argument("--grid-points", type=int, default=9, help="points per axis of the log grid (default 9)")
     p.add_argument("--max-evals", type=int, default=60, help="Nelder–Mead's evaluation budget (default 60)")
-    p.add_argument("--burn-in", type=float, default=300.0, metavar="S",
-                   help="nll: updates in the first S seconds are not scored (default 300)")  # fmt: skip
+    p.add_argument(
+        "--burn-in",
+        type=float,
+        default=300.0,
+        metavar="S",
+        help="nll: updates in the first S seconds are not scored (default 300)",
+    )
     p.add_argument("-o", "--out", type=Path, help="output folder (default: runs/tune-<date>-<time>)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -42,9 +58,18 @@ def run(args: argparse.Namespace) -> int:
     if args.grid_points < 2 or args.max_evals < 3:
         raise HilError("--grid-points must be at least 2 and --max-evals at least 3")
     with EvaluationBar(args.objective, shown=not args.no_progress) as bar:
-        done = tune_captures(args.captures, args.filter, truths=args.truth, objective=args.objective,
-                             method=args.method, grid_points=args.grid_points, max_evals=args.max_evals,
-                             burn_in_s=args.burn_in, out=args.out, on_eval=bar.update)  # fmt: skip
+        done = tune_captures(
+            args.captures,
+            args.filter,
+            truths=args.truth,
+            objective=args.objective,
+            method=args.method,
+            grid_points=args.grid_points,
+            max_evals=args.max_evals,
+            burn_in_s=args.burn_in,
+            out=args.out,
+            on_eval=bar.update,
+        )
     print(format_table(done.summary))
     print(f"filter file: {done.folder / 'filter.toml'}   report: {done.folder / 'report.md'}")
     return 0
@@ -63,7 +88,9 @@ class EvaluationBar:
         if self.bar is None:
             from tqdm import tqdm  # in-function, for start-up time
 
-            self.bar = tqdm(total=budget, unit="eval", disable=not self.shown, desc=f"hil tune ({self.objective})")
+            self.bar = tqdm(
+                total=budget, unit="eval", disable=not self.shown, desc=f"hil tune ({self.objective})"
+            )
         if done > self.done:
             self.bar.set_postfix_str(f"best {self.objective} {best:.4g}")
             self.bar.update(done - self.done)
@@ -80,11 +107,15 @@ class EvaluationBar:
 
 
 def format_table(summary: dict) -> str:
-    lines = [f"hil tune: {summary['objective']} over {len(summary['captures'])} capture(s), "
-             f"{summary['evaluations']} evaluations in {summary['wall_time_s']:.1f} s",
-             f"{'method':<12} {'Qq':>10} {'Qω':>10} {'conv., s':>9} {'ARMSE':>10} {'NLL':>10}"]  # fmt: skip
+    lines = [
+        f"hil tune: {summary['objective']} over {len(summary['captures'])} capture(s), "
+        f"{summary['evaluations']} evaluations in {summary['wall_time_s']:.1f} s",
+        f"{'method':<12} {'Qq':>10} {'Qω':>10} {'conv., s':>9} {'ARMSE':>10} {'NLL':>10}",
+    ]
     for m in summary["methods"]:
-        lines.append(f"{m['method']:<12} {m['q_att_per_s']:>10.3e} {m['q_rate_per_s']:>10.3e} "
-                     f"{m['convergence_time_s']:>9.1f} {m['armse']:>10.4g} {m['nll']:>10.4g}")  # fmt: skip
+        lines.append(
+            f"{m['method']:<12} {m['q_att_per_s']:>10.3e} {m['q_rate_per_s']:>10.3e} "
+            f"{m['convergence_time_s']:>9.1f} {m['armse']:>10.4g} {m['nll']:>10.4g}"
+        )
     lines.append(f"written: the {summary['winner']} result")
     return "\n".join(lines)

@@ -23,8 +23,18 @@ from dataclasses import dataclass
 
 from hil.config.schema import build_dataclass, spec
 
-FAULT_KINDS = ("loss", "silent", "stuck", "spike", "bitflip", "wrong_dlc", "duplicate", "late", "temperature",
-               "bus_off")  # fmt: skip
+FAULT_KINDS = (
+    "loss",
+    "silent",
+    "stuck",
+    "spike",
+    "bitflip",
+    "wrong_dlc",
+    "duplicate",
+    "late",
+    "temperature",
+    "bus_off",
+)
 SENSOR_IDS = {"gyro": (0x0A0, 0x0A1), "mag": (0x0B0, 0x0B1)}  # readings, housekeeping
 
 
@@ -64,5 +74,3 @@ def parse_fault(text: str) -> Fault:
         except ValueError:
             raise ValueError(f"--fault {text}: {key}: expected a number, got {value!r}") from None
     return build_dataclass(Fault, table, "fault", f"--fault {text}")
-
-

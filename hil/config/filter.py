@@ -107,8 +107,12 @@ def _sections_from_scenario(path: Path, source: str) -> dict[str, Any]:
     sc = load_scenario(path)
     out: dict[str, Any] = {name: dataclasses.asdict(getattr(sc, name)) for name in _FROM_SCENARIO}
     g, m = sc.gyro, sc.mag
-    out["gyro"] = {"misalignment": g.misalignment, "alpha_ref_temp_degc": g.alpha_ref_temp_degc,
-                   "alpha_coeffs_rad_s": g.alpha_coeffs_rad_s, "noise_rad_s": g.noise_rad_s}  # fmt: skip
+    out["gyro"] = {
+        "misalignment": g.misalignment,
+        "alpha_ref_temp_degc": g.alpha_ref_temp_degc,
+        "alpha_coeffs_rad_s": g.alpha_coeffs_rad_s,
+        "noise_rad_s": g.noise_rad_s,
+    }
     out["mag"] = {"calibration": m.calibration, "offset_ut": m.offset_ut, "noise_ut": m.noise_ut}
     return out
 

@@ -163,8 +163,10 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     try:
         if path.stat().st_size > MAX_TOML_BYTES:  # a hostile or mistaken file must not exhaust memory
-            raise ScenarioError(f"{path}: {path.stat().st_size} bytes: larger than a scenario or filter file can be "
-                                f"({MAX_TOML_BYTES} bytes)")  # fmt: skip
+            raise ScenarioError(
+                f"{path}: {path.stat().st_size} bytes: larger than a scenario or filter file can be "
+                f"({MAX_TOML_BYTES} bytes)"
+            )
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read file ({exc.strerror})") from None
@@ -174,5 +176,3 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: invalid TOML: {exc}") from None
-
-

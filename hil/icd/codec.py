@@ -42,8 +42,16 @@ class RejectReason(str, Enum):
 # The codes the compiled decoder returns: 0 accepted, else 1 + the index in REJECT_REASONS.
 REJECT_REASONS: tuple[RejectReason, ...] = tuple(RejectReason)
 R_UNKNOWN_ID, R_NOT_DATA, R_WRONG_DLC, R_BAD_CRC, R_REPEATED_SEQ, R_OUT_OF_ORDER = (
-    1 + REJECT_REASONS.index(r) for r in (RejectReason.UNKNOWN_ID, RejectReason.NOT_DATA, RejectReason.WRONG_DLC,
-                                          RejectReason.BAD_CRC, RejectReason.REPEATED_SEQ, RejectReason.OUT_OF_ORDER))  # fmt: skip
+    1 + REJECT_REASONS.index(r)
+    for r in (
+        RejectReason.UNKNOWN_ID,
+        RejectReason.NOT_DATA,
+        RejectReason.WRONG_DLC,
+        RejectReason.BAD_CRC,
+        RejectReason.REPEATED_SEQ,
+        RejectReason.OUT_OF_ORDER,
+    )
+)
 FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR = 1, 2, 4
 
 
@@ -163,8 +171,15 @@ class Codec:
             self.id_kind[lay.frame_id] = kind
             self.n_signals[kind] = len(lay.signals)
             for i, sig in enumerate(lay.signals):
-                self.signals[kind, i] = (sig.start_bit, sig.length, float(sig.signed), sig.scale, sig.offset,
-                                         sig.raw_min, sig.raw_max)  # fmt: skip
+                self.signals[kind, i] = (
+                    sig.start_bit,
+                    sig.length,
+                    float(sig.signed),
+                    sig.scale,
+                    sig.offset,
+                    sig.raw_min,
+                    sig.raw_max,
+                )
         self.tables = (self.id_kind, self.signals, self.n_signals, CRC8_TABLE)
 
     @classmethod
@@ -195,8 +210,9 @@ class Codec:
                 raise ValueError(f"{layout.name}.{sig.name}: cannot encode NaN")
         out = np.empty(FRAME_DLC, dtype=np.uint8)
         kind = RECORD_TYPES.index(type(record))
-        saturated = encode_one(layout.frame_id, kind, np.array(values, dtype=float), record.seq, self.signals,
-                               CRC8_TABLE, out)  # fmt: skip
+        saturated = encode_one(
+            layout.frame_id, kind, np.array(values, dtype=float), record.seq, self.signals, CRC8_TABLE, out
+        )
         return out.tobytes(), bool(saturated)
 
     def encode_many(
@@ -208,12 +224,21 @@ class Codec:
         n = len(stamps_s)
         data = np.empty((n, FRAME_DLC), dtype=np.uint8)
         values = np.ascontiguousarray(values, dtype=float).reshape(n, len(layout.signals))
-        saturated = encode_block(layout.frame_id, RECORD_TYPES.index(record_type), values, first_seq, self.signals,
-                                 CRC8_TABLE, data)  # fmt: skip
+        saturated = encode_block(
+            layout.frame_id,
+            RECORD_TYPES.index(record_type),
+            values,
+            first_seq,
+            self.signals,
+            CRC8_TABLE,
+            data,
+        )
         raw = data.tobytes()
         fid = layout.frame_id
-        msgs = [can.Message(timestamp=t, arbitration_id=fid, is_extended_id=False, data=raw[8 * i : 8 * i + 8])
-                for i, t in enumerate(stamps_s.tolist())]  # fmt: skip
+        msgs = [
+            can.Message(timestamp=t, arbitration_id=fid, is_extended_id=False, data=raw[8 * i : 8 * i + 8])
+            for i, t in enumerate(stamps_s.tolist())
+        ]
         return msgs, saturated
 
     def to_message(self, record: Record) -> tuple[can.Message, bool]:
@@ -243,8 +268,9 @@ class Codec:
         flags = flag_bits(is_extended_id, is_remote_frame, is_error_frame)
         data8 = frame_bytes(data)
         values = np.empty(MAX_SIGNALS)
-        kind, reason = decode_one(arbitration_id, len(data), flags, np.frombuffer(data8, np.uint8), *self.tables,
-                                  values)  # fmt: skip
+        kind, reason = decode_one(
+            arbitration_id, len(data), flags, np.frombuffer(data8, np.uint8), *self.tables, values
+        )
         if reason:
             return REJECT_REASONS[reason - 1]
         record_type = RECORD_TYPES[kind]

@@ -24,6 +24,7 @@ from hil.jit import jit
 # behind, it is a jump forward after a silence (counted as lost, the frame used).
 SEQ_BEHIND = 16
 
+
 @jit
 def seq_gap(last_seq: np.ndarray, kind: int, seq: int) -> int:
     """The ICD's SEQ rule for an accepted frame: frames lost before it, or −1 if it repeats
@@ -171,9 +172,15 @@ class Receiver:
     def accept(self, msg: can.Message) -> Record | None:
         self.stats.received += 1
         data8 = frame_bytes(msg.data)
-        kind, reason, lost = accept_one(msg.arbitration_id, len(msg.data), frame_flags(msg),
-                                        np.frombuffer(data8, np.uint8), *self.codec.tables, self._last_seq,
-                                        self._values)  # fmt: skip
+        kind, reason, lost = accept_one(
+            msg.arbitration_id,
+            len(msg.data),
+            frame_flags(msg),
+            np.frombuffer(data8, np.uint8),
+            *self.codec.tables,
+            self._last_seq,
+            self._values,
+        )
         if reason:
             self.stats.rejected[REJECT_REASONS[reason - 1].value] += 1
             return None
@@ -191,8 +198,18 @@ class Receiver:
         reason = np.empty(n, np.int64)
         values = np.zeros((n, MAX_SIGNALS))
         lost = np.empty(n, np.int64)
-        decode_block(block.ids, block.dlc, block.flags, block.data, *self.codec.tables, self._last_seq, kind, reason,
-                     values, lost)  # fmt: skip
+        decode_block(
+            block.ids,
+            block.dlc,
+            block.flags,
+            block.data,
+            *self.codec.tables,
+            self._last_seq,
+            kind,
+            reason,
+            values,
+            lost,
+        )
         s = self.stats
         s.received += n
         ok = reason == 0
@@ -200,9 +217,13 @@ class Receiver:
         for code, count in enumerate(np.bincount(reason, minlength=1 + len(REJECT_REASONS))):
             if code and count:
                 s.rejected[REJECT_REASONS[code - 1].value] += int(count)
-        for k, (count, gone) in enumerate(zip(np.bincount(kind[ok], minlength=len(RECORD_TYPES)),
-                                              np.bincount(kind[ok], lost[ok], minlength=len(RECORD_TYPES)),
-                                              strict=True)):  # fmt: skip
+        for k, (count, gone) in enumerate(
+            zip(
+                np.bincount(kind[ok], minlength=len(RECORD_TYPES)),
+                np.bincount(kind[ok], lost[ok], minlength=len(RECORD_TYPES)),
+                strict=True,
+            )
+        ):
             if count:
                 s.accepted_by_frame[RECORD_TYPES[k].FRAME] += int(count)
             if gone:

@@ -14,6 +14,7 @@ MAX_SIGNALS = 4  # payload signals per frame in the ICD
 
 Vec3 = tuple[float, float, float]
 
+
 @dataclass(frozen=True, slots=True)
 class ObcTime:
     """The flight computer's clock: ``mission_time_s`` since the scenario's epoch."""

@@ -184,7 +184,10 @@ class Recorder:
         while True:
             try:
                 msg = self.bus.recv(timeout=max(0.0, deadline - time.monotonic()))
-            except (can.CanError, OSError):  # nothing to record while it is down; the socket serves again after
+            except (
+                can.CanError,
+                OSError,
+            ):  # nothing to record while it is down; the socket serves again after
                 self.receive_errors += 1
                 time.sleep(max(0.0, deadline - time.monotonic()))
                 break

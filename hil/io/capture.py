@@ -99,10 +99,14 @@ class _BoundedBLFReader(can.BLFReader):
             else:
                 continue  # a compression python-can does not know either
             if len(data) > MAX_BLF_OBJECT_BYTES:
-                raise blf.BLFParseError(f"the container at byte {at} unpacks to more than {MAX_BLF_OBJECT_BYTES} bytes")
+                raise blf.BLFParseError(
+                    f"the container at byte {at} unpacks to more than {MAX_BLF_OBJECT_BYTES} bytes"
+                )
             yield from self._parse_container(data)
             if len(self._tail) > MAX_BLF_OBJECT_BYTES:
-                raise blf.BLFParseError(f"an object at byte {at} spans more than {MAX_BLF_OBJECT_BYTES} bytes")
+                raise blf.BLFParseError(
+                    f"an object at byte {at} spans more than {MAX_BLF_OBJECT_BYTES} bytes"
+                )
         self.stop()
 
 

@@ -44,8 +44,11 @@ COLUMNS = (
     "temp_degc",
 )
 # The ICD's ranges (dbc/adcs.dbc), with the likely mistake when a value lies outside.
-LIMITS = {"gyro": (2.0, "rad/s", "degrees per second?"), "mag": (163.84, "µT", "nT or gauss?"),
-          "temp_degc": (150.0, "°C", "kelvin?")}  # fmt: skip
+LIMITS = {
+    "gyro": (2.0, "rad/s", "degrees per second?"),
+    "mag": (163.84, "µT", "nT or gauss?"),
+    "temp_degc": (150.0, "°C", "kelvin?"),
+}
 MAX_ROWS = 50_000_000  # a bound on what one file may ask of memory
 
 
@@ -94,13 +97,16 @@ def _check(path: Path, line: int, values: list[float], last_t: float) -> None:
     if not math.isfinite(t):
         raise HilError(f"{path}, line {line}: t_s is {t}")
     if t <= last_t:
-        raise HilError(f"{path}, line {line}: t_s {t:g} is not after the previous row's {last_t:g} "
-                       "(time must increase)")  # fmt: skip
+        raise HilError(
+            f"{path}, line {line}: t_s {t:g} is not after the previous row's {last_t:g} (time must increase)"
+        )
     for name, value in zip(COLUMNS[1:], values[1:], strict=True):
         limit, unit, hint = LIMITS["temp_degc" if name == "temp_degc" else name.split("_")[0]]
         if not math.isfinite(value) or abs(value) > limit:
-            raise HilError(f"{path}, line {line}: {name} = {value:g} is outside ±{limit:g} {unit}, the ICD's "
-                           f"range ({hint})")  # fmt: skip
+            raise HilError(
+                f"{path}, line {line}: {name} = {value:g} is outside ±{limit:g} {unit}, the ICD's "
+                f"range ({hint})"
+            )
 
 
 def samples_to_capture(
@@ -117,10 +123,15 @@ def samples_to_capture(
     mag = np.stack([samples[f"mag_{a}_ut"] for a in "xyz"], axis=1)
     # Per instant, the order an emulator sends in: OBC_TIME, the readings, then housekeeping.
     frames = []
-    for order, (rtype, st, values) in enumerate(((ObcTime, hk_stamps, hk_t[:, None]), (GyroRate, stamps, gyro),
-                                                 (MagField, stamps, mag),
-                                                 (GyroHk, hk_stamps, np.stack((temps, np.zeros_like(temps)), 1)),
-                                                 (MagHk, hk_stamps, np.stack((temps, np.zeros_like(temps)), 1)))):  # fmt: skip
+    for order, (rtype, st, values) in enumerate(
+        (
+            (ObcTime, hk_stamps, hk_t[:, None]),
+            (GyroRate, stamps, gyro),
+            (MagField, stamps, mag),
+            (GyroHk, hk_stamps, np.stack((temps, np.zeros_like(temps)), 1)),
+            (MagHk, hk_stamps, np.stack((temps, np.zeros_like(temps)), 1)),
+        )
+    ):
         msgs, _ = codec.encode_many(rtype, st, values, 0)
         frames += [(m.timestamp, order, k, m) for k, m in enumerate(msgs)]
     frames.sort(key=lambda f: (f[0], f[1], f[2]))

@@ -34,17 +34,39 @@ def field_eci_and_body(
 
 @jit
 def propagate_truth_through(
-    x: np.ndarray, t0_s: float, times_s: np.ndarray, max_step_s: float, inertia_kg_m2: np.ndarray,
-    inertia_inv: np.ndarray, mu_m3_s2: float, j2: float, r_ref_m: float, cd_area_m2: float, r_cp_b_m: np.ndarray,
-    atmosphere: np.ndarray, gravity_gradient_on: float,
-) -> np.ndarray:  # fmt: skip
+    x: np.ndarray,
+    t0_s: float,
+    times_s: np.ndarray,
+    max_step_s: float,
+    inertia_kg_m2: np.ndarray,
+    inertia_inv: np.ndarray,
+    mu_m3_s2: float,
+    j2: float,
+    r_ref_m: float,
+    cd_area_m2: float,
+    r_cp_b_m: np.ndarray,
+    atmosphere: np.ndarray,
+    gravity_gradient_on: float,
+) -> np.ndarray:
     """The truth state at each of ``times_s`` (ascending, ≥ t0), stepping from one to the
     next exactly as successive :func:`propagate_truth` calls would: n×13."""
     out = np.empty((times_s.shape[0], x.shape[0]))
     y, t = x, t0_s
     for i in range(times_s.shape[0]):
-        y = propagate_truth(y, times_s[i] - t, max_step_s, inertia_kg_m2, inertia_inv, mu_m3_s2, j2, r_ref_m,
-                            cd_area_m2, r_cp_b_m, atmosphere, gravity_gradient_on)  # fmt: skip
+        y = propagate_truth(
+            y,
+            times_s[i] - t,
+            max_step_s,
+            inertia_kg_m2,
+            inertia_inv,
+            mu_m3_s2,
+            j2,
+            r_ref_m,
+            cd_area_m2,
+            r_cp_b_m,
+            atmosphere,
+            gravity_gradient_on,
+        )
         t = times_s[i]
         out[i] = y
     return out
@@ -52,9 +74,14 @@ def propagate_truth_through(
 
 @jit
 def fields_eci_and_body(
-    states: np.ndarray, times_s: np.ndarray, k: np.ndarray, tilted: bool, gmst0_rad: float, b0_t: float,
+    states: np.ndarray,
+    times_s: np.ndarray,
+    k: np.ndarray,
+    tilted: bool,
+    gmst0_rad: float,
+    b0_t: float,
     r_ref_m: float,
-) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`field_eci_and_body` at each state (the tilted dipole turned to each time)."""
     n = states.shape[0]
     b_eci, b_b = np.empty((n, 3)), np.empty((n, 3))
@@ -111,6 +138,7 @@ class TruthPropagator:
         states = propagate_truth_through(self._x, self.t_s, times_s, self._max_step_s, *self._args)
         if len(times_s):
             self._x, self.t_s = states[-1].copy(), float(times_s[-1])
-        b_eci, b_b = fields_eci_and_body(states, times_s, self._k, self._tilted, self._gmst0_rad, self._b0_t,
-                                         R_GEOMAG_REF_M)  # fmt: skip
+        b_eci, b_b = fields_eci_and_body(
+            states, times_s, self._k, self._tilted, self._gmst0_rad, self._b0_t, R_GEOMAG_REF_M
+        )
         return states, b_eci, b_b
