@@ -27,6 +27,8 @@ RGB = [[230, 60, 60], [60, 180, 60], [60, 110, 230]]
 
 
 def _rr():
+    # In-function, for start-up time: rerun's SDK takes ~0.5 s to import, and a run without
+    # rerun (--rerun none, the tuner, the tests) never needs it.
     import rerun as rr
     import rerun.blueprint as rrb
 

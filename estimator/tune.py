@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.optimize import minimize
 
 from estimator.core import Estimator
 from estimator.evaluate import evaluate
@@ -200,8 +201,6 @@ def simplex_around(log_q: tuple[float, float], step: float) -> tuple[tuple[float
 
 def nelder_mead(objective: Objective, max_evals: int = 60, simplex=START_SIMPLEX_LOG10) -> MethodResult:
     """Nelder–Mead from ``simplex``; the result is never worse than its best vertex."""
-    from scipy.optimize import minimize
-
     start = len(objective.evaluations)
     simplex = np.asarray(simplex, dtype=float)
     res = minimize(

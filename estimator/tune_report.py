@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from scipy import stats
 
 from estimator.metrics import errors_against_truth
 from estimator.rows import NU, ROW
@@ -21,8 +22,6 @@ STUDY = (
 
 def nis_consistency(rows: np.ndarray, burn_in_s: float) -> dict[str, float]:
     """Mean NIS of the scored updates against the two-sided 95 % band of χ²(3N)/N."""
-    from scipy import stats
-
     t = rows[:, ROW.t_s]
     scored = (t >= t[0] + burn_in_s) & (rows[:, ROW.hypotheses] == 1)
     nis = rows[scored, ROW.nis]
@@ -47,6 +46,7 @@ def innovation_autocorrelation(rows: np.ndarray, burn_in_s: float, kind: int, la
 
 
 def _plt():
+    # In-function, for start-up time: only a report draws, and matplotlib takes ~0.5 s.
     import matplotlib
 
     matplotlib.use("Agg")

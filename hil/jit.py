@@ -35,12 +35,15 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import stat
 import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
+
+from platformdirs import user_cache_dir
 
 F = TypeVar("F", bound=Callable[..., object])
 
@@ -61,8 +64,6 @@ def _source_hash() -> str:
 
 def _user_cache_root() -> Path:
     """The user's cache folder for the project (``~/.cache/cubesat-hil`` on Linux)."""
-    from platformdirs import user_cache_dir
-
     return Path(os.path.abspath(user_cache_dir(APP, appauthor=False)))
 
 
@@ -132,8 +133,6 @@ def _try_write(folder: Path) -> None:
 
 def _drop_old(numba_root: Path, current: Path) -> None:
     """Delete all but the KEEP most recently used hash folders (the current one always kept)."""
-    import shutil
-
     os.utime(current)  # "used now", for the next clean-up
     others = [
         p

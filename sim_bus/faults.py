@@ -3,6 +3,7 @@ frames on their way to the bus, and ``bus_off`` windows done to a SocketCAN link
 
 from __future__ import annotations
 
+import subprocess
 from collections import Counter
 from types import TracebackType
 
@@ -10,6 +11,7 @@ import can
 import numpy as np
 
 from hil.config.faults import Fault
+from hil.errors import BusError, ScenarioError
 from hil.icd.codec import Codec
 from hil.icd.records import FRAME_DLC, GyroRate, MagField
 
@@ -122,8 +124,6 @@ class BusOff:
         self.windows = [(f.start_s, f.end_s) for f in faults if f.kind == "bus_off"]
         self.channel = str(config.get("channel"))
         if self.windows and config.get("interface") != "socketcan":
-            from hil.errors import ScenarioError
-
             raise ScenarioError(
                 "a bus_off fault needs a SocketCAN interface (-i socketcan): it takes the link down"
             )
@@ -151,10 +151,6 @@ class BusOff:
         self.restore()
 
     def _set_link(self, state: str) -> None:
-        import subprocess
-
-        from hil.errors import BusError
-
         cmd = ["ip", "link", "set", self.channel, state]
         try:
             done = subprocess.run(cmd, capture_output=True, text=True)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import gzip
 import io
+import lzma
 import os
 import shutil
 import stat
@@ -105,8 +106,6 @@ def build(out: Path, kernel: str, results: str) -> None:
     for path in order:
         data = (Path("/lib/modules") / kernel / path).read_bytes()
         if path.endswith(".xz"):
-            import lzma
-
             data = lzma.decompress(data)
         archive.add(f"modules/{Path(path).name.removesuffix('.xz')}", data)
     archive.add("modules.order", "\n".join(Path(p).name.removesuffix(".xz") for p in order).encode() + b"\n")

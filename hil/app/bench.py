@@ -10,9 +10,12 @@ length; start-up against ``import can``.
 from __future__ import annotations
 
 import gc
+import os
+import platform
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -20,6 +23,7 @@ from typing import Any
 
 import can
 import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
 
 from estimator import kernel
 from estimator.core import Estimator
@@ -134,8 +138,6 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
         return n_steps
 
     def filterpy_reference() -> int:
-        from filterpy.kalman import ExtendedKalmanFilter
-
         ekf = ExtendedKalmanFilter(dim_x=6, dim_z=3)
         ekf.x, ekf.P = d["x0"].reshape(6, 1).copy(), p0.copy()
         c_ref = dcm_orb2b(d["q0"])
@@ -163,8 +165,6 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
 
     def filterpy_floor() -> int:
         """filterpy's own linear algebra alone: F, H and h(x) given, nothing of ours called."""
-        from filterpy.kalman import ExtendedKalmanFilter
-
         ekf = ExtendedKalmanFilter(dim_x=6, dim_z=3)
         ekf.x, ekf.P = d["x0"].reshape(6, 1).copy(), p0.copy()
         phi, q = np.eye(6), np.diag(m.q_diag_per_s * 0.05)
@@ -386,10 +386,8 @@ def bench_live(folder: Path, frames_per_s: float = 8000.0) -> dict[str, Any]:
         )
         return result
 
-    import sys as _sys
-
-    previous = _sys.getswitchinterval()
-    _sys.setswitchinterval(0.0005)  # as the service does: hand the GIL over within 0.5 ms
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)  # as the service does: hand the GIL over within 0.5 ms
     try:
         return {
             "baseline_counting_listener": one(True),
@@ -397,7 +395,7 @@ def bench_live(folder: Path, frames_per_s: float = 8000.0) -> dict[str, Any]:
             "target": "every frame filtered, estimates published, no drop, latency p50 and p99 ≤ 1 ms",
         }
     finally:
-        _sys.setswitchinterval(previous)
+        sys.setswitchinterval(previous)
 
 
 class _Counter(can.Listener):
@@ -420,9 +418,6 @@ def bench_startup(repeat: int = 5) -> dict[str, Any]:
     hil = [sys.executable, "-m", "hil"]
     import_can = spread([wall([sys.executable, "-c", "import can"]) for _ in range(repeat)])
     replay_help = spread([wall([*hil, "replay", "--help"]) for _ in range(repeat)])
-    import os
-    import tempfile
-
     with tempfile.TemporaryDirectory() as cache:  # a machine that has never compiled, then the same again
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
         demo = [
@@ -498,9 +493,6 @@ def run_all(
 
 
 def machine() -> dict[str, Any]:
-    import os
-    import platform
-
     return {
         "python": platform.python_version(),
         "cpus": os.cpu_count(),

@@ -31,6 +31,7 @@ from hil.io import jsonout
 from hil.io.bus import Recorder, ensure_folder, open_bus, resolve_bus_config
 from hil.io.monitor import BusMonitor
 from hil.io.truth_file import TruthWriter, read_truth, truth_metadata, truth_paths
+from hil.physics.quaternion import quat_from_axis_angle, quat_mul
 from sim_bus.emulator import Emulator, RunSummary, run_on_bus
 
 BLOCK_INSTANTS = 32  # about 1.6 s of mission time at the seed scenario's rates
@@ -79,8 +80,6 @@ def warm_start_near(
 ) -> WarmStart:
     """An estimate ``offset_deg`` from the truth at ``t_s`` about a random axis, and the rate
     ``rate_offset_deg_s`` off on every axis, with a covariance to match."""
-    from hil.physics.quaternion import quat_from_axis_angle, quat_mul
-
     rng = np.random.default_rng(seed)
     q = quat_mul(np.asarray(q_true), quat_from_axis_angle(rng.standard_normal(3), np.radians(offset_deg)))
     signs = rng.choice([-1.0, 1.0], 3)

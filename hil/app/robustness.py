@@ -25,6 +25,7 @@ from hil.config.filter import FilterConfig
 from hil.config.scenario import Scenario, with_overrides
 from hil.icd.codec import Codec
 from hil.icd.receiver import FrameBlock, Receiver, frames_to_block
+from sim_bus.emulator import Emulator
 
 RECOVERED_DEG = 0.5  # back within this of the clean run's error, and staying there
 
@@ -87,8 +88,6 @@ def run_case(sc: Scenario, cfg: FilterConfig, codec: Codec) -> tuple[np.ndarray,
     rows = RowCollector()
     est = Estimator(cfg, warm_start=warm_start_from_truth(sc, seed=3), sinks=[rows])
     rx = Receiver(codec)
-    from sim_bus.emulator import Emulator
-
     batch = []
     for _, frames in Emulator(sc, codec, truth_writer=tap).frames(sc.simulation.duration_s):
         batch += frames
@@ -178,8 +177,6 @@ def fuzz(sc: Scenario, cfg: FilterConfig, n_random: int = 1_000_000, seed: int =
     """``n_random`` random frames (half on random identifiers, half on the ICD's with random
     lengths and payloads) mixed at random times into the scenario's own frames, through
     the block decoder and the filter."""
-    from sim_bus.emulator import Emulator
-
     codec = Codec.load()
     rng = np.random.default_rng(seed)
     frames = [m for _, fs in Emulator(sc, codec).frames(sc.simulation.duration_s) for m in fs]

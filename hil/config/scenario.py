@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from hil.config.faults import Fault
 from hil.config.schema import build_dataclass, check_inertia, check_invertible, read_toml, spec
 from hil.errors import ScenarioError
 from hil.physics.orbit import KeplerElements, orbital_period_s
@@ -199,8 +200,6 @@ def _validate_physics(sc: Scenario, source: str) -> None:
 
 
 def _faults(items: Any, source: str) -> tuple[Any, ...]:
-    from hil.config.faults import Fault
-
     if not isinstance(items, list):
         raise ScenarioError(f"{source}: faults: expected [[faults]] tables")
     return tuple(build_dataclass(Fault, item, f"faults[{i}]", source) for i, item in enumerate(items))
