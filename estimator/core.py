@@ -34,15 +34,17 @@ from estimator.layout import (
     STATE,
     Bank,
     X,
-    flat_array,
     new_bank,
     new_outputs,
+    x_covariance,
+    x_vector,
 )
 from estimator.model import FilterModel
 from estimator.rows import ROW
 from hil.config.filter import FilterConfig
 from hil.icd.codec import Codec
 from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, AttQuat, AttRate, AttStatus, Kind, Record
+from hil.offsets import flat_array
 from hil.physics.quaternion import quat_mul
 
 # A reading at the end of its frame's range (ICD: ±2 rad/s, ±163.84 µT, one step short of
@@ -166,7 +168,8 @@ class Estimator:
     ) -> None:
         self.cfg = cfg
         self.model = model or FilterModel.from_config(cfg)
-        self._model_arrays = self.model.arrays()
+        # The bundles the engine takes, as plain tuples (estimator.engine.run_block says why).
+        self._model_fields = tuple(self.model.arrays())
         self.warm_start = warm_start
         self.sinks = sinks or []
         self.clock = ClockMap(cfg.service.clock_window)
@@ -194,7 +197,16 @@ class Estimator:
         self._work = kernel.new_workspace()
         # The bank of hypotheses, the first state[STATE.n_bank] rows of its arrays.
         self._bank = new_bank(max(1, cfg.init.hypotheses))
-        self._xs, self._ps, self._qs, self._scores, self._nus, self._niss = self._bank
+        self._bank_fields, self._work_fields = tuple(self._bank), tuple(self._work)
+        b = self._bank
+        self._xs, self._ps, self._qs, self._scores, self._nus, self._niss = (
+            b.xs,
+            b.ps,
+            b.qs,
+            b.scores,
+            b.nus,
+            b.niss,
+        )
         self._pending_gyro: np.ndarray | None = None
         self._pending_mag: np.ndarray | None = None
         self._one_kind = np.zeros(1, dtype=np.int64)
@@ -263,7 +275,7 @@ class Estimator:
         state[STATE.n_bank] = 1
         bank = Bank(*(a.copy() for a in self._bank))
         bank.qs[0] = q
-        engine.emit(state, self.settings, 0.0, Kind.MAG_FIELD, 0, bank, new_outputs(1))
+        engine.emit(state, self.settings, 0.0, int(Kind.MAG_FIELD), 0, bank, new_outputs(1))
 
     # ------------------------------------------------------------------ inputs
 
@@ -298,10 +310,10 @@ class Estimator:
                 self.clock.array,
                 self._counts,
                 self.settings,
-                self._bank,
-                self._model_arrays,
-                self._work,
-                out,
+                self._bank_fields,
+                self._model_fields,
+                self._work_fields,
+                tuple(out),
             )
             if need == engine.DONE:
                 break
@@ -355,12 +367,12 @@ class Estimator:
             q = np.asarray(ws.q_orb2b, float) / np.linalg.norm(ws.q_orb2b)
             q = -q if q[0] < 0 else q
             s_q = math.sin(math.radians(ws.sigma_att_deg) / 2)
-            p = np.diag([s_q**2] * 3 + [ws.sigma_rate_rad_s**2] * 3)
+            p = x_covariance(att=s_q**2, rate=ws.sigma_rate_rad_s**2)
             w = np.asarray(ws.omega_b_rad_s, float)
             if ws.study_state:
-                self._set_bank([(np.concatenate((q[1:4], w)), p, np.array([1.0, 0.0, 0.0, 0.0]))])
+                self._set_bank([(x_vector(att=q[1:4], rate=w), p, np.array([1.0, 0.0, 0.0, 0.0]))])
             else:
-                self._set_bank([(np.concatenate((np.zeros(3), w)), p, q)])
+                self._set_bank([(x_vector(att=np.zeros(3), rate=w), p, q)])
             t0 = ws.t_s
         else:
             if kind == Kind.GYRO_RATE:
@@ -381,7 +393,7 @@ class Estimator:
     def _start_p(self) -> np.ndarray:
         """A cold start's covariance: half the spacing of the hypotheses about the field."""
         s_q = math.sin(min(math.pi / 2, math.pi / self.cfg.init.hypotheses) / 2)
-        return np.diag([s_q**2] * 3 + [self.cfg.init.sigma_rate_rad_s**2] * 3)
+        return x_covariance(att=s_q**2, rate=self.cfg.init.sigma_rate_rad_s**2)
 
     def _cold_bank(self, t: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Hypotheses that all explain the first field measurement, spread about its axis."""
@@ -400,7 +412,7 @@ class Estimator:
             phi = 2 * math.pi * k / n
             about_field = np.concatenate(([math.cos(phi / 2)], math.sin(phi / 2) * u))
             q = quat_mul(q_align, about_field)
-            bank.append((np.concatenate((np.zeros(3), omega)), p0, q))
+            bank.append((x_vector(att=np.zeros(3), rate=omega), p0, q))
         return bank
 
     def _select(self, t: float) -> None:

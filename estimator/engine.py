@@ -22,10 +22,12 @@ from estimator.layout import (
     CLOCK,
     CLOCK_HEADER,
     COUNTS,
+    MEAS,
     N_STATE,
     N_X,
     SETTINGS,
     STATE,
+    VEC_MEAS,
     Bank,
     ModelArrays,
     Outputs,
@@ -376,20 +378,28 @@ def run_block(
     clock: np.ndarray,
     counts: np.ndarray,
     settings: np.ndarray,
-    bank: Bank,
-    model: ModelArrays,
-    work: Workspace,
-    out: Outputs,
+    bank_fields: tuple,
+    model_fields: tuple,
+    work_fields: tuple,
+    out_fields: tuple,
 ) -> tuple[int, int]:
     """Process frames ``start…`` of a decoded block (kinds: hil.icd.records.Kind, −1 for a
     frame not to use) until the end or a frame Python must take; returns (that frame's
     index, DONE or what it needs).
 
-    The filter is the :class:`~estimator.layout.Bank` of ``state[STATE.n_bank]``
-    hypotheses, each stepped in place, scored from the magnetometer while there are
-    several. ``out.frame_t`` gets the mission time of each measurement that passed its checks.
+    The bundles come as plain tuples of the fields of :class:`~estimator.layout.Bank`,
+    ``ModelArrays``, ``Workspace`` and ``Outputs`` (``tuple(bundle)``) and are named again
+    here: numba types a plain tuple argument in C but a named tuple in Python, which at
+    one call per frame on a live bus costs ~4 µs. The filter is the bank of
+    ``state[STATE.n_bank]`` hypotheses, each stepped in place, scored from the magnetometer
+    while there are several. ``out.frame_t`` gets the mission time of each measurement that
+    passed its checks.
     """
-    xs, ps, qs, scores, nus, niss = bank
+    bank = Bank(*bank_fields)
+    model = ModelArrays(*model_fields)
+    work = Workspace(*work_fields)
+    out = Outputs(*out_fields)
+    xs, ps, qs, scores, nus, niss = bank.xs, bank.ps, bank.qs, bank.scores, bank.nus, bank.niss
     vecs = work.vecs
     frame_t = out.frame_t
     n = kinds.shape[0]
@@ -468,7 +478,7 @@ def run_block(
                 xs[h], ps[h], qs[h], state[STATE.t_s], t, is_mag, z, temp, model, gate, work
             )
             for j in range(3):
-                nus[h, j] = vecs[2, 3 + j]
+                nus[h, j] = vecs[VEC_MEAS, MEAS.nu + j]
             niss[h, 0] = nis
             niss[h, 1] = logdet
             if is_mag and n_bank > 1:  # −2 log-likelihood of the innovations

@@ -35,7 +35,18 @@ from estimator.algebra import (
     symmetrize,
 )
 from estimator.environment import environment_into
-from estimator.layout import AERO, ENV, N_ENV, N_X, ModelArrays, Workspace
+from estimator.layout import (
+    AERO,
+    ENV,
+    MEAS,
+    N_ENV,
+    N_X,
+    VEC_ENV_END,
+    VEC_ENV_MID,
+    VEC_MEAS,
+    ModelArrays,
+    Workspace,
+)
 from hil.jit import inline, jit
 from hil.physics.quaternion import dcm_orb2b_into, quat_mul4
 from hil.physics.sensors import gyro_drift_rad_s
@@ -44,8 +55,8 @@ from hil.physics.sensors import gyro_drift_rad_s
 # mats[0] F·h   mats[1] one RK4 step's transition   mats[2] product scratch
 # mats[3] 3×3 blocks: Jacobians, G        mats[4] Φ   mats[5] H (rows 0-2), S, S⁻¹ (rows 3-5)
 # mats[6] P Hᵀ (cols 0-2), K (cols 3-5)   mats[7] I − K H   mats[8] c_ref (rows, cols 0-2)
-# vecs[0] environment at the midpoint     vecs[1] at the sample time
-# vecs[2] h(x) 0-2, ν 3-5, gyro drift 6-8
+# vecs: rows VEC_ENV_MID, VEC_ENV_END (the environment at the midpoint and at the sample
+# time) and VEC_MEAS (h(x), ν and the gyro drift at MEAS's offsets), estimator.layout.
 
 
 @jit
@@ -480,20 +491,21 @@ def ekf_step_into(
     tuner run it: predict from ``t_from_s`` to the frame's sample time ``t_to_s`` (the
     environment held at the midpoint), update with the frame's three rows, fold the
     attitude into the reference. Returns NIS νᵀS⁻¹ν and log det S; ν is left in
-    ``work.vecs[2][3:6]``. A measurement with NIS beyond ``gate_nis`` is not used (the step
+    ``work.vecs[VEC_MEAS]`` (at ``MEAS.nu``). A measurement with NIS beyond ``gate_nis`` is not used (the step
     only predicts).
     """
     m = model
     mats, vecs = work.mats, work.vecs
     dt = t_to_s - t_from_s
-    env, hx, nu = vecs[0], vecs[2][0:3], vecs[2][3:6]
+    meas = vecs[VEC_MEAS]
+    env, hx, nu = vecs[VEC_ENV_MID], meas[MEAS.hx : MEAS.hx + 3], meas[MEAS.nu : MEAS.nu + 3]
     environment_into(t_from_s + 0.5 * dt, m.orbit, m.pf2eci, m.aero, m.field, env)
     c_ref = mats[8][0:3, 0:3]
     dcm_orb2b_into(q_ref, c_ref)
     predict_into(x, p, dt, m.max_step_s, c_ref, env, m.inertia, m.inertia_inv, m.aero, m.q_diag_per_s, mats)
     jac = mats[5][0:3, :]
     if is_mag:
-        env_end = vecs[1]
+        env_end = vecs[VEC_ENV_END]
         if dt > 0.0:
             environment_into(t_to_s, m.orbit, m.pf2eci, m.aero, m.field, env_end)
         else:
@@ -511,10 +523,11 @@ def ekf_step_into(
 
 @jit
 def ekf_step(x, p, q_ref, t_from_s, t_to_s, is_mag, z, temp_gyro_degc, model, gate_nis=np.inf):
-    """The pure form of :func:`ekf_step_into`: returns x, P, q_ref, ν, NIS and log det S."""
+    """The pure form of :func:`ekf_step_into`: returns x, P, q_ref, ν, NIS and log det S.
+    ``model``: a ModelArrays, or the plain tuple of its fields, which numba types faster
+    (estimator.engine.run_block)."""
     x, p, q_ref = x.copy(), p.copy(), q_ref.copy()
     work = new_workspace()
-    nis, logdet = ekf_step_into(
-        x, p, q_ref, t_from_s, t_to_s, is_mag, z, temp_gyro_degc, model, gate_nis, work
-    )
-    return x, p, q_ref, work.vecs[2][3:6].copy(), nis, logdet
+    m = ModelArrays(*model)
+    nis, logdet = ekf_step_into(x, p, q_ref, t_from_s, t_to_s, is_mag, z, temp_gyro_degc, m, gate_nis, work)
+    return x, p, q_ref, work.vecs[VEC_MEAS][MEAS.nu : MEAS.nu + 3].copy(), nis, logdet

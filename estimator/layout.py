@@ -1,9 +1,8 @@
 """The compiled engine's data layouts, each declared once, by name.
 
-The engine keeps its state in flat float arrays (numba passes them without boxing), so each
-array's layout is a set of offsets. They are generated here from ordered (name, size) pairs
-into named tuples of integers, which numba reads as compile-time constants:
-``state[STATE.t_s]``, ``settings[SETTINGS.gate_nis]``. Growing an array is a line here.
+The engine keeps its state in flat float arrays, each laid out by hil.offsets: named tuples
+of integer offsets that numba reads as compile-time constants (``state[STATE.t_s]``,
+``settings[SETTINGS.gate_nis]``). Growing an array is a line here.
 
 The filter state ``x`` (:data:`X`), the model's flat parameter arrays (:data:`ORBIT`,
 :data:`AERO`, :data:`FIELD`) and the model bundle (:class:`ModelArrays`) are declared here
@@ -13,28 +12,34 @@ are estimator.rows.
 
 from __future__ import annotations
 
-from collections import namedtuple
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
-from estimator.rows import N_ROW
-
-
-def offsets(type_name: str, **sizes: int) -> tuple[Any, int]:
-    """Offsets of consecutive fields of the given sizes, as a named tuple, and the total size."""
-    starts, at = [], 0
-    for size in sizes.values():
-        starts.append(at)
-        at += size
-    cls = namedtuple(type_name, tuple(sizes))
-    cls.sizes = tuple(sizes.values())  # for flat_array's check
-    return cls(*starts), at
-
+from estimator.rows import N_ROW, P_DIAG
+from hil.offsets import flat_array, offsets, slices
 
 # The filter state x: the vector part of the attitude error (relative to the reference
 # attitude q_ref) and the body rate ω_B, rad/s, as in the study.
 X, N_X = offsets("X", att=3, rate=3)
+
+XS = slices(X)
+# A row holds P's diagonal, one column per state (estimator.rows): the two grow together.
+if P_DIAG.stop - P_DIAG.start != N_X:
+    raise ImportError(f"estimator.rows has {P_DIAG.stop - P_DIAG.start} covariance columns for {N_X} states")
+
+
+def x_vector(**parts: float | tuple[float, ...] | np.ndarray) -> np.ndarray:
+    """A filter state from its parts by :data:`X`'s names: ``x_vector(att=qv, rate=omega)``."""
+    return flat_array(X, **parts)
+
+
+def x_covariance(**variances: float) -> np.ndarray:
+    """A diagonal covariance over the filter state, one variance for each part of :data:`X`:
+    ``x_covariance(att=s_q**2, rate=s_w**2)``."""
+    sizes = dict(zip(X._fields, type(X).sizes, strict=True))
+    return np.diag(flat_array(X, **{name: np.full(sizes.get(name, 0), v) for name, v in variances.items()}))
+
 
 # The estimator's scalars (one flat array, estimator.engine).
 STATE, N_STATE = offsets(
@@ -105,20 +110,6 @@ SETTINGS, N_SETTINGS = offsets(
 )
 
 
-def flat_array(layout: Any, **values: float | tuple[float, ...] | np.ndarray) -> np.ndarray:
-    """A flat parameter array from every field of ``layout`` (from :func:`offsets`), by name."""
-    missing = set(layout._fields) ^ set(values)
-    if missing:
-        raise TypeError(
-            f"flat_array: expected exactly the fields of {type(layout).__name__}, not {sorted(missing)}"
-        )
-    parts = [np.atleast_1d(np.asarray(values[name], dtype=float)) for name in layout._fields]
-    for name, part, size in zip(layout._fields, parts, type(layout).sizes, strict=True):
-        if part.size != size:
-            raise ValueError(f"flat_array: {name} has {part.size} values, the layout {size}")
-    return np.concatenate(parts)
-
-
 # The OBC clock fit: a header, then the last W stamps and the last W mission times.
 CLOCK, CLOCK_HEADER = offsets(
     "Clock",
@@ -163,6 +154,11 @@ class ModelArrays(NamedTuple):
     gyro_alpha: np.ndarray  # drift polynomial coefficients, rad/s
     gyro_ref_temp_degc: float
     r_gyro: np.ndarray  # diagonal of R for one gyro frame, (rad/s)²
+
+
+# The rows of Workspace.vecs, and the measurement row's parts.
+VEC_ENV_MID, VEC_ENV_END, VEC_MEAS = 0, 1, 2
+MEAS, N_MEAS = offsets("Meas", hx=3, nu=3, drift=3)
 
 
 class Workspace(NamedTuple):

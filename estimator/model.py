@@ -8,8 +8,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from estimator.environment import environment
-from estimator.layout import AERO, ENV, FIELD, ORBIT, ModelArrays, flat_array
+from estimator.layout import AERO, ENV, FIELD, ORBIT, ModelArrays
 from hil.config.filter import FilterConfig
+from hil.offsets import flat_array
 from hil.physics.geomag import R_GEOMAG_REF_M, dipole_model
 from hil.physics.orbit import (
     MU_EARTH_M3_S2,

@@ -243,7 +243,7 @@ if JIT_ENABLED:
         """:func:`jit`, and inlined into compiled callers at numba's IR level. For the small
         pieces of the per-frame path: a call that passes arrays, or takes a view, costs
         ~20 ns of reference counting unless numba can see through it; inlined, those pairs
-        are pruned (a 6×6 product on views went from 90 to 45 ns)."""
+        are pruned (docs/performance.md#filter-steps)."""
         return _compiler(inline="always")(fn)
 else:
 

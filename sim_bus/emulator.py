@@ -23,6 +23,7 @@ from hil.config.scenario import Scenario
 from hil.icd.codec import Codec
 from hil.io.bus import Recorder
 from hil.io.truth_file import TruthWriter
+from hil.physics.dynamics import TRUTH_SLICES
 from hil.physics.truth import TruthPropagator
 from sim_bus.boards import GyroBoard, MagBoard, ObcClock, board_temperatures_degc
 from sim_bus.faults import FaultInjector, temperature_offsets_degc
@@ -59,6 +60,7 @@ class Emulator:
         self.gyro = GyroBoard(sc.gyro, codec, np.random.default_rng(gyro_seed), sc.residuals)
         self.mag = MagBoard(sc.mag, codec, np.random.default_rng(mag_seed), sc.residuals)
         self.obc = ObcClock(codec)
+        self.codec = codec
         self.truth_writer = truth_writer
         self.faults = FaultInjector(sc.faults, codec, sc.simulation.seed) if sc.faults else None
         # (period, phase) per event stream, in nanoseconds of mission time.
@@ -130,7 +132,7 @@ class Emulator:
         obc = np.array(where[Event.OBC_TIME], dtype=int)
         place((Event.OBC_TIME,), self.obc.frames(stamps[obc], times[obc]))
         for board, reading, hk, truth, column in (
-            (self.gyro, Event.GYRO_RATE, Event.GYRO_HK, states[:, 10:13], 0),
+            (self.gyro, Event.GYRO_RATE, Event.GYRO_HK, states[:, TRUTH_SLICES.omega_b_rad_s], 0),
             (self.mag, Event.MAG_FIELD, Event.MAG_HK, b_b, 1),
         ):
             events = sorted((i, ev.value) for ev in (reading, hk) for i in where[ev])
@@ -144,12 +146,19 @@ class Emulator:
         for i, (t_s, _) in enumerate(chunk):
             if i in truth_rows:
                 assert self.truth_writer is not None and drift is not None
-                x = states[i]
-                self.truth_writer.write_row(
-                    np.concatenate(
-                        ([t_s], x[6:10], x[10:13], x[0:3], x[3:6], b_eci[i], b_b[i], temps[i], drift[i])
-                    )
+                x, s = states[i], TRUTH_SLICES
+                row = (
+                    [t_s],
+                    x[s.q_orb2b],
+                    x[s.omega_b_rad_s],
+                    x[s.r_eci_m],
+                    x[s.v_eci_m_s],
+                    b_eci[i],
+                    b_b[i],
                 )
+                self.truth_writer.write_row(
+                    np.concatenate((*row, temps[i], drift[i]))
+                )  # TRUTH_COLUMNS' order
             msgs = []
             while k < len(placed) and placed[k][0] == i:
                 msgs.append(placed[k][2])
@@ -178,8 +187,6 @@ class RunSummary:
 # sending the missed instants in a burst: real boards never burst, and a burst of OBC_TIME
 # frames a few ms apart tells the estimator's clock fit that mission time runs 40× fast.
 MAX_LAG_S = 0.25
-
-_NAMES = {0x010: "OBC_TIME", 0x0A0: "GYRO_RATE", 0x0A1: "GYRO_HK", 0x0B0: "MAG_FIELD", 0x0B1: "MAG_HK"}
 
 
 def run_on_bus(
@@ -230,7 +237,7 @@ def run_on_bus(
         for msg in messages:
             try:
                 bus.send(msg)
-                summary.sent[_NAMES.get(msg.arbitration_id, hex(msg.arbitration_id))] += 1
+                summary.sent[emulator.codec.frame_name(msg.arbitration_id)] += 1
             except can.CanError:
                 summary.send_errors += 1
                 continue

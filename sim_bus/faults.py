@@ -56,7 +56,7 @@ class FaultInjector:
                 self._stuck.pop((k, msg.arbitration_id), None)
                 continue
             readings_only = f.kind in ("stuck", "spike")
-            if not f.hits(msg.arbitration_id, readings_only):
+            if not f.hits(self.codec.frame_name(msg.arbitration_id), readings_only):
                 continue
             if f.kind == "silent":
                 self.counts["silent"] += 1

@@ -14,14 +14,13 @@ import numpy as np
 
 from estimator.core import Estimator, WarmStart
 from estimator.node import RowCollector
-from hil.app.robustness import TruthInMemory
 from hil.config.filter import FilterConfig
 from hil.config.scenario import Scenario
 from hil.icd.codec import Codec
 from hil.icd.receiver import Receiver
 from hil.icd.records import Record
 from hil.io.bus import Recorder, open_bus, resolve_bus_config
-from hil.io.truth_file import TruthWriter, read_truth, truth_metadata
+from hil.io.truth_file import TruthInMemory, TruthWriter, read_truth, truth_metadata
 from sim_bus.emulator import Emulator, RunSummary, run_on_bus
 
 REPO = Path(__file__).resolve().parents[1]

@@ -1,15 +1,14 @@
 """The package works installed, away from the checkout: ``pip install`` (not editable) of a
-copy of the repository, then ``hil demo`` from a folder outside it, with the checkout on no
-path, the shipped DBC, scenario and filter files found inside the install, and numba's cache
-in the user's cache folder (a fresh one here), not beside the installed sources.
+copy of the repository into a fresh venv, then that venv's ``hil demo`` from a folder outside
+the checkout, with the shipped DBC, scenario and filter files found inside the install, and
+numba's cache in the user's cache folder (a fresh one here), not beside the installed sources.
 
-pip builds with the environment's setuptools (``--no-build-isolation``: no network) into a
-``--target`` folder (``--no-deps``: the dependencies are this environment's), which is put
-first on the path of a Python started with ``-P -s`` (no current folder, no user site) from
-that outside folder: the checkout's editable install stays installed, but resolves nothing
-the install folder provides. The demo compiles the kernels (~50 s): numba keys its cache on
-each source file's path, so the user's cache of the checkout could not serve anyway (nor is it
-the same hash folder: the install also holds the data packages' ``__init__.py``).
+pip builds with this environment's setuptools (``--no-build-isolation``, ``--no-index``: no
+network) and installs the package alone (``--no-deps``); the venv finds the dependencies in
+this environment's site-packages through a ``.pth`` line, which adds that folder to the path
+after the venv's own and runs none of its ``.pth`` files, so the checkout's editable install
+resolves nothing there. The demo compiles the kernels (~45 s): numba keys its cache on each
+source file's path, so the checkout's cache could not serve.
 """
 
 from __future__ import annotations
@@ -21,11 +20,12 @@ import os
 import shutil
 import subprocess
 import sys
+import sysconfig
 from pathlib import Path
 
 import pytest
+from helpers import REPO
 
-REPO = Path(__file__).resolve().parents[1]
 # What the copy leaves out: environments, caches, build leftovers, results.
 NOT_COPIED = shutil.ignore_patterns(
     ".git",
@@ -62,24 +62,34 @@ def source_hash(root: Path) -> str:
 
 
 @pytest.fixture(scope="module")
-def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """A copy of the repository (others may be editing the checkout) and its install folder."""
+def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+    """A copy of the repository (the checkout may be edited meanwhile), a fresh venv with the
+    copy pip-installed into it, and that venv's site-packages."""
     base = tmp_path_factory.mktemp("install")
-    source, site = base / "source", base / "site"
+    source, venv = base / "source", base / "venv"
     shutil.copytree(REPO, source, ignore=NOT_COPIED)
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
+    purelib = subprocess.run(
+        [str(venv / "bin" / "python"), "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+    site = Path(purelib)
+    (site / "dependencies.pth").write_text(sysconfig.get_path("purelib") + "\n")
     done = subprocess.run(
         [
             sys.executable,
             "-m",
             "pip",
+            "--python",
+            str(venv / "bin" / "python"),
             "install",
             "-q",
             "--disable-pip-version-check",
             "--no-deps",
             "--no-build-isolation",
             "--no-index",
-            "--target",
-            str(site),
             str(source),
         ],
         capture_output=True,
@@ -88,28 +98,23 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
         timeout=300,
     )
     assert done.returncode == 0, done.stdout + done.stderr
-    return source, site
+    return source, venv, site
 
 
-def environment(work: Path, site: Path) -> dict[str, str]:
+def environment(work: Path) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "HIL_NO_JIT", "PYTHONPATH")}
-    return {**env, "PYTHONPATH": str(site), "HOME": str(work / "home"), "XDG_CACHE_HOME": str(work / "xdg")}
+    return {**env, "HOME": str(work / "home"), "XDG_CACHE_HOME": str(work / "xdg")}
 
 
-def python(work: Path, site: Path, *args: str, timeout: float) -> subprocess.CompletedProcess[str]:
+def run_in(work: Path, *cmd: str, timeout: float) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-P", "-s", *args],
-        cwd=work,
-        env=environment(work, site),
-        capture_output=True,
-        text=True,
-        timeout=timeout,
+        cmd, cwd=work, env=environment(work), capture_output=True, text=True, timeout=timeout
     )
 
 
-def test_the_install_is_what_runs(installed: tuple[Path, Path], tmp_path: Path) -> None:
-    source, site = installed
-    done = python(tmp_path, site, "-c", PROBE, timeout=60)
+def test_the_install_is_what_runs(installed: tuple[Path, Path, Path], tmp_path: Path) -> None:
+    source, venv, site = installed
+    done = run_in(tmp_path, str(venv / "bin" / "python"), "-c", PROBE, timeout=60)
     assert done.returncode == 0, done.stderr
     probe = json.loads(done.stdout)
     for name, file in probe["modules"].items():
@@ -128,9 +133,12 @@ def test_the_install_is_what_runs(installed: tuple[Path, Path], tmp_path: Path) 
     assert not (tmp_path / "xdg").exists()  # importing writes no cache
 
 
-def test_the_demo_runs_installed_outside_the_checkout(installed: tuple[Path, Path], tmp_path: Path) -> None:
-    _, site = installed
-    done = python(tmp_path, site, "-m", "hil", "demo", "-d", "600", "--no-rerun", "--json", timeout=600)
+def test_the_demo_runs_installed_outside_the_checkout(
+    installed: tuple[Path, Path, Path], tmp_path: Path
+) -> None:
+    _, venv, site = installed
+    hil = str(venv / "bin" / "hil")  # the console script pip wrote
+    done = run_in(tmp_path, hil, "demo", "-d", "600", "--no-rerun", "--json", timeout=600)
     assert done.returncode == 0, done.stderr
     summary = json.loads(done.stdout)
     assert summary

@@ -11,8 +11,8 @@ import ast
 from pathlib import Path
 
 import pytest
+from helpers import REPO
 
-REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("hil", "estimator", "sim_bus")
 
 # (layer, group): an import must go to a lower layer, or stay inside its own group.
@@ -119,6 +119,23 @@ def test_every_import_follows_the_dependency_rule():
 
 def test_no_module_imports_itself_back_through_others():
     assert cycles(import_graph()) == []
+
+
+def dynamic_or_relative_imports(path: Path) -> list[str]:
+    """Imports the graph cannot see: relative ones, importlib.import_module and __import__."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.ImportFrom) and node.level > 0:
+            found.append(f"{path.name}:{node.lineno}: relative import")
+        elif isinstance(node, ast.Call):
+            name = ast.unparse(node.func)
+            if name in ("importlib.import_module", "import_module", "__import__"):
+                found.append(f"{path.name}:{node.lineno}: {name}")
+    return found
+
+
+def test_every_import_is_one_the_graph_sees():
+    assert [hit for path in project_modules().values() for hit in dynamic_or_relative_imports(path)] == []
 
 
 @pytest.mark.parametrize(

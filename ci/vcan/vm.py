@@ -38,7 +38,7 @@ from typing import TextIO
 REPO = Path(__file__).resolve().parents[2]
 WORK = REPO / ".cache" / "vm"
 # tool -> Debian package. ip: vcan0, and the bus_off fault; modprobe: vcan on a host with CAN;
-# pgrep: tests/test_vm.py.
+# pgrep: tests/ci/test_vm.py.
 HOST_PACKAGES = {"candump": "can-utils", "ip": "iproute2", "modprobe": "kmod", "pgrep": "procps"}
 PACKAGES = {"qemu-system-x86_64": "qemu-system-x86", "busybox": "busybox-static", **HOST_PACKAGES}
 MODULE_SUFFIXES = (".ko", ".ko.xz")  # what initramfs.py can unpack

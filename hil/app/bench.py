@@ -129,11 +129,13 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
         _run_steps(d["x0"], p0, d["q0"], *arrays, model)
         return n_steps
 
+    fields = tuple(model)  # as the Estimator passes its bundles: plain tuples type faster
+
     def from_python() -> int:  # the Estimator's call pattern: one kernel call per frame
         x, p, q = d["x0"], p0, d["q0"]
         for i in range(n_steps):
             x, p, q, _, _, _ = kernel.ekf_step(
-                x, p, q, d["t_from"][i], d["t_to"][i], bool(d["is_mag"][i]), d["z"][i], d["temp"][i], model
+                x, p, q, d["t_from"][i], d["t_to"][i], bool(d["is_mag"][i]), d["z"][i], d["temp"][i], fields
             )
         return n_steps
 
@@ -336,7 +338,9 @@ def bench_live(folder: Path, frames_per_s: float = 8000.0) -> dict[str, Any]:
     clock that runs ~27× faster than mission time (its OBC_TIME fit does).
     """
     frames = list(read_capture(live_capture(folder)))
-    sensor = sum(1 for m in frames if m.arbitration_id in (0x0A0, 0x0B0))
+    codec = Codec.load()
+    readings = {codec.frame_id(GyroRate), codec.frame_id(MagField)}
+    sensor = sum(1 for m in frames if m.arbitration_id in readings)
     span = frames[-1].timestamp - frames[0].timestamp
     speed = frames_per_s / (sensor / span)
 

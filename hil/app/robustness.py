@@ -25,6 +25,8 @@ from hil.config.filter import FilterConfig
 from hil.config.scenario import Scenario, with_overrides
 from hil.icd.codec import Codec
 from hil.icd.receiver import FrameBlock, Receiver, frames_to_block
+from hil.io.capture import BLOCK_FRAMES
+from hil.io.truth_file import TruthInMemory
 from sim_bus.emulator import Emulator
 
 RECOVERED_DEG = 0.5  # back within this of the clean run's error, and staying there
@@ -64,24 +66,6 @@ class CaseResult:
     counts: dict[str, int]
 
 
-class TruthInMemory:
-    """The emulator's truth rows kept in memory (a TruthWriter's call, no file)."""
-
-    def __init__(self) -> None:
-        self.rows: list[np.ndarray] = []
-
-    def write_row(self, values: np.ndarray) -> None:
-        self.rows.append(values[:8])  # TRUTH_COLUMNS: t, q0..q3, ω
-
-    def truth(self) -> dict[str, np.ndarray]:
-        a = np.array(self.rows)
-        return {
-            "t_s": a[:, 0],
-            **{f"q{i}": a[:, 1 + i] for i in range(4)},
-            **{f"omega_{x}_rad_s": a[:, 5 + i] for i, x in enumerate("xyz")},
-        }
-
-
 def run_case(sc: Scenario, cfg: FilterConfig, codec: Codec) -> tuple[np.ndarray, dict[str, np.ndarray], dict]:
     """The estimator over the scenario's frames (warm start): rows, truth, the bus and filter counts."""
     tap = TruthInMemory()
@@ -91,7 +75,7 @@ def run_case(sc: Scenario, cfg: FilterConfig, codec: Codec) -> tuple[np.ndarray,
     batch = []
     for _, frames in Emulator(sc, codec, truth_writer=tap).frames(sc.simulation.duration_s):
         batch += frames
-        if len(batch) >= 4096:
+        if len(batch) >= BLOCK_FRAMES:
             _feed(est, rx, frames_to_block(batch))
             batch = []
     if batch:
@@ -181,7 +165,7 @@ def fuzz(sc: Scenario, cfg: FilterConfig, n_random: int = 1_000_000, seed: int =
     rng = np.random.default_rng(seed)
     frames = [m for _, fs in Emulator(sc, codec).frames(sc.simulation.duration_s) for m in fs]
     good = frames_to_block(frames)
-    ours = np.array([0x010, 0x0A0, 0x0A1, 0x0B0, 0x0B1, 0x0C0, 0x0C1, 0x0C2])
+    ours = np.array(sorted(codec.layouts))  # the DBC's identifiers
     ids = np.where(rng.random(n_random) < 0.5, rng.integers(0, 0x800, n_random), rng.choice(ours, n_random))
     dlc = rng.integers(0, 9, n_random)
     data = rng.integers(0, 256, (n_random, 8), dtype=np.uint8)
@@ -201,13 +185,13 @@ def fuzz(sc: Scenario, cfg: FilterConfig, n_random: int = 1_000_000, seed: int =
     rx = Receiver(codec)
     crashes = 0
     start = time.perf_counter()
-    for i in range(0, len(block), 4096):
+    for i in range(0, len(block), BLOCK_FRAMES):
         part = FrameBlock(
-            block.timestamp_s[i : i + 4096],
-            block.ids[i : i + 4096],
-            block.dlc[i : i + 4096],
-            block.flags[i : i + 4096],
-            block.data[i : i + 4096],
+            block.timestamp_s[i : i + BLOCK_FRAMES],
+            block.ids[i : i + BLOCK_FRAMES],
+            block.dlc[i : i + BLOCK_FRAMES],
+            block.flags[i : i + BLOCK_FRAMES],
+            block.data[i : i + BLOCK_FRAMES],
         )
         try:
             _feed(est, rx, part)

@@ -58,6 +58,8 @@ def _mean(rows: list[dict], key: str) -> float:
 
 
 def format_report(results: list[dict]) -> str:
+    from estimator.evaluate import STUDY  # in-function, for start-up time: it imports numba
+
     lines = []
     warm = [r for r in results if r["regime"] == "warm"]
     cold = [r for r in results if r["regime"] == "cold"]
@@ -76,7 +78,7 @@ def format_report(results: list[dict]) -> str:
             ),
             f"| **mean** | **{_mean(warm, 'convergence_time_s'):.1f}** | **{_mean(warm, 'sigma_q'):.5f}** | "
             f"**{_mean(warm, 'sigma_w_deg_s'):.5f}** | | |",
-            "| study | 250 | 0.008 | 0.039 | | |",
+            f"| study | {STUDY['convergence_time_s']:g} | {STUDY['sigma_q']:g} | {STUDY['sigma_w_deg_s']:g} | | |",
             f"worst seed: {worst['seed']} (convergence {worst['convergence_time_s']:.1f} s)",
             "",
         ]

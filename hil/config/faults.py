@@ -35,7 +35,7 @@ FAULT_KINDS = (
     "temperature",
     "bus_off",
 )
-SENSOR_IDS = {"gyro": (0x0A0, 0x0A1), "mag": (0x0B0, 0x0B1)}  # readings, housekeeping
+SENSOR_FRAMES = {"gyro": ("GYRO_RATE", "GYRO_HK"), "mag": ("MAG_FIELD", "MAG_HK")}  # readings, housekeeping
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -50,14 +50,16 @@ class Fault:
     def active(self, t_s: float) -> bool:
         return self.start_s <= t_s < self.end_s
 
-    def hits(self, frame_id: int, readings_only: bool) -> bool:
+    def hits(self, frame_name: str, readings_only: bool) -> bool:
+        """Whether the fault touches a frame of this DBC message (a reading or, unless
+        ``readings_only``, a housekeeping frame of its sensor)."""
         sensors = ("gyro", "mag") if self.sensor == "both" else (self.sensor,)
-        ids = (
-            [SENSOR_IDS[s][0] for s in sensors]
+        names = (
+            [SENSOR_FRAMES[s][0] for s in sensors]
             if readings_only
-            else [i for s in sensors for i in SENSOR_IDS[s]]
+            else [n for s in sensors for n in SENSOR_FRAMES[s]]
         )
-        return frame_id in ids
+        return frame_name in names
 
 
 def parse_fault(text: str) -> Fault:

@@ -103,7 +103,7 @@ class FilterConfig:
 _FROM_SCENARIO = ("orbit", "field", "torques", "spacecraft", "aero")
 
 
-def _sections_from_scenario(path: Path, source: str) -> dict[str, Any]:
+def _sections_from_scenario(path: Path) -> dict[str, Any]:
     sc = load_scenario(path)
     out: dict[str, Any] = {name: dataclasses.asdict(getattr(sc, name)) for name in _FROM_SCENARIO}
     g, m = sc.gyro, sc.mag
@@ -128,7 +128,7 @@ def filter_from_dict(
             path = (base_dir or Path.cwd()) / path
         if not path.exists():
             raise ScenarioError(f"{source}: model.scenario: no such file {path}")
-        for name, table in _sections_from_scenario(path, source).items():
+        for name, table in _sections_from_scenario(path).items():
             if name in data and isinstance(data[name], dict) and isinstance(table, dict):
                 data[name] = {**table, **data[name]}
             else:

@@ -21,9 +21,6 @@ from hil.config.schema import build_dataclass, check_inertia, check_invertible, 
 from hil.errors import ScenarioError
 from hil.physics.orbit import KeplerElements, orbital_period_s
 
-MAX_TOML_BYTES = 1 << 20
-
-
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
 

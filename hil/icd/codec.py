@@ -25,7 +25,11 @@ from hil.icd.crc import CRC8_TABLE, e2e_crc_of
 from hil.icd.layouts import compile_layouts
 from hil.icd.records import CRC_BYTE, FRAME_DLC, MAX_SIGNALS, RECORD_TYPES, SEQ_BYTE, Record
 from hil.jit import jit
+from hil.offsets import flat_array, offsets
 from hil.resources import DEFAULT_DBC
+
+# One payload signal in the compiled decoder's table (from a SignalLayout).
+SIGNAL, N_SIGNAL = offsets("Signal", start_bit=1, length=1, signed=1, scale=1, offset=1, raw_min=1, raw_max=1)
 
 
 class RejectReason(str, Enum):
@@ -81,8 +85,8 @@ def decode_one(
     values_out: np.ndarray,
 ) -> tuple[int, int]:
     """One frame: its kind (index in RECORD_TYPES, −1 if not ours) and reason code (0 if
-    accepted); the scaled signal values go to ``values_out``. ``signals[kind, i]`` holds
-    (start bit, length, signed, scale, offset) of payload signal i, compiled from the DBC."""
+    accepted); the scaled signal values go to ``values_out``. ``signals[kind, i]`` is payload
+    signal i laid out by :data:`SIGNAL`, compiled from the DBC."""
     kind = id_kind[frame_id] if 0 <= frame_id < id_kind.shape[0] else -1
     if kind < 0:
         return -1, R_UNKNOWN_ID
@@ -96,11 +100,14 @@ def decode_one(
     for b in range(SEQ_BYTE):
         word |= np.int64(data[b]) << (8 * b)
     for i in range(n_signals[kind]):
-        start, length = np.int64(signals[kind, i, 0]), np.int64(signals[kind, i, 1])
+        start, length = (
+            np.int64(signals[kind, i, SIGNAL.start_bit]),
+            np.int64(signals[kind, i, SIGNAL.length]),
+        )
         raw = (word >> start) & ((np.int64(1) << length) - 1)
-        if signals[kind, i, 2] != 0.0 and (raw >> (length - 1)) != 0:
+        if signals[kind, i, SIGNAL.signed] != 0.0 and (raw >> (length - 1)) != 0:
             raw -= np.int64(1) << length
-        values_out[i] = raw * signals[kind, i, 3] + signals[kind, i, 4]
+        values_out[i] = raw * signals[kind, i, SIGNAL.scale] + signals[kind, i, SIGNAL.offset]
     return kind, 0
 
 
@@ -120,9 +127,12 @@ def encode_one(
     word = np.int64(0)
     saturated = False
     for i in range(values.shape[0]):
-        start, length = np.int64(signals[kind, i, 0]), np.int64(signals[kind, i, 1])
-        raw_min, raw_max = signals[kind, i, 5], signals[kind, i, 6]
-        scaled = (values[i] - signals[kind, i, 4]) / signals[kind, i, 3]
+        start, length = (
+            np.int64(signals[kind, i, SIGNAL.start_bit]),
+            np.int64(signals[kind, i, SIGNAL.length]),
+        )
+        raw_min, raw_max = signals[kind, i, SIGNAL.raw_min], signals[kind, i, SIGNAL.raw_max]
+        scaled = (values[i] - signals[kind, i, SIGNAL.offset]) / signals[kind, i, SIGNAL.scale]
         if scaled > raw_max:
             raw, saturated = np.int64(raw_max), True
         elif scaled < raw_min:
@@ -164,21 +174,22 @@ class Codec:
         self._by_type = {lay.record_type: lay for lay in self.layouts.values()}
         # The layouts as the compiled decoder's tables.
         self.id_kind = np.full(2048, -1, dtype=np.int64)
-        self.signals = np.zeros((len(RECORD_TYPES), MAX_SIGNALS, 7))
+        self.signals = np.zeros((len(RECORD_TYPES), MAX_SIGNALS, N_SIGNAL))
         self.n_signals = np.zeros(len(RECORD_TYPES), dtype=np.int64)
         for lay in self.layouts.values():
             kind = RECORD_TYPES.index(lay.record_type)
             self.id_kind[lay.frame_id] = kind
             self.n_signals[kind] = len(lay.signals)
             for i, sig in enumerate(lay.signals):
-                self.signals[kind, i] = (
-                    sig.start_bit,
-                    sig.length,
-                    float(sig.signed),
-                    sig.scale,
-                    sig.offset,
-                    sig.raw_min,
-                    sig.raw_max,
+                self.signals[kind, i] = flat_array(
+                    SIGNAL,
+                    start_bit=sig.start_bit,
+                    length=sig.length,
+                    signed=float(sig.signed),
+                    scale=sig.scale,
+                    offset=sig.offset,
+                    raw_min=sig.raw_min,
+                    raw_max=sig.raw_max,
                 )
         self.tables = (self.id_kind, self.signals, self.n_signals, CRC8_TABLE)
 
@@ -194,6 +205,11 @@ class Codec:
 
     def frame_id(self, record_type: type) -> int:
         return self._by_type[record_type].frame_id
+
+    def frame_name(self, frame_id: int) -> str:
+        """The DBC message name of an identifier, or its hex for a frame not ours."""
+        layout = self.layouts.get(frame_id)
+        return layout.name if layout is not None else hex(frame_id)
 
     # -- encoding
 

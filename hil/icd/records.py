@@ -197,7 +197,3 @@ RECORD_TYPES: tuple[type, ...] = (ObcTime, GyroRate, MagField, GyroHk, MagHk, At
 # A frame's kind, as the compiled decoder and estimator pass it: its record type's index in
 # RECORD_TYPES, named by the DBC message (Kind.GYRO_RATE, ...); −1 is a frame not ours.
 Kind = IntEnum("Kind", [(t.FRAME, i) for i, t in enumerate(RECORD_TYPES)])
-
-
-def kind_of(record_type: type) -> Kind:
-    return Kind[record_type.FRAME]

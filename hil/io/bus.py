@@ -1,8 +1,9 @@
 """Opening python-can buses and recording them, with errors a user can act on.
 
-We do not wrap the bus: callers get a plain :class:`can.BusABC`. Interface and
-channel fall back to python-can's own configuration (``CAN_INTERFACE``,
-``CAN_CHANNEL``, ``~/.canrc``...), exactly as its command-line tools do.
+Callers get a plain :class:`can.BusABC`; the one wrapper, :class:`ReopeningBus`, is for the
+live service, which must outlive a bus that fails. Interface and channel fall back to
+python-can's own configuration (``CAN_INTERFACE``, ``CAN_CHANNEL``, ``~/.canrc``...),
+exactly as its command-line tools do.
 """
 
 from __future__ import annotations

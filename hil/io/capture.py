@@ -30,7 +30,7 @@ MAX_BLF_OBJECT_BYTES = 16 * 2**20  # a BLF object, packed or unpacked; loggers w
 
 
 class _BoundedLines:
-    """A text capture's lines, none longer than hil.textio.MAX_LINE_CHARS: python-can's
+    """A text capture's lines, none longer than hil.io.textio.MAX_LINE_CHARS: python-can's
     text readers take a line whole, so a hostile file of one endless line would be read
     into memory."""
 

@@ -10,8 +10,7 @@ import numpy as np
 from hil.icd.codec import Codec
 from hil.icd.receiver import Receiver, frames_to_block
 from hil.icd.records import RECORD_TYPES
-
-BLOCK_FRAMES = 4096
+from hil.io.capture import BLOCK_FRAMES
 
 
 class BusMonitor(can.Listener):

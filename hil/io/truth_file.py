@@ -98,6 +98,26 @@ class TruthWriter:
         self.close()
 
 
+class TruthInMemory:
+    """A :class:`TruthWriter` that keeps its rows in memory: the same ``write_row`` calls,
+    :func:`read_truth`'s columns back."""
+
+    def __init__(self) -> None:
+        self._rows: list[np.ndarray] = []
+
+    def write_row(self, values: np.ndarray) -> None:
+        """One row of :data:`TRUTH_COLUMNS` values."""
+        self._rows.append(np.array(values, dtype=float))
+
+    def latest(self) -> dict[str, float]:
+        """The last row, by column name."""
+        return dict(zip(TRUTH_COLUMNS, self._rows[-1].tolist(), strict=True))
+
+    def truth(self) -> dict[str, np.ndarray]:
+        a = np.array(self._rows).reshape(-1, len(TRUTH_COLUMNS))
+        return {name: a[:, i] for i, name in enumerate(TRUTH_COLUMNS)}
+
+
 def truth_metadata(sc: Scenario) -> dict[str, object]:
     """The constants of a run: the scenario as loaded (with the boards' true errors)."""
     return {

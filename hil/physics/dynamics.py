@@ -10,8 +10,14 @@ from __future__ import annotations
 import numpy as np
 
 from hil.jit import jit
+from hil.offsets import offsets, slices
 from hil.physics.orbit import dcm_eci2orb, gravity_accel_eci, omega_orb_eci_orb
 from hil.physics.quaternion import dcm_orb2b
+
+# The true state the dynamics propagate: position and velocity in ECI, the attitude
+# quaternion ORB → body and the body rate.
+TRUTH_STATE, N_TRUTH_STATE = offsets("TruthState", r_eci_m=3, v_eci_m_s=3, q_orb2b=4, omega_b_rad_s=3)
+TRUTH_SLICES = slices(TRUTH_STATE)
 
 
 @jit

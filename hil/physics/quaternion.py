@@ -42,12 +42,6 @@ def quat_conj(q: np.ndarray) -> np.ndarray:
 
 
 @jit
-def quat_normalize(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion along ``q``; the sign is kept, so a trajectory stays continuous."""
-    return q / np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-
-
-@jit
 def quat_canonical(q: np.ndarray) -> np.ndarray:
     """The one of ``±q`` (the same attitude) whose scalar part is non-negative."""
     return -q if q[0] < 0.0 else q.copy()

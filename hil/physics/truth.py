@@ -15,7 +15,8 @@ import numpy as np
 
 from hil.config.scenario import Scenario
 from hil.jit import jit
-from hil.physics.dynamics import propagate_truth
+from hil.offsets import flat_array
+from hil.physics.dynamics import TRUTH_STATE, propagate_truth
 from hil.physics.geomag import R_GEOMAG_REF_M, dipole_field, dipole_model, tilted_dipole_eci
 from hil.physics.orbit import J2_EARTH, MU_EARTH_M3_S2, R_EARTH_M, dcm_eci2orb, kepler_rv_eci
 from hil.physics.quaternion import dcm_orb2b
@@ -27,9 +28,10 @@ def field_eci_and_body(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The dipole field at the truth state's position, in ECI and in body axes (T):
     B_B = A_orb2b A_in2orb B_ECI."""
-    r, v = x[0:3].copy(), x[3:6].copy()
+    s = TRUTH_STATE
+    r, v = x[s.r_eci_m : s.r_eci_m + 3].copy(), x[s.v_eci_m_s : s.v_eci_m_s + 3].copy()
     b_eci = dipole_field(r, k_eci, b0_t, r_ref_m)
-    return b_eci, dcm_orb2b(x[6:10].copy()) @ (dcm_eci2orb(r, v) @ b_eci)
+    return b_eci, dcm_orb2b(x[s.q_orb2b : s.q_orb2b + 4].copy()) @ (dcm_eci2orb(r, v) @ b_eci)
 
 
 @jit
@@ -98,7 +100,13 @@ class TruthPropagator:
         self.scenario = sc
         r, v = kepler_rv_eci(sc.orbit.elements(), 0.0)
         q = np.asarray(sc.initial.q_orb2b, dtype=float)
-        self._x = np.concatenate([r, v, q / np.linalg.norm(q), sc.initial.omega_b_rad_s])
+        self._x = flat_array(
+            TRUTH_STATE,
+            r_eci_m=r,
+            v_eci_m_s=v,
+            q_orb2b=q / np.linalg.norm(q),
+            omega_b_rad_s=sc.initial.omega_b_rad_s,
+        )
         self.t_s = 0.0
         inertia = np.asarray(sc.spacecraft.inertia_kg_m2, dtype=float)
         a = sc.aero

@@ -7,12 +7,15 @@ from scipy import stats
 
 from estimator import kernel
 from estimator.core import Estimator, WarmStart
-from estimator.metrics import convergence_time_s, interpolate_truth
+from estimator.layout import XS
+from estimator.metrics import convergence_time_s, errors_against_truth
+from estimator.rows import OMEGA, Q
+from hil.app.pipeline import warm_start_from_truth
 from hil.config.filter import load_filter
 from hil.config.scenario import with_overrides
 from hil.icd.codec import Codec
 from hil.icd.records import GyroRate, MagField
-from hil.physics.quaternion import attitude_error_deg, quat_conj, quat_from_axis_angle, quat_mul
+from hil.physics.quaternion import quat_conj, quat_from_axis_angle, quat_mul
 
 
 def test_nees_over_monte_carlo_runs_lies_in_its_chi_square_band(seed):
@@ -35,10 +38,12 @@ def test_nees_over_monte_carlo_runs_lies_in_its_chi_square_band(seed):
         def check(est, tap, pending=pending, run_nees=nees):
             if pending and est.t_s >= pending[0]:
                 h = est.best
-                last = tap.rows[-1]  # TRUTH_COLUMNS: t, q0..q3, ω
-                dq = quat_mul(quat_conj(kernel.attitude(h.x, h.q_ref)), last[1:5])
+                last = tap.latest()
+                q_true = np.array([last[f"q{i}"] for i in range(4)])
+                w_true = np.array([last[f"omega_{a}_rad_s"] for a in "xyz"])
+                dq = quat_mul(quat_conj(kernel.attitude(h.x, h.q_ref)), q_true)
                 dq = dq if dq[0] >= 0 else -dq
-                e = np.concatenate([dq[1:], last[5:8] - h.x[3:]])
+                e = np.concatenate([dq[1:], w_true - h.x[XS.rate]])
                 run_nees[pending.pop(0)].append(e @ np.linalg.solve(h.p, e))
 
         run_filter(sc, cfg, warm, on_step=check)
@@ -73,9 +78,8 @@ def test_an_attitude_through_180_degrees_from_the_orbital_frame_is_tracked(seed)
     )
     _, rows, truth = run_filter(sc, load_filter(), warm)
     assert truth["q0"].min() < 0 < truth["q0"].max(), "the truth did not pass 180°"
-    t = rows[:, 0]
-    q_true, _ = interpolate_truth(truth, t)
-    err = attitude_error_deg(q_true, rows[:, 2:6])
+    errors = errors_against_truth(rows, truth)
+    t, err = errors.t_s, errors.attitude_deg
     crossing = t[np.argmin(np.abs(np.interp(t, truth["t_s"], truth["q0"])))]
     assert 60 < crossing < 140
     # Never lost: within a few degrees once the first noisy updates are in (the study's
@@ -88,18 +92,17 @@ def test_an_attitude_through_180_degrees_from_the_orbital_frame_is_tracked(seed)
 
 def test_a_warm_start_converges_within_the_study_s_time_and_accuracy(seed):
     sc = with_overrides(seed, simulation={"duration_s": 400.0, "seed": 7})
-    from hil.app.pipeline import warm_start_from_truth
-
     _, rows, truth = run_filter(sc, load_filter(), warm_start_from_truth(sc, seed=3))
-    t = rows[:, 0]
-    q_true, w_true = interpolate_truth(truth, t)
-    err = attitude_error_deg(q_true, rows[:, 2:6])
-    t_conv = convergence_time_s(t, err)
+    errors = errors_against_truth(rows, truth)
+    t, q_true, w_true = errors.t_s, errors.q_true, errors.omega_true_rad_s
+    t_conv = convergence_time_s(t, errors.attitude_deg)
     assert t_conv <= 250.0
+    # ⟨σ_q⟩ and ⟨σ_ω⟩ derived here again from MODEL.md, not by estimator.metrics
     after = t >= t_conv
-    sign = np.sign(np.sum(q_true * rows[:, 2:6], axis=1))[:, None]
-    sigma_q = np.mean(np.sqrt(np.mean((q_true[:, 1:] - sign * rows[:, 3:6]) ** 2, axis=1))[after])
-    sigma_w = np.mean(np.degrees(np.sqrt(np.mean((w_true - rows[:, 6:9]) ** 2, axis=1)))[after])
+    q_est, w_est = rows[:, Q], rows[:, OMEGA]
+    sign = np.sign(np.sum(q_true * q_est, axis=1))[:, None]
+    sigma_q = np.mean(np.sqrt(np.mean((q_true[:, 1:] - sign * q_est[:, 1:]) ** 2, axis=1))[after])
+    sigma_w = np.mean(np.degrees(np.sqrt(np.mean((w_true - w_est) ** 2, axis=1)))[after])
     assert sigma_q <= 0.008 and sigma_w <= 0.039
 
 
@@ -110,9 +113,8 @@ def test_a_cold_start_finds_the_attitude_from_the_measurements_alone(seed):
     )
     est, rows, truth = run_filter(sc, load_filter(), None)
     assert len(est.bank) == 1 and est.counts["hypothesis_selected"] == 1
-    t = rows[:, 0]
-    q_true, _ = interpolate_truth(truth, t)
-    err = attitude_error_deg(q_true, rows[:, 2:6])
+    errors = errors_against_truth(rows, truth)
+    t, err = errors.t_s, errors.attitude_deg
     assert err[0] > 5  # it really did start far off
     assert convergence_time_s(t, err) < 300
 

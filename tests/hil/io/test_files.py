@@ -22,7 +22,8 @@ from estimator.node import CsvSink
 from estimator.rerun_log import RerunLog
 from estimator.rows import ROW_FIELDS, read_estimates
 from hil.cli import main
-from hil.config.scenario import MAX_TOML_BYTES, load_scenario
+from hil.config.scenario import load_scenario
+from hil.config.schema import MAX_TOML_BYTES
 from hil.errors import ScenarioError
 from hil.io.bus import Recorder, ReopeningBus, SafeWriter, resolve_bus_config
 from hil.io.capture import MAX_BLF_OBJECT_BYTES, read_blocks
