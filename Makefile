@@ -15,4 +15,4 @@ accuracy:
 	python3 dev.py hil accuracy -n 10
 
 tune-validation:
-	python3 dev.py python -m hil.app.tune_validation
+	python3 dev.py python -m hil.cli.tune_validation

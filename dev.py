@@ -6,7 +6,7 @@
     python3 dev.py test-vcan      # the vcan suite on a real vcan0 (in a QEMU VM if need be)
     python3 dev.py hil ARGS       # any `hil` command
     python3 dev.py lint           # ruff check and ruff format --check
-    python3 dev.py python ARGS    # the environment's Python (e.g. -m hil.app.tune_validation)
+    python3 dev.py python ARGS    # the environment's Python (e.g. -m hil.cli.tune_validation)
 
 The first run makes `.venv/` and installs the project into it (editable, with its
 test extras); later runs reuse it until `pyproject.toml` changes.

@@ -23,7 +23,7 @@ from hil.app.pipeline import run_in_process, warm_start_from_truth
 from hil.config.filter import filter_for_run
 from hil.config.scenario import Scenario, with_overrides
 from hil.io import jsonout
-from hil.io.bus import ensure_folder
+from hil.io.folders import ensure_folder
 
 REGIMES = ("warm", "cold")
 

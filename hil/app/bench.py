@@ -22,6 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import can
+import cantools
+import numba
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
@@ -503,5 +505,7 @@ def machine() -> dict[str, Any]:
         "platform": platform.platform(),
         "processor": platform.processor(),
         "numpy": np.__version__,
+        "numba": numba.__version__,
         "python_can": can.__version__,
+        "cantools": cantools.__version__,
     }

@@ -28,7 +28,8 @@ from hil.icd.codec import Codec
 from hil.icd.receiver import frames_to_block
 from hil.icd.records import AttQuat, AttRate, AttStatus
 from hil.io import jsonout
-from hil.io.bus import Recorder, ensure_folder, open_bus, resolve_bus_config
+from hil.io.bus import Recorder, open_bus, resolve_bus_config
+from hil.io.folders import ensure_folder
 from hil.io.monitor import BusMonitor
 from hil.io.truth_file import TruthWriter, read_truth, truth_metadata, truth_paths
 from hil.physics.quaternion import quat_from_axis_angle, quat_mul

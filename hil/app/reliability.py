@@ -13,7 +13,7 @@ from hil.app.robustness import CaseResult, FuzzResult, fault_table, fuzz
 from hil.config.filter import FilterConfig
 from hil.config.scenario import Scenario, with_overrides
 from hil.io import jsonout
-from hil.io.bus import ensure_folder
+from hil.io.folders import ensure_folder
 
 FUZZ_SECONDS_MAX = 600.0  # the random frames go among at most this much of the scenario's frames
 DURATION_S = 900.0  # the fault table's runs, by default

@@ -22,8 +22,9 @@ from hil.config.filter import FilterConfig
 from hil.errors import HilError
 from hil.icd.codec import Codec
 from hil.io import jsonout
-from hil.io.bus import ensure_folder, open_bus
+from hil.io.bus import open_bus
 from hil.io.capture import paced, read_blocks, read_capture
+from hil.io.folders import ensure_folder
 from hil.io.truth_file import read_truth, truth_paths
 
 

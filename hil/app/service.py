@@ -25,7 +25,8 @@ from hil.app.shutdown import StopRequested
 from hil.config.filter import FilterConfig
 from hil.icd.codec import Codec
 from hil.io import jsonout
-from hil.io.bus import ReopeningBus, SafeWriter, check_record_path, ensure_folder
+from hil.io.bus import ReopeningBus, SafeWriter, check_record_path
+from hil.io.folders import ensure_folder
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,7 @@ def run_service(
         node = EstimatorNode(codec, estimator, publish=publish, rerun=rerun)
         node.warm_up()
         listeners: list[can.Listener] = [node] + ([writer] if writer else [])
+        stack.callback(sys.setswitchinterval, sys.getswitchinterval())
         sys.setswitchinterval(0.0005)  # the Notifier thread gets the GIL within 0.5 ms of a frame
         live = stack.enter_context(ReopeningBus(bus_config, listeners, say=say))
         say(

@@ -12,10 +12,9 @@ specification allows it (2 cm, 1 cm, 6 cm from the centre of mass, not the nomin
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from estimator import tune
@@ -93,7 +92,11 @@ def tuned(objective: tune.Objective, grid_points: int, max_evals: int) -> tune.M
     return next(r for r in results if r.method == "nelder-mead")
 
 
-def main(out: Path = Path("runs/tune-validation"), grid_points: int = 7, max_evals: int = 25) -> list[dict]:
+def validate(
+    out: Path, grid_points: int = 7, max_evals: int = 25, on_row: Callable[[dict], None] | None = None
+) -> list[dict]:
+    """Each scenario simulated, tuned with the truth (ARMSE) and without it (nll), the nll
+    result judged by the truth; the rows, also written to ``out``/tune-validation.json."""
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for name, description, nominal, truth in scenarios():
@@ -127,26 +130,7 @@ def main(out: Path = Path("runs/tune-validation"), grid_points: int = 7, max_eva
             "wall_time_s": round(time.monotonic() - started, 1),
         }
         rows.append(row)
-        print(json.dumps(row), file=sys.stderr, flush=True)
+        if on_row is not None:
+            on_row(row)
     (out / "tune-validation.json").write_text(jsonout.dumps(rows) + "\n", encoding="utf-8")
-    print(format_table(rows))
     return rows
-
-
-def format_table(rows: list[dict]) -> str:
-    lines = [
-        "| scenario | armse-tuned Qq, Qω | its ARMSE | nll-tuned Qq, Qω (truth unseen) | its ARMSE | ratio |",
-        "|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        a, n = r["armse_tuned"], r["nll_tuned"]
-        lines.append(
-            f"| {r['scenario']}: {r['description']} | {a['q_att_per_s']:.2e}, {a['q_rate_per_s']:.2e} | "
-            f"{a['armse']:.4g} | {n['q_att_per_s']:.2e}, {n['q_rate_per_s']:.2e} | {n['armse']:.4g} | "
-            f"{r['ratio']:.2f} |"
-        )
-    return "\n".join(lines)
-
-
-if __name__ == "__main__":
-    main(Path(sys.argv[1]) if len(sys.argv) > 1 else Path("runs/tune-validation"))

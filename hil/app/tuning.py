@@ -17,7 +17,7 @@ from hil.config.filter import load_filter
 from hil.config.schema import read_toml
 from hil.errors import HilError
 from hil.io import jsonout
-from hil.io.bus import ensure_folder
+from hil.io.folders import ensure_folder
 from hil.io.truth_file import truth_paths
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -74,10 +75,9 @@ def filter_from_args(args: argparse.Namespace) -> FilterConfig:
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
     """``--scenario`` with ``--duration`` and every ``--fault`` applied."""
-    import dataclasses
-
+    # In-function, for start-up time: the scenario schema imports hil.physics, hence numba.
     from hil.config.faults import parse_fault
-    from hil.config.scenario import load_scenario, with_overrides  # in-function, for start-up time: numba
+    from hil.config.scenario import load_scenario, with_overrides
 
     sc = load_scenario(args.scenario)
     if args.duration is not None:

@@ -42,7 +42,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 
 def run(args: argparse.Namespace) -> int:
     from hil.app.service import run_service  # in-function, for start-up time: the service imports numba
-    from hil.config.filter import load_filter
+    from hil.config.filter import load_filter  # in-function, for start-up time: numba
 
     cfg = load_filter(args.filter)
     config = bus_config_from_args(args)

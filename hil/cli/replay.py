@@ -50,7 +50,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 
 def run(args: argparse.Namespace) -> int:
     from hil.app.replay import replay_capture  # in-function, for start-up time: the replay imports numba
-    from hil.config.filter import load_filter
+    from hil.config.filter import load_filter  # in-function, for start-up time: numba
 
     cfg = load_filter(args.filter)
     done = replay_capture(

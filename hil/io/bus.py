@@ -54,18 +54,6 @@ def open_bus(config: dict[str, Any], *, preserve_timestamps: bool = False) -> ca
         raise BusError(f"cannot open CAN bus {where}: {exc}") from None
 
 
-def ensure_folder(path: str | Path) -> Path:
-    """An output folder that exists (made if need be), or one clear error."""
-    p = Path(path)
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-    except (FileExistsError, NotADirectoryError):
-        raise BusError(f"{p}: exists and is not a folder") from None
-    except OSError as exc:
-        raise BusError(f"{p}: cannot create folder ({exc.strerror})") from None
-    return p
-
-
 def check_record_path(path: str | Path) -> Path:
     """A capture path whose extension python-can can write, in a folder that exists (made)."""
     p = Path(path)
@@ -255,7 +243,11 @@ class ReopeningBus:
         self._attempts = 0
         self._delay = self.BACKOFF_S[0]
         self.bus: can.BusABC = open_bus(config, preserve_timestamps=True)
-        self.notifier = can.Notifier(self.bus, [self._forward])
+        try:
+            self.notifier = can.Notifier(self.bus, [self._forward])
+        except Exception:  # no receive thread: the bus is not left open behind the error
+            self.bus.shutdown()
+            raise
 
     def _forward(self, msg: can.Message) -> None:
         """The listeners behind one plain callable: the Notifier then neither stops them
