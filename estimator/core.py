@@ -36,6 +36,7 @@ from estimator.layout import (
     X,
     new_bank,
     new_outputs,
+    new_workspace,
     x_covariance,
     x_vector,
 )
@@ -194,7 +195,7 @@ class Estimator:
             p0_att=p0[X.att],
             p0_rate=p0[X.rate],
         )
-        self._work = kernel.new_workspace()
+        self._work = new_workspace()
         # The bank of hypotheses, the first state[STATE.n_bank] rows of its arrays.
         self._bank = new_bank(max(1, cfg.init.hypotheses))
         self._bank_fields, self._work_fields = tuple(self._bank), tuple(self._work)

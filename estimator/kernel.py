@@ -23,7 +23,6 @@ from __future__ import annotations
 import numpy as np
 
 from estimator.algebra import (
-    inv3_into,
     matmul66_into,
     matmul66_t_into,
     matmul_into,
@@ -39,14 +38,14 @@ from estimator.layout import (
     AERO,
     ENV,
     MEAS,
-    N_ENV,
-    N_X,
     VEC_ENV_END,
     VEC_ENV_MID,
     VEC_MEAS,
     ModelArrays,
     Workspace,
+    new_workspace,
 )
+from estimator.measurement import gyro_model_into, mag_model_into, update_into
 from hil.jit import inline, jit
 from hil.physics.quaternion import dcm_orb2b_into, quat_mul4
 from hil.physics.sensors import gyro_drift_rad_s
@@ -57,11 +56,6 @@ from hil.physics.sensors import gyro_drift_rad_s
 # mats[6] P Hᵀ (cols 0-2), K (cols 3-5)   mats[7] I − K H   mats[8] c_ref (rows, cols 0-2)
 # vecs: rows VEC_ENV_MID, VEC_ENV_END (the environment at the midpoint and at the sample
 # time) and VEC_MEAS (h(x), ν and the gyro drift at MEAS's offsets), estimator.layout.
-
-
-@jit
-def new_workspace() -> Workspace:
-    return Workspace(np.zeros((9, N_X, N_X)), np.zeros((4, N_ENV)))
 
 
 # ----------------------------------------------------------------------------- dynamics
@@ -313,103 +307,6 @@ def predict(x, p, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_di
     mats = new_workspace().mats
     predict_into(y, p_new, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_diag_per_s, mats)
     return y, p_new
-
-
-# ----------------------------------------------------------------------------- measurements
-
-
-@inline
-def mag_model_into(x, c_ref, b_orb_ut, m_inv, x0_ut, hx, jac, scratch) -> None:
-    """h = M⁻¹ B_B + x0 and its Jacobian H (3×6), B_B = R(q_rel)ᵀ c_ref B_orb, in µT."""
-    a0, a1, a2 = x[0], x[1], x[2]
-    q0 = scalar_part(x[0:3])
-    v0, v1, v2 = mv3(c_ref, b_orb_ut[0], b_orb_ut[1], b_orb_ut[2])
-    b0, b1, b2 = rot_t3(a0, a1, a2, q0, v0, v1, v2)
-    m0, m1, m2 = mv3(m_inv, b0, b1, b2)
-    hx[0], hx[1], hx[2] = m0 + x0_ut[0], m1 + x0_ut[1], m2 + x0_ut[2]
-    jj = scratch[0:3, 0:3]
-    rot_t_jacobian_into(a0, a1, a2, q0, v0, v1, v2, jj)
-    for i in range(3):
-        for j in range(3):
-            jac[i, j] = m_inv[i, 0] * jj[0, j] + m_inv[i, 1] * jj[1, j] + m_inv[i, 2] * jj[2, j]
-            jac[i, 3 + j] = 0.0
-
-
-@jit
-def mag_model(x, c_ref, b_orb_ut, m_inv, x0_ut):
-    hx, jac = np.empty(3), np.empty((3, 6))
-    mag_model_into(x, c_ref, b_orb_ut, m_inv, x0_ut, hx, jac, np.empty((6, 6)))
-    return hx, jac
-
-
-@inline
-def gyro_model_into(x, a_inv, drift_rad_s, hx, jac) -> None:
-    """h = A⁻¹ ω_B + α(T) and its Jacobian H (3×6)."""
-    w0, w1, w2 = mv3(a_inv, x[3], x[4], x[5])
-    hx[0], hx[1], hx[2] = w0 + drift_rad_s[0], w1 + drift_rad_s[1], w2 + drift_rad_s[2]
-    for i in range(3):
-        for j in range(3):
-            jac[i, j] = 0.0
-            jac[i, 3 + j] = a_inv[i, j]
-
-
-@jit
-def gyro_model(x, a_inv, drift_rad_s):
-    hx, jac = np.empty(3), np.empty((3, 6))
-    gyro_model_into(x, a_inv, drift_rad_s, hx, jac)
-    return hx, jac
-
-
-@inline
-def update_into(x, p, z, hx, jac, r_diag, nu, mats, gate_nis: float) -> tuple[float, float]:
-    """Kalman correction in Joseph form, in place; the innovation into ``nu``. Returns
-    (NIS νᵀS⁻¹ν, det S); S is left in mats[5][3:6, 0:3]. A measurement whose NIS exceeds
-    ``gate_nis`` (χ²-gating; inf: none) is not used: x and P are left as they were.
-
-    K = P Hᵀ S⁻¹, S = H P Hᵀ + R; P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ stays symmetric
-    positive definite where the textbook (I − K H) P drifts.
-    """
-    pht, k = mats[6][:, 0:3], mats[6][:, 3:6]
-    s, s_inv = mats[5][3:6, 0:3], mats[5][3:6, 3:6]
-    ikh, tmp = mats[7], mats[2]
-    for i in range(3):
-        nu[i] = z[i] - hx[i]
-    matmul_t_into(p, jac, pht)
-    matmul_into(jac, pht, s)
-    for i in range(3):
-        s[i, i] += r_diag[i]
-    det = inv3_into(s, s_inv)
-    nis = 0.0
-    for i in range(3):
-        nis += nu[i] * (s_inv[i, 0] * nu[0] + s_inv[i, 1] * nu[1] + s_inv[i, 2] * nu[2])
-    if not nis <= gate_nis:  # beyond the gate, or NaN
-        return nis, det
-    matmul_into(pht, s_inv, k)
-    for a in range(6):
-        for b in range(6):
-            ikh[a, b] = (1.0 if a == b else 0.0) - (
-                k[a, 0] * jac[0, b] + k[a, 1] * jac[1, b] + k[a, 2] * jac[2, b]
-            )
-    matmul66_into(ikh, p, tmp)
-    matmul66_t_into(tmp, ikh, p)
-    for a in range(6):
-        for b in range(6):
-            p[a, b] += (
-                r_diag[0] * k[a, 0] * k[b, 0] + r_diag[1] * k[a, 1] * k[b, 1] + r_diag[2] * k[a, 2] * k[b, 2]
-            )
-    symmetrize(p)
-    for a in range(6):
-        x[a] += k[a, 0] * nu[0] + k[a, 1] * nu[1] + k[a, 2] * nu[2]
-    return nis, det
-
-
-@jit
-def update(x, p, z, hx, jac, r_diag):
-    """The pure form of :func:`update_into`: x⁺, P⁺, innovation ν, its covariance S, NIS."""
-    x_new, p_new, nu = x.copy(), p.copy(), np.empty(3)
-    mats = new_workspace().mats
-    nis, _ = update_into(x_new, p_new, z, hx, jac, r_diag, nu, mats, np.inf)
-    return x_new, p_new, nu, mats[5][3:6, 0:3].copy(), nis
 
 
 @inline

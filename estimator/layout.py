@@ -17,6 +17,7 @@ from typing import NamedTuple
 import numpy as np
 
 from estimator.rows import N_ROW, P_DIAG
+from hil.jit import jit
 from hil.offsets import flat_array, offsets, slices
 
 # The filter state x: the vector part of the attitude error (relative to the reference
@@ -162,11 +163,16 @@ MEAS, N_MEAS = offsets("Meas", hx=3, nu=3, drift=3)
 
 
 class Workspace(NamedTuple):
-    """Scratch of one filter step (estimator.kernel.new_workspace), reused so that the
+    """Scratch of one filter step (new_workspace; its use: estimator.kernel), reused so that the
     per-frame path allocates nothing."""
 
     mats: np.ndarray  # (9, N_X, N_X)
     vecs: np.ndarray  # (4, N_ENV)
+
+
+@jit
+def new_workspace() -> Workspace:
+    return Workspace(np.zeros((9, N_X, N_X)), np.zeros((4, N_ENV)))
 
 
 class Bank(NamedTuple):

@@ -27,7 +27,7 @@ import numba
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from estimator import kernel
+from estimator import kernel, measurement
 from estimator.core import Estimator
 from estimator.model import FilterModel
 from estimator.node import EstimatorNode
@@ -154,10 +154,10 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
             ekf.predict_x = lambda u=0, x_new=x_new: setattr(ekf, "x", x_new.reshape(6, 1))
             ekf.predict()
             if d["is_mag"][i]:
-                hx, jac = kernel.mag_model(ekf.x.ravel(), c_ref, d["b_orb"][i], m.mag_m_inv, m.mag_x0_ut)
+                hx, jac = measurement.mag_model(ekf.x.ravel(), c_ref, d["b_orb"][i], m.mag_m_inv, m.mag_x0_ut)
                 r = m.r_mag
             else:
-                hx, jac = kernel.gyro_model(ekf.x.ravel(), m.gyro_a_inv, d["drift"][i])
+                hx, jac = measurement.gyro_model(ekf.x.ravel(), m.gyro_a_inv, d["drift"][i])
                 r = m.r_gyro
             ekf.update(
                 d["z"][i].reshape(3, 1),

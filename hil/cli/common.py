@@ -118,13 +118,18 @@ def progress_bar(
     if not shown:
         yield None
         return
+    # Imported now, not at the first update: a paced run must not stall after its first
+    # instant (importing tqdm takes ~0.3 s in the vcan suite's VM: the OBC_TIME stream's first
+    # gap, which its clock fit then takes for a jump).
+    from tqdm import tqdm  # in-function, for start-up time
+
     bar: Any = None
     last = 0
 
     def update(t_s: float) -> None:
         nonlocal bar, last
         if bar is None:
-            bar = _mission_time_bar(total_s, desc)
+            bar = _mission_time_bar(tqdm, total_s, desc)
         whole = int(t_s)
         if whole > last:
             bar.update(whole - last)
@@ -137,9 +142,7 @@ def progress_bar(
             bar.close()
 
 
-def _mission_time_bar(total_s: float, desc: str) -> Any:
-    from tqdm import tqdm  # in-function, for start-up time
-
+def _mission_time_bar(tqdm: Any, total_s: float, desc: str) -> Any:
     return tqdm(
         total=round(total_s),
         desc=desc,

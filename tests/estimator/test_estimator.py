@@ -5,7 +5,7 @@ import pytest
 from helpers import decoded_instants, run_filter
 from scipy import stats
 
-from estimator import kernel
+from estimator import kernel, measurement
 from estimator.core import Estimator, WarmStart
 from estimator.layout import XS
 from estimator.metrics import convergence_time_s, errors_against_truth
@@ -180,7 +180,7 @@ def test_calibration_inverts_the_sensor_models_row_by_row_and_in_blocks():
     for i in range(5):
         x[3:] = omega_b[i]
         drift = kernel.gyro_drift_rad_s(temps[i], m.gyro_alpha, m.gyro_ref_temp_degc)
-        raw[i], _ = kernel.gyro_model(x, m.gyro_a_inv, drift)
+        raw[i], _ = measurement.gyro_model(x, m.gyro_a_inv, drift)
     block = m.calibrated_gyro_rad_s(raw, temps)
     np.testing.assert_allclose(block, omega_b, atol=1e-15)
     for i in range(5):

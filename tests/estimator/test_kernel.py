@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
-from estimator import algebra
+from estimator import algebra, measurement
 from estimator import kernel as k
+from estimator.layout import ENV
 from estimator.model import FilterModel
 from hil.config.filter import load_filter
 from hil.physics.quaternion import dcm_orb2b, quat_conj, quat_from_axis_angle, quat_mul
@@ -57,15 +58,22 @@ def test_measurement_jacobians_match_finite_differences(model):
     rng = np.random.default_rng(13)
     for _ in range(10):
         x, c_ref, env = random_case(rng, model)
-        _, h_mag = k.mag_model(x, c_ref, env[8:11], model.mag_m_inv, model.mag_x0_ut)
+        _, h_mag = measurement.mag_model(
+            x, c_ref, env[ENV.b_orb_ut : ENV.b_orb_ut + 3], model.mag_m_inv, model.mag_x0_ut
+        )
         fd = numeric_jacobian(
-            lambda y: k.mag_model(y, c_ref, env[8:11], model.mag_m_inv, model.mag_x0_ut)[0], x
+            lambda y: measurement.mag_model(
+                y, c_ref, env[ENV.b_orb_ut : ENV.b_orb_ut + 3], model.mag_m_inv, model.mag_x0_ut
+            )[0],
+            x,
         )
         np.testing.assert_allclose(h_mag, fd, atol=1e-6)
         drift = gyro_drift_rad_s(21.0, model.gyro_alpha, model.gyro_ref_temp_degc)
-        _, h_gyro = k.gyro_model(x, model.gyro_a_inv, drift)
+        _, h_gyro = measurement.gyro_model(x, model.gyro_a_inv, drift)
         np.testing.assert_allclose(
-            h_gyro, numeric_jacobian(lambda y: k.gyro_model(y, model.gyro_a_inv, drift)[0], x), atol=1e-9
+            h_gyro,
+            numeric_jacobian(lambda y: measurement.gyro_model(y, model.gyro_a_inv, drift)[0], x),
+            atol=1e-9,
         )
 
 
@@ -136,12 +144,14 @@ def test_the_kernel_equals_filterpy_s_extended_kalman_filter_over_100_steps(mode
         ref.F, ref.Q = phi, np.diag(model.q_diag_per_s * dt)
         ref.predict()
         if step % 2:
-            hx, jac = k.mag_model(x, c_ref, env[8:11], model.mag_m_inv, model.mag_x0_ut)
+            hx, jac = measurement.mag_model(
+                x, c_ref, env[ENV.b_orb_ut : ENV.b_orb_ut + 3], model.mag_m_inv, model.mag_x0_ut
+            )
             z, r = hx + rng.standard_normal(3) * 0.88, model.r_mag
         else:
-            hx, jac = k.gyro_model(x, model.gyro_a_inv, drift)
+            hx, jac = measurement.gyro_model(x, model.gyro_a_inv, drift)
             z, r = hx + rng.standard_normal(3) * 1.85e-3, model.r_gyro
-        x, p, _, _, _ = k.update(x, p, z, hx, jac, r)
+        x, p, _, _, _ = measurement.update(x, p, z, hx, jac, r)
         ref.update(
             z.reshape(3, 1), HJacobian=lambda _x, j=jac: j, Hx=lambda _x, h=hx: h.reshape(3, 1), R=np.diag(r)
         )
@@ -167,7 +177,7 @@ def test_the_production_step_equals_filterpy_followed_by_the_same_reference_fold
         c_ref = dcm_orb2b(ref_q)
         if is_mag:
             z = (
-                k.mag_model(
+                measurement.mag_model(
                     np.zeros(6),
                     dcm_orb2b(truth_like),
                     model.field_orb_ut(t_next),
@@ -193,11 +203,13 @@ def test_the_production_step_equals_filterpy_followed_by_the_same_reference_fold
         ekf.predict()
         prior = ekf.x.ravel()
         if is_mag:
-            hx, jac = k.mag_model(prior, c_ref, model.field_orb_ut(t_next), model.mag_m_inv, model.mag_x0_ut)
+            hx, jac = measurement.mag_model(
+                prior, c_ref, model.field_orb_ut(t_next), model.mag_m_inv, model.mag_x0_ut
+            )
             r = model.r_mag
         else:
             drift = gyro_drift_rad_s(temp, model.gyro_alpha, model.gyro_ref_temp_degc)
-            hx, jac = k.gyro_model(prior, model.gyro_a_inv, drift)
+            hx, jac = measurement.gyro_model(prior, model.gyro_a_inv, drift)
             r = model.r_gyro
         ekf.update(
             z.reshape(3, 1), HJacobian=lambda _x, j=jac: j, Hx=lambda _x, h=hx: h.reshape(3, 1), R=np.diag(r)
