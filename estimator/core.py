@@ -199,15 +199,6 @@ class Estimator:
         # The bank of hypotheses, the first state[STATE.n_bank] rows of its arrays.
         self._bank = new_bank(max(1, cfg.init.hypotheses))
         self._bank_fields, self._work_fields = tuple(self._bank), tuple(self._work)
-        b = self._bank
-        self._xs, self._ps, self._qs, self._scores, self._nus, self._niss = (
-            b.xs,
-            b.ps,
-            b.qs,
-            b.scores,
-            b.nus,
-            b.niss,
-        )
         self._pending_gyro: np.ndarray | None = None
         self._pending_mag: np.ndarray | None = None
         self._one_kind = np.zeros(1, dtype=np.int64)
@@ -242,25 +233,25 @@ class Estimator:
         n = int(self.state[STATE.n_bank])
         return [
             Hypothesis(
-                self._xs[h],
-                self._ps[h],
-                self._qs[h],
-                float(self._scores[h]),
-                self._nus[h],
-                float(self._niss[h, 0]),
+                self._bank.xs[h],
+                self._bank.ps[h],
+                self._bank.qs[h],
+                float(self._bank.scores[h]),
+                self._bank.nus[h],
+                float(self._bank.niss[h, 0]),
             )
             for h in range(n)
         ]
 
     def _set_bank(self, hypotheses: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> None:
         for h, (x, p, q) in enumerate(hypotheses):
-            self._xs[h], self._ps[h], self._qs[h] = x, p, q
-        self._scores[:] = self._nus[:] = self._niss[:] = 0.0
+            self._bank.xs[h], self._bank.ps[h], self._bank.qs[h] = x, p, q
+        self._bank.scores[:] = self._bank.nus[:] = self._bank.niss[:] = 0.0
         self.state[STATE.n_bank] = len(hypotheses)
 
     def _keep(self, kept: list[int]) -> None:
         """Keep these hypotheses, in this order."""
-        for a in (self._xs, self._ps, self._qs, self._scores, self._nus, self._niss):
+        for a in self._bank:
             a[: len(kept)] = a[kept]
         self.state[STATE.n_bank] = len(kept)
 
@@ -426,9 +417,9 @@ class Estimator:
         it leads the next by ``select_margin`` after ``select_after_s``.
         """
         n = int(self.state[STATE.n_bank])
-        scores = self._scores
+        scores = self._bank.scores
         order = [int(h) for h in np.argsort(scores[:n], kind="stable")]
-        attitudes = {h: kernel.attitude(self._xs[h], self._qs[h]) for h in order}
+        attitudes = {h: kernel.attitude(self._bank.xs[h], self._bank.qs[h]) for h in order}
         kept: list[int] = []
         for h in order:
             if all(abs(attitudes[h] @ attitudes[k]) < math.cos(math.radians(3.0) / 2) for k in kept):
@@ -453,4 +444,4 @@ class Estimator:
     def best(self) -> Hypothesis:
         """The hypothesis the estimate reports (the lowest −2 log-likelihood)."""
         n = int(self.state[STATE.n_bank])
-        return self.bank[engine.best_index(n, self._scores)]
+        return self.bank[engine.best_index(n, self._bank.scores)]

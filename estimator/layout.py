@@ -93,7 +93,7 @@ COUNTS, N_COUNTS = offsets(
 COUNT_NAMES: tuple[str, ...] = COUNTS._fields
 
 # The service's settings, from the filter file's [service] and the start-up covariance.
-SETTINGS, N_SETTINGS = offsets(
+SETTINGS, _ = offsets(
     "Settings",
     publish_period_s=1,
     stale_timeout_s=1,
@@ -126,11 +126,11 @@ CLOCK, CLOCK_HEADER = offsets(
 )
 
 # The model's flat parameter arrays (built by estimator.model, read by estimator.kernel).
-ORBIT, N_ORBIT = offsets("Orbit", a_m=1, e=1, n_rad_s=1, m0_rad=1, mu_m3_s2=1, circular=1, r_earth_m=1)
-AERO, N_AERO = offsets(
+ORBIT, _ = offsets("Orbit", a_m=1, e=1, n_rad_s=1, m0_rad=1, mu_m3_s2=1, circular=1, r_earth_m=1)
+AERO, _ = offsets(
     "Aero", cd_area_m2=1, rho0_kg_m3=1, h0_m=1, scale_height_m=1, r_cp_b_m=3, gravity_gradient=1
 )
-FIELD, N_FIELD = offsets("Field", b0_t=1, k=3, tilted=1, gmst0_rad=1, r_ref_m=1)
+FIELD, _ = offsets("Field", b0_t=1, k=3, tilted=1, gmst0_rad=1, r_ref_m=1)
 
 # The environment at a time (estimator.environment): the orbital frame's rate and the orbit's
 # velocity in ORB, n² = μ/r³, the air density, the field in ORB, and r, v in ECI.
@@ -159,7 +159,7 @@ class ModelArrays(NamedTuple):
 
 # The rows of Workspace.vecs, and the measurement row's parts.
 VEC_ENV_MID, VEC_ENV_END, VEC_MEAS = 0, 1, 2
-MEAS, N_MEAS = offsets("Meas", hx=3, nu=3, drift=3)
+MEAS, _ = offsets("Meas", hx=3, nu=3, drift=3)
 
 
 class Workspace(NamedTuple):

@@ -4,6 +4,8 @@ code never imports this."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack
@@ -88,3 +90,23 @@ def emulate_to_capture(
             **run_kwargs,
         )
     return summary, capture, read_truth(folder / f"{name}.truth.csv")
+
+
+def start_emulate(capture: Path, **popen: object) -> subprocess.Popen:
+    """``hil emulate`` in a process of its own: the virtual bus at real time for up to 600 s,
+    recorded to ``capture`` with its truth beside it (``popen``: subprocess.Popen's options)."""
+    cmd = [
+        sys.executable,
+        "-m",
+        "hil",
+        "emulate",
+        "-i",
+        "virtual",
+        "--speed",
+        "1",
+        "-d",
+        "600",
+        "-r",
+        str(capture),
+    ]
+    return subprocess.Popen(cmd, cwd=REPO, **popen)  # type: ignore[call-overload]

@@ -108,10 +108,11 @@ def truth_derivative(
     The ORB frame's rate and the gravity gradient use the actual r and v, not the
     circular approximation the filter makes.
     """
-    r = x[0:3]
-    v = x[3:6]
-    q = x[6:10]
-    w = x[10:13]
+    s = TRUTH_STATE
+    r = x[s.r_eci_m : s.r_eci_m + 3]
+    v = x[s.v_eci_m_s : s.v_eci_m_s + 3]
+    q = x[s.q_orb2b : s.q_orb2b + 4]
+    w = x[s.omega_b_rad_s : s.omega_b_rad_s + 3]
     acc = gravity_accel_eci(r, mu_m3_s2, j2, r_ref_m)
     a_in2orb = dcm_eci2orb(r, v)
     a_orb2b = dcm_orb2b(q)
@@ -122,11 +123,11 @@ def truth_derivative(
         a_orb2b, a_in2orb @ v, rho, cd_area_m2, r_cp_b_m
     )
     w_rel = w - a_orb2b @ omega_orb_eci_orb(r, v, acc)
-    out = np.empty(13)
-    out[0:3] = v
-    out[3:6] = acc
-    out[6:10] = quat_dot(q, w_rel)
-    out[10:13] = euler_omega_dot(w, inertia_kg_m2, inertia_inv, torque)
+    out = np.empty(N_TRUTH_STATE)
+    out[s.r_eci_m : s.r_eci_m + 3] = v
+    out[s.v_eci_m_s : s.v_eci_m_s + 3] = acc
+    out[s.q_orb2b : s.q_orb2b + 4] = quat_dot(q, w_rel)
+    out[s.omega_b_rad_s : s.omega_b_rad_s + 3] = euler_omega_dot(w, inertia_kg_m2, inertia_inv, torque)
     return out
 
 
@@ -172,5 +173,6 @@ def propagate_truth(
         k3 = truth_derivative(y + 0.5 * h * k2, *args)
         k4 = truth_derivative(y + h * k3, *args)
         y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        y[6:10] = y[6:10] / np.sqrt(np.sum(y[6:10] * y[6:10]))
+        qs = TRUTH_STATE.q_orb2b
+        y[qs : qs + 4] = y[qs : qs + 4] / np.sqrt(np.sum(y[qs : qs + 4] * y[qs : qs + 4]))
     return y

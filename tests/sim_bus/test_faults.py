@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from helpers import emulate_to_capture
 
-from hil.config.faults import Fault, parse_fault
+from hil.config.faults import FAULT_KINDS, Fault, parse_fault
 from hil.config.scenario import scenario_from_dict, with_overrides
 from hil.errors import ScenarioError
 from hil.icd.crc import e2e_crc
@@ -54,17 +54,8 @@ def test_faults_outside_their_window_change_no_frame(short, codec, tmp_path, cle
     window open, the frames are bit-identical to a clean run."""
     idle = [
         Fault(kind=k, start_s=1e6, end_s=2e6, probability=0.5, magnitude=1.0)
-        for k in (
-            "loss",
-            "silent",
-            "stuck",
-            "spike",
-            "bitflip",
-            "wrong_dlc",
-            "duplicate",
-            "late",
-            "temperature",
-        )
+        for k in FAULT_KINDS
+        if k != "bus_off"  # SocketCAN's, not the frames'
     ]
     faulted, _ = capture(short, codec, tmp_path, *idle)
     assert list(map(key, faulted)) == list(map(key, clean))

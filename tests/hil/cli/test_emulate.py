@@ -4,12 +4,11 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import can
 import pytest
-from helpers import REPO
+from helpers import start_emulate
 
 from hil.cli import main
 from hil.icd.codec import Codec
@@ -71,22 +70,8 @@ def test_the_interface_falls_back_to_python_can_s_environment(tmp_path, capsys, 
 @pytest.mark.parametrize(("sig", "suffix"), [(signal.SIGTERM, ".blf"), (signal.SIGINT, ".log")])
 def test_a_signal_stops_the_emulator_with_every_file_complete(tmp_path, sig, suffix):
     capture = tmp_path / f"cut{suffix}"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "hil",
-            "emulate",
-            "-i",
-            "virtual",
-            "--speed",
-            "1",
-            "-d",
-            "600",
-            "-r",
-            str(capture),
-        ],
-        cwd=REPO,
+    proc = start_emulate(
+        capture,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

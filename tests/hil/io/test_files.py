@@ -6,7 +6,6 @@ wrapper closes its file or bus on leaving its ``with`` block, also when the bloc
 import contextlib
 import os
 import subprocess
-import sys
 import time
 import tracemalloc
 import zlib
@@ -16,7 +15,7 @@ import can
 import numpy as np
 import pytest
 from can.io import blf
-from helpers import REPO
+from helpers import start_emulate
 
 from estimator.node import CsvSink
 from estimator.rerun_log import RerunLog
@@ -74,22 +73,8 @@ def test_a_corrupt_line_in_a_candump_log_is_named_and_the_frames_before_it_are_u
 def test_a_recording_cut_by_sigkill_is_readable_up_to_its_last_second(tmp_path):
     """SIGKILL leaves no chance to close files: what was flushed (at least every second) is there."""
     rec = tmp_path / "killed.log"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "hil",
-            "emulate",
-            "-i",
-            "virtual",
-            "--speed",
-            "1",
-            "-d",
-            "600",
-            "-r",
-            str(rec),
-        ],
-        cwd=REPO,
+    proc = start_emulate(
+        rec,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
