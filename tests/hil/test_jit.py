@@ -65,6 +65,24 @@ def run(
     return done
 
 
+def can_run_as(user: int, cwd: Path) -> bool:
+    """Whether another user can run this environment's Python and import hil from here."""
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", "import hil.jit"],
+            cwd=cwd,
+            env=environment(cwd),
+            capture_output=True,
+            timeout=120,
+            user=user,
+            group=user,
+            extra_groups=[],
+        )
+    except PermissionError:
+        return False
+    return done.returncode == 0
+
+
 def compiled(done: subprocess.CompletedProcess[str]) -> tuple[int, Path]:
     """Checks the compiled function's answer; the number of its cache hits (0: compiled now) and
     the cache folder of that process."""
@@ -170,6 +188,8 @@ def test_an_unwritable_cache_still_runs_with_one_line(tmp_path: Path, reachable:
     else:  # mode 0500; root writes into it anyway, so as root the run is another user's
         if AS_ROOT:
             tmp_path, user = reachable, 65534
+            if not can_run_as(user, reachable):
+                pytest.skip("uid 65534 cannot run this checkout's Python (a clone under a private folder)")
         folder, reason = tmp_path / "ro", "(Permission denied)"
         folder.mkdir(mode=0o500)
         if user is not None:
