@@ -29,11 +29,10 @@ from estimator.layout import (
     CLOCK,
     COUNT_NAMES,
     N_COUNTS,
-    N_X,
+    N_X_MAX,
     SETTINGS,
     STATE,
     Bank,
-    X,
     new_bank,
     new_outputs,
     new_workspace,
@@ -178,7 +177,9 @@ class Estimator:
         self._counts = np.zeros(N_COUNTS, dtype=np.int64)
         self._py_counts: Counter[str] = Counter()
         sv = cfg.service
-        p0 = np.diag(self._start_p())
+        layout = self.model.layout
+        p0 = np.zeros(N_X_MAX)
+        p0[: layout.n] = np.diag(self._start_p())
         self.settings = flat_array(
             SETTINGS,
             publish_period_s=1.0 / sv.publish_rate_hz,
@@ -192,12 +193,12 @@ class Estimator:
             reset_after_gated=sv.reset_after_gated,
             max_gap_s=sv.max_gap_s,
             stuck_after=sv.stuck_after,
-            p0_att=p0[X.att],
-            p0_rate=p0[X.rate],
+            p0_diag=p0,
         )
-        self._work = new_workspace()
+        self._model_arrays = self.model.arrays()
+        self._work = new_workspace(layout.n)
         # The bank of hypotheses, the first state[STATE.n_bank] rows of its arrays.
-        self._bank = new_bank(max(1, cfg.init.hypotheses))
+        self._bank = new_bank(max(1, cfg.init.hypotheses), layout.n)
         self._bank_fields, self._work_fields = tuple(self._bank), tuple(self._work)
         self._pending_gyro: np.ndarray | None = None
         self._pending_mag: np.ndarray | None = None
@@ -261,13 +262,15 @@ class Estimator:
         self.process_block(np.full(1, -1, dtype=np.int64), np.zeros(1), np.zeros((1, MAX_SIGNALS)))
         self.model.field_orb_ut(0.0)
         self.model.calibrated_gyro_rad_s(np.zeros(3), 20.0)
-        x, q = np.zeros(N_X), np.array([1.0, 0.0, 0.0, 0.0])
+        x, q = np.zeros(self.model.layout.n), np.array([1.0, 0.0, 0.0, 0.0])
         kernel.attitude(x, q)
         state = self.state.copy()
         state[STATE.n_bank] = 1
         bank = Bank(*(a.copy() for a in self._bank))
         bank.qs[0] = q
-        engine.emit(state, self.settings, 0.0, int(Kind.MAG_FIELD), 0, bank, new_outputs(1))
+        engine.emit(
+            state, self.settings, 0.0, int(Kind.MAG_FIELD), 0, bank, self._model_arrays, new_outputs(1)
+        )
 
     # ------------------------------------------------------------------ inputs
 
@@ -320,7 +323,7 @@ class Estimator:
                     i += 1  # else the same frame again, now with a filter
             else:  # NEED_SELECT: the bank has taken a magnetometer update
                 self._select(t)
-                engine.emit(st, self.settings, t, int(kinds[i]), i, self._bank, out)
+                engine.emit(st, self.settings, t, int(kinds[i]), i, self._bank, self._model_arrays, out)
                 i += 1
         m, k = int(st[STATE.rows]), int(st[STATE.pubs])
         est = Estimates(out.rows[:m], out.pub_rows[:k], stamps_s[out.pub_frames[:k]], first_seq, out.frame_t)
@@ -359,12 +362,14 @@ class Estimator:
             q = np.asarray(ws.q_orb2b, float) / np.linalg.norm(ws.q_orb2b)
             q = -q if q[0] < 0 else q
             s_q = math.sin(math.radians(ws.sigma_att_deg) / 2)
-            p = x_covariance(att=s_q**2, rate=ws.sigma_rate_rad_s**2)
+            p = self._covariance(s_q**2, ws.sigma_rate_rad_s**2)
             w = np.asarray(ws.omega_b_rad_s, float)
+            layout = self.model.layout
             if ws.study_state:
-                self._set_bank([(x_vector(att=q[1:4], rate=w), p, np.array([1.0, 0.0, 0.0, 0.0]))])
+                x = x_vector(layout, att=q[1:4], rate=w)
+                self._set_bank([(x, p, np.array([1.0, 0.0, 0.0, 0.0]))])
             else:
-                self._set_bank([(x_vector(att=np.zeros(3), rate=w), p, q)])
+                self._set_bank([(x_vector(layout, att=np.zeros(3), rate=w), p, q)])
             t0 = ws.t_s
         else:
             if kind == Kind.GYRO_RATE:
@@ -385,7 +390,21 @@ class Estimator:
     def _start_p(self) -> np.ndarray:
         """A cold start's covariance: half the spacing of the hypotheses about the field."""
         s_q = math.sin(min(math.pi / 2, math.pi / self.cfg.init.hypotheses) / 2)
-        return x_covariance(att=s_q**2, rate=self.cfg.init.sigma_rate_rad_s**2)
+        return self._covariance(s_q**2, self.cfg.init.sigma_rate_rad_s**2)
+
+    def _covariance(self, var_att: float, var_rate: float) -> np.ndarray:
+        """A start's covariance: these attitude and rate variances, and the augmented states'
+        from the filter file's [init] (they always start at zero)."""
+        layout, init = self.model.layout, self.cfg.init
+        extra = {
+            name: var
+            for name, var in (
+                ("gyro_bias", init.sigma_gyro_bias_rad_s**2),
+                ("mag_offset", init.sigma_mag_offset_ut**2),
+            )
+            if layout.has(name)
+        }
+        return x_covariance(layout, att=var_att, rate=var_rate, **extra)
 
     def _cold_bank(self, t: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Hypotheses that all explain the first field measurement, spread about its axis."""
@@ -404,7 +423,7 @@ class Estimator:
             phi = 2 * math.pi * k / n
             about_field = np.concatenate(([math.cos(phi / 2)], math.sin(phi / 2) * u))
             q = quat_mul(q_align, about_field)
-            bank.append((x_vector(att=np.zeros(3), rate=omega), p0, q))
+            bank.append((x_vector(m.layout, att=np.zeros(3), rate=omega), p0, q))
         return bank
 
     def _select(self, t: float) -> None:

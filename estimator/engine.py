@@ -23,8 +23,8 @@ from estimator.layout import (
     CLOCK_HEADER,
     COUNTS,
     MEAS,
+    N_CORE,
     N_STATE,
-    N_X,
     SETTINGS,
     STATE,
     VEC_MEAS,
@@ -228,8 +228,11 @@ def write_row(
     mode: int,
     flags: int,
     n_hypotheses: int,
+    gyro_bias_at: int,
+    mag_offset_at: int,
 ) -> None:
-    """One row of the estimate history (estimator.rows); q with q0 ≥ 0."""
+    """One row of the estimate history (estimator.rows); q with q0 ≥ 0; the augmented
+    states' columns NaN where the filter does not estimate them (offset −1)."""
     q = kernel.attitude4(x, q_ref)
     sign = -1.0 if q[0] < 0.0 else 1.0
     out[ROW.t_s] = t
@@ -239,12 +242,19 @@ def write_row(
     for i in range(3):
         out[ROW.omega_x_rad_s + i] = x[X.rate + i]
     out[ROW.sigma_att_deg], out[ROW.sigma_rate_rad_s] = sigma_att_deg(p), sigma_rate_rad_s(p)
-    for i in range(N_X):
+    for i in range(N_CORE):
         out[ROW.p_q1 + i] = p[i, i]
     for i in range(3):
         out[ROW.nu_x + i] = nu[i]
     out[ROW.nis], out[ROW.logdet_s] = nis[0], nis[1]
     out[ROW.mode], out[ROW.flags], out[ROW.hypotheses] = mode, flags, n_hypotheses
+    for at, value, sigma in (
+        (gyro_bias_at, ROW.gyro_bias_x_rad_s, ROW.sigma_gyro_bias_x_rad_s),
+        (mag_offset_at, ROW.mag_offset_x_ut, ROW.sigma_mag_offset_x_ut),
+    ):
+        for i in range(3):
+            out[value + i] = x[at + i] if at >= 0 else np.nan
+            out[sigma + i] = math.sqrt(max(0.0, p[at + i, at + i])) if at >= 0 else np.nan
 
 
 @inline
@@ -259,7 +269,14 @@ def best_index(n_bank: int, scores: np.ndarray) -> int:
 
 @jit
 def emit(
-    state: np.ndarray, settings: np.ndarray, t: float, kind: int, frame: int, bank: Bank, out: Outputs
+    state: np.ndarray,
+    settings: np.ndarray,
+    t: float,
+    kind: int,
+    frame: int,
+    bank: Bank,
+    model: ModelArrays,
+    out: Outputs,
 ) -> None:
     """After a step: the best hypothesis's row, and an estimate if one is due (at the
     publish rate, never in a burst after a gap); publishing clears the one-shot flags."""
@@ -279,6 +296,8 @@ def emit(
         mode,
         flags,
         n_bank,
+        model.gyro_bias_at,
+        model.mag_offset_at,
     )
     state[STATE.rows] = r + 1
     if np.isnan(state[STATE.next_publish_s]):
@@ -303,10 +322,11 @@ def emit(
 @inline
 def finite_state(x: np.ndarray, p: np.ndarray) -> bool:
     """x and P finite, and P's diagonal positive: what every later step relies on."""
-    for i in range(N_X):
+    n = x.shape[0]
+    for i in range(n):
         if not (np.isfinite(x[i]) and p[i, i] > 0.0):
             return False
-        for j in range(N_X):
+        for j in range(n):
             if not np.isfinite(p[i, j]):
                 return False
     return True
@@ -355,10 +375,9 @@ def diverged(state, settings, counts, x, p, gated: bool, is_mag: bool) -> bool:
     if finite and state[soft] < SOFT_RESETS:
         state[soft] += 1
         counts[COUNTS.divergence_resets] += 1
-        p[:, :] = 0.0
-        for i in range(3):
-            p[X.att + i, X.att + i] = settings[SETTINGS.p0_att]
-            p[X.rate + i, X.rate + i] = settings[SETTINGS.p0_rate]
+        p[:, :] = 0.0  # every state's start-up variance, the augmented ones' too; x kept
+        for i in range(x.shape[0]):
+            p[i, i] = settings[SETTINGS.p0_diag + i]
         return False
     counts[COUNTS.divergence_restarts if finite else COUNTS.non_finite_resets] += 1
     state[STATE.n_bank] = state[STATE.soft_gyro] = state[STATE.soft_mag] = 0.0
@@ -491,5 +510,5 @@ def run_block(
         if is_mag and n_bank > 1:
             state[STATE.t_frame_s] = t
             return i, NEED_SELECT
-        emit(state, settings, t, kind, i, bank, out)
+        emit(state, settings, t, kind, i, bank, model, out)
     return n, DONE

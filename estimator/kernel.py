@@ -1,7 +1,10 @@
 """The extended Kalman filter of MODEL.md, as compiled pure functions.
 
 State ``x = [q1, q2, q3, ωx, ωy, ωz]``: the vector part of the attitude quaternion
-and the body rate ω_B (rad/s), as in the study. The quaternion is held relative
+and the body rate ω_B (rad/s), as in the study; a filter for real boards appends the gyro
+bias b_g and the magnetometer's hard-iron residual b_m (estimator.layout.StateLayout), both
+random walks: they leave the dynamics alone (identity blocks in Φ) and enter one sensor's
+model each (an identity block in H), so the step works on those blocks, not on a dense n×n. The quaternion is held relative
 to a *reference attitude* ``q_ref``: the attitude is ``q = q_ref ⊗ [q0, q1, q2, q3]``
 with ``q0 = sqrt(1 − |qv|²)``. With ``q_ref`` the identity this is exactly the
 study's filter; the service moves ``q_ref`` onto the estimate after every update
@@ -50,10 +53,12 @@ from hil.jit import inline, jit
 from hil.physics.quaternion import dcm_orb2b_into, quat_mul4
 from hil.physics.sensors import gyro_drift_rad_s
 
-# The scratch of one filter step (Workspace): ``mats`` (9, 6, 6) and ``vecs`` (4, N_ENV).
-# mats[0] F·h   mats[1] one RK4 step's transition   mats[2] product scratch
-# mats[3] 3×3 blocks: Jacobians, G        mats[4] Φ   mats[5] H (rows 0-2), S, S⁻¹ (rows 3-5)
-# mats[6] P Hᵀ (cols 0-2), K (cols 3-5)   mats[7] I − K H   mats[8] c_ref (rows, cols 0-2)
+# The scratch of one filter step (Workspace): ``mats`` (9, n, n), ``dyn`` (5, 6, 6), ``vecs``.
+# dyn[0] F·h   dyn[1] one RK4 step's transition   dyn[2] product scratch   dyn[3] F's blocks
+# dyn[4] Φ of the study's states
+# mats[2] product scratch   mats[3] 3×3 blocks: Jacobians, G
+# mats[5] H (rows 0-2), S, S⁻¹ (rows 3-5)   mats[6] P Hᵀ (cols 0-2), K (cols 3-5)
+# mats[7] I − K H, or (I − K H) P   mats[8] c_ref (rows, cols 0-2)
 # vecs: rows VEC_ENV_MID, VEC_ENV_END (the environment at the midpoint and at the sample
 # time) and VEC_MEAS (h(x), ν and the gyro drift at MEAS's offsets), estimator.layout.
 
@@ -245,7 +250,7 @@ def propagate_into(x, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, 
     """x ← x(t + dt) = x + ∫f dt by RK4 (steps ≤ max_step_s), and the transition matrix Φ
     into ``phi``: Π (I + F h + (F h)²/2) over the steps, F at each step's midpoint. ``env``
     is held over the interval (it changes at the orbital rate, far slower than a step).
-    Uses mats[0:4]."""
+    Only the study's states x[0:6] move; ``mats``: four 6×6 scratch matrices (Workspace.dyn)."""
     phi[:, :] = 0.0
     for i in range(6):
         phi[i, i] = 1.0
@@ -282,21 +287,33 @@ def propagate_into(x, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, 
 
 @jit
 def propagate(x, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero) -> tuple[np.ndarray, np.ndarray]:
-    """The pure form of :func:`propagate_into`: (x(t + dt), Φ)."""
+    """The pure form of :func:`propagate_into`: (x(t + dt), Φ of x[0:6])."""
     y, phi = x.copy(), np.empty((6, 6))
-    mats = new_workspace().mats
-    propagate_into(y, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, phi, mats)
+    propagate_into(y, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, phi, new_workspace().dyn)
     return y, phi
 
 
 @inline
-def predict_into(x, p, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_diag_per_s, mats) -> None:
-    """The time update in place: x⁻ by :func:`propagate_into`, P⁻ = Φ P Φᵀ + Q·dt."""
-    phi, tmp = mats[4], mats[2]
-    propagate_into(x, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, phi, mats)
+def predict_into(
+    x, p, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_diag_per_s, mats, dyn
+) -> None:
+    """The time update in place: x⁻ by :func:`propagate_into`, P⁻ = Φ P Φᵀ + Q·dt. The
+    augmented states are random walks, Φ = diag(Φ₆, I): P's study block is Φ₆ P Φ₆ᵀ as in the
+    study's filter, its cross block Φ₆ P, and the rest only gains Q·dt."""
+    phi, tmp = dyn[4], mats[2]
+    n = x.shape[0]
+    propagate_into(x, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, phi, dyn)
     matmul66_into(phi, p, tmp)
     matmul66_t_into(tmp, phi, p)
-    for i in range(6):
+    for j in range(6, n):
+        for i in range(6):
+            acc = 0.0
+            for c in range(6):
+                acc += phi[i, c] * p[c, j]
+            tmp[i, j] = acc
+        for i in range(6):
+            p[i, j] = p[j, i] = tmp[i, j]
+    for i in range(n):
         p[i, i] += q_diag_per_s[i] * max(dt_s, 0.0)
     symmetrize(p)
 
@@ -304,8 +321,10 @@ def predict_into(x, p, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero,
 @jit
 def predict(x, p, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_diag_per_s):
     y, p_new = x.copy(), p.copy()
-    mats = new_workspace().mats
-    predict_into(y, p_new, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_diag_per_s, mats)
+    work = new_workspace(x.shape[0])
+    predict_into(
+        y, p_new, dt_s, max_step_s, c_ref, env, inertia, inertia_inv, aero, q_diag_per_s, work.mats, work.dyn
+    )
     return y, p_new
 
 
@@ -338,7 +357,8 @@ def reset_reference_into(x: np.ndarray, p: np.ndarray, q_ref: np.ndarray, scratc
     """
     a0, a1, a2 = x[0], x[1], x[2]
     q0 = scalar_part(x[0:3])
-    g, gp, gpq = scratch[0:3, 0:3], scratch[0:3, 3:6], scratch[3:6, 0:3]
+    n = x.shape[0]
+    g, gp, gpq = scratch[0:3, 0:3], scratch[0:3, 3:6], scratch[3:6, 0 : n - 3]
     a = (a0, a1, a2)
     for i in range(3):
         for j in range(3):
@@ -352,12 +372,12 @@ def reset_reference_into(x: np.ndarray, p: np.ndarray, q_ref: np.ndarray, scratc
     g[2, 1] -= a0
     q_ref[0], q_ref[1], q_ref[2], q_ref[3] = attitude4(x, q_ref)
     x[0] = x[1] = x[2] = 0.0
-    # diag(G, I) P diag(G, I)ᵀ by blocks: [[G Pqq Gᵀ, G Pqω], [(G Pqω)ᵀ, Pωω]].
+    # diag(G, I) P diag(G, I)ᵀ by blocks: [[G Pqq Gᵀ, G Pq·], [(G Pq·)ᵀ, P··]], · every other state.
     matmul_into(g, p[0:3, 0:3], gp)
-    matmul_into(g, p[0:3, 3:6], gpq)
+    matmul_into(g, p[0:3, 3:n], gpq)
     matmul_t_into(gp, g, p[0:3, 0:3])
     for i in range(3):
-        for j in range(3):
+        for j in range(n - 3):
             p[i, 3 + j] = gpq[i, j]
             p[3 + j, i] = gpq[i, j]
     symmetrize(p)
@@ -366,7 +386,8 @@ def reset_reference_into(x: np.ndarray, p: np.ndarray, q_ref: np.ndarray, scratc
 @jit
 def reset_reference(x, p, q_ref) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     x_new, p_new, q_new = x.copy(), p.copy(), q_ref.copy()
-    reset_reference_into(x_new, p_new, q_new, np.empty((6, 6)))
+    n = x.shape[0]
+    reset_reference_into(x_new, p_new, q_new, np.empty((n, n)))
     return x_new, p_new, q_new
 
 
@@ -399,7 +420,9 @@ def ekf_step_into(
     environment_into(t_from_s + 0.5 * dt, m.orbit, m.pf2eci, m.aero, m.field, env)
     c_ref = mats[8][0:3, 0:3]
     dcm_orb2b_into(q_ref, c_ref)
-    predict_into(x, p, dt, m.max_step_s, c_ref, env, m.inertia, m.inertia_inv, m.aero, m.q_diag_per_s, mats)
+    predict_into(
+        x, p, dt, m.max_step_s, c_ref, env, m.inertia, m.inertia_inv, m.aero, m.q_diag_per_s, mats, work.dyn
+    )
     jac = mats[5][0:3, :]
     if is_mag:
         env_end = vecs[VEC_ENV_END]
@@ -408,11 +431,11 @@ def ekf_step_into(
         else:
             env_end[:] = env
         b_orb_ut = env_end[ENV.b_orb_ut : ENV.b_orb_ut + 3]
-        mag_model_into(x, c_ref, b_orb_ut, m.mag_m_inv, m.mag_x0_ut, hx, jac, mats[3])
+        mag_model_into(x, c_ref, b_orb_ut, m.mag_m_inv, m.mag_x0_ut, m.mag_offset_at, hx, jac, mats[3])
         nis, det = update_into(x, p, z, hx, jac, m.r_mag, nu, mats, gate_nis)
     else:
         drift = gyro_drift_rad_s(temp_gyro_degc, m.gyro_alpha, m.gyro_ref_temp_degc)
-        gyro_model_into(x, m.gyro_a_inv, drift, hx, jac)
+        gyro_model_into(x, m.gyro_a_inv, drift, m.gyro_bias_at, hx, jac)
         nis, det = update_into(x, p, z, hx, jac, m.r_gyro, nu, mats, gate_nis)
     reset_reference_into(x, p, q_ref, mats[3])
     return nis, np.log(det)
@@ -424,7 +447,7 @@ def ekf_step(x, p, q_ref, t_from_s, t_to_s, is_mag, z, temp_gyro_degc, model, ga
     ``model``: a ModelArrays, or the plain tuple of its fields, which numba types faster
     (estimator.engine.run_block)."""
     x, p, q_ref = x.copy(), p.copy(), q_ref.copy()
-    work = new_workspace()
+    work = new_workspace(x.shape[0])
     m = ModelArrays(*model)
     nis, logdet = ekf_step_into(x, p, q_ref, t_from_s, t_to_s, is_mag, z, temp_gyro_degc, m, gate_nis, work)
     return x, p, q_ref, work.vecs[VEC_MEAS][MEAS.nu : MEAS.nu + 3].copy(), nis, logdet

@@ -18,28 +18,74 @@ import numpy as np
 
 from estimator.rows import N_ROW, P_DIAG
 from hil.jit import jit
-from hil.offsets import flat_array, offsets, slices
+from hil.offsets import offsets, slices
 
-# The filter state x: the vector part of the attitude error (relative to the reference
-# attitude q_ref) and the body rate ω_B, rad/s, as in the study.
-X, N_X = offsets("X", att=3, rate=3)
-
+# The study's filter state: the vector part of the attitude error (relative to the reference
+# attitude q_ref) and the body rate ω_B, rad/s. It is always x[0:6]; a filter for real boards
+# appends the states a filter file's [estimate] turns on (:func:`state_layout`).
+X, N_CORE = offsets("X", att=3, rate=3)
 XS = slices(X)
-# A row holds P's diagonal, one column per state (estimator.rows): the two grow together.
-if P_DIAG.stop - P_DIAG.start != N_X:
-    raise ImportError(f"estimator.rows has {P_DIAG.stop - P_DIAG.start} covariance columns for {N_X} states")
+# The augmented states, in this order when on: the gyro bias b_g (rad/s, gyro axes) and the
+# magnetometer's hard-iron residual b_m (µT, magnetometer axes), both random walks.
+AUGMENTED = ("gyro_bias", "mag_offset")
+N_X_MAX = N_CORE + 3 * len(AUGMENTED)
+
+# A row holds P's diagonal over the study's states (estimator.rows): the two grow together.
+if P_DIAG.stop - P_DIAG.start != N_CORE:
+    raise ImportError(
+        f"estimator.rows has {P_DIAG.stop - P_DIAG.start} covariance columns for {N_CORE} states"
+    )
 
 
-def x_vector(**parts: float | tuple[float, ...] | np.ndarray) -> np.ndarray:
-    """A filter state from its parts by :data:`X`'s names: ``x_vector(att=qv, rate=omega)``."""
-    return flat_array(X, **parts)
+class StateLayout(NamedTuple):
+    """Where each part of one filter's state lies: ``n`` states, the augmented ones at their
+    offsets (−1: not estimated). The compiled step takes the two offsets in ModelArrays."""
+
+    n: int
+    gyro_bias_at: int
+    mag_offset_at: int
+
+    def has(self, name: str) -> bool:
+        return getattr(self, f"{name}_at") >= 0
+
+    def part(self, name: str) -> slice:
+        at = X._fields.index(name) * 3 if name in X._fields else getattr(self, f"{name}_at")
+        return slice(at, at + 3)
 
 
-def x_covariance(**variances: float) -> np.ndarray:
-    """A diagonal covariance over the filter state, one variance for each part of :data:`X`:
+def state_layout(gyro_bias: bool = False, mag_offset: bool = False) -> StateLayout:
+    """The state of a filter that estimates these: ``state_layout()`` is the study's six."""
+    at, n = {}, N_CORE
+    for name, on in zip(AUGMENTED, (gyro_bias, mag_offset), strict=True):
+        at[name] = n if on else -1
+        n += 3 if on else 0
+    return StateLayout(n, at["gyro_bias"], at["mag_offset"])
+
+
+STUDY_STATE = state_layout()
+
+
+def x_vector(
+    layout: StateLayout = STUDY_STATE, **parts: float | tuple[float, ...] | np.ndarray
+) -> np.ndarray:
+    """A filter state from its parts by name: ``x_vector(att=qv, rate=omega)``; parts of the
+    layout not given (the augmented states) start at zero."""
+    x = np.zeros(layout.n)
+    for name, value in parts.items():
+        x[layout.part(name)] = value
+    return x
+
+
+def x_covariance(layout: StateLayout = STUDY_STATE, **variances: float) -> np.ndarray:
+    """A diagonal covariance, one variance for each part of the layout, all of them given:
     ``x_covariance(att=s_q**2, rate=s_w**2)``."""
-    sizes = dict(zip(X._fields, type(X).sizes, strict=True))
-    return np.diag(flat_array(X, **{name: np.full(sizes.get(name, 0), v) for name, v in variances.items()}))
+    names = set(X._fields) | {a for a in AUGMENTED if layout.has(a)}
+    if set(variances) != names:
+        raise TypeError(f"x_covariance: expected variances for {sorted(names)}, got {sorted(variances)}")
+    d = np.zeros(layout.n)
+    for name, v in variances.items():
+        d[layout.part(name)] = v
+    return np.diag(d)
 
 
 # The estimator's scalars (one flat array, estimator.engine).
@@ -106,8 +152,7 @@ SETTINGS, _ = offsets(
     reset_after_gated=1,
     max_gap_s=1,
     stuck_after=1,
-    p0_att=1,  # the start-up covariance's attitude and rate variances (a divergence reset's P)
-    p0_rate=1,
+    p0_diag=N_X_MAX,  # the start-up covariance's diagonal (a divergence reset's P), n used
 )
 
 
@@ -147,7 +192,7 @@ class ModelArrays(NamedTuple):
     inertia: np.ndarray  # kg m², 3×3
     inertia_inv: np.ndarray
     aero: np.ndarray  # AERO
-    q_diag_per_s: np.ndarray  # process noise densities, N_X
+    q_diag_per_s: np.ndarray  # process noise densities, one per state
     mag_m_inv: np.ndarray  # magnetometer M⁻¹, 3×3
     mag_x0_ut: np.ndarray  # its zero offset, µT
     r_mag: np.ndarray  # diagonal of R for one magnetometer frame, µT²
@@ -155,6 +200,8 @@ class ModelArrays(NamedTuple):
     gyro_alpha: np.ndarray  # drift polynomial coefficients, rad/s
     gyro_ref_temp_degc: float
     r_gyro: np.ndarray  # diagonal of R for one gyro frame, (rad/s)²
+    gyro_bias_at: int  # StateLayout: where b_g and b_m lie in x (−1: not estimated)
+    mag_offset_at: int
 
 
 # The rows of Workspace.vecs, and the measurement row's parts.
@@ -166,31 +213,32 @@ class Workspace(NamedTuple):
     """Scratch of one filter step (new_workspace; its use: estimator.kernel), reused so that the
     per-frame path allocates nothing."""
 
-    mats: np.ndarray  # (9, N_X, N_X)
+    mats: np.ndarray  # (9, n, n), n the filter's states
+    dyn: np.ndarray  # (5, 6, 6): the study's states' prediction (Φ and its products)
     vecs: np.ndarray  # (4, N_ENV)
 
 
 @jit
-def new_workspace() -> Workspace:
-    return Workspace(np.zeros((9, N_X, N_X)), np.zeros((4, N_ENV)))
+def new_workspace(n: int = N_CORE) -> Workspace:
+    return Workspace(np.zeros((9, n, n)), np.zeros((5, N_CORE, N_CORE)), np.zeros((4, N_ENV)))
 
 
 class Bank(NamedTuple):
     """The bank of hypotheses: the first ``state[STATE.n_bank]`` rows of each array (one row
     once the attitude is known), each filter stepped in place by the engine."""
 
-    xs: np.ndarray  # (m, N_X) states
-    ps: np.ndarray  # (m, N_X, N_X) covariances
+    xs: np.ndarray  # (m, n) states
+    ps: np.ndarray  # (m, n, n) covariances
     qs: np.ndarray  # (m, 4) reference attitudes
     scores: np.ndarray  # (m,) −2 log-likelihood of the magnetometer innovations
     nus: np.ndarray  # (m, 3) last innovation
     niss: np.ndarray  # (m, 2) last NIS and log det S
 
 
-def new_bank(m: int) -> Bank:
+def new_bank(m: int, n: int = N_CORE) -> Bank:
     return Bank(
-        np.zeros((m, N_X)),
-        np.zeros((m, N_X, N_X)),
+        np.zeros((m, n)),
+        np.zeros((m, n, n)),
         np.zeros((m, 4)),
         np.zeros(m),
         np.zeros((m, 3)),

@@ -22,8 +22,9 @@ from hil.jit import inline, jit
 
 
 @inline
-def mag_model_into(x, c_ref, b_orb_ut, m_inv, x0_ut, hx, jac, scratch) -> None:
-    """h = M⁻¹ B_B + x0 and its Jacobian H (3×6), B_B = R(q_rel)ᵀ c_ref B_orb, in µT."""
+def mag_model_into(x, c_ref, b_orb_ut, m_inv, x0_ut, offset_at, hx, jac, scratch) -> None:
+    """h = M⁻¹ B_B + x0 (+ b_m) and its Jacobian H (3×n), B_B = R(q_rel)ᵀ c_ref B_orb, in µT.
+    ``offset_at``: where b_m lies in x (−1: not estimated)."""
     a0, a1, a2 = x[0], x[1], x[2]
     q0 = scalar_part(x[0:3])
     v0, v1, v2 = mv3(c_ref, b_orb_ut[0], b_orb_ut[1], b_orb_ut[2])
@@ -35,31 +36,44 @@ def mag_model_into(x, c_ref, b_orb_ut, m_inv, x0_ut, hx, jac, scratch) -> None:
     for i in range(3):
         for j in range(3):
             jac[i, j] = m_inv[i, 0] * jj[0, j] + m_inv[i, 1] * jj[1, j] + m_inv[i, 2] * jj[2, j]
-            jac[i, 3 + j] = 0.0
+        for j in range(3, x.shape[0]):
+            jac[i, j] = 0.0
+    if offset_at >= 0:
+        for i in range(3):
+            hx[i] += x[offset_at + i]
+            jac[i, offset_at + i] = 1.0
 
 
 @jit
-def mag_model(x, c_ref, b_orb_ut, m_inv, x0_ut):
-    hx, jac = np.empty(3), np.empty((3, 6))
-    mag_model_into(x, c_ref, b_orb_ut, m_inv, x0_ut, hx, jac, np.empty((6, 6)))
+def mag_model(x, c_ref, b_orb_ut, m_inv, x0_ut, offset_at=-1):
+    n = x.shape[0]
+    hx, jac = np.empty(3), np.empty((3, n))
+    mag_model_into(x, c_ref, b_orb_ut, m_inv, x0_ut, offset_at, hx, jac, np.empty((n, n)))
     return hx, jac
 
 
 @inline
-def gyro_model_into(x, a_inv, drift_rad_s, hx, jac) -> None:
-    """h = A⁻¹ ω_B + α(T) and its Jacobian H (3×6)."""
+def gyro_model_into(x, a_inv, drift_rad_s, bias_at, hx, jac) -> None:
+    """h = A⁻¹ ω_B + α(T) (+ b_g) and its Jacobian H (3×n). ``bias_at``: where b_g lies in x
+    (−1: not estimated)."""
     w0, w1, w2 = mv3(a_inv, x[3], x[4], x[5])
     hx[0], hx[1], hx[2] = w0 + drift_rad_s[0], w1 + drift_rad_s[1], w2 + drift_rad_s[2]
     for i in range(3):
         for j in range(3):
             jac[i, j] = 0.0
             jac[i, 3 + j] = a_inv[i, j]
+        for j in range(6, x.shape[0]):
+            jac[i, j] = 0.0
+    if bias_at >= 0:
+        for i in range(3):
+            hx[i] += x[bias_at + i]
+            jac[i, bias_at + i] = 1.0
 
 
 @jit
-def gyro_model(x, a_inv, drift_rad_s):
-    hx, jac = np.empty(3), np.empty((3, 6))
-    gyro_model_into(x, a_inv, drift_rad_s, hx, jac)
+def gyro_model(x, a_inv, drift_rad_s, bias_at=-1):
+    hx, jac = np.empty(3), np.empty((3, x.shape[0]))
+    gyro_model_into(x, a_inv, drift_rad_s, bias_at, hx, jac)
     return hx, jac
 
 
@@ -72,9 +86,9 @@ def update_into(x, p, z, hx, jac, r_diag, nu, mats, gate_nis: float) -> tuple[fl
     K = P Hᵀ S⁻¹, S = H P Hᵀ + R; P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ stays symmetric
     positive definite where the textbook (I − K H) P drifts.
     """
+    n = x.shape[0]
     pht, k = mats[6][:, 0:3], mats[6][:, 3:6]
     s, s_inv = mats[5][3:6, 0:3], mats[5][3:6, 3:6]
-    ikh, tmp = mats[7], mats[2]
     for i in range(3):
         nu[i] = z[i] - hx[i]
     matmul_t_into(p, jac, pht)
@@ -88,6 +102,20 @@ def update_into(x, p, z, hx, jac, r_diag, nu, mats, gate_nis: float) -> tuple[fl
     if not nis <= gate_nis:  # beyond the gate, or NaN
         return nis, det
     matmul_into(pht, s_inv, k)
+    if n == 6:
+        _joseph6_into(p, k, jac, r_diag, mats)
+    else:
+        _joseph_low_rank_into(p, k, jac, r_diag, mats)
+    symmetrize(p)
+    for a in range(n):
+        x[a] += k[a, 0] * nu[0] + k[a, 1] * nu[1] + k[a, 2] * nu[2]
+    return nis, det
+
+
+@inline
+def _joseph6_into(p, k, jac, r_diag, mats) -> None:
+    """P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ by dense 6×6 products: the study's filter, bit for bit."""
+    ikh, tmp = mats[7], mats[2]
     for a in range(6):
         for b in range(6):
             ikh[a, b] = (1.0 if a == b else 0.0) - (
@@ -100,16 +128,48 @@ def update_into(x, p, z, hx, jac, r_diag, nu, mats, gate_nis: float) -> tuple[fl
             p[a, b] += (
                 r_diag[0] * k[a, 0] * k[b, 0] + r_diag[1] * k[a, 1] * k[b, 1] + r_diag[2] * k[a, 2] * k[b, 2]
             )
-    symmetrize(p)
-    for a in range(6):
-        x[a] += k[a, 0] * nu[0] + k[a, 1] * nu[1] + k[a, 2] * nu[2]
-    return nis, det
+
+
+@inline
+def _joseph_low_rank_into(p, k, jac, r_diag, mats) -> None:
+    """The same Joseph form for any n, by its rank-3 factors instead of n×n products:
+    L = (I − K H) P = P − K (H P), then L (I − K H)ᵀ = L − (L Hᵀ) Kᵀ, plus K R Kᵀ. Each
+    product has an inner dimension of 3, so the update costs O(n²), not the O(n³) of
+    multiplying by I − K H. Its arithmetic differs from :func:`_joseph6_into`'s in order only."""
+    n = p.shape[0]
+    hp, lht, low = mats[3][0:3, :], mats[6][:, 0:3], mats[7]
+    for i in range(3):  # H P (3×n), H's own rows
+        for j in range(n):
+            acc = 0.0
+            for c in range(n):
+                acc += jac[i, c] * p[c, j]
+            hp[i, j] = acc
+    for a in range(n):
+        for b in range(n):
+            low[a, b] = p[a, b] - (k[a, 0] * hp[0, b] + k[a, 1] * hp[1, b] + k[a, 2] * hp[2, b])
+    for a in range(n):  # L Hᵀ (n×3), into P Hᵀ's place (no longer needed)
+        for i in range(3):
+            acc = 0.0
+            for c in range(n):
+                acc += low[a, c] * jac[i, c]
+            lht[a, i] = acc
+    for a in range(n):
+        for b in range(n):
+            p[a, b] = (
+                low[a, b]
+                - (lht[a, 0] * k[b, 0] + lht[a, 1] * k[b, 1] + lht[a, 2] * k[b, 2])
+                + (
+                    r_diag[0] * k[a, 0] * k[b, 0]
+                    + r_diag[1] * k[a, 1] * k[b, 1]
+                    + r_diag[2] * k[a, 2] * k[b, 2]
+                )
+            )
 
 
 @jit
 def update(x, p, z, hx, jac, r_diag):
     """The pure form of :func:`update_into`: x⁺, P⁺, innovation ν, its covariance S, NIS."""
     x_new, p_new, nu = x.copy(), p.copy(), np.empty(3)
-    mats = new_workspace().mats
+    mats = new_workspace(x.shape[0]).mats
     nis, _ = update_into(x_new, p_new, z, hx, jac, r_diag, nu, mats, np.inf)
     return x_new, p_new, nu, mats[5][3:6, 0:3].copy(), nis

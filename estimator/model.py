@@ -8,7 +8,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from estimator.environment import environment
-from estimator.layout import AERO, ENV, FIELD, ORBIT, ModelArrays
+from estimator.layout import AERO, ENV, FIELD, N_CORE, ORBIT, ModelArrays, StateLayout, state_layout
 from hil.config.filter import FilterConfig
 from hil.offsets import flat_array
 from hil.physics.geomag import R_GEOMAG_REF_M, dipole_model
@@ -39,8 +39,17 @@ class FilterModel:
     mag_x0_ut: np.ndarray
     r_mag: np.ndarray  # diagonal of R for one magnetometer frame, µT²
     r_gyro: np.ndarray  # diagonal of R for one gyro frame, (rad/s)²
-    q_diag_per_s: np.ndarray
+    q_diag_per_s: np.ndarray  # one density per state of ``layout``
     max_step_s: float
+    layout: StateLayout
+
+    @property
+    def gyro_bias_at(self) -> int:
+        return self.layout.gyro_bias_at
+
+    @property
+    def mag_offset_at(self) -> int:
+        return self.layout.mag_offset_at
 
     def arrays(self) -> ModelArrays:
         """The model as the compiled filter step takes it (one named bundle)."""
@@ -81,7 +90,11 @@ class FilterModel:
             r_ref_m=R_GEOMAG_REF_M,
         )
         inertia = np.asarray(cfg.spacecraft.inertia_kg_m2, dtype=float)
-        nq, nw = cfg.noise.q_att_per_s, cfg.noise.q_rate_per_s
+        noise = cfg.noise
+        layout = state_layout(cfg.estimate.gyro_bias, cfg.estimate.mag_offset)
+        q_diag = [noise.q_att_per_s] * 3 + [noise.q_rate_per_s] * 3
+        q_diag += [noise.q_gyro_bias_per_s] * 3 if layout.has("gyro_bias") else []
+        q_diag += [noise.q_mag_offset_per_s] * 3 if layout.has("mag_offset") else []
         return cls(
             orbit=orbit,
             pf2eci=_perifocal_to_eci(el),
@@ -96,13 +109,15 @@ class FilterModel:
             mag_x0_ut=np.asarray(cfg.mag.offset_ut, dtype=float),
             r_mag=np.full(3, cfg.mag.noise_ut**2),
             r_gyro=np.full(3, cfg.gyro.noise_rad_s**2),
-            q_diag_per_s=np.array([nq, nq, nq, nw, nw, nw]),
+            q_diag_per_s=np.array(q_diag),
             max_step_s=cfg.model.max_step_s,
+            layout=layout,
         )
 
     def with_noise(self, q_att_per_s: float, q_rate_per_s: float) -> FilterModel:
-        """The same model with another process noise (for a Q study or a tuner)."""
-        q = np.array([q_att_per_s] * 3 + [q_rate_per_s] * 3)
+        """The same model with another process noise of the study's states (for a Q study or a
+        tuner); the augmented states' densities stay as they are."""
+        q = np.concatenate(([q_att_per_s] * 3, [q_rate_per_s] * 3, self.q_diag_per_s[N_CORE:]))
         return replace(self, q_diag_per_s=q)
 
     # Thin conveniences over the kernel, for the estimator and the tests.

@@ -18,7 +18,7 @@ import numpy as np
 
 from estimator.core import Estimates, Estimator
 from estimator.rerun_log import RerunLog
-from estimator.rows import CSV_HEADER, CSV_ROW_FORMAT, empty_rows
+from estimator.rows import csv_columns, csv_header, csv_row_format, empty_rows
 from hil.icd.codec import Codec
 from hil.icd.receiver import FrameBlock, Receiver
 from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, Kind
@@ -150,16 +150,18 @@ class CsvSink:
     A context manager: the file is closed on exit.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, augmented: tuple[str, ...] = ()) -> None:
+        """``augmented``: the augmented states the filter estimates (their columns are written)."""
         self.path = Path(path)
+        self._columns = csv_columns(*augmented)
         self._file: IO[str] = open(self.path, "w", newline="", encoding="utf-8")  # noqa: SIM115
-        self._file.write(CSV_HEADER)
-        self._row_format = CSV_ROW_FORMAT
+        self._file.write(csv_header(self._columns))
+        self._row_format = csv_row_format(self._columns)
         self._last_flush = time.monotonic()
 
     def __call__(self, rows: np.ndarray) -> None:
         fmt = self._row_format
-        self._file.write("".join([fmt % tuple(row) for row in rows.tolist()]))
+        self._file.write("".join([fmt % tuple(row) for row in rows[:, self._columns].tolist()]))
         now = time.monotonic()
         if now - self._last_flush >= 1.0:
             self._file.flush()

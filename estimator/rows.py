@@ -57,6 +57,22 @@ COLUMNS: tuple[Column, ...] = (
     Column("flags", "", "ATT_STATUS FLAGS bits (hil.icd.records.Flags)"),
     Column("hypotheses", "", "filters in the start-up bank (1 once the attitude is known)"),
 )
+# The augmented states' columns: in memory always (NaN when the filter does not estimate the
+# state), in estimates.csv only for the states the filter estimates.
+AUGMENTED_COLUMNS: dict[str, tuple[Column, ...]] = {
+    "gyro_bias": tuple(
+        Column(f"{pre}gyro_bias_{a}_rad_s", "rad/s", f"{what} gyro bias b_g, gyro axis {a}")
+        for pre, what in (("", "estimated"), ("sigma_", "1-sigma of the"))
+        for a in "xyz"
+    ),
+    "mag_offset": tuple(
+        Column(f"{pre}mag_offset_{a}_ut", "uT", f"{what} hard-iron residual b_m, magnetometer axis {a}")
+        for pre, what in (("", "estimated"), ("sigma_", "1-sigma of the"))
+        for a in "xyz"
+    ),
+}
+N_STUDY_COLUMNS = len(COLUMNS)
+COLUMNS += tuple(c for group in AUGMENTED_COLUMNS.values() for c in group)
 ROW_FIELDS: tuple[str, ...] = tuple(c.name for c in COLUMNS)
 N_ROW = len(COLUMNS)
 ROW = namedtuple("Row", ROW_FIELDS)(*range(N_ROW))
@@ -65,9 +81,26 @@ Q = slice(ROW.q0, ROW.q3 + 1)  # q0..q3
 OMEGA = slice(ROW.omega_x_rad_s, ROW.omega_z_rad_s + 1)
 P_DIAG = slice(ROW.p_q1, ROW.p_wz + 1)
 NU = slice(ROW.nu_x, ROW.nu_z + 1)
+GYRO_BIAS = slice(ROW.gyro_bias_x_rad_s, ROW.gyro_bias_z_rad_s + 1)
+SIGMA_GYRO_BIAS = slice(ROW.sigma_gyro_bias_x_rad_s, ROW.sigma_gyro_bias_z_rad_s + 1)
+MAG_OFFSET = slice(ROW.mag_offset_x_ut, ROW.mag_offset_z_ut + 1)
+SIGMA_MAG_OFFSET = slice(ROW.sigma_mag_offset_x_ut, ROW.sigma_mag_offset_z_ut + 1)
 
-CSV_HEADER = ",".join(ROW_FIELDS) + "\n"
-CSV_ROW_FORMAT = ",".join(["%.10g"] * N_ROW) + "\n"
+
+def csv_columns(*augmented: str) -> list[int]:
+    """The columns estimates.csv holds for a filter estimating the ``augmented`` states
+    (names of AUGMENTED_COLUMNS): the study's filter writes exactly the study's columns."""
+    names = [c.name for c in COLUMNS[:N_STUDY_COLUMNS]]
+    names += [c.name for a in AUGMENTED_COLUMNS if a in augmented for c in AUGMENTED_COLUMNS[a]]
+    return [ROW_FIELDS.index(name) for name in names]
+
+
+def csv_header(columns: list[int]) -> str:
+    return ",".join(ROW_FIELDS[i] for i in columns) + "\n"
+
+
+def csv_row_format(columns: list[int]) -> str:
+    return ",".join(["%.10g"] * len(columns)) + "\n"
 
 
 def empty_rows() -> np.ndarray:
@@ -75,8 +108,13 @@ def empty_rows() -> np.ndarray:
 
 
 def read_estimates(path: str | Path) -> dict[str, np.ndarray]:
-    """An estimates CSV as arrays keyed by column name."""
+    """An estimates CSV as arrays keyed by column name, every column of :data:`ROW_FIELDS`
+    (NaN for the augmented states' columns a study filter's file does not have)."""
+    path = Path(path)
+    with path.open(encoding="utf-8") as f:
+        header = f.readline().strip().split(",")
     with warnings.catch_warnings():  # a run that made no estimate has a header only
         warnings.simplefilter("ignore", UserWarning)
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2).reshape(-1, N_ROW)
-    return {name: data[:, i] for i, name in enumerate(ROW_FIELDS)}
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2).reshape(-1, len(header))
+    out = {name: data[:, i] for i, name in enumerate(header)}
+    return {name: out.get(name, np.full(len(data), np.nan)) for name in ROW_FIELDS}

@@ -123,7 +123,7 @@ def run_in_process(
         if rerun is not None:
             stack.enter_context(rerun)
         collector = RowCollector()
-        csv_sink = stack.enter_context(CsvSink(files.estimates))
+        csv_sink = stack.enter_context(CsvSink(files.estimates, cfg.estimate.augmented))
         sinks = [collector, csv_sink] + ([rerun.rows] if rerun else [])
         estimator = Estimator(cfg, warm_start=warm_start, sinks=sinks)
         node = EstimatorNode(codec, estimator, publish=est_bus.send, rerun=rerun)

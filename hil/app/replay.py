@@ -109,7 +109,8 @@ def replay_capture(
         rerun = open_rerun(rerun_target, out / "run.rrd")
         if rerun is not None:
             stack.enter_context(rerun)
-        collector, csv_sink = RowCollector(), stack.enter_context(CsvSink(out / "estimates.csv"))
+        collector = RowCollector()
+        csv_sink = stack.enter_context(CsvSink(out / "estimates.csv", cfg.estimate.augmented))
         warm = _warm_from_truth(truth) if warm_start and truth is not None else None
         estimator = Estimator(
             cfg, warm_start=warm, sinks=[collector, csv_sink] + ([rerun.rows] if rerun else [])

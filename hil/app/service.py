@@ -64,7 +64,7 @@ def run_service(
         rerun = open_rerun(rerun_target, out / "run.rrd")
         if rerun is not None:
             stack.enter_context(rerun)
-        csv_sink = stack.enter_context(CsvSink(out / "estimates.csv"))
+        csv_sink = stack.enter_context(CsvSink(out / "estimates.csv", cfg.estimate.augmented))
         estimator = Estimator(cfg, sinks=[csv_sink] + ([rerun.rows] if rerun else []))
         live: ReopeningBus | None = None
 

@@ -46,11 +46,29 @@ class MagCalibration:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Estimate:
+    """The states a filter for real boards adds to the study's six (off: the study's filter)."""
+
+    gyro_bias: bool = spec(default=False)  # b_g, rad/s, gyro axes: ω_gyro = A⁻¹ω_B + α(T) + b_g
+    mag_offset: bool = spec(default=False)  # b_m, µT, magnetometer axes: m = M⁻¹B_B + x0 + b_m
+
+    @property
+    def augmented(self) -> tuple[str, ...]:
+        """The augmented states on, in the state's order (estimator.layout.AUGMENTED)."""
+        return tuple(name for name in ("gyro_bias", "mag_offset") if getattr(self, name))
+
+
+@dataclass(frozen=True, kw_only=True)
 class Noise:
-    """Process noise Q = diag(Qq, Qq, Qq, Qω, Qω, Qω) · dt: densities per second."""
+    """Process noise Q = diag(Qq, Qq, Qq, Qω, Qω, Qω[, Qb ×3][, Qm ×3]) · dt: densities per second."""
 
     q_att_per_s: float = spec(lo=0.0, hi=1.0)
     q_rate_per_s: float = spec(lo=0.0, hi=1.0)
+    # Random-walk densities of the augmented states (used only when [estimate] turns them on):
+    # ~(2e-6 rad/s/√s)², a MEMS gyro's bias instability, and ~(3e-3 µT/√s)², a hard iron
+    # that moves by tenths of a µT over an orbit (see filters/flight.toml).
+    q_gyro_bias_per_s: float = spec(lo=0.0, hi=1e-2, default=4e-12)  # rad²/s³
+    q_mag_offset_per_s: float = spec(lo=0.0, hi=1e2, default=1e-5)  # µT²/s
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -58,7 +76,10 @@ class Init:
     """How the filter starts from the first measurements (a cold start)."""
 
     hypotheses: int = spec(lo=1, hi=64, default=8)  # attitudes tried about the measured field
-    sigma_rate_rad_s: float = spec(lo=0.0, lo_open=True, default=0.005)
+    sigma_rate_rad_s: float = spec(lo=0.0, lo_open=True, hi=10.0, default=0.005)
+    # The augmented states start at zero with these 1-σ (used only when estimated).
+    sigma_gyro_bias_rad_s: float = spec(lo=0.0, lo_open=True, hi=1.0, default=0.005)
+    sigma_mag_offset_ut: float = spec(lo=0.0, lo_open=True, hi=100.0, default=5.0)
     select_after_s: float = spec(lo=0.0, default=30.0)
     select_by_s: float = spec(lo=0.0, default=900.0)
     select_margin: float = spec(lo=0.0, default=20.0)  # −2 log-likelihood lead of the winner
@@ -95,6 +116,7 @@ class FilterConfig:
     gyro: GyroCalibration
     mag: MagCalibration
     noise: Noise
+    estimate: Estimate = dataclasses.field(default_factory=Estimate)
     init: Init = dataclasses.field(default_factory=Init)
     service: Service = dataclasses.field(default_factory=Service)
     source: str = dataclasses.field(default="<memory>", compare=False)
@@ -140,10 +162,18 @@ def filter_from_dict(
     return dataclasses.replace(cfg, source=source)
 
 
-def load_filter(path: str | Path = DEFAULT_FILTER) -> FilterConfig:
-    """Read a filter file; errors are one line naming the file and the field."""
+def load_filter(path: str | Path = DEFAULT_FILTER, scenario: str | Path | None = None) -> FilterConfig:
+    """Read a filter file; errors are one line naming the file and the field. ``scenario``:
+    take the model from this scenario instead of the file's ``[model] scenario`` (the file's
+    own sections still win over it)."""
     path = Path(path)
-    return filter_from_dict(read_toml(path), str(path), path.parent)
+    data = read_toml(path)
+    if scenario is not None:
+        model = data.get("model", {})
+        if not isinstance(model, dict):
+            raise ScenarioError(f"{path}: model: expected a table")
+        data = {**data, "model": {**model, "scenario": str(Path(scenario).resolve())}}
+    return filter_from_dict(data, str(path), path.parent)
 
 
 def filter_for_scenario(scenario_path: str | Path, base: FilterConfig | None = None) -> FilterConfig:
@@ -152,6 +182,7 @@ def filter_for_scenario(scenario_path: str | Path, base: FilterConfig | None = N
     data = {
         "model": {**dataclasses.asdict(base.model), "scenario": str(Path(scenario_path).resolve())},
         "noise": dataclasses.asdict(base.noise),
+        "estimate": dataclasses.asdict(base.estimate),
         "init": dataclasses.asdict(base.init),
         "service": dataclasses.asdict(base.service),
     }
@@ -159,11 +190,12 @@ def filter_for_scenario(scenario_path: str | Path, base: FilterConfig | None = N
 
 
 def filter_for_run(filter_path: str | Path | None, scenario_path: str | Path) -> FilterConfig:
-    """The filter for a run of a scenario: the filter file given; with none, the default
-    filter, or for a scenario other than the seed's, a filter whose model and calibration
-    are that scenario's (:func:`filter_for_scenario`, with the default tuning)."""
+    """The filter for a run of a scenario: the filter file given, on that scenario's model
+    (:func:`load_filter` with ``scenario``); with none, the default filter, or for a scenario
+    other than the seed's, a filter whose model and calibration are that scenario's
+    (:func:`filter_for_scenario`, with the default tuning)."""
     if filter_path is not None:
-        return load_filter(filter_path)
+        return load_filter(filter_path, scenario=scenario_path)
     if Path(scenario_path).resolve() != SEED_SCENARIO.resolve():
         return filter_for_scenario(scenario_path, load_filter(DEFAULT_FILTER))
     return load_filter(DEFAULT_FILTER)

@@ -7,8 +7,28 @@ import numpy as np
 import pytest
 
 from estimator import engine
-from estimator.layout import CLOCK, CLOCK_HEADER, N_STATE, SETTINGS, STATE, X
-from estimator.rows import CSV_HEADER, N_ROW, ROW, ROW_FIELDS
+from estimator.layout import (
+    CLOCK,
+    CLOCK_HEADER,
+    N_STATE,
+    SETTINGS,
+    STATE,
+    X,
+    state_layout,
+    x_covariance,
+    x_vector,
+)
+from estimator.rows import (
+    GYRO_BIAS,
+    MAG_OFFSET,
+    N_ROW,
+    ROW,
+    ROW_FIELDS,
+    SIGMA_GYRO_BIAS,
+    SIGMA_MAG_OFFSET,
+    csv_columns,
+    csv_header,
+)
 from hil.icd.records import Flags, Kind, Mode
 from hil.offsets import flat_array, offsets
 
@@ -33,8 +53,28 @@ def test_the_engine_arrays_are_as_long_as_their_layouts():
 
 def test_rows_name_each_column_once_and_the_csv_header_is_their_names():
     assert sorted(ROW) == list(range(N_ROW)) and len(set(ROW_FIELDS)) == N_ROW
-    assert ",".join(ROW_FIELDS) + "\n" == CSV_HEADER
+    assert csv_header(csv_columns("gyro_bias", "mag_offset")) == ",".join(ROW_FIELDS) + "\n"
     assert ROW_FIELDS[ROW.nis] == "nis"
+    # The study's filter writes the study's columns only, the flight filter its states' too.
+    study = csv_header(csv_columns()).strip().split(",")
+    assert study[-1] == "hypotheses" and not any("bias" in c or "offset" in c for c in study)
+    mag_only = csv_header(csv_columns("mag_offset")).strip().split(",")
+    assert mag_only[len(study) :] == [ROW_FIELDS[i] for i in range(N_ROW)[MAG_OFFSET]] + [
+        ROW_FIELDS[i] for i in range(N_ROW)[SIGMA_MAG_OFFSET]
+    ]
+
+
+def test_state_layouts_place_each_augmented_state_after_the_study_s():
+    assert state_layout() == (6, -1, -1)
+    assert state_layout(mag_offset=True) == (9, -1, 6)
+    both = state_layout(True, True)
+    assert both == (12, 6, 9) and both.part("rate") == slice(3, 6)
+    x = x_vector(both, rate=[1.0, 2.0, 3.0], mag_offset=[4.0, 5.0, 6.0])
+    assert x.tolist() == [0, 0, 0, 1, 2, 3, 0, 0, 0, 4, 5, 6]
+    p = x_covariance(both, att=1.0, rate=2.0, gyro_bias=3.0, mag_offset=4.0)
+    assert np.diag(p).tolist() == [1.0] * 3 + [2.0] * 3 + [3.0] * 3 + [4.0] * 3
+    with pytest.raises(TypeError, match="gyro_bias"):
+        x_covariance(both, att=1.0, rate=2.0, mag_offset=4.0)
 
 
 def test_the_engine_writes_each_row_column_where_the_schema_says():
@@ -55,6 +95,8 @@ def test_the_engine_writes_each_row_column_where_the_schema_says():
         Mode.TRACKING.value,
         Flags.RESET.value,
         1,
+        -1,
+        -1,
     )
     assert out[ROW.t_s] == 12.5 and out[ROW.kind] == 1
     np.testing.assert_allclose(out[[ROW.q0, ROW.q1, ROW.q2, ROW.q3]], [0.0, 1.0, 0.0, 0.0], atol=1e-12)
@@ -62,4 +104,19 @@ def test_the_engine_writes_each_row_column_where_the_schema_says():
     assert out[[ROW.p_q1, ROW.p_wz]].tolist() == [1e-4, 6e-6]
     assert out[[ROW.nu_x, ROW.nu_z, ROW.nis, ROW.logdet_s]].tolist() == [1.0, 3.0, 4.0, 5.0]
     assert out[[ROW.mode, ROW.flags, ROW.hypotheses]].tolist() == [2, 8, 1]
-    assert not np.isnan(out).any()
+    study = csv_columns()
+    assert not np.isnan(out[study]).any() and np.isnan(np.delete(out, study)).all()
+
+
+def test_the_row_writer_puts_the_augmented_states_in_their_columns():
+    out = np.full(N_ROW, np.nan)
+    x = np.arange(12.0) / 100
+    p = np.diag(np.arange(1.0, 13.0) ** 2)
+    nu, nis = np.zeros(3), np.zeros(2)
+    engine.write_row(out, 1.0, Kind.GYRO_RATE, x, p, np.array([1.0, 0, 0, 0]), nu, nis, 0, 0, 1, 6, 9)
+    assert out[GYRO_BIAS].tolist() == x[6:9].tolist() and out[MAG_OFFSET].tolist() == x[9:12].tolist()
+    assert out[SIGMA_GYRO_BIAS].tolist() == [7.0, 8.0, 9.0] and out[SIGMA_MAG_OFFSET].tolist() == [
+        10.0,
+        11.0,
+        12.0,
+    ]
