@@ -20,4 +20,6 @@ def shipped(package: str, name: str) -> Path:
 
 DEFAULT_DBC = shipped("hil.dbc", "adcs.dbc")
 SEED_SCENARIO = shipped("hil.scenarios", "seed.toml")
-DEFAULT_FILTER = shipped("hil.filters", "seed.toml")
+DEFAULT_FILTER = shipped("hil.filters", "seed.toml")  # the study's filter: the demo's
+# The filter for real boards (gyro bias and hard iron estimated): hil estimate's and hil replay's.
+FLIGHT_FILTER = shipped("hil.filters", "flight.toml")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from hil.cli.common import add_bus_arguments, bus_config_from_args, positive_float
 from hil.io import jsonout
-from hil.resources import DEFAULT_FILTER
+from hil.resources import FLIGHT_FILTER
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -23,7 +23,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="truth CSV for error metrics (default: the one beside the capture, if there)",
     )
     p.add_argument(
-        "-f", "--filter", type=Path, default=DEFAULT_FILTER, help="filter file (default: filters/seed.toml)"
+        "-f",
+        "--filter",
+        type=Path,
+        default=FLIGHT_FILTER,
+        help="filter file (default: filters/flight.toml, the filter for real boards, which "
+        "estimates the gyro bias and hard iron a calibration misses; filters/seed.toml is the study's)",
     )
     pace = p.add_mutually_exclusive_group()
     pace.add_argument(

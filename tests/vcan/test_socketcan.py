@@ -28,6 +28,7 @@ from livebus import (
 from hil.app.pipeline import run_in_process
 from hil.app.robustness import compare
 from hil.config.filter import load_filter
+from hil.resources import FLIGHT_FILTER
 from hil.config.scenario import with_overrides
 from hil.icd.codec import Codec
 from hil.icd.records import AttQuat, AttStatus, ObcTime
@@ -86,7 +87,7 @@ def test_emulate_and_estimate_as_separate_processes_match_the_in_process_run(see
     truth = read_truth(tmp_path / "cap.truth.csv")
     inproc = run_in_process(
         with_overrides(seed, simulation={"duration_s": duration}),
-        load_filter(),
+        load_filter(FLIGHT_FILTER),  # the service's default
         tmp_path / "inproc",
         rerun_target=None,
     )
@@ -133,7 +134,7 @@ def test_a_bus_off_under_the_service_is_reopened_and_said_once(seed, tmp_path, l
     truth = read_truth(tmp_path / "cap.truth.csv")
     clean = run_in_process(
         with_overrides(seed, simulation={"duration_s": duration}),
-        load_filter(),
+        load_filter(FLIGHT_FILTER),  # the service's default
         tmp_path / "clean",
         rerun_target=None,
     )
