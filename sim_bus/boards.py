@@ -88,16 +88,24 @@ class _Board:
         return self.codec.encode_many(record_type, stamps_s, values, seq)
 
     def frames(
-        self, stamps_s: np.ndarray, is_hk: np.ndarray, truth: np.ndarray, temps_degc: np.ndarray
+        self,
+        stamps_s: np.ndarray,
+        is_hk: np.ndarray,
+        truth: np.ndarray,
+        temps_degc: np.ndarray,
+        walk: np.ndarray | None = None,
     ) -> list[can.Message]:
         """The frames of a block of events, in order: a reading from ``truth`` (the rate or
-        field row of each event) or, where ``is_hk``, a housekeeping frame."""
+        field row of each event) or, where ``is_hk``, a housekeeping frame. ``walk``: what a
+        wandering residual adds to each event's reading (n×3, sensor axes), or None."""
         draws = np.where(is_hk, 1, 3)
         normals = self.rng.standard_normal(int(draws.sum()))
         offsets = np.cumsum(draws) - draws
         reading = ~is_hk
         noise = self._noise * normals[offsets[reading, None] + np.arange(3)]
         out = self._outputs(truth[reading], temps_degc[reading], noise)
+        if walk is not None:
+            out += walk[reading]
         clipped = np.abs(out).max(axis=1) > self._full_scale  # the sensor's own range
         out[clipped] = np.clip(out[clipped], -self._full_scale, self._full_scale)
         readings, encode_saturated = self._encode(self.reading_type, stamps_s[reading], out)

@@ -27,6 +27,7 @@ from hil.physics.dynamics import TRUTH_SLICES
 from hil.physics.truth import TruthPropagator
 from sim_bus.boards import GyroBoard, MagBoard, ObcClock, board_temperatures_degc
 from sim_bus.faults import FaultInjector, temperature_offsets_degc
+from sim_bus.residuals import RandomWalk
 
 NS_PER_S = 1_000_000_000
 CHUNK_INSTANTS = 256  # instants made together (~13 s of mission time at the seed scenario's rates)
@@ -55,10 +56,21 @@ class Emulator:
 
     def __init__(self, sc: Scenario, codec: Codec, *, truth_writer: TruthWriter | None = None) -> None:
         self.scenario = sc
-        gyro_seed, mag_seed = np.random.SeedSequence(sc.simulation.seed).spawn(2)
+        # Children 0 and 1 are the boards' noise whatever the count spawned: the walks' streams
+        # (2, 3) leave the captures without walks as they were.
+        gyro_seed, mag_seed, gyro_walk_seed, mag_walk_seed = np.random.SeedSequence(sc.simulation.seed).spawn(
+            4
+        )
         self.truth = TruthPropagator(sc)
-        self.gyro = GyroBoard(sc.gyro, codec, np.random.default_rng(gyro_seed), sc.residuals)
-        self.mag = MagBoard(sc.mag, codec, np.random.default_rng(mag_seed), sc.residuals)
+        res = sc.residuals
+        self.gyro = GyroBoard(sc.gyro, codec, np.random.default_rng(gyro_seed), res)
+        self.mag = MagBoard(sc.mag, codec, np.random.default_rng(mag_seed), res)
+        self.gyro_bias = RandomWalk(
+            res.gyro_bias_rad_s, res.gyro_bias_rw_rad_s_sqrt_s, np.random.default_rng(gyro_walk_seed)
+        )
+        self.mag_offset = RandomWalk(
+            res.mag_offset_ut, res.mag_offset_rw_ut_sqrt_s, np.random.default_rng(mag_walk_seed)
+        )
         self.obc = ObcClock(codec)
         self.codec = codec
         self.truth_writer = truth_writer
@@ -131,14 +143,24 @@ class Emulator:
 
         obc = np.array(where[Event.OBC_TIME], dtype=int)
         place((Event.OBC_TIME,), self.obc.frames(stamps[obc], times[obc]))
-        for board, reading, hk, truth, column in (
-            (self.gyro, Event.GYRO_RATE, Event.GYRO_HK, states[:, TRUTH_SLICES.omega_b_rad_s], 0),
-            (self.mag, Event.MAG_FIELD, Event.MAG_HK, b_b, 1),
+        residuals = (self.gyro_bias.at(times), self.mag_offset.at(times))
+        for board, reading, hk, truth, column, walk in (
+            (
+                self.gyro,
+                Event.GYRO_RATE,
+                Event.GYRO_HK,
+                states[:, TRUTH_SLICES.omega_b_rad_s],
+                0,
+                self.gyro_bias,
+            ),
+            (self.mag, Event.MAG_FIELD, Event.MAG_HK, b_b, 1, self.mag_offset),
         ):
             events = sorted((i, ev.value) for ev in (reading, hk) for i in where[ev])
             idx = np.array([i for i, _ in events], dtype=int)
             is_hk = np.array([v == hk.value for _, v in events], dtype=bool)
-            place((reading, hk), board.frames(stamps[idx], is_hk, truth[idx], temps[idx, column]))
+            # The constant part is in the board's own calibration; the walk adds what it moved.
+            moved = residuals[column][idx] - walk.b0 if walk.moving else None
+            place((reading, hk), board.frames(stamps[idx], is_hk, truth[idx], temps[idx, column], moved))
         placed.sort(key=lambda p: (p[0], p[1]))
         truth_rows = set(where[Event.TRUTH])
         drift = self.gyro.drift_rad_s(temps[:, 0]) if truth_rows else None
@@ -157,7 +179,15 @@ class Emulator:
                     b_b[i],
                 )
                 self.truth_writer.write_row(
-                    np.concatenate((*row, temps[i], drift[i]))
+                    np.concatenate(
+                        (
+                            *row,
+                            temps[i],
+                            drift[i] + residuals[0][i] - self.gyro_bias.b0,
+                            residuals[0][i],
+                            residuals[1][i],
+                        )
+                    )
                 )  # TRUTH_COLUMNS' order
             msgs = []
             while k < len(placed) and placed[k][0] == i:

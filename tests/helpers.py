@@ -110,3 +110,70 @@ def start_emulate(capture: Path, **popen: object) -> subprocess.Popen:
         str(capture),
     ]
     return subprocess.Popen(cmd, cwd=REPO, **popen)  # type: ignore[call-overload]
+
+
+# ----------------------------------------------------------------------------- foreign captures
+
+FOREIGN = REPO.parent / "shared" / "foreign"
+
+
+def foreign_filter(name: str, base: Path | None = None) -> FilterConfig:
+    """The filter for a capture of ../shared/foreign/ (its README's "To build a filter for
+    them"): the orbit, body, boards' rates, noise and calibration from ``NAME.json``, the
+    states, tuning and service of the filter file ``base`` (default filters/flight.toml)."""
+    import json
+
+    from hil.config.filter import filter_from_dict
+    from hil.config.schema import read_toml
+    from hil.resources import FLIGHT_FILTER, SEED_SCENARIO
+
+    spec = json.loads((FOREIGN / f"{name}.json").read_text())
+    sc = spec["scenario"]
+    base_path = base or FLIGHT_FILTER
+    data = read_toml(base_path)
+    data["model"] = {**data.get("model", {}), "circular_orbit": True}
+    data["model"].pop("scenario", None)
+    seed = read_toml(SEED_SCENARIO)
+    data.update(
+        orbit={
+            "semi_major_axis_km": sc["a"] / 1e3,
+            "eccentricity": sc["e"],
+            "inclination_deg": sc["i"],
+            "raan_deg": sc["raan"],
+            "arg_perigee_deg": sc["argp"],
+            "true_anomaly_deg": sc["nu"],
+            "j2": False,
+        },
+        field={"model": "axial", "g10_nt": -31200.0},
+        torques={"gravity_gradient": True, "aerodynamic": False},
+        spacecraft={"inertia_kg_m2": np.diag(sc["I"]).tolist()},
+        aero=seed["aero"],  # unused: no aerodynamic torque
+        gyro={
+            "misalignment": spec["A"],
+            "alpha_ref_temp_degc": spec["T_ref_C"],
+            "alpha_coeffs_rad_s": [[0.0, 0.0, 0.0], spec["alpha_per_degC"]],  # linear about T_ref
+            "noise_rad_s": sc["sg"],
+        },
+        mag={
+            "calibration": spec["M"],
+            "offset_ut": (np.asarray(spec["x0"]) * 1e6).tolist(),
+            "noise_ut": sc["sm"] * 1e6,
+        },
+    )
+    return filter_from_dict(data, f"{base_path.name} for {name}")
+
+
+def foreign_truth(name: str) -> dict[str, np.ndarray]:
+    """A foreign capture's truth in our truth file's names (hil.io.truth_file): the attitude and
+    rate at each ``t_s``, and where present the residuals the calibration misses."""
+    with np.load(FOREIGN / f"{name}-truth.npz", allow_pickle=False) as npz:
+        d = {k: npz[k] for k in npz.files}
+    out = {"t_s": d["t"]}
+    out.update({f"q{i}": d["q"][:, i] for i in range(4)})
+    out.update({f"omega_{a}_rad_s": d["w"][:, i] for i, a in enumerate("xyz")})
+    if "gyro_bias" in d:
+        out.update({f"gyro_bias_{a}_rad_s": d["gyro_bias"][:, i] for i, a in enumerate("xyz")})
+    if "mag_offset_extra" in d:
+        b_m = np.broadcast_to(np.asarray(d["mag_offset_extra"]) * 1e6, (len(d["t"]), 3))
+        out.update({f"mag_offset_{a}_ut": b_m[:, i] for i, a in enumerate("xyz")})
+    return out

@@ -141,10 +141,14 @@ class Residuals:
     """Calibration errors the ground team did not measure: added to the boards' true
     parameters by the emulator, unknown to a filter built from the nominal values."""
 
-    gyro_bias_rad_s: Vec3 = spec(shape=(3,), default=(0.0, 0.0, 0.0))
+    gyro_bias_rad_s: Vec3 = spec(shape=(3,), default=(0.0, 0.0, 0.0))  # b_g at t = 0, gyro axes
     gyro_misalignment: Mat3 = spec(shape=(3, 3), default=((0.0,) * 3,) * 3)
-    mag_offset_ut: Vec3 = spec(shape=(3,), default=(0.0, 0.0, 0.0))
+    mag_offset_ut: Vec3 = spec(shape=(3,), default=(0.0, 0.0, 0.0))  # b_m at t = 0, magnetometer axes
     mag_calibration: Mat3 = spec(shape=(3, 3), default=((0.0,) * 3,) * 3)
+    # b_g and b_m wander from there as random walks of these densities (per axis; 0: constant),
+    # drawn from their own random streams, so the boards' noise is the same with or without.
+    gyro_bias_rw_rad_s_sqrt_s: float = spec(lo=0.0, hi=1e-2, default=0.0)
+    mag_offset_rw_ut_sqrt_s: float = spec(lo=0.0, hi=10.0, default=0.0)
 
 
 @dataclass(frozen=True, kw_only=True)

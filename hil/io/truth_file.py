@@ -44,6 +44,15 @@ TRUTH_COLUMNS = (
     "gyro_drift_x_rad_s",
     "gyro_drift_y_rad_s",
     "gyro_drift_z_rad_s",
+    # The residuals the calibration misses (the scenario's [residuals], walk included): the
+    # gyro bias b_g in the gyro's axes and the hard iron b_m in the magnetometer's. The drift
+    # above includes b_g.
+    "gyro_bias_x_rad_s",
+    "gyro_bias_y_rad_s",
+    "gyro_bias_z_rad_s",
+    "mag_offset_x_ut",
+    "mag_offset_y_ut",
+    "mag_offset_z_ut",
 )
 
 

@@ -28,12 +28,12 @@ from livebus import (
 from hil.app.pipeline import run_in_process
 from hil.app.robustness import compare
 from hil.config.filter import load_filter
-from hil.resources import FLIGHT_FILTER
 from hil.config.scenario import with_overrides
 from hil.icd.codec import Codec
 from hil.icd.records import AttQuat, AttStatus, ObcTime
 from hil.io.monitor import BusMonitor
 from hil.io.truth_file import read_truth
+from hil.resources import FLIGHT_FILTER
 
 pytestmark = needs_vcan0
 
