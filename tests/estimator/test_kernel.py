@@ -1,6 +1,8 @@
 """The filter's maths: analytic Jacobians against finite differences, the update against
 filterpy's reference ExtendedKalmanFilter, the reference reset against its definition."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
@@ -9,7 +11,7 @@ from estimator import algebra, measurement
 from estimator import kernel as k
 from estimator.layout import ENV
 from estimator.model import FilterModel
-from hil.config.filter import load_filter
+from hil.config.filter import Estimate, load_filter
 from hil.physics.quaternion import dcm_orb2b, quat_conj, quat_from_axis_angle, quat_mul
 from hil.physics.sensors import gyro_drift_rad_s
 
@@ -219,3 +221,71 @@ def test_the_production_step_equals_filterpy_followed_by_the_same_reference_fold
         np.testing.assert_allclose(x, ref_x, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(p, ref_p, rtol=1e-9, atol=1e-16)
         np.testing.assert_allclose(q_ref, ref_q, rtol=1e-9, atol=1e-12)
+
+
+def test_the_augmented_measurement_jacobians_match_finite_differences(model):
+    """With b_g at x[6:9] and b_m at x[9:12], H gains their identity blocks, each in its own
+    sensor's rows only."""
+    rng = np.random.default_rng(14)
+    for _ in range(10):
+        core, c_ref, env = random_case(rng, model)
+        x = np.concatenate([core, rng.standard_normal(3) * 1e-3, rng.standard_normal(3) * 2.0])
+        b_orb = env[ENV.b_orb_ut : ENV.b_orb_ut + 3]
+
+        def mag(y):
+            return measurement.mag_model(y, c_ref, b_orb, model.mag_m_inv, model.mag_x0_ut, 9)[0]
+
+        drift = gyro_drift_rad_s(21.0, model.gyro_alpha, model.gyro_ref_temp_degc)
+
+        def gyro(y):
+            return measurement.gyro_model(y, model.gyro_a_inv, drift, 6)[0]
+
+        h_mag = measurement.mag_model(x, c_ref, b_orb, model.mag_m_inv, model.mag_x0_ut, 9)[1]
+        h_gyro = measurement.gyro_model(x, model.gyro_a_inv, drift, 6)[1]
+        np.testing.assert_allclose(h_mag, numeric_jacobian(mag, x), atol=1e-6)
+        np.testing.assert_allclose(h_gyro, numeric_jacobian(gyro, x), atol=1e-9)
+        assert (h_mag[:, 9:12] == np.eye(3)).all() and (h_mag[:, 3:9] == 0).all()
+        assert (h_gyro[:, 6:9] == np.eye(3)).all() and (h_gyro[:, 9:12] == 0).all()
+
+
+def test_the_augmented_step_equals_a_dense_ekf_with_the_same_blocks(model):
+    """The 12-state step (block prediction, rank-3 Joseph update) against filterpy's dense EKF
+    with Φ = diag(Φ₆, I) and the full H, then the same reference fold, over 100 steps."""
+    rng = np.random.default_rng(15)
+    m12 = FilterModel.from_config(
+        dataclasses.replace(load_filter(), estimate=Estimate(gyro_bias=True, mag_offset=True))
+    )
+    m12 = dataclasses.replace(m12, q_diag_per_s=np.concatenate([model.q_diag_per_s, [1e-10] * 3, [1e-4] * 3]))
+    arrays = m12.arrays()
+    x = np.concatenate([rng.standard_normal(3) * 0.05, rng.standard_normal(3) * 0.01, np.zeros(6)])
+    p = np.diag([1e-3] * 3 + [1e-5] * 3 + [1e-5] * 3 + [4.0] * 3)
+    q_ref = quat_from_axis_angle(rng.standard_normal(3), 0.7)
+    t = 0.0
+    for step in range(100):
+        is_mag = step % 2 == 1
+        t_next, temp = t + 0.05, 21.0
+        c_ref = dcm_orb2b(q_ref)
+        env = m12.environment(t + 0.025)
+        x6, phi6 = k.propagate(x, 0.05, m12.max_step_s, c_ref, env, m12.inertia, m12.inertia_inv, m12.aero)
+        phi = np.eye(12)
+        phi[:6, :6] = phi6
+        ekf = ExtendedKalmanFilter(12, 3)
+        ekf.x, ekf.P = x6, phi @ p @ phi.T + np.diag(m12.q_diag_per_s * 0.05)  # the dense prediction
+        if is_mag:
+            b_orb = m12.field_orb_ut(t_next)
+            hx, hj = measurement.mag_model(ekf.x, c_ref, b_orb, m12.mag_m_inv, m12.mag_x0_ut, 9)
+            r = m12.r_mag
+        else:
+            drift = gyro_drift_rad_s(temp, m12.gyro_alpha, m12.gyro_ref_temp_degc)
+            hx, hj = measurement.gyro_model(ekf.x, m12.gyro_a_inv, drift, 6)
+            r = m12.r_gyro
+        z = hx + rng.standard_normal(3) * np.sqrt(r) * 3.0  # innovations that move every state
+        ekf.R = np.diag(r)
+        ekf.update(z, HJacobian=lambda _x, hj=hj: hj, Hx=lambda _x, hx=hx: hx)  # filterpy: Joseph form
+        x_ref, p_ref, q_ref_ref = k.reset_reference(ekf.x, ekf.P, q_ref)
+        x, p, q_ref, _, _, _ = k.ekf_step(x, p, q_ref, t, t_next, is_mag, z, temp, arrays)
+        np.testing.assert_allclose(x, x_ref, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(p, p_ref, rtol=1e-7, atol=1e-16)
+        np.testing.assert_allclose(q_ref, q_ref_ref, rtol=1e-12, atol=1e-12)
+        t = t_next
+    assert np.linalg.eigvalsh(p).min() > 0
