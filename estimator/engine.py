@@ -244,6 +244,7 @@ def write_row(
     out[ROW.sigma_att_deg], out[ROW.sigma_rate_rad_s] = sigma_att_deg(p), sigma_rate_rad_s(p)
     for i in range(N_CORE):
         out[ROW.p_q1 + i] = p[i, i]
+    out[ROW.p_q1q2], out[ROW.p_q1q3], out[ROW.p_q2q3] = p[0, 1], p[0, 2], p[1, 2]
     for i in range(3):
         out[ROW.nu_x + i] = nu[i]
     out[ROW.nis], out[ROW.logdet_s] = nis[0], nis[1]

@@ -132,38 +132,30 @@ def _joseph6_into(p, k, jac, r_diag, mats) -> None:
 
 @inline
 def _joseph_low_rank_into(p, k, jac, r_diag, mats) -> None:
-    """The same Joseph form for any n, by its rank-3 factors instead of n×n products:
-    L = (I − K H) P = P − K (H P), then L (I − K H)ᵀ = L − (L Hᵀ) Kᵀ, plus K R Kᵀ. Each
-    product has an inner dimension of 3, so the update costs O(n²), not the O(n³) of
-    multiplying by I − K H. Its arithmetic differs from :func:`_joseph6_into`'s in order only."""
+    """The same Joseph form for any n, by its rank-3 factors instead of n×n products. With
+    C = P Hᵀ (still in mats[6]) and S = H P Hᵀ + R, for any gain K:
+
+    (I − K H) P (I − K H)ᵀ + K R Kᵀ = P − K Cᵀ − (C − K (S − R)) Kᵀ + K R Kᵀ,
+
+    as H P = Cᵀ (P symmetric) and H P Hᵀ = S − R, i.e. P − K Cᵀ − (C − K S) Kᵀ. It keeps
+    the Joseph form's first-order insensitivity to an error in K (C − K S is K's error times
+    S), not its sum of symmetric terms. Every product has an inner dimension of 3, so the
+    update costs O(n²), not the O(n³) of multiplying by I − K H; the upper triangle is
+    computed and mirrored."""
     n = p.shape[0]
-    hp, lht, low = mats[3][0:3, :], mats[6][:, 0:3], mats[7]
-    for i in range(3):  # H P (3×n), H's own rows
-        for j in range(n):
-            acc = 0.0
-            for c in range(n):
-                acc += jac[i, c] * p[c, j]
-            hp[i, j] = acc
-    for a in range(n):
-        for b in range(n):
-            low[a, b] = p[a, b] - (k[a, 0] * hp[0, b] + k[a, 1] * hp[1, b] + k[a, 2] * hp[2, b])
-    for a in range(n):  # L Hᵀ (n×3), into P Hᵀ's place (no longer needed)
+    c, s, lht = mats[6][:, 0:3], mats[5][3:6, 0:3], mats[7][:, 0:3]
+    for a in range(n):  # L Hᵀ − K R = C − K (S − R) − K R = C − K S
         for i in range(3):
-            acc = 0.0
-            for c in range(n):
-                acc += low[a, c] * jac[i, c]
-            lht[a, i] = acc
+            lht[a, i] = c[a, i] - (k[a, 0] * s[0, i] + k[a, 1] * s[1, i] + k[a, 2] * s[2, i])
     for a in range(n):
-        for b in range(n):
-            p[a, b] = (
-                low[a, b]
+        for b in range(a, n):
+            v = (
+                p[a, b]
+                - (k[a, 0] * c[b, 0] + k[a, 1] * c[b, 1] + k[a, 2] * c[b, 2])
                 - (lht[a, 0] * k[b, 0] + lht[a, 1] * k[b, 1] + lht[a, 2] * k[b, 2])
-                + (
-                    r_diag[0] * k[a, 0] * k[b, 0]
-                    + r_diag[1] * k[a, 1] * k[b, 1]
-                    + r_diag[2] * k[a, 2] * k[b, 2]
-                )
             )
+            p[a, b] = v
+            p[b, a] = v
 
 
 @jit

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from estimator.rows import OMEGA, ROW, Q
+from estimator.rows import GYRO_BIAS, MAG_OFFSET, OMEGA, ROW, Q
 from hil.physics.quaternion import attitude_error_deg
 
 CONVERGED_DEG = 2.0
@@ -66,9 +66,13 @@ class Accuracy:
     attitude_error_mean_deg: float
     attitude_error_rms_deg: float
     samples: int
+    # The last estimate's errors in the augmented states (residual_errors), when both the
+    # filter and the truth have them: gyro_bias_deg_s, mag_offset_ut, per axis.
+    final_errors: dict[str, list[float]] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, object]:
         d = asdict(self)
+        extra = {"final_errors": d["final_errors"]} if d["final_errors"] else {}
         return {
             "convergence_time_s": d["convergence_time_s"],
             "sigma_q": d["sigma_q"],
@@ -76,6 +80,7 @@ class Accuracy:
             "armse": d["armse"],
             "attitude_error_deg": {"mean": d["attitude_error_mean_deg"], "rms": d["attitude_error_rms_deg"]},
             "samples": d["samples"],
+            **extra,
         }
 
 
@@ -109,3 +114,50 @@ def accuracy(
         attitude_error_rms_deg=float(np.sqrt(np.mean(err[after] ** 2))) if after.any() else nan,
         samples=len(t_s),
     )
+
+
+def attitude_error_vectors(q_true: np.ndarray, q_est: np.ndarray) -> np.ndarray:
+    """The filter's attitude error, n×3: the vector part of q̂⁻¹ ⊗ q (scalar part ≥ 0), the
+    quantity whose covariance is P's attitude block (estimator.kernel)."""
+    w1, v1 = q_est[:, :1], -q_est[:, 1:4]  # q̂⁻¹ of a unit quaternion
+    w2, v2 = q_true[:, :1], q_true[:, 1:4]
+    scalar = w1[:, 0] * w2[:, 0] - np.sum(v1 * v2, axis=1)
+    vec = w1 * v2 + w2 * v1 + np.cross(v1, v2)
+    return vec * np.where(scalar < 0, -1.0, 1.0)[:, None]
+
+
+def attitude_nees(rows: np.ndarray, truth: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The attitude NEES eᵀ P_att⁻¹ e (3 dof) of each row within the truth's span: (t, NEES).
+    P_att from the rows' p_q1..p_q3 and off-diagonal columns."""
+    err = errors_against_truth(rows, truth)
+    inside = (rows[:, ROW.t_s] >= truth["t_s"][0]) & (rows[:, ROW.t_s] <= truth["t_s"][-1])
+    r = rows[inside]
+    p = np.empty((len(r), 3, 3))
+    for (i, j), col in {
+        (0, 0): ROW.p_q1, (1, 1): ROW.p_q2, (2, 2): ROW.p_q3,
+        (0, 1): ROW.p_q1q2, (0, 2): ROW.p_q1q3, (1, 2): ROW.p_q2q3,
+    }.items():  # fmt: skip
+        p[:, i, j] = p[:, j, i] = r[:, col]
+    e = attitude_error_vectors(err.q_true, err.q_est)
+    return err.t_s, np.einsum("ni,ni->n", e, np.linalg.solve(p, e[:, :, None])[:, :, 0])
+
+
+def residual_errors(rows: np.ndarray, truth: dict[str, np.ndarray]) -> dict[str, list[float]]:
+    """The last row's errors in the augmented states it has, against the truth's residuals
+    (hil.io.truth_file columns): ``gyro_bias_deg_s`` and ``mag_offset_ut`` per axis, estimate
+    minus truth. Empty where the rows or the truth lack them."""
+    out: dict[str, list[float]] = {}
+    if not len(rows):
+        return out
+    last = rows[-1]
+    t = last[ROW.t_s]
+    for name, cols, true_name, scale in (
+        ("gyro_bias_deg_s", GYRO_BIAS, "gyro_bias_{}_rad_s", float(np.degrees(1.0))),
+        ("mag_offset_ut", MAG_OFFSET, "mag_offset_{}_ut", 1.0),
+    ):
+        names = [true_name.format(a) for a in "xyz"]
+        if np.isnan(last[cols]).any() or not all(n in truth for n in names):
+            continue
+        true = np.array([np.interp(t, truth["t_s"], truth[n]) for n in names])
+        out[name] = ((last[cols] - true) * scale).tolist()
+    return out

@@ -18,7 +18,16 @@ from types import TracebackType
 
 import numpy as np
 
-from estimator.rows import NU, OMEGA, ROW, Sensor
+from estimator.rows import (
+    GYRO_BIAS,
+    MAG_OFFSET,
+    NU,
+    OMEGA,
+    ROW,
+    SIGMA_GYRO_BIAS,
+    SIGMA_MAG_OFFSET,
+    Sensor,
+)
 from hil.errors import HilError
 
 TIMELINE = "mission_time"
@@ -48,6 +57,14 @@ def blueprint():
                 rrb.TimeSeriesView(origin="/rates", name="Rates, rad/s"),
                 rrb.TimeSeriesView(origin="/field", name="Measured field, µT"),
                 rrb.TimeSeriesView(origin="/errors", name="Estimate − truth and 1-σ"),
+                rrb.Horizontal(
+                    rrb.TimeSeriesView(
+                        origin="/residuals/gyro_bias", name="Gyro bias ± 1-σ (and truth), deg/s"
+                    ),
+                    rrb.TimeSeriesView(
+                        origin="/residuals/mag_offset", name="Hard iron ± 1-σ (and truth), µT"
+                    ),
+                ),
                 rrb.Grid(
                     rrb.TimeSeriesView(origin="/innovations", name="Innovations"),
                     rrb.TimeSeriesView(origin="/nis", name="NIS"),
@@ -214,6 +231,7 @@ class RerunLog:
                     self._send(f"/nis/{name}", t[sel], a[sel, ROW.nis])
             self._send("/status/mode", t, a[:, ROW.mode])
             self._send("/status/hypotheses", t, a[:, ROW.hypotheses])
+            self._residual_rows(t, a)
         if self._gyro:
             g = np.concatenate(self._gyro)
             self._gyro.clear()
@@ -235,6 +253,32 @@ class RerunLog:
             self._bus.clear()
             for i, name in enumerate(("accepted", "rejected", "lost")):
                 self._send(f"/bus/{name}", b[:, 0], b[:, 1 + i])
+
+    def _residual_rows(self, t: np.ndarray, a: np.ndarray) -> None:
+        """The augmented states the filter estimates, each axis with its ±1-σ band."""
+        for name, value, sigma, scale in (
+            ("gyro_bias", GYRO_BIAS, SIGMA_GYRO_BIAS, float(np.degrees(1.0))),
+            ("mag_offset", MAG_OFFSET, SIGMA_MAG_OFFSET, 1.0),
+        ):
+            if np.isnan(a[:, value]).all():
+                continue
+            for i, a_ in enumerate(AXES):
+                v, s = a[:, value][:, i] * scale, a[:, sigma][:, i] * scale
+                self._send(f"/residuals/{name}/{a_}/estimate", t, v)
+                self._send(f"/residuals/{name}/{a_}/plus_sigma", t, v + s)
+                self._send(f"/residuals/{name}/{a_}/minus_sigma", t, v - s)
+
+    def true_residuals(self, truth: dict[str, np.ndarray]) -> None:
+        """The boards' true residuals beside their estimates, where the truth has them."""
+        for name, column, scale in (
+            ("gyro_bias", "gyro_bias_{}_rad_s", float(np.degrees(1.0))),
+            ("mag_offset", "mag_offset_{}_ut", 1.0),
+        ):
+            for a_ in AXES:
+                if column.format(a_) in truth:
+                    self._send(
+                        f"/residuals/{name}/{a_}/truth", truth["t_s"], truth[column.format(a_)] * scale
+                    )
 
     def truth(
         self, t_s: np.ndarray, q_true: np.ndarray, error_deg: np.ndarray, rate_error_deg_s: np.ndarray

@@ -71,7 +71,15 @@ AUGMENTED_COLUMNS: dict[str, tuple[Column, ...]] = {
         for a in "xyz"
     ),
 }
+# The attitude covariance's off-diagonal (with p_q1..p_q3, the whole 3×3 the attitude NEES
+# needs): in memory always, in estimates.csv with the augmented states' columns.
+ATTITUDE_COVARIANCE_COLUMNS = (
+    Column("p_q1q2", "", "covariance: attitude error x with y"),
+    Column("p_q1q3", "", "covariance: attitude error x with z"),
+    Column("p_q2q3", "", "covariance: attitude error y with z"),
+)
 N_STUDY_COLUMNS = len(COLUMNS)
+COLUMNS += ATTITUDE_COVARIANCE_COLUMNS
 COLUMNS += tuple(c for group in AUGMENTED_COLUMNS.values() for c in group)
 ROW_FIELDS: tuple[str, ...] = tuple(c.name for c in COLUMNS)
 N_ROW = len(COLUMNS)
@@ -89,8 +97,10 @@ SIGMA_MAG_OFFSET = slice(ROW.sigma_mag_offset_x_ut, ROW.sigma_mag_offset_z_ut + 
 
 def csv_columns(*augmented: str) -> list[int]:
     """The columns estimates.csv holds for a filter estimating the ``augmented`` states
-    (names of AUGMENTED_COLUMNS): the study's filter writes exactly the study's columns."""
+    (names of AUGMENTED_COLUMNS): the study's filter writes exactly the study's columns; any
+    other the attitude covariance's off-diagonal and its states' columns as well."""
     names = [c.name for c in COLUMNS[:N_STUDY_COLUMNS]]
+    names += [c.name for c in ATTITUDE_COVARIANCE_COLUMNS] if augmented else []
     names += [c.name for a in AUGMENTED_COLUMNS if a in augmented for c in AUGMENTED_COLUMNS[a]]
     return [ROW_FIELDS.index(name) for name in names]
 

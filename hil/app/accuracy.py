@@ -3,7 +3,10 @@
 - warm start: the filter starts 10° and 0.05 deg/s per axis from the truth (as after a
   reset with a recent estimate); the scenario's own initial attitude, new noise per seed;
 - cold start: a random true attitude per seed, and a filter that knows nothing of it,
-  initialised from the first measurements (a bank of hypotheses about the field axis).
+  initialised from the first measurements (a bank of hypotheses about the field axis);
+- residuals: a cold start on boards whose calibration misses a gyro bias of 0.1 deg/s per
+  axis (random signs per seed) wandering at 2e-6 rad/s/√s, and 2 µT of hard iron per axis,
+  estimated by filters/flight.toml (or the filter given).
 
 Each run is the whole chain on the in-process virtual bus (:func:`run_in_process`), in a
 folder of its own; runs go in parallel, one process each.
@@ -19,13 +22,19 @@ from typing import Any
 
 import numpy as np
 
+from estimator.metrics import attitude_nees, residual_errors
 from hil.app.pipeline import run_in_process, warm_start_from_truth
 from hil.config.filter import filter_for_run
 from hil.config.scenario import Scenario, with_overrides
 from hil.io import jsonout
 from hil.io.folders import ensure_folder
+from hil.io.truth_file import read_truth
+from hil.resources import FLIGHT_FILTER
 
-REGIMES = ("warm", "cold")
+REGIMES = ("warm", "cold", "residuals")
+# The residuals regime's boards (the issue's "Real boards I"): per axis, random signs per seed.
+RESIDUAL_GYRO_BIAS_DEG_S, RESIDUAL_MAG_OFFSET_UT, RESIDUAL_BIAS_RW_RAD_S_SQRT_S = 0.1, 2.0, 2e-6
+NEES_GRID_S = 1.0  # the attitude NEES is averaged over seeds on this grid of mission time
 
 
 @dataclass(frozen=True)
@@ -45,23 +54,63 @@ def random_attitude(seed: int) -> tuple[float, float, float, float]:
     return tuple(float(v) for v in (q if q[0] >= 0 else -q))  # type: ignore[return-value]
 
 
+def residuals_of(seed: int) -> dict[str, Any]:
+    """The residuals regime's [residuals] for a seed."""
+    signs = np.where(np.random.default_rng(20_000 + seed).random(6) < 0.5, -1.0, 1.0)
+    return {
+        "gyro_bias_rad_s": tuple(float(v) for v in signs[:3] * np.radians(RESIDUAL_GYRO_BIAS_DEG_S)),
+        "mag_offset_ut": tuple(float(v) for v in signs[3:] * RESIDUAL_MAG_OFFSET_UT),
+        "gyro_bias_rw_rad_s_sqrt_s": RESIDUAL_BIAS_RW_RAD_S_SQRT_S,
+    }
+
+
 def one_run(sc: Scenario, filter_path: str | None, seed: int, regime: str, folder: str) -> dict[str, Any]:
-    """One seed of one regime, into ``folder``: its accuracy figures and wall time."""
+    """One seed of one regime, into ``folder``: its accuracy figures and wall time (and for
+    the residuals regime the final residual errors and the attitude NEES on NEES_GRID_S)."""
     changes: dict[str, Any] = {"simulation": {"seed": seed}}
-    if regime == "cold":
+    if regime in ("cold", "residuals"):
         changes["initial"] = {"q_orb2b": random_attitude(seed)}
+    if regime == "residuals":
+        changes["residuals"] = residuals_of(seed)
+        filter_path = filter_path or str(FLIGHT_FILTER)
     sc = with_overrides(sc, **changes)
     warm = warm_start_from_truth(sc, seed=seed) if regime == "warm" else None
     cfg = filter_for_run(filter_path, sc.source)
     result = run_in_process(sc, cfg, Path(folder), warm_start=warm, rerun_target=None)
     acc = result.accuracy.as_dict() if result.accuracy else {}
-    return {"seed": seed, "regime": regime, **acc, "wall_time_s": result.emulation.wall_time_s}
+    out = {"seed": seed, "regime": regime, **acc, "wall_time_s": result.emulation.wall_time_s}
+    if regime == "residuals":
+        truth = read_truth(result.files.truth)
+        out["final_errors"] = residual_errors(result.rows, truth)
+        t, nees = attitude_nees(result.rows, truth)
+        grid = np.arange(0.0, sc.simulation.duration_s, NEES_GRID_S)
+        at = np.clip(np.searchsorted(t, grid), 0, len(t) - 1)
+        out["nees_on_grid"] = np.where(np.abs(t[at] - grid) < NEES_GRID_S, nees[at], np.nan).tolist()
+    return out
+
+
+def monte_carlo_nees(runs: list[dict[str, Any]]) -> float:
+    """The attitude NEES averaged over the seeds at each grid time, then over the times after
+    the latest seed's convergence (NaN if a seed never converged)."""
+    t_conv = max(r["convergence_time_s"] for r in runs)
+    if not np.isfinite(t_conv):
+        return float("nan")
+    grid = np.array([r["nees_on_grid"] for r in runs])
+    per_time = np.mean(grid, axis=0)  # a grid time missing in any seed is NaN, and left out
+    times = np.arange(grid.shape[1]) * NEES_GRID_S
+    return float(np.nanmean(per_time[times > t_conv]))
 
 
 def accuracy_runs(
-    sc: Scenario, filter_path: Path | None, *, seeds: int = 10, jobs: int = 1, out: Path | None = None
+    sc: Scenario,
+    filter_path: Path | None,
+    *,
+    seeds: int = 10,
+    jobs: int = 1,
+    out: Path | None = None,
+    regimes: tuple[str, ...] = REGIMES,
 ) -> AccuracyRuns:
-    """Seeds 1…``seeds`` of ``sc`` (loaded from its file, with its duration), warm then cold,
+    """Seeds 1…``seeds`` of ``sc`` (loaded from its file, with its duration) in each regime,
     ``jobs`` at a time, into ``out`` (default ``runs/accuracy-<date>-<time>``). The filter
     is :func:`filter_for_run`'s for ``filter_path``; accuracy.json is written there."""
     out = out or Path("runs") / time.strftime("accuracy-%Y%m%d-%H%M%S")
@@ -69,18 +118,23 @@ def accuracy_runs(
     fpath = str(filter_path) if filter_path else None
     jobs_args = [
         (sc, fpath, seed, regime, str(out / f"{regime}-seed{seed}"))
-        for regime in REGIMES
+        for regime in regimes
         for seed in range(1, seeds + 1)
     ]
     started = time.monotonic()
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
         results = list(pool.map(one_run, *zip(*jobs_args, strict=True)))
+    residual_runs = [r for r in results if r["regime"] == "residuals"]
+    extra = {"residuals_nees_att": monte_carlo_nees(residual_runs)} if residual_runs else {}
+    for r in residual_runs:
+        del r["nees_on_grid"]  # 5,545 numbers a seed an orbit: the mean above is what is kept
     report = {
         "scenario": sc.source,
         "filter": str(filter_path or "default"),
         "seeds": seeds,
         "duration_s": sc.simulation.duration_s,
         "runs": results,
+        **extra,
         "wall_time_s": time.monotonic() - started,
     }
     path = out / "accuracy.json"

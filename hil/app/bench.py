@@ -43,7 +43,7 @@ from hil.io.capture import read_capture
 from hil.jit import jit
 from hil.physics.quaternion import dcm_orb2b
 from hil.physics.sensors import gyro_drift_rad_s
-from hil.resources import SEED_SCENARIO
+from hil.resources import FLIGHT_FILTER, SEED_SCENARIO
 from sim_bus.emulator import Emulator, run_on_bus
 
 
@@ -113,7 +113,7 @@ def filter_inputs(n_steps: int) -> dict[str, Any]:
 def _run_steps(x, p, q_ref, t_from, t_to, is_mag, z, temp, model):
     """The replay engine's call pattern: one workspace, every step in place."""
     x, p, q_ref = x.copy(), p.copy(), q_ref.copy()
-    work = kernel.new_workspace()
+    work = kernel.new_workspace(x.shape[0])
     for i in range(t_to.shape[0]):
         kernel.ekf_step_into(x, p, q_ref, t_from[i], t_to[i], is_mag[i], z[i], temp[i], model, np.inf, work)
     return x, p, q_ref
@@ -129,6 +129,18 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
 
     def compiled() -> int:
         _run_steps(d["x0"], p0, d["q0"], *arrays, model)
+        return n_steps
+
+    # The flight filter's 12 states (gyro bias and hard iron) on the same frames.
+    model12 = FilterModel.from_config(load_filter(FLIGHT_FILTER)).arrays()
+    x12, p12 = (
+        np.concatenate((d["x0"], np.zeros(6))),
+        np.diag([1e-3] * 3 + [1e-6] * 3 + [1e-5] * 3 + [4.0] * 3),
+    )
+    _run_steps(x12, p12, d["q0"], *(a[:10] for a in arrays), model12)
+
+    def compiled12() -> int:
+        _run_steps(x12, p12, d["q0"], *arrays, model12)
         return n_steps
 
     fields = tuple(model)  # as the Estimator passes its bundles: plain tuples type faster
@@ -179,16 +191,19 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
             ekf.update(d["z"][i].reshape(3, 1), HJacobian=lambda _x: jac, Hx=lambda _x: hx, R=r)
         return n_reference
 
-    ours, python = timed(compiled, repeat), timed(from_python, repeat)
+    ours, ours12 = timed(compiled, repeat), timed(compiled12, repeat)
+    python = timed(from_python, repeat)
     ref, floor = timed(filterpy_reference, repeat), timed(filterpy_floor, repeat)
     return {
         "compiled_loop_steps_s": ours,
+        "compiled_loop_12_states_steps_s": ours12,
+        "ratio_12_to_6_states": ours12["median"] / ours["median"],
         "python_driven_steps_s": python,
         "filterpy_steps_s": ref,
         "filterpy_linear_algebra_only_steps_s": floor,
         "ratio_compiled": ours["median"] / ref["median"],
         "ratio_python_driven": python["median"] / ref["median"],
-        "target": "≥ 50× filterpy and ≥ 300,000 steps/s",
+        "target": "≥ 50× filterpy and ≥ 300,000 steps/s; 12 states ≥ 200,000 steps/s",
     }
 
 

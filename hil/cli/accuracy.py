@@ -3,7 +3,10 @@
 - warm start: the filter starts 10° and 0.05 deg/s per axis from the truth (as after a
   reset with a recent estimate); the scenario's own initial attitude, new noise per seed;
 - cold start: a random true attitude per seed, and a filter that knows nothing of it,
-  initialised from the first measurements (a bank of hypotheses about the field axis).
+  initialised from the first measurements (a bank of hypotheses about the field axis);
+- residuals: a cold start on boards whose calibration misses a gyro bias of 0.1 deg/s per
+  axis (random signs) wandering at 2e-6 rad/s/√s and 2 µT of hard iron per axis, with
+  filters/flight.toml (or the filter given), reported against its targets.
 
 Each run is the whole chain on the in-process virtual bus; runs go in parallel.
 """
@@ -34,6 +37,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     )
     p.add_argument("-n", "--seeds", type=int, default=10, help="number of seeds (default 10)")
     p.add_argument(
+        "-r",
+        "--regime",
+        action="append",
+        choices=("warm", "cold", "residuals"),
+        help="a regime to run (repeatable; default: all three)",
+    )
+    p.add_argument(
         "-j", "--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs (default: all cores)"
     )
     p.add_argument("-o", "--out", type=Path, help="output folder (default: runs/accuracy-<date>-<time>)")
@@ -44,8 +54,9 @@ def run(args: argparse.Namespace) -> int:
     from hil.app.accuracy import accuracy_runs  # in-function, for start-up time: the runs import numba
 
     sc = scenario_from_args(args)
-    done = accuracy_runs(sc, args.filter, seeds=args.seeds, jobs=args.jobs, out=args.out)
-    print(format_report(done.runs))
+    regimes = tuple(dict.fromkeys(args.regime)) if args.regime else ("warm", "cold", "residuals")
+    done = accuracy_runs(sc, args.filter, seeds=args.seeds, jobs=args.jobs, out=args.out, regimes=regimes)
+    print(format_report(done.runs, done.report.get("residuals_nees_att")))
     print(f"written: {done.path}")
     return 0
 
@@ -57,7 +68,7 @@ def _mean(rows: list[dict], key: str) -> float:
     return float(np.mean(vals)) if vals else float("nan")
 
 
-def format_report(results: list[dict]) -> str:
+def format_report(results: list[dict], nees_att: float | None = None) -> str:
     from estimator.evaluate import STUDY  # in-function, for start-up time: it imports numba
 
     lines = []
@@ -94,5 +105,47 @@ def format_report(results: list[dict]) -> str:
             ),
             f"| **mean** | **{_mean(cold, 'convergence_time_s'):.1f}** | **{_mean(cold, 'sigma_q'):.5f}** | "
             f"**{_mean(cold, 'sigma_w_deg_s'):.5f}** | |",
+            "",
         ]
-    return "\n".join(lines)
+    residual = [r for r in results if r["regime"] == "residuals"]
+    if residual:
+        lines += _residuals_report(residual, nees_att)
+    return "\n".join(lines).rstrip("\n")
+
+
+def _worst(values: list[float]) -> float:
+    """The largest, or NaN if any is NaN (a seed that never converged is the worst)."""
+    return float("nan") if any(math.isnan(v) for v in values) else max(values)
+
+
+def _worst_axis(r: dict, key: str) -> float:
+    errors = r.get("final_errors", {}).get(key)
+    return max(abs(v) for v in errors) if errors else float("nan")
+
+
+def _residuals_report(runs: list[dict], nees_att: float | None) -> list[str]:
+    """The residuals regime's table and its targets ("Real boards I")."""
+    conv = [r["convergence_time_s"] for r in runs]
+    rms = [r["attitude_error_deg"]["rms"] for r in runs]
+    bias = [_worst_axis(r, "gyro_bias_deg_s") for r in runs]
+    offset = [_worst_axis(r, "mag_offset_ut") for r in runs]
+    nees = float("nan") if nees_att is None else nees_att
+
+    def met(ok: bool) -> str:
+        return "met" if ok else "**not met**"
+
+    return [
+        "residuals (cold start; gyro bias 0.1 deg/s per axis, random walk 2e-6 rad/s/√s, hard iron 2 µT per axis):",
+        "| seed | time to < 2° for good, s | attitude error RMS after, deg | final gyro-bias error, deg/s (worst axis) "
+        "| final hard-iron error, µT (worst axis) |",
+        "|---|---|---|---|---|",
+        *(
+            f"| {r['seed']} | {c:.1f} | {e:.3f} | {b:.4f} | {o:.3f} |"
+            for r, c, e, b, o in zip(runs, conv, rms, bias, offset, strict=True)
+        ),
+        "| target | ≤ 600 every seed | ≤ 0.5 | ≤ 0.01 | ≤ 0.1 |",
+        f"| worst | {_worst(conv):.1f} ({met(_worst(conv) <= 600.0)}) | {_worst(rms):.3f} ({met(_worst(rms) <= 0.5)}) "
+        f"| {_worst(bias):.4f} ({met(_worst(bias) <= 0.01)}) | {_worst(offset):.3f} ({met(_worst(offset) <= 0.1)}) |",
+        f"Monte Carlo NEES of the attitude (3 dof), mean over seeds then time after convergence: {nees:.2f} "
+        f"(target [2.0, 4.5]: {met(2.0 <= nees <= 4.5)})",
+    ]

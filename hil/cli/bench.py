@@ -45,6 +45,8 @@ def format_table(r: dict) -> str:
         "|---|---|---|---|---|",
         f"| filter steps/s, compiled loop (`ekf_step`) | filterpy EKF with our f, h, F, H: {_r(f['filterpy_steps_s'])} "
         f"| {_r(f['compiled_loop_steps_s'])} | {f['ratio_compiled']:.0f}× | ≥ 50× and ≥ 300,000 |",
+        f"| filter steps/s, compiled loop, 12 states (flight.toml) | the 6 states above "
+        f"| {_r(f['compiled_loop_12_states_steps_s'])} | {f['ratio_12_to_6_states']:.2f}× | ≥ 200,000 |",
         f"| filter steps/s, one kernel call per frame from Python | same | {_r(f['python_driven_steps_s'])} "
         f"| {f['ratio_python_driven']:.0f}× | |",
         f"| (filterpy's own linear algebra, F, H, h(x) given) | | {_r(f['filterpy_linear_algebra_only_steps_s'])} "

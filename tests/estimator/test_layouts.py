@@ -59,7 +59,8 @@ def test_rows_name_each_column_once_and_the_csv_header_is_their_names():
     study = csv_header(csv_columns()).strip().split(",")
     assert study[-1] == "hypotheses" and not any("bias" in c or "offset" in c for c in study)
     mag_only = csv_header(csv_columns("mag_offset")).strip().split(",")
-    assert mag_only[len(study) :] == [ROW_FIELDS[i] for i in range(N_ROW)[MAG_OFFSET]] + [
+    assert mag_only[len(study) : len(study) + 3] == ["p_q1q2", "p_q1q3", "p_q2q3"]
+    assert mag_only[len(study) + 3 :] == [ROW_FIELDS[i] for i in range(N_ROW)[MAG_OFFSET]] + [
         ROW_FIELDS[i] for i in range(N_ROW)[SIGMA_MAG_OFFSET]
     ]
 
@@ -105,7 +106,9 @@ def test_the_engine_writes_each_row_column_where_the_schema_says():
     assert out[[ROW.nu_x, ROW.nu_z, ROW.nis, ROW.logdet_s]].tolist() == [1.0, 3.0, 4.0, 5.0]
     assert out[[ROW.mode, ROW.flags, ROW.hypotheses]].tolist() == [2, 8, 1]
     study = csv_columns()
-    assert not np.isnan(out[study]).any() and np.isnan(np.delete(out, study)).all()
+    assert not np.isnan(out[study]).any() and out[[ROW.p_q1q2, ROW.p_q1q3, ROW.p_q2q3]].tolist() == [0, 0, 0]
+    for part in (GYRO_BIAS, SIGMA_GYRO_BIAS, MAG_OFFSET, SIGMA_MAG_OFFSET):  # the study's filter has none
+        assert np.isnan(out[part]).all()
 
 
 def test_the_row_writer_puts_the_augmented_states_in_their_columns():

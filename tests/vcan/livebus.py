@@ -17,8 +17,13 @@ import pytest
 
 from estimator.rows import ROW, ROW_FIELDS, Q, read_estimates
 from hil.cli import main
+from hil.resources import DEFAULT_FILTER
 
 BUS = ("-i", "socketcan", "-c", "vcan0")
+# The suite tests the bus, not the filter: the service and replay get the study's filter (the
+# demo's, whose minute-long cold start is characterised), not their default, the flight
+# filter, whose start-up bank holds several hypotheses for longer than these runs last.
+STUDY_FILTER = DEFAULT_FILTER
 VCAN0 = Path("/sys/class/net/vcan0")
 # ci/vcan/vm.py sets HIL_VCAN_REQUIRED: there, no vcan0 is a failure (conftest), not a
 # suite of skips that would pass.
@@ -117,7 +122,7 @@ class Live:
     def start_service(self, out: Path, *extra: str, unprivileged: bool = False) -> Service:
         """``hil estimate`` on vcan0, returned once it says it listens (after its warm-up).
         ``unprivileged``: without any capability when we are root (the VM is)."""
-        cmd = hil("estimate", *BUS, "--rerun", "none", "-o", str(out), *extra)
+        cmd = hil("estimate", *BUS, "-f", str(STUDY_FILTER), "--rerun", "none", "-o", str(out), *extra)
         if unprivileged and os.geteuid() == 0:
             cmd = [*NO_CAPABILITIES, *cmd]
         service = Service(cmd)
@@ -143,7 +148,11 @@ class Live:
 
     def replay(self, capture: Path, out: Path) -> dict:
         """``hil replay`` of a capture offline; its JSON summary."""
-        return json.loads(hil_here("replay", str(capture), "--rerun", "none", "--json", "-o", str(out)))
+        return json.loads(
+            hil_here(
+                "replay", str(capture), "-f", str(STUDY_FILTER), "--rerun", "none", "--json", "-o", str(out)
+            )
+        )
 
     def close(self) -> None:
         for proc in self.procs:

@@ -33,7 +33,6 @@ from hil.icd.codec import Codec
 from hil.icd.records import AttQuat, AttStatus, ObcTime
 from hil.io.monitor import BusMonitor
 from hil.io.truth_file import read_truth
-from hil.resources import FLIGHT_FILTER
 
 pytestmark = needs_vcan0
 
@@ -87,7 +86,7 @@ def test_emulate_and_estimate_as_separate_processes_match_the_in_process_run(see
     truth = read_truth(tmp_path / "cap.truth.csv")
     inproc = run_in_process(
         with_overrides(seed, simulation={"duration_s": duration}),
-        load_filter(FLIGHT_FILTER),  # the service's default
+        load_filter(),  # the study's, as the service is given (livebus)
         tmp_path / "inproc",
         rerun_target=None,
     )
@@ -134,7 +133,7 @@ def test_a_bus_off_under_the_service_is_reopened_and_said_once(seed, tmp_path, l
     truth = read_truth(tmp_path / "cap.truth.csv")
     clean = run_in_process(
         with_overrides(seed, simulation={"duration_s": duration}),
-        load_filter(FLIGHT_FILTER),  # the service's default
+        load_filter(),  # the study's, as the service is given (livebus)
         tmp_path / "clean",
         rerun_target=None,
     )
