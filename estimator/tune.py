@@ -289,14 +289,16 @@ def _toml_value(v: object) -> str:
 
 
 def filter_toml(base: dict[str, object], base_dir: Path, q_att: float, q_rate: float, comment: str) -> str:
-    """A filter file: ``base`` (a filter file as read) with the tuned [noise], its scenario
-    path made absolute so the file can live anywhere."""
+    """A filter file: ``base`` (a filter file as read) with the tuned Qq and Qω in its [noise]
+    (the rest of it, the augmented states' densities, kept), its scenario path made absolute
+    so the file can live anywhere."""
     data = {k: dict(v) if isinstance(v, dict) else v for k, v in base.items()}
     model = data.setdefault("model", {})
     assert isinstance(model, dict)
     if model.get("scenario"):
         model["scenario"] = str((base_dir / str(model["scenario"])).resolve())
-    data["noise"] = {"q_att_per_s": q_att, "q_rate_per_s": q_rate}
+    noise = data.get("noise", {})
+    data["noise"] = {**(noise if isinstance(noise, dict) else {}), "q_att_per_s": q_att, "q_rate_per_s": q_rate}
     return "\n".join([f"# {line}" for line in comment.splitlines()] + toml_sections(data)) + "\n"
 
 

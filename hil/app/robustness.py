@@ -19,6 +19,7 @@ import numpy as np
 from estimator.core import Estimator
 from estimator.metrics import errors_against_truth
 from estimator.node import RowCollector
+from estimator.rows import csv_columns
 from hil.app.pipeline import warm_start_from_truth
 from hil.config.faults import Fault
 from hil.config.filter import FilterConfig
@@ -208,7 +209,9 @@ def fuzz(sc: Scenario, cfg: FilterConfig, n_random: int = 1_000_000, seed: int =
         s.accepted,
         dict(s.rejected),
         crashes,
-        int((~np.isfinite(r)).any(axis=1).sum()),
+        int(
+            (~np.isfinite(r[:, csv_columns(*cfg.estimate.augmented)])).any(axis=1).sum()
+        ),  # the filter's own columns
         bank_finite,
         dict(est.counts),
         seconds,

@@ -64,11 +64,10 @@ class Noise:
 
     q_att_per_s: float = spec(lo=0.0, hi=1.0)
     q_rate_per_s: float = spec(lo=0.0, hi=1.0)
-    # Random-walk densities of the augmented states (used only when [estimate] turns them on):
-    # ~(2e-6 rad/s/√s)², a MEMS gyro's bias instability, and ~(3e-3 µT/√s)², a hard iron
-    # that moves by tenths of a µT over an orbit (see filters/flight.toml).
+    # Random-walk densities of the augmented states (used only when [estimate] turns them on);
+    # the defaults are filters/flight.toml's, whose comments say why.
     q_gyro_bias_per_s: float = spec(lo=0.0, hi=1e-2, default=4e-12)  # rad²/s³
-    q_mag_offset_per_s: float = spec(lo=0.0, hi=1e2, default=1e-5)  # µT²/s
+    q_mag_offset_per_s: float = spec(lo=0.0, hi=1e2, default=2e-7)  # µT²/s
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -13,6 +13,8 @@ from helpers import run_filter
 from scipy import stats
 
 from estimator.core import WarmStart
+from estimator.metrics import errors_against_truth
+from hil.app.pipeline import warm_start_from_truth
 from hil.config.filter import Estimate, load_filter
 from hil.config.scenario import with_overrides
 from hil.physics.quaternion import quat_from_axis_angle, quat_mul
@@ -72,3 +74,17 @@ def test_a_constant_residual_is_found_within_3_sigma_with_consistent_nees(seed, 
         assert lo < np.mean(values) < hi, (
             f"{state}: mean NEES {np.mean(values):.2f} at {t} s outside [{lo:.2f}, {hi:.2f}]"
         )
+
+
+def test_on_exact_boards_the_flight_filter_is_within_1_5_times_the_study_filter_s_error(seed):
+    """The study's scenario with no residuals: the flight filter estimates two states that are
+    zero, and must not pay more than 1.5× the study filter's attitude error RMS for it (the
+    same frames, the same warm start 10° and 0.05 deg/s off, errors after 300 s of 1200)."""
+    sc = with_overrides(seed, simulation={"duration_s": 1200.0})
+    warm = warm_start_from_truth(sc, seed=3)
+    rms = {}
+    for name, cfg in (("study", load_filter()), ("flight", load_filter(FLIGHT_FILTER))):
+        _, rows, truth = run_filter(sc, cfg, warm)
+        err = errors_against_truth(rows, truth)
+        rms[name] = float(np.sqrt(np.mean(err.attitude_deg[err.t_s > 300.0] ** 2)))
+    assert rms["flight"] <= 1.5 * rms["study"], rms

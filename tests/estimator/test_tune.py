@@ -179,3 +179,25 @@ def test_the_nll_optimum_is_within_1_5_times_the_armse_optimum(capture, tmp_path
     )
     assert np.isnan(by_nll.armse)  # the nll tuner never saw the truth
     assert judged.armse <= 1.5 * by_armse.armse
+
+
+def test_a_tuned_flight_filter_keeps_its_states_and_their_densities(tmp_path):
+    """The filter file the tuner writes from filters/flight.toml: Qq and Qω replaced, the
+    augmented states, their random-walk densities and start-up σ as they were."""
+    import dataclasses
+
+    from estimator.tune import filter_toml
+    from hil.config.schema import read_toml
+    from hil.resources import FLIGHT_FILTER
+
+    path = tmp_path / "filter.toml"
+    path.write_text(filter_toml(read_toml(FLIGHT_FILTER), FLIGHT_FILTER.parent, 2e-10, 3e-12, "tuned"))
+    base, tuned = load_filter(FLIGHT_FILTER), load_filter(path)
+    assert (tuned.noise.q_att_per_s, tuned.noise.q_rate_per_s) == (2e-10, 3e-12)
+    assert tuned.estimate == base.estimate and tuned.init == base.init
+    assert (
+        dataclasses.replace(
+            tuned.noise, q_att_per_s=base.noise.q_att_per_s, q_rate_per_s=base.noise.q_rate_per_s
+        )
+        == base.noise
+    )

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from estimator.rows import ROW
+from estimator.rows import ROW, csv_columns
 from hil.app.robustness import compare, fuzz, run_case
 from hil.config.faults import Fault
 from hil.config.filter import load_filter
@@ -129,7 +129,7 @@ def test_without_the_repeat_check_a_stuck_magnetometer_resets_the_filter_which_c
     assert counts["divergence_resets"] >= 1 and counts["gated_mag"] >= 20
     assert not math.isnan(r.recovery_s) and 30 < r.recovery_s < 450, r
     assert r.error_after_deg < r.clean_error_after_deg + 0.5
-    assert np.all(np.isfinite(rows))
+    assert np.all(np.isfinite(rows[:, csv_columns()]))  # the study filter's columns (it has no others)
     assert np.any(rows[:, FLAGS].astype(int) & RESET)
 
 
@@ -152,3 +152,29 @@ def test_a_million_random_frames_crash_nothing_and_are_all_counted(seed):
     assert fz.received == fz.random_frames + fz.sensor_frames
     assert fz.accepted + sum(fz.rejected.values()) == fz.received
     assert fz.accepted >= fz.sensor_frames  # the boards' frames all pass (a random one rarely does)
+
+
+def test_the_flight_filter_s_gate_and_resets_work_on_its_12_states(seed):
+    """The same control on the flight filter: the stuck readings pass the repeat check, fall
+    beyond the gate, and the 12-state filter is reset (P to every state's start-up variance,
+    or from cold) until the sensor recovers; nothing goes non-finite, and by the end the
+    attitude, the gyro bias and the hard iron are back (the boards have none: zero)."""
+    from hil.resources import FLIGHT_FILTER
+
+    cfg = load_filter(FLIGHT_FILTER)
+    cfg = dataclasses.replace(cfg, service=dataclasses.replace(cfg.service, stuck_after=0))
+    stuck = Fault(kind="stuck", sensor="mag", start_s=150, end_s=250)
+    sc = dataclasses.replace(with_overrides(seed, simulation={"duration_s": 900.0}), faults=(stuck,))
+    rows, truth, counts = run_case(sc, cfg, Codec.load())
+    assert (
+        counts["gated_mag"] >= 20 and counts["divergence_resets"] + counts.get("divergence_restarts", 0) >= 1
+    )
+    assert np.all(np.isfinite(rows))  # every column: the flight filter has them all
+    assert np.any(rows[:, FLAGS].astype(int) & RESET)
+    from estimator.metrics import errors_against_truth
+
+    err = errors_against_truth(rows, truth)
+    assert err.attitude_deg[err.t_s > 800].max() < 2.0
+    last = rows[-1]
+    assert np.abs(np.degrees(last[ROW.gyro_bias_x_rad_s : ROW.gyro_bias_z_rad_s + 1])).max() < 0.01
+    assert np.abs(last[ROW.mag_offset_x_ut : ROW.mag_offset_z_ut + 1]).max() < 0.2
