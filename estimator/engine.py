@@ -376,9 +376,15 @@ def diverged(state, settings, counts, x, p, gated: bool, is_mag: bool) -> bool:
     if finite and state[soft] < SOFT_RESETS:
         state[soft] += 1
         counts[COUNTS.divergence_resets] += 1
-        p[:, :] = 0.0  # every state's start-up variance, the augmented ones' too; x kept
+        # Every state's start-up variance. The attitude and rate are kept (recent, and the
+        # gyro holds them); the augmented states go back to their start (zero, the
+        # calibration's values), which that variance describes: they are what absorbed the
+        # measurements that pulled the estimate off (a stuck field taken for hard iron).
+        p[:, :] = 0.0
         for i in range(x.shape[0]):
             p[i, i] = settings[SETTINGS.p0_diag + i]
+        for i in range(N_CORE, x.shape[0]):
+            x[i] = 0.0
         return False
     counts[COUNTS.divergence_restarts if finite else COUNTS.non_finite_resets] += 1
     state[STATE.n_bank] = state[STATE.soft_gyro] = state[STATE.soft_mag] = 0.0

@@ -298,7 +298,11 @@ def filter_toml(base: dict[str, object], base_dir: Path, q_att: float, q_rate: f
     if model.get("scenario"):
         model["scenario"] = str((base_dir / str(model["scenario"])).resolve())
     noise = data.get("noise", {})
-    data["noise"] = {**(noise if isinstance(noise, dict) else {}), "q_att_per_s": q_att, "q_rate_per_s": q_rate}
+    data["noise"] = {
+        **(noise if isinstance(noise, dict) else {}),
+        "q_att_per_s": q_att,
+        "q_rate_per_s": q_rate,
+    }
     return "\n".join([f"# {line}" for line in comment.splitlines()] + toml_sections(data)) + "\n"
 
 

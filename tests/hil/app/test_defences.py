@@ -157,14 +157,17 @@ def test_a_million_random_frames_crash_nothing_and_are_all_counted(seed):
 def test_the_flight_filter_s_gate_and_resets_work_on_its_12_states(seed):
     """The same control on the flight filter: the stuck readings pass the repeat check, fall
     beyond the gate, and the 12-state filter is reset (P to every state's start-up variance,
-    or from cold) until the sensor recovers; nothing goes non-finite, and by the end the
-    attitude, the gyro bias and the hard iron are back (the boards have none: zero)."""
+    the augmented estimates to zero) until the sensor recovers; nothing goes non-finite, and
+    the attitude, the gyro bias and the hard iron come back (the boards have none: zero). It
+    takes longer than the study's filter: the hard iron first absorbs part of the stuck field,
+    and the attitude slides with it (measured: 120° off when the sensor recovers at 250 s,
+    below 2° from ~1000 s)."""
     from hil.resources import FLIGHT_FILTER
 
     cfg = load_filter(FLIGHT_FILTER)
     cfg = dataclasses.replace(cfg, service=dataclasses.replace(cfg.service, stuck_after=0))
     stuck = Fault(kind="stuck", sensor="mag", start_s=150, end_s=250)
-    sc = dataclasses.replace(with_overrides(seed, simulation={"duration_s": 900.0}), faults=(stuck,))
+    sc = dataclasses.replace(with_overrides(seed, simulation={"duration_s": 1500.0}), faults=(stuck,))
     rows, truth, counts = run_case(sc, cfg, Codec.load())
     assert (
         counts["gated_mag"] >= 20 and counts["divergence_resets"] + counts.get("divergence_restarts", 0) >= 1
@@ -174,7 +177,7 @@ def test_the_flight_filter_s_gate_and_resets_work_on_its_12_states(seed):
     from estimator.metrics import errors_against_truth
 
     err = errors_against_truth(rows, truth)
-    assert err.attitude_deg[err.t_s > 800].max() < 2.0
+    assert err.attitude_deg[err.t_s > 1100].max() < 2.0
     last = rows[-1]
     assert np.abs(np.degrees(last[ROW.gyro_bias_x_rad_s : ROW.gyro_bias_z_rad_s + 1])).max() < 0.01
     assert np.abs(last[ROW.mag_offset_x_ut : ROW.mag_offset_z_ut + 1]).max() < 0.2

@@ -19,6 +19,7 @@ from hil.config.scenario import with_overrides
 from hil.icd.codec import Codec
 from hil.icd.records import AttQuat, AttRate, AttStatus, Flags, Mode
 from hil.io.monitor import BusMonitor
+from hil.resources import DEFAULT_FILTER
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +76,8 @@ def test_the_run_converges_from_a_cold_start(live):
 
 def test_replaying_the_capture_gives_the_live_estimates(live, tmp_path, capsys):
     out = tmp_path / "replay"
-    assert main(["replay", str(live.files.capture), "--out", str(out), "--rerun", "none"]) == 0
+    study = ["-f", str(DEFAULT_FILTER)]  # the live run's filter (replay's default is the flight filter)
+    assert main(["replay", str(live.files.capture), "--out", str(out), "--rerun", "none", *study]) == 0
     assert "convergence" in capsys.readouterr().out  # the truth beside the capture was found
     replayed, original = read_estimates(out / "estimates.csv"), read_estimates(live.files.estimates)
     assert len(replayed["t_s"]) == len(original["t_s"]) > 3000
@@ -126,7 +128,20 @@ def test_a_silent_magnetometer_makes_the_mode_degraded(live, tmp_path):
             writer.on_message_received(msg)
     out = tmp_path / "r"
     assert (
-        main(["replay", str(cut), "--out", str(out), "--rerun", "none", "--truth", str(live.files.truth)])
+        main(  # with the live run's filter
+            [
+                "replay",
+                str(cut),
+                "--out",
+                str(out),
+                "--rerun",
+                "none",
+                "--truth",
+                str(live.files.truth),
+                "-f",
+                str(DEFAULT_FILTER),
+            ]
+        )
         == 0
     )
     est = read_estimates(out / "estimates.csv")
