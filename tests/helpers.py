@@ -70,6 +70,19 @@ def run_filter(
     return est, rows.array(), tap.truth()
 
 
+def warm_start_drawn(sc: Scenario, rng: np.random.Generator, sigma_att_deg: float = 3.0,
+                     sigma_rate_deg_s: float = 0.02) -> WarmStart:  # fmt: skip
+    """A warm start whose errors from the scenario's initial state are drawn from the 1-σ it
+    declares, so that its P0 is true (for NEES over a Monte Carlo)."""
+    from hil.physics.quaternion import quat_from_axis_angle, quat_mul
+
+    sigma_att, sigma_w = np.radians(sigma_att_deg), np.radians(sigma_rate_deg_s)
+    rotvec = rng.standard_normal(3) * sigma_att
+    q0 = quat_mul(np.asarray(sc.initial.q_orb2b), quat_from_axis_angle(rotvec, np.linalg.norm(rotvec)))
+    w0 = np.asarray(sc.initial.omega_b_rad_s) + rng.standard_normal(3) * sigma_w
+    return WarmStart(0.0, q0, w0, sigma_att_deg, sigma_w)
+
+
 def emulate_to_capture(
     sc: Scenario, codec: Codec, folder: Path, name: str, **run_kwargs: object
 ) -> tuple[RunSummary, Path, dict[str, np.ndarray]]:

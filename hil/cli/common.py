@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from hil.errors import ScenarioError
-from hil.resources import SEED_SCENARIO
+from hil.resources import FLIGHT_FILTER, SEED_SCENARIO
 
 if TYPE_CHECKING:
     from hil.config.filter import FilterConfig
@@ -28,6 +28,18 @@ def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("-i", "--interface", help="python-can interface: virtual, socketcan, pcan, kvaser, ...")
     g.add_argument("-c", "--channel", help="channel, e.g. vcan0, can0, PCAN_USBBUS1")
     g.add_argument("-b", "--bitrate", type=int, help="bit rate for adapters that set it (500000 per the ICD)")
+
+
+def add_flight_filter_argument(p: argparse.ArgumentParser) -> None:
+    """``-f/--filter`` for the commands that take real boards' frames (estimate, replay)."""
+    p.add_argument(
+        "-f",
+        "--filter",
+        type=Path,
+        default=FLIGHT_FILTER,
+        help="filter file (default: filters/flight.toml, the filter for real boards, which "
+        "estimates the gyro bias and hard iron a calibration misses; filters/seed.toml is the study's)",
+    )
 
 
 def add_scenario_arguments(p: argparse.ArgumentParser, *, faults: bool = True) -> None:

@@ -11,21 +11,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from hil.cli.common import add_bus_arguments, bus_config_from_args, positive_float
-from hil.resources import FLIGHT_FILTER
+from hil.cli.common import add_bus_arguments, add_flight_filter_argument, bus_config_from_args, positive_float
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("estimate", help="run the estimator service on a CAN bus", description=__doc__)
     add_bus_arguments(p)
-    p.add_argument(
-        "-f",
-        "--filter",
-        type=Path,
-        default=FLIGHT_FILTER,
-        help="filter file (default: filters/flight.toml, the filter for real boards, which "
-        "estimates the gyro bias and hard iron a calibration misses; filters/seed.toml is the study's)",
-    )
+    add_flight_filter_argument(p)
     p.add_argument(
         "--rerun",
         default="file",

@@ -6,9 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from hil.cli.common import add_bus_arguments, bus_config_from_args, positive_float
+from hil.cli.common import add_bus_arguments, add_flight_filter_argument, bus_config_from_args, positive_float
 from hil.io import jsonout
-from hil.resources import FLIGHT_FILTER
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -22,14 +21,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         type=Path,
         help="truth CSV for error metrics (default: the one beside the capture, if there)",
     )
-    p.add_argument(
-        "-f",
-        "--filter",
-        type=Path,
-        default=FLIGHT_FILTER,
-        help="filter file (default: filters/flight.toml, the filter for real boards, which "
-        "estimates the gyro bias and hard iron a calibration misses; filters/seed.toml is the study's)",
-    )
+    add_flight_filter_argument(p)
     pace = p.add_mutually_exclusive_group()
     pace.add_argument(
         "--realtime", action="store_true", help="keep the capture's timing (python-can MessageSync)"

@@ -9,15 +9,13 @@ import dataclasses
 
 import numpy as np
 import pytest
-from helpers import run_filter
+from helpers import run_filter, warm_start_drawn
 from scipy import stats
 
-from estimator.core import WarmStart
 from estimator.metrics import errors_against_truth
 from hil.app.pipeline import warm_start_from_truth
 from hil.config.filter import Estimate, load_filter
 from hil.config.scenario import with_overrides
-from hil.physics.quaternion import quat_from_axis_angle, quat_mul
 from hil.resources import FLIGHT_FILTER
 
 N_RUNS, CHECK_TIMES_S = 12, (60.0, 240.0)
@@ -49,11 +47,7 @@ def test_a_constant_residual_is_found_within_3_sigma_with_consistent_nees(seed, 
             simulation={"duration_s": max(CHECK_TIMES_S) + 0.2, "seed": 900 + run},
             residuals={residual: tuple(truth_b)},
         )
-        sigma_att, sigma_w = np.radians(3.0), np.radians(0.02)
-        rotvec = rng.standard_normal(3) * sigma_att
-        q0 = quat_mul(np.asarray(sc.initial.q_orb2b), quat_from_axis_angle(rotvec, np.linalg.norm(rotvec)))
-        w0 = np.asarray(sc.initial.omega_b_rad_s) + rng.standard_normal(3) * sigma_w
-        warm = WarmStart(0.0, q0, w0, np.degrees(sigma_att), sigma_w)
+        warm = warm_start_drawn(sc, rng)
         pending = list(CHECK_TIMES_S)
         last = {}
 

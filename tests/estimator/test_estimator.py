@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from helpers import decoded_instants, run_filter
+from helpers import decoded_instants, run_filter, warm_start_drawn
 from scipy import stats
 
 from estimator import kernel, measurement
@@ -28,11 +28,7 @@ def test_nees_over_monte_carlo_runs_lies_in_its_chi_square_band(seed):
     for run in range(n_runs):
         rng = np.random.default_rng(100 + run)
         sc = with_overrides(seed, simulation={"duration_s": max(check_times) + 0.2, "seed": 500 + run})
-        sigma_att, sigma_w = np.radians(3.0), np.radians(0.02)
-        rotvec = rng.standard_normal(3) * sigma_att
-        q0 = quat_mul(np.asarray(sc.initial.q_orb2b), quat_from_axis_angle(rotvec, np.linalg.norm(rotvec)))
-        w0 = np.asarray(sc.initial.omega_b_rad_s) + rng.standard_normal(3) * sigma_w
-        warm = WarmStart(0.0, q0, w0, np.degrees(sigma_att), sigma_w)
+        warm = warm_start_drawn(sc, rng)
         pending = list(check_times)
 
         def check(est, tap, pending=pending, run_nees=nees):
