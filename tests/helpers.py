@@ -127,11 +127,13 @@ def start_emulate(capture: Path, **popen: object) -> subprocess.Popen:
 
 # ----------------------------------------------------------------------------- foreign captures
 
-FOREIGN = REPO.parent / "shared" / "foreign"
+# Captures from an independent simulator (../shared/foreign/, copied here with their README so
+# that every checkout and CI runs them; a later issue adds the others it needs).
+FOREIGN = REPO / "tests" / "data" / "foreign"
 
 
 def foreign_filter(name: str, base: Path | None = None) -> FilterConfig:
-    """The filter for a capture of ../shared/foreign/ (its README's "To build a filter for
+    """The filter for a capture of tests/data/foreign/ (its README's "To build a filter for
     them"): the orbit, body, boards' rates, noise and calibration from ``NAME.json``, the
     states, tuning and service of the filter file ``base`` (default filters/flight.toml)."""
     import json

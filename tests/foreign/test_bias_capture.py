@@ -1,6 +1,7 @@
-"""../shared/foreign/bias-1200.log, from an independent simulator: boards with a gyro bias of
-0.1 deg/s per axis (random walk 2e-6 rad/s/√s) and 2 µT of hard iron per axis that the
-calibration in its JSON misses. The flight filter, built from that JSON alone, must find both."""
+"""bias-1200.log (tests/data/foreign/, a copy of ../shared/foreign/'s), from an independent
+simulator: boards with a gyro bias of 0.1 deg/s per axis (random walk 2e-6 rad/s/√s) and 2 µT
+of hard iron per axis that the calibration in its JSON misses. The flight filter, built from
+that JSON alone, must find both."""
 
 from __future__ import annotations
 
@@ -21,8 +22,6 @@ from estimator.rows import (
     read_estimates,
 )
 from hil.app.replay import replay_capture
-
-pytestmark = pytest.mark.skipif(not (FOREIGN / "bias-1200.log").exists(), reason="no ../shared/foreign")
 
 
 @pytest.fixture(scope="module")
