@@ -22,6 +22,16 @@ from hil.jit import inline, jit
 
 
 @inline
+def _add_residual_state(x, at, hx, jac) -> None:
+    """A sensor's additive residual (b_g, b_m) in its own axes, estimated at x[at:at+3]: h gains
+    it and H its identity block (−1: not estimated, nothing added)."""
+    if at >= 0:
+        for i in range(3):
+            hx[i] += x[at + i]
+            jac[i, at + i] = 1.0
+
+
+@inline
 def mag_model_into(x, c_ref, b_orb_ut, m_inv, x0_ut, offset_at, hx, jac, scratch) -> None:
     """h = M⁻¹ B_B + x0 (+ b_m) and its Jacobian H (3×n), B_B = R(q_rel)ᵀ c_ref B_orb, in µT.
     ``offset_at``: where b_m lies in x (−1: not estimated)."""
@@ -38,10 +48,7 @@ def mag_model_into(x, c_ref, b_orb_ut, m_inv, x0_ut, offset_at, hx, jac, scratch
             jac[i, j] = m_inv[i, 0] * jj[0, j] + m_inv[i, 1] * jj[1, j] + m_inv[i, 2] * jj[2, j]
         for j in range(3, x.shape[0]):
             jac[i, j] = 0.0
-    if offset_at >= 0:
-        for i in range(3):
-            hx[i] += x[offset_at + i]
-            jac[i, offset_at + i] = 1.0
+    _add_residual_state(x, offset_at, hx, jac)
 
 
 @jit
@@ -64,10 +71,7 @@ def gyro_model_into(x, a_inv, drift_rad_s, bias_at, hx, jac) -> None:
             jac[i, 3 + j] = a_inv[i, j]
         for j in range(6, x.shape[0]):
             jac[i, j] = 0.0
-    if bias_at >= 0:
-        for i in range(3):
-            hx[i] += x[bias_at + i]
-            jac[i, bias_at + i] = 1.0
+    _add_residual_state(x, bias_at, hx, jac)
 
 
 @jit
