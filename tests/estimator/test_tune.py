@@ -201,3 +201,18 @@ def test_a_tuned_flight_filter_keeps_its_states_and_their_densities(tmp_path):
         )
         == base.noise
     )
+
+
+def test_the_tuner_tunes_the_flight_filter_s_q_and_keeps_its_states(capture, tmp_path):
+    """`hil tune -f filters/flight.toml`: Nelder–Mead on the 12-state filter, its result written
+    into a filter file that still estimates the gyro bias and the hard iron."""
+    from hil.resources import FLIGHT_FILTER
+
+    summary = tune(capture, tmp_path / "t", "--method", "nelder-mead", "--objective", "nll",
+                   "--max-evals", "8", "--burn-in", "100", "-f", str(FLIGHT_FILTER))  # fmt: skip
+    cfg = load_filter(tmp_path / "t" / "filter.toml")
+    best = summary["methods"][0]
+    assert best["evaluations"] >= 3 and np.isfinite(best["nll"])
+    assert (cfg.noise.q_att_per_s, cfg.noise.q_rate_per_s) == (best["q_att_per_s"], best["q_rate_per_s"])
+    assert cfg.estimate.gyro_bias and cfg.estimate.mag_offset
+    assert cfg.noise.q_mag_offset_per_s == load_filter(FLIGHT_FILTER).noise.q_mag_offset_per_s
