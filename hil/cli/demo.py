@@ -11,7 +11,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from hil.cli.common import add_scenario_arguments, filter_from_args, progress_bar, scenario_from_args
+from hil.cli.common import (
+    add_scenario_arguments,
+    filter_from_args,
+    final_error_lines,
+    progress_bar,
+    scenario_from_args,
+)
 from hil.io import jsonout
 
 
@@ -64,17 +70,6 @@ def _fmt(v: object, spec: str) -> str:
     return "—" if v is None or v != v else format(v, spec)  # NaN-safe
 
 
-def _final_error_rows(final: dict) -> list[tuple[str, str, str]]:
-    """The last estimate's errors in the augmented states, worst axis (when estimated and known)."""
-    names = {"gyro_bias_deg_s": ("final gyro-bias error, worst axis, deg/s", ".4f"),
-             "mag_offset_ut": ("final hard-iron error, worst axis, µT", ".3f")}  # fmt: skip
-    return [
-        (names[key][0], format(max(abs(v) for v in errors), names[key][1]), "—")
-        for key, errors in final.items()
-        if key in names
-    ]
-
-
 def format_table(s: dict, out: Path) -> str:
     from estimator.evaluate import STUDY  # in-function, for start-up time: it imports numba
 
@@ -95,7 +90,7 @@ def format_table(s: dict, out: Path) -> str:
         ("attitude error after convergence, mean, deg", _fmt(err.get("mean"), ".3f"), "—"),
         ("attitude error after convergence, RMS, deg", _fmt(err.get("rms"), ".3f"), "—"),
         ("ARMSE (6 states, whole run)", _fmt(s.get("armse"), ".5f"), "—"),
-        *_final_error_rows(s.get("final_errors", {})),
+        *((label, value, "—") for label, value in final_error_lines(s.get("final_errors", {}))),
     ]
     width = max(len(r[0]) for r in rows)
     lines = [

@@ -6,7 +6,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from hil.cli.common import add_bus_arguments, add_flight_filter_argument, bus_config_from_args, positive_float
+from hil.cli.common import (
+    add_bus_arguments,
+    add_flight_filter_argument,
+    bus_config_from_args,
+    final_error_lines,
+    positive_float,
+)
 from hil.io import jsonout
 
 
@@ -75,12 +81,8 @@ def run(args: argparse.Namespace) -> int:
                 f"⟨σ_ω⟩ {e['sigma_w_deg_s']:.5f} deg/s, ARMSE {e['armse']:.5f}, attitude error mean "
                 f"{e['attitude_error_deg']['mean']:.3f}° RMS {e['attitude_error_deg']['rms']:.3f}°"
             )
-            for key, unit in (("gyro_bias_deg_s", "deg/s"), ("mag_offset_ut", "µT")):
-                if key in e.get("final_errors", {}):
-                    worst = max(abs(v) for v in e["final_errors"][key])
-                    print(
-                        f"final {key.rsplit('_', 2)[0].replace('_', ' ')} error, worst axis: {worst:.4g} {unit}"
-                    )
+            for label, value in final_error_lines(e.get("final_errors", {})):
+                print(f"{label}: {value}")
     if done.stopped_by:
         print(f"hil replay: stopped by {done.stopped_by}; files closed", file=sys.stderr)
     return 0
