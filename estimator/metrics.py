@@ -6,7 +6,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from estimator.rows import GYRO_BIAS, MAG_OFFSET, OMEGA, ROW, Q
+from estimator.rows import AUGMENTED_STATES, OMEGA, ROW, Q
 from hil.physics.quaternion import attitude_error_deg
 
 CONVERGED_DEG = 2.0
@@ -150,14 +150,10 @@ def residual_errors(rows: np.ndarray, truth: dict[str, np.ndarray]) -> dict[str,
     if not len(rows):
         return out
     last = rows[-1]
-    t = last[ROW.t_s]
-    for name, cols, true_name, scale in (
-        ("gyro_bias_deg_s", GYRO_BIAS, "gyro_bias_{}_rad_s", float(np.degrees(1.0))),
-        ("mag_offset_ut", MAG_OFFSET, "mag_offset_{}_ut", 1.0),
-    ):
-        names = [true_name.format(a) for a in "xyz"]
-        if np.isnan(last[cols]).any() or not all(n in truth for n in names):
+    for name, cols in AUGMENTED_STATES.items():
+        names = [cols.truth.format(a) for a in "xyz"]
+        if np.isnan(last[cols.value]).any() or not all(n in truth for n in names):
             continue
-        true = np.array([np.interp(t, truth["t_s"], truth[n]) for n in names])
-        out[name] = ((last[cols] - true) * scale).tolist()
+        true = np.array([np.interp(last[ROW.t_s], truth["t_s"], truth[n]) for n in names])
+        out[f"{name}_{cols.shown_in}"] = ((last[cols.value] - true) * cols.scale).tolist()
     return out

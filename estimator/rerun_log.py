@@ -18,16 +18,7 @@ from types import TracebackType
 
 import numpy as np
 
-from estimator.rows import (
-    GYRO_BIAS,
-    MAG_OFFSET,
-    NU,
-    OMEGA,
-    ROW,
-    SIGMA_GYRO_BIAS,
-    SIGMA_MAG_OFFSET,
-    Sensor,
-)
+from estimator.rows import AUGMENTED_STATES, NU, OMEGA, ROW, Sensor
 from hil.errors import HilError
 
 TIMELINE = "mission_time"
@@ -256,28 +247,24 @@ class RerunLog:
 
     def _residual_rows(self, t: np.ndarray, a: np.ndarray) -> None:
         """The augmented states the filter estimates, each axis with its ±1-σ band."""
-        for name, value, sigma, scale in (
-            ("gyro_bias", GYRO_BIAS, SIGMA_GYRO_BIAS, float(np.degrees(1.0))),
-            ("mag_offset", MAG_OFFSET, SIGMA_MAG_OFFSET, 1.0),
-        ):
-            if np.isnan(a[:, value]).all():
+        for name, cols in AUGMENTED_STATES.items():
+            if np.isnan(a[:, cols.value]).all():
                 continue
             for i, a_ in enumerate(AXES):
-                v, s = a[:, value][:, i] * scale, a[:, sigma][:, i] * scale
+                v, s = a[:, cols.value][:, i] * cols.scale, a[:, cols.sigma][:, i] * cols.scale
                 self._send(f"/residuals/{name}/{a_}/estimate", t, v)
                 self._send(f"/residuals/{name}/{a_}/plus_sigma", t, v + s)
                 self._send(f"/residuals/{name}/{a_}/minus_sigma", t, v - s)
 
     def true_residuals(self, truth: dict[str, np.ndarray]) -> None:
         """The boards' true residuals beside their estimates, where the truth has them."""
-        for name, column, scale in (
-            ("gyro_bias", "gyro_bias_{}_rad_s", float(np.degrees(1.0))),
-            ("mag_offset", "mag_offset_{}_ut", 1.0),
-        ):
+        for name, cols in AUGMENTED_STATES.items():
             for a_ in AXES:
-                if column.format(a_) in truth:
+                if cols.truth.format(a_) in truth:
                     self._send(
-                        f"/residuals/{name}/{a_}/truth", truth["t_s"], truth[column.format(a_)] * scale
+                        f"/residuals/{name}/{a_}/truth",
+                        truth["t_s"],
+                        truth[cols.truth.format(a_)] * cols.scale,
                     )
 
     def truth(

@@ -95,6 +95,23 @@ MAG_OFFSET = slice(ROW.mag_offset_x_ut, ROW.mag_offset_z_ut + 1)
 SIGMA_MAG_OFFSET = slice(ROW.sigma_mag_offset_x_ut, ROW.sigma_mag_offset_z_ut + 1)
 
 
+class AugmentedColumns(NamedTuple):
+    """An augmented state's columns in a row, its truth file's column names (hil.io.truth_file,
+    ``{}`` the axis) and the unit it is shown in (``scale`` from the row's unit)."""
+
+    value: slice
+    sigma: slice
+    truth: str
+    shown_in: str
+    scale: float
+
+
+AUGMENTED_STATES: dict[str, AugmentedColumns] = {
+    "gyro_bias": AugmentedColumns(GYRO_BIAS, SIGMA_GYRO_BIAS, "gyro_bias_{}_rad_s", "deg_s", 180.0 / np.pi),
+    "mag_offset": AugmentedColumns(MAG_OFFSET, SIGMA_MAG_OFFSET, "mag_offset_{}_ut", "ut", 1.0),
+}
+
+
 def csv_columns(*augmented: str) -> list[int]:
     """The columns estimates.csv holds for a filter estimating the ``augmented`` states
     (names of AUGMENTED_COLUMNS): the study's filter writes exactly the study's columns; any

@@ -54,8 +54,8 @@ def run(args: argparse.Namespace) -> int:
     from hil.app.accuracy import accuracy_runs  # in-function, for start-up time: the runs import numba
 
     sc = scenario_from_args(args)
-    regimes = tuple(dict.fromkeys(args.regime)) if args.regime else ("warm", "cold", "residuals")
-    done = accuracy_runs(sc, args.filter, seeds=args.seeds, jobs=args.jobs, out=args.out, regimes=regimes)
+    chosen = {"regimes": tuple(dict.fromkeys(args.regime))} if args.regime else {}  # default: all
+    done = accuracy_runs(sc, args.filter, seeds=args.seeds, jobs=args.jobs, out=args.out, **chosen)
     print(format_report(done.runs, done.report.get("residuals_nees_att")))
     print(f"written: {done.path}")
     return 0

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from estimator.metrics import errors_against_truth
 from estimator.rows import ROW, csv_columns
 from hil.app.robustness import compare, fuzz, run_case
 from hil.config.faults import Fault
@@ -174,8 +175,6 @@ def test_the_flight_filter_s_gate_and_resets_work_on_its_12_states(seed):
     )
     assert np.all(np.isfinite(rows))  # every column: the flight filter has them all
     assert np.any(rows[:, FLAGS].astype(int) & RESET)
-    from estimator.metrics import errors_against_truth
-
     err = errors_against_truth(rows, truth)
     assert err.attitude_deg[err.t_s > 1100].max() < 2.0
     last = rows[-1]
