@@ -27,6 +27,7 @@ import numpy as np
 from estimator import engine, kernel
 from estimator.layout import (
     CLOCK,
+    CLOCK_SOURCES,
     COUNT_NAMES,
     N_COUNTS,
     N_X_MAX,
@@ -41,7 +42,7 @@ from estimator.layout import (
 )
 from estimator.model import FilterModel
 from estimator.rows import ROW
-from hil.config.filter import FilterConfig
+from hil.config.filter import CLOCK_MODES, FilterConfig
 from hil.icd.codec import Codec
 from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, AttQuat, AttRate, AttStatus, Kind, Record
 from hil.offsets import flat_array
@@ -61,6 +62,19 @@ PUBLISHED_COLUMNS: tuple[tuple[type, list[int]], ...] = (
 )
 
 
+def clock_line(info: dict[str, object], obc_wait_s: float) -> str:
+    """:meth:`Estimator.clock_info` in words, for the one line a run says about its clock."""
+    if info["source"] == "obc":
+        return "clock: mission time from the OBC_TIME frames"
+    if info["source"] == "bus":
+        return (
+            f"clock: no OBC_TIME within {obc_wait_s:g} s of the first sensor frame: mission time "
+            f"from the bus timestamps, the first sensor frame (stamp {info['first_sensor_stamp_s']:.6f} s) "
+            f"at mission time {info['mission_start_s']:g} s"
+        )
+    return "clock: none yet (no sensor frame with a clock to map it)"
+
+
 class ClockMap:
     """Mission time from a frame timestamp: a line fitted to the recent OBC_TIME frames
     (estimator.engine.clock_add), over the array the compiled loop reads."""
@@ -70,7 +84,17 @@ class ClockMap:
 
     @property
     def ready(self) -> bool:
-        return bool(self.array[CLOCK.n] > 0)
+        return self.source != "none"
+
+    @property
+    def source(self) -> str:
+        """Which clock maps stamps to mission time: "obc", "bus", or "none" yet."""
+        return CLOCK_SOURCES[int(self.array[CLOCK.source])]
+
+    @property
+    def first_sensor_stamp_s(self) -> float | None:
+        t = self.array[CLOCK.first_sensor_stamp_s]
+        return None if math.isnan(t) else float(t)
 
     @property
     def last_mission_time_s(self) -> float | None:
@@ -193,6 +217,9 @@ class Estimator:
             reset_after_gated=sv.reset_after_gated,
             max_gap_s=sv.max_gap_s,
             stuck_after=sv.stuck_after,
+            clock_mode=CLOCK_MODES.index(sv.clock),
+            obc_wait_s=sv.obc_wait_s,
+            mission_start_s=sv.mission_start_s,
             p0_diag=p0,
         )
         self._model_arrays = self.model.arrays()
@@ -202,6 +229,7 @@ class Estimator:
         self._bank_fields, self._work_fields = tuple(self._bank), tuple(self._work)
         self._pending_gyro: np.ndarray | None = None
         self._pending_mag: np.ndarray | None = None
+        self._first_mag_t_s: float | None = None  # mission time of the first pending MAG_FIELD
         self._one_kind = np.zeros(1, dtype=np.int64)
         self._one_stamp = np.zeros(1)
         self._one_values = np.zeros((1, MAX_SIGNALS))
@@ -223,6 +251,15 @@ class Estimator:
     def temp_gyro_degc(self) -> float | None:
         t = self.state[STATE.temp_gyro_degc]
         return None if math.isnan(t) else float(t)
+
+    def clock_info(self) -> dict[str, object]:
+        """Which clock gave mission time (the summary's ``clock``), with what it needs to say so."""
+        source = self.clock.source
+        info: dict[str, object] = {"source": source}
+        if source == "bus":
+            info["mission_start_s"] = self.cfg.service.mission_start_s
+            info["first_sensor_stamp_s"] = self.clock.first_sensor_stamp_s
+        return info
 
     @property
     def published(self) -> int:
@@ -316,7 +353,7 @@ class Estimator:
             if need == engine.NEED_RESTART:
                 self._restart()  # then the same OBC_TIME frame again, into the cleared clock
             elif need == engine.NEED_RESET:  # the filter diverged: start again from the next measurements
-                self._pending_gyro = self._pending_mag = None
+                self._pending_gyro = self._pending_mag = self._first_mag_t_s = None
                 self.warm_start = None  # a warm start belongs to the first start only
             elif need == engine.NEED_INIT:
                 if not self._initialise(t, int(kinds[i]), values[i, :3].copy()):
@@ -348,7 +385,7 @@ class Estimator:
             ]
         ] = np.nan
         st[STATE.n_bank] = 0
-        self._pending_gyro = self._pending_mag = None
+        self._pending_gyro = self._pending_mag = self._first_mag_t_s = None
         self.warm_start = None  # a warm start belongs to the first run only
 
     # ------------------------------------------------------------------ filter
@@ -376,9 +413,14 @@ class Estimator:
                 self._pending_gyro = z
             else:
                 self._pending_mag = z
-            if self._pending_gyro is None or self._pending_mag is None:
+                self._first_mag_t_s = t if self._first_mag_t_s is None else self._first_mag_t_s
+            if self._pending_mag is None or (
+                self._pending_gyro is None and t - self._first_mag_t_s < self.cfg.init.mag_only_after_s
+            ):
                 self._py_counts["awaiting_both_sensors"] += 1
                 return False
+            if self._pending_gyro is None:
+                self._py_counts["magnetometer_only_starts"] += 1
             self._set_bank(self._cold_bank(t))
             t0 = t
         st = self.state
@@ -387,10 +429,11 @@ class Estimator:
         self._py_counts["initialisations"] += 1
         return True
 
-    def _start_p(self) -> np.ndarray:
-        """A cold start's covariance: half the spacing of the hypotheses about the field."""
+    def _start_p(self, sigma_rate_rad_s: float | None = None) -> np.ndarray:
+        """A cold start's covariance: half the spacing of the hypotheses about the field, and
+        the rate's 1-σ given (default [init] sigma_rate_rad_s, about a gyro reading)."""
         s_q = math.sin(min(math.pi / 2, math.pi / self.cfg.init.hypotheses) / 2)
-        return self._covariance(s_q**2, self.cfg.init.sigma_rate_rad_s**2)
+        return self._covariance(s_q**2, (sigma_rate_rad_s or self.cfg.init.sigma_rate_rad_s) ** 2)
 
     def _covariance(self, var_att: float, var_rate: float) -> np.ndarray:
         """A start's covariance: these attitude and rate variances, and the augmented states'
@@ -407,17 +450,20 @@ class Estimator:
         return x_covariance(layout, att=var_att, rate=var_rate, **extra)
 
     def _cold_bank(self, t: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Hypotheses that all explain the first field measurement, spread about its axis."""
+        """Hypotheses that all explain the first field measurement, spread about its axis; the
+        rate from the first gyro reading, or from zero with the magnetometer alone."""
         m = self.model
-        assert self._pending_gyro is not None and self._pending_mag is not None
+        assert self._pending_mag is not None
         b_body = m.calibrated_mag_ut(self._pending_mag)
         b_orb = m.field_orb_ut(t)
         u = b_body / np.linalg.norm(b_body)
         q_align = quat_between(u, b_orb / np.linalg.norm(b_orb))  # R(q) b̂_B = b̂_orb
-        temp = self.temp_gyro_degc if self.temp_gyro_degc is not None else m.gyro_ref_temp_degc
-        omega = m.calibrated_gyro_rad_s(self._pending_gyro, temp)
         n = self.cfg.init.hypotheses
-        p0 = self._start_p()
+        if self._pending_gyro is None:
+            omega, p0 = np.zeros(3), self._start_p(self.cfg.init.mag_only_sigma_rate_rad_s)
+        else:
+            temp = self.temp_gyro_degc if self.temp_gyro_degc is not None else m.gyro_ref_temp_degc
+            omega, p0 = m.calibrated_gyro_rad_s(self._pending_gyro, temp), self._start_p()
         bank = []
         for k in range(n):
             phi = 2 * math.pi * k / n

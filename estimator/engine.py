@@ -21,6 +21,7 @@ from estimator import kernel
 from estimator.layout import (
     CLOCK,
     CLOCK_HEADER,
+    CLOCK_SOURCES,
     COUNTS,
     MEAS,
     N_CORE,
@@ -35,6 +36,7 @@ from estimator.layout import (
     X,
 )
 from estimator.rows import ROW, Sensor
+from hil.config.filter import CLOCK_MODES
 from hil.icd.records import Flags, Kind, Mode
 from hil.jit import inline, jit
 
@@ -44,6 +46,9 @@ CLOCK_JUMP_S = 0.1  # an OBC_TIME this far off the fit is an outlier, or a jump 
 CLOCK_RATE_RANGE = (1e-3, 1e4)  # mission seconds per bus second that can be real
 CLOCK_HOLDS = 3  # after this many held in a row, the fit is what is wrong
 CLOCK_OK, CLOCK_JUMPED, CLOCK_HELD, CLOCK_BACK = 0, 1, 2, 3
+# [service] clock and CLOCK.source, as indices in CLOCK_MODES and CLOCK_SOURCES
+MODE_AUTO, MODE_OBC, MODE_BUS = (CLOCK_MODES.index(m) for m in ("auto", "obc", "bus"))
+SOURCE_NONE, SOURCE_OBC, SOURCE_BUS = (CLOCK_SOURCES.index(m) for m in ("none", "obc", "bus"))
 
 # what run_block stopped for
 DONE, NEED_INIT, NEED_SELECT, NEED_RESTART, NEED_RESET = 0, 1, 2, 3, 4
@@ -69,8 +74,7 @@ def new_state() -> np.ndarray:
 
 def new_clock(window: int) -> np.ndarray:
     c = np.zeros(CLOCK_HEADER + 2 * window)
-    c[CLOCK.rate] = 1.0
-    c[CLOCK.last_mission_s] = c[CLOCK.held_stamp_s] = c[CLOCK.held_mission_s] = np.nan
+    clock_clear(c)
     return c
 
 
@@ -84,6 +88,27 @@ def clock_clear(clock: np.ndarray) -> None:
     ] = 0.0
     clock[CLOCK.rate] = 1.0
     clock[CLOCK.last_mission_s] = clock[CLOCK.held_stamp_s] = clock[CLOCK.held_mission_s] = np.nan
+    clock[CLOCK.source] = SOURCE_NONE
+    clock[CLOCK.first_sensor_stamp_s] = np.nan
+
+
+@jit
+def bus_clock_ready(clock: np.ndarray, settings: np.ndarray, stamp_s: float) -> bool:
+    """Before any OBC_TIME, at a sensor frame: whether mission time now comes from the bus
+    stamps (ICD, Time: the first sensor frame's stamp is the mission start, at rate 1).
+    ``auto`` waits ``obc_wait_s`` of bus time after the first sensor frame for an OBC_TIME
+    (the ICD sends it at 1 Hz) before taking the bus clock; ``obc`` waits for ever."""
+    if np.isnan(clock[CLOCK.first_sensor_stamp_s]):
+        clock[CLOCK.first_sensor_stamp_s] = stamp_s
+    mode = settings[SETTINGS.clock_mode]
+    first = clock[CLOCK.first_sensor_stamp_s]
+    if mode == MODE_OBC or (mode == MODE_AUTO and stamp_s - first < settings[SETTINGS.obc_wait_s]):
+        return False
+    clock[CLOCK.ref_stamp_s] = first
+    clock[CLOCK.offset_s] = settings[SETTINGS.mission_start_s]
+    clock[CLOCK.rate] = 1.0
+    clock[CLOCK.source] = SOURCE_BUS
+    return True
 
 
 @inline
@@ -432,7 +457,12 @@ def run_block(
     for i in range(start, n):
         kind = kinds[i]
         if kind == Kind.OBC_TIME:
+            if clock[CLOCK.source] == SOURCE_BUS or settings[SETTINGS.clock_mode] == MODE_BUS:
+                counts[COUNTS.obc_time_ignored] += 1
+                continue
             code = clock_add(clock, stamps_s[i], values[i, 0])
+            if clock[CLOCK.n] > 0:
+                clock[CLOCK.source] = SOURCE_OBC
             if code == CLOCK_BACK:  # the boards or the OBC restarted
                 return i, NEED_RESTART
             counts[COUNTS.clock_jumps] += code == CLOCK_JUMPED
@@ -446,7 +476,7 @@ def run_block(
         if kind != Kind.GYRO_RATE and kind != Kind.MAG_FIELD:
             counts[COUNTS.estimate_frames_ignored] += 1  # estimates, ours or another estimator's
             continue
-        if clock[CLOCK.n] == 0:
+        if clock[CLOCK.source] == SOURCE_NONE and not bus_clock_ready(clock, settings, stamps_s[i]):
             counts[COUNTS.awaiting_clock] += 1
             continue
         z = values[i, 0:3]

@@ -135,6 +135,7 @@ COUNTS, N_COUNTS = offsets(
     gap_resets=1,
     stuck_gyro=1,
     stuck_mag=1,
+    obc_time_ignored=1,
 )
 COUNT_NAMES: tuple[str, ...] = COUNTS._fields
 
@@ -152,13 +153,21 @@ SETTINGS, _ = offsets(
     reset_after_gated=1,
     max_gap_s=1,
     stuck_after=1,
+    clock_mode=1,  # CLOCK_MODES: which clock maps a frame's stamp to mission time
+    obc_wait_s=1,  # auto: bus seconds after the first sensor frame to wait for an OBC_TIME
+    mission_start_s=1,  # the bus clock: the mission time of the first sensor frame
     p0_diag=N_X_MAX,  # the start-up covariance's diagonal (a divergence reset's P), n used
 )
 
 
-# The OBC clock fit: a header, then the last W stamps and the last W mission times.
+# The clock a run ended up with (CLOCK.source; 0: none yet); [service] clock chooses how.
+CLOCK_SOURCES = ("none", "obc", "bus")
+
+# The clock map: a header, then the last W OBC_TIME stamps and the last W mission times.
 CLOCK, CLOCK_HEADER = offsets(
     "Clock",
+    source=1,  # index in CLOCK_SOURCES
+    first_sensor_stamp_s=1,  # the stamp of the first sensor frame (NaN: none yet)
     n=1,  # points in the window
     head=1,  # where the next one goes
     ref_stamp_s=1,  # the fit: mission time = offset + rate (stamp − ref)

@@ -16,7 +16,7 @@ from typing import IO
 import can
 import numpy as np
 
-from estimator.core import Estimates, Estimator
+from estimator.core import Estimates, Estimator, clock_line
 from estimator.rerun_log import RerunLog
 from estimator.rows import csv_columns, csv_header, csv_row_format, empty_rows
 from hil.icd.codec import Codec
@@ -36,6 +36,7 @@ class EstimatorNode(can.Listener):
         *,
         publish: Callable[[can.Message], None] | None = None,
         rerun: RerunLog | None = None,
+        on_clock: Callable[[str], None] | None = None,
     ) -> None:
         self.codec = codec
         self.receiver = Receiver(codec)
@@ -49,6 +50,7 @@ class EstimatorNode(can.Listener):
         )  # frame timestamp → estimate out (with queueing)
         self.age_banked: deque[bool] = deque(maxlen=STATS_WINDOW)  # whether the start-up bank was running
         self.publish_errors = 0
+        self.on_clock = on_clock  # told once, in words, which clock maps stamps to mission time
         self._last_bus_log = -1.0
 
     def warm_up(self) -> None:
@@ -63,6 +65,8 @@ class EstimatorNode(can.Listener):
             return
         kind = RECORD_TYPES.index(type(rec))
         out = self.estimator.process_one(rec)
+        if self.on_clock is not None:
+            self._say_clock()
         if self.rerun is not None and kind in (Kind.GYRO_RATE, Kind.MAG_FIELD):
             values = np.zeros((1, MAX_SIGNALS))
             values[0, :3] = rec.values()
@@ -80,11 +84,20 @@ class EstimatorNode(can.Listener):
         temp_before = self.estimator.temp_gyro_degc
         dec = self.receiver.accept_block(block)
         out = self.estimator.process_block(dec.kind, dec.timestamp_s, dec.values)
+        if self.on_clock is not None:
+            self._say_clock()
         if self.rerun is not None:
             self._log_measurements(dec.kind, dec.values, out.frame_t_s, temp_before)
         if len(out.published_rows):
             self._publish(out)
         return out
+
+    def _say_clock(self) -> None:
+        est = self.estimator
+        if est.clock.source != "none":
+            assert self.on_clock is not None
+            self.on_clock(clock_line(est.clock_info(), est.cfg.service.obc_wait_s))
+            self.on_clock = None
 
     def _publish(self, out: Estimates) -> None:
         if self.publish is None:  # replay without a bus encodes nothing
@@ -125,6 +138,7 @@ class EstimatorNode(can.Listener):
         lat = np.array(self.latencies_s) * 1e3
         out: dict[str, object] = {
             **self.receiver.stats.as_dict(),
+            "clock": self.estimator.clock_info(),
             "estimator": dict(self.estimator.counts),
             "estimates_published": self.estimator.published,
             "publish_errors": self.publish_errors,

@@ -76,6 +76,10 @@ class Init:
 
     hypotheses: int = spec(lo=1, hi=64, default=8)  # attitudes tried about the measured field
     sigma_rate_rad_s: float = spec(lo=0.0, lo_open=True, hi=10.0, default=0.005)
+    # No GYRO_RATE this long after the first MAG_FIELD: start from the magnetometer alone, the
+    # rate from zero with this 1-σ and from then on from the dynamics model (docs/models.md).
+    mag_only_after_s: float = spec(lo=0.0, hi=3600.0, default=5.0)
+    mag_only_sigma_rate_rad_s: float = spec(lo=0.0, lo_open=True, hi=10.0, default=0.02)
     # The augmented states start at zero with these 1-σ (used only when estimated).
     sigma_gyro_bias_rad_s: float = spec(lo=0.0, lo_open=True, hi=1.0, default=0.005)
     sigma_mag_offset_ut: float = spec(lo=0.0, lo_open=True, hi=100.0, default=5.0)
@@ -84,6 +88,9 @@ class Init:
     select_margin: float = spec(lo=0.0, default=20.0)  # −2 log-likelihood lead of the winner
     prune_after_s: float = spec(lo=0.0, default=10.0)
     prune_margin: float = spec(lo=0.0, default=100.0)  # −2 log-likelihood behind the best: dropped
+
+
+CLOCK_MODES = ("auto", "obc", "bus")  # [service] clock
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -102,6 +109,12 @@ class Service:
     # A sensor repeating its exact reading this many times in a row is stuck: not used until
     # it changes. 0: off (for a board whose noise is below its resolution, e.g. at rest).
     stuck_after: int = spec(lo=0, default=20)
+    # Mission time from OBC_TIME ("obc"), from the frames' bus stamps ("bus": the first sensor
+    # frame is mission_start_s, at rate 1; ICD, Time), or OBC_TIME unless none comes within
+    # obc_wait_s of bus time after the first sensor frame ("auto"; the ICD sends it at 1 Hz).
+    clock: str = spec(choices=CLOCK_MODES, default="auto")
+    obc_wait_s: float = spec(lo=0.0, hi=3600.0, default=2.0)
+    mission_start_s: float = spec(lo=-1e9, hi=1e9, default=0.0)
 
 
 @dataclass(frozen=True, kw_only=True)
