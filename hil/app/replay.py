@@ -21,6 +21,7 @@ from hil.app.shutdown import StopRequested
 from hil.config.filter import FilterConfig
 from hil.errors import HilError
 from hil.icd.codec import Codec
+from hil.icd.records import AttQuat, AttRate, AttStatus
 from hil.io import jsonout
 from hil.io.bus import open_bus
 from hil.io.capture import paced, read_blocks, read_capture
@@ -35,10 +36,15 @@ def replay_into(
     realtime: bool = False,
     speed: float | None = None,
     to_bus: can.BusABC | None = None,
+    not_played: frozenset[int] = frozenset(),
+    channel_map: dict[str, str] | None = None,
     should_stop: Callable[[], bool] = lambda: False,
     on_progress: Callable[[int], None] | None = None,
 ) -> int:
-    """Feed a capture to ``node`` (and onto ``to_bus``); returns the number of frames read."""
+    """Feed a capture to ``node`` and play it onto ``to_bus``: every frame but those with an ID
+    in ``not_played`` and, given a ``channel_map`` (recorded channel → the bus's, as
+    canplayer's ``vcan0=can0``), only those recorded on a channel it maps. Returns the number
+    of frames read."""
     n = 0
     if not realtime and speed is None and to_bus is None:
         for block in read_blocks(capture):
@@ -52,11 +58,14 @@ def replay_into(
     for msg in paced(read_capture(capture), realtime=realtime, speed=speed):
         if should_stop():
             break
-        if to_bus is not None:
-            try:
-                to_bus.send(msg)
-            except can.CanError:
-                node.publish_errors += 1
+        if to_bus is not None and msg.arbitration_id not in not_played:
+            target = msg.channel if channel_map is None else channel_map.get(str(msg.channel))
+            if target is not None:
+                msg.channel = target
+                try:
+                    to_bus.send(msg)
+                except can.CanError:
+                    node.publish_errors += 1
         node.on_message_received(msg)
         n += 1
         if on_progress is not None and n % 10000 == 0:
@@ -72,6 +81,7 @@ class Replay:
     estimates_published: int
     accuracy: dict[str, Any] | None  # the metrics against the truth, when it is known
     folder: Path
+    notes: list[str]  # what the capture's sensors allow, when not everything (sensor_notes)
     stopped_by: str | None  # the signal that ended the replay early (SIGINT, SIGTERM), if one did
 
 
@@ -86,14 +96,19 @@ def replay_capture(
     bus_config: dict[str, Any] | None = None,
     rerun_target: str | None = "file",
     warm_start: bool = False,
+    echo_estimates: bool = False,
+    channel_map: dict[str, str] | None = None,
+    on_clock: Callable[[str], None] | None = None,
 ) -> Replay:
     """The estimator over ``capture`` into ``out`` (default ``CAPTURE-stem.replay/`` beside it):
     estimates.csv, run.rrd (by default) and summary.json.
 
     ``truth_csv``: the truth for metrics (default: the one beside the capture, if there);
     ``realtime``/``speed``: keep the capture's timing, or X times it; ``bus_config``: also
-    play the frames and the estimates onto that bus; ``warm_start``: start 10° and
-    0.05 deg/s from the truth's first row.
+    play the frames and the new estimates onto that bus (the capture's own estimate frames
+    too with ``echo_estimates``; ``channel_map`` as :func:`replay_into`); ``warm_start``: start 10° and
+    0.05 deg/s from the truth's first row; ``on_clock``: told once which clock maps the
+    frames' stamps to mission time (estimator.core.clock_line).
     """
     if not capture.is_file():
         raise HilError(f"{capture}: no such capture file")
@@ -116,14 +131,28 @@ def replay_capture(
             cfg, warm_start=warm, sinks=[collector, csv_sink] + ([rerun.rows] if rerun else [])
         )
         bus = stack.enter_context(open_bus(bus_config)) if bus_config is not None else None
-        node = EstimatorNode(codec, estimator, publish=bus.send if bus else None, rerun=rerun)
+        node = EstimatorNode(
+            codec, estimator, publish=bus.send if bus else None, rerun=rerun, on_clock=on_clock
+        )
         with StopRequested() as stop:
-            frames = replay_into(node, capture, realtime=realtime, speed=speed, to_bus=bus, should_stop=stop)
+            frames = replay_into(
+                node,
+                capture,
+                realtime=realtime,
+                speed=speed,
+                to_bus=bus,
+                not_played=frozenset() if echo_estimates else estimate_ids(codec),
+                channel_map=channel_map,
+                should_stop=stop,
+            )
         rows = collector.array()
         acc = evaluate(rows, truth, rerun) if truth is not None and len(rows) else None
+    sensors = node.receiver.stats.accepted_by_frame
+    notes = sensor_notes(sensors.get("GYRO_RATE", 0), sensors.get("MAG_FIELD", 0))
     summary = {
         "capture": str(capture),
         "frames": frames,
+        "notes": notes,
         "truth": str(truth_csv) if truth_csv else None,
         "filter": cfg.source,
         **(acc.as_dict() if acc else {}),
@@ -131,6 +160,8 @@ def replay_capture(
         "files": {"estimates": str(out / "estimates.csv"), "rrd": str(out / "run.rrd") if rerun else None},
     }
     (out / "summary.json").write_text(jsonout.dumps(summary) + "\n", encoding="utf-8")
+    if not sensors.get("MAG_FIELD", 0) and not stop.requested:
+        raise HilError(f"{capture}: {notes[0]}")
     return Replay(
         summary,
         frames,
@@ -138,8 +169,32 @@ def replay_capture(
         node.estimator.published,
         acc.as_dict() if acc else None,
         out,
+        notes,
         stop.signal_name if stop.requested else None,
     )
+
+
+def estimate_ids(codec: Codec) -> frozenset[int]:
+    """The IDs of the estimate frames (ATT_*): a capture's own are not played again by default,
+    or a flight computer would see each estimate twice."""
+    return frozenset(codec.frame_id(t) for t in (AttQuat, AttRate, AttStatus))
+
+
+def sensor_notes(gyro_frames: int, mag_frames: int) -> list[str]:
+    """What a capture's sensors allow, in words, from the frames of each accepted."""
+    if not mag_frames:
+        if gyro_frames:
+            return [
+                f"no MAG_FIELD frames ({gyro_frames} GYRO_RATE): the attitude cannot be estimated "
+                "from the gyro alone"
+            ]
+        return ["no GYRO_RATE or MAG_FIELD frames accepted: nothing to estimate from"]
+    if not gyro_frames:
+        return [
+            f"no GYRO_RATE frames ({mag_frames} MAG_FIELD): magnetometer only, the rates from "
+            "the dynamics model (docs/accuracy.md, magnetometer only)"
+        ]
+    return []
 
 
 def _warm_from_truth(truth: dict[str, np.ndarray]) -> WarmStart:

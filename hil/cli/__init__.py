@@ -8,11 +8,22 @@ and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 from collections.abc import Sequence
+from importlib import metadata
 
 from hil.cli import accuracy, bench, convert, demo, emulate, estimate, faults, replay, tune
+from hil.cli.common import HelpFormatter
 from hil.errors import HilError
+
+EXIT_STATUSES = """exit status:
+  0    done (a fault asked for with --fault is not a failure)
+  1    the run finished but failed what it is for; the summary says what (the demo: frames
+       lost or refused that no fault asked for)
+  2    a mistake in what was given: an option, a file, a capture that cannot give an
+       attitude, a bus that will not open
+  130  interrupted (Ctrl-C)"""
 
 SUBCOMMANDS = (demo, emulate, estimate, replay, tune, convert, accuracy, faults, bench)
 
@@ -21,11 +32,32 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hil",
         description="Hardware-in-the-loop CAN telemetry for nanosatellite attitude determination.",
+        epilog=EXIT_STATUSES,
+        formatter_class=HelpFormatter,
     )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    parser.add_argument("--version", action="version", version=version())
+    sub = parser.add_subparsers(
+        dest="command",
+        required=True,
+        metavar="COMMAND",
+        parser_class=functools.partial(
+            argparse.ArgumentParser, formatter_class=HelpFormatter, epilog=EXIT_STATUSES
+        ),
+    )
     for module in SUBCOMMANDS:
         module.add_subparser(sub)
     return parser
+
+
+def version() -> str:
+    """This package's version and its bus libraries', from their metadata (nothing imported)."""
+    parts = [f"hil {metadata.version('cubesat-hil')}"]
+    for dist in ("python-can", "cantools", "numba"):
+        try:
+            parts.append(f"{dist} {metadata.version(dist)}")
+        except metadata.PackageNotFoundError:
+            parts.append(f"{dist} missing")
+    return parts[0] + " (" + ", ".join(parts[1:]) + ")"
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -26,7 +26,6 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "accuracy",
         help="accuracy over random seeds, warm and cold start",
         description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_scenario_arguments(p, faults=False)
     p.add_argument(

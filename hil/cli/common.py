@@ -24,10 +24,57 @@ if TYPE_CHECKING:
 
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("CAN bus (defaults: python-can's CAN_INTERFACE, CAN_CHANNEL and config file)")
-    g.add_argument("-i", "--interface", help="python-can interface: virtual, socketcan, pcan, kvaser, ...")
-    g.add_argument("-c", "--channel", help="channel, e.g. vcan0, can0, PCAN_USBBUS1")
-    g.add_argument("-b", "--bitrate", type=int, help="bit rate for adapters that set it (500000 per the ICD)")
+    """python-can's own bus arguments (``can.cli``: -i, -c, -b, --fd, --data-bitrate, --timing,
+    --bus-kwargs), and ``--can-filter`` for python-can's ``--filter`` (our ``-f`` is the filter
+    file). Unset, each falls back to python-can's CAN_INTERFACE, CAN_CHANNEL and config file."""
+    import can.cli  # in-function, for start-up time: python-can imports its interfaces' registry
+
+    title = "CAN bus (python-can's arguments; defaults: CAN_INTERFACE, CAN_CHANNEL, ~/.canrc)"
+    can.cli.add_bus_arguments(p, filter_arg=False, group_title=title)
+    for action in p._actions:  # python-can's -i lists two dozen interfaces as its metavar
+        if action.dest == "interface" and action.choices:
+            action.help = "python-can interface, one of: " + ", ".join(action.choices)
+            action.metavar = "INTERFACE"
+    p.add_argument(
+        "--can-filter",
+        nargs="+",
+        type=can_filter,
+        metavar="ID:MASK",
+        help="receive only these CAN IDs, as python-can's --filter (hex; ID:MASK matches when "
+        "id & MASK == ID & MASK, ID~MASK when it does not; default: every frame)",
+    )
+
+
+def can_filter(text: str) -> dict[str, Any]:
+    """One of python-can's CAN filters, written as its command line does (hex ``ID:MASK`` or
+    ``ID~MASK``, the second inverted, as candump's). Not python-can's own parser: in 4.6 its
+    ``ID~MASK`` drops the mask, and it prints to stdout."""
+    sep = ":" if ":" in text else "~" if "~" in text else None
+    try:
+        if sep is None:
+            raise ValueError
+        can_id, mask = (int(part, 16) for part in text.split(sep))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected ID:MASK or ID~MASK in hex, got {text!r}") from None
+    if sep == "~":
+        can_id |= 0x20000000  # python-can's CAN_INV_FILTER, as its --filter sets it
+    return {"can_id": can_id, "can_mask": mask, "extended": False}
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Every option's default in its help, where the help does not already say it (an option
+    that is off unless given, or unset unless given, says so in its own words)."""
+
+    def _format_text(self, text: str) -> str:  # descriptions are docstrings: no reST quotes
+        return super()._format_text(text.replace("``", ""))
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = (action.help or "").replace("``", "")
+        if "default" in text or action.default in (None, False, argparse.SUPPRESS, []):
+            return text
+        if not action.option_strings and action.nargs not in ("?", "*"):
+            return text
+        return f"{text} (default: %(default)s)"
 
 
 def add_flight_filter_argument(p: argparse.ArgumentParser) -> None:
@@ -76,17 +123,23 @@ def add_scenario_arguments(p: argparse.ArgumentParser, *, faults: bool = True) -
         action="append",
         default=[],
         metavar="KIND[:KEY=VALUE,...]",
-        help="inject a fault, beside the scenario's [[faults]] (repeatable); KIND one of "
+        help="inject a fault, beside the scenario's [[faults]] (repeatable; default: none); KIND one of "
         "loss, silent, stuck, spike, bitflip, wrong_dlc, duplicate, late, temperature, bus_off (socketcan); keys sensor "
         "(gyro, mag, both), start_s, end_s, probability, magnitude; e.g. spike:sensor=gyro,probability=0.01,magnitude=0.5",
     )
 
 
 def bus_config_from_args(args: argparse.Namespace) -> dict[str, Any]:
-    """python-can's configuration for ``--interface``, ``--channel`` and ``--bitrate``."""
+    """python-can's configuration for the bus arguments given, merged with its environment
+    and config file (as ``can.cli.create_bus_from_namespace`` does, through hil.io.bus)."""
     from hil.io.bus import resolve_bus_config  # in-function, for start-up time: it imports python-can
 
-    return resolve_bus_config(args.interface, args.channel, bitrate=args.bitrate)
+    given = vars(args)
+    extra = {k: given[k] for k in ("bitrate", "fd", "data_bitrate", "timing") if k in given}
+    if getattr(args, "can_filter", None):
+        extra["can_filters"] = args.can_filter
+    extra.update(given.get("bus_kwargs", {}))
+    return resolve_bus_config(given.get("interface"), given.get("channel"), **extra)
 
 
 def filter_from_args(args: argparse.Namespace) -> FilterConfig:

@@ -26,7 +26,6 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "demo",
         help="emulator and estimator together on the in-process virtual bus",
         description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_scenario_arguments(p)
     p.add_argument(

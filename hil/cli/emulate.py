@@ -33,7 +33,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "--speed",
         type=speed_arg,
         default=None,
-        help="factor of real time, or 'max' (default: max on the virtual bus, 1 elsewhere)",
+        metavar="X",
+        help="X times real time, or 'max' for as fast as the bus takes the frames "
+        "(default: max on the virtual bus, 1 elsewhere)",
     )
     p.add_argument(
         "-r",
@@ -41,7 +43,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         type=Path,
         metavar="PATH",
         help="record the bus with python-can's writer for the extension (.log candump, .blf, .asc, ...); "
-        "the truth goes beside it as PATH-stem.truth.csv/.json",
+        "the truth goes beside it as PATH-stem.truth.csv/.json (default: not recorded)",
     )
     p.add_argument("--truth", type=Path, metavar="CSV", help="truth file when not recording (default: none)")
     p.set_defaults(func=run)

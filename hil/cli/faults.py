@@ -23,13 +23,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "faults",
         help="reliability figures: random frames and injected faults",
         description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_scenario_arguments(p, faults=False)
     p.add_argument("-f", "--filter", type=Path, help="filter file (default: filters/seed.toml)")
-    p.add_argument(
-        "-n", "--random-frames", type=int, default=1_000_000, help="random frames (default 1,000,000)"
-    )
+    p.add_argument("--random-frames", type=int, default=1_000_000, help="random frames (default 1,000,000)")
     p.add_argument(
         "--window",
         type=positive_float,

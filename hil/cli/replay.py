@@ -13,6 +13,7 @@ from hil.cli.common import (
     final_error_lines,
     positive_float,
 )
+from hil.errors import HilError
 from hil.io import jsonout
 
 
@@ -33,10 +34,30 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "--realtime", action="store_true", help="keep the capture's timing (python-can MessageSync)"
     )
     pace.add_argument(
-        "--speed", type=positive_float, metavar="X", help="play at X times the capture's timing"
+        "--speed",
+        type=positive_float,
+        metavar="X",
+        help="play at X times the capture's timing (default: as fast as possible)",
     )
     p.add_argument(
-        "--to-bus", action="store_true", help="also play the frames and the estimates onto the bus below"
+        "--to-bus",
+        action="store_true",
+        help="also play the capture's frames and the new estimates onto the bus below "
+        "(the capture's own ATT_* frames only with --echo-estimates)",
+    )
+    p.add_argument(
+        "--echo-estimates",
+        action="store_true",
+        help="with --to-bus, play the capture's recorded ATT_* frames too (a flight computer then "
+        "sees two estimates per instant)",
+    )
+    p.add_argument(
+        "--map",
+        action="append",
+        type=channel_pair,
+        metavar="REC=BUS",
+        help="with --to-bus, as canplayer's vcan0=can0: play only the frames recorded on channel "
+        "REC, onto channel BUS of the bus (repeatable; default: every frame, as recorded)",
     )
     add_bus_arguments(p)
     p.add_argument("-o", "--out", type=Path, help="output folder (default: CAPTURE-stem.replay/ beside it)")
@@ -51,10 +72,19 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.set_defaults(func=run)
 
 
+def channel_pair(text: str) -> tuple[str, str]:
+    recorded, sep, bus = text.partition("=")
+    if not sep or not recorded or not bus:
+        raise argparse.ArgumentTypeError(f"expected REC=BUS (as canplayer's vcan0=can0), got {text!r}")
+    return recorded, bus
+
+
 def run(args: argparse.Namespace) -> int:
     from hil.app.replay import replay_capture  # in-function, for start-up time: the replay imports numba
     from hil.config.filter import load_filter  # in-function, for start-up time: numba
 
+    if (args.echo_estimates or args.map) and not args.to_bus:
+        raise HilError("--echo-estimates and --map go with --to-bus")
     cfg = load_filter(args.filter)
     done = replay_capture(
         args.capture,
@@ -64,9 +94,14 @@ def run(args: argparse.Namespace) -> int:
         realtime=args.realtime,
         speed=args.speed,
         bus_config=bus_config_from_args(args) if args.to_bus else None,
+        echo_estimates=args.echo_estimates,
+        channel_map=dict(args.map) if args.map else None,
         rerun_target=args.rerun,
         warm_start=args.warm_start,
+        on_clock=lambda line: print(f"hil replay: {line}", file=sys.stderr),
     )
+    for note in done.notes:
+        print(f"hil replay: {note}", file=sys.stderr)
     if args.json:
         print(jsonout.dumps(done.summary))
     else:

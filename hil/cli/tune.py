@@ -25,12 +25,24 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "-t",
         "--truth",
         type=Path,
-        nargs="+",
+        action="append",
         metavar="FILE",
-        help="truth CSVs, one per capture (default: the one beside each capture, if there)",
+        help="a capture's truth CSV; repeat it, once per capture, in the captures' order "
+        "(default: the truth beside each capture, if there)",
     )
-    p.add_argument("--objective", choices=("armse", "nll"), default="armse")
-    p.add_argument("--method", choices=("all", "nelder-mead", "grid", "manual"), default="all")
+    p.add_argument(
+        "--objective",
+        choices=("armse", "nll"),
+        default="armse",
+        help="armse: MODEL.md's ARMSE against the truth, as the study; nll: the innovations' "
+        "negative log-likelihood, from the frames alone",
+    )
+    p.add_argument(
+        "--method",
+        choices=("all", "nelder-mead", "grid", "manual"),
+        default="all",
+        help="Nelder–Mead from the grid's best, the log grid, the manual choice, or all three compared",
+    )
     p.add_argument(
         "-f",
         "--filter",
