@@ -1,20 +1,31 @@
 """Recorded sensor samples into a capture of ICD frames (``hil convert``).
 
-The table's columns and units are in :mod:`hil.io.samples`; the capture goes straight
+The tables' columns and units are in :mod:`hil.io.samples`; the capture goes straight
 into ``hil replay`` and ``hil tune``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from hil.icd.codec import Codec
 from hil.io.samples import read_samples, samples_to_capture
 
 
-def convert_samples(samples_csv: Path, capture: Path, base_time_s: float = 0.0) -> tuple[int, int]:
-    """Write the samples of ``samples_csv`` to ``capture`` as frames stamped ``base_time_s`` +
-    t_s; returns (samples read, frames written)."""
-    samples = read_samples(samples_csv)
-    frames = samples_to_capture(samples, capture, Codec.load(), base_time_s)
-    return len(samples["t_s"]), frames
+@dataclass(frozen=True)
+class Conversion:
+    gyro_samples: int
+    mag_samples: int
+    frames: int  # written to the capture, housekeeping and OBC_TIME included
+
+
+def convert_samples(
+    tables: Path | Sequence[Path], capture: Path, base_time_s: float = 0.0, obc_time: bool = True
+) -> Conversion:
+    """Write the samples of ``tables`` (one, or several merged by time) to ``capture`` as
+    frames stamped ``base_time_s`` + t, with OBC_TIME frames unless not ``obc_time``."""
+    samples = read_samples(tables)
+    frames = samples_to_capture(samples, capture, Codec.load(), base_time_s, obc_time)
+    return Conversion(len(samples.gyro), len(samples.mag), frames)

@@ -1,7 +1,10 @@
-"""``hil convert SAMPLES.csv -o CAPTURE``: recorded sensor samples into a capture of ICD frames.
+"""``hil convert TABLE... -o CAPTURE``: recorded sensor samples into a capture of ICD frames.
 
-The table's columns and units are in ``hil/io/samples.py`` (and the README); the capture
-goes straight into ``hil replay`` and ``hil tune``.
+One table, or several merged by time (a gyro table and a magnetometer table, say), each a
+CSV with a time column, ``t_s`` (seconds) or ``t_us`` (integer microseconds); empty cells
+where a board has no sample at a row's instant. The columns and units are in
+``hil/io/samples.py`` and docs/cli.md; the capture goes straight into ``hil replay`` and
+``hil tune``.
 """
 
 from __future__ import annotations
@@ -12,14 +15,31 @@ from pathlib import Path
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
-        "convert", help="a CSV of sensor samples into a capture of ICD frames", description=__doc__
+        "convert",
+        help="CSV tables of sensor samples into a capture of ICD frames",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("samples", type=Path, help="CSV: t_s, gyro_{x,y,z}_rad_s, mag_{x,y,z}_ut, temp_degc")
+    p.add_argument(
+        "tables",
+        type=Path,
+        nargs="+",
+        metavar="TABLE",
+        help="CSV: t_s or t_us; gyro_{x,y,z}_rad_s, mag_{x,y,z}_ut, temp_gyro_degc, temp_mag_degc "
+        "(or temp_degc for both), each column in one of the tables",
+    )
     p.add_argument(
         "-o", "--out", type=Path, required=True, help="capture to write: .log, .blf, .asc, .csv, .trc"
     )
     p.add_argument(
-        "--base-time", type=float, default=0.0, metavar="S", help="frame timestamps are S + t_s (default 0)"
+        "--base-time", type=float, default=0.0, metavar="S", help="frame timestamps are S + t (default 0)"
+    )
+    p.add_argument(
+        "--no-obc",
+        dest="obc_time",
+        action="store_false",
+        help="write no OBC_TIME frames: a bench's bus, the boards alone (default: OBC_TIME at 1 Hz, "
+        "mission time t)",
     )
     p.set_defaults(func=run)
 
@@ -27,6 +47,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 def run(args: argparse.Namespace) -> int:
     from hil.app.convert import convert_samples  # in-function, for start-up time: the codec imports numba
 
-    samples, frames = convert_samples(args.samples, args.out, args.base_time)
-    print(f"hil convert: {samples} samples -> {frames} frames in {args.out}")
+    done = convert_samples(args.tables, args.out, args.base_time, args.obc_time)
+    print(
+        f"hil convert: {done.gyro_samples} gyro and {done.mag_samples} magnetometer samples -> "
+        f"{done.frames} frames in {args.out}"
+    )
     return 0
