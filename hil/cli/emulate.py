@@ -40,8 +40,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "--record",
         type=Path,
         metavar="PATH",
-        help="record the bus with python-can's writer for the extension (.log candump, .blf, .asc, ...); "
-        "the truth goes beside it as PATH-stem.truth.csv/.json",
+        help="record the bus with python-can's writer for the extension (.log candump, .blf, .asc, .mf4, "
+        "...; an .mf4 is written when the run ends, so a SIGKILL loses it whole); the truth goes beside "
+        "it as PATH-stem.truth.csv/.json",
     )
     p.add_argument("--truth", type=Path, metavar="CSV", help="truth file when not recording (default: none)")
     p.set_defaults(func=run)

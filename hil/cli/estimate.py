@@ -25,7 +25,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="save:PATH, spawn, connect:URL or none (default: run.rrd in the output folder)",
     )
     p.add_argument(
-        "-r", "--record", type=Path, metavar="PATH", help="record the traffic (by extension: .log, .blf, ...)"
+        "-r",
+        "--record",
+        type=Path,
+        metavar="PATH",
+        help="record the traffic (by extension: .log, .blf, .mf4, ...; an .mf4 is written when the "
+        "service stops, so a SIGKILL loses it whole)",
     )
     p.add_argument("-o", "--out", type=Path, help="output folder (default: runs/estimate-<date>-<time>)")
     p.add_argument(

@@ -19,7 +19,9 @@ import can
 
 from hil.errors import BusError
 
-RECORD_SUFFIXES = (".log", ".blf", ".asc", ".csv", ".trc")  # what python-can both writes and reads here
+# What python-can both writes and reads here. MF4 (asammdf, python-can's mf4 extra) is
+# written whole when its writer stops: a recording killed by SIGKILL leaves no MF4 at all.
+RECORD_SUFFIXES = (".log", ".blf", ".asc", ".csv", ".trc", ".mf4")
 
 
 def resolve_bus_config(interface: str | None, channel: str | None, **extra: Any) -> dict[str, Any]:

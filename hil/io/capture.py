@@ -1,6 +1,8 @@
-"""Replay: the estimator's code path over a python-can capture (.log, .blf, .asc, ...).
+"""Replay: the estimator's code path over a python-can capture (.log, .blf, .asc, .mf4, ...).
 
-Captures are streamed through python-can's readers, never loaded whole. By default
+Captures are streamed through python-can's readers, never loaded whole: text lines and BLF
+objects are bounded here; an MF4 file is given to asammdf by its path, which maps it
+(mmap) and reads its records in chunks, and bounds nothing more. By default
 as fast as possible, in blocks of frames that the compiled decoder and estimator take
 in one call each; ``realtime`` keeps the original timing (python-can's MessageSync),
 ``speed`` plays at a factor of it against absolute deadlines, and ``to_bus`` also puts
@@ -110,14 +112,48 @@ class _BoundedBLFReader(can.BLFReader):
         self.stop()
 
 
+def _mf4_reader(path: Path) -> can.MF4Reader:
+    """python-can's MF4 reader on the file's path (given a file object, it would read the
+    file whole into memory first).
+
+    When a file cannot be opened (a cut or foreign one), asammdf's MDF4 is left half made
+    and its ``__del__`` raises, on stderr after our one line: the half-made objects in the
+    traceback are closed here (the temporary file they made; their own handles on the
+    capture asammdf has closed), and so is the file python-can's reader had opened.
+    """
+    try:
+        return can.MF4Reader(str(path))
+    except Exception as exc:
+        tb = exc.__traceback__
+        while tb is not None:
+            obj = tb.tb_frame.f_locals.get("self")
+            if type(obj).__name__ == "MDF4" and not getattr(obj, "_closed", True):
+                obj._tempfile.close()
+                obj._closed = True
+            elif isinstance(obj, can.MF4Reader):
+                obj.file.close()
+            tb = tb.tb_next
+        raise
+
+
 @contextmanager
 def _reader(path: str | Path) -> Iterator[Iterator[can.Message]]:
     """python-can's reader of a capture, its format's errors turned into one clear line."""
     path = Path(path)
     if not path.is_file():
         raise HilError(f"{path}: no such capture file")
+    if path.suffix.lower() == ".mf4" and path.stat().st_size == 0:
+        raise HilError(
+            f"{path}: empty (an MF4 capture is written when its recording stops; a killed one is lost)"
+        )
     try:
-        reader = _BoundedBLFReader(path) if path.suffix.lower() == ".blf" else can.LogReader(str(path))
+        suffix = path.suffix.lower()
+        if suffix == ".blf":
+            reader = _BoundedBLFReader(path)
+        elif suffix == ".mf4":
+            reader = _mf4_reader(path)
+        else:
+            reader = can.LogReader(str(path))
     except Exception as exc:  # python-can's readers raise what their format's parser raises
         raise HilError(f"{path}: cannot open capture ({exc})") from None
     if isinstance(getattr(reader, "file", None), io.TextIOBase):
