@@ -29,7 +29,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "--record",
         type=Path,
         metavar="PATH",
-        help="record the traffic (by extension: .log, .blf, ...; default: not recorded)",
+        help="record the traffic (by extension: .log, .blf, .mf4, ...; an .mf4 is written when the "
+        "service stops, so a SIGKILL loses it whole; default: not recorded)",
     )
     p.add_argument("-o", "--out", type=Path, help="output folder (default: runs/estimate-<date>-<time>)")
     p.add_argument(
