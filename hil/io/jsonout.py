@@ -19,5 +19,6 @@ def _clean(value: Any) -> Any:
     return value
 
 
-def dumps(value: Any) -> str:
-    return json.dumps(_clean(value), indent=2, allow_nan=False, default=str)
+def dumps(value: Any, indent: int | None = 2) -> str:
+    """``indent=None``: one line (JSON Lines)."""
+    return json.dumps(_clean(value), indent=indent, allow_nan=False, default=str)
