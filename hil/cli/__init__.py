@@ -11,10 +11,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from hil.cli import accuracy, bench, convert, demo, emulate, estimate, faults, replay, tune
+from hil.cli import accuracy, bench, convert, demo, emulate, estimate, faults, monitor, replay, tune
 from hil.errors import HilError
 
-SUBCOMMANDS = (demo, emulate, estimate, replay, tune, convert, accuracy, faults, bench)
+SUBCOMMANDS = (demo, emulate, estimate, monitor, replay, tune, convert, accuracy, faults, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:
