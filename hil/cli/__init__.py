@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 from importlib import metadata
 
-from hil.cli import accuracy, bench, convert, demo, emulate, estimate, faults, replay, tune
+from hil.cli import accuracy, bench, convert, demo, emulate, estimate, faults, monitor, replay, tune
 from hil.cli.common import HelpFormatter
 from hil.errors import HilError
 
@@ -25,7 +25,7 @@ EXIT_STATUSES = """exit status:
        attitude, a bus that will not open
   130  interrupted (Ctrl-C)"""
 
-SUBCOMMANDS = (demo, emulate, estimate, replay, tune, convert, accuracy, faults, bench)
+SUBCOMMANDS = (demo, emulate, estimate, monitor, replay, tune, convert, accuracy, faults, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:
