@@ -18,7 +18,6 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "convert",
         help="CSV tables of sensor samples into a capture of ICD frames",
         description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(
         "tables",

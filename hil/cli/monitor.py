@@ -37,7 +37,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "--interval",
         type=positive_float,
         metavar="S",
-        help="when the output is not a terminal, also print the table (or a JSON line) every S seconds",
+        help="when the output is not a terminal, also print the table (or a JSON line) every S seconds "
+        "(default: only at the end)",
     )
     p.add_argument(
         "--json",
