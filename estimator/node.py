@@ -18,10 +18,10 @@ import numpy as np
 
 from estimator.core import Estimates, Estimator, clock_line
 from estimator.rerun_log import RerunLog
-from estimator.rows import csv_columns, csv_header, csv_row_format, empty_rows
+from estimator.rows import GYRO_BIAS, MAG_OFFSET, ROW, csv_columns, csv_header, csv_row_format, empty_rows
 from hil.icd.codec import Codec
 from hil.icd.receiver import FrameBlock, Receiver
-from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, Kind
+from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, Kind, Mode
 
 STATS_WINDOW = 200_000
 
@@ -193,6 +193,34 @@ class CsvSink:
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
         self.close()
+
+
+class LastRow:
+    """Keeps the latest estimate row only (a live status line's), for a service that runs for days."""
+
+    def __init__(self) -> None:
+        self.row: np.ndarray | None = None
+
+    def __call__(self, rows: np.ndarray) -> None:
+        self.row = rows[-1].copy()
+
+
+def status_text(stats: dict[str, object], row: np.ndarray | None) -> str:
+    """A live run's state in one line: the frames' counts and the latest estimate's mode,
+    1-σ and, when estimated, the gyro bias and hard iron."""
+    rejected = sum(stats["rejected"].values())  # type: ignore[attr-defined]
+    lost = sum(stats["lost"].values())  # type: ignore[attr-defined]
+    text = f"received {stats['received']}, rejected {rejected}, lost {lost}"
+    if row is None:
+        return text + "; no estimate yet"
+    text += f"; t {row[ROW.t_s]:.1f} s, {Mode(int(row[ROW.mode])).name}, σ {row[ROW.sigma_att_deg]:.3f}°"
+    if np.isfinite(row[GYRO_BIAS]).all():
+        b = np.degrees(row[GYRO_BIAS])
+        text += f", gyro bias [{b[0]:+.4f} {b[1]:+.4f} {b[2]:+.4f}] deg/s"
+    if np.isfinite(row[MAG_OFFSET]).all():
+        m = row[MAG_OFFSET]
+        text += f", hard iron [{m[0]:+.2f} {m[1]:+.2f} {m[2]:+.2f}] µT"
+    return text
 
 
 class RowCollector:

@@ -15,7 +15,8 @@ folder of its own; runs go in parallel, one process each.
 from __future__ import annotations
 
 import time
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -109,10 +110,12 @@ def accuracy_runs(
     jobs: int = 1,
     out: Path | None = None,
     regimes: tuple[str, ...] = REGIMES,
+    on_run: Callable[[int, int], None] | None = None,
 ) -> AccuracyRuns:
     """Seeds 1…``seeds`` of ``sc`` (loaded from its file, with its duration) in each regime,
     ``jobs`` at a time, into ``out`` (default ``runs/accuracy-<date>-<time>``). The filter
-    is :func:`filter_for_run`'s for ``filter_path``; accuracy.json is written there."""
+    is :func:`filter_for_run`'s for ``filter_path``; accuracy.json is written there.
+    ``on_run`` is told (runs done, runs in all) as each run ends."""
     out = out or Path("runs") / time.strftime("accuracy-%Y%m%d-%H%M%S")
     ensure_folder(out)
     fpath = str(filter_path) if filter_path else None
@@ -123,7 +126,12 @@ def accuracy_runs(
     ]
     started = time.monotonic()
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
-        results = list(pool.map(one_run, *zip(*jobs_args, strict=True)))
+        futures = [pool.submit(one_run, *a) for a in jobs_args]
+        if on_run is not None:
+            on_run(0, len(futures))
+            for n, _ in enumerate(as_completed(futures), 1):
+                on_run(n, len(futures))
+        results = [f.result() for f in futures]
     residual_runs = [r for r in results if r["regime"] == "residuals"]
     extra = {"residuals_nees_att": monte_carlo_nees(residual_runs)} if residual_runs else {}
     for r in residual_runs:

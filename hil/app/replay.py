@@ -68,7 +68,7 @@ def replay_into(
                     node.publish_errors += 1
         node.on_message_received(msg)
         n += 1
-        if on_progress is not None and n % 10000 == 0:
+        if on_progress is not None and n % 100 == 0:
             on_progress(n)
     return n
 
@@ -99,6 +99,7 @@ def replay_capture(
     echo_estimates: bool = False,
     channel_map: dict[str, str] | None = None,
     on_clock: Callable[[str], None] | None = None,
+    on_progress: Callable[[int, float | None], None] | None = None,
 ) -> Replay:
     """The estimator over ``capture`` into ``out`` (default ``CAPTURE-stem.replay/`` beside it):
     estimates.csv, run.rrd (by default) and summary.json.
@@ -108,7 +109,8 @@ def replay_capture(
     play the frames and the new estimates onto that bus (the capture's own estimate frames
     too with ``echo_estimates``; ``channel_map`` as :func:`replay_into`); ``warm_start``: start 10° and
     0.05 deg/s from the truth's first row; ``on_clock``: told once which clock maps the
-    frames' stamps to mission time (estimator.core.clock_line).
+    frames' stamps to mission time (estimator.core.clock_line); ``on_progress``: told the
+    frames read so far and the filter's mission time, every block (or 100 frames, paced).
     """
     if not capture.is_file():
         raise HilError(f"{capture}: no such capture file")
@@ -144,6 +146,7 @@ def replay_capture(
                 not_played=frozenset() if echo_estimates else estimate_ids(codec),
                 channel_map=channel_map,
                 should_stop=stop,
+                on_progress=None if on_progress is None else lambda n: on_progress(n, estimator.t_s),
             )
         rows = collector.array()
         acc = evaluate(rows, truth, rerun) if truth is not None and len(rows) else None

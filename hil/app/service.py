@@ -19,7 +19,7 @@ from typing import Any
 import can
 
 from estimator.core import Estimator
-from estimator.node import CsvSink, EstimatorNode
+from estimator.node import CsvSink, EstimatorNode, LastRow, status_text
 from estimator.rerun_log import open_rerun
 from hil.app.shutdown import StopRequested
 from hil.config.filter import FilterConfig
@@ -27,6 +27,8 @@ from hil.icd.codec import Codec
 from hil.io import jsonout
 from hil.io.bus import ReopeningBus, SafeWriter, check_record_path
 from hil.io.folders import ensure_folder
+
+STATUS_PERIOD_S = 0.25
 
 
 @dataclass(frozen=True)
@@ -44,12 +46,14 @@ def run_service(
     rerun_target: str | None = "file",
     duration_s: float | None = None,
     say: Callable[[str], None] = lambda text: None,
+    on_status: Callable[[str], None] | None = None,
 ) -> ServiceRun:
     """Serve on the bus ``bus_config`` describes until a signal, or for ``duration_s``.
 
     ``out``: the output folder (default ``runs/estimate-<date>-<time>``); ``record``: a
     capture of the traffic, the estimates sent included; ``say``: where the service's
-    messages go (the bus it listens on, a bus that failed and came back). Every file is
+    messages go (the bus it listens on, a bus that failed and came back, the clock);
+    ``on_status``: a line of live status (estimator.node.status_text), a few times a second. Every file is
     complete on return, also after SIGTERM.
     """
     out = out or Path("runs") / time.strftime("estimate-%Y%m%d-%H%M%S")
@@ -65,7 +69,8 @@ def run_service(
         if rerun is not None:
             stack.enter_context(rerun)
         csv_sink = stack.enter_context(CsvSink(out / "estimates.csv", cfg.estimate.augmented))
-        estimator = Estimator(cfg, sinks=[csv_sink] + ([rerun.rows] if rerun else []))
+        last = LastRow()
+        estimator = Estimator(cfg, sinks=[csv_sink, last] + ([rerun.rows] if rerun else []))
         live: ReopeningBus | None = None
 
         def publish(msg: can.Message) -> None:
@@ -74,7 +79,7 @@ def run_service(
             if writer is not None:
                 writer.on_message_received(msg)
 
-        node = EstimatorNode(codec, estimator, publish=publish, rerun=rerun)
+        node = EstimatorNode(codec, estimator, publish=publish, rerun=rerun, on_clock=say)
         node.warm_up()
         listeners: list[can.Listener] = [node] + ([writer] if writer else [])
         stack.callback(sys.setswitchinterval, sys.getswitchinterval())
@@ -89,9 +94,13 @@ def run_service(
         def done() -> bool:
             return stop.requested or (duration_s is not None and time.monotonic() - started >= duration_s)
 
+        next_status = started
         while not done():
             live.check(done)  # a bus that failed is reopened (said once), not idled on
             time.sleep(0.05)
+            if on_status is not None and time.monotonic() >= next_status:
+                on_status(status_text(node.receiver.stats.as_dict(), last.row))
+                next_status += STATUS_PERIOD_S
     stats = {**node.stats(), "bus_reopens": live.reopens}
     (out / "stats.json").write_text(jsonout.dumps(stats) + "\n", encoding="utf-8")
     return ServiceRun(stats, out)

@@ -18,7 +18,15 @@ import math
 import os
 from pathlib import Path
 
-from hil.cli.common import add_scenario_arguments, scenario_from_args
+from hil.cli.common import (
+    NEVER,
+    NOT_CONVERGED,
+    NOT_ESTIMATED,
+    StatusLine,
+    add_scenario_arguments,
+    fmt,
+    scenario_from_args,
+)
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -54,7 +62,16 @@ def run(args: argparse.Namespace) -> int:
 
     sc = scenario_from_args(args)
     chosen = {"regimes": tuple(dict.fromkeys(args.regime))} if args.regime else {}  # default: all
-    done = accuracy_runs(sc, args.filter, seeds=args.seeds, jobs=args.jobs, out=args.out, **chosen)
+    with StatusLine("hil accuracy: ") as status:
+        done = accuracy_runs(
+            sc,
+            args.filter,
+            seeds=args.seeds,
+            jobs=args.jobs,
+            out=args.out,
+            on_run=lambda n, total: status(f"{n}/{total} runs done", now=True),
+            **chosen,
+        )
     print(format_report(done.runs, done.report.get("residuals_nees_att")))
     print(f"written: {done.path}")
     return 0
@@ -82,14 +99,14 @@ def format_report(results: list[dict], nees_att: float | None = None) -> str:
             "| seed | convergence, s | ⟨σ_q⟩ | ⟨σ_ω⟩, deg/s | attitude error RMS, deg | ARMSE |",
             "|---|---|---|---|---|---|",
             *(
-                f"| {r['seed']} | {r['convergence_time_s']:.1f} | {r['sigma_q']:.5f} | {r['sigma_w_deg_s']:.5f} "
-                f"| {r['attitude_error_deg']['rms']:.3f} | {r['armse']:.5f} |"
+                f"| {r['seed']} | {fmt(r['convergence_time_s'], '.1f', NEVER)} | {fmt(r['sigma_q'], '.5f', NOT_CONVERGED)} | {fmt(r['sigma_w_deg_s'], '.5f', NOT_CONVERGED)} "
+                f"| {fmt(r['attitude_error_deg']['rms'], '.3f', NOT_CONVERGED)} | {fmt(r['armse'], '.5f', NOT_CONVERGED)} |"
                 for r in warm
             ),
-            f"| **mean** | **{_mean(warm, 'convergence_time_s'):.1f}** | **{_mean(warm, 'sigma_q'):.5f}** | "
-            f"**{_mean(warm, 'sigma_w_deg_s'):.5f}** | | |",
+            f"| **mean** | **{fmt(_mean(warm, 'convergence_time_s'), '.1f', NEVER)}** | **{fmt(_mean(warm, 'sigma_q'), '.5f', NOT_CONVERGED)}** | "
+            f"**{fmt(_mean(warm, 'sigma_w_deg_s'), '.5f', NOT_CONVERGED)}** | | |",
             f"| study | {STUDY['convergence_time_s']:g} | {STUDY['sigma_q']:g} | {STUDY['sigma_w_deg_s']:g} | | |",
-            f"worst seed: {worst['seed']} (convergence {worst['convergence_time_s']:.1f} s)",
+            f"worst seed: {worst['seed']} (convergence {fmt(worst['convergence_time_s'], '.1f', NEVER)} s)",
             "",
         ]
     if cold:
@@ -98,12 +115,12 @@ def format_report(results: list[dict], nees_att: float | None = None) -> str:
             "| seed | time to < 2° for good, s | ⟨σ_q⟩ | ⟨σ_ω⟩, deg/s | attitude error RMS, deg |",
             "|---|---|---|---|---|",
             *(
-                f"| {r['seed']} | {r['convergence_time_s']:.1f} | {r['sigma_q']:.5f} | {r['sigma_w_deg_s']:.5f} "
-                f"| {r['attitude_error_deg']['rms']:.3f} |"
+                f"| {r['seed']} | {fmt(r['convergence_time_s'], '.1f', NEVER)} | {fmt(r['sigma_q'], '.5f', NOT_CONVERGED)} | {fmt(r['sigma_w_deg_s'], '.5f', NOT_CONVERGED)} "
+                f"| {fmt(r['attitude_error_deg']['rms'], '.3f', NOT_CONVERGED)} |"
                 for r in cold
             ),
-            f"| **mean** | **{_mean(cold, 'convergence_time_s'):.1f}** | **{_mean(cold, 'sigma_q'):.5f}** | "
-            f"**{_mean(cold, 'sigma_w_deg_s'):.5f}** | |",
+            f"| **mean** | **{fmt(_mean(cold, 'convergence_time_s'), '.1f', NEVER)}** | **{fmt(_mean(cold, 'sigma_q'), '.5f', NOT_CONVERGED)}** | "
+            f"**{fmt(_mean(cold, 'sigma_w_deg_s'), '.5f', NOT_CONVERGED)}** | |",
             "",
         ]
     residual = [r for r in results if r["regime"] == "residuals"]
@@ -139,12 +156,12 @@ def _residuals_report(runs: list[dict], nees_att: float | None) -> list[str]:
         "| final hard-iron error, µT (worst axis) |",
         "|---|---|---|---|---|",
         *(
-            f"| {r['seed']} | {c:.1f} | {e:.3f} | {b:.4f} | {o:.3f} |"
+            f"| {r['seed']} | {fmt(c, '.1f', NEVER)} | {fmt(e, '.3f', NOT_CONVERGED)} | {fmt(b, '.4f', NOT_ESTIMATED)} | {fmt(o, '.3f', NOT_ESTIMATED)} |"
             for r, c, e, b, o in zip(runs, conv, rms, bias, offset, strict=True)
         ),
         "| target | ≤ 600 every seed | ≤ 0.5 | ≤ 0.01 | ≤ 0.1 |",
-        f"| worst | {_worst(conv):.1f} ({met(_worst(conv) <= 600.0)}) | {_worst(rms):.3f} ({met(_worst(rms) <= 0.5)}) "
-        f"| {_worst(bias):.4f} ({met(_worst(bias) <= 0.01)}) | {_worst(offset):.3f} ({met(_worst(offset) <= 0.1)}) |",
-        f"Monte Carlo NEES of the attitude (3 dof), mean over seeds then time after convergence: {nees:.2f} "
+        f"| worst | {fmt(_worst(conv), '.1f', NEVER)} ({met(_worst(conv) <= 600.0)}) | {fmt(_worst(rms), '.3f', NOT_CONVERGED)} ({met(_worst(rms) <= 0.5)}) "
+        f"| {fmt(_worst(bias), '.4f', NOT_ESTIMATED)} ({met(_worst(bias) <= 0.01)}) | {fmt(_worst(offset), '.3f', NOT_ESTIMATED)} ({met(_worst(offset) <= 0.1)}) |",
+        f"Monte Carlo NEES of the attitude (3 dof), mean over seeds then time after convergence: {fmt(nees, '.2f', 'no seed converged')} "
         f"(target [2.0, 4.5]: {met(2.0 <= nees <= 4.5)})",
     ]

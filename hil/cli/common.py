@@ -10,7 +10,10 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import math
+import shutil
 import sys
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -87,6 +90,18 @@ def add_flight_filter_argument(p: argparse.ArgumentParser) -> None:
         help="filter file (default: filters/flight.toml, the filter for real boards, which "
         "estimates the gyro bias and hard iron a calibration misses; filters/seed.toml is the study's)",
     )
+
+
+def fmt(value: object, spec: str, missing: str = "—") -> str:
+    """A figure, or a word when there is none (None, NaN): a printed summary never says nan."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return missing
+    return format(value, spec)
+
+
+NEVER = "never"  # a convergence time that never came
+NOT_CONVERGED = "not converged"  # a figure "after convergence" of a run that never converged
+NOT_ESTIMATED = "not estimated"  # a state the filter does not have
 
 
 def final_error_lines(final: dict[str, list[float]]) -> list[tuple[str, str]]:
@@ -183,6 +198,40 @@ def speed_arg(text: str) -> float:
     if text.lower() in ("max", "0", "inf"):
         return 0.0
     return positive_float(text)
+
+
+class StatusLine:
+    """One line of status on stderr, rewritten in place at most every ``interval_s``, only on
+    a terminal (a log gets no carriage returns); cleared on exit. Call it with the text."""
+
+    def __init__(self, prefix: str, interval_s: float = 0.25) -> None:
+        self.prefix, self.interval_s = prefix, interval_s
+        self.shown = sys.stderr.isatty()
+        self._last = -math.inf
+        self._written = False
+
+    def __call__(self, text: str, *, now: bool = False) -> None:
+        t = time.monotonic()
+        if not self.shown or (not now and t - self._last < self.interval_s):
+            return
+        self._last = t
+        width = shutil.get_terminal_size().columns - 1
+        sys.stderr.write("\r" + f"{self.prefix}{text}"[:width] + "\x1b[K")
+        sys.stderr.flush()
+        self._written = True
+
+    def clear(self) -> None:
+        """Clear the line (before other text goes to stderr); the next call writes it again."""
+        if self._written:
+            sys.stderr.write("\r\x1b[K")
+            sys.stderr.flush()
+            self._written = False
+
+    def __enter__(self) -> StatusLine:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.clear()
 
 
 @contextlib.contextmanager

@@ -12,9 +12,12 @@ import sys
 from pathlib import Path
 
 from hil.cli.common import (
+    NEVER,
+    NOT_CONVERGED,
     add_scenario_arguments,
     filter_from_args,
     final_error_lines,
+    fmt,
     progress_bar,
     scenario_from_args,
 )
@@ -61,12 +64,9 @@ def run(args: argparse.Namespace) -> int:
             f"hil demo: stopped by {result.stopped_by} at {result.mission_time_s:.0f} s; files closed",
             file=sys.stderr,
         )
+    # Frames lost or refused are a failure of the run, unless a fault asked for them.
     lst = summary["bus"]["listener"]
-    return 0 if not lst["rejected"] and not lst["lost"] else 1
-
-
-def _fmt(v: object, spec: str) -> str:
-    return "—" if v is None or v != v else format(v, spec)  # NaN-safe
+    return 0 if sc.faults or (not lst["rejected"] and not lst["lost"]) else 1
 
 
 def format_table(s: dict, out: Path) -> str:
@@ -77,18 +77,18 @@ def format_table(s: dict, out: Path) -> str:
     rows = [
         (
             "convergence time (θ < 2° to the end), s",
-            _fmt(s.get("convergence_time_s"), ".1f"),
+            fmt(s.get("convergence_time_s"), ".1f", NEVER),
             f"{STUDY['convergence_time_s']:g}",
         ),
-        ("⟨σ_q⟩ after convergence", _fmt(s.get("sigma_q"), ".5f"), f"{STUDY['sigma_q']:g}"),
+        ("⟨σ_q⟩ after convergence", fmt(s.get("sigma_q"), ".5f", NOT_CONVERGED), f"{STUDY['sigma_q']:g}"),
         (
             "⟨σ_ω⟩ after convergence, deg/s",
-            _fmt(s.get("sigma_w_deg_s"), ".5f"),
+            fmt(s.get("sigma_w_deg_s"), ".5f", NOT_CONVERGED),
             f"{STUDY['sigma_w_deg_s']:g}",
         ),
-        ("attitude error after convergence, mean, deg", _fmt(err.get("mean"), ".3f"), "—"),
-        ("attitude error after convergence, RMS, deg", _fmt(err.get("rms"), ".3f"), "—"),
-        ("ARMSE (6 states, whole run)", _fmt(s.get("armse"), ".5f"), "—"),
+        ("attitude error after convergence, mean, deg", fmt(err.get("mean"), ".3f", NOT_CONVERGED), "—"),
+        ("attitude error after convergence, RMS, deg", fmt(err.get("rms"), ".3f", NOT_CONVERGED), "—"),
+        ("ARMSE (6 states, whole run)", fmt(s.get("armse"), ".5f"), "—"),
         *((label, value, "—") for label, value in final_error_lines(s.get("final_errors", {}))),
     ]
     width = max(len(r[0]) for r in rows)

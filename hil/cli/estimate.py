@@ -11,7 +11,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from hil.cli.common import add_bus_arguments, add_flight_filter_argument, bus_config_from_args, positive_float
+from hil.cli.common import (
+    StatusLine,
+    add_bus_arguments,
+    add_flight_filter_argument,
+    bus_config_from_args,
+    positive_float,
+)
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -49,15 +55,22 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = load_filter(args.filter)
     config = bus_config_from_args(args)
-    served = run_service(
-        cfg,
-        config,
-        out=args.out,
-        record=args.record,
-        rerun_target=args.rerun,
-        duration_s=args.duration,
-        say=say,
-    )
+    with StatusLine("hil estimate: ") as status:
+
+        def say(text: str) -> None:
+            status.clear()
+            print(f"hil estimate: {text}", file=sys.stderr)
+
+        served = run_service(
+            cfg,
+            config,
+            out=args.out,
+            record=args.record,
+            rerun_target=args.rerun,
+            duration_s=args.duration,
+            say=say,
+            on_status=lambda text: status(text, now=True),
+        )
     stats = served.stats
     rejected = ", ".join(f"{k} {v}" for k, v in stats["rejected"].items()) or "none"
     lost = ", ".join(f"{k} {v}" for k, v in stats["lost"].items()) or "none"
@@ -66,7 +79,3 @@ def run(args: argparse.Namespace) -> int:
         f"published {stats['estimates_published']} estimates -> {served.folder}/stats.json"
     )
     return 0
-
-
-def say(text: str) -> None:
-    print(f"hil estimate: {text}", file=sys.stderr)

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 from hil.cli.common import (
+    StatusLine,
     add_bus_arguments,
     add_flight_filter_argument,
     bus_config_from_args,
     final_error_lines,
+    fmt,
     positive_float,
 )
 from hil.errors import HilError
@@ -74,6 +77,20 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.set_defaults(func=run)
 
 
+def accuracy_line(e: dict) -> str:
+    """The replay's metrics against the truth in one line, in words where a figure is missing."""
+    if not e.get("samples"):
+        return "no metrics: the truth does not cover the capture's mission times"
+    if e["convergence_time_s"] is None or e["convergence_time_s"] != e["convergence_time_s"]:
+        return f"never converged (θ < 2° to the end); ARMSE {fmt(e['armse'], '.5f')}"
+    err = e["attitude_error_deg"]
+    return (
+        f"convergence {e['convergence_time_s']:.1f} s, ⟨σ_q⟩ {fmt(e['sigma_q'], '.5f')}, "
+        f"⟨σ_ω⟩ {fmt(e['sigma_w_deg_s'], '.5f')} deg/s, ARMSE {fmt(e['armse'], '.5f')}, attitude error "
+        f"mean {fmt(err['mean'], '.3f')}° RMS {fmt(err['rms'], '.3f')}°"
+    )
+
+
 def channel_pair(text: str) -> tuple[str, str]:
     recorded, sep, bus = text.partition("=")
     if not sep or not recorded or not bus:
@@ -88,20 +105,30 @@ def run(args: argparse.Namespace) -> int:
     if (args.echo_estimates or args.map) and not args.to_bus:
         raise HilError("--echo-estimates and --map go with --to-bus")
     cfg = load_filter(args.filter)
-    done = replay_capture(
-        args.capture,
-        cfg,
-        truth_csv=args.truth,
-        out=args.out,
-        realtime=args.realtime,
-        speed=args.speed,
-        bus_config=bus_config_from_args(args) if args.to_bus else None,
-        echo_estimates=args.echo_estimates,
-        channel_map=dict(args.map) if args.map else None,
-        rerun_target=args.rerun,
-        warm_start=args.warm_start,
-        on_clock=lambda line: print(f"hil replay: {line}", file=sys.stderr),
-    )
+    first: list[tuple[float, int]] = []  # (wall time, frames) at the first report: the rate from there
+
+    def progress(frames: int, t_s: float | None) -> None:
+        first[:] = first or [(time.monotonic(), frames)]
+        (t0, n0), dt = first[0], time.monotonic() - first[0][0]
+        rate = (frames - n0) / dt if dt > 0 else 0.0
+        status(f"{frames:,} frames, mission time {fmt(t_s, '.0f', 'not started')} s, {rate:,.0f} frames/s")
+
+    with StatusLine("hil replay: ") as status:
+        done = replay_capture(
+            args.capture,
+            cfg,
+            truth_csv=args.truth,
+            out=args.out,
+            realtime=args.realtime,
+            speed=args.speed,
+            bus_config=bus_config_from_args(args) if args.to_bus else None,
+            echo_estimates=args.echo_estimates,
+            channel_map=dict(args.map) if args.map else None,
+            rerun_target=args.rerun,
+            warm_start=args.warm_start,
+            on_clock=lambda line: (status.clear(), print(f"hil replay: {line}", file=sys.stderr)),
+            on_progress=progress,
+        )
     for note in done.notes:
         print(f"hil replay: {note}", file=sys.stderr)
     if args.json:
@@ -113,11 +140,7 @@ def run(args: argparse.Namespace) -> int:
         )
         if done.accuracy:
             e = done.accuracy
-            print(
-                f"convergence {e['convergence_time_s']:.1f} s, ⟨σ_q⟩ {e['sigma_q']:.5f}, "
-                f"⟨σ_ω⟩ {e['sigma_w_deg_s']:.5f} deg/s, ARMSE {e['armse']:.5f}, attitude error mean "
-                f"{e['attitude_error_deg']['mean']:.3f}° RMS {e['attitude_error_deg']['rms']:.3f}°"
-            )
+            print(accuracy_line(e))
             for label, value in final_error_lines(e.get("final_errors", {})):
                 print(f"{label}: {value}")
     if done.stopped_by:

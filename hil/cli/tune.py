@@ -10,6 +10,7 @@ file that ``hil estimate --filter`` and ``hil replay --filter`` take, and a repo
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -101,7 +102,10 @@ class EvaluationBar:
             from tqdm import tqdm  # in-function, for start-up time
 
             self.bar = tqdm(
-                total=budget, unit="eval", disable=not self.shown, desc=f"hil tune ({self.objective})"
+                total=budget,
+                unit="eval",
+                disable=not self.shown or not sys.stderr.isatty(),  # no \r in a log
+                desc=f"hil tune ({self.objective})",
             )
         if done > self.done:
             self.bar.set_postfix_str(f"best {self.objective} {best:.4g}")
