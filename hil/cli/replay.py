@@ -109,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
 
     def progress(frames: int, t_s: float | None) -> None:
         first[:] = first or [(time.monotonic(), frames)]
-        (t0, n0), dt = first[0], time.monotonic() - first[0][0]
+        t0, n0 = first[0]
+        dt = time.monotonic() - t0
         rate = (frames - n0) / dt if dt > 0 else 0.0
         status(f"{frames:,} frames, mission time {fmt(t_s, '.0f', 'not started')} s, {rate:,.0f} frames/s")
 
