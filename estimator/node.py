@@ -18,7 +18,17 @@ import numpy as np
 
 from estimator.core import Estimates, Estimator, clock_line
 from estimator.rerun_log import RerunLog
-from estimator.rows import GYRO_BIAS, MAG_OFFSET, ROW, csv_columns, csv_header, csv_row_format, empty_rows
+from estimator.rows import (
+    GYRO_BIAS,
+    MAG_OFFSET,
+    ROW,
+    csv_columns,
+    csv_header,
+    csv_row_format,
+    empty_rows,
+    flag_names,
+    mode_name,
+)
 from hil.icd.codec import Codec
 from hil.icd.receiver import FrameBlock, Receiver
 from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, Kind, Mode
@@ -170,12 +180,22 @@ class CsvSink:
         self._columns = csv_columns(*augmented)
         self._file: IO[str] = open(self.path, "w", newline="", encoding="utf-8")  # noqa: SIM115
         self._file.write(csv_header(self._columns))
-        self._row_format = csv_row_format(self._columns)
+        self._row_format = csv_row_format(self._columns)[:-1]  # the text columns end the line
+        self._names: dict[tuple[float, float], str] = {}  # (mode, flags) -> their text columns
         self._last_flush = time.monotonic()
 
     def __call__(self, rows: np.ndarray) -> None:
         fmt = self._row_format
-        self._file.write("".join([fmt % tuple(row) for row in rows[:, self._columns].tolist()]))
+        names = [
+            self._names.get(key)
+            or self._names.setdefault(key, f",{mode_name(key[0])},{flag_names(key[1])}\n")
+            for key in zip(rows[:, ROW.mode].tolist(), rows[:, ROW.flags].tolist(), strict=True)
+        ]
+        self._file.write(
+            "".join(
+                [fmt % tuple(row) + n for row, n in zip(rows[:, self._columns].tolist(), names, strict=True)]
+            )
+        )
         now = time.monotonic()
         if now - self._last_flush >= 1.0:
             self._file.flush()

@@ -16,6 +16,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from hil.icd.records import Flags, Mode
+
 
 class Column(NamedTuple):
     name: str
@@ -32,7 +34,7 @@ class Sensor(IntEnum):
 
 COLUMNS: tuple[Column, ...] = (
     Column("t_s", "s", "mission time of the step (the measurement's sample time)"),
-    Column("kind", "", "the measurement: 0 gyro, 1 magnetometer (Sensor)"),
+    Column("kind", "", "the measurement the step took: 0 gyro, 1 magnetometer"),
     Column("q0", "", "attitude quaternion ORB -> body, scalar part, q0 >= 0"),
     Column("q1", "", "attitude quaternion, vector part x"),
     Column("q2", "", "attitude quaternion, vector part y"),
@@ -42,19 +44,25 @@ COLUMNS: tuple[Column, ...] = (
     Column("omega_z_rad_s", "rad/s", "absolute angular velocity in body axes, z"),
     Column("sigma_att_deg", "deg", "1-sigma attitude uncertainty, per-axis RMS (ATT_STATUS SIGMA_ATT)"),
     Column("sigma_rate_rad_s", "rad/s", "1-sigma rate uncertainty, per-axis RMS (ATT_STATUS SIGMA_RATE)"),
-    Column("p_q1", "", "covariance diagonal: attitude error vector part x (rad^2/4 for small angles)"),
-    Column("p_q2", "", "covariance diagonal: attitude error vector part y"),
-    Column("p_q3", "", "covariance diagonal: attitude error vector part z"),
+    Column(
+        "p_q1",
+        "1",
+        "covariance diagonal: attitude error, quaternion vector part x (rad^2/4 for small angles)",
+    ),
+    Column("p_q2", "1", "covariance diagonal: attitude error, quaternion vector part y"),
+    Column("p_q3", "1", "covariance diagonal: attitude error, quaternion vector part z"),
     Column("p_wx", "rad^2/s^2", "covariance diagonal: rate x"),
     Column("p_wy", "rad^2/s^2", "covariance diagonal: rate y"),
     Column("p_wz", "rad^2/s^2", "covariance diagonal: rate z"),
-    Column("nu_x", "rad/s or uT", "innovation z - h(x), x (the unit of the row's measurement)"),
+    Column(
+        "nu_x", "rad/s or uT", "innovation z - h(x), x: rad/s on gyro rows (kind 0), uT on magnetometer rows"
+    ),
     Column("nu_y", "rad/s or uT", "innovation, y"),
     Column("nu_z", "rad/s or uT", "innovation, z"),
-    Column("nis", "", "normalised innovation squared, nu' S^-1 nu"),
-    Column("logdet_s", "", "log det S of the innovation covariance (in the measurement's units)"),
-    Column("mode", "", "ATT_STATUS MODE (hil.icd.records.Mode)"),
-    Column("flags", "", "ATT_STATUS FLAGS bits (hil.icd.records.Flags)"),
+    Column("nis", "1", "normalised innovation squared, nu' S^-1 nu (chi-square, 3 dof, if consistent)"),
+    Column("logdet_s", "1", "log det S, the innovation covariance in the row's measurement units"),
+    Column("mode", "", "ATT_STATUS MODE as its number (its DBC name in mode_name)"),
+    Column("flags", "", "ATT_STATUS FLAGS as a number (its DBC bit names in flag_names)"),
     Column("hypotheses", "", "filters in the start-up bank (1 once the attitude is known)"),
 )
 # The augmented states' columns: in memory always (NaN when the filter does not estimate the
@@ -82,6 +90,12 @@ N_STUDY_COLUMNS = len(COLUMNS)
 COLUMNS += ATTITUDE_COVARIANCE_COLUMNS
 COLUMNS += tuple(c for group in AUGMENTED_COLUMNS.values() for c in group)
 ROW_FIELDS: tuple[str, ...] = tuple(c.name for c in COLUMNS)
+# estimates.csv's last two columns, text, for people reading the file: mode and flags by the
+# DBC's names (flag names joined by "|", empty for none). Not in memory: they are the same numbers.
+TEXT_COLUMNS = (
+    Column("mode_name", "", "ATT_STATUS MODE by its DBC name: INIT, CONVERGING, TRACKING, DEGRADED, FAULT"),
+    Column("flag_names", "", "ATT_STATUS FLAGS by their DBC names, joined by | (empty: none set)"),
+)
 N_ROW = len(COLUMNS)
 ROW = namedtuple("Row", ROW_FIELDS)(*range(N_ROW))
 
@@ -123,7 +137,16 @@ def csv_columns(*augmented: str) -> list[int]:
 
 
 def csv_header(columns: list[int]) -> str:
-    return ",".join(ROW_FIELDS[i] for i in columns) + "\n"
+    return ",".join([*(ROW_FIELDS[i] for i in columns), *(c.name for c in TEXT_COLUMNS)]) + "\n"
+
+
+def mode_name(mode: float) -> str:
+    return Mode(int(mode)).name if int(mode) in Mode._value2member_map_ else str(int(mode))
+
+
+def flag_names(flags: float) -> str:
+    bits = int(flags)
+    return "|".join(f.name for f in Flags if bits & f.value)  # type: ignore[misc]
 
 
 def csv_row_format(columns: list[int]) -> str:
@@ -140,8 +163,9 @@ def read_estimates(path: str | Path) -> dict[str, np.ndarray]:
     path = Path(path)
     with path.open(encoding="utf-8") as f:
         header = f.readline().strip().split(",")
+    numeric = [i for i, name in enumerate(header) if name in ROW_FIELDS]
     with warnings.catch_warnings():  # a run that made no estimate has a header only
         warnings.simplefilter("ignore", UserWarning)
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2).reshape(-1, len(header))
-    out = {name: data[:, i] for i, name in enumerate(header)}
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, usecols=numeric).reshape(-1, len(numeric))
+    out = {header[i]: data[:, j] for j, i in enumerate(numeric)}
     return {name: out.get(name, np.full(len(data), np.nan)) for name in ROW_FIELDS}

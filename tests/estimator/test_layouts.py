@@ -53,11 +53,15 @@ def test_the_engine_arrays_are_as_long_as_their_layouts():
 
 def test_rows_name_each_column_once_and_the_csv_header_is_their_names():
     assert sorted(ROW) == list(range(N_ROW)) and len(set(ROW_FIELDS)) == N_ROW
-    assert csv_header(csv_columns("gyro_bias", "mag_offset")) == ",".join(ROW_FIELDS) + "\n"
+    assert (
+        csv_header(csv_columns("gyro_bias", "mag_offset")) == ",".join(ROW_FIELDS) + ",mode_name,flag_names\n"
+    )
     assert ROW_FIELDS[ROW.nis] == "nis"
     # The study's filter writes the study's columns only, the flight filter its states' too.
     study = csv_header(csv_columns()).strip().split(",")
-    assert study[-1] == "hypotheses" and not any("bias" in c or "offset" in c for c in study)
+    assert study[-3:] == ["hypotheses", "mode_name", "flag_names"] and not any(
+        "bias" in c or "offset" in c for c in study
+    )
     mag_only = csv_header(csv_columns("mag_offset")).strip().split(",")
     assert mag_only[len(study) : len(study) + 3] == ["p_q1q2", "p_q1q3", "p_q2q3"]
     assert mag_only[len(study) + 3 :] == [ROW_FIELDS[i] for i in range(N_ROW)[MAG_OFFSET]] + [
@@ -123,3 +127,28 @@ def test_the_row_writer_puts_the_augmented_states_in_their_columns():
         11.0,
         12.0,
     ]
+
+
+def test_estimates_csv_names_mode_and_flags_as_the_dbc_does(tmp_path):
+    import cantools
+
+    from estimator.node import CsvSink
+    from estimator.rows import ROW, empty_rows, read_estimates
+    from hil.resources import DEFAULT_DBC
+
+    rows = np.zeros((3, empty_rows().shape[1]))
+    rows[:, ROW.mode] = [0, 2, 3]
+    rows[:, ROW.flags] = [0x08, 0, 0x01 | 0x02]
+    with CsvSink(tmp_path / "e.csv") as sink:
+        sink(rows)
+    lines = (tmp_path / "e.csv").read_text().splitlines()
+    named = [line.split(",")[-2:] for line in lines[1:]]
+    db = cantools.database.load_file(DEFAULT_DBC)
+    choices = {
+        int(k): str(v)
+        for k, v in db.get_message_by_name("ATT_STATUS").get_signal_by_name("MODE").choices.items()
+    }
+    assert [m for m, _ in named] == [choices[0], choices[2], choices[3]]
+    assert [f for _, f in named] == ["RESET", "", "GYRO_STALE|MAG_STALE"]
+    back = read_estimates(tmp_path / "e.csv")  # the text columns do not get in the numbers' way
+    assert back["mode"].tolist() == [0, 2, 3] and back["flags"].tolist() == [8, 0, 3]

@@ -36,4 +36,8 @@ def test_the_demo_writes_the_recorded_estimates_bit_for_bit(tmp_path):
     out = tmp_path / "demo"
     with contextlib.redirect_stdout(io.StringIO()):
         assert main(["demo", "-d", "600", "--json", "--no-rerun", "-o", str(out)]) == 0
-    assert hashlib.sha256((out / "estimates.csv").read_bytes()).hexdigest() == recorded[level]
+    # the numbers as they were recorded: without the text columns (mode_name, flag_names) at the end
+    lines = (out / "estimates.csv").read_text(encoding="utf-8").splitlines()
+    assert lines[0].endswith(",mode_name,flag_names")
+    numbers = "".join(line.rsplit(",", 2)[0] + "\n" for line in lines)
+    assert hashlib.sha256(numbers.encode()).hexdigest() == recorded[level]
