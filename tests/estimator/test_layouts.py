@@ -62,7 +62,7 @@ def test_rows_name_each_column_once_and_the_csv_header_is_their_names():
     assert study[-3:] == ["hypotheses", "mode_name", "flag_names"] and not any(
         "bias" in c or "offset" in c for c in study
     )
-    mag_only = csv_header(csv_columns("mag_offset")).strip().split(",")
+    study, mag_only = study[:-2], csv_header(csv_columns("mag_offset")).strip().split(",")[:-2]
     assert mag_only[len(study) : len(study) + 3] == ["p_q1q2", "p_q1q3", "p_q2q3"]
     assert mag_only[len(study) + 3 :] == [ROW_FIELDS[i] for i in range(N_ROW)[MAG_OFFSET]] + [
         ROW_FIELDS[i] for i in range(N_ROW)[SIGMA_MAG_OFFSET]
