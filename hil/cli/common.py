@@ -104,6 +104,40 @@ NOT_CONVERGED = "not converged"  # a figure "after convergence" of a run that ne
 NOT_ESTIMATED = "not estimated"  # a state the filter does not have
 
 
+def add_flight_arguments(p: argparse.ArgumentParser) -> None:
+    """``-f/--filter`` (default flight.toml) and ``--mission-start``, for real boards' frames."""
+    add_flight_filter_argument(p)
+    p.add_argument(
+        "--mission-start",
+        type=finite_float,
+        metavar="S",
+        help="without OBC_TIME frames: the mission time of the first sensor frame, the rest from "
+        "the bus stamps (default: the filter file's [service] mission_start_s, 0)",
+    )
+
+
+def flight_filter_from_args(args: argparse.Namespace) -> FilterConfig:
+    """The filter file given, with ``--mission-start`` applied."""
+    from hil.config.filter import load_filter  # in-function, for start-up time: numba
+
+    cfg = load_filter(args.filter)
+    if args.mission_start is None:
+        return cfg
+    return dataclasses.replace(
+        cfg, service=dataclasses.replace(cfg.service, mission_start_s=args.mission_start)
+    )
+
+
+def finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or abs(value) > 1e9:
+        raise argparse.ArgumentTypeError(f"expected a number within ±1e9, got {text!r}")
+    return value
+
+
 def final_error_lines(final: dict[str, list[float]]) -> list[tuple[str, str]]:
     """The summary's ``final_errors`` (the last estimate minus the truth, per axis) as
     (label with unit, worst axis), for the states present."""

@@ -14,8 +14,9 @@ from pathlib import Path
 from hil.cli.common import (
     StatusLine,
     add_bus_arguments,
-    add_flight_filter_argument,
+    add_flight_arguments,
     bus_config_from_args,
+    flight_filter_from_args,
     positive_float,
 )
 
@@ -23,7 +24,7 @@ from hil.cli.common import (
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("estimate", help="run the estimator service on a CAN bus", description=__doc__)
     add_bus_arguments(p)
-    add_flight_filter_argument(p)
+    add_flight_arguments(p)
     p.add_argument(
         "--rerun",
         default="file",
@@ -51,9 +52,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 
 def run(args: argparse.Namespace) -> int:
     from hil.app.service import run_service  # in-function, for start-up time: the service imports numba
-    from hil.config.filter import load_filter  # in-function, for start-up time: numba
 
-    cfg = load_filter(args.filter)
+    cfg = flight_filter_from_args(args)
     config = bus_config_from_args(args)
     with StatusLine("hil estimate: ") as status:
 

@@ -10,9 +10,10 @@ from pathlib import Path
 from hil.cli.common import (
     StatusLine,
     add_bus_arguments,
-    add_flight_filter_argument,
+    add_flight_arguments,
     bus_config_from_args,
     final_error_lines,
+    flight_filter_from_args,
     fmt,
     positive_float,
 )
@@ -33,7 +34,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         type=Path,
         help="truth CSV for error metrics (default: the one beside the capture, if there)",
     )
-    add_flight_filter_argument(p)
+    add_flight_arguments(p)
     pace = p.add_mutually_exclusive_group()
     pace.add_argument(
         "--realtime", action="store_true", help="keep the capture's timing (python-can MessageSync)"
@@ -100,11 +101,10 @@ def channel_pair(text: str) -> tuple[str, str]:
 
 def run(args: argparse.Namespace) -> int:
     from hil.app.replay import replay_capture  # in-function, for start-up time: the replay imports numba
-    from hil.config.filter import load_filter  # in-function, for start-up time: numba
 
     if (args.echo_estimates or args.map) and not args.to_bus:
         raise HilError("--echo-estimates and --map go with --to-bus")
-    cfg = load_filter(args.filter)
+    cfg = flight_filter_from_args(args)
     first: list[tuple[float, int]] = []  # (wall time, frames) at the first report: the rate from there
 
     def progress(frames: int, t_s: float | None) -> None:
