@@ -1,8 +1,11 @@
-"""The report of a tuning run: a Markdown page and its figures (PNG, drawn with matplotlib)."""
+"""The report of a tuning run: a Markdown page and its figures (PNG, drawn with matplotlib),
+with what the tuner could not tell the user by numbers alone said in words: a result on the
+edge of where its method searched, and a filter whose mean NIS lies outside its 95 % band."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +13,7 @@ from scipy import stats
 
 from estimator.metrics import errors_against_truth
 from estimator.rows import NU, ROW
-from estimator.tune import MethodResult, Objective
+from estimator.tune import SEARCH_BOX_LOG10, MethodResult, Objective
 
 # MODEL.md, "Tuning Q in the study".
 STUDY = (
@@ -18,13 +21,64 @@ STUDY = (
     ("graphical", 9.735e-11, 2.395e-10, 950.0, 6.093e-2),
     ("manual", 1.000e-10, 1.000e-10, 1000.0, 1.108),
 )
+# A result this close to a bound, in decades, is on it: Nelder–Mead stops within its xatol
+# (0.02 decades) of where it would go, and 0.05 decades is 12 % in Q.
+BOUND_TOLERANCE_DECADES = 0.05
+# The two tuned densities: (name in the filter file, symbol, unit).
+Q_PARAMETERS = (("q_att_per_s", "Qq", "1/s"), ("q_rate_per_s", "Qω", "rad²/s³"))
 
 
-def nis_consistency(rows: np.ndarray, burn_in_s: float) -> dict[str, float]:
-    """Mean NIS of the scored updates against the two-sided 95 % band of χ²(3N)/N."""
-    t = rows[:, ROW.t_s]
-    scored = (t >= t[0] + burn_in_s) & (rows[:, ROW.hypotheses] == 1)
-    nis = rows[scored, ROW.nis]
+def search_ranges(result: MethodResult) -> tuple[tuple[float, float], tuple[float, float]] | None:
+    """Where ``result``'s method looked, log10 (Qq, Qω) ranges: the grid its axes, Nelder–Mead
+    the search box; None for the manual choice, which does not search."""
+    if result.method == "grid" and result.grid_axes is not None:
+        a, b = result.grid_axes
+        return (float(a[0]), float(a[-1])), (float(b[0]), float(b[-1]))
+    if result.method == "nelder-mead":
+        return SEARCH_BOX_LOG10
+    return None
+
+
+def bound_flags(result: MethodResult, tolerance_decades: float = BOUND_TOLERANCE_DECADES) -> list[str]:
+    """A sentence for each tuned density of ``result`` that lies on (within ``tolerance_decades``
+    of) a bound of where its method searched: the data did not pin that density down, the
+    bound did."""
+    ranges = search_ranges(result)
+    if ranges is None:
+        return []
+    flags = []
+    values = (result.best.q_att_per_s, result.best.q_rate_per_s)
+    for (name, symbol, unit), (lo, hi), q in zip(Q_PARAMETERS, ranges, values, strict=True):
+        log_q = math.log10(q)
+        for side, bound in (("lower", lo), ("upper", hi)):
+            if abs(log_q - bound) > tolerance_decades:
+                continue
+            where = f"on the {side} bound of {symbol} ({name} = {q:.3g} {unit}"
+            if result.method == "grid":
+                box = SEARCH_BOX_LOG10[Q_PARAMETERS.index((name, symbol, unit))]
+                flags.append(
+                    f"grid: {where}; the grid spans 1e{lo:+.0f}…1e{hi:+.0f}): the minimum may lie beyond "
+                    f"it, where Nelder–Mead searches (1e{box[0]:+.0f}…1e{box[1]:+.0f}; --method all)"
+                )
+            else:
+                why = (
+                    "less process noise than the box allows: the filter's model is as good as the data can tell"
+                    if side == "lower"
+                    else "more process noise than the box allows: look for an unmodelled effect or too small an R"
+                )
+                flags.append(
+                    f"{result.method}: {where}; the search box spans 1e{lo:+.0f}…1e{hi:+.0f}, fixed in "
+                    f"estimator.tune.SEARCH_BOX_LOG10): the data ask for {why}"
+                )
+    return flags
+
+
+def nis_consistency(rows: np.ndarray | Sequence[np.ndarray], burn_in_s: float) -> dict[str, float]:
+    """Mean NIS of the scored updates (after ``burn_in_s`` of each recording, once the bank has
+    chosen; pooled over the recordings when given several row arrays) against the two-sided
+    95 % band of χ²(3N)/N."""
+    parts = [rows] if isinstance(rows, np.ndarray) else list(rows)
+    nis = np.concatenate([np.empty(0)] + [_scored(r, burn_in_s)[:, ROW.nis] for r in parts])
     n = len(nis)
     lo, hi = (stats.chi2.ppf([0.025, 0.975], 3 * n) / n) if n else (math.nan, math.nan)
     return {
@@ -33,6 +87,38 @@ def nis_consistency(rows: np.ndarray, burn_in_s: float) -> dict[str, float]:
         "band_lo": float(lo),
         "band_hi": float(hi),
     }
+
+
+def _scored(rows: np.ndarray, burn_in_s: float) -> np.ndarray:
+    if not len(rows):
+        return rows
+    t = rows[:, ROW.t_s]
+    return rows[(t >= t[0] + burn_in_s) & (rows[:, ROW.hypotheses] == 1)]
+
+
+def nis_flag(c: dict[str, float]) -> str | None:
+    """A sentence when the mean NIS of :func:`nis_consistency` lies outside its 95 % band (or
+    no update was scored); None inside it."""
+    if not c["updates"]:
+        return "no update scored after the burn-in: the NIS is not known (a shorter --burn-in?)"
+    mean, lo, hi = c["nis_mean"], c["band_lo"], c["band_hi"]
+    band = f"its 95 % band [{lo:.3f}, {hi:.3f}] over {c['updates']} updates"
+    if mean > hi:
+        return f"mean NIS {mean:.3f} above {band}: the filter is overconfident (its S too small)"
+    if mean < lo:
+        return f"mean NIS {mean:.3f} below {band}: the filter is underconfident (its S too large)"
+    return None
+
+
+def method_flags(result: MethodResult, burn_in_s: float) -> list[str]:
+    """What the report flags of one method's result: bounds reached and an inconsistent NIS."""
+    nis = nis_flag(nis_consistency(result.best.rows, burn_in_s))
+    return bound_flags(result) + ([f"{result.method}: {nis}"] if nis else [])
+
+
+def figure(value: float | None, fmt: str, missing: str) -> str:
+    """``value`` formatted, or the words ``missing`` where it is not known (NaN, None, inf)."""
+    return missing if value is None or not math.isfinite(value) else format(value, fmt)
 
 
 def innovation_autocorrelation(rows: np.ndarray, burn_in_s: float, kind: int, lags: int = 20) -> np.ndarray:
@@ -55,6 +141,130 @@ def _plt():
     return plt
 
 
+def grid_excess(values: np.ndarray, objective: str) -> tuple[np.ndarray, str]:
+    """The objective over the grid above its minimum, what the heat map colours, and its label:
+    ARMSE in per cent of the minimum (ARMSE is nearly flat in Q), NLL in nats per update (it
+    can be negative). NaN where the objective has no value (1e300, a diverged filter)."""
+    v = np.where(values < 1e299, values, np.nan)
+    if not np.isfinite(v).any():
+        return v, "no value"
+    best = np.nanmin(v)
+    if objective == "armse":
+        return 100.0 * (v / best - 1.0), "ARMSE above the grid's minimum, % (log scale)"
+    return v - best, "NLL above the grid's minimum, per update (log scale)"
+
+
+def nelder_mead_track(nm: MethodResult, results: list[MethodResult]) -> np.ndarray:
+    """Nelder–Mead's points in order, (log10 Qq, log10 Qω) rows, from its start: after the grid
+    it starts from the grid's best point (estimator.tune.refine_from_grid), evaluated already
+    and so not in its path."""
+    path = np.array([p[:2] for p in nm.path]).reshape(-1, 2)
+    grid = next((r for r in results if r.method == "grid"), None)
+    if grid is None:
+        return path
+    start = np.array([[math.log10(grid.best.q_att_per_s), math.log10(grid.best.q_rate_per_s)]])
+    return np.concatenate([start, path])
+
+
+def draw_heatmap(plt, grid: MethodResult, results: list[MethodResult], objective: str):
+    """The objective over the grid (above its minimum, log colour scale), the grid's minimum,
+    each method's result and the Nelder–Mead path, in axes that hold all of them."""
+    from matplotlib.colors import LogNorm
+
+    assert grid.grid is not None and grid.grid_axes is not None
+    log_qq, log_qw = grid.grid_axes
+    excess, label = grid_excess(grid.grid, objective)
+    fig, ax = plt.subplots(figsize=(7.2, 6.4))
+    ax.set_facecolor("0.92")
+    cmap = plt.get_cmap("viridis").with_extremes(bad="0.55")
+    positive = excess[np.isfinite(excess) & (excess > 0)]
+    if len(positive):
+        vmax = float(positive.max())
+        vmin = max(float(positive.min()), vmax * 1e-4)
+        shown = np.where(np.isfinite(excess), np.maximum(excess, vmin), np.nan)
+        mesh = ax.pcolormesh(log_qw, log_qq, shown, shading="nearest", cmap=cmap, norm=LogNorm(vmin, vmax))
+        fig.colorbar(mesh, ax=ax, label=label, shrink=0.85)
+    else:  # flat, or nothing finite: one colour
+        ax.pcolormesh(
+            log_qw, log_qq, np.where(np.isfinite(excess), 0.0, np.nan), shading="nearest", cmap=cmap
+        )
+    (lo_q, hi_q), (lo_w, hi_w) = SEARCH_BOX_LOG10
+    ax.add_patch(
+        plt.Rectangle(
+            (lo_w, lo_q),
+            hi_w - lo_w,
+            hi_q - lo_q,
+            fill=False,
+            ls="--",
+            lw=1.0,
+            ec="0.25",
+            label="search box (Nelder–Mead's bounds)",
+        )
+    )
+    points = [(x, y) for x in (log_qw[0], log_qw[-1]) for y in (log_qq[0], log_qq[-1])]
+    marker = {
+        "grid": ("*", 16, "grid minimum"),
+        "nelder-mead": ("s", 9, "Nelder–Mead end"),
+        "manual": ("D", 8, "manual"),
+    }
+    for r in results:
+        if r.method == "nelder-mead" and r.path:
+            path, nm_path = nelder_mead_track(r, results), r.path
+            ax.plot(
+                path[:, 1],
+                path[:, 0],
+                "-o",
+                color="tab:red",
+                lw=1.2,
+                ms=4,
+                mec="white",
+                mew=0.6,
+                label=f"Nelder–Mead path ({len(nm_path)} evaluations)",
+                zorder=3,
+            )
+            ax.plot(
+                path[0, 1],
+                path[0, 0],
+                "^",
+                color="tab:red",
+                ms=8,
+                mec="white",
+                mew=1.0,
+                zorder=6,
+                label="Nelder–Mead start",
+            )
+            ax.annotate(
+                "start",
+                (path[0, 1], path[0, 0]),
+                xytext=(8, 8),
+                textcoords="offset points",
+                color="tab:red",
+                fontweight="bold",
+            )
+            points += [(float(x), float(y)) for y, x in path[:, :2]]
+        x, y = math.log10(r.best.q_rate_per_s), math.log10(r.best.q_att_per_s)
+        shape, size, name = marker.get(r.method, ("o", 8, r.method))
+        face = "tab:red" if r.method == "nelder-mead" else "white"
+        ax.plot(x, y, shape, ms=size, mfc=face, mec="black", mew=1.0, label=name, zorder=5)
+        if r.method == "nelder-mead":
+            ax.annotate(
+                "end", (x, y), xytext=(8, -14), textcoords="offset points", color="tab:red", fontweight="bold"
+            )
+        points.append((x, y))
+    xs, ys = zip(*points, strict=True)
+    half_w = (log_qw[1] - log_qw[0]) / 2 if len(log_qw) > 1 else 0.5
+    half_q = (log_qq[1] - log_qq[0]) / 2 if len(log_qq) > 1 else 0.5
+    ax.set_xlim(min(xs) - half_w - 0.3, max(xs) + half_w + 0.3)
+    ax.set_ylim(min(ys) - half_q - 0.3, max(ys) + half_q + 0.3)
+    ax.set_xlabel("log10 Qω (q_rate_per_s, rad²/s³)")
+    ax.set_ylabel("log10 Qq (q_att_per_s, 1/s)")
+    no_value = " (grey: no value)" if np.isnan(excess).any() else ""
+    ax.set_title(f"{objective} over the {len(log_qq)} × {len(log_qw)} grid{no_value}")
+    fig.legend(loc="lower center", ncol=3, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.09, 1, 1))
+    return fig
+
+
 def write_report(out: Path, objective: Objective, results: list[MethodResult], summary: dict) -> None:
     plt = _plt()
     name = objective.name
@@ -64,15 +274,27 @@ def write_report(out: Path, objective: Objective, results: list[MethodResult], s
         f"Captures: {', '.join(summary['captures'])}. Filter: {summary['filter']}. "
         f"{summary['evaluations']} evaluations in {summary['wall_time_s']:.1f} s.",
         "",
-        "| method | Qq | Qω | convergence time, s | ARMSE | NLL per update |",
-        "|---|---|---|---|---|---|",
+        "| method | Qq | Qω | convergence time, s | ARMSE | NLL per update | mean NIS (95 % band) |",
+        "|---|---|---|---|---|---|---|",
     ]
+    flags: list[str] = []
     for r in results:
         b = r.best
-        lines.append(
-            f"| {r.method} | {b.q_att_per_s:.3e} | {b.q_rate_per_s:.3e} | {b.convergence_time_s:.1f} | "
-            f"{b.armse:.4g} | {b.nll:.4g} |"
+        c = nis_consistency(b.rows, objective.burn_in_s)
+        never = "no truth" if not math.isfinite(b.armse) else "never"
+        nis = (
+            f"{c['nis_mean']:.3f} ({c['band_lo']:.3f}…{c['band_hi']:.3f})" if c["updates"] else "none scored"
         )
+        lines.append(
+            f"| {r.method} | {b.q_att_per_s:.3e} | {b.q_rate_per_s:.3e} | "
+            f"{figure(b.convergence_time_s, '.1f', never)} | {figure(b.armse, '.4g', 'no truth')} | "
+            f"{figure(b.nll, '.4g', 'none scored')} | {nis} |"
+        )
+        flags += method_flags(r, objective.burn_in_s)
+    if flags:
+        lines += ["", "**Flags:**", ""] + [f"- {f}" for f in flags]
+    else:
+        lines += ["", "No result on a search bound; every mean NIS inside its 95 % band."]
     lines += [
         "",
         "The study's own (MODEL.md; its scenario and filter, not this run's):",
@@ -83,27 +305,7 @@ def write_report(out: Path, objective: Objective, results: list[MethodResult], s
     lines += [f"| {m} | {q:.3e} | {w:.3e} | {c:.0f} | {a:.4g} |" for m, q, w, c, a in STUDY]
     grid = next((r for r in results if r.grid is not None), None)
     if grid is not None and grid.grid_axes is not None:
-        fig, ax = plt.subplots(figsize=(6.4, 5.2))
-        a, b = grid.grid_axes
-        values = np.log10(np.maximum(grid.grid, 1e-300)) if name == "armse" else grid.grid
-        mesh = ax.pcolormesh(b, a, values, shading="nearest", cmap="viridis")
-        fig.colorbar(mesh, ax=ax, label="log10 ARMSE" if name == "armse" else "NLL per update")
-        for r in results:
-            if r.method == "nelder-mead":
-                path = np.array(r.path)
-                ax.plot(path[:, 1], path[:, 0], "w.-", lw=0.8, ms=3, label="Nelder–Mead path")
-            ax.plot(
-                math.log10(r.best.q_rate_per_s),
-                math.log10(r.best.q_att_per_s),
-                "o",
-                ms=8,
-                label=f"{r.method}",
-            )
-        ax.set_xlabel("log10 Qω (rad²/s³)")
-        ax.set_ylabel("log10 Qq (1/s)")
-        ax.set_title(f"{name} over the grid")
-        ax.legend(fontsize=8, loc="upper left")
-        fig.tight_layout()
+        fig = draw_heatmap(plt, grid, results, name)
         fig.savefig(out / "heatmap.png", dpi=110)
         plt.close(fig)
         lines += ["", f"![{name} over the grid, with the Nelder–Mead path](heatmap.png)"]
@@ -126,11 +328,15 @@ def write_report(out: Path, objective: Objective, results: list[MethodResult], s
     if name == "nll":
         best = min(results, key=lambda r: r.best.nll)
         rows = best.best.rows[0]
-        c = nis_consistency(rows, objective.burn_in_s)
+        c = nis_consistency(best.best.rows, objective.burn_in_s)
+        verdict = nis_flag(c) or (
+            f"mean NIS {c['nis_mean']:.3f} over {c['updates']} updates, inside its 95 % band "
+            f"[{c['band_lo']:.3f}, {c['band_hi']:.3f}]"
+        )
         lines += [
             "",
-            f"Consistency of the {best.method} result: mean NIS {c['nis_mean']:.3f} over {c['updates']} "
-            f"updates (3 per update expected; the 95 % band of χ²(3N)/N is [{c['band_lo']:.3f}, {c['band_hi']:.3f}]).",
+            f"Consistency of the {best.method} result (3 per update expected; the band that of "
+            f"χ²(3N)/N): {verdict}.",
         ]
         fig, ax = plt.subplots(figsize=(7, 3.6))
         for kind, label in ((0, "gyro"), (1, "magnetometer")):

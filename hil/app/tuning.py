@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from estimator import tune
-from estimator.tune_report import write_report
+from estimator.tune_report import method_flags, nis_consistency, write_report
 from hil.config.filter import load_filter
 from hil.config.schema import read_toml
 from hil.errors import HilError
@@ -95,14 +95,14 @@ def tune_captures(
         "wall_time_s": round(time.monotonic() - started, 2),
         "evaluations": len(scored.evaluations),
         "winner": winner.method,
-        "methods": [_method_row(r) for r in results],
+        "methods": [_method_row(r, burn_in_s) for r in results],
     }
     (out / "tune.json").write_text(jsonout.dumps(summary) + "\n", encoding="utf-8")
     write_report(out, scored, results, summary)
     return Tuning(summary, out)
 
 
-def _method_row(r: tune.MethodResult) -> dict[str, object]:
+def _method_row(r: tune.MethodResult, burn_in_s: float) -> dict[str, object]:
     b = r.best
     return {
         "method": r.method,
@@ -112,4 +112,7 @@ def _method_row(r: tune.MethodResult) -> dict[str, object]:
         "nll": b.nll,
         "convergence_time_s": b.convergence_time_s,
         "evaluations": len(r.path),
+        "nis": nis_consistency(b.rows, burn_in_s),
+        # On a search bound, a mean NIS outside its band: sentences (estimator.tune_report).
+        "flags": method_flags(r, burn_in_s),
     }

@@ -10,6 +10,7 @@ file that ``hil estimate --filter`` and ``hil replay --filter`` take, and a repo
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -107,15 +108,31 @@ class EvaluationBar:
 
 
 def format_table(summary: dict) -> str:
+    """The methods' results, words where a figure is not known, then what the report flags."""
     lines = [
         f"hil tune: {summary['objective']} over {len(summary['captures'])} capture(s), "
         f"{summary['evaluations']} evaluations in {summary['wall_time_s']:.1f} s",
-        f"{'method':<12} {'Qq':>10} {'Qω':>10} {'conv., s':>9} {'ARMSE':>10} {'NLL':>10}",
+        f"{'method':<12} {'Qq':>10} {'Qω':>10} {'conv., s':>9} {'ARMSE':>10} {'NLL':>11} {'mean NIS':>9}",
     ]
+    flags = []
     for m in summary["methods"]:
+        no_truth = not _known(m["armse"])
+        nis = m.get("nis", {})
         lines.append(
             f"{m['method']:<12} {m['q_att_per_s']:>10.3e} {m['q_rate_per_s']:>10.3e} "
-            f"{m['convergence_time_s']:>9.1f} {m['armse']:>10.4g} {m['nll']:>10.4g}"
+            f"{_figure(m['convergence_time_s'], '9.1f', 'no truth' if no_truth else 'never'):>9} "
+            f"{_figure(m['armse'], '10.4g', 'no truth'):>10} {_figure(m['nll'], '11.4g', 'none scored'):>11} "
+            f"{_figure(nis.get('nis_mean'), '9.3f', 'none'):>9}"
         )
+        flags += m.get("flags", [])
+    lines += [f"flag: {f}" for f in flags]
     lines.append(f"written: the {summary['winner']} result")
     return "\n".join(lines)
+
+
+def _known(value: float | None) -> bool:
+    return value is not None and math.isfinite(value)
+
+
+def _figure(value: float | None, fmt: str, missing: str) -> str:
+    return format(value, fmt) if _known(value) else missing

@@ -1,6 +1,7 @@
 """The tuner on simulated captures, through the command line as a user runs it."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -216,3 +217,81 @@ def test_the_tuner_tunes_the_flight_filter_s_q_and_keeps_its_states(capture, tmp
     assert (cfg.noise.q_att_per_s, cfg.noise.q_rate_per_s) == (best["q_att_per_s"], best["q_rate_per_s"])
     assert cfg.estimate.gyro_bias and cfg.estimate.mag_offset
     assert cfg.noise.q_mag_offset_per_s == load_filter(FLIGHT_FILTER).noise.q_mag_offset_per_s
+
+
+# ----------------------------------------------------------------------------- the report's flags
+
+
+def result_at(method, q_att, q_rate, *, grid_log10=(-14.0, -6.0)):
+    """A method's result at (Qq, Qω) with no rows, as the report's flags take it."""
+    from estimator.tune import Evaluation, MethodResult
+
+    best = Evaluation(q_att, q_rate, math.nan, 0.0, math.nan, rows=())
+    if method != "grid":
+        return MethodResult(method, best, [])
+    axes = (np.linspace(*grid_log10, 5), np.linspace(*grid_log10, 5))
+    return MethodResult(method, best, [], np.zeros((5, 5)), axes)
+
+
+def test_a_result_on_the_search_box_s_lower_bound_is_flagged_naming_the_parameter():
+    from estimator.tune_report import bound_flags
+
+    (flag,) = bound_flags(result_at("nelder-mead", 1e-10, 1e-16))
+    assert "lower bound of Qω" in flag and "q_rate_per_s = 1e-16" in flag and "1e-16…1e-4" in flag
+
+
+def test_a_result_within_the_tolerance_of_the_upper_bound_is_flagged_and_one_inside_it_is_not():
+    from estimator.tune_report import BOUND_TOLERANCE_DECADES, bound_flags
+
+    near = 10 ** (-4.0 - 0.9 * BOUND_TOLERANCE_DECADES)
+    inside = 10 ** (-4.0 - 1.1 * BOUND_TOLERANCE_DECADES)
+    (flag,) = bound_flags(result_at("nelder-mead", near, 1e-10))
+    assert "upper bound of Qq" in flag and "q_att_per_s" in flag
+    assert bound_flags(result_at("nelder-mead", inside, 1e-10)) == []
+    assert bound_flags(result_at("nelder-mead", 1e-10, 1e-10)) == []
+
+
+def test_the_grid_s_bounds_are_its_own_edges_and_the_manual_choice_has_none():
+    from estimator.tune_report import bound_flags
+
+    flags = bound_flags(result_at("grid", 1e-14, 1e-6))
+    assert len(flags) == 2
+    assert "lower bound of Qq" in flags[0] and "upper bound of Qω" in flags[1]
+    assert all("the grid spans 1e-14…1e-6" in f for f in flags)
+    assert bound_flags(result_at("grid", 1e-10, 1e-8)) == []
+    assert bound_flags(result_at("manual", 1e-16, 1e-4)) == []
+
+
+def nis_rows(nis_values):
+    """Estimate rows after the bank has chosen, 0.1 s apart, with these NIS."""
+    from estimator.rows import N_ROW, ROW
+
+    rows = np.zeros((len(nis_values), N_ROW))
+    rows[:, ROW.t_s] = 0.1 * np.arange(len(nis_values))
+    rows[:, ROW.hypotheses] = 1
+    rows[:, ROW.nis] = nis_values
+    return rows
+
+
+def test_a_mean_nis_inside_its_band_is_not_flagged_and_one_outside_is_said_above_or_below():
+    from estimator.tune_report import nis_consistency, nis_flag
+
+    chi2_3 = np.random.default_rng(7).chisquare(3, 4000)
+    chi2_3 *= 3.0 / chi2_3.mean()  # the mean expected, exactly
+    consistent = nis_consistency(nis_rows(chi2_3), burn_in_s=0.0)
+    assert consistent["band_lo"] < consistent["nis_mean"] < consistent["band_hi"]
+    assert nis_flag(consistent) is None
+    above = nis_flag(nis_consistency(nis_rows(1.2 * chi2_3), burn_in_s=0.0))
+    below = nis_flag(nis_consistency(nis_rows(0.8 * chi2_3), burn_in_s=0.0))
+    assert above.startswith("mean NIS 3.600") and "above its 95 % band [2.9" in above
+    assert below.startswith("mean NIS 2.400") and "below its 95 % band" in below
+
+
+def test_the_nis_is_scored_after_the_burn_in_only_and_none_scored_is_said_in_words():
+    from estimator.tune_report import nis_consistency, nis_flag
+
+    rows = nis_rows(np.r_[np.full(100, 50.0), np.full(900, 3.0)])  # the first 10 s far off
+    assert nis_consistency(rows, burn_in_s=10.0)["nis_mean"] == 3.0
+    assert nis_flag(nis_consistency(rows, burn_in_s=10.0)) is None
+    flag = nis_flag(nis_consistency(rows, burn_in_s=1000.0))
+    assert "no update scored" in flag and "nan" not in flag
