@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from estimator.summary_figure import write_summary_png
 from hil.app.pipeline import run_in_process, warm_start_from_truth, write_summary
 from hil.app.shutdown import StopRequested
 from hil.config.filter import FilterConfig
@@ -33,7 +34,7 @@ def demo(
     on_progress: Callable[[float], None] | None = None,
 ) -> Demo:
     """Run ``sc`` in process into the run folder ``out`` (default ``runs/demo-<date>-<time>``)
-    and write its summary. ``warm_start``: the filter starts 10° and 0.05 deg/s from the truth
+    and write its summary (summary.json, summary.png). ``warm_start``: the filter starts 10° and 0.05 deg/s from the truth
     instead of from the measurements; ``rerun``: write run.rrd. A signal stops the run at an
     instant with every file complete."""
     out = out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
@@ -49,4 +50,6 @@ def demo(
             on_progress=on_progress,
         )
     summary = write_summary(result, sc, cfg, "warm" if warm else "cold")
+    title = f"hil demo {Path(sc.source).name} ({Path(cfg.source).name}, {'warm' if warm else 'cold'} start)"
+    write_summary_png(out / "summary.png", result.rows, result.truth, title)
     return Demo(summary, out, result.emulation.mission_time_s, stop.signal_name if stop.requested else None)

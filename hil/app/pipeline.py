@@ -69,6 +69,7 @@ class RunResult:
     monitor: BusMonitor
     rows: np.ndarray
     extra: dict[str, object] = field(default_factory=dict)
+    truth: dict[str, np.ndarray] | None = None  # the truth file as read back (hil.io.truth_file)
 
 
 def warm_start_near(
@@ -157,8 +158,9 @@ def run_in_process(
         emulation.recorded = recorder.count
         truth_writer.close()  # complete before it is read back
         rows = collector.array()
-        acc = evaluate(rows, read_truth(files.truth), rerun) if len(rows) else None
-        return RunResult(files, emulation, acc, node.stats(), monitor, rows)
+        truth = read_truth(files.truth) if len(rows) else None
+        acc = evaluate(rows, truth, rerun) if len(rows) else None
+        return RunResult(files, emulation, acc, node.stats(), monitor, rows, truth=truth)
 
 
 def write_summary(result: RunResult, sc: Scenario, cfg: FilterConfig, regime: str) -> dict[str, object]:

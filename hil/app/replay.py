@@ -16,6 +16,7 @@ from estimator.core import Estimator, WarmStart
 from estimator.evaluate import evaluate
 from estimator.node import CsvSink, EstimatorNode, RowCollector
 from estimator.rerun_log import open_rerun
+from estimator.summary_figure import write_summary_png
 from hil.app.pipeline import warm_start_near
 from hil.app.shutdown import StopRequested
 from hil.config.filter import FilterConfig
@@ -88,7 +89,7 @@ def replay_capture(
     warm_start: bool = False,
 ) -> Replay:
     """The estimator over ``capture`` into ``out`` (default ``CAPTURE-stem.replay/`` beside it):
-    estimates.csv, run.rrd (by default) and summary.json.
+    estimates.csv, run.rrd (by default), summary.json and summary.png.
 
     ``truth_csv``: the truth for metrics (default: the one beside the capture, if there);
     ``realtime``/``speed``: keep the capture's timing, or X times it; ``bus_config``: also
@@ -128,9 +129,16 @@ def replay_capture(
         "filter": cfg.source,
         **(acc.as_dict() if acc else {}),
         "bus": node.stats(),
-        "files": {"estimates": str(out / "estimates.csv"), "rrd": str(out / "run.rrd") if rerun else None},
+        "files": {
+            "estimates": str(out / "estimates.csv"),
+            "rrd": str(out / "run.rrd") if rerun else None,
+            "summary_png": str(out / "summary.png"),
+        },
     }
     (out / "summary.json").write_text(jsonout.dumps(summary) + "\n", encoding="utf-8")
+    write_summary_png(
+        out / "summary.png", rows, truth, f"hil replay {capture.name} ({Path(cfg.source).name})"
+    )
     return Replay(
         summary,
         frames,

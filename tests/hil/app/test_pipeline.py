@@ -83,6 +83,36 @@ def test_replaying_the_capture_gives_the_live_estimates(live, tmp_path, capsys):
     assert len(replayed["t_s"]) == len(original["t_s"]) > 3000
     for name in ROW_FIELDS:
         np.testing.assert_array_equal(replayed[name], original[name], err_msg=name)
+    assert_a_summary_png(out / "summary.png")
+    assert json.loads((out / "summary.json").read_text())["files"]["summary_png"] == str(out / "summary.png")
+
+
+def assert_a_summary_png(path):
+    """A PNG, of the figure's width at 90 dpi and at least three panels' height, neither empty
+    nor bloated."""
+    from PIL import Image
+
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    assert 20_000 < len(data) < 1_000_000
+    with Image.open(path) as image:
+        image.verify()
+        assert image.size[0] == 900 and image.size[1] > 600
+
+
+def test_a_replay_without_the_truth_draws_its_summary_png_too(live, tmp_path):
+    alone = tmp_path / "alone" / "capture.log"  # no truth file beside it
+    alone.parent.mkdir()
+    alone.write_bytes(live.files.capture.read_bytes())
+    out = tmp_path / "r"
+    assert main(["replay", str(alone), "--out", str(out), "--rerun", "none"]) == 0
+    assert json.loads((out / "summary.json").read_text())["truth"] is None
+    assert_a_summary_png(out / "summary.png")
+
+
+def test_the_demo_draws_its_summary_png(tmp_path, capsys):
+    assert main(["demo", "-d", "60", "--no-rerun", "-o", str(tmp_path / "demo")]) == 0
+    assert_a_summary_png(tmp_path / "demo" / "summary.png")
 
 
 def test_the_rrd_verifies_and_holds_the_expected_entities(live):
