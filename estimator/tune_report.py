@@ -170,6 +170,7 @@ def draw_heatmap(plt, grid: MethodResult, results: list[MethodResult], objective
     """The objective over the grid (above its minimum, log colour scale), the grid's minimum,
     each method's result and the Nelder–Mead path, in axes that hold all of them."""
     from matplotlib.colors import LogNorm
+    from matplotlib.ticker import FuncFormatter
 
     assert grid.grid is not None and grid.grid_axes is not None
     log_qq, log_qw = grid.grid_axes
@@ -180,10 +181,15 @@ def draw_heatmap(plt, grid: MethodResult, results: list[MethodResult], objective
     positive = excess[np.isfinite(excess) & (excess > 0)]
     if len(positive):
         vmax = float(positive.max())
-        vmin = max(float(positive.min()), vmax * 1e-4)
+        # Half the runner-up's excess at the foot of the scale, so that the minimum's own cell
+        # (excess 0, clipped to it) is darker than every other; at most four decades shown.
+        vmin = max(float(positive.min()) / 2, vmax * 1e-4)
         shown = np.where(np.isfinite(excess), np.maximum(excess, vmin), np.nan)
         mesh = ax.pcolormesh(log_qw, log_qq, shown, shading="nearest", cmap=cmap, norm=LogNorm(vmin, vmax))
-        fig.colorbar(mesh, ax=ax, label=label, shrink=0.85)
+        bar = fig.colorbar(mesh, ax=ax, label=label, shrink=0.85)
+        if vmax / vmin < 30:  # too few decades for labelled powers of ten: plain numbers
+            bar.ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
+            bar.ax.yaxis.set_minor_formatter(FuncFormatter(lambda v, _: f"{v:.2g}"))
     else:  # flat, or nothing finite: one colour
         ax.pcolormesh(
             log_qw, log_qq, np.where(np.isfinite(excess), 0.0, np.nan), shading="nearest", cmap=cmap
