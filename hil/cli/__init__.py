@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from importlib import metadata
 
 from hil.cli import accuracy, bench, convert, demo, emulate, estimate, faults, monitor, replay, tune
-from hil.cli.common import HelpFormatter
+from hil.cli.common import HelpFormatter, SubcommandParser
 from hil.errors import HilError
 
 EXIT_STATUSES = """exit status:
@@ -40,9 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
         dest="command",
         required=True,
         metavar="COMMAND",
-        parser_class=functools.partial(
-            argparse.ArgumentParser, formatter_class=HelpFormatter, epilog=EXIT_STATUSES
-        ),
+        parser_class=functools.partial(SubcommandParser, formatter_class=HelpFormatter, epilog=EXIT_STATUSES),
     )
     for module in SUBCOMMANDS:
         module.add_subparser(sub)

@@ -26,11 +26,50 @@ if TYPE_CHECKING:
     from hil.config.scenario import Scenario
 
 
+class SubcommandParser(argparse.ArgumentParser):
+    """A subcommand's parser whose costly arguments are added only when it is used: python-can's
+    bus arguments import python-can (about 1 s with its MF4 reader), which ``hil --help`` and
+    every other subcommand need not pay."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._deferred: list[Callable[[argparse.ArgumentParser], None]] = []
+
+    def defer(self, add: Callable[[argparse.ArgumentParser], None]) -> None:
+        self._deferred.append(add)
+
+    def complete(self) -> SubcommandParser:
+        """Add the deferred arguments now (before parsing or printing help)."""
+        while self._deferred:
+            self._deferred.pop(0)(self)
+        return self
+
+    def parse_known_args(self, *args: Any, **kwargs: Any) -> Any:
+        return self.complete()._parse_known(*args, **kwargs)
+
+    def _parse_known(self, *args: Any, **kwargs: Any) -> Any:
+        return super().parse_known_args(*args, **kwargs)
+
+    def format_help(self) -> str:
+        return super(SubcommandParser, self.complete()).format_help()
+
+    def format_usage(self) -> str:
+        return super(SubcommandParser, self.complete()).format_usage()
+
+
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     """python-can's own bus arguments (``can.cli``: -i, -c, -b, --fd, --data-bitrate, --timing,
     --bus-kwargs), and ``--can-filter`` for python-can's ``--filter`` (our ``-f`` is the filter
-    file). Unset, each falls back to python-can's CAN_INTERFACE, CAN_CHANNEL and config file."""
-    import can.cli  # in-function, for start-up time: python-can imports its interfaces' registry
+    file). Unset, each falls back to python-can's CAN_INTERFACE, CAN_CHANNEL and config file.
+    On a :class:`SubcommandParser`, added when that subcommand is used."""
+    if isinstance(p, SubcommandParser):
+        p.defer(_add_bus_arguments)
+    else:
+        _add_bus_arguments(p)
+
+
+def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
+    import can.cli  # in-function, for start-up time: python-can imports every reader, asammdf too
 
     title = "CAN bus (python-can's arguments; defaults: CAN_INTERFACE, CAN_CHANNEL, ~/.canrc)"
     can.cli.add_bus_arguments(p, filter_arg=False, group_title=title)

@@ -15,7 +15,7 @@ from hil.cli import SUBCOMMANDS, build_parser, main
 def _subparsers() -> dict[str, argparse.ArgumentParser]:
     parser = build_parser()
     (sub,) = (a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    return dict(sub.choices)
+    return {name: p.complete() for name, p in sub.choices.items()}
 
 
 def _options_without_default(p: argparse.ArgumentParser) -> list[str]:
@@ -88,3 +88,12 @@ def test_version(capsys):
     assert exc.value.code == 0
     out = capsys.readouterr().out
     assert out.startswith("hil ") and f"python-can {can.__version__}" in out
+
+
+def test_the_top_level_help_does_not_import_python_can():
+    import subprocess
+    import sys
+
+    code = "import sys; from hil.cli import build_parser; build_parser().format_help(); print('can' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
