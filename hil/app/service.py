@@ -21,6 +21,7 @@ import can
 from estimator.core import Estimator
 from estimator.node import CsvSink, EstimatorNode, LastRow, status_text
 from estimator.rerun_log import open_rerun
+from hil.app.replay import sensor_notes
 from hil.app.shutdown import StopRequested
 from hil.config.filter import FilterConfig
 from hil.icd.codec import Codec
@@ -29,6 +30,7 @@ from hil.io.bus import ReopeningBus, SafeWriter, check_record_path
 from hil.io.folders import ensure_folder
 
 STATUS_PERIOD_S = 0.25
+SENSOR_NOTE_AFTER_S = 10.0  # then say once if a sensor has sent nothing (a board off, a wrong bus)
 
 
 @dataclass(frozen=True)
@@ -94,10 +96,15 @@ def run_service(
         def done() -> bool:
             return stop.requested or (duration_s is not None and time.monotonic() - started >= duration_s)
 
-        next_status = started
+        next_status, sensors_said = started, False
         while not done():
             live.check(done)  # a bus that failed is reopened (said once), not idled on
             time.sleep(0.05)
+            if not sensors_said and time.monotonic() - started >= SENSOR_NOTE_AFTER_S:
+                got = node.receiver.stats.accepted_by_frame
+                for note in sensor_notes(got.get("GYRO_RATE", 0), got.get("MAG_FIELD", 0)):
+                    say(f"after {SENSOR_NOTE_AFTER_S:g} s, {note}")
+                sensors_said = True
             if on_status is not None and time.monotonic() >= next_status:
                 on_status(status_text(node.receiver.stats.as_dict(), last.row))
                 next_status += STATUS_PERIOD_S
