@@ -18,6 +18,7 @@ from typing import Any
 import can
 
 from hil.errors import BusError
+from hil.io.mf4 import load_asammdf
 
 # What python-can both writes and reads here. MF4 (asammdf, python-can's mf4 extra) is
 # written whole when its writer stops: a recording killed by SIGKILL leaves no MF4 at all.
@@ -79,6 +80,8 @@ class SafeWriter(can.Listener):
     """
 
     def __init__(self, path: str | Path, flush_interval_s: float = 1.0) -> None:
+        if Path(path).suffix.lower() == ".mf4":
+            load_asammdf()
         self.writer = can.Logger(str(path))
         self.file = getattr(self.writer, "file", None)
         self._stopped = False

@@ -25,6 +25,7 @@ from can.io import blf
 
 from hil.errors import HilError
 from hil.icd.receiver import FrameBlock, frames_to_block
+from hil.io.mf4 import load_asammdf
 from hil.io.textio import read_line  # its bound serves text captures too: candump's longest line is ~170
 
 BLOCK_FRAMES = 4096  # big enough to make the per-call cost vanish, small enough to stay in cache
@@ -122,6 +123,7 @@ def _mf4_reader(path: Path) -> can.MF4Reader:
     capture asammdf has closed), and so is the file python-can's reader had opened.
     """
     try:
+        load_asammdf()
         return can.MF4Reader(str(path))
     except Exception as exc:
         tb = exc.__traceback__

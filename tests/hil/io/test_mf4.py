@@ -3,6 +3,7 @@ others, frame for frame; a cut, empty or foreign one is one line; a killed recor
 
 import gc
 import subprocess
+import sys
 import time
 
 import can
@@ -127,3 +128,14 @@ def test_a_killed_mf4_recording_is_lost_and_replay_says_so(tmp_path, capsys):
         f"hil replay: error: {rec}: empty (an MF4 capture is written when its recording stops; "
         "a killed one is lost)"
     )
+
+
+def test_python_can_imports_without_asammdf_until_an_mf4_is_used(tmp_path):
+    """hil/io/mf4.py: asammdf (about 1 s, with pandas) is loaded for MF4 files only."""
+    code = (
+        "import sys, hil.io.bus as b, can; print('asammdf' in sys.modules and sys.modules['asammdf'] is not None); "
+        f"w = b.SafeWriter({str(tmp_path / 'x.mf4')!r}); w.stop(); "
+        "print(sys.modules['asammdf'] is not None)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "True"], out.stderr
