@@ -149,4 +149,10 @@ def test_the_demo_runs_installed_outside_the_checkout(
     # numba cached in the (fresh) user cache folder, nothing beside the installed sources.
     assert list((tmp_path / "xdg" / "cubesat-hil" / "numba").glob("*/*/*.nbi"))
     assert not [p for p in site.rglob("*") if p.suffix in (".nbi", ".nbc")]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["runs", "xdg"]
+    # and nothing else but matplotlib's own config folder (made when summary.png is drawn)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["home", "runs", "xdg"]
+    assert [p.relative_to(tmp_path) for p in (tmp_path / "home").rglob("*")] == [
+        Path("home/.config"),
+        Path("home/.config/matplotlib"),
+    ]
+    assert (run / "summary.png").stat().st_size > 10_000

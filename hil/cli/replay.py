@@ -114,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
         rate = (frames - n0) / dt if dt > 0 else 0.0
         status(f"{frames:,} frames, mission time {fmt(t_s, '.0f', 'not started')} s, {rate:,.0f} frames/s")
 
+    clock: list[str] = []  # said once the replay is done: an error stays the only line
     with StatusLine("hil replay: ") as status:
         done = replay_capture(
             args.capture,
@@ -127,10 +128,10 @@ def run(args: argparse.Namespace) -> int:
             channel_map=dict(args.map) if args.map else None,
             rerun_target=args.rerun,
             warm_start=args.warm_start,
-            on_clock=lambda line: (status.clear(), print(f"hil replay: {line}", file=sys.stderr)),
+            on_clock=clock.append,
             on_progress=progress,
         )
-    for note in done.notes:
+    for note in clock + done.notes:
         print(f"hil replay: {note}", file=sys.stderr)
     if args.json:
         print(jsonout.dumps(done.summary))

@@ -132,9 +132,18 @@ def test_with_an_interval_a_pipe_gets_the_table_every_interval_and_at_the_end(ca
 
 
 def test_a_bus_that_cannot_be_used_is_one_line_and_exit_status_2(capsys):
-    assert main(["monitor", "-i", "no-such-interface", "-d", "1"]) == 2
+    # an interface python-can knows but cannot open here
+    assert main(["monitor", "-i", "socketcan", "-c", "no-such-can9", "-d", "1"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("hil monitor: error: ") and "no-such-interface" in err
+    assert err.count("\n") == 1 and err.startswith("hil monitor: error: ") and "no-such-can9" in err
+
+
+def test_an_interface_python_can_does_not_know_is_refused_by_its_own_choices(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["monitor", "-i", "no-such-interface", "-d", "1"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "argument -i/--interface: invalid choice: 'no-such-interface'" in err and "Traceback" not in err
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
