@@ -97,3 +97,9 @@ def test_the_top_level_help_does_not_import_python_can():
     code = "import sys; from hil.cli import build_parser; build_parser().format_help(); print('can' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_a_truth_before_the_captures_does_not_swallow_them():
+    args = build_parser().parse_args(["tune", "-t", "a.truth.csv", "a.log", "b.log", "-t", "b.truth.csv"])
+    assert [p.name for p in args.captures] == ["a.log", "b.log"]
+    assert [p.name for p in args.truth] == ["a.truth.csv", "b.truth.csv"]
