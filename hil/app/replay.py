@@ -4,7 +4,7 @@ possible or paced, with metrics when the truth is known."""
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -16,13 +16,14 @@ from estimator.core import Estimator, WarmStart
 from estimator.evaluate import evaluate
 from estimator.node import CsvSink, EstimatorNode, RowCollector
 from estimator.rerun_log import open_rerun
+from estimator.rows import ROW
 from estimator.summary_figure import write_summary_png
 from hil.app.pipeline import warm_start_near
 from hil.app.shutdown import StopRequested
 from hil.config.filter import FilterConfig
 from hil.errors import HilError
 from hil.icd.codec import Codec
-from hil.icd.records import AttQuat, AttRate, AttStatus
+from hil.icd.records import AttQuat, AttRate, AttStatus, Mode
 from hil.io import jsonout
 from hil.io.bus import open_bus
 from hil.io.capture import paced, read_blocks, read_capture
@@ -153,6 +154,7 @@ def replay_capture(
         acc = evaluate(rows, truth, rerun) if truth is not None and len(rows) else None
     sensors = node.receiver.stats.accepted_by_frame
     notes = sensor_notes(sensors.get("GYRO_RATE", 0), sensors.get("MAG_FIELD", 0))
+    notes += filter_notes(rows, node.estimator.counts, cfg)
     summary = {
         "capture": str(capture),
         "frames": frames,
@@ -206,6 +208,19 @@ def sensor_notes(gyro_frames: int, mag_frames: int) -> list[str]:
             "the dynamics model (docs/accuracy.md, magnetometer only)"
         ]
     return []
+
+
+def filter_notes(rows: np.ndarray, counts: Mapping[str, int], cfg: FilterConfig) -> list[str]:
+    """What a replay's estimates say about the filter file, in words: a filter that never reaches
+    TRACKING over a capture is most often one whose model is not these boards' or orbit."""
+    if not len(rows) or (rows[:, ROW.mode] == Mode.TRACKING).any():
+        return []
+    resets = counts.get("divergence_resets", 0) + counts.get("divergence_restarts", 0)
+    return [
+        f"the filter never reached TRACKING (1-σ below {cfg.service.track_sigma_deg:g}°; {resets} "
+        f"divergence resets): are the orbit, field and calibration of {Path(cfg.source).name} "
+        "these boards'? (docs/cli.md, filter files)"
+    ]
 
 
 def _warm_from_truth(truth: dict[str, np.ndarray]) -> WarmStart:

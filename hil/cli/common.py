@@ -153,18 +153,23 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
         help="without OBC_TIME frames: the mission time of the first sensor frame, the rest from "
         "the bus stamps (default: the filter file's [service] mission_start_s, 0)",
     )
+    p.add_argument(
+        "--clock",
+        choices=("auto", "obc", "bus"),
+        help="mission time from OBC_TIME (obc), from the bus stamps (bus), or OBC_TIME unless none "
+        "comes within 2 s of the first sensor frame (auto) (default: the filter file's [service] "
+        "clock, auto)",
+    )
 
 
 def flight_filter_from_args(args: argparse.Namespace) -> FilterConfig:
-    """The filter file given, with ``--mission-start`` applied."""
+    """The filter file given, with ``--mission-start`` and ``--clock`` applied."""
     from hil.config.filter import load_filter  # in-function, for start-up time: numba
 
     cfg = load_filter(args.filter)
-    if args.mission_start is None:
-        return cfg
-    return dataclasses.replace(
-        cfg, service=dataclasses.replace(cfg.service, mission_start_s=args.mission_start)
-    )
+    given = {"mission_start_s": args.mission_start, "clock": args.clock}
+    changed = {k: v for k, v in given.items() if v is not None}
+    return dataclasses.replace(cfg, service=dataclasses.replace(cfg.service, **changed)) if changed else cfg
 
 
 def finite_float(text: str) -> float:
@@ -189,7 +194,9 @@ def final_error_lines(final: dict[str, list[float]]) -> list[tuple[str, str]]:
     ]
 
 
-def add_scenario_arguments(p: argparse.ArgumentParser, *, faults: bool = True) -> None:
+def add_scenario_arguments(
+    p: argparse.ArgumentParser, *, faults: bool = True, duration_default: str = "the scenario's duration_s"
+) -> None:
     p.add_argument(
         "-s",
         "--scenario",
@@ -202,7 +209,7 @@ def add_scenario_arguments(p: argparse.ArgumentParser, *, faults: bool = True) -
         "--duration",
         type=positive_float,
         metavar="S",
-        help="mission seconds to run (default: the scenario's duration_s)",
+        help=f"mission seconds to run (default: {duration_default})",
     )
     if not faults:
         return

@@ -24,7 +24,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="reliability figures: random frames and injected faults",
         description=__doc__,
     )
-    add_scenario_arguments(p, faults=False)
+    add_scenario_arguments(p, faults=False, duration_default="900 s")  # hil.app.reliability.DURATION_S
     p.add_argument("-f", "--filter", type=Path, help="filter file (default: filters/seed.toml)")
     p.add_argument("--random-frames", type=int, default=1_000_000, help="random frames (default 1,000,000)")
     p.add_argument(

@@ -104,6 +104,10 @@ def run(args: argparse.Namespace) -> int:
 
     if (args.echo_estimates or args.map) and not args.to_bus:
         raise HilError("--echo-estimates and --map go with --to-bus")
+    if args.can_filter:
+        raise HilError(
+            "--can-filter chooses what a bus receives; replay only sends (filter the capture instead)"
+        )
     cfg = flight_filter_from_args(args)
     first: list[tuple[float, int]] = []  # (wall time, frames) at the first report: the rate from there
 

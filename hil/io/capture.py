@@ -148,8 +148,10 @@ def _reader(path: str | Path) -> Iterator[Iterator[can.Message]]:
         raise HilError(
             f"{path}: empty (an MF4 capture is written when its recording stops; a killed one is lost)"
         )
+    suffix = path.suffix.lower()
+    if suffix == ".csv":
+        _check_python_can_csv(path)
     try:
-        suffix = path.suffix.lower()
         if suffix == ".blf":
             reader = _BoundedBLFReader(path)
         elif suffix == ".mf4":
@@ -163,6 +165,23 @@ def _reader(path: str | Path) -> Iterator[Iterator[can.Message]]:
     with reader:
         yield iter(reader)
         _check_complete(path, reader)
+
+
+CSV_HEADER = "timestamp,arbitration_id,extended,remote,error,dlc,data"  # python-can's CSVWriter
+
+
+def _check_python_can_csv(path: Path) -> None:
+    """A .csv capture is python-can's CSV, whose first line is its header; a table of sensor
+    samples (the other CSV this project reads) is said to be one, with what to do."""
+    with open(path, encoding="utf-8", errors="replace") as f:
+        first = f.readline(4096).strip()
+    if first.startswith(CSV_HEADER):
+        return
+    if any(name in first.split(",") for name in ("t_s", "t_us")):
+        raise HilError(
+            f"{path}: a table of sensor samples, not a capture: make one with hil convert {path.name} -o CAPTURE"
+        )
+    raise HilError(f"{path}: not a python-can CSV capture (its first line is not {CSV_HEADER})")
 
 
 def _check_complete(path: Path, reader: object) -> None:

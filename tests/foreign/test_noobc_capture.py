@@ -62,3 +62,19 @@ def test_an_obc_clock_only_filter_waits_for_ever(tmp_path):
     assert len(rows) == 0 and said == []
     assert summary["bus"]["clock"] == {"source": "none"}
     assert summary["bus"]["estimator"]["awaiting_clock"] > 10_000
+
+
+def test_a_filter_that_is_not_these_boards_is_said_to_be(tmp_path):
+    """The default flight filter has the study's orbit and boards, not this capture's."""
+    from hil.config.filter import load_filter
+    from hil.resources import FLIGHT_FILTER
+
+    done = replay_capture(
+        FOREIGN / "noobc-600.log", load_filter(FLIGHT_FILTER), out=tmp_path, rerun_target=None
+    )
+    assert any("never reached TRACKING" in note for note in done.notes), done.notes
+    # and the capture's own filter is not
+    good = replay_capture(
+        FOREIGN / "noobc-600.log", foreign_filter("noobc-600"), out=tmp_path / "g", rerun_target=None
+    )
+    assert not good.notes, good.notes

@@ -47,6 +47,12 @@ def test_every_option_shows_its_default(name):
     assert "exit status" in text
 
 
+def test_the_faults_duration_default_is_the_one_used():
+    from hil.app.reliability import DURATION_S
+
+    assert f"(default: {DURATION_S:g} s)" in " ".join(_subparsers()["faults"].format_help().split())
+
+
 def test_a_missing_default_is_caught():
     p = argparse.ArgumentParser()
     p.add_argument("--x", type=int, help="an x")
