@@ -132,8 +132,8 @@ def add_flight_filter_argument(p: argparse.ArgumentParser) -> None:
 
 
 def fmt(value: object, spec: str, missing: str = "—") -> str:
-    """A figure, or a word when there is none (None, NaN): a printed summary never says nan."""
-    if value is None or (isinstance(value, float) and math.isnan(value)):
+    """A figure, or a word when there is none (None, NaN, ±inf): a summary never says nan."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return missing
     return format(value, spec)
 

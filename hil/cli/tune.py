@@ -16,6 +16,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+from hil.cli.common import fmt
 from hil.errors import HilError
 from hil.resources import DEFAULT_FILTER
 
@@ -136,9 +137,9 @@ def format_table(summary: dict) -> str:
         nis = m.get("nis", {})
         lines.append(
             f"{m['method']:<12} {m['q_att_per_s']:>10.3e} {m['q_rate_per_s']:>10.3e} "
-            f"{_figure(m['convergence_time_s'], '9.1f', 'no truth' if no_truth else 'never'):>9} "
-            f"{_figure(m['armse'], '10.4g', 'no truth'):>10} {_figure(m['nll'], '11.4g', 'none scored'):>11} "
-            f"{_figure(nis.get('nis_mean'), '9.3f', 'none'):>9}"
+            f"{fmt(m['convergence_time_s'], '9.1f', 'no truth' if no_truth else 'never'):>9} "
+            f"{fmt(m['armse'], '10.4g', 'no truth'):>10} {fmt(m['nll'], '11.4g', 'none scored'):>11} "
+            f"{fmt(nis.get('nis_mean'), '9.3f', 'none'):>9}"
         )
         flags += m.get("flags", [])
     lines += [f"flag: {f}" for f in flags]
@@ -148,7 +149,3 @@ def format_table(summary: dict) -> str:
 
 def _known(value: float | None) -> bool:
     return value is not None and math.isfinite(value)
-
-
-def _figure(value: float | None, fmt: str, missing: str) -> str:
-    return format(value, fmt) if _known(value) else missing
