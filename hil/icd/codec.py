@@ -111,6 +111,9 @@ def decode_one(
     return kind, 0
 
 
+ENCODED, SATURATED, REFUSED = 0, 1, 2  # what encode_one did with a frame's values
+
+
 @jit
 def encode_one(
     frame_id: int,
@@ -120,10 +123,14 @@ def encode_one(
     signals: np.ndarray,
     crc_table: np.ndarray,
     out: np.ndarray,
-) -> bool:
-    """The 8 data bytes of a frame into ``out`` (SEQ and CRC included); returns whether a
-    value was beyond its signal's range (it is then clamped to the range end). Values are
-    rounded to the nearest step, halves to even."""
+) -> int:
+    """The 8 data bytes of a frame into ``out`` (SEQ and CRC included); returns ENCODED,
+    SATURATED (a value was beyond its signal's range and is clamped to the range end) or
+    REFUSED (a value is not finite: it has no raw value, and ``out`` is left as it was).
+    Values are rounded to the nearest step, halves to even."""
+    for i in range(values.shape[0]):
+        if not np.isfinite(values[i]):
+            return REFUSED
     word = np.int64(0)
     saturated = False
     for i in range(values.shape[0]):
@@ -144,7 +151,7 @@ def encode_one(
         out[b] = (word >> (8 * b)) & 0xFF
     out[SEQ_BYTE] = seq & 0xFF
     out[CRC_BYTE] = e2e_crc_of(frame_id, out, crc_table)
-    return saturated
+    return SATURATED if saturated else ENCODED
 
 
 @jit
@@ -152,17 +159,17 @@ def encode_block(
     frame_id: int,
     kind: int,
     values: np.ndarray,
-    first_seq: int,
+    seqs: np.ndarray,
     signals: np.ndarray,
     crc_table: np.ndarray,
     out: np.ndarray,
 ) -> np.ndarray:
-    """:func:`encode_one` for each row of ``values`` (one frame kind), SEQ counting on from
-    ``first_seq``: the data bytes into ``out`` (n×8), whether each saturated."""
-    saturated = np.zeros(values.shape[0], dtype=np.bool_)
+    """:func:`encode_one` for each row of ``values`` (one frame kind) with its SEQ: the data
+    bytes into ``out`` (n×8), and what became of each (ENCODED, SATURATED, REFUSED)."""
+    codes = np.zeros(values.shape[0], dtype=np.int64)
     for r in range(values.shape[0]):
-        saturated[r] = encode_one(frame_id, kind, values[r], first_seq + r, signals, crc_table, out[r])
-    return saturated
+        codes[r] = encode_one(frame_id, kind, values[r], seqs[r], signals, crc_table, out[r])
+    return codes
 
 
 class Codec:
@@ -217,38 +224,49 @@ class Codec:
         """The 8 data bytes of ``record`` (SEQ and CRC included) and whether a value saturated.
 
         Values are rounded to the nearest step; a value outside the signal's range is
-        clamped to the range end. NaN raises ValueError: it has no raw value.
+        clamped to the range end. A value that is not finite raises ValueError: it has no
+        raw value, and no frame may carry one (ICD).
         """
         layout = self._by_type[type(record)]
         values = record.values()
         for sig, value in zip(layout.signals, values, strict=True):
-            if math.isnan(value):
-                raise ValueError(f"{layout.name}.{sig.name}: cannot encode NaN")
+            if not math.isfinite(value):
+                raise ValueError(f"{layout.name}.{sig.name}: cannot encode {value}")
         out = np.empty(FRAME_DLC, dtype=np.uint8)
         kind = RECORD_TYPES.index(type(record))
-        saturated = encode_one(
+        code = encode_one(
             layout.frame_id, kind, np.array(values, dtype=float), record.seq, self.signals, CRC8_TABLE, out
         )
-        return out.tobytes(), bool(saturated)
+        return out.tobytes(), code == SATURATED
 
     def encode_many(
-        self, record_type: type, stamps_s: np.ndarray, values: np.ndarray, first_seq: int
+        self, record_type: type, stamps_s: np.ndarray, values: np.ndarray, seq: int | np.ndarray
     ) -> tuple[list[can.Message], np.ndarray]:
-        """Frames of one kind from rows of values (NaN-free), SEQ counting on from
-        ``first_seq``, and whether each saturated: :meth:`to_message` for many at once."""
+        """Frames of one kind from rows of values, SEQ counting on from ``seq`` (or one SEQ
+        per row), and whether each saturated: :meth:`to_message` for many at once. A value
+        that is not finite raises ValueError, naming the signal and the row."""
         layout = self._by_type[record_type]
         n = len(stamps_s)
         data = np.empty((n, FRAME_DLC), dtype=np.uint8)
         values = np.ascontiguousarray(values, dtype=float).reshape(n, len(layout.signals))
-        saturated = encode_block(
+        seqs = np.asarray(seq, dtype=np.int64) if np.ndim(seq) else seq + np.arange(n, dtype=np.int64)
+        codes = encode_block(
             layout.frame_id,
             RECORD_TYPES.index(record_type),
             values,
-            first_seq,
+            seqs,
             self.signals,
             CRC8_TABLE,
             data,
         )
+        refused = np.flatnonzero(codes == REFUSED)
+        if len(refused):
+            r = int(refused[0])
+            col = int(np.flatnonzero(~np.isfinite(values[r]))[0])
+            raise ValueError(
+                f"{layout.name}.{layout.signals[col].name}: cannot encode {values[r, col]} (row {r})"
+            )
+        saturated = codes == SATURATED
         raw = data.tobytes()
         fid = layout.frame_id
         msgs = [
