@@ -68,7 +68,9 @@ def new_state() -> np.ndarray:
             STATE.stamp_s,
         ]
     ] = np.nan
-    s[STATE.z_gyro : STATE.z_gyro + 4] = s[STATE.z_mag : STATE.z_mag + 4] = np.nan
+    for at in (STATE.z_gyro, STATE.z_mag, STATE.z_gyro_used, STATE.z_mag_used):
+        s[at : at + 4] = np.nan
+    s[STATE.ref_stamp_s] = s[STATE.held_stamp_s] = np.nan
     return s
 
 
@@ -233,6 +235,8 @@ def mode_and_flags(state: np.ndarray, settings: np.ndarray, t: float, p: np.ndar
         flags |= Flags.RESET
     if state[STATE.rejected] != 0.0:
         flags |= Flags.MEAS_REJECTED
+    if state[STATE.implausible] != 0.0:
+        flags |= Flags.MEAS_IMPLAUSIBLE
     if flags & (Flags.GYRO_STALE | Flags.MAG_STALE):
         return Mode.DEGRADED.value, flags
     if n_bank > 1 or sigma_att_deg(p) > settings[SETTINGS.track_sigma_deg]:
@@ -283,6 +287,28 @@ def write_row(
             out[sigma + i] = math.sqrt(max(0.0, p[at + i, at + i])) if at >= 0 else np.nan
 
 
+@jit
+def bank_valid(
+    state: np.ndarray, settings: np.ndarray, counts: np.ndarray, bank: Bank, scratch: np.ndarray
+) -> bool:
+    """After a step of the start-up bank: a hypothesis that fails :func:`valid_state` scores
+    +inf (never reported, pruned at the next selection); none left, the bank is dropped
+    (returns False) as :func:`diverged` drops the one filter."""
+    n_bank = int(state[STATE.n_bank])
+    left = 0
+    for h in range(n_bank):
+        if np.isfinite(bank.scores[h]) and valid_state(bank.xs[h], bank.qs[h], bank.ps[h], settings, scratch):
+            left += 1
+        else:
+            bank.scores[h] = np.inf
+    if left:
+        return True
+    counts[COUNTS.invalid_state_resets] += 1
+    state[STATE.invalid] = state[STATE.reset] = 1.0
+    state[STATE.n_bank] = 0.0
+    return False
+
+
 @inline
 def best_index(n_bank: int, scores: np.ndarray) -> int:
     """The hypothesis the estimate reports: the lowest −2 log-likelihood."""
@@ -326,36 +352,172 @@ def emit(
         model.mag_offset_at,
     )
     state[STATE.rows] = r + 1
+    state[STATE.invalid] = 0.0
+    if publish_due(state, settings, t):
+        _publish(state, out, r, frame, 0)
+
+
+@inline
+def publish_due(state: np.ndarray, settings: np.ndarray, t: float) -> bool:
+    """Whether an estimate is due at mission time ``t`` (the publish rate, never a burst
+    after a gap); if so the schedule moves on."""
     if np.isnan(state[STATE.next_publish_s]):
         state[STATE.next_publish_s] = t
     if t + 1e-9 < state[STATE.next_publish_s]:
-        return
+        return False
     period = settings[SETTINGS.publish_period_s]
     state[STATE.next_publish_s] += period
     if state[STATE.next_publish_s] <= t:  # fell behind (a gap in the data): do not burst
         state[STATE.next_publish_s] = t + period
+    return True
+
+
+@inline
+def _publish(state: np.ndarray, out: Outputs, row: int, frame: int, fault_flags: int) -> None:
+    """One publication: a row, or (row −1) a FAULT with these FLAGS; clears the one-shot flags."""
     k = int(state[STATE.pubs])
-    out.pub_rows[k] = r
+    out.pub_rows[k] = row
     out.pub_frames[k] = frame
+    out.pub_faults[k] = fault_flags
     state[STATE.pubs] = k + 1
     state[STATE.published] += 1
-    state[STATE.reset] = state[STATE.rejected] = 0.0
+    state[STATE.reset] = state[STATE.rejected] = state[STATE.implausible] = 0.0
+
+
+@jit
+def emit_fault(
+    state: np.ndarray, settings: np.ndarray, counts: np.ndarray, t: float, frame: int, out: Outputs
+) -> None:
+    """While there is no valid estimate (``STATE.invalid``), a FAULT where an estimate is due
+    (ICD, Estimator → bus: ATT_STATUS alone, FLAGS saying why)."""
+    if state[STATE.invalid] == 0.0 or not np.isfinite(t) or not publish_due(state, settings, t):
+        return
+    flags = Flags.STATE_INVALID.value
+    if state[STATE.implausible] != 0.0:
+        flags |= Flags.MEAS_IMPLAUSIBLE.value
+    counts[COUNTS.faults_published] += 1
+    _publish(state, out, -1, frame, flags)
 
 
 # ----------------------------------------------------------------------------- defences
 
 
-@inline
-def finite_state(x: np.ndarray, p: np.ndarray) -> bool:
-    """x and P finite, and P's diagonal positive: what every later step relies on."""
+SYMMETRY_TOL = 1e-9  # |P_ij − P_ji| relative to sqrt(P_ii P_jj): rounding, not a fault
+
+
+@jit
+def valid_state(
+    x: np.ndarray, q_ref: np.ndarray, p: np.ndarray, settings: np.ndarray, scratch: np.ndarray
+) -> bool:
+    """What every later step, and the bus contract, rely on: x, q_ref and P finite; |q_ref| = 1
+    and the attitude error a rotation (|δqv| ≤ 1); the rate within the gyro's range (ATT_RATE's
+    too); P symmetric, positive definite (its Cholesky factor exists, into ``scratch``) and
+    no variance beyond SETTINGS.p_max_diag."""
     n = x.shape[0]
+    norm2 = 0.0
+    for i in range(4):
+        norm2 += q_ref[i] * q_ref[i]
+    if not abs(norm2 - 1.0) < 1e-6:  # NaN fails too
+        return False
+    att2 = x[X.att] ** 2 + x[X.att + 1] ** 2 + x[X.att + 2] ** 2
+    rate2 = x[X.rate] ** 2 + x[X.rate + 1] ** 2 + x[X.rate + 2] ** 2
+    if not (att2 <= 1.0 and rate2 < settings[SETTINGS.saturated_gyro_rad_s] ** 2):
+        return False
     for i in range(n):
-        if not (np.isfinite(x[i]) and p[i, i] > 0.0):
+        if not (np.isfinite(x[i]) and 0.0 < p[i, i] <= settings[SETTINGS.p_max_diag + i]):
             return False
-        for j in range(n):
-            if not np.isfinite(p[i, j]):
+    for i in range(n):
+        for j in range(i):
+            if not abs(p[i, j] - p[j, i]) <= SYMMETRY_TOL * math.sqrt(p[i, i] * p[j, j]):
                 return False
+    for j in range(n):  # Cholesky: fails at the first non-positive pivot
+        d = p[j, j]
+        for k in range(j):
+            d -= scratch[j, k] * scratch[j, k]
+        if not d > 0.0:
+            return False
+        scratch[j, j] = math.sqrt(d)
+        for i in range(j + 1, n):
+            v = p[i, j]
+            for k in range(j):
+                v -= scratch[i, k] * scratch[j, k]
+            scratch[i, j] = v / scratch[j, j]
     return True
+
+
+@inline
+def implausible(
+    state: np.ndarray,
+    settings: np.ndarray,
+    counts: np.ndarray,
+    is_mag: bool,
+    z: np.ndarray,
+    stamp_s: float,
+    model: ModelArrays,
+) -> bool:
+    """A reading no working board can produce, counted by reason (FLAGS MEAS_IMPLAUSIBLE):
+    non-finite; a calibrated field |M (m − x0)| outside [min_field_ut, max_field_ut] (LEO's
+    field is 18–60 µT); a reading further than max_gyro_step_rad_s or max_field_step_ut (per
+    0.1 s) from both the last reading used (if within USED_FOR_S) and the last one seen.
+    The first lets a good reading through after a bad one; the second lets a real change
+    through one reading late, so one bad reading used cannot lock the good out."""
+    if not (np.isfinite(z[0]) and np.isfinite(z[1]) and np.isfinite(z[2])):
+        counts[COUNTS.non_finite_readings] += 1
+        return True
+    if is_mag:
+        b2 = 0.0
+        for r in range(3):
+            b = 0.0
+            for c in range(3):
+                b += model.mag_m[r, c] * (z[c] - model.mag_x0_ut[c])
+            b2 += b * b
+        if not (settings[SETTINGS.min_field_ut] ** 2 <= b2 <= settings[SETTINGS.max_field_ut] ** 2):
+            counts[COUNTS.implausible_field] += 1
+            return True
+    step = settings[SETTINGS.max_field_step_ut if is_mag else SETTINGS.max_gyro_step_rad_s]
+    used, seen = (STATE.z_mag_used, STATE.z_mag) if is_mag else (STATE.z_gyro_used, STATE.z_gyro)
+    if (
+        step <= 0.0
+        or _near(state, used, z, stamp_s, step, USED_FOR_S)
+        or _near(state, seen, z, stamp_s, step, np.inf)
+    ):
+        return False
+    counts[COUNTS.implausible_field_step if is_mag else COUNTS.implausible_gyro_step] += 1
+    return True
+
+
+@inline
+def _temperature(state: np.ndarray, settings: np.ndarray) -> float:
+    """The gyro's temperature for its drift model: the latest GYRO_HK's, else the reference."""
+    t = state[STATE.temp_gyro_degc]
+    return settings[SETTINGS.gyro_ref_temp_degc] if np.isnan(t) else t
+
+
+@inline
+def coasts(state: np.ndarray, settings: np.ndarray, t: float, stamp_s: float, z: np.ndarray) -> bool:
+    """Whether the one filter predicts to a refused reading's time: the reading finite (its
+    innovation goes in the row), its time after the filter's and within max_gap_s of it."""
+    finite = np.isfinite(z[0]) and np.isfinite(z[1]) and np.isfinite(z[2])
+    dt = t - state[STATE.t_s]
+    return finite and 0.0 < dt <= settings[SETTINGS.max_gap_s] and stamp_s >= state[STATE.stamp_s]
+
+
+# The last reading used is a reference this long: beyond, the step a board can make in the
+# time is its whole range, and under a stream of garbage only readings that agree go in.
+USED_FOR_S = 1.0
+
+
+@inline
+def _near(state: np.ndarray, at: int, z: np.ndarray, stamp_s: float, step: float, for_s: float) -> bool:
+    """Whether ``z`` is within ``step`` (per 0.1 s) of the reading kept at ``state[at:at+4]``
+    (the reading, its stamp; NaN: none, so anything is near), if that is at most ``for_s`` old."""
+    if np.isnan(state[at + 3]):
+        return True
+    if abs(stamp_s - state[at + 3]) > for_s:
+        return False
+    d2 = (z[0] - state[at]) ** 2 + (z[1] - state[at + 1]) ** 2 + (z[2] - state[at + 2]) ** 2
+    allowed = step * max(1.0, abs(stamp_s - state[at + 3]) / 0.1)
+    return d2 <= allowed * allowed
 
 
 @inline
@@ -377,14 +539,15 @@ def stuck(state: np.ndarray, settings: np.ndarray, is_mag: bool, z: np.ndarray, 
 
 
 @jit
-def diverged(state, settings, counts, x, p, gated: bool, is_mag: bool) -> bool:
+def diverged(state, settings, counts, x, q_ref, p, gated: bool, is_mag: bool, scratch) -> bool:
     """After a step of the one filter: count a gated measurement (FLAGS Flags.MEAS_REJECTED), and
     deal with divergence (FLAGS Flags.RESET). SETTINGS.reset_after_gated measurements of one sensor in a row
     beyond the gate mean the estimate is wrong, not the sensor: P is reset to the start-up
     uncertainty, keeping the estimate, so the measurements pull it back within seconds.
     If SOFT_RESETS of those in a row do not bring it back (the estimate is too far off for
-    the start-up uncertainty), or the state is no longer finite, the filter is dropped
-    (returns True) for Python to start again from the measurements, as from cold."""
+    the start-up uncertainty), or the state fails :func:`valid_state`, the filter is dropped
+    (returns True) for Python to start again from the measurements, as from cold; until then
+    there is no valid estimate (``STATE.invalid``: MODE FAULT)."""
     run = STATE.gated_mag if is_mag else STATE.gated_gyro
     soft = STATE.soft_mag if is_mag else STATE.soft_gyro
     if gated:
@@ -393,7 +556,7 @@ def diverged(state, settings, counts, x, p, gated: bool, is_mag: bool) -> bool:
         state[run] += 1.0
     else:
         state[run] = state[soft] = 0.0
-    finite = finite_state(x, p)
+    finite = valid_state(x, q_ref, p, settings, scratch)
     if finite and state[run] < settings[SETTINGS.reset_after_gated]:
         return False
     state[STATE.gated_gyro] = state[STATE.gated_mag] = 0.0
@@ -411,9 +574,36 @@ def diverged(state, settings, counts, x, p, gated: bool, is_mag: bool) -> bool:
         for i in range(N_CORE, x.shape[0]):
             x[i] = 0.0
         return False
-    counts[COUNTS.divergence_restarts if finite else COUNTS.non_finite_resets] += 1
+    counts[COUNTS.divergence_restarts if finite else COUNTS.invalid_state_resets] += 1
+    state[STATE.invalid] = 0.0 if finite else 1.0
     state[STATE.n_bank] = state[STATE.soft_gyro] = state[STATE.soft_mag] = 0.0
     return True
+
+
+STAMP_HELD, STAMP_FOLLOWS, STAMP_BACK = 0, 1, 2
+
+
+@inline
+def stamp_follows(state: np.ndarray, settings: np.ndarray, rate: float, stamp_s: float) -> int:
+    """Whether a sensor frame's stamp is within max_gap_s of the latest that followed on (of
+    the sensor frames and of the OBC_TIME frames the clock took): one frame stamped 1e300 or
+    −1e9 is dropped (STAMP_HELD), not a restart. If the next frame follows on from a held
+    one (within max_gap_s after it), the stamps really jumped and it is taken: forward, a
+    pause in the capture (STAMP_FOLLOWS, then the gap check); back, the bus clock restarted
+    (STAMP_BACK). The very first frame is held too, for the next to confirm."""
+    window = settings[SETTINGS.max_gap_s] / rate
+    ref, held = state[STATE.ref_stamp_s], state[STATE.held_stamp_s]
+    code = STAMP_FOLLOWS
+    if abs(stamp_s - ref) <= window:
+        state[STATE.ref_stamp_s] = max(stamp_s, ref)
+    elif 0.0 <= stamp_s - held <= window:
+        code = STAMP_BACK if held < ref else STAMP_FOLLOWS
+        state[STATE.ref_stamp_s] = stamp_s
+    else:
+        state[STATE.held_stamp_s] = stamp_s
+        return STAMP_HELD
+    state[STATE.held_stamp_s] = np.nan
+    return code
 
 
 # ----------------------------------------------------------------------------- the loop
@@ -456,6 +646,11 @@ def run_block(
     n = kinds.shape[0]
     for i in range(start, n):
         kind = kinds[i]
+        if kind < 0:
+            continue
+        if not np.isfinite(stamps_s[i]):  # no place in time: not used, and no restart
+            counts[COUNTS.bad_stamps] += 1
+            continue
         if kind == Kind.OBC_TIME:
             if clock[CLOCK.source] == SOURCE_BUS or settings[SETTINGS.clock_mode] == MODE_BUS:
                 counts[COUNTS.obc_time_ignored] += 1
@@ -465,17 +660,25 @@ def run_block(
                 clock[CLOCK.source] = SOURCE_OBC
             if code == CLOCK_BACK:  # the boards or the OBC restarted
                 return i, NEED_RESTART
+            if code != CLOCK_HELD:
+                state[STATE.ref_stamp_s] = stamps_s[i]
             counts[COUNTS.clock_jumps] += code == CLOCK_JUMPED
             counts[COUNTS.clock_frames_held] += code == CLOCK_HELD
             continue
         if kind == Kind.GYRO_HK:
             state[STATE.temp_gyro_degc] = values[i, 0]
             continue
-        if kind == Kind.MAG_HK or kind < 0:  # the magnetometer's model has no temperature term
+        if kind == Kind.MAG_HK:  # the magnetometer's model has no temperature term
             continue
         if kind != Kind.GYRO_RATE and kind != Kind.MAG_FIELD:
             counts[COUNTS.estimate_frames_ignored] += 1  # estimates, ours or another estimator's
             continue
+        follows = stamp_follows(state, settings, clock[CLOCK.rate], stamps_s[i])
+        if follows == STAMP_HELD:
+            counts[COUNTS.off_stamps] += 1
+            continue
+        if follows == STAMP_BACK:
+            return i, NEED_RESTART
         if clock[CLOCK.source] == SOURCE_NONE and not bus_clock_ready(clock, settings, stamps_s[i]):
             counts[COUNTS.awaiting_clock] += 1
             continue
@@ -489,10 +692,45 @@ def run_block(
             counts[COUNTS.saturated_rejected] += 1
             state[STATE.rejected] = 1.0
             continue
-        if stuck(
-            state, settings, kind == Kind.MAG_FIELD, z, stamps_s[i]
-        ):  # not used: the sensor goes stale (DEGRADED)
-            counts[COUNTS.stuck_mag if kind == Kind.MAG_FIELD else COUNTS.stuck_gyro] += 1
+        is_mag = kind == Kind.MAG_FIELD
+        impossible = implausible(state, settings, counts, is_mag, z, stamps_s[i], model)
+        is_stuck = stuck(state, settings, is_mag, z, stamps_s[i])  # the reading is seen either way
+        if impossible:
+            state[STATE.implausible] = 1.0
+            t = clock_time(clock, stamps_s[i])
+            if state[STATE.n_bank] == 0:
+                emit_fault(state, settings, counts, t, i, out)
+            elif state[STATE.n_bank] == 1 and coasts(state, settings, t, stamps_s[i], z):
+                # The sensor is not silent, its readings are refused: the estimate goes on on
+                # the model alone (P grows as Q says, the sensor goes stale: DEGRADED) rather
+                # than stopping, and a stream of garbage is not a gap to start again after.
+                nis, logdet = kernel.ekf_step_into(
+                    xs[0],
+                    ps[0],
+                    qs[0],
+                    state[STATE.t_s],
+                    t,
+                    is_mag,
+                    z,
+                    _temperature(state, settings),
+                    model,
+                    -1.0,
+                    work,
+                )
+                nus[0, :] = vecs[VEC_MEAS, MEAS.nu : MEAS.nu + 3]
+                niss[0, 0], niss[0, 1] = nis, logdet
+                state[STATE.t_s], state[STATE.stamp_s] = t, stamps_s[i]
+                counts[COUNTS.coasted] += 1
+                if not valid_state(xs[0], qs[0], ps[0], settings, work.mats[0]):
+                    counts[COUNTS.invalid_state_resets] += 1
+                    state[STATE.invalid] = state[STATE.reset] = 1.0
+                    state[STATE.n_bank] = 0.0
+                    emit_fault(state, settings, counts, t, i, out)
+                    return i + 1, NEED_RESET
+                emit(state, settings, t, kind, i, bank, model, out)
+            continue
+        if is_stuck:  # not used: the sensor goes stale (DEGRADED)
+            counts[COUNTS.stuck_mag if is_mag else COUNTS.stuck_gyro] += 1
             continue
         t = clock_time(clock, stamps_s[i])
         if kind == Kind.GYRO_RATE:
@@ -500,8 +738,14 @@ def run_block(
                 counts[COUNTS.awaiting_temperature] += 1
                 continue
             state[STATE.last_gyro_s] = t
+            for j in range(3):
+                state[STATE.z_gyro_used + j] = z[j]
+            state[STATE.z_gyro_used + 3] = stamps_s[i]
         else:
             state[STATE.last_mag_s] = t
+            for j in range(3):
+                state[STATE.z_mag_used + j] = z[j]
+            state[STATE.z_mag_used + 3] = stamps_s[i]
         state[STATE.t_frame_s] = frame_t[i] = t
         n_bank = int(state[STATE.n_bank])
         if n_bank == 0:
@@ -521,12 +765,7 @@ def run_block(
             state[STATE.reset] = 1.0
             return i, NEED_RESET
         t = max(t, state[STATE.t_s])
-        is_mag = kind == Kind.MAG_FIELD
-        temp = (
-            settings[SETTINGS.gyro_ref_temp_degc]
-            if np.isnan(state[STATE.temp_gyro_degc])
-            else state[STATE.temp_gyro_degc]
-        )
+        temp = _temperature(state, settings)
         # The χ² gate once one hypothesis is left; the start-up bank scores every innovation.
         gate = settings[SETTINGS.gate_nis] if n_bank == 1 and settings[SETTINGS.gate_nis] > 0.0 else np.inf
         for h in range(n_bank):
@@ -541,7 +780,13 @@ def run_block(
                 scores[h] += nis + logdet
         state[STATE.t_s] = t
         state[STATE.stamp_s] = stamps_s[i]
-        if n_bank == 1 and diverged(state, settings, counts, xs[0], ps[0], niss[0, 0] > gate, is_mag):
+        if n_bank == 1 and diverged(
+            state, settings, counts, xs[0], qs[0], ps[0], niss[0, 0] > gate, is_mag, work.mats[0]
+        ):
+            emit_fault(state, settings, counts, t, i, out)
+            return i + 1, NEED_RESET
+        if n_bank > 1 and not bank_valid(state, settings, counts, bank, work.mats[0]):
+            emit_fault(state, settings, counts, t, i, out)
             return i + 1, NEED_RESET
         counts[COUNTS.mag_updates if is_mag else COUNTS.gyro_updates] += 1
         if is_mag and n_bank > 1:

@@ -99,6 +99,8 @@ STATE, N_STATE = offsets(
     temp_gyro_degc=1,  # latest gyro temperature (NaN: none yet)
     reset=1,  # 1: FLAGS.RESET on the next estimate
     rejected=1,  # 1: FLAGS.MEAS_REJECTED on the next estimate
+    implausible=1,  # 1: FLAGS.MEAS_IMPLAUSIBLE on the next estimate
+    invalid=1,  # 1: no valid estimate since the state failed its checks (MODE FAULT)
     n_bank=1,  # hypotheses: 0 none yet, 1 tracking, >1 the start-up bank
     t_frame_s=1,  # mission time of the frame handed back to Python
     published=1,  # estimates published so far (their SEQ is this count mod 256)
@@ -113,6 +115,10 @@ STATE, N_STATE = offsets(
     repeats_mag=1,
     z_gyro=4,  # the last reading (3) and its stamp, per sensor (NaN: none)
     z_mag=4,
+    z_gyro_used=4,  # the last reading that passed the checks, and its stamp, per sensor
+    z_mag_used=4,
+    ref_stamp_s=1,  # the latest stamp that followed on from the frames before (NaN: none)
+    held_stamp_s=1,  # a sensor frame's stamp that did not, held for the next to confirm
 )
 
 # What the engine counts (the keys of the summary's counts, in this order).
@@ -122,6 +128,13 @@ COUNTS, N_COUNTS = offsets(
     mag_updates=1,
     late=1,
     saturated_rejected=1,
+    non_finite_readings=1,  # readings refused as impossible (MEAS_IMPLAUSIBLE), by reason
+    implausible_field=1,
+    implausible_gyro_step=1,
+    implausible_field_step=1,
+    coasted=1,  # predictions to a refused reading's time, the estimate going on on the model
+    bad_stamps=1,  # frames stamped NaN or ±inf: dropped
+    off_stamps=1,  # sensor frames stamped max_gap_s off the frames before them: dropped
     awaiting_clock=1,
     awaiting_temperature=1,
     estimate_frames_ignored=1,
@@ -131,11 +144,12 @@ COUNTS, N_COUNTS = offsets(
     gated_mag=1,
     divergence_resets=1,
     divergence_restarts=1,
-    non_finite_resets=1,
+    invalid_state_resets=1,  # the state failed valid_state: started again from cold
     gap_resets=1,
     stuck_gyro=1,
     stuck_mag=1,
     obc_time_ignored=1,
+    faults_published=1,  # ATT_STATUS alone, MODE FAULT
 )
 COUNT_NAMES: tuple[str, ...] = COUNTS._fields
 
@@ -156,7 +170,12 @@ SETTINGS, _ = offsets(
     clock_mode=1,  # CLOCK_MODES: which clock maps a frame's stamp to mission time
     obc_wait_s=1,  # auto: bus seconds after the first sensor frame to wait for an OBC_TIME
     mission_start_s=1,  # the bus clock: the mission time of the first sensor frame
+    min_field_ut=1,  # the calibrated field's magnitude a working magnetometer can read
+    max_field_ut=1,
+    max_gyro_step_rad_s=1,  # the most two readings 0.1 s apart can differ by (0: no check)
+    max_field_step_ut=1,
     p0_diag=N_X_MAX,  # the start-up covariance's diagonal (a divergence reset's P), n used
+    p_max_diag=N_X_MAX,  # the largest variance of each state a valid estimate can have
 )
 
 
@@ -203,6 +222,7 @@ class ModelArrays(NamedTuple):
     aero: np.ndarray  # AERO
     q_diag_per_s: np.ndarray  # process noise densities, one per state
     mag_m_inv: np.ndarray  # magnetometer M⁻¹, 3×3
+    mag_m: np.ndarray  # its M: the calibrated field B_B = M (m − x0)
     mag_x0_ut: np.ndarray  # its zero offset, µT
     r_mag: np.ndarray  # diagonal of R for one magnetometer frame, µT²
     gyro_a_inv: np.ndarray  # gyro A⁻¹, 3×3
@@ -261,10 +281,15 @@ class Outputs(NamedTuple):
     rows: np.ndarray  # (n, N_ROW) estimate rows (estimator.rows)
     pub_rows: np.ndarray  # (n,) the rows published, by index
     pub_frames: np.ndarray  # (n,) the frame each publication is stamped with
+    pub_faults: np.ndarray  # (n,) FLAGS of a FAULT publication (no row: pub_rows −1), else 0
     frame_t: np.ndarray  # (n,) mission time of each measurement used (NaN for other frames)
 
 
 def new_outputs(n: int) -> Outputs:
     return Outputs(
-        np.empty((n, N_ROW)), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.full(n, np.nan)
+        np.empty((n, N_ROW)),
+        np.empty(n, dtype=np.int64),
+        np.empty(n, dtype=np.int64),
+        np.zeros(n, dtype=np.int64),
+        np.full(n, np.nan),
     )

@@ -51,6 +51,10 @@ class FilterModel:
     def mag_offset_at(self) -> int:
         return self.layout.mag_offset_at
 
+    @property
+    def mag_m(self) -> np.ndarray:
+        return np.linalg.inv(self.mag_m_inv)
+
     def arrays(self) -> ModelArrays:
         """The model as the compiled filter step takes it (one named bundle)."""
         return ModelArrays(**{name: getattr(self, name) for name in ModelArrays._fields})

@@ -109,6 +109,15 @@ class Service:
     # A sensor repeating its exact reading this many times in a row is stuck: not used until
     # it changes. 0: off (for a board whose noise is below its resolution, e.g. at rest).
     stuck_after: int = spec(lo=0, default=20)
+    # Readings no working board can produce are refused (FLAGS MEAS_IMPLAUSIBLE): a calibrated
+    # field outside [min_field_ut, max_field_ut] (LEO's is 18–60 µT); a reading further from
+    # the last than a board can move in 0.1 s (more in proportion beyond; 0: no check): the
+    # gyro max_gyro_step_rad_s (5 rad/s²), the field max_field_step_ut (100 µT turned at the
+    # gyro's 2 rad/s range).
+    min_field_ut: float = spec(lo=0.0, hi=1000.0, default=10.0)
+    max_field_ut: float = spec(lo=0.0, lo_open=True, hi=1000.0, default=100.0)
+    max_gyro_step_rad_s: float = spec(lo=0.0, hi=10.0, default=0.5)
+    max_field_step_ut: float = spec(lo=0.0, hi=1000.0, default=20.0)
     # Mission time from OBC_TIME ("obc"), from the frames' bus stamps ("bus": the first sensor
     # frame is mission_start_s, at rate 1; ICD, Time), or OBC_TIME unless none comes within
     # obc_wait_s of bus time after the first sensor frame ("auto"; the ICD sends it at 1 Hz).
@@ -171,6 +180,8 @@ def filter_from_dict(
     check_inertia(np.asarray(cfg.spacecraft.inertia_kg_m2), "spacecraft.inertia_kg_m2", source)
     check_invertible(np.asarray(cfg.gyro.misalignment), "gyro.misalignment", source)
     check_invertible(np.asarray(cfg.mag.calibration), "mag.calibration", source)
+    if cfg.service.min_field_ut >= cfg.service.max_field_ut:
+        raise ScenarioError(f"{source}: service.min_field_ut must be below service.max_field_ut")
     return dataclasses.replace(cfg, source=source)
 
 

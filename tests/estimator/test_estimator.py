@@ -229,7 +229,7 @@ def test_frames_delayed_one_by_one_are_used_and_only_a_stamp_that_runs_back_is_l
     then stalls up to 0.2 s; the bus keeps their order. The clock fit then moves mission time
     back a few ms at some OBC_TIME frames, which is no fault of the next frame: every
     measurement is used. A frame stamped before the last one used (a capture whose time runs
-    back) is late: counted and not used."""
+    back) is late: counted and not used; one stamped beyond max_gap_s back is off the others."""
     rng = np.random.default_rng(5)
     last_s = -np.inf
 
@@ -247,8 +247,10 @@ def test_frames_delayed_one_by_one_are_used_and_only_a_stamp_that_runs_back_is_l
     unused = counts["awaiting_temperature"] + counts["awaiting_both_sensors"]  # before the start
     assert counts["gyro_updates"] + counts["mag_updates"] == len(sensor) - unused
     t_before = est.t_s
-    est.process(sensor[0])  # stamped two minutes back
+    est.process(sensor[-30])  # stamped 1.5 s back
     assert est.counts["late"] == 1 and est.t_s == t_before
+    est.process(sensor[0])  # stamped two minutes back
+    assert est.counts["late"] == 1 and est.counts["off_stamps"] == 1 and est.t_s == t_before
 
 
 def test_the_clock_map_starts_again_when_the_boards_clock_jumps_and_drops_a_lone_outlier():

@@ -45,7 +45,7 @@ def test_offsets_are_consecutive_and_sized():
 
 def test_the_engine_arrays_are_as_long_as_their_layouts():
     assert engine.new_state().shape == (N_STATE,)
-    assert STATE.z_mag + 4 == N_STATE  # the last field, 4 long
+    assert STATE.held_stamp_s + 1 == N_STATE  # the last field
     assert engine.new_clock(8).shape == (CLOCK_HEADER + 2 * 8,)
     assert max(CLOCK) < CLOCK_HEADER
     assert len(SETTINGS) == len(set(SETTINGS)) and X.rate == 3
