@@ -13,7 +13,8 @@ import numpy as np
 from hil.config.faults import Fault
 from hil.errors import BusError, ScenarioError
 from hil.icd.codec import Codec
-from hil.icd.records import FRAME_DLC, GyroRate, MagField
+from hil.icd.crc import e2e_crc
+from hil.icd.records import FRAME_DLC, SEQ_BYTE, GyroRate, MagField
 
 
 def temperature_offsets_degc(faults: tuple[Fault, ...], t_s: float) -> tuple[float, float]:
@@ -37,6 +38,7 @@ class FaultInjector:
         self._stuck: dict[tuple[int, int], tuple[float, ...]] = {}  # (fault, id) → the values it froze at
         self._held: list[tuple[float, int, float, can.Message]] = []  # late: (release, order, made at, frame)
         self._order = 0
+        self.garbage_sent: set[tuple[int, float]] = set()  # (identifier, stamp) of each garbage frame
 
     def apply(self, t_s: float, msgs: list[can.Message]) -> list[can.Message]:
         out: list[can.Message] = []
@@ -55,7 +57,7 @@ class FaultInjector:
             if not f.active(t_s):
                 self._stuck.pop((k, msg.arbitration_id), None)
                 continue
-            readings_only = f.kind in ("stuck", "spike")
+            readings_only = f.kind in ("stuck", "spike", "garbage")
             if not f.hits(self.codec.frame_name(msg.arbitration_id), readings_only):
                 continue
             if f.kind == "silent":
@@ -79,6 +81,11 @@ class FaultInjector:
                 data = bytearray(msg.data)
                 data[bit // 8] ^= 1 << (bit % 8)
                 msg = _copy(msg, data=data)
+            elif f.kind == "garbage":
+                payload = bytearray(self.rng.integers(0, 256, SEQ_BYTE, dtype=np.uint8).tobytes())
+                payload += msg.data[SEQ_BYTE : SEQ_BYTE + 1]
+                msg = _copy(msg, data=payload + bytes([e2e_crc(msg.arbitration_id, payload)]))
+                self.garbage_sent.add((msg.arbitration_id, msg.timestamp))
             elif f.kind == "wrong_dlc":
                 dlc = int(self.rng.integers(0, FRAME_DLC))
                 msg = _copy(msg, data=bytes(msg.data[:dlc]))

@@ -9,7 +9,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil.app.robustness import CaseResult, FuzzResult, fault_table, fuzz
+from hil.app.robustness import CaseResult, FuzzResult, GarbageResult, fault_table, fuzz
 from hil.config.filter import FilterConfig
 from hil.config.scenario import Scenario, with_overrides
 from hil.io import jsonout
@@ -23,6 +23,7 @@ DURATION_S = 900.0  # the fault table's runs, by default
 class Reliability:
     fuzz: FuzzResult
     faults: list[CaseResult]
+    garbage: list[GarbageResult]
     window_s: tuple[float, float]
     duration_s: float
     path: Path  # faults.json
@@ -32,6 +33,11 @@ class Reliability:
         """No crash, no non-finite estimate, a finite state at the end."""
         f = self.fuzz
         return f.crashes == 0 and f.non_finite_rows == 0 and f.state_finite
+
+    @property
+    def garbage_contained(self) -> bool:
+        """No non-finite row and nothing out of the bus contract published, at any share."""
+        return all(g.non_finite_rows == 0 and g.invalid_published == 0 for g in self.garbage)
 
 
 def reliability(
@@ -51,13 +57,14 @@ def reliability(
     fuzzed = with_overrides(sc, simulation={"duration_s": min(FUZZ_SECONDS_MAX, duration)})
     fz = fuzz(fuzzed, cfg, random_frames)
     start, end = window_s
-    results = fault_table(sc, cfg, duration_s=duration, start_s=start, end_s=end)
+    results, garbage = fault_table(sc, cfg, duration_s=duration, start_s=start, end_s=end)
     report = {
         "random_frames": dataclasses.asdict(fz),
         "faults": [dataclasses.asdict(r) for r in results],
+        "garbage": [dataclasses.asdict(g) for g in garbage],
         "window_s": [start, end],
         "duration_s": duration,
     }
     path = out / "faults.json"
     path.write_text(jsonout.dumps(report) + "\n")
-    return Reliability(fz, results, (start, end), duration, path)
+    return Reliability(fz, results, garbage, (start, end), duration, path)

@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import can
 import numpy as np
 
 from estimator.core import Estimator
@@ -26,6 +27,7 @@ from hil.config.filter import FilterConfig
 from hil.config.scenario import Scenario, with_overrides
 from hil.icd.codec import Codec
 from hil.icd.receiver import FrameBlock, Receiver, frames_to_block
+from hil.icd.records import AttQuat, AttRate, AttStatus, Kind, Mode
 from hil.io.capture import BLOCK_FRAMES
 from hil.io.truth_file import TruthInMemory
 from sim_bus.emulator import Emulator
@@ -67,26 +69,78 @@ class CaseResult:
     counts: dict[str, int]
 
 
+@dataclass
+class Run:
+    """One estimator run over a scenario's frames: its rows, the truth, the bus and filter
+    counts, and what a flight computer would have received."""
+
+    rows: np.ndarray
+    truth: dict[str, np.ndarray]
+    counts: dict[str, int]
+    garbage_sent: set[tuple[int, float]]  # (identifier, stamp) of the frames the injector garbled
+    readings: list[tuple[int, float, bool]]  # every reading the estimator got: id, stamp, used
+    invalid_published: int  # out_of_contract frames
+
+
 def run_case(sc: Scenario, cfg: FilterConfig, codec: Codec) -> tuple[np.ndarray, dict[str, np.ndarray], dict]:
     """The estimator over the scenario's frames (warm start): rows, truth, the bus and filter counts."""
+    r = run(sc, cfg, codec)
+    return r.rows, r.truth, r.counts
+
+
+def run(sc: Scenario, cfg: FilterConfig, codec: Codec) -> Run:
+    """:func:`run_case`, keeping every reading's fate and checking every estimate published."""
     tap = TruthInMemory()
     rows = RowCollector()
     est = Estimator(cfg, warm_start=warm_start_from_truth(sc, seed=3), sinks=[rows])
     rx = Receiver(codec)
-    batch = []
-    for _, frames in Emulator(sc, codec, truth_writer=tap).frames(sc.simulation.duration_s):
+    emulator = Emulator(sc, codec, truth_writer=tap)
+    readings: list[tuple[int, float, bool]] = []
+    invalid = 0
+    batch: list[can.Message] = []
+
+    def feed() -> None:
+        nonlocal invalid
+        block = frames_to_block(batch)
+        dec = rx.accept_block(block)
+        out = est.process_block(dec.kind, dec.timestamp_s, dec.values)
+        sensor = (dec.kind == Kind.GYRO_RATE) | (dec.kind == Kind.MAG_FIELD)
+        used = ~np.isnan(out.frame_t_s[sensor])
+        readings.extend(
+            zip(block.ids[sensor].tolist(), block.timestamp_s[sensor].tolist(), used.tolist(), strict=True)
+        )
+        published = [codec.decode(m.arbitration_id, m.data, m.timestamp) for m in out.messages(codec)]
+        invalid += out_of_contract(published)
+        batch.clear()
+
+    for _, frames in emulator.frames(sc.simulation.duration_s):
         batch += frames
         if len(batch) >= BLOCK_FRAMES:
-            _feed(est, rx, frames_to_block(batch))
-            batch = []
+            feed()
     if batch:
-        _feed(est, rx, frames_to_block(batch))
+        feed()
     counts = {
         **{k: v for k, v in rx.stats.as_dict()["rejected"].items()},
         **{f"lost_{k}": v for k, v in rx.stats.lost.items()},
         **dict(est.counts),
     }
-    return rows.array(), tap.truth(), counts
+    garbage = emulator.faults.garbage_sent if emulator.faults is not None else set()
+    return Run(rows.array(), tap.truth(), counts, garbage, readings, invalid)
+
+
+def out_of_contract(published: list) -> int:
+    """Published frames a flight computer must not get (ICD, Estimator → bus), in the order
+    sent: an ATT_QUAT whose vector part is beyond the unit ball (beyond its rounding), or an
+    ATT_QUAT or ATT_RATE sent with a FAULT (the frames just before its ATT_STATUS, same SEQ)."""
+    bad = 0
+    for i, r in enumerate(published):
+        if isinstance(r, AttQuat) and sum(v * v for v in r.qv) > 1.0 + 1e-4:
+            bad += 1
+        if isinstance(r, AttStatus) and r.mode == Mode.FAULT:
+            bad += sum(
+                1 for q in published[max(0, i - 2) : i] if isinstance(q, AttQuat | AttRate) and q.seq == r.seq
+            )
+    return bad
 
 
 def _feed(est: Estimator, rx: Receiver, block: FrameBlock) -> None:
@@ -131,17 +185,87 @@ def fault_table(
     start_s: float = 300.0,
     end_s: float = 420.0,
     on_case: Callable[[str], None] | None = None,
-) -> list[CaseResult]:
+) -> tuple[list[CaseResult], list[GarbageResult]]:
+    """Each fault of :func:`fault_cases` in [start_s, end_s), then valid-CRC garbage on each
+    of GARBAGE_SHARES of the sensor frames there, against the clean run."""
     codec = Codec.load()
     base = with_overrides(dataclasses.replace(sc, faults=()), simulation={"duration_s": duration_s})
-    clean = run_case(base, cfg, codec)
+    clean = run(base, cfg, codec)
     out = []
     for name, faults in fault_cases(start_s, end_s).items():
         if on_case is not None:
             on_case(name)
         faulted = run_case(dataclasses.replace(base, faults=faults), cfg, codec)
-        out.append(compare(name, faulted, clean, start_s, end_s, duration_s))
-    return out
+        out.append(
+            compare(name, faulted, (clean.rows, clean.truth, clean.counts), start_s, end_s, duration_s)
+        )
+    garbage = [garbage_case(base, cfg, codec, clean, share, start_s, end_s) for share in GARBAGE_SHARES]
+    return out, garbage
+
+
+GARBAGE_SHARES = (0.2, 0.5, 1.0)  # of the sensor frames in the window
+RECOVERY_BIN_S = 10.0  # "back within 2× the clean run" is judged on means over bins this long
+
+
+@dataclass(frozen=True)
+class GarbageResult:
+    """Valid-CRC garbage on a share of the sensor frames in a window, against the clean run."""
+
+    share: float
+    garbage_frames: int
+    non_finite_rows: int
+    invalid_published: int  # out_of_contract frames
+    faults_published: int
+    valid_used: float  # share of the valid readings in the window the filter used (NaN: none)
+    error_during_deg: float  # mean attitude error in the window
+    clean_error_during_deg: float
+    recovery_s: float  # from the window's end until within 2× the clean run's for good; NaN: never
+
+
+def garbage_case(
+    base: Scenario, cfg: FilterConfig, codec: Codec, clean: Run, share: float, start_s: float, end_s: float
+) -> GarbageResult:
+    """``share`` of the sensor frames in [start_s, end_s) garbage (the emulator stamps its
+    frames with mission time, so a reading's stamp places it in the window)."""
+    fault = Fault(kind="garbage", sensor="both", probability=share, start_s=start_s, end_s=end_s)
+    r = run(dataclasses.replace(base, faults=(fault,)), cfg, codec)
+    t, err = errors_deg(r.rows, r.truth)
+    tc, errc = errors_deg(clean.rows, clean.truth)
+    during = (t >= start_s) & (t < end_s)
+    valid_used = [
+        used
+        for fid, stamp, used in r.readings
+        if start_s <= stamp < end_s and (fid, stamp) not in r.garbage_sent
+    ]
+    return GarbageResult(
+        share,
+        len(r.garbage_sent),
+        int((~np.isfinite(r.rows[:, csv_columns(*cfg.estimate.augmented)])).any(axis=1).sum()),
+        r.invalid_published,
+        int(r.counts.get("faults_published", 0)),
+        float(np.mean(valid_used)) if valid_used else math.nan,
+        float(err[during].mean()) if during.any() else math.nan,
+        float(errc[(tc >= start_s) & (tc < end_s)].mean()),
+        recovery_within(t, err, np.interp(t, tc, errc), end_s, 2.0),
+    )
+
+
+def recovery_within(t: np.ndarray, err: np.ndarray, clean: np.ndarray, end_s: float, factor: float) -> float:
+    """Seconds from ``end_s`` until the error, averaged over RECOVERY_BIN_S bins, stays within
+    ``factor`` × the clean run's for good (0: never out after the end; NaN: never back)."""
+    after = t >= end_s
+    bins = ((t[after] - end_s) // RECOVERY_BIN_S).astype(int)
+    if not len(bins):
+        return math.nan
+    n = int(bins.max()) + 1
+    count = np.maximum(np.bincount(bins, None, n), 1)
+    mean, mean_clean = np.bincount(bins, err[after], n) / count, np.bincount(bins, clean[after], n) / count
+    out = np.nonzero(mean > factor * mean_clean)[0]
+    if not len(out):
+        return 0.0
+    if out[-1] == n - 1:
+        return math.nan
+    return float((out[-1] + 1) * RECOVERY_BIN_S)
 
 
 @dataclass(frozen=True)

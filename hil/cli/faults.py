@@ -7,6 +7,12 @@
    the fault in a window: the attitude error after recovery beside the clean run's, the
    largest error during the fault, and the time from the fault's end until the error is
    back within 0.5° of the clean run's for good.
+3. Valid-CRC garbage: random payloads with a valid CRC and SEQ on 20, 50 and 100 % of the
+   sensor frames in the window: rows non-finite, frames published out of the bus contract,
+   FAULTs published, the share of the valid readings still used, the attitude error during
+   it beside the clean run's, and the time until back within 2× of the clean run's error.
+Exit status 1 if the random frames crashed anything or left a non-finite state, or garbage
+made a non-finite row or an out-of-contract frame.
 """
 
 from __future__ import annotations
@@ -76,6 +82,17 @@ def run(args: argparse.Namespace) -> int:
             f"{r.name:34} {r.error_after_deg:17.3f} {r.clean_error_after_deg:11.3f} "
             f"{_f(r.max_error_in_fault_deg, '11.2f')} {_f(r.recovery_s, '12.1f')}"
         )
+    lines += ["", f"valid-CRC garbage on a share of the sensor frames in [{start:g}, {end:g}) s:"]
+    lines.append(
+        f"{'share':>6} {'garbage':>8} {'non-finite rows':>16} {'invalid published':>18} {'FAULTs':>7} "
+        f"{'valid used':>11} {'error during':>13} {'clean':>6} {'back within 2x, s':>18}"
+    )
+    for g in done.garbage:
+        lines.append(
+            f"{g.share:6.0%} {g.garbage_frames:8,} {g.non_finite_rows:16} {g.invalid_published:18} "
+            f"{g.faults_published:7} {_f(g.valid_used * 100, '10.1f')}% {g.error_during_deg:13.3f} "
+            f"{g.clean_error_during_deg:6.3f} {_f(g.recovery_s, '18.0f')}"
+        )
     print("\n".join(lines))
     print(f"written: {done.path}")
-    return 0 if done.survived_fuzz else 1
+    return 0 if done.survived_fuzz and done.garbage_contained else 1

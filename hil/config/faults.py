@@ -15,6 +15,8 @@ their own random stream), and then changed on their way to the bus, except a tem
 excursion, which is physics: it changes the true board temperature and so the true drift.
 A changed value (stuck, spike) is re-encoded with its own SEQ and a valid CRC, as a board
 with that fault would send it; a bit flip or a wrong length is done to the frame as sent.
+Garbage is random payload bytes with the frame's SEQ and a valid CRC (a board whose
+firmware or memory has gone wrong): a reading that passes every check of the bus contract.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ FAULT_KINDS = (
     "stuck",
     "spike",
     "bitflip",
+    "garbage",
     "wrong_dlc",
     "duplicate",
     "late",

@@ -10,11 +10,12 @@ import pytest
 
 from estimator.metrics import errors_against_truth
 from estimator.rows import ROW, csv_columns
-from hil.app.robustness import compare, fuzz, run_case
+from hil.app.robustness import compare, fuzz, garbage_case, out_of_contract, run, run_case
 from hil.config.faults import Fault
 from hil.config.filter import load_filter
 from hil.config.scenario import with_overrides
 from hil.icd.codec import Codec
+from hil.icd.records import AttQuat, AttRate, AttStatus, Mode
 
 MODE, FLAGS = ROW.mode, ROW.flags
 DEGRADED, GYRO_STALE, MAG_STALE, MEAS_REJECTED, RESET = 3, 0x01, 0x02, 0x04, 0x08  # ICD ATT_STATUS
@@ -180,3 +181,35 @@ def test_the_flight_filter_s_gate_and_resets_work_on_its_12_states(seed):
     last = rows[-1]
     assert np.abs(np.degrees(last[ROW.gyro_bias_x_rad_s : ROW.gyro_bias_z_rad_s + 1])).max() < 0.01
     assert np.abs(last[ROW.mag_offset_x_ut : ROW.mag_offset_z_ut + 1]).max() < 0.2
+
+
+@pytest.fixture(scope="module")
+def clean_run(base):
+    return run(base, load_filter(), Codec.load())
+
+
+@pytest.mark.parametrize("share", [0.2, 1.0])
+def test_valid_crc_garbage_never_reaches_the_rows_or_the_bus_and_the_filter_recovers(base, clean_run, share):
+    """Random payloads with a valid CRC and SEQ on a share of the sensor frames for 120 s: they
+    pass every check of the bus contract, so only plausibility stands between them and the
+    filter. It used to make 60–79 % of the rows non-finite at 20 % and publish |qv| > 1.
+    Now: no row non-finite, no frame out of the contract, at 20 % nearly every valid reading
+    used and the error within 2× the clean run's; at 100 % the estimate coasts on the model and
+    is back within 2× of the clean run's error within 60 s of the end."""
+    g = garbage_case(base, load_filter(), Codec.load(), clean_run, share, 200.0, 320.0)
+    assert g.garbage_frames > 0.9 * share * 2 * 10 * 120
+    assert g.non_finite_rows == 0 and g.invalid_published == 0
+    if share < 1.0:
+        assert g.valid_used >= 0.95
+        assert g.error_during_deg <= 2.0 * g.clean_error_during_deg
+    assert g.recovery_s <= 60.0
+
+
+def test_out_of_contract_counts_what_a_flight_computer_must_not_get():
+    """The check behind the figures, on frames made by hand: it can fail."""
+    quat, rate = AttQuat(0.0, 5, (0.8, 0.6, 0.1)), AttRate(0.0, 5, (0.0, 0.0, 0.0))
+    fault = AttStatus(0.0, 5, 65.535, 0.065535, Mode.FAULT, 0x20)
+    ok = AttStatus(0.0, 6, 1.0, 1e-3, Mode.TRACKING, 0)
+    assert out_of_contract([quat]) == 1  # |qv|² = 1.01
+    assert out_of_contract([AttQuat(0.0, 5, (0.6, 0.6, 0.1)), rate, fault]) == 2
+    assert out_of_contract([fault, AttQuat(0.0, 6, (0.6, 0.6, 0.1)), rate, ok]) == 0
