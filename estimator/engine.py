@@ -457,10 +457,10 @@ def implausible(
 ) -> bool:
     """A reading no working board can produce, counted by reason (FLAGS MEAS_IMPLAUSIBLE):
     non-finite; a calibrated field |M (m − x0)| outside [min_field_ut, max_field_ut] (LEO's
-    field is 18–60 µT); a reading further than max_gyro_step_rad_s or max_field_step_ut (per
-    0.1 s) from both the last reading used (if within USED_FOR_S) and the last one seen.
-    The first lets a good reading through after a bad one; the second lets a real change
-    through one reading late, so one bad reading used cannot lock the good out."""
+    field is 18–60 µT); a reading further than max_gyro_step_rad_s or max_field_step_ut from
+    both the last reading used and the last one seen, each if within STEP_WINDOW_S. The
+    first lets a good reading through after a bad one; the second lets a real change through
+    one reading late, so one bad reading used cannot lock the good out."""
     if not (np.isfinite(z[0]) and np.isfinite(z[1]) and np.isfinite(z[2])):
         counts[COUNTS.non_finite_readings] += 1
         return True
@@ -478,8 +478,8 @@ def implausible(
     used, seen = (STATE.z_mag_used, STATE.z_mag) if is_mag else (STATE.z_gyro_used, STATE.z_gyro)
     if (
         step <= 0.0
-        or _near(state, used, z, stamp_s, step, USED_FOR_S)
-        or _near(state, seen, z, stamp_s, step, np.inf)
+        or _near(state, used, z, stamp_s, step, False)
+        or _near(state, seen, z, stamp_s, step, True)
     ):
         return False
     counts[COUNTS.implausible_field_step if is_mag else COUNTS.implausible_gyro_step] += 1
@@ -502,22 +502,19 @@ def coasts(state: np.ndarray, settings: np.ndarray, t: float, stamp_s: float, z:
     return finite and 0.0 < dt <= settings[SETTINGS.max_gap_s] and stamp_s >= state[STATE.stamp_s]
 
 
-# The last reading used is a reference this long: beyond, the step a board can make in the
-# time is its whole range, and under a stream of garbage only readings that agree go in.
-USED_FOR_S = 1.0
+# A reading is judged against readings at most this old: a board at 1–200 Hz sends several
+# in it, and beyond it a real step could be anything (a sensor silent for a while).
+STEP_WINDOW_S = 1.0
 
 
 @inline
-def _near(state: np.ndarray, at: int, z: np.ndarray, stamp_s: float, step: float, for_s: float) -> bool:
-    """Whether ``z`` is within ``step`` (per 0.1 s) of the reading kept at ``state[at:at+4]``
-    (the reading, its stamp; NaN: none, so anything is near), if that is at most ``for_s`` old."""
-    if np.isnan(state[at + 3]):
-        return True
-    if abs(stamp_s - state[at + 3]) > for_s:
-        return False
+def _near(state: np.ndarray, at: int, z: np.ndarray, stamp_s: float, step: float, if_none: bool) -> bool:
+    """Whether ``z`` is within ``step`` of the reading kept at ``state[at:at+4]`` (the reading,
+    its stamp); ``if_none`` when there is none within STEP_WINDOW_S to judge by."""
+    if not abs(stamp_s - state[at + 3]) <= STEP_WINDOW_S:  # NaN: none yet
+        return if_none
     d2 = (z[0] - state[at]) ** 2 + (z[1] - state[at + 1]) ** 2 + (z[2] - state[at + 2]) ** 2
-    allowed = step * max(1.0, abs(stamp_s - state[at + 3]) / 0.1)
-    return d2 <= allowed * allowed
+    return d2 <= step * step
 
 
 @inline

@@ -110,10 +110,9 @@ class Service:
     # it changes. 0: off (for a board whose noise is below its resolution, e.g. at rest).
     stuck_after: int = spec(lo=0, default=20)
     # Readings no working board can produce are refused (FLAGS MEAS_IMPLAUSIBLE): a calibrated
-    # field outside [min_field_ut, max_field_ut] (LEO's is 18–60 µT); a reading further from
-    # the last than a board can move in 0.1 s (more in proportion beyond; 0: no check): the
-    # gyro max_gyro_step_rad_s (5 rad/s²), the field max_field_step_ut (100 µT turned at the
-    # gyro's 2 rad/s range).
+    # field outside [min_field_ut, max_field_ut] (LEO's is 18–60 µT); a reading further than
+    # max_gyro_step_rad_s or max_field_step_ut from both the last one used and the last one
+    # seen (each within 1 s; 0: no check): no CubeSat turns that fast between two readings.
     min_field_ut: float = spec(lo=0.0, hi=1000.0, default=10.0)
     max_field_ut: float = spec(lo=0.0, lo_open=True, hi=1000.0, default=100.0)
     max_gyro_step_rad_s: float = spec(lo=0.0, hi=10.0, default=0.5)
