@@ -32,6 +32,7 @@ from estimator.rows import (
 from hil.icd.codec import Codec
 from hil.icd.receiver import FrameBlock, Receiver
 from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, Kind, Mode
+from hil.io.folders import open_output
 
 STATS_WINDOW = 200_000
 
@@ -178,7 +179,7 @@ class CsvSink:
         """``augmented``: the augmented states the filter estimates (their columns are written)."""
         self.path = Path(path)
         self._columns = csv_columns(*augmented)
-        self._file: IO[str] = open(self.path, "w", newline="", encoding="utf-8")  # noqa: SIM115
+        self._file: IO[str] = open_output(self.path, "w", newline="", encoding="utf-8")
         self._file.write(csv_header(self._columns))
         self._row_format = csv_row_format(self._columns)[:-1]  # the text columns end the line
         self._names: dict[tuple[float, float], str] = {}  # (mode, flags) -> their text columns

@@ -20,6 +20,7 @@ import numpy as np
 
 from estimator.rows import AUGMENTED_STATES, NU, OMEGA, ROW, Sensor
 from hil.errors import HilError
+from hil.io.folders import claim_output
 
 TIMELINE = "mission_time"
 AXES = "xyz"
@@ -122,6 +123,7 @@ class RerunLog:
         try:
             if kind == "save" and arg:
                 Path(arg).parent.mkdir(parents=True, exist_ok=True)
+                claim_output(arg)  # rerun writes it by name: a file of ours, never a link's target
                 self.rec.save(arg, default_blueprint=blueprint())
             elif kind == "spawn":
                 self.rec.connect_grpc(spawn_loopback_viewer(), default_blueprint=blueprint())

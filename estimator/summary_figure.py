@@ -23,6 +23,7 @@ import numpy as np
 from estimator.metrics import errors_against_truth
 from estimator.rows import AUGMENTED_STATES, ROW, Sensor
 from hil.icd.records import Mode
+from hil.io.folders import open_output
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -195,4 +196,5 @@ def write_summary_png(
     path: Path, rows: np.ndarray, truth: dict[str, np.ndarray] | None = None, title: str = ""
 ) -> None:
     """:func:`summary_figure` written to ``path`` as a PNG."""
-    summary_figure(rows, truth, title).savefig(path, dpi=90)
+    with open_output(path, "wb") as f:
+        summary_figure(rows, truth, title).savefig(f, dpi=90, format="png")

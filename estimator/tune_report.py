@@ -14,6 +14,7 @@ from scipy import stats
 from estimator.metrics import errors_against_truth
 from estimator.rows import NU, ROW
 from estimator.tune import SEARCH_BOX_LOG10, MethodResult, Objective
+from hil.io.folders import open_output, write_output
 
 # MODEL.md, "Tuning Q in the study".
 STUDY = (
@@ -312,7 +313,8 @@ def write_report(out: Path, objective: Objective, results: list[MethodResult], s
     grid = next((r for r in results if r.grid is not None), None)
     if grid is not None and grid.grid_axes is not None:
         fig = draw_heatmap(plt, grid, results, name)
-        fig.savefig(out / "heatmap.png", dpi=110)
+        with open_output(out / "heatmap.png", "wb") as f:
+            fig.savefig(f, dpi=110, format="png")
         plt.close(fig)
         lines += ["", f"![{name} over the grid, with the Nelder–Mead path](heatmap.png)"]
     truth = objective.recordings[0].truth
@@ -328,7 +330,8 @@ def write_report(out: Path, objective: Objective, results: list[MethodResult], s
         ax2.set_xlabel("mission time, s")
         ax1.legend(fontsize=8)
         fig.tight_layout()
-        fig.savefig(out / "errors.png", dpi=110)
+        with open_output(out / "errors.png", "wb") as f:
+            fig.savefig(f, dpi=110, format="png")
         plt.close(fig)
         lines += ["", "![attitude and rate error against time, each method's Q](errors.png)"]
     if name == "nll":
@@ -358,7 +361,8 @@ def write_report(out: Path, objective: Objective, results: list[MethodResult], s
         ax.set_ylabel("autocorrelation")
         ax.legend(fontsize=7, ncol=3)
         fig.tight_layout()
-        fig.savefig(out / "autocorrelation.png", dpi=110)
+        with open_output(out / "autocorrelation.png", "wb") as f:
+            fig.savefig(f, dpi=110, format="png")
         plt.close(fig)
         lines += ["", "![innovation autocorrelation](autocorrelation.png)"]
-    (out / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    write_output(out / "report.md", "\n".join(lines) + "\n")

@@ -40,6 +40,7 @@ from hil.icd.records import GyroHk, GyroRate, MagField, ObcTime
 from hil.io import jsonout
 from hil.io.bus import Recorder, open_bus, resolve_bus_config
 from hil.io.capture import read_capture
+from hil.io.folders import write_output
 from hil.jit import jit
 from hil.physics.quaternion import dcm_orb2b
 from hil.physics.sensors import gyro_drift_rad_s
@@ -509,7 +510,7 @@ def run_all(
     for name, fn in steps:
         say(f"{name} …")
         results[name] = fn()
-        out.write_text(jsonout.dumps(results) + "\n", encoding="utf-8")
+        write_output(out, jsonout.dumps(results) + "\n")
     return results, out
 
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hil.icd.codec import Codec
+from hil.io.folders import refuse_overwriting_inputs
 from hil.io.samples import read_samples, samples_to_capture
 
 
@@ -25,7 +26,9 @@ def convert_samples(
     tables: Path | Sequence[Path], capture: Path, base_time_s: float = 0.0, obc_time: bool = True
 ) -> Conversion:
     """Write the samples of ``tables`` (one, or several merged by time) to ``capture`` as
-    frames stamped ``base_time_s`` + t, with OBC_TIME frames unless not ``obc_time``."""
+    frames stamped ``base_time_s`` + t, with OBC_TIME frames unless not ``obc_time``; a
+    capture that is one of the tables (by any name) is refused before anything is read."""
+    refuse_overwriting_inputs([capture], [tables] if isinstance(tables, Path) else tables)
     samples = read_samples(tables)
     frames = samples_to_capture(samples, capture, Codec.load(), base_time_s, obc_time)
     return Conversion(len(samples.gyro), len(samples.mag), frames)

@@ -16,6 +16,7 @@ from importlib import metadata
 from hil.cli import accuracy, bench, convert, demo, emulate, estimate, faults, monitor, replay, tune
 from hil.cli.common import HelpFormatter, SubcommandParser
 from hil.errors import HilError
+from hil.io.folders import restrict_umask
 
 EXIT_STATUSES = """exit status:
   0    done (a fault asked for with --fault is not a failure)
@@ -59,6 +60,7 @@ def version() -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    restrict_umask()  # outputs never group- or world-writable (docs/reliability.md, files)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

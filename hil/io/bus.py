@@ -18,6 +18,7 @@ from typing import Any
 import can
 
 from hil.errors import BusError
+from hil.io.folders import check_output_path, claim_output
 from hil.io.mf4 import load_asammdf
 
 # What python-can both writes and reads here. MF4 (asammdf, python-can's mf4 extra) is
@@ -58,8 +59,10 @@ def open_bus(config: dict[str, Any], *, preserve_timestamps: bool = False) -> ca
 
 
 def check_record_path(path: str | Path) -> Path:
-    """A capture path whose extension python-can can write, in a folder that exists (made)."""
+    """A capture path whose extension python-can can write, in a folder that exists (made),
+    and not a link (hil.io.folders)."""
     p = Path(path)
+    check_output_path(p)
     if p.suffix.lower() not in RECORD_SUFFIXES:
         raise BusError(
             f"{p}: unknown capture format {p.suffix!r} (expected one of {', '.join(RECORD_SUFFIXES)})"
@@ -82,6 +85,7 @@ class SafeWriter(can.Listener):
     def __init__(self, path: str | Path, flush_interval_s: float = 1.0) -> None:
         if Path(path).suffix.lower() == ".mf4":
             load_asammdf()
+        claim_output(path)  # python-can opens it by name: a file of ours, never a link's target
         self.writer = can.Logger(str(path))
         self.file = getattr(self.writer, "file", None)
         self._stopped = False

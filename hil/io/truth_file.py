@@ -16,6 +16,7 @@ import numpy as np
 
 from hil.config.scenario import Scenario
 from hil.errors import HilError
+from hil.io.folders import open_output, write_output
 from hil.io.textio import bounded_lines
 
 TRUTH_COLUMNS = (
@@ -73,8 +74,8 @@ class TruthWriter:
         self.csv_path = Path(csv_path)
         self.json_path = self.csv_path.with_name(self.csv_path.name.removesuffix(".csv") + ".json")
         try:
-            self.json_path.write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
-            self._file: IO[str] = open(self.csv_path, "w", encoding="utf-8", newline="\n")  # noqa: SIM115
+            write_output(self.json_path, json.dumps(meta, indent=2) + "\n")
+            self._file: IO[str] = open_output(self.csv_path, "w", encoding="utf-8", newline="\n")
         except OSError as exc:
             raise HilError(f"{self.csv_path}: cannot write the truth file ({exc.strerror})") from None
         self._file.write(",".join(TRUTH_COLUMNS) + "\n")
