@@ -22,7 +22,7 @@ from hil.icd.codec import Codec
 from hil.icd.receiver import Receiver
 from hil.icd.records import Record
 from hil.io.bus import Recorder, open_bus, resolve_bus_config
-from hil.io.truth_file import TruthInMemory, TruthWriter, read_truth, truth_metadata
+from hil.io.truth_file import TruthInMemory, TruthWriter, read_truth, truth_metadata, truth_paths
 from sim_bus.emulator import Emulator, RunSummary, run_on_bus
 
 REPO = Path(__file__).resolve().parents[1]
@@ -94,7 +94,7 @@ def emulate_to_capture(
         bus = open_bus(config, preserve_timestamps=True)
         stack.callback(bus.shutdown)
         recorder = stack.enter_context(Recorder(config, capture))
-        truth = stack.enter_context(TruthWriter(folder / f"{name}.truth.csv", truth_metadata(sc)))
+        truth = stack.enter_context(TruthWriter(truth_paths(capture)[0], truth_metadata(sc)))
         summary = run_on_bus(
             Emulator(sc, codec, truth_writer=truth),
             bus,
@@ -102,7 +102,7 @@ def emulate_to_capture(
             recorder=recorder,
             **run_kwargs,
         )
-    return summary, capture, read_truth(folder / f"{name}.truth.csv")
+    return summary, capture, read_truth(truth_paths(capture)[0])
 
 
 def start_emulate(capture: Path, **popen: object) -> subprocess.Popen:

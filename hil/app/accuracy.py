@@ -28,13 +28,14 @@ from hil.app.pipeline import run_in_process, warm_start_from_truth
 from hil.config.filter import filter_for_run
 from hil.config.scenario import Scenario, with_overrides
 from hil.io import jsonout
-from hil.io.folders import ensure_folder
+from hil.io.folders import output_folder, write_output
 from hil.io.truth_file import read_truth
 from hil.resources import FLIGHT_FILTER
 
 REGIMES = ("warm", "cold", "residuals")
 # The residuals regime's boards (the issue's "Real boards I"): per axis, random signs per seed.
 RESIDUAL_GYRO_BIAS_DEG_S, RESIDUAL_MAG_OFFSET_UT, RESIDUAL_BIAS_RW_RAD_S_SQRT_S = 0.1, 2.0, 2e-6
+ACCURACY_WRITES = ("accuracy.json", *(f"{r}-seed*" for r in REGIMES))  # replaced with --force
 NEES_GRID_S = 1.0  # the attitude NEES is averaged over seeds on this grid of mission time
 
 
@@ -109,15 +110,17 @@ def accuracy_runs(
     seeds: int = 10,
     jobs: int = 1,
     out: Path | None = None,
+    force: bool = False,
     regimes: tuple[str, ...] = REGIMES,
     on_run: Callable[[int, int], None] | None = None,
 ) -> AccuracyRuns:
     """Seeds 1…``seeds`` of ``sc`` (loaded from its file, with its duration) in each regime,
-    ``jobs`` at a time, into ``out`` (default ``runs/accuracy-<date>-<time>``). The filter
+    ``jobs`` at a time, into ``out`` (default a fresh ``runs/accuracy-<date>-<time>``; one not
+    empty only with ``force``, hil.io.folders). The filter
     is :func:`filter_for_run`'s for ``filter_path``; accuracy.json is written there.
     ``on_run`` is told (runs done, runs in all) as each run ends."""
-    out = out or Path("runs") / time.strftime("accuracy-%Y%m%d-%H%M%S")
-    ensure_folder(out)
+    default = Path("runs") / time.strftime("accuracy-%Y%m%d-%H%M%S")
+    out = output_folder(out, default, ACCURACY_WRITES, force=force, inputs=(filter_path, sc.source))
     fpath = str(filter_path) if filter_path else None
     jobs_args = [
         (sc, fpath, seed, regime, str(out / f"{regime}-seed{seed}"))
@@ -146,5 +149,5 @@ def accuracy_runs(
         "wall_time_s": time.monotonic() - started,
     }
     path = out / "accuracy.json"
-    path.write_text(jsonout.dumps(report) + "\n", encoding="utf-8")
+    write_output(path, jsonout.dumps(report) + "\n")
     return AccuracyRuns(report, path)

@@ -10,10 +10,11 @@ from pathlib import Path
 from typing import Any
 
 from estimator.summary_figure import write_summary_png
-from hil.app.pipeline import run_in_process, warm_start_from_truth, write_summary
+from hil.app.pipeline import RUN_WRITES, run_in_process, warm_start_from_truth, write_summary
 from hil.app.shutdown import StopRequested
 from hil.config.filter import FilterConfig
 from hil.config.scenario import Scenario
+from hil.io.folders import output_folder
 
 
 @dataclass(frozen=True)
@@ -29,15 +30,18 @@ def demo(
     cfg: FilterConfig,
     *,
     out: Path | None = None,
+    force: bool = False,
     warm_start: bool = False,
     rerun: bool = True,
     on_progress: Callable[[float], None] | None = None,
 ) -> Demo:
-    """Run ``sc`` in process into the run folder ``out`` (default ``runs/demo-<date>-<time>``)
+    """Run ``sc`` in process into the run folder ``out`` (default a fresh
+    ``runs/demo-<date>-<time>``; an ``out`` not empty only with ``force``, hil.io.folders)
     and write its summary (summary.json, summary.png). ``warm_start``: the filter starts 10° and 0.05 deg/s from the truth
     instead of from the measurements; ``rerun``: write run.rrd. A signal stops the run at an
     instant with every file complete."""
-    out = out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
+    default = Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
+    out = output_folder(out, default, RUN_WRITES, force=force, inputs=(sc.source, cfg.source))
     warm = warm_start_from_truth(sc) if warm_start else None
     with StopRequested() as stop:
         result = run_in_process(

@@ -29,13 +29,26 @@ from hil.icd.receiver import frames_to_block
 from hil.icd.records import AttQuat, AttRate, AttStatus
 from hil.io import jsonout
 from hil.io.bus import Recorder, open_bus, resolve_bus_config
-from hil.io.folders import ensure_folder
+from hil.io.folders import ensure_folder, write_output
 from hil.io.monitor import BusMonitor
 from hil.io.truth_file import TruthWriter, read_truth, truth_metadata, truth_paths
 from hil.physics.quaternion import quat_from_axis_angle, quat_mul
 from sim_bus.emulator import Emulator, RunSummary, run_on_bus
 
 BLOCK_INSTANTS = 32  # about 1.6 s of mission time at the seed scenario's rates
+# What a run writes into its folder (RunFiles, summary.png), and a truth named the old way:
+# replaced with --force (hil.io.folders).
+RUN_WRITES = (
+    "capture.log",
+    "capture.log.truth.csv",
+    "capture.log.truth.json",
+    "capture.truth.csv",
+    "capture.truth.json",
+    "estimates.csv",
+    "run.rrd",
+    "summary.json",
+    "summary.png",
+)
 
 
 @dataclass
@@ -181,5 +194,5 @@ def write_summary(result: RunResult, sc: Scenario, cfg: FilterConfig, regime: st
         "files": {k: str(v) for k, v in vars(result.files).items() if k != "folder"},
         **result.extra,
     }
-    result.files.summary.write_text(jsonout.dumps(summary) + "\n", encoding="utf-8")
+    write_output(result.files.summary, jsonout.dumps(summary) + "\n")
     return summary

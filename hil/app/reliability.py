@@ -13,7 +13,7 @@ from hil.app.robustness import CaseResult, FuzzResult, fault_table, fuzz
 from hil.config.filter import FilterConfig
 from hil.config.scenario import Scenario, with_overrides
 from hil.io import jsonout
-from hil.io.folders import ensure_folder
+from hil.io.folders import output_folder, write_output
 
 FUZZ_SECONDS_MAX = 600.0  # the random frames go among at most this much of the scenario's frames
 DURATION_S = 900.0  # the fault table's runs, by default
@@ -42,11 +42,14 @@ def reliability(
     window_s: tuple[float, float] = (300.0, 420.0),
     duration_s: float | None = None,
     out: Path | None = None,
+    force: bool = False,
 ) -> Reliability:
     """``random_frames`` random frames among the first (up to 600) seconds of ``sc``, then the
     fault table over ``duration_s`` (default 900) with each fault in ``window_s``; faults.json
-    goes into ``out`` (default ``runs/faults-<date>-<time>``)."""
-    out = ensure_folder(out or Path("runs") / time.strftime("faults-%Y%m%d-%H%M%S"))
+    goes into ``out`` (default a fresh ``runs/faults-<date>-<time>``; one not empty only with
+    ``force``, hil.io.folders)."""
+    default = Path("runs") / time.strftime("faults-%Y%m%d-%H%M%S")
+    out = output_folder(out, default, ("faults.json",), force=force, inputs=(sc.source, cfg.source))
     duration = duration_s or DURATION_S
     fuzzed = with_overrides(sc, simulation={"duration_s": min(FUZZ_SECONDS_MAX, duration)})
     fz = fuzz(fuzzed, cfg, random_frames)
@@ -59,5 +62,5 @@ def reliability(
         "duration_s": duration,
     }
     path = out / "faults.json"
-    path.write_text(jsonout.dumps(report) + "\n")
+    write_output(path, jsonout.dumps(report) + "\n")
     return Reliability(fz, results, (start, end), duration, path)

@@ -27,8 +27,10 @@ from hil.icd.records import AttQuat, AttRate, AttStatus, Mode
 from hil.io import jsonout
 from hil.io.bus import open_bus
 from hil.io.capture import paced, read_blocks, read_capture
-from hil.io.folders import ensure_folder
-from hil.io.truth_file import read_truth, truth_paths
+from hil.io.folders import output_folder, write_output
+from hil.io.truth_file import read_truth, truth_beside
+
+REPLAY_WRITES = ("estimates.csv", "run.rrd", "summary.json", "summary.png")  # hil.io.folders
 
 
 def replay_into(
@@ -93,6 +95,7 @@ def replay_capture(
     *,
     truth_csv: Path | None = None,
     out: Path | None = None,
+    force: bool = False,
     realtime: bool = False,
     speed: float | None = None,
     bus_config: dict[str, Any] | None = None,
@@ -103,10 +106,12 @@ def replay_capture(
     on_clock: Callable[[str], None] | None = None,
     on_progress: Callable[[int, float | None], None] | None = None,
 ) -> Replay:
-    """The estimator over ``capture`` into ``out`` (default ``CAPTURE-stem.replay/`` beside it):
-    estimates.csv, run.rrd (by default), summary.json and summary.png.
+    """The estimator over ``capture`` into ``out`` (default ``CAPTURE.replay/`` beside it,
+    replaced whole; an ``out`` not empty only with ``force``, hil.io.folders): estimates.csv,
+    run.rrd (by default), summary.json and summary.png.
 
-    ``truth_csv``: the truth for metrics (default: the one beside the capture, if there);
+    ``truth_csv``: the truth for metrics (default: the one beside the capture, if there,
+    :func:`hil.io.truth_file.truth_beside`, and a note when found by its old name);
     ``realtime``/``speed``: keep the capture's timing, or X times it; ``bus_config``: also
     play the frames and the new estimates onto that bus (the capture's own estimate frames
     too with ``echo_estimates``; ``channel_map`` as :func:`replay_into`); ``warm_start``: start 10° and
@@ -116,13 +121,15 @@ def replay_capture(
     """
     if not capture.is_file():
         raise HilError(f"{capture}: no such capture file")
-    beside = truth_paths(capture)[0]
-    truth_csv = truth_csv or (beside if beside.exists() else None)
+    truth_note = None
+    if truth_csv is None:
+        truth_csv, truth_note = truth_beside(capture)
     truth = read_truth(truth_csv) if truth_csv else None
     if warm_start and truth is None:
         raise HilError("--warm-start needs the truth (--truth FILE)")
-    out = out or capture.with_name(capture.stem + ".replay")
-    ensure_folder(out)
+    default = capture.with_name(capture.name + ".replay")
+    inputs = (capture, truth_csv, cfg.source)
+    out = output_folder(out, default, REPLAY_WRITES, force=force, replace_default=True, inputs=inputs)
     codec = Codec.load()
     with contextlib.ExitStack() as stack:
         rerun = open_rerun(rerun_target, out / "run.rrd")
@@ -153,8 +160,10 @@ def replay_capture(
         rows = collector.array()
         acc = evaluate(rows, truth, rerun) if truth is not None and len(rows) else None
     sensors = node.receiver.stats.accepted_by_frame
-    notes = sensor_notes(sensors.get("GYRO_RATE", 0), sensors.get("MAG_FIELD", 0))
-    notes += filter_notes(rows, node.estimator.counts, cfg)
+    sensors_said = sensor_notes(sensors.get("GYRO_RATE", 0), sensors.get("MAG_FIELD", 0))
+    notes = (
+        ([truth_note] if truth_note else []) + sensors_said + filter_notes(rows, node.estimator.counts, cfg)
+    )
     summary = {
         "capture": str(capture),
         "frames": frames,
@@ -169,12 +178,12 @@ def replay_capture(
             "summary_png": str(out / "summary.png"),
         },
     }
-    (out / "summary.json").write_text(jsonout.dumps(summary) + "\n", encoding="utf-8")
+    write_output(out / "summary.json", jsonout.dumps(summary) + "\n")
     write_summary_png(
         out / "summary.png", rows, truth, f"hil replay {capture.name} ({Path(cfg.source).name})"
     )
     if not sensors.get("MAG_FIELD", 0) and not stop.requested:
-        raise HilError(f"{capture}: {notes[0]}")
+        raise HilError(f"{capture}: {sensors_said[0]}")
     return Replay(
         summary,
         frames,

@@ -27,8 +27,9 @@ from hil.config.filter import FilterConfig
 from hil.icd.codec import Codec
 from hil.io import jsonout
 from hil.io.bus import ReopeningBus, SafeWriter, check_record_path
-from hil.io.folders import ensure_folder
+from hil.io.folders import output_folder, write_output
 
+SERVICE_WRITES = ("estimates.csv", "run.rrd", "stats.json")  # replaced with --force (hil.io.folders)
 STATUS_PERIOD_S = 0.25
 SENSOR_NOTE_AFTER_S = 10.0  # then say once if a sensor has sent nothing (a board off, a wrong bus)
 
@@ -44,6 +45,7 @@ def run_service(
     bus_config: dict[str, Any],
     *,
     out: Path | None = None,
+    force: bool = False,
     record: Path | None = None,
     rerun_target: str | None = "file",
     duration_s: float | None = None,
@@ -52,14 +54,15 @@ def run_service(
 ) -> ServiceRun:
     """Serve on the bus ``bus_config`` describes until a signal, or for ``duration_s``.
 
-    ``out``: the output folder (default ``runs/estimate-<date>-<time>``); ``record``: a
+    ``out``: the output folder (default a fresh ``runs/estimate-<date>-<time>``; one not
+    empty only with ``force``, hil.io.folders); ``record``: a
     capture of the traffic, the estimates sent included; ``say``: where the service's
     messages go (the bus it listens on, a bus that failed and came back, the clock);
     ``on_status``: a line of live status (estimator.node.status_text), a few times a second. Every file is
     complete on return, also after SIGTERM.
     """
-    out = out or Path("runs") / time.strftime("estimate-%Y%m%d-%H%M%S")
-    ensure_folder(out)
+    default = Path("runs") / time.strftime("estimate-%Y%m%d-%H%M%S")
+    out = output_folder(out, default, SERVICE_WRITES, force=force, inputs=(cfg.source,))
     if record:
         check_record_path(record)
     codec = Codec.load()
@@ -109,5 +112,5 @@ def run_service(
                 on_status(status_text(node.receiver.stats.as_dict(), last.row))
                 next_status += STATUS_PERIOD_S
     stats = {**node.stats(), "bus_reopens": live.reopens}
-    (out / "stats.json").write_text(jsonout.dumps(stats) + "\n", encoding="utf-8")
+    write_output(out / "stats.json", jsonout.dumps(stats) + "\n")
     return ServiceRun(stats, out)

@@ -23,11 +23,13 @@ from hil.config.scenario import Scenario, load_scenario, with_overrides
 from hil.icd.codec import Codec
 from hil.io import jsonout
 from hil.io.bus import SafeWriter
+from hil.io.folders import output_folder, write_output
 from hil.io.truth_file import TruthWriter, truth_metadata, truth_paths
 from hil.resources import SEED_SCENARIO
 from sim_bus.emulator import Emulator
 
 COP_ACTUAL_M = (0.02, -0.01, 0.06)
+VALIDATION_WRITES = ("*.log", "*.truth.csv", "*.truth.json", "*.nominal.toml", "tune-validation.json")
 
 
 def scenarios() -> list[tuple[str, str, Scenario, Scenario]]:
@@ -70,7 +72,7 @@ def scenarios() -> list[tuple[str, str, Scenario, Scenario]]:
 
 def write_scenario(sc: Scenario, path: Path) -> Path:
     data = {k: v for k, v in dataclasses.asdict(sc).items() if k != "source"}
-    path.write_text("\n".join(tune.toml_sections(data)) + "\n", encoding="utf-8")
+    write_output(path, "\n".join(tune.toml_sections(data)) + "\n")
     return path
 
 
@@ -93,11 +95,15 @@ def tuned(objective: tune.Objective, grid_points: int, max_evals: int) -> tune.M
 
 
 def validate(
-    out: Path, grid_points: int = 7, max_evals: int = 25, on_row: Callable[[dict], None] | None = None
+    out: Path | None = None,
+    grid_points: int = 7,
+    max_evals: int = 25,
+    on_row: Callable[[dict], None] | None = None,
 ) -> list[dict]:
     """Each scenario simulated, tuned with the truth (ARMSE) and without it (nll), the nll
-    result judged by the truth; the rows, also written to ``out``/tune-validation.json."""
-    out.mkdir(parents=True, exist_ok=True)
+    result judged by the truth; the rows, also written to ``out``/tune-validation.json (new or
+    empty; default ``runs/tune-validation``, replaced whole, hil.io.folders)."""
+    out = output_folder(out, Path("runs/tune-validation"), VALIDATION_WRITES, replace_default=True)
     rows = []
     for name, description, nominal, truth in scenarios():
         started = time.monotonic()
@@ -132,5 +138,5 @@ def validate(
         rows.append(row)
         if on_row is not None:
             on_row(row)
-    (out / "tune-validation.json").write_text(jsonout.dumps(rows) + "\n", encoding="utf-8")
+    write_output(out / "tune-validation.json", jsonout.dumps(rows) + "\n")
     return rows

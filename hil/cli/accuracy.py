@@ -23,6 +23,7 @@ from hil.cli.common import (
     NOT_CONVERGED,
     NOT_ESTIMATED,
     StatusLine,
+    add_out_arguments,
     add_scenario_arguments,
     fmt,
     scenario_from_args,
@@ -53,7 +54,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.add_argument(
         "-j", "--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs (default: all cores)"
     )
-    p.add_argument("-o", "--out", type=Path, help="output folder (default: runs/accuracy-<date>-<time>)")
+    add_out_arguments(p, "runs/accuracy-<date>-<time>")
     p.set_defaults(func=run)
 
 
@@ -69,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
             seeds=args.seeds,
             jobs=args.jobs,
             out=args.out,
+            force=args.force,
             on_run=lambda n, total: status(f"{n}/{total} runs done", now=True),
             **chosen,
         )

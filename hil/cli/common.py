@@ -131,6 +131,17 @@ def add_flight_filter_argument(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_out_arguments(p: argparse.ArgumentParser, default: str) -> None:
+    """``-o/--out DIR`` (``default`` says where otherwise) and ``--force`` (hil.io.folders)."""
+    p.add_argument("-o", "--out", type=Path, help=f"output folder, new or empty (default: {default})")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="with -o, write into a folder that is not empty: the files this command writes are "
+        "replaced, the rest left as they are",
+    )
+
+
 def fmt(value: object, spec: str, missing: str = "—") -> str:
     """A figure, or a word when there is none (None, NaN, ±inf): a summary never says nan."""
     if value is None or (isinstance(value, float) and not math.isfinite(value)):

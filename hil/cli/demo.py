@@ -14,6 +14,7 @@ from pathlib import Path
 from hil.cli.common import (
     NEVER,
     NOT_CONVERGED,
+    add_out_arguments,
     add_scenario_arguments,
     filter_from_args,
     final_error_lines,
@@ -37,7 +38,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         type=Path,
         help="filter file (default: filters/seed.toml, or for another scenario its own model with that tuning)",
     )
-    p.add_argument("-o", "--out", type=Path, help="run folder (default: runs/demo-<date>-<time>)")
+    add_out_arguments(p, "runs/demo-<date>-<time>")
     p.add_argument(
         "--warm-start",
         action="store_true",
@@ -55,7 +56,13 @@ def run(args: argparse.Namespace) -> int:
     cfg = filter_from_args(args)
     with progress_bar(sc.simulation.duration_s, "demo", shown=not args.json) as update:
         result = demo(
-            sc, cfg, out=args.out, warm_start=args.warm_start, rerun=not args.no_rerun, on_progress=update
+            sc,
+            cfg,
+            out=args.out,
+            force=args.force,
+            warm_start=args.warm_start,
+            rerun=not args.no_rerun,
+            on_progress=update,
         )
     summary = result.summary
     print(jsonout.dumps(summary) if args.json else format_table(summary, result.folder))

@@ -44,7 +44,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         metavar="PATH",
         help="record the bus with python-can's writer for the extension (.log candump, .blf, .asc, .mf4, "
         "...; an .mf4 is written when the run ends, so a SIGKILL loses it whole); the truth goes beside "
-        "it as PATH-stem.truth.csv/.json (default: not recorded)",
+        "it as PATH.truth.csv/.json (default: not recorded)",
     )
     p.add_argument("--truth", type=Path, metavar="CSV", help="truth file when not recording (default: none)")
     p.set_defaults(func=run)

@@ -15,6 +15,7 @@ from hil.cli.common import (
     StatusLine,
     add_bus_arguments,
     add_flight_arguments,
+    add_out_arguments,
     bus_config_from_args,
     flight_filter_from_args,
     positive_float,
@@ -39,7 +40,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="record the traffic (by extension: .log, .blf, .mf4, ...; an .mf4 is written when the "
         "service stops, so a SIGKILL loses it whole; default: not recorded)",
     )
-    p.add_argument("-o", "--out", type=Path, help="output folder (default: runs/estimate-<date>-<time>)")
+    add_out_arguments(p, "runs/estimate-<date>-<time>")
     p.add_argument(
         "-d",
         "--duration",
@@ -65,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
             cfg,
             config,
             out=args.out,
+            force=args.force,
             record=args.record,
             rerun_target=args.rerun,
             duration_s=args.duration,

@@ -15,7 +15,13 @@ import argparse
 import math
 from pathlib import Path
 
-from hil.cli.common import add_scenario_arguments, filter_from_args, positive_float, scenario_from_args
+from hil.cli.common import (
+    add_out_arguments,
+    add_scenario_arguments,
+    filter_from_args,
+    positive_float,
+    scenario_from_args,
+)
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -35,7 +41,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         metavar=("START", "END"),
         help="the fault's window, mission s (default 300 420)",
     )
-    p.add_argument("-o", "--out", type=Path, help="output folder (default: runs/faults-<date>-<time>)")
+    add_out_arguments(p, "runs/faults-<date>-<time>")
     p.set_defaults(func=run, duration=None)
 
 
@@ -55,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
         window_s=tuple(args.window),
         duration_s=args.duration,
         out=args.out,
+        force=args.force,
     )
     fz = done.fuzz
     lines = [

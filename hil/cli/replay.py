@@ -11,6 +11,7 @@ from hil.cli.common import (
     StatusLine,
     add_bus_arguments,
     add_flight_arguments,
+    add_out_arguments,
     bus_config_from_args,
     final_error_lines,
     flight_filter_from_args,
@@ -66,7 +67,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "REC, onto channel BUS of the bus (repeatable; default: every frame, as recorded)",
     )
     add_bus_arguments(p)
-    p.add_argument("-o", "--out", type=Path, help="output folder (default: CAPTURE-stem.replay/ beside it)")
+    add_out_arguments(p, "CAPTURE.replay/ beside the capture, replaced whole")
     p.add_argument(
         "--rerun",
         default="file",
@@ -125,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
             cfg,
             truth_csv=args.truth,
             out=args.out,
+            force=args.force,
             realtime=args.realtime,
             speed=args.speed,
             bus_config=bus_config_from_args(args) if args.to_bus else None,

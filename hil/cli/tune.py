@@ -16,7 +16,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-from hil.cli.common import fmt
+from hil.cli.common import add_out_arguments, fmt
 from hil.errors import HilError
 from hil.resources import DEFAULT_FILTER
 
@@ -62,7 +62,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         metavar="S",
         help="nll: updates in the first S seconds are not scored (default 300)",
     )
-    p.add_argument("-o", "--out", type=Path, help="output folder (default: runs/tune-<date>-<time>)")
+    add_out_arguments(p, "runs/tune-<date>-<time>")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -83,8 +83,11 @@ def run(args: argparse.Namespace) -> int:
             max_evals=args.max_evals,
             burn_in_s=args.burn_in,
             out=args.out,
+            force=args.force,
             on_eval=bar.update,
         )
+    for note in done.summary["notes"]:
+        print(f"hil tune: {note}", file=sys.stderr)
     print(format_table(done.summary))
     print(f"filter file: {done.folder / 'filter.toml'}   report: {done.folder / 'report.md'}")
     return 0

@@ -58,10 +58,34 @@ TRUTH_COLUMNS = (
 
 
 def truth_paths(capture_path: str | Path) -> tuple[Path, Path]:
-    """The truth CSV and its JSON sidecar beside a capture: ``run.log`` → ``run.truth.csv``."""
+    """The truth CSV and its JSON sidecar beside a capture, named after the whole capture name
+    (``run.log`` → ``run.log.truth.csv``): captures of one stem in two formats never share one."""
     p = Path(capture_path)
-    stem = p.with_suffix("") if p.suffix else p
-    return stem.with_name(stem.name + ".truth.csv"), stem.with_name(stem.name + ".truth.json")
+    return p.with_name(p.name + ".truth.csv"), p.with_name(p.name + ".truth.json")
+
+
+def old_truth_path(capture_path: str | Path) -> Path:
+    """Where a truth was written before it took the whole capture name: ``run.log`` →
+    ``run.truth.csv``, shared by every capture named ``run.*``."""
+    p = Path(capture_path)
+    return p.with_name(p.stem + ".truth.csv")
+
+
+def truth_beside(capture_path: str | Path) -> tuple[Path | None, str | None]:
+    """The truth CSV beside a capture, if there, and a note when it was found by the old name
+    (:func:`old_truth_path`): used only when no truth of the new name is there, and said,
+    since it may be another capture's of the same stem."""
+    new = truth_paths(capture_path)[0]
+    if new.is_file():
+        return new, None
+    old = old_truth_path(capture_path)
+    if not old.is_file():
+        return None, None
+    return old, (
+        f"truth {old.name} found by its old name, which every capture named {old.name.removesuffix('.truth.csv')}.* "
+        f"shared: if it is not {Path(capture_path).name}'s, the metrics are wrong (rename it {new.name}, "
+        "or give --truth)"
+    )
 
 
 class TruthWriter:

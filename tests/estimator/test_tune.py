@@ -171,7 +171,7 @@ def test_the_nll_optimum_is_within_1_5_times_the_armse_optimum(capture, tmp_path
     from estimator import tune as t
 
     cfg = load_filter()
-    rec = t.load_recording(capture, capture.with_name("run.truth.csv"))
+    rec = t.load_recording(capture, capture.with_name("run.log.truth.csv"))
     by_armse = t.grid(t.Objective([rec], cfg, "armse"), 5).best
     hidden = t.Recording(rec.path, rec.kinds, rec.stamps_s, rec.values, None)
     by_nll = t.grid(t.Objective([hidden], cfg, "nll", burn_in_s=100.0), 5).best

@@ -83,7 +83,7 @@ def test_emulate_and_estimate_as_separate_processes_match_the_in_process_run(see
     assert stats["rejected"] == {} and stats["lost"] == {} and "late" not in stats["estimator"], stats
     statuses = [r for r in monitor.kept if isinstance(r, AttStatus)]
     assert len(statuses) == stats["estimates_published"] > 0.97 * duration * 10, stats
-    truth = read_truth(tmp_path / "cap.truth.csv")
+    truth = read_truth(tmp_path / "cap.log.truth.csv")
     inproc = run_in_process(
         with_overrides(seed, simulation={"duration_s": duration}),
         load_filter(),  # the study's, as the service is given (livebus)
@@ -130,7 +130,7 @@ def test_a_bus_off_under_the_service_is_reopened_and_said_once(seed, tmp_path, l
     assert stats["bus_reopens"] == 1
     assert stats["lost"], stats  # the frames not sent meanwhile, counted as lost by SEQ
 
-    truth = read_truth(tmp_path / "cap.truth.csv")
+    truth = read_truth(tmp_path / "cap.log.truth.csv")
     clean = run_in_process(
         with_overrides(seed, simulation={"duration_s": duration}),
         load_filter(),  # the study's, as the service is given (livebus)

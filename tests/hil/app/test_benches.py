@@ -19,6 +19,7 @@ from hil.cli import main
 from hil.config.filter import load_filter
 from hil.config.scenario import with_overrides
 from hil.icd.records import AttQuat, GyroRate, MagField, ObcTime
+from hil.io.truth_file import truth_paths
 from hil.resources import DEFAULT_FILTER
 
 OFFSET_S, DRIFT = 4321.0, 100e-6  # a bench PC's clock: a few thousand seconds off, 100 ppm fast
@@ -67,7 +68,7 @@ def test_a_capture_without_obc_time_converges_as_the_original(capture, codec, tm
                      lambda t: OFFSET_S + (t - t0) * (1 + DRIFT))  # fmt: skip
     cfg = load_filter(DEFAULT_FILTER)
     said = []
-    replay_capture(path, cfg, truth_csv=path.with_suffix(".truth.csv"), out=tmp_path / "a", rerun_target=None)
+    replay_capture(path, cfg, truth_csv=truth_paths(path)[0], out=tmp_path / "a", rerun_target=None)
     replay_capture(bench, cfg, out=tmp_path / "b", rerun_target=None, on_clock=said.append)
     t_a, rms_a = _rms_after_convergence(tmp_path / "a", truth)
     t_b, rms_b = _rms_after_convergence(tmp_path / "b", truth)
@@ -96,8 +97,8 @@ def test_a_magnetometer_only_capture_estimates_from_the_dynamics(capture, codec,
     path, truth = capture
     gyro = codec.frame_id(GyroRate)
     mag_only = _rewrite(path, tmp_path / "mag.log", lambda m: m.arbitration_id != gyro)
-    shutil.copy(path.with_suffix(".truth.csv"), tmp_path / "mag.truth.csv")
-    shutil.copy(path.with_suffix(".truth.json"), tmp_path / "mag.truth.json")
+    for src, dst in zip(truth_paths(path), truth_paths(mag_only), strict=True):
+        shutil.copy(src, dst)
     done = replay_capture(mag_only, load_filter(DEFAULT_FILTER), out=tmp_path / "out", rerun_target=None)
     assert done.notes and "magnetometer only" in done.notes[0]
     assert done.summary["bus"]["estimator"]["magnetometer_only_starts"] == 1

@@ -32,9 +32,9 @@ def test_record_writes_a_readable_capture_and_a_truth_file_beside_it(tmp_path, c
     assert f"(total {rx.stats.received})" in out
     assert rx.stats.received == 21 + 201 + 21 + 200 + 20
     assert not rx.stats.rejected and not rx.stats.lost
-    truth = read_truth(tmp_path / "run.truth.csv")
+    truth = read_truth(tmp_path / f"run{suffix}.truth.csv")
     assert tuple(truth) == TRUTH_COLUMNS and len(truth["t_s"]) == 201
-    meta = json.loads((tmp_path / "run.truth.json").read_text())
+    meta = json.loads((tmp_path / f"run{suffix}.truth.json").read_text())
     assert meta["scenario"]["mag"]["offset_ut"] == [3.2, -1.8, 2.5]
     # The truth never goes onto the sensor bus: only ICD identifiers were sent.
     with can.LogReader(capture) as reader:
@@ -77,7 +77,7 @@ def test_a_signal_stops_the_emulator_with_every_file_complete(tmp_path, sig, suf
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
-    truth_csv = tmp_path / "cut.truth.csv"
+    truth_csv = tmp_path / f"cut{suffix}.truth.csv"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and (not truth_csv.exists() or truth_csv.stat().st_size < 20_000):
         time.sleep(0.1)  # wait for a few seconds of mission time to be written
@@ -106,7 +106,7 @@ def test_demo_writes_a_run_folder_and_prints_the_summary_as_json(tmp_path, capsy
     sent = 61 + 601 + 61 + 600 + 60
     assert bus["frames_sent_by_boards"] == bus["estimator"]["accepted"] == sent
     assert bus["listener"]["accepted"] == sent + 3 * bus["estimator"]["estimates_published"]
-    for name in ("capture.log", "capture.truth.csv", "estimates.csv", "run.rrd"):
+    for name in ("capture.log", "capture.log.truth.csv", "estimates.csv", "run.rrd"):
         assert (tmp_path / name).stat().st_size > 0, name
 
 

@@ -79,7 +79,7 @@ def test_a_recording_cut_by_sigkill_is_readable_up_to_its_last_second(tmp_path):
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    truth = tmp_path / "killed.truth.csv"
+    truth = tmp_path / "killed.log.truth.csv"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and (not rec.exists() or rec.stat().st_size < 2000):
         time.sleep(0.05)  # the first flush: the emulator has started
@@ -213,7 +213,7 @@ def test_a_truth_or_sample_table_with_an_endless_line_is_refused_naming_the_line
     """``--truth`` files (replay, tune) and ``hil convert``'s tables are streamed line by line,
     none longer than MAX_LINE_CHARS, so one endless line is an error, not a memory fill."""
     if kind == "truth":
-        lines = (capture / "cap.truth.csv").read_text().splitlines()
+        lines = (capture / "cap.log.truth.csv").read_text().splitlines()
     else:
         header = "t_s,gyro_x_rad_s,gyro_y_rad_s,gyro_z_rad_s,mag_x_ut,mag_y_ut,mag_z_ut,temp_degc"
         lines = [header] + [f"{0.05 * i:.2f},0.01,0.02,0.03,20.0,-5.0,30.0,21.0" for i in range(1, 200)]
@@ -240,8 +240,8 @@ def test_a_truth_or_sample_table_with_an_endless_line_is_refused_naming_the_line
 
 def test_a_truth_file_streamed_keeps_every_complete_row_of_a_cut_one(capture, tmp_path):
     """A truth file cut mid-row by a crash: every row before the cut, as the whole file has them."""
-    whole = read_truth(capture / "cap.truth.csv")
-    text = (capture / "cap.truth.csv").read_text()
+    whole = read_truth(capture / "cap.log.truth.csv")
+    text = (capture / "cap.log.truth.csv").read_text()
     cut = tmp_path / "cut.truth.csv"
     cut.write_text(text[: len(text) // 2 + 7])
     part = read_truth(cut)

@@ -83,7 +83,7 @@ def test_replaying_the_mf4_gives_the_log_s_estimates(run, capsys):
 def test_emulate_records_and_convert_writes_mf4(tmp_path):
     assert main(["emulate", "-i", "virtual", "-d", "10", "-r", str(tmp_path / "rec.mf4")]) == 0
     recorded = list(read_capture(tmp_path / "rec.mf4"))
-    assert len(recorded) > 200 and (tmp_path / "rec.truth.csv").is_file()
+    assert len(recorded) > 200 and (tmp_path / "rec.mf4.truth.csv").is_file()
     lines = [
         "t_s,gyro_x_rad_s,gyro_y_rad_s,gyro_z_rad_s,mag_x_ut,mag_y_ut,mag_z_ut,temp_gyro_degc,temp_mag_degc"
     ]
@@ -114,7 +114,7 @@ def test_a_killed_mf4_recording_is_lost_and_replay_says_so(tmp_path, capsys):
     """MF4 is written when its writer stops: a SIGKILL leaves an empty file (the docs say so)."""
     rec = tmp_path / "killed.mf4"
     proc = start_emulate(rec, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    truth = tmp_path / "killed.truth.csv"
+    truth = tmp_path / "killed.mf4.truth.csv"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and (not truth.exists() or truth.stat().st_size < 2000):
         time.sleep(0.05)  # the truth's first flush: the emulator is sending
