@@ -145,28 +145,41 @@ def replay_capture(
         node = EstimatorNode(
             codec, estimator, publish=bus.send if bus else None, rerun=rerun, on_clock=on_clock
         )
+        error: str | None = None  # once the estimates are being written, said in summary.json too
         with StopRequested() as stop:
-            frames = replay_into(
-                node,
-                capture,
-                realtime=realtime,
-                speed=speed,
-                to_bus=bus,
-                not_played=frozenset() if echo_estimates else estimate_ids(codec),
-                channel_map=channel_map,
-                should_stop=stop,
-                on_progress=None if on_progress is None else lambda n: on_progress(n, estimator.t_s),
-            )
+            try:
+                frames = replay_into(
+                    node,
+                    capture,
+                    realtime=realtime,
+                    speed=speed,
+                    to_bus=bus,
+                    not_played=frozenset() if echo_estimates else estimate_ids(codec),
+                    channel_map=channel_map,
+                    should_stop=stop,
+                    on_progress=None if on_progress is None else lambda n: on_progress(n, estimator.t_s),
+                )
+            except HilError as exc:  # a capture cut or corrupt: the frames before it were used
+                error, frames = str(exc), node.receiver.stats.received
         rows = collector.array()
-        acc = evaluate(rows, truth, rerun) if truth is not None and len(rows) else None
+        acc = None
+        if truth is not None and len(rows):
+            try:
+                acc = evaluate(rows, truth, rerun)
+            except (KeyError, IndexError, ValueError) as exc:  # a truth that cannot be used
+                error = error or f"{truth_csv}: no metrics against this truth ({type(exc).__name__}: {exc})"
+                truth = None  # nor drawn
     sensors = node.receiver.stats.accepted_by_frame
     sensors_said = sensor_notes(sensors.get("GYRO_RATE", 0), sensors.get("MAG_FIELD", 0))
+    if not sensors.get("MAG_FIELD", 0) and not stop.requested:
+        error = error or f"{capture}: {sensors_said[0]}"
     notes = (
         ([truth_note] if truth_note else []) + sensors_said + filter_notes(rows, node.estimator.counts, cfg)
     )
     summary = {
         "capture": str(capture),
         "frames": frames,
+        "error": error,
         "notes": notes,
         "truth": str(truth_csv) if truth_csv else None,
         "filter": cfg.source,
@@ -182,8 +195,8 @@ def replay_capture(
     write_summary_png(
         out / "summary.png", rows, truth, f"hil replay {capture.name} ({Path(cfg.source).name})"
     )
-    if not sensors.get("MAG_FIELD", 0) and not stop.requested:
-        raise HilError(f"{capture}: {sensors_said[0]}")
+    if error is not None:
+        raise HilError(error)  # after summary.json, which has it
     return Replay(
         summary,
         frames,

@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+import can
 import pytest
 from helpers import REPO
 
@@ -171,6 +172,41 @@ def test_a_truth_named_the_old_way_is_used_only_when_no_new_one_is_there_and_sai
     assert json.loads((tmp_path / "b" / "summary.json").read_text())["truth"] == str(
         tmp_path / "old.log.truth.csv"
     )
+
+
+# ----------------------------------------------------------------------------- summary.json on error
+
+
+def test_a_replay_whose_truth_cannot_be_used_still_writes_its_summary_with_the_error(capture, tmp_path):
+    lines = capture.with_name(capture.name + ".truth.csv").read_text().splitlines()
+    gone = lines[0].split(",").index("omega_y_rad_s")
+    bad = tmp_path / "bad.truth.csv"
+    bad.write_text(
+        "".join(",".join(c for i, c in enumerate(ln.split(",")) if i != gone) + "\n" for ln in lines)
+    )
+    rc, _, err = hil("replay", capture, "--rerun", "none", "-t", bad, "-o", tmp_path / "out")
+    assert rc == 2
+    line = one_error_line(err)
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert line == f"hil replay: error: {summary['error']}"
+    assert summary["error"].startswith(f"{bad}: no metrics against this truth (KeyError: 'omega_y_rad_s')")
+    assert summary["frames"] == 693 and (tmp_path / "out" / "estimates.csv").stat().st_size > 10_000
+
+
+def test_a_cut_capture_s_replay_writes_its_summary_with_the_error(capture, tmp_path):
+    blf = tmp_path / "cut.blf"
+    with can.LogReader(str(capture)) as reader, can.Logger(str(tmp_path / "whole.blf")) as writer:
+        for msg in reader:
+            msg.channel = None
+            writer.on_message_received(msg)
+    data = (tmp_path / "whole.blf").read_bytes()
+    blf.write_bytes(data[: len(data) // 2])
+    rc, _, err = hil("replay", blf, "--rerun", "none", "-o", tmp_path / "out")
+    assert rc == 2
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert one_error_line(err) == f"hil replay: error: {summary['error']}"
+    assert "truncated" in summary["error"] and 0 < summary["frames"] < 693, summary
+    assert summary["bus"]["received"] == summary["frames"]
 
 
 # ----------------------------------------------------------------------------- convert
