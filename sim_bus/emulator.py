@@ -23,6 +23,7 @@ from hil.config.scenario import Scenario
 from hil.icd.codec import Codec
 from hil.io.bus import Recorder
 from hil.io.truth_file import TruthWriter
+from hil.io.waiting import wait_until
 from hil.physics.dynamics import TRUTH_SLICES
 from hil.physics.truth import TruthPropagator
 from sim_bus.boards import GyroBoard, MagBoard, ObcClock, board_temperatures_degc
@@ -259,11 +260,11 @@ def run_on_bus(
                 wall0 -= remaining
                 summary.stalls += 1
                 summary.stalled_s -= remaining
-            elif remaining > 0:
-                if recorder is not None:
-                    recorder.wait(remaining)
-                else:
-                    time.sleep(remaining)
+            elif remaining > 0 and wait_until(
+                now + remaining, should_stop, recorder.wait if recorder else time.sleep
+            ):
+                summary.interrupted = True
+                break
         for msg in messages:
             try:
                 bus.send(msg)

@@ -55,7 +55,9 @@ def emulate(
     if record:
         check_record_path(record)
     codec = Codec.load()
-    with contextlib.ExitStack() as stack:
+    # Signals are taken from here on: one while the bus and files are opened still ends the run
+    # with every file complete.
+    with StopRequested() as stop, contextlib.ExitStack() as stack:
         bus = stack.enter_context(open_bus(bus_config, preserve_timestamps=True))
         recorder = stack.enter_context(Recorder(bus_config, record)) if record else None
         truth = stack.enter_context(TruthWriter(truth_csv, truth_metadata(sc))) if truth_csv else None
@@ -70,7 +72,7 @@ def emulate(
         progress = progress_and_bus_off if bus_off.windows else on_progress
         # A run that ends inside a bus-off window (its duration, a signal, an error) leaves the
         # link up again.
-        with StopRequested() as stop, bus_off:
+        with bus_off:
             summary = run_on_bus(
                 emulator,
                 bus,

@@ -59,7 +59,9 @@ def replay_into(
             if on_progress is not None:
                 on_progress(n)
         return n
-    for msg in paced(read_capture(capture), realtime=realtime, speed=speed):
+    pace = 1.0 if realtime else speed
+    messages = read_capture(capture)
+    for msg in messages if pace is None else paced(messages, pace, should_stop):
         if should_stop():
             break
         if to_bus is not None and msg.arbitration_id not in not_played:
@@ -131,7 +133,9 @@ def replay_capture(
     inputs = (capture, truth_csv, cfg.source)
     out = output_folder(out, default, REPLAY_WRITES, force=force, replace_default=True, inputs=inputs)
     codec = Codec.load()
-    with contextlib.ExitStack() as stack:
+    # Signals are taken from here on: one while the outputs are opened still ends the replay
+    # with every file complete.
+    with StopRequested() as stop, contextlib.ExitStack() as stack:
         rerun = open_rerun(rerun_target, out / "run.rrd")
         if rerun is not None:
             stack.enter_context(rerun)
@@ -146,21 +150,20 @@ def replay_capture(
             codec, estimator, publish=bus.send if bus else None, rerun=rerun, on_clock=on_clock
         )
         error: str | None = None  # once the estimates are being written, said in summary.json too
-        with StopRequested() as stop:
-            try:
-                frames = replay_into(
-                    node,
-                    capture,
-                    realtime=realtime,
-                    speed=speed,
-                    to_bus=bus,
-                    not_played=frozenset() if echo_estimates else estimate_ids(codec),
-                    channel_map=channel_map,
-                    should_stop=stop,
-                    on_progress=None if on_progress is None else lambda n: on_progress(n, estimator.t_s),
-                )
-            except HilError as exc:  # a capture cut or corrupt: the frames before it were used
-                error, frames = str(exc), node.receiver.stats.received
+        try:
+            frames = replay_into(
+                node,
+                capture,
+                realtime=realtime,
+                speed=speed,
+                to_bus=bus,
+                not_played=frozenset() if echo_estimates else estimate_ids(codec),
+                channel_map=channel_map,
+                should_stop=stop,
+                on_progress=None if on_progress is None else lambda n: on_progress(n, estimator.t_s),
+            )
+        except HilError as exc:  # a capture cut or corrupt: the frames before it were used
+            error, frames = str(exc), node.receiver.stats.received
         rows = collector.array()
         acc = None
         if truth is not None and len(rows):

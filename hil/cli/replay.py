@@ -38,7 +38,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     add_flight_arguments(p)
     pace = p.add_mutually_exclusive_group()
     pace.add_argument(
-        "--realtime", action="store_true", help="keep the capture's timing (python-can MessageSync)"
+        "--realtime",
+        action="store_true",
+        help="keep the capture's timing (a gap over 60 s is not waited for; a signal ends any wait)",
     )
     pace.add_argument(
         "--speed",

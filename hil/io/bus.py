@@ -20,6 +20,7 @@ import can
 from hil.errors import BusError
 from hil.io.folders import check_output_path, claim_output
 from hil.io.mf4 import load_asammdf
+from hil.io.waiting import wait_until
 
 # What python-can both writes and reads here. MF4 (asammdf, python-can's mf4 extra) is
 # written whole when its writer stops: a recording killed by SIGKILL leaves no MF4 at all.
@@ -285,8 +286,7 @@ class ReopeningBus:
             self._outage_since = time.monotonic()
             self._attempts = 0
         self._close()
-        while not should_stop():
-            time.sleep(self._delay)
+        while not wait_until(time.monotonic() + self._delay, should_stop):  # a signal ends the back-off
             self._delay = min(2 * self._delay, self.BACKOFF_S[1])
             self._attempts += 1
             try:

@@ -4,8 +4,8 @@ Captures are streamed through python-can's readers, never loaded whole: text lin
 objects are bounded here; an MF4 file is given to asammdf by its path, which maps it
 (mmap) and reads its records in chunks, and bounds nothing more. By default
 as fast as possible, in blocks of frames that the compiled decoder and estimator take
-in one call each; ``realtime`` keeps the original timing (python-can's MessageSync),
-``speed`` plays at a factor of it against absolute deadlines, and ``to_bus`` also puts
+in one call each; ``paced`` plays them at a factor of their original timing against
+absolute deadlines (a gap over a minute not waited for, a signal ending any wait), and ``to_bus`` also puts
 every frame, and the estimates, onto a bus: those go frame by frame, as live.
 """
 
@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import gc
 import io
+import math
 import time
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from itertools import islice
 from pathlib import Path
@@ -27,7 +28,9 @@ from hil.errors import HilError
 from hil.icd.receiver import FrameBlock, frames_to_block
 from hil.io.mf4 import load_asammdf
 from hil.io.textio import read_line  # its bound serves text captures too: candump's longest line is ~170
+from hil.io.waiting import wait_until
 
+MAX_PACED_GAP_S = 60.0  # paced replay: a longer gap between stamps is not waited for (paced)
 BLOCK_FRAMES = 4096  # big enough to make the per-call cost vanish, small enough to stay in cache
 MAX_BLF_OBJECT_BYTES = 16 * 2**20  # a BLF object, packed or unpacked; loggers write 128 KiB containers
 
@@ -249,20 +252,26 @@ def read_blocks(path: str | Path, size: int = BLOCK_FRAMES) -> Iterator[FrameBlo
                 return
 
 
-def paced(messages: Iterator[can.Message], *, realtime: bool, speed: float | None) -> Iterator[can.Message]:
-    """The frames at their original timing (``realtime``) or at ``speed`` times it."""
-    if realtime:
-        yield from can.MessageSync(messages, timestamps=True)
-        return
-    if speed is None:
-        yield from messages
-        return
-    first: float | None = None
-    wall0 = time.monotonic()
+def paced(
+    messages: Iterator[can.Message], speed: float, should_stop: Callable[[], bool] = lambda: False
+) -> Iterator[can.Message]:
+    """The frames at ``speed`` times the timing of their stamps (1: as recorded), each at its
+    absolute deadline from an anchor, so the pacing never drifts; over when ``should_stop``.
+
+    Not python-can's MessageSync: it sleeps in one call, which a signal's flag does not end,
+    and after a frame stamped far ahead (1e300) plays every later frame at once. Here a stamp
+    that is not finite plays at once, and a gap of more than MAX_PACED_GAP_S to the last
+    stamp, ahead or back (a paused recording, a stamp far off), is not waited for: that frame
+    plays at once and the timing goes on from it.
+    """
+    anchor_stamp = anchor_wall = last_stamp = 0.0
+    anchored = False
     for msg in messages:
-        if first is None:
-            first = msg.timestamp
-        delay = wall0 + (msg.timestamp - first) / speed - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
+        stamp = float(msg.timestamp)
+        if math.isfinite(stamp):
+            if not anchored or abs(stamp - last_stamp) > MAX_PACED_GAP_S:
+                anchor_stamp, anchor_wall, anchored = stamp, time.monotonic(), True
+            elif wait_until(anchor_wall + (stamp - anchor_stamp) / speed, should_stop):
+                return
+            last_stamp = stamp
         yield msg
