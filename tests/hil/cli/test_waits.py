@@ -12,6 +12,7 @@ import pytest
 from helpers import REPO
 
 from hil.cli import main
+from hil.io.bus import ReopeningBus, resolve_bus_config
 from hil.io.capture import MAX_PACED_GAP_S, paced
 from hil.io.waiting import wait_until
 
@@ -138,3 +139,28 @@ def test_sigint_also_ends_a_replay_s_wait(capture, tmp_path):
     took, rc, err = stopped_within(proc, signal.SIGINT)
     assert took < 20 and rc == 0, (took, rc, err)
     assert "stopped by SIGINT" in err
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # the failure it reopens
+def test_a_stop_ends_the_bus_back_off_at_once():
+    """A bus that failed and will not open again: the back-off (0.1 s doubling to 5 s) ends as
+    soon as a stop is asked for, here within its 3.2 s sleep."""
+    said = []
+    live = ReopeningBus(resolve_bus_config("virtual", f"backoff-{time.monotonic_ns()}"), [], say=said.append)
+    live.bus.shutdown()  # the receive thread fails at its next read
+    deadline = time.monotonic() + 5
+    while live.notifier.exception is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    live.config = {"interface": "socketcan", "channel": "no-such-can9"}  # never opens again
+    stop, stopped_at = threading.Event(), []
+
+    def stop_now():
+        stopped_at.append(time.monotonic())
+        stop.set()
+
+    threading.Timer(3.5, stop_now).start()  # after 0.1 + 0.2 + 0.4 + 0.8 + 1.6 s of back-off
+    live.check(stop.is_set)
+    late_s = time.monotonic() - stopped_at[0]
+    live.close()
+    assert said and "reopening it, with back-off" in said[0], said
+    assert late_s < 0.5, late_s  # not the rest of the 3.2 s sleep
