@@ -24,19 +24,20 @@ def capture(tmp_path_factory):
     return path
 
 
-def with_a_stamp_far_ahead(capture, path, at=5):
-    """``capture`` with its frame number ``at`` stamped 1e300."""
+def with_a_stamp_far_ahead(capture, path, at=5, stretch=1.0):
+    """``capture`` with its frame number ``at`` stamped 1e300, its time ``stretch`` times as long."""
     with can.LogReader(str(capture)) as reader, can.Logger(str(path)) as writer:
-        for i, msg in enumerate(reader):
-            if i == at:
-                msg.timestamp = 1e300
+        messages = list(reader)
+        t0 = messages[0].timestamp
+        for i, msg in enumerate(messages):
+            msg.timestamp = 1e300 if i == at else t0 + stretch * (msg.timestamp - t0)
             writer.on_message_received(msg)
     return path
 
 
-def start(*args, until_file):
-    """``hil ARGS`` in a process of its own, once ``until_file`` exists (its signal handlers
-    are set by then)."""
+def start(*args, until_file, then_s=1.0):
+    """``hil ARGS`` in a process of its own, ``then_s`` after ``until_file`` exists (its signal
+    handlers are set by then)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "hil", *map(str, args)],
         cwd=REPO,
@@ -47,7 +48,7 @@ def start(*args, until_file):
     deadline = time.monotonic() + 240
     while not until_file.exists() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
-    time.sleep(1.0)
+    time.sleep(then_s)
     return proc
 
 
@@ -65,9 +66,11 @@ def stopped_within(proc, sig=signal.SIGTERM):
 
 
 def test_a_realtime_replay_waiting_on_a_frame_stamped_1e300_stops_at_sigterm(capture, tmp_path):
-    far = with_a_stamp_far_ahead(capture, tmp_path / "far.log")
+    """Its second frame stamped 1e300 (python-can's MessageSync slept 60 s there, deaf to
+    SIGTERM), the rest 100 s long: stopped 10 s in, it ends with its files closed."""
+    far = with_a_stamp_far_ahead(capture, tmp_path / "far.log", at=1, stretch=10.0)
     proc = start("replay", far, "--realtime", "--rerun", "none", "-o", tmp_path / "out",
-                 until_file=tmp_path / "out" / "estimates.csv")  # fmt: skip
+                 until_file=tmp_path / "out" / "estimates.csv", then_s=10.0)  # fmt: skip
     took, rc, err = stopped_within(proc)
     assert took < 20 and rc == 0, (took, rc, err)
     assert "stopped by SIGTERM; files closed" in err
@@ -119,7 +122,7 @@ def test_a_wait_ends_at_its_deadline_or_as_soon_as_it_is_stopped():
 def test_a_slow_emulation_stops_at_sigterm_between_its_instants(tmp_path):
     rec = tmp_path / "slow.log"
     proc = start("emulate", "-i", "virtual", "-d", "10", "--speed", "0.001", "-r", rec,
-                 until_file=tmp_path / "slow.log.truth.csv")  # fmt: skip
+                 until_file=rec, then_s=5.0)  # fmt: skip
     took, rc, err = stopped_within(proc)  # its next instant is due in 100 s
     assert took < 20 and rc == 0, (took, rc, err)
     assert "stopped by SIGTERM; files closed" in err
@@ -127,7 +130,7 @@ def test_a_slow_emulation_stops_at_sigterm_between_its_instants(tmp_path):
 
 def test_an_emulation_paced_at_1e_300_is_no_traceback_and_stops_at_sigterm(tmp_path):
     proc = start("emulate", "-i", "virtual", "-d", "10", "--speed", "1e-300", "-r", tmp_path / "s.log",
-                 until_file=tmp_path / "s.log.truth.csv")  # fmt: skip
+                 until_file=tmp_path / "s.log", then_s=5.0)  # fmt: skip
     took, rc, err = stopped_within(proc)
     assert took < 20 and rc == 0 and "Traceback" not in err, (took, rc, err)
 
