@@ -18,7 +18,9 @@ from typing import Any
 import can
 
 from hil.errors import BusError
+from hil.io.folders import check_output_path, claim_output
 from hil.io.mf4 import load_asammdf
+from hil.io.waiting import wait_until
 
 # What python-can both writes and reads here. MF4 (asammdf, python-can's mf4 extra) is
 # written whole when its writer stops: a recording killed by SIGKILL leaves no MF4 at all.
@@ -58,8 +60,10 @@ def open_bus(config: dict[str, Any], *, preserve_timestamps: bool = False) -> ca
 
 
 def check_record_path(path: str | Path) -> Path:
-    """A capture path whose extension python-can can write, in a folder that exists (made)."""
+    """A capture path whose extension python-can can write, in a folder that exists (made),
+    and not a link (hil.io.folders)."""
     p = Path(path)
+    check_output_path(p)
     if p.suffix.lower() not in RECORD_SUFFIXES:
         raise BusError(
             f"{p}: unknown capture format {p.suffix!r} (expected one of {', '.join(RECORD_SUFFIXES)})"
@@ -82,6 +86,7 @@ class SafeWriter(can.Listener):
     def __init__(self, path: str | Path, flush_interval_s: float = 1.0) -> None:
         if Path(path).suffix.lower() == ".mf4":
             load_asammdf()
+        claim_output(path)  # python-can opens it by name: a file of ours, never a link's target
         self.writer = can.Logger(str(path))
         self.file = getattr(self.writer, "file", None)
         self._stopped = False
@@ -281,8 +286,7 @@ class ReopeningBus:
             self._outage_since = time.monotonic()
             self._attempts = 0
         self._close()
-        while not should_stop():
-            time.sleep(self._delay)
+        while not wait_until(time.monotonic() + self._delay, should_stop):  # a signal ends the back-off
             self._delay = min(2 * self._delay, self.BACKOFF_S[1])
             self._attempts += 1
             try:

@@ -4,18 +4,19 @@ full disk is one line; input files are bounded in size; every writer, recorder a
 wrapper closes its file or bus on leaving its ``with`` block, also when the block raises."""
 
 import contextlib
-import os
+import resource
+import signal
 import subprocess
+import sys
 import time
 import tracemalloc
 import zlib
-from pathlib import Path
 
 import can
 import numpy as np
 import pytest
 from can.io import blf
-from helpers import start_emulate
+from helpers import REPO, start_emulate
 
 from estimator.node import CsvSink
 from estimator.rerun_log import RerunLog
@@ -78,7 +79,7 @@ def test_a_recording_cut_by_sigkill_is_readable_up_to_its_last_second(tmp_path):
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    truth = tmp_path / "killed.truth.csv"
+    truth = tmp_path / "killed.log.truth.csv"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and (not rec.exists() or rec.stat().st_size < 2000):
         time.sleep(0.05)  # the first flush: the emulator has started
@@ -97,14 +98,34 @@ def test_a_recording_cut_by_sigkill_is_readable_up_to_its_last_second(tmp_path):
     assert len(rows) > 30  # the truth, flushed the same way (10 Hz)
 
 
-def test_a_full_disk_is_one_line_not_a_traceback(tmp_path, capsys):
-    if not Path("/dev/full").exists():
-        pytest.skip("needs /dev/full")
-    rec = tmp_path / "full.log"
-    os.symlink("/dev/full", rec)  # every write: ENOSPC
-    rc = main(["emulate", "-i", "virtual", "-d", "30", "-r", str(rec)])
-    err = capsys.readouterr().err.strip()
-    assert rc == 2 and len(err.splitlines()) == 1 and "No space left on device" in err, err
+def _files_of_20_kb_at_most() -> None:
+    resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, 20_000))
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write beyond it fails (EFBIG), not the process
+
+
+def test_a_full_disk_is_one_line_not_a_traceback(tmp_path):
+    """A write the file system refuses, as on a full disk: here a file-size limit, since an
+    output is never written through a link (such as one to /dev/full)."""
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hil",
+            "emulate",
+            "-i",
+            "virtual",
+            "-d",
+            "30",
+            "-r",
+            str(tmp_path / "full.log"),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        preexec_fn=_files_of_20_kb_at_most,
+    )
+    err = done.stderr.strip()
+    assert done.returncode == 2 and len(err.splitlines()) == 1 and "File too large" in err, err
 
 
 def test_a_scenario_file_bigger_than_any_real_one_is_refused_before_it_is_read(tmp_path):
@@ -192,7 +213,7 @@ def test_a_truth_or_sample_table_with_an_endless_line_is_refused_naming_the_line
     """``--truth`` files (replay, tune) and ``hil convert``'s tables are streamed line by line,
     none longer than MAX_LINE_CHARS, so one endless line is an error, not a memory fill."""
     if kind == "truth":
-        lines = (capture / "cap.truth.csv").read_text().splitlines()
+        lines = (capture / "cap.log.truth.csv").read_text().splitlines()
     else:
         header = "t_s,gyro_x_rad_s,gyro_y_rad_s,gyro_z_rad_s,mag_x_ut,mag_y_ut,mag_z_ut,temp_degc"
         lines = [header] + [f"{0.05 * i:.2f},0.01,0.02,0.03,20.0,-5.0,30.0,21.0" for i in range(1, 200)]
@@ -219,8 +240,8 @@ def test_a_truth_or_sample_table_with_an_endless_line_is_refused_naming_the_line
 
 def test_a_truth_file_streamed_keeps_every_complete_row_of_a_cut_one(capture, tmp_path):
     """A truth file cut mid-row by a crash: every row before the cut, as the whole file has them."""
-    whole = read_truth(capture / "cap.truth.csv")
-    text = (capture / "cap.truth.csv").read_text()
+    whole = read_truth(capture / "cap.log.truth.csv")
+    text = (capture / "cap.log.truth.csv").read_text()
     cut = tmp_path / "cut.truth.csv"
     cut.write_text(text[: len(text) // 2 + 7])
     part = read_truth(cut)
