@@ -204,7 +204,7 @@ def fault_table(
 
 
 GARBAGE_SHARES = (0.2, 0.5, 1.0)  # of the sensor frames in the window
-RECOVERY_BIN_S = 10.0  # "back within 2× the clean run" is judged on means over bins this long
+RECOVERY_WINDOW_S = 30.0  # "back within 2× the clean run" is judged on means over this long
 
 
 @dataclass(frozen=True)
@@ -251,21 +251,27 @@ def garbage_case(
 
 
 def recovery_within(t: np.ndarray, err: np.ndarray, clean: np.ndarray, end_s: float, factor: float) -> float:
-    """Seconds from ``end_s`` until the error, averaged over RECOVERY_BIN_S bins, stays within
-    ``factor`` × the clean run's for good (0: never out after the end; NaN: never back)."""
+    """Seconds from ``end_s`` until the error stays within ``factor`` × the clean run's for
+    good, both as means over RECOVERY_WINDOW_S about each second (one 10 s bin where the clean
+    run happens to be at 0.05° is no fault); 0: never out after the end; NaN: never back."""
     after = t >= end_s
-    bins = ((t[after] - end_s) // RECOVERY_BIN_S).astype(int)
-    if not len(bins):
+    seconds = ((t[after] - end_s) // 1.0).astype(int)
+    if not len(seconds):
         return math.nan
-    n = int(bins.max()) + 1
-    count = np.maximum(np.bincount(bins, None, n), 1)
-    mean, mean_clean = np.bincount(bins, err[after], n) / count, np.bincount(bins, clean[after], n) / count
-    out = np.nonzero(mean > factor * mean_clean)[0]
+    n = int(seconds.max()) + 1
+    box = np.ones(int(RECOVERY_WINDOW_S))
+
+    def rolling(values: np.ndarray) -> np.ndarray:
+        return np.convolve(np.bincount(seconds, values, n), box, "same") / np.maximum(
+            np.convolve(np.bincount(seconds, None, n), box, "same"), 1
+        )
+
+    out = np.nonzero(rolling(err[after]) > factor * rolling(clean[after]))[0]
     if not len(out):
         return 0.0
     if out[-1] == n - 1:
         return math.nan
-    return float((out[-1] + 1) * RECOVERY_BIN_S)
+    return float(out[-1] + 1)
 
 
 @dataclass(frozen=True)

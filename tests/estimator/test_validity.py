@@ -3,6 +3,7 @@ board can produce, a state that is no longer an estimate (published as a FAULT, 
 encoded), and timestamps that cannot be real (dropped, not a restart)."""
 
 import dataclasses
+import itertools
 import math
 
 import numpy as np
@@ -12,11 +13,12 @@ from helpers import decoded_instants
 from estimator.core import Estimator
 from estimator.metrics import errors_against_truth
 from estimator.node import RowCollector
+from estimator.rows import csv_columns
 from hil.app.pipeline import warm_start_from_truth
 from hil.config.filter import load_filter
 from hil.config.scenario import with_overrides
 from hil.icd.codec import Codec
-from hil.icd.records import AttQuat, AttRate, AttStatus, Flags, GyroRate, MagField, Mode
+from hil.icd.records import AttQuat, AttRate, AttStatus, Flags, GyroRate, MagField, Mode, ObcTime
 from hil.io.truth_file import TruthInMemory
 
 
@@ -112,11 +114,10 @@ def test_a_state_that_is_no_estimate_is_published_as_a_fault_and_the_filter_star
     fault = faults[0]
     assert fault.flags & Flags.STATE_INVALID and fault.sigma_att_deg == pytest.approx(65.535)
     assert fault.sigma_rate_rad_s == pytest.approx(0.065535)
-    assert not [r for r in after if isinstance(r, AttQuat | AttRate) and r.seq == fault.seq]
-    seqs = sorted({r.seq for r in after if isinstance(r, AttStatus)})
-    assert before[-1].seq + 1 == after[0].seq and len(seqs) == len(
-        [r for r in after if isinstance(r, AttStatus)]
-    )
+    at = after.index(fault)
+    assert not isinstance(after[at - 1], AttQuat | AttRate) or after[at - 1].seq != fault.seq  # alone
+    statuses = [before[-1]] + [r for r in after if isinstance(r, AttStatus)]
+    assert all((b.seq - a.seq) % 256 == 1 for a, b in itertools.pairwise(statuses))  # one SEQ each
     assert any(isinstance(r, AttStatus) and r.mode != Mode.FAULT and r.flags & Flags.RESET for r in after)
     assert isinstance(after[-1], AttStatus) and after[-1].mode in (Mode.CONVERGING, Mode.TRACKING)
 
@@ -134,17 +135,23 @@ def test_one_frame_with_an_impossible_stamp_is_dropped_not_a_restart(records, st
     assert est.counts["bad_stamps"] + est.counts["off_stamps"] == 1
     assert est.counts.get("initialisations", 0) == clean_est.counts.get("initialisations", 0)
     assert est.counts.get("gap_resets", 0) == est.counts.get("restarts", 0) == 0
-    assert np.isfinite(rows).all(axis=1).sum() == len(rows) and len(rows) == len(clean_rows) - 1
+    assert np.isfinite(rows[:, csv_columns()]).all() and len(rows) == len(clean_rows) - 1
     err, err_clean = errors_against_truth(rows, truth), errors_against_truth(clean_rows, truth)
     assert err.attitude_deg[-100:].mean() < 1.1 * err_clean.attitude_deg[-100:].mean()
 
 
 def test_a_real_pause_in_the_stamps_is_confirmed_by_the_next_frame_and_starts_again(records):
-    """Every stamp 120 s later from the middle on (a capture paused beyond max_gap_s): the
-    first frame after the pause is held, the next confirms it, and the filter starts again."""
+    """Every stamp and mission time 120 s later from the middle on (a capture paused beyond
+    max_gap_s): the first frame after the pause is held, the next confirms it, and the filter
+    starts again."""
     sc, recs, _ = records
     half = len(recs) // 2
-    shifted = recs[:half] + [dataclasses.replace(r, timestamp_s=r.timestamp_s + 120.0) for r in recs[half:]]
+    shifted = recs[:half] + [
+        dataclasses.replace(r, timestamp_s=r.timestamp_s + 120.0, mission_time_s=r.mission_time_s + 120.0)
+        if isinstance(r, ObcTime)
+        else dataclasses.replace(r, timestamp_s=r.timestamp_s + 120.0)
+        for r in recs[half:]
+    ]
     est, rows, _ = run(sc, shifted)
     assert est.counts["gap_resets"] == 1
     assert rows[-1, 0] > 200.0

@@ -163,7 +163,8 @@ def test_the_flight_filter_s_gate_and_resets_work_on_its_12_states(seed):
     the attitude, the gyro bias and the hard iron come back (the boards have none: zero). It
     takes longer than the study's filter: the hard iron first absorbs part of the stuck field,
     and the attitude slides with it (measured: 120° off when the sensor recovers at 250 s,
-    below 2° from ~1000 s)."""
+    180° at 300 s, below 2° from ~1300 s; the path is chaotic: one reading refused as a step
+    where the sensor recovers moved it from ~1000 s)."""
     from hil.resources import FLIGHT_FILTER
 
     cfg = load_filter(FLIGHT_FILTER)
@@ -177,26 +178,28 @@ def test_the_flight_filter_s_gate_and_resets_work_on_its_12_states(seed):
     assert np.all(np.isfinite(rows))  # every column: the flight filter has them all
     assert np.any(rows[:, FLAGS].astype(int) & RESET)
     err = errors_against_truth(rows, truth)
-    assert err.attitude_deg[err.t_s > 1100].max() < 2.0
+    assert err.attitude_deg[err.t_s > 1300].max() < 2.0
     last = rows[-1]
     assert np.abs(np.degrees(last[ROW.gyro_bias_x_rad_s : ROW.gyro_bias_z_rad_s + 1])).max() < 0.01
     assert np.abs(last[ROW.mag_offset_x_ut : ROW.mag_offset_z_ut + 1]).max() < 0.2
 
 
 @pytest.fixture(scope="module")
-def clean_run(base):
-    return run(base, load_filter(), Codec.load())
+def long_clean_run(long_base):
+    return run(long_base, load_filter(), Codec.load())
 
 
 @pytest.mark.parametrize("share", [0.2, 1.0])
-def test_valid_crc_garbage_never_reaches_the_rows_or_the_bus_and_the_filter_recovers(base, clean_run, share):
+def test_valid_crc_garbage_never_reaches_the_rows_or_the_bus_and_the_filter_recovers(
+    long_base, long_clean_run, share
+):
     """Random payloads with a valid CRC and SEQ on a share of the sensor frames for 120 s: they
     pass every check of the bus contract, so only plausibility stands between them and the
     filter. It used to make 60–79 % of the rows non-finite at 20 % and publish |qv| > 1.
     Now: no row non-finite, no frame out of the contract, at 20 % nearly every valid reading
     used and the error within 2× the clean run's; at 100 % the estimate coasts on the model and
-    is back within 2× of the clean run's error within 60 s of the end."""
-    g = garbage_case(base, load_filter(), Codec.load(), clean_run, share, 200.0, 320.0)
+    is back within 2× of the clean run's error within 60 s of the end (the `hil faults` case)."""
+    g = garbage_case(long_base, load_filter(), Codec.load(), long_clean_run, share, 300.0, 420.0)
     assert g.garbage_frames > 0.9 * share * 2 * 10 * 120
     assert g.non_finite_rows == 0 and g.invalid_published == 0
     if share < 1.0:
