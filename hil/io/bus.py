@@ -9,6 +9,7 @@ exactly as its command-line tools do.
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -20,9 +21,12 @@ import can
 from hil.errors import BusError
 from hil.io.mf4 import load_asammdf
 
-# What python-can both writes and reads here. MF4 (asammdf, python-can's mf4 extra) is
-# written whole when its writer stops: a recording killed by SIGKILL leaves no MF4 at all.
-RECORD_SUFFIXES = (".log", ".blf", ".asc", ".csv", ".trc", ".mf4")
+# What python-can both writes and reads here (.db: SQLite). MF4 (asammdf, python-can's mf4
+# extra) is written whole when its writer stops: a recording killed by SIGKILL leaves no MF4 at all.
+RECORD_SUFFIXES = (".log", ".blf", ".asc", ".csv", ".trc", ".db", ".mf4")
+# How often a recording reaches its file: a SIGKILL loses at most this much (and the frames
+# of one instant), whatever the format but MF4.
+RECORD_FLUSH_S = 0.5
 
 
 def resolve_bus_config(interface: str | None, channel: str | None, **extra: Any) -> dict[str, Any]:
@@ -71,22 +75,61 @@ def check_record_path(path: str | Path) -> Path:
     return p
 
 
+class FlushingBLFWriter(can.BLFWriter):
+    """python-can's BLF writer with a flush that reaches the file.
+
+    python-can packs the frames into a container when 128 KiB of them have gathered, or when
+    it stops, so a flush of the file alone leaves them in memory and a SIGKILL loses them
+    all. :meth:`flush` packs what has gathered into a container now and brings the file's
+    header up to date (size, object count, last stamp), as :meth:`stop` does.
+    """
+
+    def flush(self) -> None:
+        self._flush()  # python-can's own packing of the buffer into one container
+        end = self.file.tell()
+        self.file.seek(0)
+        self._write_header(end)
+        self.file.seek(end)
+        self.file.flush()
+
+
+def _open_writer(path: Path, flush_interval_s: float) -> can.Listener:
+    """python-can's writer for the file's extension, made to reach the file every
+    ``flush_interval_s``: BLF packs its container then (FlushingBLFWriter), SQLite writes its
+    rows at that interval at most (python-can's default is 5 s) into a fresh database
+    (python-can's would add them to a database already there; every other format starts
+    its file afresh too)."""
+    suffix = path.suffix.lower()
+    if suffix == ".blf":
+        return FlushingBLFWriter(path)
+    if suffix == ".db":
+        open(path, "wb").close()  # an empty file is an empty SQLite database
+        writer = can.SqliteWriter(path)
+        writer.MAX_TIME_BETWEEN_WRITES = flush_interval_s
+        return writer
+    if suffix == ".mf4":
+        load_asammdf()
+    return can.Logger(path)
+
+
 class SafeWriter(can.Listener):
-    """A python-can writer that tolerates the virtual bus's free-form channel names.
+    """A python-can writer that tolerates the virtual bus's free-form channel names and
+    reaches its file at least every ``flush_interval_s``.
 
     BLF stores the channel as a small integer and python-can takes the digits of a
     channel name as its number: ``hil-demo-1734`` would overflow it. Such names are
-    recorded as the default channel. A context manager: the file is closed on exit.
+    recorded as the default channel. Frames may come from one thread and :meth:`maybe_flush`
+    from another (a live service's receive thread, and its main loop while the bus is
+    quiet). A context manager: the file is closed on exit.
     """
 
-    def __init__(self, path: str | Path, flush_interval_s: float = 1.0) -> None:
-        if Path(path).suffix.lower() == ".mf4":
-            load_asammdf()
-        self.writer = can.Logger(str(path))
+    def __init__(self, path: str | Path, flush_interval_s: float = RECORD_FLUSH_S) -> None:
+        self.writer = _open_writer(Path(path), flush_interval_s)
         self.file = getattr(self.writer, "file", None)
         self._stopped = False
         self._flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
+        self._lock = threading.Lock()  # python-can's writers are not thread-safe (BLF's buffer)
 
     def on_message_received(self, msg: can.Message) -> None:
         if (
@@ -95,26 +138,33 @@ class SafeWriter(can.Listener):
             and not msg.channel.startswith(("can", "vcan"))
         ):
             msg.channel = None
-        self.writer.on_message_received(msg)
-        self.maybe_flush()
+        with self._lock:
+            self.writer.on_message_received(msg)
+            self._flush_if_due()
 
     def maybe_flush(self) -> None:
-        """Flush if a flush interval has passed: a SIGKILL loses at most the last one."""
+        """Flush if a flush interval has passed: a SIGKILL loses at most the last one. Also
+        to be called when no frame comes, or the last ones before a quiet bus stay in memory."""
+        with self._lock:
+            self._flush_if_due()
+
+    def _flush_if_due(self) -> None:
         now = time.monotonic()
         if now - self._last_flush >= self._flush_interval_s:
             self._last_flush = now
-            if (
-                self.file is not None
-                and hasattr(self.file, "flush")
-                and not getattr(self.file, "closed", True)
-            ):
+            if self.file is None or getattr(self.file, "closed", True):
+                return  # SQLite writes from its own thread; a closed file has nothing to flush
+            if isinstance(self.writer, FlushingBLFWriter):
+                self.writer.flush()
+            elif hasattr(self.file, "flush"):
                 self.file.flush()
 
     def stop(self) -> None:
         """Close the file; safe to call twice (a Notifier stops its listeners itself)."""
-        if not self._stopped:
-            self._stopped = True
-            self.writer.stop()
+        with self._lock:
+            if not self._stopped:
+                self._stopped = True
+                self.writer.stop()
 
     def __enter__(self) -> SafeWriter:
         return self
@@ -142,7 +192,7 @@ class Recorder:
         self,
         config: dict[str, Any],
         path: str | Path,
-        flush_interval_s: float = 1.0,
+        flush_interval_s: float = RECORD_FLUSH_S,
         listeners: tuple[can.Listener, ...] = (),
         node: can.BusABC | None = None,
     ) -> None:
