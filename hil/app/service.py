@@ -100,6 +100,8 @@ def run_service(
         while not done():
             live.check(done)  # a bus that failed is reopened (said once), not idled on
             time.sleep(0.05)
+            if writer is not None:
+                writer.maybe_flush()  # the last frames before a quiet bus reach the file too
             if not sensors_said and time.monotonic() - started >= SENSOR_NOTE_AFTER_S:
                 got = node.receiver.stats.accepted_by_frame
                 for note in sensor_notes(got.get("GYRO_RATE", 0), got.get("MAG_FIELD", 0)):

@@ -6,6 +6,7 @@ what is left with the project's capture reader.
 """
 
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -14,9 +15,12 @@ import numpy as np
 import pytest
 from helpers import start_emulate
 
+from hil.app.service import run_service
+from hil.config.filter import load_filter
 from hil.io.bus import RECORD_FLUSH_S, SafeWriter
 from hil.io.capture import read_capture
 from hil.io.truth_file import truth_paths
+from hil.resources import FLIGHT_FILTER
 
 MAX_MISSING_S = 1.0  # what the issue allows a kill to lose
 POLL_S = 0.005
@@ -70,6 +74,42 @@ def test_a_recording_killed_by_sigkill_loses_at_most_its_last_second(tmp_path, s
     print(f"{suffix}: killed at {t_killed:.2f} s of mission time, frames to {t_last:.2f} s")
     assert missing <= MAX_MISSING_S, missing
     assert np.diff(stamps).max() <= 0.1  # and none between: the boards send every 50 ms
+
+
+def test_the_services_recording_reaches_its_file_when_the_bus_falls_quiet(tmp_path):
+    """``hil estimate --record``: the frames before the bus falls quiet (boards switched off)
+    are in the file within a flush interval, not held until a next frame that never comes
+    (a SIGKILL meanwhile would lose them)."""
+    capture = tmp_path / "quiet.blf"
+    config = {"interface": "virtual", "channel": "rec-quiet"}
+    listening = threading.Event()
+    sent = [
+        can.Message(timestamp=1797320000.0 + 0.05 * i, arbitration_id=0x7F0, data=bytes([i] * 8))
+        for i in range(20)
+    ]
+    in_file: list[can.Message] = []
+
+    def boards() -> None:
+        assert listening.wait(120)
+        with can.Bus(**config, preserve_timestamps=True) as bus:
+            for msg in sent:
+                bus.send(msg)
+            time.sleep(4 * RECORD_FLUSH_S)  # quiet; the service's loop flushes
+            in_file.extend(read_capture(capture))  # what a SIGKILL now would leave
+
+    thread = threading.Thread(target=boards)
+    thread.start()
+    run_service(
+        load_filter(FLIGHT_FILTER),
+        config,
+        out=tmp_path / "out",
+        record=capture,
+        rerun_target=None,
+        duration_s=6 * RECORD_FLUSH_S,
+        say=lambda text: listening.set() if text.startswith("listening") else None,
+    )
+    thread.join()
+    assert [key(m) for m in in_file] == [key(m) for m in sent]
 
 
 def test_the_recorders_blf_writer_puts_its_frames_in_the_file_at_each_flush(tmp_path):
