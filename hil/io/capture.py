@@ -144,10 +144,12 @@ def _reader(path: str | Path) -> Iterator[Iterator[can.Message]]:
     path = Path(path)
     if not path.is_file():
         raise HilError(f"{path}: no such capture file")
-    if path.suffix.lower() == ".mf4" and path.stat().st_size == 0:
-        raise HilError(
-            f"{path}: empty (an MF4 capture is written when its recording stops; a killed one is lost)"
-        )
+    if path.stat().st_size == 0:
+        if path.suffix.lower() == ".mf4":
+            raise HilError(
+                f"{path}: empty (an MF4 capture is written when its recording stops; a killed one is lost)"
+            )
+        raise _no_frames(path)
     suffix = path.suffix.lower()
     if suffix == ".csv":
         _check_python_can_csv(path)
@@ -195,6 +197,10 @@ def _check_complete(path: Path, reader: object) -> None:
         )
 
 
+def _no_frames(path: str | Path) -> HilError:
+    return HilError(f"{path}: no frames: the capture ends before its first frame")
+
+
 @contextmanager
 def _gc_paused() -> Iterator[None]:
     """The cyclic garbage collector off while a block of frames is read: the thousands of
@@ -225,6 +231,8 @@ def read_capture(path: str | Path) -> Iterator[can.Message]:
             raise
         except Exception as exc:  # struct.error, ValueError, zlib.error, … from the format's parser
             raise _unreadable(path, count, exc) from None
+    if not count:
+        raise _no_frames(path)
 
 
 def read_blocks(path: str | Path, size: int = BLOCK_FRAMES) -> Iterator[FrameBlock]:
@@ -246,7 +254,9 @@ def read_blocks(path: str | Path, size: int = BLOCK_FRAMES) -> Iterator[FrameBlo
             if error is not None:
                 raise error
             if len(batch) < size:
-                return
+                break
+    if not count:
+        raise _no_frames(path)
 
 
 def paced(messages: Iterator[can.Message], *, realtime: bool, speed: float | None) -> Iterator[can.Message]:
