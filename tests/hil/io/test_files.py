@@ -181,7 +181,8 @@ def test_a_blf_object_of_an_impossible_size_is_refused_before_it_is_read(capture
         bad.write_bytes(good + blf.OBJ_HEADER_BASE_STRUCT.pack(b"LOBJ", 16, 1, size, blf.LOG_CONTAINER))
         rc, err, t = replay(bad, tmp_path / name, capsys)
         assert rc == 2 and len(err.splitlines()) == 1
-        assert f"{bad}: unreadable after frame " in err and f"an object of {size - 16} bytes at byte" in err
+        assert err.startswith(f"hil replay: error: {bad}: damaged in 1 place, the first at byte {len(good)} ")
+        assert f"(an object header claiming {size} bytes); no frame lost" in err
         assert t[-1] > 110
 
 
