@@ -28,7 +28,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "(or temp_degc for both), each column in one of the tables",
     )
     p.add_argument(
-        "-o", "--out", type=Path, required=True, help="capture to write: .log, .blf, .asc, .csv, .trc, .mf4"
+        "-o",
+        "--out",
+        type=Path,
+        required=True,
+        help="capture to write: .log, .blf, .asc, .csv, .trc, .db, .mf4",
     )
     p.add_argument(
         "--base-time", type=float, default=0.0, metavar="S", help="frame timestamps are S + t (default 0)"

@@ -26,7 +26,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "replay", help="run the estimator over a capture (.log, .blf, .asc, ...)", description=__doc__
     )
     p.add_argument(
-        "capture", type=Path, help="python-can capture: candump .log, .blf, .asc, .csv, .trc, .mf4"
+        "capture", type=Path, help="python-can capture: candump .log, .blf, .asc, .csv, .trc, .db, .mf4"
     )
     p.add_argument(
         "-t",
