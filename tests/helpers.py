@@ -4,11 +4,15 @@ code never imports this."""
 
 from __future__ import annotations
 
+import os
+import resource
+import signal
 import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack
+from dataclasses import dataclass
 from pathlib import Path
 
 import can
@@ -123,6 +127,53 @@ def start_emulate(capture: Path, **popen: object) -> subprocess.Popen:
         str(capture),
     ]
     return subprocess.Popen(cmd, cwd=REPO, **popen)  # type: ignore[call-overload]
+
+
+@dataclass(frozen=True)
+class HilRun:
+    """What a ``hil`` process did: its exit status (None: it was still running at its
+    deadline, and was killed), stdout and stderr."""
+
+    rc: int | None
+    out: str
+    err: str
+
+    def one_line_error(self, command: str, names: object) -> str:
+        """Assert the run refused its input as promised: exit status 2, no traceback, one
+        line on stderr naming ``names``; return that line."""
+        assert self.rc == 2 and "Traceback" not in self.err and len(self.err.splitlines()) == 1, self
+        assert self.err.startswith(f"hil {command}: error: ") and str(names) in self.err, self.err
+        return self.err.strip()
+
+
+HIL_MEMORY_BYTES = 4 << 30  # a hil process's address space in run_hil: a replay runs in 3 GiB
+
+
+def run_hil(*args: object, cwd: Path | None = None, timeout_s: float = 120.0, stdin: object = None) -> HilRun:
+    """``hil ARGS`` in a process of its own, bounded as a hostile input's test must be: its
+    address space limited to HIL_MEMORY_BYTES (an unbounded read fails there, not in the
+    machine) and killed after ``timeout_s`` (a read that blocks forever fails the test)."""
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (HIL_MEMORY_BYTES, HIL_MEMORY_BYTES))
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hil", *map(str, args)],
+        cwd=cwd or REPO,
+        stdin=stdin if stdin is not None else subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=limit,
+        start_new_session=True,  # its own process group: a run's workers are killed with it
+    )
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+        return HilRun(proc.returncode, out, err)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        return HilRun(None, out, err)
 
 
 # ----------------------------------------------------------------------------- foreign captures

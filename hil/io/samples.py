@@ -51,7 +51,7 @@ from hil.errors import HilError
 from hil.icd.codec import Codec
 from hil.icd.records import GyroHk, GyroRate, MagField, MagHk, ObcTime
 from hil.io.bus import SafeWriter, check_record_path
-from hil.io.textio import bounded_lines
+from hil.io.textio import bounded_lines, open_input
 
 TIME_COLUMNS = {"t_s": 1.0, "t_us": 1e-6}  # name: seconds per unit
 MAX_T_S = (2**48 - 1) * 1e-6  # OBC_TIME's MISSION_TIME: uint48 microseconds (8.9 years)
@@ -102,7 +102,7 @@ class _Table:
 
     path: Path
     file: IO[str]
-    rows: Iterator[list[str]]
+    rows: Iterator[tuple[int, list[str]]]  # (line number, cells)
     header: list[str]
     time_name: str
     time_index: int
@@ -127,15 +127,9 @@ def read_samples(paths: str | Path | Sequence[str | Path]) -> Samples:
 
 
 def _open_table(path: Path, stack: contextlib.ExitStack) -> _Table:
-    try:
-        f = stack.enter_context(open(path, newline="", encoding="utf-8"))  # noqa: SIM115
-    except OSError as exc:
-        raise HilError(f"{path}: cannot read ({exc.strerror})") from None
-    rows = csv.reader(bounded_lines(f, path))
-    try:
-        header = [h.strip() for h in next(rows, [])]
-    except UnicodeDecodeError:
-        raise HilError(f"{path}, line 1: not UTF-8 text") from None
+    f = stack.enter_context(open_input(path, "table of samples"))
+    rows = _csv_rows(path, bounded_lines(f, path))
+    header = [h.strip() for h in next(rows, (1, []))[1]]
     where = f"{path}, line 1"
     ours = [*TIME_COLUMNS, BOTH_TEMPS, *(c for cols, _ in SERIES.values() for c in cols)]
     for name in ours:
@@ -171,6 +165,18 @@ def _open_table(path: Path, stack: contextlib.ExitStack) -> _Table:
     return _Table(path, f, rows, header, time_name, header.index(time_name), series)
 
 
+def _csv_rows(path: Path, lines: Iterator[str]) -> Iterator[tuple[int, list[str]]]:
+    """Each line's number and its cells, a line parsed on its own: a quote is closed on its
+    line (csv's own reader would take the rest of the file as one cell, and its line numbers
+    would drift)."""
+    for number, line in enumerate(lines, start=1):
+        try:
+            yield number, next(csv.reader((line,), strict=True), [])
+        except csv.Error as exc:
+            problem = "a quote not closed on its line" if "end of data" in str(exc) else f"not CSV ({exc})"
+            raise HilError(f"{path}, line {number}: {problem}") from None
+
+
 def _check_columns(tables: list[_Table]) -> None:
     """Each series in exactly one table."""
     for name, (columns, label) in SERIES.items():
@@ -192,42 +198,39 @@ def _read_rows(table: _Table) -> dict[str, Series]:
     v_col = {name: array("d") for name in table.series}
     last: dict[str, tuple[float, str, int]] = {}  # series: (t, its text, its line)
     n_rows = 0
-    try:
-        for line, row in enumerate(table.rows, start=2):
-            if not row or all(not cell.strip() for cell in row):
+    for line, row in table.rows:
+        if not row or all(not cell.strip() for cell in row):
+            continue
+        if len(row) < len(header):
+            raise HilError(f"{path}, line {line}: {len(row)} fields, the header has {len(header)}")
+        t: float | None = None
+        t_text = row[table.time_index].strip()
+        for name, index in table.series.items():
+            cells = [row[i].strip() for i in index]
+            if not any(cells):
                 continue
-            if len(row) < len(header):
-                raise HilError(f"{path}, line {line}: {len(row)} fields, the header has {len(header)}")
-            t: float | None = None
-            t_text = row[table.time_index].strip()
-            for name, index in table.series.items():
-                cells = [row[i].strip() for i in index]
-                if not any(cells):
-                    continue
-                if not all(cells):
-                    empty = next(header[i] for i, cell in zip(index, cells, strict=True) if not cell)
-                    full = next(header[i] for i, cell in zip(index, cells, strict=True) if cell)
-                    raise HilError(
-                        f"{path}, line {line}: {empty} is empty but {full} is not "
-                        "(a sample has all three axes or none)"
-                    )
-                if t is None:
-                    if n_rows >= MAX_ROWS:
-                        raise HilError(f"{path}, line {line}: more than {MAX_ROWS:,} rows")
-                    n_rows += 1
-                    t = _time(path, line, table.time_name, t_text, scale)
-                if name in last and t <= last[name][0]:
-                    _, before, before_line = last[name]
-                    raise HilError(
-                        f"{path}, line {line}: {table.time_name} {t_text} is not after the previous "
-                        f"{SERIES[name][1]} value's {before} (line {before_line}); time must increase"
-                    )
-                last[name] = (t, t_text, line)
-                t_col[name].append(t)
-                columns = [header[i] for i in index]
-                v_col[name].extend(_values(path, line, name, columns, cells))
-    except UnicodeDecodeError:
-        raise HilError(f"{path}: not UTF-8 text (after {n_rows} rows)") from None
+            if not all(cells):
+                empty = next(header[i] for i, cell in zip(index, cells, strict=True) if not cell)
+                full = next(header[i] for i, cell in zip(index, cells, strict=True) if cell)
+                raise HilError(
+                    f"{path}, line {line}: {empty} is empty but {full} is not "
+                    "(a sample has all three axes or none)"
+                )
+            if t is None:
+                if n_rows >= MAX_ROWS:
+                    raise HilError(f"{path}, line {line}: more than {MAX_ROWS:,} rows")
+                n_rows += 1
+                t = _time(path, line, table.time_name, t_text, scale)
+            if name in last and t <= last[name][0]:
+                _, before, before_line = last[name]
+                raise HilError(
+                    f"{path}, line {line}: {table.time_name} {t_text} is not after the previous "
+                    f"{SERIES[name][1]} value's {before} (line {before_line}); time must increase"
+                )
+            last[name] = (t, t_text, line)
+            t_col[name].append(t)
+            columns = [header[i] for i in index]
+            v_col[name].extend(_values(path, line, name, columns, cells))
     out = {}
     for name in table.series:
         t_s = np.frombuffer(t_col[name], dtype=float)
@@ -239,17 +242,20 @@ def _read_rows(table: _Table) -> dict[str, Series]:
 def _time(path: Path, line: int, name: str, text: str, scale: float) -> float:
     if not text:
         raise HilError(f"{path}, line {line}: no {name} for the row's values")
+    shown = text if len(text) <= 40 else text[:39] + "…"  # a cell of a thousand digits stays one line
     if name == "t_us" and not _INTEGER.fullmatch(text):
-        raise HilError(f"{path}, line {line}: t_us = {text!r} is not an integer count of microseconds")
+        raise HilError(f"{path}, line {line}: t_us = {shown!r} is not an integer count of microseconds")
     try:
         t = (int(text) if name == "t_us" else float(text)) * scale
     except ValueError:
-        raise HilError(f"{path}, line {line}: {name} = {text!r} is not a number") from None
+        raise HilError(f"{path}, line {line}: {name} = {shown!r} is not a number") from None
+    except OverflowError:  # an integer too large for a float
+        t = MAX_T_S + 1.0
     if not math.isfinite(t) or t < 0:
-        raise HilError(f"{path}, line {line}: {name} = {text} (times are finite and not negative)")
+        raise HilError(f"{path}, line {line}: {name} = {shown} (times are finite and not negative)")
     if t > MAX_T_S:
         raise HilError(
-            f"{path}, line {line}: {name} = {text} is beyond OBC_TIME's range ({MAX_T_S:.0f} s, 8.9 years)"
+            f"{path}, line {line}: {name} = {shown} is beyond OBC_TIME's range ({MAX_T_S:.0f} s, 8.9 years)"
         )
     return t
 

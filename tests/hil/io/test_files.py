@@ -26,7 +26,7 @@ from hil.config.schema import MAX_TOML_BYTES
 from hil.errors import ScenarioError
 from hil.io.bus import Recorder, ReopeningBus, SafeWriter, resolve_bus_config
 from hil.io.capture import MAX_BLF_OBJECT_BYTES, read_blocks
-from hil.io.textio import MAX_LINE_CHARS
+from hil.io.textio import MAX_LINE_BYTES
 from hil.io.truth_file import TRUTH_COLUMNS, TruthWriter, read_truth, truth_metadata
 
 
@@ -66,7 +66,7 @@ def test_a_corrupt_line_in_a_candump_log_is_named_and_the_frames_before_it_are_u
     bad.write_text("\n".join(lines) + "\n")
     rc, err, t = replay(bad, tmp_path / "out", capsys)
     assert rc == 2 and len(err.splitlines()) == 1
-    assert err.startswith(f"hil replay: error: {bad}: unreadable after frame 1500 (ValueError")
+    assert err.startswith(f"hil replay: error: {bad}, line 1501: unreadable after frame 1500 (ValueError")
     assert len(t) > 1200  # ~1,500 frames, a minute of mission time, before it
 
 
@@ -111,7 +111,7 @@ def test_a_scenario_file_bigger_than_any_real_one_is_refused_before_it_is_read(t
     big = tmp_path / "big.toml"
     big.write_text("# " + "x" * MAX_TOML_BYTES + "\n")
     with pytest.raises(
-        ScenarioError, match=r"big.toml: \d+ bytes: larger than a scenario or filter file can be"
+        ScenarioError, match=r"big.toml: more than \d+ bytes: larger than a scenario or filter file can be"
     ):
         load_scenario(big)
 
@@ -123,8 +123,8 @@ def test_a_capture_line_longer_than_any_frame_is_refused_without_reading_it_whol
     hostile.write_text("\n".join(lines) + "\n")
     rc, err, _ = replay(hostile, tmp_path / "out", capsys)
     assert rc == 2 and len(err.splitlines()) == 1
-    assert err.startswith(
-        f"hil replay: error: {hostile}: unreadable after frame 100 (ValueError: a line longer than 4096"
+    assert (
+        err == f"hil replay: error: {hostile}, line 101: unreadable after frame 100 (longer than 4096 bytes)"
     )
 
 
@@ -190,7 +190,7 @@ def test_a_truth_or_sample_table_with_an_endless_line_is_refused_naming_the_line
     capture, tmp_path, capsys, kind
 ):
     """``--truth`` files (replay, tune) and ``hil convert``'s tables are streamed line by line,
-    none longer than MAX_LINE_CHARS, so one endless line is an error, not a memory fill."""
+    none longer than MAX_LINE_BYTES, so one endless line is an error, not a memory fill."""
     if kind == "truth":
         lines = (capture / "cap.truth.csv").read_text().splitlines()
     else:
@@ -214,7 +214,7 @@ def test_a_truth_or_sample_table_with_an_endless_line_is_refused_naming_the_line
         args = ["convert", str(hostile), "-o", str(tmp_path / "x.log")]
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
-    assert err == f"hil {args[0]}: error: {hostile}, line 51: longer than {MAX_LINE_CHARS} characters", err
+    assert err == f"hil {args[0]}: error: {hostile}, line 51: longer than {MAX_LINE_BYTES} bytes", err
 
 
 def test_a_truth_file_streamed_keeps_every_complete_row_of_a_cut_one(capture, tmp_path):
@@ -283,6 +283,7 @@ def test_a_reopening_bus_left_by_an_error_has_stopped_its_thread_and_shut_its_bu
 def test_a_truth_writer_left_by_an_error_has_flushed_and_closed_its_file(tmp_path, seed):
     path = tmp_path / "t.truth.csv"
     rows = np.arange(2 * len(TRUTH_COLUMNS), dtype=float).reshape(2, -1)
+    rows[:, 1:5] = (1.0, 0.0, 0.0, 0.0)  # a truth's attitude is a unit quaternion
     with pytest.raises(BodyRaised), TruthWriter(path, truth_metadata(seed)) as writer:
         for row in rows:
             writer.write_row(row)  # within the flush interval: still buffered

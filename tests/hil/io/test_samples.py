@@ -2,10 +2,12 @@
 board, times in seconds or microseconds, a temperature per board; every mistake one line."""
 
 import math
+from pathlib import Path
 
 import can
 import numpy as np
 import pytest
+from helpers import run_hil
 
 from estimator.rows import read_estimates
 from hil.cli import main
@@ -302,3 +304,51 @@ def test_a_column_in_two_tables_is_one_line_naming_both(tmp_path, capsys):
     assert err == [
         f"hil convert: error: {tmp_path / 'a.csv'}, {tmp_path / 'b.csv'}: both have gyro columns (give each once)"
     ]
+
+
+def test_an_unclosed_quote_is_one_line_at_its_own_line(tmp_path):
+    """Before: csv's reader took the rest of the file as one cell, and past 128 KiB of it
+    raised _csv.Error ("field larger than field limit"), a traceback."""
+    table = tmp_path / "lab.csv"
+    rest = "".join(f"{0.2 + 0.05 * i:.2f},0.01,0.02,0.03,,,,,\n" for i in range(5000))
+    table.write_text("\n".join(GOOD) + '\n"0.17,0.01,0.02,0.03,,,,,\n' + rest)
+    run = run_hil("convert", table, "-o", tmp_path / "x.log", timeout_s=60)
+    assert run.one_line_error("convert", table).endswith("line 6: a quote not closed on its line")
+
+
+def test_a_time_of_thousands_of_digits_is_one_line_without_them_all(tmp_path):
+    """Before: int("9" * 4000) * 1e-6 was an OverflowError traceback."""
+    table = tmp_path / "lab.csv"
+    table.write_text(
+        "\n".join(
+            [GOOD[0].replace("t_s", "t_us"), "0,0.01,0.02,0.03,,,,21,", "9" * 4000 + ",,,,20,-5,30,,19"]
+        )
+    )
+    run = run_hil("convert", table, "-o", tmp_path / "x.log", timeout_s=60)
+    line = run.one_line_error("convert", table)
+    assert "line 3: t_us = 9999" in line and "is beyond OBC_TIME's range" in line and len(line) < 400
+
+
+def test_a_bad_byte_is_named_at_its_own_line_and_a_byte_order_mark_is_no_bad_byte(tmp_path, capsys):
+    """Before: a bad byte was "line 1: longer than 4096 characters" (the first line of its 8 KiB);
+    a spreadsheet's UTF-8 byte order mark hid the header's first column."""
+    table = tmp_path / "lab.csv"
+    table.write_bytes(("\n".join(GOOD) + "\n").encode() + b"0.2,,,,2\xb50,-5,30,,\n")
+    assert convert(table, "-o", tmp_path / "x.log") == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"hil convert: error: {table}, line 6: not UTF-8 text (byte 0xb5 at column 9)"
+    table.write_bytes(b"\xef\xbb\xbf" + ("\n".join(GOOD) + "\n").encode())
+    assert convert(table, "-o", tmp_path / "x.log") == 0
+
+
+@pytest.mark.parametrize("suffix", [".log", ".blf", ".asc"])
+def test_a_capture_written_to_a_full_disk_is_one_line_naming_it(tmp_path, suffix):
+    """Before: "hil convert: error: No space left on device", no file named."""
+    if not Path("/dev/full").exists():
+        pytest.skip("needs /dev/full")
+    table = tmp_path / "lab.csv"
+    table.write_text(HEADER + "\n" + "".join(f"{0.1 * i:.1f},0.01,0,0,20,0,30,20,20\n" for i in range(5000)))
+    full = tmp_path / f"full{suffix}"
+    full.symlink_to("/dev/full")
+    run = run_hil("convert", table, "-o", full, timeout_s=60)
+    assert run.one_line_error("convert", full) == f"hil convert: error: {full}: No space left on device"
