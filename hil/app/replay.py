@@ -26,7 +26,7 @@ from hil.icd.codec import Codec
 from hil.icd.records import AttQuat, AttRate, AttStatus, Mode
 from hil.io import jsonout
 from hil.io.bus import open_bus
-from hil.io.capture import paced, read_blocks, read_capture
+from hil.io.capture import check_capture, paced, read_blocks, read_capture
 from hil.io.folders import ensure_folder
 from hil.io.truth_file import read_truth, truth_paths
 
@@ -42,6 +42,7 @@ def replay_into(
     channel_map: dict[str, str] | None = None,
     should_stop: Callable[[], bool] = lambda: False,
     on_progress: Callable[[int], None] | None = None,
+    stream: bool = False,
 ) -> int:
     """Feed a capture to ``node`` and play it onto ``to_bus``: every frame but those with an ID
     in ``not_played`` and, given a ``channel_map`` (recorded channel → the bus's, as
@@ -49,7 +50,7 @@ def replay_into(
     of frames read."""
     n = 0
     if not realtime and speed is None and to_bus is None:
-        for block in read_blocks(capture):
+        for block in read_blocks(capture, stream=stream):
             if should_stop():
                 break
             node.on_block(block)
@@ -57,7 +58,7 @@ def replay_into(
             if on_progress is not None:
                 on_progress(n)
         return n
-    for msg in paced(read_capture(capture), realtime=realtime, speed=speed):
+    for msg in paced(read_capture(capture, stream=stream), realtime=realtime, speed=speed):
         if should_stop():
             break
         if to_bus is not None and msg.arbitration_id not in not_played:
@@ -102,6 +103,7 @@ def replay_capture(
     channel_map: dict[str, str] | None = None,
     on_clock: Callable[[str], None] | None = None,
     on_progress: Callable[[int, float | None], None] | None = None,
+    stream: bool = False,
 ) -> Replay:
     """The estimator over ``capture`` into ``out`` (default ``CAPTURE-stem.replay/`` beside it):
     estimates.csv, run.rrd (by default), summary.json and summary.png.
@@ -112,10 +114,10 @@ def replay_capture(
     too with ``echo_estimates``; ``channel_map`` as :func:`replay_into`); ``warm_start``: start 10° and
     0.05 deg/s from the truth's first row; ``on_clock``: told once which clock maps the
     frames' stamps to mission time (estimator.core.clock_line); ``on_progress``: told the
-    frames read so far and the filter's mission time, every block (or 100 frames, paced).
+    frames read so far and the filter's mission time, every block (or 100 frames, paced);
+    ``stream``: the capture may be a FIFO or device (read once, as it comes).
     """
-    if not capture.is_file():
-        raise HilError(f"{capture}: no such capture file")
+    check_capture(capture, stream=stream)
     beside = truth_paths(capture)[0]
     truth_csv = truth_csv or (beside if beside.exists() else None)
     truth = read_truth(truth_csv) if truth_csv else None
@@ -149,6 +151,7 @@ def replay_capture(
                 channel_map=channel_map,
                 should_stop=stop,
                 on_progress=None if on_progress is None else lambda n: on_progress(n, estimator.t_s),
+                stream=stream,
             )
         rows = collector.array()
         acc = evaluate(rows, truth, rerun) if truth is not None and len(rows) else None

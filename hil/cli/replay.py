@@ -15,7 +15,7 @@ from hil.cli.common import (
     final_error_lines,
     flight_filter_from_args,
     fmt,
-    positive_float,
+    paced_speed,
 )
 from hil.errors import HilError
 from hil.io import jsonout
@@ -27,6 +27,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     )
     p.add_argument(
         "capture", type=Path, help="python-can capture: candump .log, .blf, .asc, .csv, .trc, .mf4"
+    )
+    p.add_argument(
+        "--stream",
+        action="store_true",
+        help="the capture may be a FIFO or device (a pipe from candump or zcat: read once, as it "
+        "comes; not .mf4 or .db); without it only a regular file is read",
     )
     p.add_argument(
         "-t",
@@ -41,9 +47,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     )
     pace.add_argument(
         "--speed",
-        type=positive_float,
+        type=paced_speed,
         metavar="X",
-        help="play at X times the capture's timing (default: as fast as possible)",
+        help="play at X times the capture's timing, 0.001 to 1e6 (default: as fast as possible)",
     )
     p.add_argument(
         "--to-bus",
@@ -134,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
             warm_start=args.warm_start,
             on_clock=clock.append,
             on_progress=progress,
+            stream=args.stream,
         )
     for note in clock + done.notes:
         print(f"hil replay: {note}", file=sys.stderr)

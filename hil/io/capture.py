@@ -11,14 +11,18 @@ every frame, and the estimates, onto a bus: those go frame by frame, as live.
 
 from __future__ import annotations
 
+import contextlib
 import gc
-import io
+import gzip
+import os
+import tempfile
 import time
 import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from itertools import islice
 from pathlib import Path
+from typing import IO, BinaryIO
 
 import can
 from can.io import blf
@@ -26,47 +30,33 @@ from can.io import blf
 from hil.errors import HilError
 from hil.icd.receiver import FrameBlock, frames_to_block
 from hil.io.mf4 import load_asammdf
-from hil.io.textio import read_line  # its bound serves text captures too: candump's longest line is ~170
+from hil.io.textio import LineError, TextLines, check_input, open_input
 
 BLOCK_FRAMES = 4096  # big enough to make the per-call cost vanish, small enough to stay in cache
 MAX_BLF_OBJECT_BYTES = 16 * 2**20  # a BLF object, packed or unpacked; loggers write 128 KiB containers
 
 
-class _BoundedLines:
-    """A text capture's lines, none longer than hil.io.textio.MAX_LINE_CHARS: python-can's
-    text readers take a line whole, so a hostile file of one endless line would be read
-    into memory."""
-
-    def __init__(self, file: io.TextIOBase) -> None:
-        self._file = file
-
-    def __iter__(self) -> _BoundedLines:
-        return self
-
-    def __next__(self) -> str:
-        line = read_line(self._file)
-        if not line:
-            raise StopIteration
-        return line
-
-    def __getattr__(self, name: str) -> object:  # close(), closed, … of the file itself
-        return getattr(self._file, name)
-
-
 class _BoundedReads:
     """A binary file that refuses a read of no stated size or of more than
     MAX_BLF_OBJECT_BYTES: python-can's BLF reader reads each object whole, by the size its
-    header claims (a size below the header's own reads the rest of the file)."""
+    header claims (a size below the header's own reads the rest of the file). ``tell()``
+    counts the bytes read, so a stream (a pipe, a .gz) has one too."""
 
-    def __init__(self, file: io.BufferedIOBase) -> None:
+    def __init__(self, file: BinaryIO) -> None:
         self._file = file
+        self.consumed = 0
 
     def read(self, size: int = -1) -> bytes:
         if not 0 <= size <= MAX_BLF_OBJECT_BYTES:
-            raise blf.BLFParseError(f"an object of {size} bytes at byte {self._file.tell()}")
-        return self._file.read(size)
+            raise blf.BLFParseError(f"an object of {size} bytes at byte {self.consumed}")
+        data = self._file.read(size)
+        self.consumed += len(data)
+        return data
 
-    def __getattr__(self, name: str) -> object:  # tell(), close(), closed, … of the file itself
+    def tell(self) -> int:
+        return self.consumed
+
+    def __getattr__(self, name: str) -> object:  # close(), closed, … of the file itself
         return getattr(self._file, name)
 
 
@@ -75,8 +65,8 @@ class _BoundedBLFReader(can.BLFReader):
     MAX_BLF_OBJECT_BYTES (python-can unpacks it whole, so a zlib bomb of a few hundred kB
     would take gigabytes) and the part of an object carried over to the next container too."""
 
-    def __init__(self, path: Path) -> None:
-        super().__init__(_BoundedReads(path.open("rb")))
+    def __init__(self, file: BinaryIO) -> None:
+        super().__init__(_BoundedReads(file))
 
     def __iter__(self) -> Iterator[can.Message]:
         # python-can 4.6's BLFReader.__iter__, with the two bounds added
@@ -138,43 +128,144 @@ def _mf4_reader(path: Path) -> can.MF4Reader:
         raise
 
 
+STREAM_FLAG = "hil replay --stream"  # what reads a capture from a pipe or device
+# python-can's text readers: each iterates the lines of the file it is given
+TEXT_READERS = {
+    ".log": can.CanutilsLogReader,
+    ".asc": can.ASCReader,
+    ".trc": can.TRCReader,
+    ".csv": can.CSVReader,
+}
+TEXT_FORMATS = tuple(TEXT_READERS)
+FILE_ONLY = {".mf4": "asammdf maps the file", ".db": "SQLite opens the file by name"}
+MAX_GUNZIPPED_MF4_BYTES = 2**30  # a .mf4.gz is unpacked to a temporary file (asammdf maps a file)
+
+
+def capture_format(path: Path) -> tuple[str, bool]:
+    """The python-can format of a capture's name (``.log``, ``.blf``, …) and whether it is
+    gzipped (``run.blf.gz``), or one line saying the name is no capture's."""
+    suffixes = [x.lower() for x in path.suffixes]
+    gz = bool(suffixes) and suffixes[-1] == ".gz"
+    suffix = (suffixes[-2] if len(suffixes) > 1 else "") if gz else (suffixes[-1] if suffixes else "")
+    known = (*TEXT_FORMATS, ".blf", *FILE_ONLY)
+    if suffix not in known:
+        raise HilError(
+            f"{path}: unknown capture format {repr(suffix or path.suffix) if path.suffix else '(no suffix)'} "
+            f"(python-can reads {', '.join(known)}, and each gzipped as .gz)"
+        )
+    if gz and suffix == ".db":
+        raise HilError(f"{path}: a gzipped SQLite capture: unpack it first (SQLite opens a file by name)")
+    return suffix, gz
+
+
+def check_capture(path: Path, *, stream: bool = False) -> None:
+    """What reading the capture would refuse at once (its name, its kind of file), said
+    before a run sets anything up."""
+    check_input(path, "capture", stream=stream, stream_flag=STREAM_FLAG)
+    suffix, _ = capture_format(path)
+    if stream and suffix in FILE_ONLY:
+        raise HilError(f"{path}: an {suffix} capture cannot be read from a stream ({FILE_ONLY[suffix]})")
+
+
 @contextmanager
-def _reader(path: str | Path) -> Iterator[Iterator[can.Message]]:
-    """python-can's reader of a capture, its format's errors turned into one clear line."""
+def _reader(
+    path: str | Path, stream: bool = False
+) -> Iterator[tuple[Iterator[can.Message], TextLines | None]]:
+    """python-can's reader of a capture, bounded, and its format's errors turned into one
+    clear line; with it the capture's lines when it is text (for an error's line number).
+    ``stream``: a FIFO or device is read too (not an MF4 or SQLite capture, read by name)."""
     path = Path(path)
-    if not path.is_file():
-        raise HilError(f"{path}: no such capture file")
-    if path.suffix.lower() == ".mf4" and path.stat().st_size == 0:
+    suffix, gz = capture_format(path)
+    if stream and suffix in FILE_ONLY:
+        raise HilError(f"{path}: an {suffix} capture cannot be read from a stream ({FILE_ONLY[suffix]})")
+    with contextlib.ExitStack() as files:
+        raw = files.enter_context(open_input(path, "capture", stream=stream, stream_flag=STREAM_FLAG))
+        binary: BinaryIO = files.enter_context(gzip.GzipFile(fileobj=raw, mode="rb")) if gz else raw
+        lines = TextLines(binary) if suffix in TEXT_FORMATS else None
+        if suffix == ".csv":
+            _check_python_can_csv(path, lines)
+        try:
+            if lines is not None:
+                reader = TEXT_READERS[suffix](lines)
+            elif suffix == ".blf":
+                reader = _BoundedBLFReader(binary)
+            elif suffix == ".mf4":
+                reader = _mf4_reader(
+                    _gunzipped(path, binary, files) if gz else _nonempty_mf4(path, raw, path)
+                )
+            else:
+                reader = _CheckedSqliteReader(str(path))
+        except HilError:
+            raise
+        except Exception as exc:  # python-can's readers raise what their format's parser raises
+            where = f"{path}, line {lines.line}" if lines is not None and lines.line else str(path)
+            raise HilError(f"{where}: cannot open capture ({exc})") from None
+        with reader:
+            yield iter(reader), lines
+            _check_complete(path, reader)
+
+
+def _nonempty_mf4(path: Path, file: IO[bytes], name: Path) -> Path:
+    """``name`` (of ``path``, or of its unpacked copy ``file``), if ``file`` holds anything."""
+    if os.fstat(file.fileno()).st_size == 0:
         raise HilError(
             f"{path}: empty (an MF4 capture is written when its recording stops; a killed one is lost)"
         )
-    suffix = path.suffix.lower()
-    if suffix == ".csv":
-        _check_python_can_csv(path)
+    return name
+
+
+def _gunzipped(path: Path, gz: BinaryIO, files: contextlib.ExitStack) -> Path:
+    """A .mf4.gz unpacked to a temporary file, deleted on leaving ``files``: at most
+    MAX_GUNZIPPED_MF4_BYTES (python-can would unpack it whole into memory)."""
+    tmp = files.enter_context(tempfile.NamedTemporaryFile(suffix=".mf4"))  # noqa: SIM115
     try:
-        if suffix == ".blf":
-            reader = _BoundedBLFReader(path)
-        elif suffix == ".mf4":
-            reader = _mf4_reader(path)
-        else:
-            reader = can.LogReader(str(path))
-    except Exception as exc:  # python-can's readers raise what their format's parser raises
-        raise HilError(f"{path}: cannot open capture ({exc})") from None
-    if isinstance(getattr(reader, "file", None), io.TextIOBase):
-        reader.file = _BoundedLines(reader.file)  # type: ignore[attr-defined]
-    with reader:
-        yield iter(reader)
-        _check_complete(path, reader)
+        while chunk := gz.read(2**20):
+            if tmp.tell() + len(chunk) > MAX_GUNZIPPED_MF4_BYTES:
+                raise HilError(f"{path}: unpacks to more than {MAX_GUNZIPPED_MF4_BYTES} bytes")
+            tmp.write(chunk)
+    except (OSError, EOFError, zlib.error) as exc:
+        raise HilError(f"{path}: cannot unpack ({type(exc).__name__}: {exc})") from None
+    tmp.flush()
+    return _nonempty_mf4(path, tmp, Path(tmp.name))
+
+
+class _CheckedSqliteReader(can.SqliteReader):
+    """python-can's SQLite reader, each row's types checked: python-can builds a Message of
+    whatever a row holds (a text timestamp fails only where it is used, far away)."""
+
+    def __iter__(self) -> Iterator[can.Message]:
+        for row_number, row in enumerate(self._cursor.execute(f"SELECT * FROM {self.table_name}"), 1):
+            yield self._assemble_message(_checked_row(row, row_number))
+
+
+_SQLITE_COLUMNS = ("ts", "arbitration_id", "extended", "remote", "error", "dlc", "data")  # python-can's
+
+
+def _checked_row(row: tuple[object, ...], number: int) -> tuple[object, ...]:
+    """A row of python-can's ``messages`` table whose cells have their types, or ValueError."""
+    if len(row) != len(_SQLITE_COLUMNS):
+        raise ValueError(f"row {number}: {len(row)} columns, not python-can's {len(_SQLITE_COLUMNS)}")
+    ts, *ints, data = row
+    if isinstance(ts, bool) or not isinstance(ts, int | float):
+        raise ValueError(f"row {number}: ts = {ts!r:.40} is not a number")
+    for name, value in zip(_SQLITE_COLUMNS[1:6], ints, strict=True):
+        if not isinstance(value, int):
+            raise ValueError(f"row {number}: {name} = {value!r:.40} is not an integer")
+    if not isinstance(data, bytes) or len(data) > 64:
+        raise ValueError(f"row {number}: data is not a CAN frame's 0 to 64 bytes")
+    return row
 
 
 CSV_HEADER = "timestamp,arbitration_id,extended,remote,error,dlc,data"  # python-can's CSVWriter
 
 
-def _check_python_can_csv(path: Path) -> None:
+def _check_python_can_csv(path: Path, lines: TextLines) -> None:
     """A .csv capture is python-can's CSV, whose first line is its header; a table of sensor
     samples (the other CSV this project reads) is said to be one, with what to do."""
-    with open(path, encoding="utf-8", errors="replace") as f:
-        first = f.readline(4096).strip()
+    try:
+        first = lines.peek().strip()
+    except LineError as exc:
+        raise HilError(f"{path}, line {exc.line}: {exc.problem}") from None
     if first.startswith(CSV_HEADER):
         return
     if any(name in first.split(",") for name in ("t_s", "t_us")):
@@ -186,12 +277,13 @@ def _check_python_can_csv(path: Path) -> None:
 
 def _check_complete(path: Path, reader: object) -> None:
     """After the last frame: python-can's BLF reader stops quietly where a file was cut;
-    the file's header says how long it was written."""
-    written = getattr(reader, "file_size", 0) if isinstance(reader, can.BLFReader) else 0
-    size = path.stat().st_size
-    if written and size < written:
+    the file's header says how long it was written (unpacked, for a .blf.gz)."""
+    if not isinstance(reader, _BoundedBLFReader):
+        return
+    written, read = reader.file_size, reader.file.consumed
+    if written and read < written:
         raise HilError(
-            f"{path}: truncated: {size} of the {written} bytes written; the frames before the cut were used"
+            f"{path}: truncated: {read} of the {written} bytes written; the frames before the cut were used"
         )
 
 
@@ -209,14 +301,19 @@ def _gc_paused() -> Iterator[None]:
             gc.enable()
 
 
-def _unreadable(path: str | Path, count: int, exc: Exception) -> HilError:
-    return HilError(f"{path}: unreadable after frame {count} ({type(exc).__name__}: {exc})")
+def _unreadable(path: str | Path, count: int, exc: Exception, lines: TextLines | None) -> HilError:
+    """The error that ended a capture, where it was (its line, in a text capture)."""
+    if isinstance(exc, LineError):
+        return HilError(f"{path}, line {exc.line}: unreadable after frame {count} ({exc.problem})")
+    where = f"{path}, line {lines.line}" if lines is not None and lines.line else str(path)
+    return HilError(f"{where}: unreadable after frame {count} ({type(exc).__name__}: {exc})")
 
 
-def read_capture(path: str | Path) -> Iterator[can.Message]:
-    """The frames of a capture, in order; a file python-can cannot read is one clear error."""
+def read_capture(path: str | Path, *, stream: bool = False) -> Iterator[can.Message]:
+    """The frames of a capture, in order; a file python-can cannot read is one clear error.
+    ``stream``: a FIFO or device may be read (no other non-regular file ever is)."""
     count = 0
-    with _reader(path) as frames:
+    with _reader(path, stream) as (frames, lines):
         try:
             for msg in frames:
                 count += 1
@@ -224,13 +321,14 @@ def read_capture(path: str | Path) -> Iterator[can.Message]:
         except HilError:
             raise
         except Exception as exc:  # struct.error, ValueError, zlib.error, … from the format's parser
-            raise _unreadable(path, count, exc) from None
+            raise _unreadable(path, count, exc, lines) from None
 
 
-def read_blocks(path: str | Path, size: int = BLOCK_FRAMES) -> Iterator[FrameBlock]:
-    """The frames of a capture as blocks of ``size`` (the last one shorter)."""
+def read_blocks(path: str | Path, size: int = BLOCK_FRAMES, *, stream: bool = False) -> Iterator[FrameBlock]:
+    """The frames of a capture as blocks of ``size`` (the last one shorter); ``stream`` as
+    :func:`read_capture`."""
     count = 0
-    with _reader(path) as frames:
+    with _reader(path, stream) as (frames, lines):
         while True:
             batch: list[can.Message] = []
             error = None
@@ -239,7 +337,7 @@ def read_blocks(path: str | Path, size: int = BLOCK_FRAMES) -> Iterator[FrameBlo
                     for msg in islice(frames, size):
                         batch.append(msg)
             except Exception as exc:  # as in read_capture: every frame before it is still delivered
-                error = _unreadable(path, count + len(batch), exc)
+                error = _unreadable(path, count + len(batch), exc, lines)
             if batch:
                 count += len(batch)
                 yield frames_to_block(batch)
