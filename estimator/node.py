@@ -29,6 +29,7 @@ from estimator.rows import (
     flag_names,
     mode_name,
 )
+from hil.errors import write_error
 from hil.icd.codec import Codec
 from hil.icd.receiver import FrameBlock, Receiver
 from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, Kind, Mode
@@ -191,20 +192,25 @@ class CsvSink:
             or self._names.setdefault(key, f",{mode_name(key[0])},{flag_names(key[1])}\n")
             for key in zip(rows[:, ROW.mode].tolist(), rows[:, ROW.flags].tolist(), strict=True)
         ]
-        self._file.write(
-            "".join(
-                [fmt % tuple(row) + n for row, n in zip(rows[:, self._columns].tolist(), names, strict=True)]
-            )
+        text = "".join(
+            [fmt % tuple(row) + n for row, n in zip(rows[:, self._columns].tolist(), names, strict=True)]
         )
-        now = time.monotonic()
-        if now - self._last_flush >= 1.0:
-            self._file.flush()
-            self._last_flush = now
+        try:
+            self._file.write(text)
+            now = time.monotonic()
+            if now - self._last_flush >= 1.0:
+                self._file.flush()
+                self._last_flush = now
+        except OSError as exc:
+            raise write_error(self.path, exc) from None
 
     def close(self) -> None:
         """Flush and close the file; safe to call twice."""
         if not self._file.closed:
-            self._file.close()
+            try:
+                self._file.close()
+            except OSError as exc:
+                raise write_error(self.path, exc) from None
 
     def __enter__(self) -> CsvSink:
         return self

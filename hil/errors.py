@@ -15,3 +15,9 @@ class DbcError(HilError):
 
 class BusError(HilError):
     """A CAN bus that cannot be opened or used."""
+
+
+def write_error(path: object, exc: OSError) -> HilError:
+    """An OSError of writing ``path`` (a full disk, a vanished folder) as one line naming the
+    file: the OSError of a write, unlike an open's, carries no file name."""
+    return HilError(f"{path}: {exc.strerror or exc}")

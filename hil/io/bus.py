@@ -17,7 +17,7 @@ from typing import Any
 
 import can
 
-from hil.errors import BusError
+from hil.errors import BusError, write_error
 from hil.io.mf4 import load_asammdf
 
 # What python-can both writes and reads here. MF4 (asammdf, python-can's mf4 extra) is
@@ -82,6 +82,7 @@ class SafeWriter(can.Listener):
     def __init__(self, path: str | Path, flush_interval_s: float = 1.0) -> None:
         if Path(path).suffix.lower() == ".mf4":
             load_asammdf()
+        self.path = path
         self.writer = can.Logger(str(path))
         self.file = getattr(self.writer, "file", None)
         self._stopped = False
@@ -95,7 +96,10 @@ class SafeWriter(can.Listener):
             and not msg.channel.startswith(("can", "vcan"))
         ):
             msg.channel = None
-        self.writer.on_message_received(msg)
+        try:
+            self.writer.on_message_received(msg)
+        except OSError as exc:
+            raise write_error(self.path, exc) from None
         self.maybe_flush()
 
     def maybe_flush(self) -> None:
@@ -108,13 +112,19 @@ class SafeWriter(can.Listener):
                 and hasattr(self.file, "flush")
                 and not getattr(self.file, "closed", True)
             ):
-                self.file.flush()
+                try:
+                    self.file.flush()
+                except OSError as exc:
+                    raise write_error(self.path, exc) from None
 
     def stop(self) -> None:
         """Close the file; safe to call twice (a Notifier stops its listeners itself)."""
         if not self._stopped:
             self._stopped = True
-            self.writer.stop()
+            try:
+                self.writer.stop()
+            except OSError as exc:
+                raise write_error(self.path, exc) from None
 
     def __enter__(self) -> SafeWriter:
         return self
@@ -207,9 +217,11 @@ class Recorder:
         try:
             self.wait(quiet_s)
         finally:
-            self.writer.stop()
-            if not self.shares_node:
-                self.bus.shutdown()
+            try:
+                self.writer.stop()
+            finally:  # also when the file cannot be written: the bus is not left open
+                if not self.shares_node:
+                    self.bus.shutdown()
 
     def __enter__(self) -> Recorder:
         return self

@@ -15,8 +15,8 @@ from typing import IO
 import numpy as np
 
 from hil.config.scenario import Scenario
-from hil.errors import HilError
-from hil.io.textio import bounded_lines
+from hil.errors import HilError, write_error
+from hil.io.textio import bounded_lines, open_input
 
 TRUTH_COLUMNS = (
     "t_s",
@@ -85,18 +85,23 @@ class TruthWriter:
 
     def write_row(self, values: np.ndarray) -> None:
         """One row of :data:`TRUTH_COLUMNS` values."""
-        self._file.write(self._row_format % tuple(values.tolist()))
-        self.rows += 1
-        now = time.monotonic()
-        if now - self._last_flush >= self._flush_interval_s:
-            self._file.flush()
-            self._last_flush = now
+        try:
+            self._file.write(self._row_format % tuple(values.tolist()))
+            self.rows += 1
+            now = time.monotonic()
+            if now - self._last_flush >= self._flush_interval_s:
+                self._file.flush()
+                self._last_flush = now
+        except OSError as exc:
+            raise write_error(self.csv_path, exc) from None
 
     def close(self) -> None:
         """Flush and close the file; safe to call twice."""
         if not self._file.closed:
-            self._file.flush()
-            self._file.close()
+            try:
+                self._file.close()  # flushed first; closed even when the flush fails
+            except OSError as exc:
+                raise write_error(self.csv_path, exc) from None
 
     def __enter__(self) -> TruthWriter:
         return self
