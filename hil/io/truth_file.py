@@ -5,8 +5,11 @@ onto the sensor bus."""
 from __future__ import annotations
 
 import json
+import re
 import time
 import warnings
+from array import array
+from collections.abc import Iterator
 from dataclasses import asdict
 from pathlib import Path
 from types import TracebackType
@@ -144,28 +147,82 @@ def truth_metadata(sc: Scenario) -> dict[str, object]:
     }
 
 
+TRUTH_NEEDED = ("t_s", "q0", "q1", "q2", "q3", "omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s")
+UNIT_TOLERANCE = 1e-3  # |q| − 1 allowed in a truth row: ours are written to 12 digits, others' may not be
+
+
 def read_truth(csv_path: str | Path) -> dict[str, np.ndarray]:
-    """Columns of a truth CSV as arrays, keyed by :data:`TRUTH_COLUMNS` names.
+    """Columns of a truth CSV as arrays, keyed by their header's names, every one of
+    :data:`TRUTH_NEEDED` among them.
 
     Streamed (the arrays are all it holds); a file cut short by a crash is read up to its
-    last complete row.
+    last complete row. A truth is finite, in strictly increasing time and its quaternions
+    unit: anything else is one error naming the line.
     """
     path = Path(csv_path)
-    try:
-        with open(path, encoding="utf-8") as f:
-            lines = bounded_lines(f, path)
-            header = next(lines, "").rstrip("\n").split(",")
-            missing = [c for c in ("t_s", "q0", "q1", "q2", "q3", "omega_x_rad_s") if c not in header]
-            if missing:
-                raise HilError(f"{path}: not a truth file (no column {missing[0]!r} in its first line)")
-            complete = (ln for ln in lines if ln.count(",") == len(header) - 1)
+    line_of = array("l")  # the file's line number of each row read
+    with open_input(path, "truth file") as f:
+        lines = bounded_lines(f, path)
+        header = [name.strip() for name in next(lines, "").rstrip("\n").split(",")]
+        _check_header(path, header)
+        try:
             with warnings.catch_warnings():  # no rows at all: said below
                 warnings.simplefilter("ignore", UserWarning)
-                data = np.loadtxt(complete, delimiter=",", ndmin=2).reshape(-1, len(header))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise HilError(f"{path}: cannot read truth file ({getattr(exc, 'strerror', None) or exc})") from None
-    except ValueError as exc:
-        raise HilError(f"{path}: a truth row is not numeric ({exc})") from None
+                rows = _numbered_rows(path, lines, len(header), line_of)
+                data = np.loadtxt(rows, delimiter=",", ndmin=2).reshape(-1, len(header))
+        except ValueError as exc:  # numpy's "… at row R, column C"
+            at = re.search(r"at row (\d+), column \d+", str(exc))
+            where = f"{path}, line {line_of[int(at[1])]}" if at and int(at[1]) < len(line_of) else str(path)
+            raise HilError(f"{where}: a truth row is not numeric ({exc})") from None
     if len(data) < 2:
         raise HilError(f"{path}: the truth file has {len(data)} complete rows; at least 2 are needed")
+    _check_rows(path, data, header, line_of)
     return {name: data[:, i] for i, name in enumerate(header)}
+
+
+def _check_header(path: Path, header: list[str]) -> None:
+    missing = [c for c in TRUTH_NEEDED if c not in header]
+    if missing:
+        raise HilError(
+            f"{path}, line 1: not a truth file (no column {missing[0]!r}; it needs {', '.join(TRUTH_NEEDED)})"
+        )
+    twice = next((c for c in header if header.count(c) > 1), None)
+    if twice is not None:
+        raise HilError(f"{path}, line 1: column {twice!r} twice")
+
+
+def _numbered_rows(path: Path, lines: Iterator[str], width: int, line_of: array) -> Iterator[str]:
+    """The rows of a truth file, each line's number kept; a row of the wrong width is an
+    error, but for a last line without its newline: the row a crash cut."""
+    for number, line in enumerate(lines, start=2):
+        if line.count(",") != width - 1:
+            if not line.endswith("\n"):
+                return
+            if not line.strip():
+                continue
+            raise HilError(f"{path}, line {number}: {line.count(',') + 1} fields, the header has {width}")
+        line_of.append(number)
+        yield line
+
+
+def _check_rows(path: Path, data: np.ndarray, header: list[str], line_of: array) -> None:
+    """Finite values, strictly increasing t_s, unit quaternions: or the first line that is not."""
+    bad = np.argwhere(~np.isfinite(data))
+    if len(bad):
+        row, col = bad[0]
+        raise HilError(f"{path}, line {line_of[row]}: {header[col]} = {data[row, col]} (a truth is finite)")
+    t = data[:, header.index("t_s")]
+    back = np.flatnonzero(np.diff(t) <= 0)
+    if len(back):
+        i = back[0] + 1
+        raise HilError(
+            f"{path}, line {line_of[i]}: t_s {t[i]:.12g} is not after the previous row's {t[i - 1]:.12g} "
+            f"(line {line_of[i - 1]}); time must increase"
+        )
+    with np.errstate(over="ignore"):  # a component of 1e300: its norm is inf, said below
+        norm = np.linalg.norm(data[:, [header.index(f"q{k}") for k in range(4)]], axis=1)
+    off = np.flatnonzero(np.abs(norm - 1.0) > UNIT_TOLERANCE)
+    if len(off):
+        raise HilError(
+            f"{path}, line {line_of[off[0]]}: q0..q3 of norm {norm[off[0]]:.6g}, not a unit quaternion"
+        )
