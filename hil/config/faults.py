@@ -42,8 +42,8 @@ SENSOR_FRAMES = {"gyro": ("GYRO_RATE", "GYRO_HK"), "mag": ("MAG_FIELD", "MAG_HK"
 class Fault:
     kind: str = spec(choices=FAULT_KINDS)
     sensor: str = spec(choices=("gyro", "mag", "both"), default="both")
-    start_s: float = spec(lo=0.0, default=0.0)
-    end_s: float = spec(lo=0.0, default=1e12)
+    start_s: float = spec(lo=0.0, hi=1e12, default=0.0)  # 1e12 s: beyond any run (MAX_MISSION_S)
+    end_s: float = spec(lo=0.0, hi=1e12, default=1e12)
     probability: float = spec(lo=0.0, hi=1.0, default=1.0)
     magnitude: float = spec(lo=-1e6, hi=1e6, default=0.0)
 

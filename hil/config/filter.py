@@ -17,8 +17,18 @@ from typing import Any
 
 import numpy as np
 
-from hil.config.scenario import Aero, Field, Mat3, Orbit, Spacecraft, Torques, Vec3, load_scenario
-from hil.config.schema import build_dataclass, check_inertia, check_invertible, read_toml, spec
+from hil.config.scenario import (
+    MAG_RANGE_UT,
+    Aero,
+    Field,
+    Mat3,
+    Orbit,
+    Spacecraft,
+    Torques,
+    Vec3,
+    load_scenario,
+)
+from hil.config.schema import MAX_MISSION_S, build_dataclass, check_inertia, check_invertible, read_toml, spec
 from hil.errors import ScenarioError
 from hil.resources import DEFAULT_FILTER, SEED_SCENARIO
 
@@ -32,16 +42,16 @@ class Model:
 
 @dataclass(frozen=True, kw_only=True)
 class GyroCalibration:
-    misalignment: Mat3 = spec(shape=(3, 3))
+    misalignment: Mat3 = spec(shape=(3, 3), lo=-10.0, hi=10.0)  # as a scenario's [gyro]
     alpha_ref_temp_degc: float = spec(lo=-100.0, hi=150.0)
-    alpha_coeffs_rad_s: tuple[Vec3, ...] = spec(shape=(-1, 3))
+    alpha_coeffs_rad_s: tuple[Vec3, ...] = spec(shape=(-1, 3), lo=-1.0, hi=1.0)
     noise_rad_s: float = spec(lo=0.0, lo_open=True, hi=1.0)
 
 
 @dataclass(frozen=True, kw_only=True)
 class MagCalibration:
-    calibration: Mat3 = spec(shape=(3, 3))
-    offset_ut: Vec3 = spec(shape=(3,))
+    calibration: Mat3 = spec(shape=(3, 3), lo=-10.0, hi=10.0)  # as a scenario's [mag]
+    offset_ut: Vec3 = spec(shape=(3,), lo=-MAG_RANGE_UT, hi=MAG_RANGE_UT)
     noise_ut: float = spec(lo=0.0, lo_open=True, hi=100.0)
 
 
@@ -83,11 +93,14 @@ class Init:
     # The augmented states start at zero with these 1-σ (used only when estimated).
     sigma_gyro_bias_rad_s: float = spec(lo=0.0, lo_open=True, hi=1.0, default=0.005)
     sigma_mag_offset_ut: float = spec(lo=0.0, lo_open=True, hi=100.0, default=5.0)
-    select_after_s: float = spec(lo=0.0, default=30.0)
-    select_by_s: float = spec(lo=0.0, default=900.0)
-    select_margin: float = spec(lo=0.0, default=20.0)  # −2 log-likelihood lead of the winner
-    prune_after_s: float = spec(lo=0.0, default=10.0)
-    prune_margin: float = spec(lo=0.0, default=100.0)  # −2 log-likelihood behind the best: dropped
+    # Times since the start: no longer than a mission (MAX_MISSION_S). Margins in −2 log-likelihood:
+    # 1e6 is a lead no hypothesis over any run reaches (0.1 s steps of 3 χ² degrees each), so a
+    # larger one means the same, never.
+    select_after_s: float = spec(lo=0.0, hi=MAX_MISSION_S, default=30.0)
+    select_by_s: float = spec(lo=0.0, hi=MAX_MISSION_S, default=900.0)
+    select_margin: float = spec(lo=0.0, hi=1e6, default=20.0)  # −2 log-likelihood lead of the winner
+    prune_after_s: float = spec(lo=0.0, hi=MAX_MISSION_S, default=10.0)
+    prune_margin: float = spec(lo=0.0, hi=1e6, default=100.0)  # −2 log-likelihood behind the best: dropped
 
 
 CLOCK_MODES = ("auto", "obc", "bus")  # [service] clock
@@ -97,18 +110,19 @@ CLOCK_MODES = ("auto", "obc", "bus")  # [service] clock
 class Service:
     publish_rate_hz: float = spec(lo=0.1, hi=200.0, default=10.0)
     stale_timeout_s: float = spec(lo=0.01, hi=3600.0, default=1.0)
-    track_sigma_deg: float = spec(lo=0.0, lo_open=True, default=1.0)
+    track_sigma_deg: float = spec(lo=0.0, lo_open=True, hi=180.0, default=1.0)  # no attitude is further off
     clock_window: int = spec(lo=1, hi=1000, default=16)
     late_tolerance_s: float = spec(lo=0.0, hi=10.0, default=0.002)
     # χ²(3) at 99.9 %: a measurement with a larger NIS is not used; 0: no gate.
-    gate_nis: float = spec(lo=0.0, default=16.27)
+    # χ²(3) beyond 1e4 has a probability below 1e-2000: a wider gate is none (say 0).
+    gate_nis: float = spec(lo=0.0, hi=1e4, default=16.27)
     # This many of one sensor in a row beyond the gate: the filter diverged; start again.
-    reset_after_gated: int = spec(lo=1, default=20)
+    reset_after_gated: int = spec(lo=1, hi=1_000_000, default=20)  # a day of one sensor at 10 Hz: never
     # Measurements this far apart (every sensor silent): start again rather than propagate blind.
-    max_gap_s: float = spec(lo=0.1, default=60.0)
+    max_gap_s: float = spec(lo=0.1, hi=MAX_MISSION_S, default=60.0)
     # A sensor repeating its exact reading this many times in a row is stuck: not used until
     # it changes. 0: off (for a board whose noise is below its resolution, e.g. at rest).
-    stuck_after: int = spec(lo=0, default=20)
+    stuck_after: int = spec(lo=0, hi=1_000_000, default=20)  # as reset_after_gated
     # Mission time from OBC_TIME ("obc"), from the frames' bus stamps ("bus": the first sensor
     # frame is mission_start_s, at rate 1; ICD, Time), or OBC_TIME unless none comes within
     # obc_wait_s of bus time after the first sensor frame ("auto"; the ICD sends it at 1 Hz).
@@ -156,13 +170,19 @@ def filter_from_dict(
 ) -> FilterConfig:
     data = dict(data)
     ref = data.get("model", {}).get("scenario") if isinstance(data.get("model"), dict) else None
+    if ref is not None and not isinstance(ref, str):
+        raise ScenarioError(
+            f"{source}: model.scenario: expected a scenario file's path (a string), got {ref!r}"
+        )
     if ref:
         path = Path(ref)
         if not path.is_absolute():
             path = (base_dir or Path.cwd()) / path
-        if not path.exists():
-            raise ScenarioError(f"{source}: model.scenario: no such file {path}")
-        for name, table in _sections_from_scenario(path).items():
+        try:
+            sections = _sections_from_scenario(path)
+        except ScenarioError as exc:  # the scenario's own line, and which file named it
+            raise ScenarioError(f"{source}: model.scenario: {exc}") from None
+        for name, table in sections.items():
             if name in data and isinstance(data[name], dict) and isinstance(table, dict):
                 data[name] = {**table, **data[name]}
             else:

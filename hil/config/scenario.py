@@ -17,18 +17,21 @@ from typing import Any
 import numpy as np
 
 from hil.config.faults import Fault
-from hil.config.schema import build_dataclass, check_inertia, check_invertible, read_toml, spec
+from hil.config.schema import MAX_MISSION_S, build_dataclass, check_inertia, check_invertible, read_toml, spec
 from hil.errors import ScenarioError
 from hil.physics.orbit import KeplerElements, orbital_period_s
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
+# What the ICD's frames carry (dbc/adcs.dbc): GYRO_RATE's RATE_* and MAG_FIELD's FIELD_*.
+GYRO_RANGE_RAD_S = 2.0
+MAG_RANGE_UT = 163.84
 
 
 @dataclass(frozen=True, kw_only=True)
 class Simulation:
-    duration_s: float = spec(lo=0.0, lo_open=True)
-    seed: int = spec(lo=0)
+    duration_s: float = spec(lo=0.0, lo_open=True, hi=MAX_MISSION_S)  # OBC_TIME carries no later time
+    seed: int = spec(lo=0, hi=2**63 - 1)  # a 64-bit integer, as JSON readers and numpy take it
     step_s: float = spec(lo=1e-4, hi=1.0, default=0.05)
     truth_rate_hz: float = spec(lo=0.1, hi=1000.0, default=10.0)
     obc_time_rate_hz: float = spec(lo=0.1, hi=100.0, default=1.0)
@@ -70,14 +73,14 @@ class Field:
 
 @dataclass(frozen=True, kw_only=True)
 class Spacecraft:
-    inertia_kg_m2: Mat3 = spec(shape=(3, 3))
+    inertia_kg_m2: Mat3 = spec(shape=(3, 3), lo=-1e6, hi=1e6)  # the ISS is ~1e8; a CubeSat ~0.05
 
 
 @dataclass(frozen=True, kw_only=True)
 class Aero:
     drag_coefficient: float = spec(lo=0.0, hi=10.0)
     area_m2: float = spec(lo=0.0, hi=100.0)
-    cop_offset_b_m: Vec3 = spec(shape=(3,))
+    cop_offset_b_m: Vec3 = spec(shape=(3,), lo=-100.0, hi=100.0)
     rho0_kg_m3: float = spec(lo=0.0, hi=1.0)
     h0_km: float = spec(lo=0.0, hi=2000.0)
     scale_height_km: float = spec(lo=1.0, hi=1000.0, lo_open=True)
@@ -93,8 +96,9 @@ class Torques:
 
 @dataclass(frozen=True, kw_only=True)
 class Initial:
-    q_orb2b: tuple[float, float, float, float] = spec(shape=(4,))
-    omega_b_rad_s: Vec3 = spec(shape=(3,))
+    q_orb2b: tuple[float, float, float, float] = spec(shape=(4,), lo=-1.0, hi=1.0)
+    # 5× the gyro's whole range (±2 rad/s): a saturation study fits, the RK4 step stays accurate
+    omega_b_rad_s: Vec3 = spec(shape=(3,), lo=-10.0, hi=10.0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -103,7 +107,7 @@ class Thermal:
 
     mean_degc: float = spec(lo=-100.0, hi=150.0)
     amplitude_degc: float = spec(lo=0.0, hi=100.0)
-    period_s: float = spec(lo=0.0, default=0.0)  # 0: one orbital period
+    period_s: float = spec(lo=0.0, hi=1e9, default=0.0)  # 0: one orbital period; else at least 1 s
     phase_deg: float = spec(lo=-360.0, hi=360.0, default=0.0)
 
 
@@ -113,10 +117,10 @@ class Gyro:
     phase_s: float = spec(lo=0.0, hi=1.0, default=0.0)
     hk_rate_hz: float = spec(lo=0.1, hi=10.0, default=1.0)
     noise_rad_s: float = spec(lo=0.0, hi=1.0)
-    range_rad_s: float = spec(lo=0.0, lo_open=True, default=2.0)
-    misalignment: Mat3 = spec(shape=(3, 3))
+    range_rad_s: float = spec(lo=0.0, lo_open=True, hi=2.0, default=2.0)  # GYRO_RATE carries ±2 rad/s
+    misalignment: Mat3 = spec(shape=(3, 3), lo=-10.0, hi=10.0)  # near the identity (and invertible)
     alpha_ref_temp_degc: float = spec(lo=-100.0, hi=150.0, default=25.0)
-    alpha_coeffs_rad_s: tuple[Vec3, ...] = spec(shape=(-1, 3))
+    alpha_coeffs_rad_s: tuple[Vec3, ...] = spec(shape=(-1, 3), lo=-1.0, hi=1.0)  # per °C^k: a drift in rad/s
     temp_offset_degc: float = spec(lo=-50.0, hi=50.0, default=0.0)
     temp_noise_degc: float = spec(lo=0.0, hi=10.0, default=0.05)
     overtemp_degc: float = spec(lo=-100.0, hi=200.0, default=85.0)
@@ -128,9 +132,9 @@ class Mag:
     phase_s: float = spec(lo=0.0, hi=1.0, default=0.0)
     hk_rate_hz: float = spec(lo=0.1, hi=10.0, default=1.0)
     noise_ut: float = spec(lo=0.0, hi=100.0)
-    range_ut: float = spec(lo=0.0, lo_open=True, default=163.84)
-    calibration: Mat3 = spec(shape=(3, 3))
-    offset_ut: Vec3 = spec(shape=(3,))
+    range_ut: float = spec(lo=0.0, lo_open=True, hi=163.84, default=163.84)  # MAG_FIELD carries ±163.84 µT
+    calibration: Mat3 = spec(shape=(3, 3), lo=-10.0, hi=10.0)  # near the identity (and invertible)
+    offset_ut: Vec3 = spec(shape=(3,), lo=-MAG_RANGE_UT, hi=MAG_RANGE_UT)  # beyond it every reading saturates
     temp_offset_degc: float = spec(lo=-50.0, hi=50.0, default=0.0)
     temp_noise_degc: float = spec(lo=0.0, hi=10.0, default=0.05)
     overtemp_degc: float = spec(lo=-100.0, hi=200.0, default=85.0)
@@ -141,10 +145,14 @@ class Residuals:
     """Calibration errors the ground team did not measure: added to the boards' true
     parameters by the emulator, unknown to a filter built from the nominal values."""
 
-    gyro_bias_rad_s: Vec3 = spec(shape=(3,), default=(0.0, 0.0, 0.0))  # b_g at t = 0, gyro axes
-    gyro_misalignment: Mat3 = spec(shape=(3, 3), default=((0.0,) * 3,) * 3)
-    mag_offset_ut: Vec3 = spec(shape=(3,), default=(0.0, 0.0, 0.0))  # b_m at t = 0, magnetometer axes
-    mag_calibration: Mat3 = spec(shape=(3, 3), default=((0.0,) * 3,) * 3)
+    # b_g at t = 0, gyro axes (within the gyro's range); b_m at t = 0, magnetometer axes (within its
+    # range); the misalignment and calibration added to the boards' (small beside the identity)
+    gyro_bias_rad_s: Vec3 = spec(
+        shape=(3,), lo=-GYRO_RANGE_RAD_S, hi=GYRO_RANGE_RAD_S, default=(0.0, 0.0, 0.0)
+    )
+    gyro_misalignment: Mat3 = spec(shape=(3, 3), lo=-1.0, hi=1.0, default=((0.0,) * 3,) * 3)
+    mag_offset_ut: Vec3 = spec(shape=(3,), lo=-MAG_RANGE_UT, hi=MAG_RANGE_UT, default=(0.0, 0.0, 0.0))
+    mag_calibration: Mat3 = spec(shape=(3, 3), lo=-1.0, hi=1.0, default=((0.0,) * 3,) * 3)
     # b_g and b_m wander from there as random walks of these densities (per axis; 0: constant),
     # drawn from their own random streams, so the boards' noise is the same with or without.
     gyro_bias_rw_rad_s_sqrt_s: float = spec(lo=0.0, hi=1e-2, default=0.0)
@@ -191,6 +199,13 @@ def _validate_physics(sc: Scenario, source: str) -> None:
         raise ScenarioError(
             f"{source}: initial.q_orb2b: expected a unit quaternion [q0, q1, q2, q3], "
             f"got norm {np.linalg.norm(q):.6g}"
+        )
+    # A board's temperature does not cycle within a second: a shorter period only aliases the
+    # samples into noise, and a tiny one overflows 2π t / period (a NaN temperature).
+    if 0.0 < sc.thermal.period_s < 1.0:
+        raise ScenarioError(
+            f"{source}: thermal.period_s: expected 0 (one orbital period) or a period of at least 1 s, "
+            f"got {sc.thermal.period_s:g}"
         )
     perigee_km = sc.orbit.semi_major_axis_km * (1 - sc.orbit.eccentricity)
     if perigee_km < 6478.0:

@@ -14,9 +14,17 @@ from typing import Any
 
 import numpy as np
 
-from hil.errors import ScenarioError
+from hil.errors import HilError, ScenarioError
+from hil.io.textio import decode_utf8, read_bounded
 
 MAX_TOML_BYTES = 1 << 20
+# OBC_TIME's MISSION_TIME is uint48 microseconds (8.9 years): no mission time can lie beyond it,
+# so no run, and no span of one, is longer.
+MAX_MISSION_S = (2**48 - 1) * 1e-6
+# The smallest principal moment of inertia: 10 g at 1 cm (a CubeSat's is ~0.007). Far below it
+# the torques' rate changes outrun the RK4 step: moments of 1e-300 made a NaN truth.
+MIN_MOMENT_KG_M2 = 1e-6
+MAX_ROWS = 16  # rows of an array of (-1, 3) rows: a polynomial's coefficients, far beyond any fit
 
 
 def spec(
@@ -28,7 +36,8 @@ def spec(
     default: Any = dataclasses.MISSING,
     lo_open: bool = False,
 ) -> Any:
-    """A dataclass field that records what values it accepts, for the loader to check."""
+    """A dataclass field that records what values it accepts, for the loader to check
+    (``lo`` and ``hi`` bound each element of an array too)."""
     meta = {"lo": lo, "hi": hi, "shape": shape, "choices": choices, "lo_open": lo_open}
     return field(default=default, metadata=meta)
 
@@ -36,15 +45,16 @@ def spec(
 def _expected(meta: dict[str, Any], typ: Any) -> str:
     if meta.get("choices"):
         return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    lo, hi = meta.get("lo"), meta.get("hi")
     if meta.get("shape"):
         shape = meta["shape"]
+        within = f" within [{lo:g}, {hi:g}]" if lo is not None and hi is not None else ""
         if shape == (-1, 3):
-            return "a list of [x, y, z] rows of numbers"
-        return "an array of numbers of shape " + "×".join(str(s) for s in shape)
+            return f"a list of 1 to {MAX_ROWS} [x, y, z] rows of numbers{within}"
+        return "an array of numbers of shape " + "×".join(str(s) for s in shape) + within
     if typ is bool:
         return "true or false"
     kind = "an integer" if typ is int else "a number"
-    lo, hi = meta.get("lo"), meta.get("hi")
     if lo is not None and hi is not None:
         return f"{kind} in [{lo:g}, {hi:g}]"
     if lo is not None:
@@ -52,16 +62,27 @@ def _expected(meta: dict[str, Any], typ: Any) -> str:
     return kind
 
 
-def _check_array(value: Any, shape: tuple[int, ...]) -> tuple[Any, ...] | None:
+def shown(value: Any, width: int = 60) -> str:
+    """A value as a message shows it: its repr, cut short (a bad array may be huge)."""
+    text = repr(value)
+    return text if len(text) <= width else text[: width - 1] + "…"
+
+
+def _check_array(value: Any, meta: dict[str, Any]) -> tuple[Any, ...] | None:
+    shape, lo, hi = meta["shape"], meta["lo"], meta["hi"]
+    if not isinstance(value, list | tuple):
+        return None
     try:
         arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # ragged, not numbers, or an int beyond a float
         return None
-    if isinstance(value, str | bytes) or arr.ndim != len(shape):
+    if arr.ndim != len(shape):
         return None
     if any(want not in (-1, got) for want, got in zip(shape, arr.shape, strict=True)):
         return None
-    if arr.size == 0 or not np.all(np.isfinite(arr)):
+    if arr.size == 0 or not np.all(np.isfinite(arr)) or (shape[0] == -1 and len(arr) > MAX_ROWS):
+        return None
+    if (lo is not None and np.any(arr < lo)) or (hi is not None and np.any(arr > hi)):
         return None
     return tuple(map(tuple, arr.tolist())) if arr.ndim == 2 else tuple(arr.tolist())
 
@@ -80,14 +101,17 @@ def _check_scalar(value: Any, typ: Any, meta: dict[str, Any]) -> Any:
         raise ValueError
     if typ is int and not isinstance(value, int):
         raise ValueError
-    if not math.isfinite(value):
+    if isinstance(value, float) and not math.isfinite(value):
         raise ValueError
-    lo, hi = meta["lo"], meta["hi"]
+    lo, hi = meta["lo"], meta["hi"]  # compared as given: an int of 400 digits is no float
     if lo is not None and (value < lo or (meta["lo_open"] and value == lo)):
         raise ValueError
     if hi is not None and value > hi:
         raise ValueError
-    return typ(value)
+    try:
+        return typ(value)
+    except OverflowError:  # an int beyond a float, in a field with no bound
+        raise ValueError from None
 
 
 def build_dataclass(cls: type, table: Any, where: str, source: str) -> Any:
@@ -116,15 +140,17 @@ def build_dataclass(cls: type, table: Any, where: str, source: str) -> Any:
             continue
         meta = dict(f.metadata)
         if meta.get("shape"):
-            checked = _check_array(value, meta["shape"])
+            checked = _check_array(value, meta)
             if checked is None:
-                raise ScenarioError(f"{source}: {path}: expected {_expected(meta, typ)}, got {value!r}")
+                raise ScenarioError(f"{source}: {path}: expected {_expected(meta, typ)}, got {shown(value)}")
             kwargs[name] = checked
             continue
         try:
             kwargs[name] = _check_scalar(value, typ, meta)
         except ValueError:
-            raise ScenarioError(f"{source}: {path}: expected {_expected(meta, typ)}, got {value!r}") from None
+            raise ScenarioError(
+                f"{source}: {path}: expected {_expected(meta, typ)}, got {shown(value)}"
+            ) from None
     return cls(**kwargs)
 
 
@@ -151,28 +177,24 @@ def check_inertia(inertia: np.ndarray, path: str, source: str) -> None:
     if not np.allclose(inertia, inertia.T, rtol=0, atol=1e-12 * np.abs(inertia).max()):
         raise ScenarioError(f"{source}: {path}: expected a symmetric matrix")
     eig = np.linalg.eigvalsh(inertia)
-    if eig[0] <= 0 or eig[0] + eig[1] < eig[2] * (1 - 1e-9):
+    if eig[0] < MIN_MOMENT_KG_M2 or eig[0] + eig[1] < eig[2] * (1 - 1e-9):
         raise ScenarioError(
-            f"{source}: {path}: expected a positive-definite inertia whose "
-            f"principal moments satisfy the triangle inequality, got moments {eig.round(6).tolist()}"
+            f"{source}: {path}: expected a positive-definite inertia (moments ≥ {MIN_MOMENT_KG_M2:g} kg m²) whose "
+            f"principal moments satisfy the triangle inequality, got moments {[float(f'{m:.6g}') for m in eig]}"
         )
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
-    """A TOML file's document, or :class:`ScenarioError` naming the file and the problem."""
-    path = Path(path)
+    """A TOML file's document, or :class:`ScenarioError` naming the file and the problem. Read
+    from a regular file only, and at most MAX_TOML_BYTES of it (a hostile or mistaken file,
+    /dev/zero or a FIFO, must neither exhaust memory nor block)."""
     try:
-        if path.stat().st_size > MAX_TOML_BYTES:  # a hostile or mistaken file must not exhaust memory
-            raise ScenarioError(
-                f"{path}: {path.stat().st_size} bytes: larger than a scenario or filter file can be "
-                f"({MAX_TOML_BYTES} bytes)"
-            )
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read file ({exc.strerror})") from None
-    except UnicodeDecodeError:
-        raise ScenarioError(f"{path}: not a UTF-8 text file") from None
+        text = decode_utf8(read_bounded(path, "scenario or filter file", MAX_TOML_BYTES), path)
+    except HilError as exc:
+        raise ScenarioError(str(exc)) from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: invalid TOML: {exc}") from None
+    except RecursionError:  # tomllib parses nested arrays and tables recursively
+        raise ScenarioError(f"{path}: invalid TOML: arrays or tables nested too deeply") from None
