@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from importlib import metadata
 
 from hil.cli import accuracy, bench, convert, demo, emulate, estimate, faults, monitor, replay, tune
-from hil.cli.common import HelpFormatter, SubcommandParser
+from hil.cli.common import HelpFormatter, OneLineParser, SubcommandParser
 from hil.errors import HilError
 
 EXIT_STATUSES = """exit status:
@@ -29,7 +29,7 @@ SUBCOMMANDS = (demo, emulate, estimate, monitor, replay, tune, convert, accuracy
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="hil",
         description="Hardware-in-the-loop CAN telemetry for nanosatellite attitude determination.",
         epilog=EXIT_STATUSES,

@@ -25,8 +25,11 @@ from hil.cli.common import (
     StatusLine,
     add_scenario_arguments,
     fmt,
+    integer_in,
     scenario_from_args,
 )
+
+MAX_JOBS = 256  # processes at once: each compiles and holds a run (~300 MB)
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -42,7 +45,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         type=Path,
         help="filter file (default: filters/seed.toml, or for another scenario its own model)",
     )
-    p.add_argument("-n", "--seeds", type=int, default=10, help="number of seeds (default 10)")
+    p.add_argument(
+        "-n",
+        "--seeds",
+        type=integer_in(1, 10_000),
+        default=10,
+        help="number of seeds, 1 to 10,000 (default 10)",
+    )
     p.add_argument(
         "-r",
         "--regime",
@@ -51,7 +60,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="a regime to run (repeatable; default: all three)",
     )
     p.add_argument(
-        "-j", "--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs (default: all cores)"
+        "-j",
+        "--jobs",
+        type=integer_in(1, MAX_JOBS, why=" (processes at once)"),
+        default=os.cpu_count() or 1,
+        help=f"parallel runs, 1 to {MAX_JOBS} (default: all cores)",
     )
     p.add_argument("-o", "--out", type=Path, help="output folder (default: runs/accuracy-<date>-<time>)")
     p.set_defaults(func=run)

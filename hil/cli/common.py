@@ -16,7 +16,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from hil.errors import ScenarioError
 from hil.resources import FLIGHT_FILTER, SEED_SCENARIO
@@ -26,7 +26,15 @@ if TYPE_CHECKING:
     from hil.config.scenario import Scenario
 
 
-class SubcommandParser(argparse.ArgumentParser):
+class OneLineParser(argparse.ArgumentParser):
+    """A parser whose mistakes are one line on stderr and exit status 2, as every other
+    mistake's (argparse's own prints the whole usage first)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+class SubcommandParser(OneLineParser):
     """A subcommand's parser whose costly arguments are added only when it is used: python-can's
     bus arguments import python-can (about 1 s with its MF4 reader), which ``hil --help`` and
     every other subcommand need not pay."""
@@ -207,7 +215,7 @@ def add_scenario_arguments(
     p.add_argument(
         "-d",
         "--duration",
-        type=positive_float,
+        type=mission_seconds,
         metavar="S",
         help=f"mission seconds to run (default: {duration_default})",
     )
@@ -273,11 +281,59 @@ def positive_float(text: str) -> float:
     return value
 
 
+def number_in(lo: float, hi: float, *, lo_open: bool = False, why: str = "") -> Callable[[str], float]:
+    """An argparse type: a number in [lo, hi] (lo itself excluded when ``lo_open``);
+    ``why`` says where the bounds come from, in the error."""
+
+    def parse(text: str) -> float:
+        value = positive_float(text) if lo_open and lo == 0 else _number(text)
+        if not (lo < value if lo_open else lo <= value) or not value <= hi:
+            bracket = "(" if lo_open else "["
+            raise argparse.ArgumentTypeError(
+                f"expected a number in {bracket}{lo:.10g}, {hi:.10g}]{why}, got {text!r}"
+            )
+        return value
+
+    return parse
+
+
+def integer_in(lo: int, hi: int, *, why: str = "") -> Callable[[str], int]:
+    """An argparse type: an integer in [lo, hi]; ``why`` as :func:`number_in`'s."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"expected an integer in [{lo:,}, {hi:,}]{why}, got {text!r}")
+        return value
+
+    return parse
+
+
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+# OBC_TIME's MISSION_TIME, uint48 µs: no run lasts longer (hil.config.schema.MAX_MISSION_S, which a
+# test holds equal; not imported here, for start-up time: it imports numpy)
+MAX_MISSION_S = (2**48 - 1) * 1e-6
+mission_seconds = number_in(0.0, MAX_MISSION_S, lo_open=True, why=" (OBC_TIME's range, 8.9 years)")
+# Pacing: below a thousandth of real time a second of frames takes 17 minutes; above a
+# million times it is as fast as possible anyway ('max').
+SPEEDS = (1e-3, 1e6)
+paced_speed = number_in(*SPEEDS, why=" times real time")
+
+
 def speed_arg(text: str) -> float:
     """A factor of real time, or ``max`` (as fast as possible), returned as 0."""
     if text.lower() in ("max", "0", "inf"):
         return 0.0
-    return positive_float(text)
+    return paced_speed(text)
 
 
 class StatusLine:

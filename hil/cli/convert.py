@@ -12,6 +12,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from hil.cli.common import number_in
+
+# A capture's stamps are dates too (BLF's, ASC's and MF4's headers): a Unix time a 32-bit clock
+# holds, which every format's date takes.
+MAX_BASE_TIME_S = 2.0**32 - 1
+
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
@@ -31,7 +37,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "-o", "--out", type=Path, required=True, help="capture to write: .log, .blf, .asc, .csv, .trc, .mf4"
     )
     p.add_argument(
-        "--base-time", type=float, default=0.0, metavar="S", help="frame timestamps are S + t (default 0)"
+        "--base-time",
+        type=number_in(0.0, MAX_BASE_TIME_S, why=" (a Unix time up to 2106)"),
+        default=0.0,
+        metavar="S",
+        help="frame timestamps are S + t, S a Unix time from 0 to 2^32 (default 0)",
     )
     p.add_argument(
         "--no-obc",

@@ -15,7 +15,16 @@ import argparse
 import math
 from pathlib import Path
 
-from hil.cli.common import add_scenario_arguments, filter_from_args, positive_float, scenario_from_args
+from hil.cli.common import (
+    add_scenario_arguments,
+    filter_from_args,
+    integer_in,
+    mission_seconds,
+    scenario_from_args,
+)
+from hil.errors import HilError
+
+MAX_RANDOM_FRAMES = 10**8  # ~4 GB of random frames held at once
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -26,10 +35,15 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     )
     add_scenario_arguments(p, faults=False, duration_default="900 s")  # hil.app.reliability.DURATION_S
     p.add_argument("-f", "--filter", type=Path, help="filter file (default: filters/seed.toml)")
-    p.add_argument("--random-frames", type=int, default=1_000_000, help="random frames (default 1,000,000)")
+    p.add_argument(
+        "--random-frames",
+        type=integer_in(0, MAX_RANDOM_FRAMES, why=" (held in memory, ~40 bytes each)"),
+        default=1_000_000,
+        help="random frames, 0 to 10^8 (default 1,000,000)",
+    )
     p.add_argument(
         "--window",
-        type=positive_float,
+        type=mission_seconds,
         nargs=2,
         default=(300.0, 420.0),
         metavar=("START", "END"),
@@ -44,8 +58,12 @@ def _f(v: float, fmt: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.app.reliability import reliability  # in-function, for start-up time: the runs import numba
+    from hil.app.reliability import DURATION_S, reliability  # in-function, for start-up time: numba
 
+    start, end = args.window
+    duration = args.duration or DURATION_S
+    if not start < end <= duration:
+        raise HilError(f"--window {start:g} {end:g}: expected START < END ≤ the run's {duration:g} s")
     sc = scenario_from_args(args)
     cfg = filter_from_args(args)
     done = reliability(

@@ -16,8 +16,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-from hil.cli.common import fmt
-from hil.errors import HilError
+from hil.cli.common import MAX_MISSION_S, fmt, integer_in, number_in
 from hil.resources import DEFAULT_FILTER
 
 
@@ -53,11 +52,21 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         default=DEFAULT_FILTER,
         help="the filter to tune (default: filters/seed.toml); everything but Q is kept",
     )
-    p.add_argument("--grid-points", type=int, default=9, help="points per axis of the log grid (default 9)")
-    p.add_argument("--max-evals", type=int, default=60, help="Nelder–Mead's evaluation budget (default 60)")
+    p.add_argument(
+        "--grid-points",
+        type=integer_in(2, 64, why=" (64² replays of each capture)"),
+        default=9,
+        help="points per axis of the log grid, 2 to 64 (default 9)",
+    )
+    p.add_argument(
+        "--max-evals",
+        type=integer_in(3, 10_000),
+        default=60,
+        help="Nelder–Mead's evaluation budget, 3 to 10,000 (default 60)",
+    )
     p.add_argument(
         "--burn-in",
-        type=float,
+        type=number_in(0.0, MAX_MISSION_S, why=" (OBC_TIME's range)"),
         default=300.0,
         metavar="S",
         help="nll: updates in the first S seconds are not scored (default 300)",
@@ -70,8 +79,6 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 def run(args: argparse.Namespace) -> int:
     from hil.app.tuning import tune_captures  # in-function, for start-up time: the tuner imports numba
 
-    if args.grid_points < 2 or args.max_evals < 3:
-        raise HilError("--grid-points must be at least 2 and --max-evals at least 3")
     with EvaluationBar(args.objective, shown=not args.no_progress) as bar:
         done = tune_captures(
             args.captures,
