@@ -162,7 +162,10 @@ def check_capture(path: Path, *, stream: bool = False) -> None:
     """What reading the capture would refuse at once (its name, its kind of file), said
     before a run sets anything up."""
     check_input(path, "capture", stream=stream, stream_flag=STREAM_FLAG)
-    suffix, _ = capture_format(path)
+    _check_streamable(path, capture_format(path)[0], stream)
+
+
+def _check_streamable(path: Path, suffix: str, stream: bool) -> None:
     if stream and suffix in FILE_ONLY:
         raise HilError(f"{path}: an {suffix} capture cannot be read from a stream ({FILE_ONLY[suffix]})")
 
@@ -176,8 +179,7 @@ def _reader(
     ``stream``: a FIFO or device is read too (not an MF4 or SQLite capture, read by name)."""
     path = Path(path)
     suffix, gz = capture_format(path)
-    if stream and suffix in FILE_ONLY:
-        raise HilError(f"{path}: an {suffix} capture cannot be read from a stream ({FILE_ONLY[suffix]})")
+    _check_streamable(path, suffix, stream)
     with contextlib.ExitStack() as files:
         raw = files.enter_context(open_input(path, "capture", stream=stream, stream_flag=STREAM_FLAG))
         binary: BinaryIO = files.enter_context(gzip.GzipFile(fileobj=raw, mode="rb")) if gz else raw

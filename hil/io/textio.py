@@ -60,15 +60,27 @@ def check_input(path: str | Path, what: str, *, stream: bool = False, stream_fla
         raise refusal
 
 
+def _is_fifo(path: str | Path) -> bool:
+    """A FIFO read as a stream is opened blocking, to wait for its writer as any reader does:
+    opened non-blocking before the writer comes, it would read as empty at once."""
+    try:
+        return stat.S_ISFIFO(os.stat(path).st_mode)
+    except (OSError, ValueError):
+        return False
+
+
 def open_input(
     path: str | Path, what: str, *, stream: bool = False, stream_flag: str | None = None
 ) -> BinaryIO:
     """``path`` opened for reading, binary and buffered, or one line naming it: missing, a
-    folder, or (unless ``stream``) not a regular file. Never blocks: the file is opened
-    non-blocking and looked at before anything is read (a FIFO with no writer would
-    otherwise block in ``open``); ``stream_flag`` names what would read a stream."""
+    folder, or (unless ``stream``) not a regular file. Never blocks unless a stream is asked
+    for: the file is opened non-blocking and looked at before anything is read (a FIFO with
+    no writer would otherwise block in ``open``); ``stream_flag`` names what would read one."""
+    flags = os.O_RDONLY | os.O_CLOEXEC
+    if not (stream and _is_fifo(path)):
+        flags |= os.O_NONBLOCK
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+        fd = os.open(path, flags)
     except OSError as exc:
         raise HilError(f"{path}: cannot read the {what} ({exc.strerror})") from None
     except ValueError:  # a NUL in the name

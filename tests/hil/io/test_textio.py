@@ -12,6 +12,7 @@ import io
 import os
 import re
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -86,13 +87,14 @@ def test_a_capture_from_a_fifo_is_replayed_with_stream(tmp_path):
     """``--stream``: a capture from a pipe, read once as it comes (gzipped too)."""
     source = tmp_path / "src.log"
     assert run_hil("emulate", "-i", "virtual", "-d", "30", "-r", source).rc == 0
-    for name, data in (
-        ("pipe.log", source.read_bytes()),
-        ("pipe.log.gz", gzip.compress(source.read_bytes())),
+    # the writer after the reader (which waits for it), then the writer first
+    for name, data, delay_s in (
+        ("pipe.log", source.read_bytes(), 15.0),
+        ("pipe.log.gz", gzip.compress(source.read_bytes()), 0.0),
     ):
         capture = tmp_path / name
         os.mkfifo(capture)
-        writer = threading.Thread(target=_write_quietly, args=(capture, data), daemon=True)
+        writer = threading.Thread(target=_write_quietly, args=(capture, data, delay_s), daemon=True)
         writer.start()
         run = run_hil(
             "replay", capture, "--stream", "--rerun", "none", "-o", tmp_path / f"{name}.out", timeout_s=300
@@ -103,7 +105,8 @@ def test_a_capture_from_a_fifo_is_replayed_with_stream(tmp_path):
         assert f"replayed {source.read_text().count(chr(10))} frames of {capture}" in run.out
 
 
-def _write_quietly(fifo: Path, data: bytes) -> None:
+def _write_quietly(fifo: Path, data: bytes, delay_s: float) -> None:
+    time.sleep(delay_s)
     with contextlib.suppress(BrokenPipeError):  # the reader failed: the test says so
         fifo.write_bytes(data)
 
