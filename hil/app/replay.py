@@ -26,7 +26,7 @@ from hil.icd.codec import Codec
 from hil.icd.records import AttQuat, AttRate, AttStatus, Mode
 from hil.io import jsonout
 from hil.io.bus import open_bus
-from hil.io.capture import paced, read_blocks, read_capture
+from hil.io.capture import check_capture, paced, read_blocks, read_capture
 from hil.io.folders import output_folder, write_output
 from hil.io.truth_file import read_truth, truth_beside
 
@@ -44,6 +44,7 @@ def replay_into(
     channel_map: dict[str, str] | None = None,
     should_stop: Callable[[], bool] = lambda: False,
     on_progress: Callable[[int], None] | None = None,
+    stream: bool = False,
 ) -> int:
     """Feed a capture to ``node`` and play it onto ``to_bus``: every frame but those with an ID
     in ``not_played`` and, given a ``channel_map`` (recorded channel → the bus's, as
@@ -51,7 +52,7 @@ def replay_into(
     of frames read."""
     n = 0
     if not realtime and speed is None and to_bus is None:
-        for block in read_blocks(capture):
+        for block in read_blocks(capture, stream=stream):
             if should_stop():
                 break
             node.on_block(block)
@@ -60,7 +61,7 @@ def replay_into(
                 on_progress(n)
         return n
     pace = 1.0 if realtime else speed
-    messages = read_capture(capture)
+    messages = read_capture(capture, stream=stream)
     for msg in messages if pace is None else paced(messages, pace, should_stop):
         if should_stop():
             break
@@ -107,6 +108,7 @@ def replay_capture(
     channel_map: dict[str, str] | None = None,
     on_clock: Callable[[str], None] | None = None,
     on_progress: Callable[[int, float | None], None] | None = None,
+    stream: bool = False,
 ) -> Replay:
     """The estimator over ``capture`` into ``out`` (default ``CAPTURE.replay/`` beside it,
     replaced whole; an ``out`` not empty only with ``force``, hil.io.folders): estimates.csv,
@@ -119,10 +121,10 @@ def replay_capture(
     too with ``echo_estimates``; ``channel_map`` as :func:`replay_into`); ``warm_start``: start 10° and
     0.05 deg/s from the truth's first row; ``on_clock``: told once which clock maps the
     frames' stamps to mission time (estimator.core.clock_line); ``on_progress``: told the
-    frames read so far and the filter's mission time, every block (or 100 frames, paced).
+    frames read so far and the filter's mission time, every block (or 100 frames, paced);
+    ``stream``: the capture may be a FIFO or device (read once, as it comes).
     """
-    if not capture.is_file():
-        raise HilError(f"{capture}: no such capture file")
+    check_capture(capture, stream=stream)
     truth_note = None
     if truth_csv is None:
         truth_csv, truth_note = truth_beside(capture)
@@ -161,6 +163,7 @@ def replay_capture(
                 channel_map=channel_map,
                 should_stop=stop,
                 on_progress=None if on_progress is None else lambda n: on_progress(n, estimator.t_s),
+                stream=stream,
             )
         except HilError as exc:  # a capture cut or corrupt: the frames before it were used
             error, frames = str(exc), node.receiver.stats.received

@@ -26,8 +26,11 @@ from hil.cli.common import (
     add_out_arguments,
     add_scenario_arguments,
     fmt,
+    integer_in,
     scenario_from_args,
 )
+
+MAX_JOBS = 256  # processes at once: each compiles and holds a run (~300 MB)
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -43,7 +46,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         type=Path,
         help="filter file (default: filters/seed.toml, or for another scenario its own model)",
     )
-    p.add_argument("-n", "--seeds", type=int, default=10, help="number of seeds (default 10)")
+    p.add_argument(
+        "-n",
+        "--seeds",
+        type=integer_in(1, 10_000),
+        default=10,
+        help="number of seeds, 1 to 10,000 (default 10)",
+    )
     p.add_argument(
         "-r",
         "--regime",
@@ -52,7 +61,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="a regime to run (repeatable; default: all three)",
     )
     p.add_argument(
-        "-j", "--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs (default: all cores)"
+        "-j",
+        "--jobs",
+        type=integer_in(1, MAX_JOBS, why=" (processes at once)"),
+        default=os.cpu_count() or 1,
+        help=f"parallel runs, 1 to {MAX_JOBS} (default: all cores)",
     )
     add_out_arguments(p, "runs/accuracy-<date>-<time>")
     p.set_defaults(func=run)

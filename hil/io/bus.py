@@ -18,7 +18,7 @@ from typing import Any
 
 import can
 
-from hil.errors import BusError
+from hil.errors import BusError, write_error
 from hil.io.folders import check_output_path, claim_output
 from hil.io.mf4 import load_asammdf
 from hil.io.waiting import wait_until
@@ -129,6 +129,7 @@ class SafeWriter(can.Listener):
 
     def __init__(self, path: str | Path, flush_interval_s: float = RECORD_FLUSH_S) -> None:
         claim_output(path)  # python-can opens it by name: a file of ours, never a link's target
+        self.path = path
         self.writer = _open_writer(Path(path), flush_interval_s)
         self.file = getattr(self.writer, "file", None)
         self._stopped = False
@@ -144,7 +145,10 @@ class SafeWriter(can.Listener):
         ):
             msg.channel = None
         with self._lock:
-            self.writer.on_message_received(msg)
+            try:
+                self.writer.on_message_received(msg)
+            except OSError as exc:
+                raise write_error(self.path, exc) from None
             self._flush_if_due()
 
     def maybe_flush(self) -> None:
@@ -159,17 +163,23 @@ class SafeWriter(can.Listener):
             self._last_flush = now
             if self.file is None or getattr(self.file, "closed", True):
                 return  # SQLite writes from its own thread; a closed file has nothing to flush
-            if isinstance(self.writer, FlushingBLFWriter):
-                self.writer.flush()
-            elif hasattr(self.file, "flush"):
-                self.file.flush()
+            try:
+                if isinstance(self.writer, FlushingBLFWriter):
+                    self.writer.flush()
+                elif hasattr(self.file, "flush"):
+                    self.file.flush()
+            except OSError as exc:
+                raise write_error(self.path, exc) from None
 
     def stop(self) -> None:
         """Close the file; safe to call twice (a Notifier stops its listeners itself)."""
         with self._lock:
             if not self._stopped:
                 self._stopped = True
-                self.writer.stop()
+                try:
+                    self.writer.stop()
+                except OSError as exc:
+                    raise write_error(self.path, exc) from None
 
     def __enter__(self) -> SafeWriter:
         return self
@@ -262,9 +272,11 @@ class Recorder:
         try:
             self.wait(quiet_s)
         finally:
-            self.writer.stop()
-            if not self.shares_node:
-                self.bus.shutdown()
+            try:
+                self.writer.stop()
+            finally:  # also when the file cannot be written: the bus is not left open
+                if not self.shares_node:
+                    self.bus.shutdown()
 
     def __enter__(self) -> Recorder:
         return self
