@@ -149,13 +149,24 @@ class HilRun:
 HIL_MEMORY_BYTES = 4 << 30  # a hil process's address space in run_hil: a replay runs in 3 GiB
 
 
-def run_hil(*args: object, cwd: Path | None = None, timeout_s: float = 120.0, stdin: object = None) -> HilRun:
+def run_hil(
+    *args: object,
+    cwd: Path | None = None,
+    timeout_s: float = 120.0,
+    stdin: object = None,
+    max_file_bytes: int | None = None,
+) -> HilRun:
     """``hil ARGS`` in a process of its own, bounded as a hostile input's test must be: its
     address space limited to HIL_MEMORY_BYTES (an unbounded read fails there, not in the
-    machine) and killed after ``timeout_s`` (a read that blocks forever fails the test)."""
+    machine) and killed after ``timeout_s`` (a read that blocks forever fails the test).
+    ``max_file_bytes``: a write beyond it fails (EFBIG), as on a full disk: an output is never
+    written through a link, so /dev/full cannot stand in for one."""
 
     def limit() -> None:
         resource.setrlimit(resource.RLIMIT_AS, (HIL_MEMORY_BYTES, HIL_MEMORY_BYTES))
+        if max_file_bytes is not None:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (max_file_bytes, max_file_bytes))
+            signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
 
     proc = subprocess.Popen(
         [sys.executable, "-m", "hil", *map(str, args)],

@@ -58,7 +58,7 @@ def test_every_command_that_writes_a_folder_takes_force(command):
         ("replay", "{capture}", "--rerun", "none"),
         ("tune", "{capture}", "--method", "manual"),
         ("accuracy", "-n", "1", "-d", "1", "-r", "warm"),
-        ("faults", "-d", "1", "--random-frames", "1"),
+        ("faults", "-d", "2", "--window", "1", "2", "--random-frames", "1"),
     ],
     ids=lambda a: a[0],
 )
@@ -177,7 +177,7 @@ def test_a_truth_named_the_old_way_is_used_only_when_no_new_one_is_there_and_sai
 # ----------------------------------------------------------------------------- summary.json on error
 
 
-def test_a_replay_whose_truth_cannot_be_used_still_writes_its_summary_with_the_error(capture, tmp_path):
+def test_a_replay_whose_truth_cannot_be_used_is_refused_before_it_runs(capture, tmp_path):
     lines = capture.with_name(capture.name + ".truth.csv").read_text().splitlines()
     gone = lines[0].split(",").index("omega_y_rad_s")
     bad = tmp_path / "bad.truth.csv"
@@ -187,10 +187,9 @@ def test_a_replay_whose_truth_cannot_be_used_still_writes_its_summary_with_the_e
     rc, _, err = hil("replay", capture, "--rerun", "none", "-t", bad, "-o", tmp_path / "out")
     assert rc == 2
     line = one_error_line(err)
-    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
-    assert line == f"hil replay: error: {summary['error']}"
-    assert summary["error"].startswith(f"{bad}: no metrics against this truth (KeyError: 'omega_y_rad_s')")
-    assert summary["frames"] == 693 and (tmp_path / "out" / "estimates.csv").stat().st_size > 10_000
+    assert line.startswith(f"hil replay: error: {bad}") and "omega_y_rad_s" in line, line
+    # the truth is checked as it is read, before the replay: nothing was estimated to keep
+    assert not (tmp_path / "out" / "estimates.csv").exists()
 
 
 def test_a_cut_capture_s_replay_writes_its_summary_with_the_error(capture, tmp_path):

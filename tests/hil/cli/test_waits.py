@@ -128,8 +128,9 @@ def test_a_slow_emulation_stops_at_sigterm_between_its_instants(tmp_path):
     assert "stopped by SIGTERM; files closed" in err
 
 
-def test_an_emulation_paced_at_1e_300_is_no_traceback_and_stops_at_sigterm(tmp_path):
-    proc = start("emulate", "-i", "virtual", "-d", "10", "--speed", "1e-300", "-r", tmp_path / "s.log",
+def test_an_emulation_paced_at_its_slowest_stops_at_sigterm(tmp_path):
+    """--speed 0.001 (the slowest; 1e-300 is refused as an argument): an instant every 100 s."""
+    proc = start("emulate", "-i", "virtual", "-d", "10", "--speed", "0.001", "-r", tmp_path / "s.log",
                  until_file=tmp_path / "s.log", then_s=5.0)  # fmt: skip
     took, rc, err = stopped_within(proc)
     assert took < 20 and rc == 0 and "Traceback" not in err, (took, rc, err)

@@ -91,7 +91,9 @@ def test_a_gzipped_blf_container_of_256_mib_is_refused_within_bounded_memory(cap
         g.write(blf.LOG_CONTAINER_STRUCT.pack(blf.NO_COMPRESSION, size))
         for _ in range(size // 2**20):
             g.write(bytes(2**20))
-    with pytest.raises(HilError, match=f"{bomb}: unreadable after frame 0 .*an object of {body - 16} bytes"):
+    with pytest.raises(
+        HilError, match=f"{bomb}: damaged in 1 place, .*an object header claiming {body} bytes"
+    ):
         sum(1 for _ in read_blocks(bomb))
     ours = _peak_bytes(lambda: sum(1 for _ in read_blocks(bomb)))
     theirs = _peak_bytes(lambda: sum(1 for _ in can.LogReader(str(bomb))))

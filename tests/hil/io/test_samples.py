@@ -2,7 +2,6 @@
 board, times in seconds or microseconds, a temperature per board; every mistake one line."""
 
 import math
-from pathlib import Path
 
 import can
 import numpy as np
@@ -344,11 +343,8 @@ def test_a_bad_byte_is_named_at_its_own_line_and_a_byte_order_mark_is_no_bad_byt
 @pytest.mark.parametrize("suffix", [".log", ".blf", ".asc"])
 def test_a_capture_written_to_a_full_disk_is_one_line_naming_it(tmp_path, suffix):
     """Before: "hil convert: error: No space left on device", no file named."""
-    if not Path("/dev/full").exists():
-        pytest.skip("needs /dev/full")
     table = tmp_path / "lab.csv"
     table.write_text(HEADER + "\n" + "".join(f"{0.1 * i:.1f},0.01,0,0,20,0,30,20,20\n" for i in range(5000)))
     full = tmp_path / f"full{suffix}"
-    full.symlink_to("/dev/full")
-    run = run_hil("convert", table, "-o", full, timeout_s=60)
-    assert run.one_line_error("convert", full) == f"hil convert: error: {full}: No space left on device"
+    run = run_hil("convert", table, "-o", full, timeout_s=60, max_file_bytes=20_000)
+    assert run.one_line_error("convert", full) == f"hil convert: error: {full}: File too large"

@@ -17,14 +17,14 @@ from hil.io.truth_file import TRUTH_COLUMNS, read_truth
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> Path:
-    """Thirty seconds of the seed scenario: cap.log and its truth, cap.truth.csv."""
+    """Thirty seconds of the seed scenario: cap.log and its truth, cap.log.truth.csv."""
     folder = tmp_path_factory.mktemp("truth")
     assert main(["emulate", "-i", "virtual", "-d", "30", "-r", str(folder / "cap.log")]) == 0
     return folder
 
 
 def _rows(run: Path) -> tuple[str, list[str]]:
-    header, *rows = (run / "cap.truth.csv").read_text().splitlines()
+    header, *rows = (run / "cap.log.truth.csv").read_text().splitlines()
     return header, rows
 
 
@@ -112,9 +112,9 @@ def test_replay_with_a_broken_truth_file_is_one_line_and_exit_status_2(run, tmp_
 
 
 def test_a_good_truth_file_reads_whole_and_a_cut_one_up_to_its_last_row(run, tmp_path):
-    whole = read_truth(run / "cap.truth.csv")
+    whole = read_truth(run / "cap.log.truth.csv")
     assert set(TRUTH_COLUMNS) <= set(whole) and len(whole["t_s"]) == 301
-    text = (run / "cap.truth.csv").read_text()
+    text = (run / "cap.log.truth.csv").read_text()
     cut = tmp_path / "cut.truth.csv"
     cut.write_text(text[: len(text) // 2 + 7])  # mid-row, no newline: the row a crash cut
     part = read_truth(cut)
@@ -123,21 +123,20 @@ def test_a_good_truth_file_reads_whole_and_a_cut_one_up_to_its_last_row(run, tmp
 
 def test_a_truth_written_to_a_full_disk_is_one_line_naming_it(tmp_path):
     """Before: "hil emulate: error: No space left on device", no file named."""
-    if not Path("/dev/full").exists():
-        pytest.skip("needs /dev/full")
     full = tmp_path / "full.truth.csv"
-    full.symlink_to("/dev/full")
-    got = run_hil("emulate", "-i", "virtual", "-d", "20", "--truth", full, timeout_s=120)
-    assert got.one_line_error("emulate", full) == f"hil emulate: error: {full}: No space left on device"
+    got = run_hil(
+        "emulate", "-i", "virtual", "-d", "20", "--truth", full, timeout_s=120, max_file_bytes=20_000
+    )
+    assert got.one_line_error("emulate", full) == f"hil emulate: error: {full}: File too large"
 
 
 @pytest.mark.parametrize("suffix", [".log", ".blf"])
 def test_a_recording_to_a_full_disk_is_one_line_naming_it_and_its_bus_is_shut(tmp_path, suffix):
     """Before: no file named, and the recorder's bus left open ("VirtualBus was not properly
     shut down", a second line)."""
-    if not Path("/dev/full").exists():
-        pytest.skip("needs /dev/full")
     full = tmp_path / f"full{suffix}"
-    full.symlink_to("/dev/full")
-    got = run_hil("emulate", "-i", "virtual", "-d", "20", "-r", full, timeout_s=120)
-    assert got.one_line_error("emulate", full) == f"hil emulate: error: {full}: No space left on device"
+    got = run_hil("emulate", "-i", "virtual", "-d", "60", "-r", full, timeout_s=120, max_file_bytes=20_000)
+    # the recording or its truth beside it, whichever outgrows the limit first
+    assert got.one_line_error("emulate", full) in (
+        f"hil emulate: error: {name}: File too large" for name in (full, f"{full}.truth.csv")
+    )
