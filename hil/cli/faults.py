@@ -110,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
     for g in done.garbage:
         lines.append(
             f"{g.share:6.0%} {g.garbage_frames:8,} {g.non_finite_rows:16} {g.invalid_published:18} "
-            f"{g.faults_published:7} {_f(g.valid_used * 100, '10.1f')}% {g.error_during_deg:13.3f} "
+            f"{g.faults_published:7} {'-' if math.isnan(g.valid_used) else f'{g.valid_used:.1%}':>11} {g.error_during_deg:13.3f} "
             f"{g.clean_error_during_deg:6.3f} {_f(g.recovery_s, '18.0f')}"
         )
     print("\n".join(lines))
