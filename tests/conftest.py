@@ -1,13 +1,28 @@
-"""Shared fixtures. Every test fails if it leaves a virtual CAN bus open."""
+"""Shared fixtures. Every test fails if it leaves a virtual CAN bus open.
+
+Hypothesis runs with one of the profiles below: ``HYPOTHESIS_PROFILE=long`` (or pytest's own
+``--hypothesis-profile=long``) runs every property with 100 times its examples, by hand.
+"""
 
 from __future__ import annotations
 
+import os
+
 import pytest
 from can.interfaces import virtual
+from hypothesis import settings
 
 from hil.config.scenario import Scenario, load_scenario, with_overrides
 from hil.icd.codec import Codec
 from hil.resources import SEED_SCENARIO
+
+# No deadline: a property's first example may compile its kernels (numba). "ci" is the profile
+# Hypothesis loads itself where CI is set (derandomized: CI fails on code, not on luck).
+settings.register_profile("default", settings.get_profile("default"), deadline=None)
+settings.register_profile("ci", settings.get_profile("ci"), deadline=None)
+settings.register_profile("long", settings.get_profile("default"), deadline=None, max_examples=10_000)
+if "HYPOTHESIS_PROFILE" in os.environ:
+    settings.load_profile(os.environ["HYPOTHESIS_PROFILE"])
 
 
 @pytest.fixture(autouse=True)

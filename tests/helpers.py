@@ -13,6 +13,7 @@ from pathlib import Path
 
 import can
 import numpy as np
+from hypothesis import settings
 
 from estimator.core import Estimator, WarmStart
 from estimator.node import RowCollector
@@ -26,6 +27,12 @@ from hil.io.truth_file import TruthInMemory, TruthWriter, read_truth, truth_meta
 from sim_bus.emulator import Emulator, RunSummary, run_on_bus
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def examples(n: int) -> settings:
+    """A property's settings: ``n`` examples under the default and CI profiles (100 examples
+    each), scaled with the profile loaded (tests/conftest.py: ``long`` runs 100 times as many)."""
+    return settings(max_examples=max(1, n * settings().max_examples // 100))
 
 
 def decoded_instants(
