@@ -57,6 +57,7 @@ R_UNKNOWN_ID, R_NOT_DATA, R_WRONG_DLC, R_BAD_CRC, R_REPEATED_SEQ, R_OUT_OF_ORDER
     )
 )
 FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR = 1, 2, 4
+MAX_FRAME_ID = 2**29 - 1  # a CAN identifier has at most 29 bits
 
 
 def flag_bits(is_extended_id: bool, is_remote_frame: bool, is_error_frame: bool) -> int:
@@ -65,6 +66,12 @@ def flag_bits(is_extended_id: bool, is_remote_frame: bool, is_error_frame: bool)
 
 def frame_flags(msg: can.Message) -> int:
     return flag_bits(msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame)
+
+
+def frame_id_or_unknown(arbitration_id: int) -> int:
+    """The identifier, or −1 (not ours) for one no CAN frame can carry: python-can's text
+    readers take a hex field of any length, and the compiled decoder takes 64-bit integers."""
+    return arbitration_id if 0 <= arbitration_id <= MAX_FRAME_ID else -1
 
 
 def frame_bytes(data: bytes | bytearray) -> bytes:
@@ -303,7 +310,12 @@ class Codec:
         data8 = frame_bytes(data)
         values = np.empty(MAX_SIGNALS)
         kind, reason = decode_one(
-            arbitration_id, len(data), flags, np.frombuffer(data8, np.uint8), *self.tables, values
+            frame_id_or_unknown(arbitration_id),
+            len(data),
+            flags,
+            np.frombuffer(data8, np.uint8),
+            *self.tables,
+            values,
         )
         if reason:
             return REJECT_REASONS[reason - 1]

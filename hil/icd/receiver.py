@@ -16,6 +16,7 @@ from hil.icd.codec import (
     decode_one,
     frame_bytes,
     frame_flags,
+    frame_id_or_unknown,
 )
 from hil.icd.records import FRAME_DLC, MAX_SIGNALS, RECORD_TYPES, SEQ_BYTE, Record
 from hil.jit import jit
@@ -123,6 +124,14 @@ class FrameBlock:
         return int(self.ids.shape[0])
 
 
+def _frame_ids(messages: list[can.Message]) -> np.ndarray:
+    ids = [m.arbitration_id for m in messages]
+    try:
+        return np.array(ids, dtype=np.int64)  # beyond 29 bits, the decoder's bound check says not ours
+    except OverflowError:  # beyond 64 bits
+        return np.array([frame_id_or_unknown(i) for i in ids], dtype=np.int64)
+
+
 def frames_to_block(messages: list[can.Message]) -> FrameBlock:
     n = len(messages)
     dlc = np.array([len(m.data) for m in messages], dtype=np.int64)
@@ -132,7 +141,7 @@ def frames_to_block(messages: list[can.Message]) -> FrameBlock:
         payload = b"".join([frame_bytes(m.data) for m in messages])
     return FrameBlock(
         np.array([m.timestamp for m in messages], dtype=float),
-        np.array([m.arbitration_id for m in messages], dtype=np.int64),
+        _frame_ids(messages),
         dlc,
         np.array([frame_flags(m) for m in messages], dtype=np.int64),
         np.frombuffer(payload, np.uint8).reshape(n, FRAME_DLC),
@@ -173,7 +182,7 @@ class Receiver:
         self.stats.received += 1
         data8 = frame_bytes(msg.data)
         kind, reason, lost = accept_one(
-            msg.arbitration_id,
+            frame_id_or_unknown(msg.arbitration_id),
             len(msg.data),
             frame_flags(msg),
             np.frombuffer(data8, np.uint8),
