@@ -1,6 +1,8 @@
 # Shortcuts for those who have make; each calls dev.py, which sets up .venv on first use.
-# `make bench` runs the performance suite (a few minutes), `make accuracy` the 10-seed accuracy report.
-.PHONY: demo test test-vcan lint bench accuracy tune-validation
+# `make bench` runs the performance suite (a few minutes), `make accuracy` the 10-seed accuracy report,
+# `make fuzz` each fuzz target for FUZZ_SECONDS (default 600) each.
+.PHONY: demo test test-vcan lint bench accuracy tune-validation fuzz
+FUZZ_SECONDS ?= 600
 demo:
 	python3 dev.py demo
 test:
@@ -9,6 +11,8 @@ test-vcan:
 	python3 dev.py test-vcan
 lint:
 	python3 dev.py lint
+fuzz:
+	python3 dev.py fuzz $(FUZZ_SECONDS)
 bench:
 	python3 dev.py hil bench
 accuracy:

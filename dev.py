@@ -4,6 +4,7 @@
     python3 dev.py demo [ARGS]    # the main job: `hil demo` on the in-process virtual bus
     python3 dev.py test [ARGS]    # the test suite (pytest)
     python3 dev.py test-vcan      # the vcan suite on a real vcan0 (in a QEMU VM if need be)
+    python3 dev.py fuzz [SECONDS] # each fuzz target for SECONDS (default 600): tests/fuzz/
     python3 dev.py hil ARGS       # any `hil` command
     python3 dev.py lint           # ruff check and ruff format --check
     python3 dev.py python ARGS    # the environment's Python (e.g. -m hil.cli.tune_validation)
@@ -55,6 +56,7 @@ def main(argv: list[str]) -> int:
         "demo": [str(BIN / "hil"), "demo", *rest],
         "test": [str(BIN / "python"), "-m", "pytest", *rest],
         "test-vcan": [sys.executable, str(ROOT / "ci" / "vcan" / "vm.py"), *rest],
+        "fuzz": [str(BIN / "python"), str(ROOT / "tests" / "fuzz" / "fuzz_run.py"), *rest],
         "hil": [str(BIN / "hil"), *rest],
         "lint": [str(BIN / "ruff"), "check", ".", *rest],
         "format-check": [str(BIN / "ruff"), "format", "--check", ".", *rest],

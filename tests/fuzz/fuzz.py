@@ -1,0 +1,63 @@
+"""One fuzz target under atheris (libFuzzer's coverage-guided search):
+
+    python tests/fuzz/fuzz.py TARGET [--asammdf] [libFuzzer options] [CORPUS_DIR ...]
+
+TARGET is a name of fuzz_targets.TARGETS. ``fuzz_run.py`` (``python3 dev.py fuzz``) and the
+test suite start this with the corpora, time and limits to use; by hand it takes libFuzzer's
+options as they are (``-max_total_time=60``, ``-runs=N``, a crash file to replay it).
+
+The project's code and the parsers a target reaches (python-can and sqlite3 for captures,
+tomllib for TOML) are instrumented for coverage, except the modules numba compiles
+(atheris's probes in a function's bytecode break numba's compiling of it). ``--asammdf``
+instruments asammdf too, for MF4 captures: it costs half a minute at start, so only long
+runs take it.
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+from pathlib import Path
+
+import atheris
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+INSTRUMENTED = {"capture": ["hil", "can", "sqlite3"], "toml": ["hil", "tomllib"]}
+
+
+def compiled_modules() -> list[str]:
+    """The project's modules that compile with numba (hil.jit and those importing it)."""
+    root = HERE.parents[1]
+    return [
+        ".".join(path.relative_to(root).with_suffix("").parts)
+        for path in sorted((root / "hil").rglob("*.py"))
+        if path.name == "jit.py" or "from hil.jit import" in path.read_text(encoding="utf-8")
+    ]
+
+
+def main() -> None:
+    if len(sys.argv) < 2 or sys.argv[1] not in INSTRUMENTED:
+        sys.exit(
+            f"usage: fuzz.py TARGET [--asammdf] [libFuzzer options], TARGET one of {', '.join(INSTRUMENTED)}"
+        )
+    name = sys.argv.pop(1)
+    asammdf = "--asammdf" in sys.argv
+    if asammdf:
+        sys.argv.remove("--asammdf")
+    include = INSTRUMENTED[name] + ["fuzz_targets"] + (["asammdf"] if asammdf else [])
+    with atheris.instrument_imports(include=include, exclude=compiled_modules()):
+        import fuzz_targets
+
+        from hil.io.mf4 import load_asammdf
+
+        load_asammdf()  # python-can's MF4 reader, with asammdf (instrumented if asked)
+    one_input = fuzz_targets.prepare(name, Path(tempfile.mkdtemp(prefix=f"hil-fuzz-{name}-")))
+    fuzz_targets.warm_up()
+    atheris.Setup(sys.argv, one_input)
+    atheris.Fuzz()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,182 @@
+"""Runs the fuzz targets for a while each, by hand:
+
+    python3 dev.py fuzz [SECONDS] [TARGET ...]     # or: make fuzz [FUZZ_SECONDS=N]
+    python3 dev.py fuzz --save TARGET NAME TEXT    # a finding the test suite printed, kept
+
+Each target (all by default: capture, toml) runs SECONDS (default 600) in a process of its
+own (``fuzz.py``). Its corpus grows in ``.cache/fuzz/TARGET/`` from one run to the next,
+starting from the seeds in ``tests/fuzz/corpus/TARGET/``; each crash, timeout or
+out-of-memory input goes to ``tests/fuzz/crashes/TARGET/``, where ``test_fuzz.py`` replays
+it in every test run: commit it with its fix. A target that crashed starts again, so the
+time is spent looking for more; the same finding found again is not kept twice.
+
+The test suite runs each target for a bounded time through :func:`fuzz` (test_fuzz.py).
+"""
+
+from __future__ import annotations
+
+import base64
+import re
+import subprocess
+import sys
+import time
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
+TARGET_NAMES = ("capture", "toml")
+SEEDS = HERE / "corpus"
+CRASHES = HERE / "crashes"
+WORK = REPO / ".cache" / "fuzz"
+MAX_LEN = {"capture": 16384, "toml": 8192}  # bytes: a few times the largest seed
+INPUT_TIMEOUT_S = 20  # one input taking longer is a finding (a hang)
+RSS_LIMIT_MB = 2048  # a process growing beyond it is a finding (an unbounded read)
+LONG_RUN_S = 300  # from this long on, asammdf is instrumented too (it costs ~30 s at start)
+
+
+@dataclass
+class Outcome:
+    """What one fuzzing process ended with: its exit status (0: nothing found), the input it
+    saved for a finding, what the finding was (one line) and its log."""
+
+    target: str
+    returncode: int
+    artifact: Path | None
+    finding: str
+    log: str
+    seconds: float = 0.0
+    runs: int = 0
+    extra: list[str] = field(default_factory=list)
+
+
+def command(target: str, seconds: int, corpus: Path, artifacts: Path) -> list[str]:
+    return [
+        sys.executable,
+        str(HERE / "fuzz.py"),
+        target,
+        *(["--asammdf"] if target == "capture" and seconds >= LONG_RUN_S else []),
+        f"-max_total_time={seconds}",
+        f"-timeout={INPUT_TIMEOUT_S}",
+        f"-rss_limit_mb={RSS_LIMIT_MB}",
+        f"-max_len={MAX_LEN[target]}",
+        f"-artifact_prefix={artifacts}/",
+        "-print_final_stats=1",
+        str(corpus),
+        str(SEEDS / target),
+    ]
+
+
+def finding_of(log: str) -> str:
+    """A finding in one line, from libFuzzer's log: the exception and the last frame it
+    passed (file:line), or libFuzzer's own verdict (timeout, out-of-memory)."""
+    lines = log.splitlines()
+    if "=== Uncaught Python exception: ===" in log:
+        at = next(i for i, line in enumerate(lines) if "=== Uncaught Python exception: ===" in line)
+        exception = lines[at + 1].strip()
+        frames = [m for line in lines[at:] if (m := re.match(r'\s*File "(.+)", line (\d+), in (\S+)', line))]
+        where = ""
+        if frames:
+            path, line, func = frames[-1].groups()
+            where = f" at {_short(path)}:{line} ({func})"
+        return f"{exception[:200]}{where}"
+    for line in lines:
+        if "ERROR: libFuzzer:" in line:
+            return line.split("ERROR: libFuzzer:", 1)[1].strip()
+    return ""
+
+
+def _short(path: str) -> str:
+    """A traceback's path from the repository or from site-packages."""
+    p = Path(path)
+    if p.is_relative_to(REPO):
+        return str(p.relative_to(REPO))
+    parts = p.parts
+    return "/".join(parts[parts.index("site-packages") + 1 :]) if "site-packages" in parts else path
+
+
+def fuzz(target: str, seconds: int, corpus: Path, artifacts: Path) -> Outcome:
+    """Target ``target`` under libFuzzer for ``seconds`` or until its first finding."""
+    corpus.mkdir(parents=True, exist_ok=True)
+    artifacts.mkdir(parents=True, exist_ok=True)
+    before = set(artifacts.iterdir())
+    start = time.monotonic()
+    proc = subprocess.run(
+        command(target, seconds, corpus, artifacts),
+        capture_output=True,
+        text=True,
+        errors="replace",
+        cwd=REPO,
+        timeout=seconds + 300,  # start-up, the last input, and a margin
+    )
+    log = proc.stderr + proc.stdout
+    new = sorted(set(artifacts.iterdir()) - before)
+    runs = re.findall(r"stat::number_of_executed_units:\s*(\d+)", log)
+    return Outcome(
+        target,
+        proc.returncode,
+        new[0] if new else None,
+        finding_of(log) if proc.returncode else "",
+        log,
+        time.monotonic() - start,
+        int(runs[-1]) if runs else 0,
+    )
+
+
+def as_text(data: bytes) -> str:
+    """An input as one line of text (zlib, then base64) for a log; :func:`from_text` undoes it."""
+    return base64.b64encode(zlib.compress(data, 9)).decode()
+
+
+def from_text(text: str) -> bytes:
+    return zlib.decompress(base64.b64decode(text))
+
+
+def save(target: str, name: str, text: str) -> Path:
+    path = CRASHES / target / Path(name).name
+    path.write_bytes(from_text(text))
+    return path
+
+
+def main(argv: list[str]) -> int:
+    if argv[:1] == ["--save"] and len(argv) == 4 and argv[1] in TARGET_NAMES:
+        print(f"fuzz: saved {save(*argv[1:]).relative_to(REPO)}")
+        return 0
+    seconds = int(argv.pop(0)) if argv and argv[0].isdigit() else 600
+    names = argv or list(TARGET_NAMES)
+    unknown = [n for n in names if n not in TARGET_NAMES]
+    if unknown or seconds <= 0:
+        print(
+            f"usage: fuzz [SECONDS > 0] [TARGET ...], TARGET one of {', '.join(TARGET_NAMES)}",
+            file=sys.stderr,
+        )
+        return 2
+    found = 0
+    for name in names:
+        deadline = time.monotonic() + seconds
+        seen: set[str] = set()
+        print(f"fuzz: {name} for {seconds} s (corpus .cache/fuzz/{name}/)", flush=True)
+        while (left := int(deadline - time.monotonic())) > 0:
+            out = fuzz(name, left, WORK / name, CRASHES / name)
+            (WORK / f"{name}.log").write_text(out.log)
+            if out.returncode == 0:
+                print(f"fuzz: {name}: nothing found in {out.runs} inputs", flush=True)
+                break
+            if out.artifact is None or not out.finding:
+                print(f"fuzz: {name} stopped with status {out.returncode}: see .cache/fuzz/{name}.log")
+                found += 1
+                break
+            if out.finding in seen:
+                out.artifact.unlink()  # found again: one input per finding is enough
+                continue
+            seen.add(out.finding)
+            found += 1
+            print(f"fuzz: {name}: {out.finding}\n      saved as {out.artifact.relative_to(REPO)}", flush=True)
+    if found:
+        print(f"fuzz: {found} finding(s); each is replayed by tests/fuzz/test_fuzz.py until fixed")
+    return 1 if found else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,81 @@
+"""The fuzz targets in the test suite: every saved finding replayed (a regression test each),
+the seeds read as what they are, and each target fuzzed for a bounded time (atheris).
+
+The fuzzing budget of a whole test run is CI_FUZZ_SECONDS, shared by the targets; longer
+runs are ``python3 dev.py fuzz`` (fuzz_run.py).
+"""
+
+from __future__ import annotations
+
+import traceback
+from pathlib import Path
+
+import pytest
+from fuzz_run import CRASHES, SEEDS, TARGET_NAMES, as_text, from_text, fuzz
+from fuzz_targets import TARGETS, capture_suffix, prepare
+
+from hil.config.filter import load_filter
+from hil.config.scenario import load_scenario
+from hil.io.capture import read_capture
+
+CI_FUZZ_SECONDS = 60  # the whole run's fuzzing; the test suite takes ~26 min without it
+
+
+def saved(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.glob("*/*") if p.is_file() and not p.name.startswith("."))
+
+
+def test_a_finding_printed_as_text_is_its_input():
+    data = bytes(range(256)) * 20
+    assert from_text(as_text(data)) == data and len(as_text(data)) < len(data) / 4
+
+
+def test_every_target_has_seeds_and_a_crash_folder():
+    assert set(TARGETS) == set(TARGET_NAMES)
+    for name in TARGET_NAMES:
+        assert any((SEEDS / name).iterdir()), f"no seeds for {name}"
+        assert (CRASHES / name).is_dir()
+
+
+@pytest.mark.parametrize("path", saved(CRASHES), ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_a_saved_finding_no_longer_crashes_its_target(path, tmp_path):
+    one_input = prepare(path.parent.name, tmp_path)
+    try:
+        one_input(path.read_bytes())
+    except Exception as exc:  # the finding, still there: say what and where
+        where = traceback.extract_tb(exc.__traceback__)[-1]
+        pytest.fail(f"{type(exc).__name__}: {exc} at {where.filename}:{where.lineno}", pytrace=False)
+
+
+@pytest.mark.parametrize("path", saved(SEEDS), ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_every_seed_is_read_whole_without_a_finding(path, tmp_path):
+    """A seed the reader refused would teach the fuzzer nothing about what lies beyond."""
+    data = path.read_bytes()
+    prepare(path.parent.name, tmp_path / "work")(data)
+    if path.parent.name == "capture":
+        capture = tmp_path / f"seed{capture_suffix(data)}"
+        capture.write_bytes(data[1:])
+        assert len(list(read_capture(capture))) >= 15
+    else:
+        loaded = tmp_path / "work" / "filters" / "seed.toml"
+        loaded.write_bytes(data)
+        (load_scenario if path.name == "scenario.toml" else load_filter)(loaded)
+
+
+@pytest.mark.parametrize("name", TARGET_NAMES)
+def test_fuzzing_for_a_while_finds_no_crash(name, tmp_path):
+    pytest.importorskip("atheris", reason="atheris has no wheel for this platform (pyproject's test extras)")
+    seconds = CI_FUZZ_SECONDS // len(TARGET_NAMES)
+    out = fuzz(name, seconds, tmp_path / "corpus", tmp_path / "artifacts")
+    if out.returncode == 0:
+        assert out.runs > 0, out.log[-2000:]
+        return
+    if out.artifact is None:
+        pytest.fail(f"{name}: fuzzing stopped with status {out.returncode}:\n{out.log[-3000:]}")
+    data = out.artifact.read_bytes()
+    pytest.fail(
+        f"{name}: {out.finding}\n"
+        f"found in {out.seconds:.0f} s; to keep its input ({len(data)} bytes) as a regression test:\n"
+        f"python3 dev.py fuzz --save {name} {out.artifact.name} {as_text(data)}",
+        pytrace=False,
+    )
