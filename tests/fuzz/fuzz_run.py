@@ -8,7 +8,8 @@ own (``fuzz.py``). Its corpus grows in ``.cache/fuzz/TARGET/`` from one run to t
 starting from the seeds in ``tests/fuzz/corpus/TARGET/``; each crash, timeout or
 out-of-memory input goes to ``tests/fuzz/crashes/TARGET/``, where ``test_fuzz.py`` replays
 it in every test run: commit it with its fix. A target that crashed starts again, so the
-time is spent looking for more; the same finding found again is not kept twice.
+time is spent looking for more; a finding already kept (the same exception raised at the
+same line) is not kept again.
 
 The test suite runs each target for a bounded time through :func:`fuzz` (test_fuzz.py).
 """
@@ -34,6 +35,7 @@ MAX_LEN = {"capture": 16384, "toml": 8192}  # bytes: a few times the largest see
 INPUT_TIMEOUT_S = 20  # one input taking longer is a finding (a hang)
 RSS_LIMIT_MB = 2048  # a process growing beyond it is a finding (an unbounded read)
 LONG_RUN_S = 300  # from this long on, asammdf is instrumented too (it costs ~30 s at start)
+MIN_RESTART_S = 60  # a target that crashed starts again only with this much of its time left
 
 
 @dataclass
@@ -85,6 +87,32 @@ def finding_of(log: str) -> str:
         if "ERROR: libFuzzer:" in line:
             return line.split("ERROR: libFuzzer:", 1)[1].strip()
     return ""
+
+
+def signature(finding: str) -> str:
+    """What tells two findings apart: the exception's type and where it was raised (its
+    message may hold a path or a size that differ from one input to the next)."""
+    m = re.match(r"(?:[\w.]+\.)?(\w+)(?::.*)? at (\S+:\d+) \(", finding)
+    return f"{m.group(1)} at {m.group(2)}" if m else finding
+
+
+def saved_signatures(target: str) -> set[str]:
+    """The findings of the inputs saved for ``target``, replayed here as test_fuzz.py does."""
+    import tempfile
+    import traceback
+
+    from fuzz_targets import prepare
+
+    found = set()
+    with tempfile.TemporaryDirectory() as tmp:
+        one_input = prepare(target, Path(tmp))
+        for path in sorted((CRASHES / target).glob("[!.]*")):
+            try:
+                one_input(path.read_bytes())
+            except Exception as exc:
+                frame = traceback.extract_tb(exc.__traceback__)[-1]
+                found.add(f"{type(exc).__name__} at {_short(frame.filename)}:{frame.lineno}")
+    return found
 
 
 def _short(path: str) -> str:
@@ -154,10 +182,10 @@ def main(argv: list[str]) -> int:
         return 2
     found = 0
     for name in names:
+        seen = saved_signatures(name)  # already kept, fixed or not
         deadline = time.monotonic() + seconds
-        seen: set[str] = set()
         print(f"fuzz: {name} for {seconds} s (corpus .cache/fuzz/{name}/)", flush=True)
-        while (left := int(deadline - time.monotonic())) > 0:
+        while (left := int(deadline - time.monotonic())) >= min(seconds, MIN_RESTART_S):
             out = fuzz(name, left, WORK / name, CRASHES / name)
             (WORK / f"{name}.log").write_text(out.log)
             if out.returncode == 0:
@@ -167,10 +195,10 @@ def main(argv: list[str]) -> int:
                 print(f"fuzz: {name} stopped with status {out.returncode}: see .cache/fuzz/{name}.log")
                 found += 1
                 break
-            if out.finding in seen:
+            if signature(out.finding) in seen:
                 out.artifact.unlink()  # found again: one input per finding is enough
                 continue
-            seen.add(out.finding)
+            seen.add(signature(out.finding))
             found += 1
             print(f"fuzz: {name}: {out.finding}\n      saved as {out.artifact.relative_to(REPO)}", flush=True)
     if found:
