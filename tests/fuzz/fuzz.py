@@ -10,11 +10,13 @@ The project's code and the parsers a target reaches (python-can and sqlite3 for 
 tomllib for TOML) are instrumented for coverage, except the modules numba compiles
 (atheris's probes in a function's bytecode break numba's compiling of it). ``--asammdf``
 instruments asammdf too, for MF4 captures: it costs half a minute at start, so only long
-runs take it.
+runs take it. The TOML target gets a dictionary of the files' section and field names and of
+values of the wrong kind (fuzz_targets.toml_dictionary).
 """
 
 from __future__ import annotations
 
+import json
 import sys
 import tempfile
 from pathlib import Path
@@ -53,7 +55,12 @@ def main() -> None:
         from hil.io.mf4 import load_asammdf
 
         load_asammdf()  # python-can's MF4 reader, with asammdf (instrumented if asked)
-    one_input = fuzz_targets.prepare(name, Path(tempfile.mkdtemp(prefix=f"hil-fuzz-{name}-")))
+    folder = Path(tempfile.mkdtemp(prefix=f"hil-fuzz-{name}-"))
+    if name == "toml" and not any(a.startswith("-dict=") for a in sys.argv):
+        tokens = fuzz_targets.toml_dictionary()
+        (folder / "toml.dict").write_text("".join(f"{json.dumps(t)}\n" for t in tokens))
+        sys.argv.insert(1, f"-dict={folder / 'toml.dict'}")
+    one_input = fuzz_targets.prepare(name, folder / "work")
     fuzz_targets.warm_up()
     atheris.Setup(sys.argv, one_input)
     atheris.Fuzz()

@@ -10,15 +10,18 @@ import atheris.
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
+import typing
 from collections.abc import Callable
 from contextlib import suppress
 from pathlib import Path
 
 import can
 
-from hil.config.filter import load_filter
-from hil.config.scenario import load_scenario
+from hil.config.faults import Fault
+from hil.config.filter import FilterConfig, load_filter
+from hil.config.scenario import Scenario, load_scenario
 from hil.errors import HilError
 from hil.icd.codec import Codec
 from hil.icd.receiver import Receiver, frames_to_block
@@ -74,6 +77,34 @@ def fuzz_toml(data: bytes, folder: Path) -> None:
     for load in (load_scenario, load_filter):
         with suppress(HilError):
             load(path)
+
+
+# Values a hand-written file may hold where another is expected: the mutations libFuzzer
+# makes of bytes seldom turn a quoted path into a number.
+TOML_VALUES = (
+    "42", "-1", "0", "1e300", "-1e300", "1e-300", "nan", "inf", "-inf", "true", '"text"', '""', "[]",
+    "[1, 2, 3]", "[[1, 0, 0], [0, 1, 0], [0, 0, 1]]", "{}", '"."', '"/"', '"/dev/null"',
+    '"../scenarios/seed.toml"', "1979-05-27T07:32:00Z", "[[faults]]",
+)  # fmt: skip
+
+
+def toml_dictionary() -> list[str]:
+    """libFuzzer's dictionary for the TOML target: every section and field name the scenario
+    and filter files know (as ``[name]`` and ``name = ``), and :data:`TOML_VALUES`."""
+    tokens: set[str] = set()
+
+    def walk(cls: type) -> None:
+        for f in dataclasses.fields(cls):
+            tokens.add(f"{f.name} = ")
+            typ = typing.get_type_hints(cls)[f.name]
+            if dataclasses.is_dataclass(typ):
+                tokens.add(f"[{f.name}]")
+                walk(typ)
+
+    walk(Scenario)
+    walk(FilterConfig)
+    walk(Fault)
+    return sorted(tokens) + list(TOML_VALUES)
 
 
 # name: (the target, how its working folder is made)
