@@ -11,7 +11,9 @@ tomllib for TOML) are instrumented for coverage, except the modules numba compil
 (atheris's probes in a function's bytecode break numba's compiling of it). ``--asammdf``
 instruments asammdf too, for MF4 captures: it costs half a minute at start, so only long
 runs take it. The TOML target gets a dictionary of the files' section and field names and of
-values of the wrong kind (fuzz_targets.toml_dictionary).
+values of the wrong kind (fuzz_targets.toml_dictionary), and half its mutations are made on
+the parsed document (fuzz_targets.mutate_toml): byte mutations seldom turn a quoted path
+into a number and still parse.
 """
 
 from __future__ import annotations
@@ -62,7 +64,15 @@ def main() -> None:
         sys.argv.insert(1, f"-dict={folder / 'toml.dict'}")
     one_input = fuzz_targets.prepare(name, folder / "work")
     fuzz_targets.warm_up()
-    atheris.Setup(sys.argv, one_input)
+    if name == "toml":  # half the mutations structured (fuzz_targets.mutate_toml), half libFuzzer's
+
+        def mutate(data: bytes, max_size: int, seed: int) -> bytes:
+            out = fuzz_targets.mutate_toml(data, seed) if seed % 2 else None
+            return out if out is not None and len(out) <= max_size else atheris.Mutate(data, max_size)
+
+        atheris.Setup(sys.argv, one_input, custom_mutator=mutate)
+    else:
+        atheris.Setup(sys.argv, one_input)
     atheris.Fuzz()
 
 

@@ -72,32 +72,66 @@ def command(target: str, seconds: int, corpus: Path, artifacts: Path) -> list[st
 
 def finding_of(log: str) -> str:
     """A finding in one line, from libFuzzer's log: the exception and the last frame it
-    passed (file:line), or libFuzzer's own verdict (timeout, out-of-memory)."""
+    passed (file:line), or libFuzzer's verdict (a timeout with the innermost frame it was
+    in, an out-of-memory)."""
     lines = log.splitlines()
+    frame = r'\s*File "(.+)", line (\d+),? in (\S+)'
     if "=== Uncaught Python exception: ===" in log:
         at = next(i for i, line in enumerate(lines) if "=== Uncaught Python exception: ===" in line)
         exception = lines[at + 1].strip()
-        frames = [m for line in lines[at:] if (m := re.match(r'\s*File "(.+)", line (\d+), in (\S+)', line))]
+        frames = [m for line in lines[at:] if (m := re.match(frame, line))]
         where = ""
         if frames:
             path, line, func = frames[-1].groups()
             where = f" at {_short(path)}:{line} ({func})"
         return f"{exception[:200]}{where}"
-    for line in lines:
-        if "ERROR: libFuzzer:" in line:
-            return line.split("ERROR: libFuzzer:", 1)[1].strip()
-    return ""
+    verdict = next(
+        (line.split("ERROR: libFuzzer:", 1)[1].strip() for line in lines if "ERROR: libFuzzer:" in line), ""
+    )
+    if verdict.startswith("timeout") and "Current thread" in log:  # its stack, innermost first
+        at = next(i for i, line in enumerate(lines) if line.startswith("Current thread"))
+        m = next((m for line in lines[at:] if (m := re.match(frame, line))), None)
+        if m:
+            return f"{verdict} in {_short(m.group(1))} ({m.group(3)})"
+    return verdict
 
 
 def signature(finding: str) -> str:
     """What tells two findings apart: the exception's type and where it was raised (its
-    message may hold a path or a size that differ from one input to the next)."""
+    message may hold a path or a size that differ from one input to the next); for a hang,
+    the function it was in."""
+    if m := re.match(r"timeout after \d+ seconds in (\S+) \((\S+)\)", finding):
+        return f"timeout in {m.group(1)} ({m.group(2)})"
+    if finding.startswith("out-of-memory"):
+        return "out-of-memory"
     m = re.match(r"(?:[\w.]+\.)?(\w+)(?::.*)? at (\S+:\d+) \(", finding)
     return f"{m.group(1)} at {m.group(2)}" if m else finding
 
 
+def replay(target: str, path: Path) -> Outcome:
+    """One saved input through ``target`` under libFuzzer's time and memory limits: the way
+    to replay a timeout or an out-of-memory (in this process it would hang, or take it all)."""
+    cmd = [
+        sys.executable,
+        str(HERE / "fuzz.py"),
+        target,
+        f"-timeout={INPUT_TIMEOUT_S}",
+        f"-rss_limit_mb={RSS_LIMIT_MB}",
+        str(path),
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, errors="replace", cwd=REPO, timeout=600)
+    log = proc.stderr + proc.stdout
+    return Outcome(target, proc.returncode, None, finding_of(log) if proc.returncode else "", log)
+
+
+def in_process(path: Path) -> bool:
+    """Whether a saved input is replayed in the caller's process: a crash is; a timeout or an
+    out-of-memory goes through :func:`replay`."""
+    return not path.name.startswith(("timeout-", "oom-", "slow-unit-"))
+
+
 def saved_signatures(target: str) -> set[str]:
-    """The findings of the inputs saved for ``target``, replayed here as test_fuzz.py does."""
+    """The findings of the inputs saved for ``target``, replayed as test_fuzz.py does."""
     import tempfile
     import traceback
 
@@ -107,21 +141,23 @@ def saved_signatures(target: str) -> set[str]:
     with tempfile.TemporaryDirectory() as tmp:
         one_input = prepare(target, Path(tmp))
         for path in sorted((CRASHES / target).glob("[!.]*")):
+            if not in_process(path):
+                found.add(signature(replay(target, path).finding))
+                continue
             try:
                 one_input(path.read_bytes())
             except Exception as exc:
                 frame = traceback.extract_tb(exc.__traceback__)[-1]
                 found.add(f"{type(exc).__name__} at {_short(frame.filename)}:{frame.lineno}")
-    return found
+    return found - {""}
 
 
 def _short(path: str) -> str:
-    """A traceback's path from the repository or from site-packages."""
+    """A traceback's path from site-packages or from the repository."""
     p = Path(path)
-    if p.is_relative_to(REPO):
-        return str(p.relative_to(REPO))
-    parts = p.parts
-    return "/".join(parts[parts.index("site-packages") + 1 :]) if "site-packages" in parts else path
+    if "site-packages" in p.parts:
+        return "/".join(p.parts[p.parts.index("site-packages") + 1 :])
+    return str(p.relative_to(REPO)) if p.is_relative_to(REPO) else path
 
 
 def fuzz(target: str, seconds: int, corpus: Path, artifacts: Path) -> Outcome:

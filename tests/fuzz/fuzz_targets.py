@@ -10,8 +10,15 @@ import atheris.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import datetime
+import json
+import math
+import random
+import re
 import shutil
+import tomllib
 import typing
 from collections.abc import Callable
 from contextlib import suppress
@@ -81,30 +88,109 @@ def fuzz_toml(data: bytes, folder: Path) -> None:
 
 # Values a hand-written file may hold where another is expected: the mutations libFuzzer
 # makes of bytes seldom turn a quoted path into a number.
-TOML_VALUES = (
-    "42", "-1", "0", "1e300", "-1e300", "1e-300", "nan", "inf", "-inf", "true", '"text"', '""', "[]",
-    "[1, 2, 3]", "[[1, 0, 0], [0, 1, 0], [0, 0, 1]]", "{}", '"."', '"/"', '"/dev/null"',
-    '"../scenarios/seed.toml"', "1979-05-27T07:32:00Z", "[[faults]]",
+TOML_VALUES: tuple[object, ...] = (
+    42, -1, 0, 1e300, -1e300, 1e-300, math.nan, math.inf, -math.inf, True, "text", "", [], [1, 2, 3],
+    [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [[]], {}, {"a": 1}, ".", "/", "/dev/null",
+    "../scenarios/seed.toml", datetime.datetime(1979, 5, 27, 7, 32), [{"kind": "text"}],
 )  # fmt: skip
 
 
-def toml_dictionary() -> list[str]:
-    """libFuzzer's dictionary for the TOML target: every section and field name the scenario
-    and filter files know (as ``[name]`` and ``name = ``), and :data:`TOML_VALUES`."""
-    tokens: set[str] = set()
+def field_names() -> tuple[list[str], list[str]]:
+    """Every section and every field name the scenario and filter files know."""
+    sections: set[str] = set()
+    fields: set[str] = set()
 
     def walk(cls: type) -> None:
         for f in dataclasses.fields(cls):
-            tokens.add(f"{f.name} = ")
+            fields.add(f.name)
             typ = typing.get_type_hints(cls)[f.name]
             if dataclasses.is_dataclass(typ):
-                tokens.add(f"[{f.name}]")
+                sections.add(f.name)
                 walk(typ)
 
-    walk(Scenario)
-    walk(FilterConfig)
-    walk(Fault)
-    return sorted(tokens) + list(TOML_VALUES)
+    for cls in (Scenario, FilterConfig, Fault):
+        walk(cls)
+    return sorted(sections | {"faults"}), sorted(fields)
+
+
+def toml_dictionary() -> list[str]:
+    """libFuzzer's dictionary for the TOML target: the names (as ``[name]`` and ``name = ``)
+    and :data:`TOML_VALUES` as TOML."""
+    sections, fields = field_names()
+    return [f"[{s}]" for s in sections] + [f"{f} = " for f in fields] + [toml_value(v) for v in TOML_VALUES]
+
+
+def toml_value(v: object) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)  # a JSON string of these is a TOML basic string
+    if isinstance(v, list):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{toml_key(k)} = {toml_value(x)}" for k, x in v.items()) + "}"
+    if isinstance(v, datetime.date | datetime.time):
+        return v.isoformat()
+    return str(v)
+
+
+def toml_key(k: str) -> str:
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
+
+
+def to_toml(doc: dict, prefix: str = "") -> str:
+    """A TOML document of ``doc`` (what tomllib gives), tables as [sections], arrays of tables
+    as [[sections]]."""
+
+    def is_tables(v: object) -> bool:
+        return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+    out = [
+        f"{toml_key(k)} = {toml_value(v)}\n"
+        for k, v in doc.items()
+        if not isinstance(v, dict) and not is_tables(v)
+    ]
+    for k, v in doc.items():
+        name = f"{prefix}.{toml_key(k)}" if prefix else toml_key(k)
+        if isinstance(v, dict):
+            out.append(f"[{name}]\n{to_toml(v, name)}")
+        elif is_tables(v):
+            out += [f"[[{name}]]\n{to_toml(item, name)}" for item in v]
+    return "".join(out)
+
+
+def mutate_toml(data: bytes, seed: int) -> bytes | None:
+    """A structured mutation of a TOML input (None if it is not TOML): one value replaced by
+    another of any kind, a key dropped, or a known field added to a table."""
+    try:
+        doc = tomllib.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError):
+        return None
+    rng = random.Random(seed)
+    tables: list[dict] = []
+
+    def collect(d: dict) -> None:
+        tables.append(d)
+        for v in d.values():
+            for t in v if isinstance(v, list) else [v]:
+                if isinstance(t, dict):
+                    collect(t)
+
+    collect(doc)
+    table = rng.choice(tables)
+    sections, fields = field_names()
+    op = rng.randrange(4)
+    if op == 0 and table:  # a value of another kind
+        table[rng.choice(list(table))] = copy.deepcopy(rng.choice(TOML_VALUES))
+    elif op == 1 and table:
+        del table[rng.choice(list(table))]
+    elif op == 2:  # a known field, anywhere
+        table[rng.choice(fields)] = copy.deepcopy(rng.choice(TOML_VALUES))
+    else:  # a known section, or one section inside another
+        table[rng.choice(sections)] = copy.deepcopy(rng.choice(tables)) if rng.random() < 0.5 else {}
+    return to_toml(doc).encode()
 
 
 # name: (the target, how its working folder is made)

@@ -7,12 +7,13 @@ runs are ``python3 dev.py fuzz`` (fuzz_run.py).
 
 from __future__ import annotations
 
+import tomllib
 import traceback
 from pathlib import Path
 
 import pytest
-from fuzz_run import CRASHES, SEEDS, TARGET_NAMES, as_text, from_text, fuzz
-from fuzz_targets import TARGETS, capture_suffix, prepare
+from fuzz_run import CRASHES, SEEDS, TARGET_NAMES, as_text, from_text, fuzz, in_process, replay
+from fuzz_targets import TARGETS, capture_suffix, mutate_toml, prepare, to_toml
 
 from hil.config.filter import load_filter
 from hil.config.scenario import load_scenario
@@ -30,6 +31,15 @@ def test_a_finding_printed_as_text_is_its_input():
     assert from_text(as_text(data)) == data and len(as_text(data)) < len(data) / 4
 
 
+def test_the_structured_toml_mutations_are_toml_and_change_the_document():
+    seed = (SEEDS / "toml" / "flight-filter.toml").read_bytes()
+    doc = tomllib.loads(seed.decode())
+    assert tomllib.loads(to_toml(doc)) == doc
+    mutated = [mutate_toml(seed, s) for s in range(200)]
+    assert all(tomllib.loads(m.decode()) != doc for m in mutated[:50] if m is not None and b"nan" not in m)
+    assert sum(m is not None for m in mutated) == 200
+
+
 def test_every_target_has_seeds_and_a_crash_folder():
     assert set(TARGETS) == set(TARGET_NAMES)
     for name in TARGET_NAMES:
@@ -39,6 +49,11 @@ def test_every_target_has_seeds_and_a_crash_folder():
 
 @pytest.mark.parametrize("path", saved(CRASHES), ids=lambda p: f"{p.parent.name}/{p.name}")
 def test_a_saved_finding_no_longer_crashes_its_target(path, tmp_path):
+    if not in_process(path):  # a hang or an out-of-memory: under libFuzzer's limits
+        pytest.importorskip("atheris", reason="a timeout or out-of-memory input replays under atheris")
+        out = replay(path.parent.name, path)
+        assert out.returncode == 0, out.finding or out.log[-3000:]
+        return
     one_input = prepare(path.parent.name, tmp_path)
     try:
         one_input(path.read_bytes())
