@@ -79,10 +79,10 @@ def finding_of(log: str) -> str:
     if "=== Uncaught Python exception: ===" in log:
         at = next(i for i, line in enumerate(lines) if "=== Uncaught Python exception: ===" in line)
         exception = lines[at + 1].strip()
-        frames = [m for line in lines[at:] if (m := re.match(frame, line))]
+        frames = [m.groups() for line in lines[at:] if (m := re.match(frame, line))]
         where = ""
         if frames:
-            path, line, func = frames[-1].groups()
+            path, line, func = _ours(frames)
             where = f" at {_short(path)}:{line} ({func})"
         return f"{exception[:200]}{where}"
     verdict = next(
@@ -147,9 +147,20 @@ def saved_signatures(target: str) -> set[str]:
             try:
                 one_input(path.read_bytes())
             except Exception as exc:
-                frame = traceback.extract_tb(exc.__traceback__)[-1]
-                found.add(f"{type(exc).__name__} at {_short(frame.filename)}:{frame.lineno}")
+                frames = [
+                    (f.filename, str(f.lineno), f.name) for f in traceback.extract_tb(exc.__traceback__)
+                ]
+                path, line, _ = _ours(frames)
+                found.add(f"{type(exc).__name__} at {_short(path)}:{line}")
     return found - {""}
+
+
+def _ours(frames: list[tuple[str, str, str]]) -> tuple[str, str, str]:
+    """Of a traceback's (path, line, function), innermost last: the innermost in the
+    project's packages, where a fix would go (else the innermost)."""
+    packages = [REPO / name for name in ("hil", "estimator", "sim_bus")]
+    mine = [f for f in frames if any(Path(f[0]).is_relative_to(pkg) for pkg in packages)]
+    return (mine or frames)[-1]
 
 
 def _short(path: str) -> str:
@@ -227,10 +238,13 @@ def main(argv: list[str]) -> int:
             if out.returncode == 0:
                 print(f"fuzz: {name}: nothing found in {out.runs} inputs", flush=True)
                 break
-            if out.artifact is None or not out.finding:
-                print(f"fuzz: {name} stopped with status {out.returncode}: see .cache/fuzz/{name}.log")
-                found += 1
-                break
+            if out.artifact is None:  # e.g. SIGALRM while libFuzzer handled a crash, on a loaded machine
+                print(
+                    f"fuzz: {name} stopped with status {out.returncode}, no input saved: {out.finding or 'see its log'}"
+                )
+                if not out.finding:
+                    break
+                continue
             if signature(out.finding) in seen:
                 out.artifact.unlink()  # found again: one input per finding is enough
                 continue

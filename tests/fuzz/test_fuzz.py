@@ -58,8 +58,9 @@ def test_a_saved_finding_no_longer_crashes_its_target(path, tmp_path):
     try:
         one_input(path.read_bytes())
     except Exception as exc:  # the finding, still there: say what and where
-        where = traceback.extract_tb(exc.__traceback__)[-1]
-        pytest.fail(f"{type(exc).__name__}: {exc} at {where.filename}:{where.lineno}", pytrace=False)
+        frames = traceback.extract_tb(exc.__traceback__)
+        where = " <- ".join(f"{Path(f.filename).name}:{f.lineno}" for f in reversed(frames[-4:]))
+        pytest.fail(f"{type(exc).__name__}: {exc} at {where}", pytrace=False)
 
 
 @pytest.mark.parametrize("path", saved(SEEDS), ids=lambda p: f"{p.parent.name}/{p.name}")
