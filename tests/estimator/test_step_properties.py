@@ -16,7 +16,7 @@ from helpers import examples
 from hypothesis import given
 from hypothesis import strategies as st
 
-from estimator.core import PUBLISHED_COLUMNS, Estimator
+from estimator.core import PUBLISHED, PUBLISHED_ROW_COLUMNS, Estimator
 from estimator.layout import AUGMENTED, STATE
 from estimator.model import FilterModel
 from estimator.rows import ROW, csv_columns
@@ -25,7 +25,7 @@ from hil.config.scenario import load_scenario, with_overrides
 from hil.icd.codec import Codec
 from hil.icd.crc import e2e_crc
 from hil.icd.receiver import Receiver, frames_to_block
-from hil.icd.records import AttQuat, Mode
+from hil.icd.records import AttQuat, AttStatus, Mode
 from hil.resources import DEFAULT_FILTER, FLIGHT_FILTER, SEED_SCENARIO
 from sim_bus.emulator import Emulator
 
@@ -84,18 +84,24 @@ def assert_rows_finite_or_fault(est: Estimator, produced: list) -> None:
 
 def assert_published_frames_carry_their_rows(produced: list) -> None:
     """Every estimate frame decodes to its row's values (within half a step, or clamped at its
-    range's end): no NaN goes out as 0 or as a range end. A published estimate's frames share
-    one SEQ, first_seq counting on (20 s at 10 Hz: fewer than 256 in a block)."""
+    range's end), and a row the ICD cannot carry goes out as a FAULT (ATT_STATUS alone): no
+    NaN goes out as 0 or as a range end. A published estimate's frames share one SEQ,
+    first_seq counting on (20 s at 10 Hz: fewer than 256 in a block)."""
+    layouts = {lay.record_type: lay for lay in CODEC.layouts.values()}
+    columns = {rtype: [PUBLISHED_ROW_COLUMNS[c] for c in cols] for rtype, cols in PUBLISHED}
     for out in produced:
-        steps = {lay.record_type: lay for lay in CODEC.layouts.values()}
         for msg in out.messages(CODEC):
             rec = CODEC.decode(msg.arbitration_id, msg.data, msg.timestamp)
-            row = out.rows[out.published_rows[(rec.seq - out.first_seq) & 0xFF]]
-            cols = dict(PUBLISHED_COLUMNS)[type(rec)]
-            for sig, got, want in zip(steps[type(rec)].signals, rec.values(), row[cols], strict=True):
+            r = int(out.published_rows[(rec.seq - out.first_seq) & 0xFF])
+            want = out.rows[r, columns[type(rec)]] if r >= 0 else None
+            if isinstance(rec, AttStatus) and (want is None or rec.mode == Mode.FAULT):
+                assert rec.mode == Mode.FAULT and rec.flags != 0
+                continue
+            assert want is not None, f"{type(rec).__name__} published for a FAULT"
+            for sig, got, value in zip(layouts[type(rec)].signals, rec.values(), want, strict=True):
                 lo, hi = sig.raw_min * sig.scale, sig.raw_max * sig.scale
-                assert math.isfinite(want), f"{type(rec).__name__} published from a row holding {want}"
-                assert abs(got - min(max(want, lo), hi)) <= sig.scale / 2 + 1e-12
+                assert math.isfinite(value), f"{type(rec).__name__} published from a row holding {value}"
+                assert abs(got - min(max(value, lo), hi)) <= sig.scale / 2 + 1e-12
             if isinstance(rec, AttQuat):  # ICD: q0 = √(1 − |qv|²) is implied
                 assert sum(v * v for v in rec.qv) <= 1.0 + 1e-4
 
