@@ -4,7 +4,8 @@
 
 TARGET is a name of fuzz_targets.TARGETS. ``fuzz_run.py`` (``python3 dev.py fuzz``) and the
 test suite start this with the corpora, time and limits to use; by hand it takes libFuzzer's
-options as they are (``-max_total_time=60``, ``-runs=N``, a crash file to replay it).
+options as they are (``-max_total_time=60``, ``-runs=N``, a crash file to replay it); the
+first CORPUS_DIR gets the inputs it finds, so give a scratch folder before the seeds.
 
 The project's code and the parsers a target reaches (python-can and sqlite3 for captures,
 tomllib for TOML) are instrumented for coverage, except the modules numba compiles

@@ -17,7 +17,9 @@ The test suite runs each target for a bounded time through :func:`fuzz` (test_fu
 from __future__ import annotations
 
 import base64
+import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -51,6 +53,32 @@ class Outcome:
     seconds: float = 0.0
     runs: int = 0
     extra: list[str] = field(default_factory=list)
+
+
+# Linux keeps a process's peak RSS across exec, and libFuzzer's -rss_limit_mb reads the peak:
+# started straight from a test run of a few GB, the fuzzer would stop at once, out of memory.
+# Started by a small Python process in between, it starts from its own.
+LAUNCHER = [sys.executable, "-c", "import subprocess, sys; sys.exit(subprocess.call(sys.argv[1:]) & 0xFF)"]
+
+
+def _run(cmd: list[str], timeout_s: float) -> tuple[int, str]:
+    """``cmd`` through :data:`LAUNCHER`, in a session of its own (killed whole at the timeout):
+    its exit status and its output."""
+    proc = subprocess.Popen(
+        LAUNCHER + cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        errors="replace",
+        cwd=REPO,
+        start_new_session=True,
+    )
+    try:
+        log, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        log, _ = proc.communicate()
+    return proc.returncode, log
 
 
 def command(target: str, seconds: int, corpus: Path, artifacts: Path) -> list[str]:
@@ -119,9 +147,8 @@ def replay(target: str, path: Path) -> Outcome:
         f"-rss_limit_mb={RSS_LIMIT_MB}",
         str(path),
     ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, errors="replace", cwd=REPO, timeout=600)
-    log = proc.stderr + proc.stdout
-    return Outcome(target, proc.returncode, None, finding_of(log) if proc.returncode else "", log)
+    returncode, log = _run(cmd, 600)
+    return Outcome(target, returncode, None, finding_of(log) if returncode else "", log)
 
 
 def in_process(path: Path) -> bool:
@@ -177,22 +204,14 @@ def fuzz(target: str, seconds: int, corpus: Path, artifacts: Path) -> Outcome:
     artifacts.mkdir(parents=True, exist_ok=True)
     before = set(artifacts.iterdir())
     start = time.monotonic()
-    proc = subprocess.run(
-        command(target, seconds, corpus, artifacts),
-        capture_output=True,
-        text=True,
-        errors="replace",
-        cwd=REPO,
-        timeout=seconds + 300,  # start-up, the last input, and a margin
-    )
-    log = proc.stderr + proc.stdout
+    returncode, log = _run(command(target, seconds, corpus, artifacts), seconds + 300)  # + start-up
     new = sorted(set(artifacts.iterdir()) - before)
     runs = re.findall(r"stat::number_of_executed_units:\s*(\d+)", log)
     return Outcome(
         target,
-        proc.returncode,
+        returncode,
         new[0] if new else None,
-        finding_of(log) if proc.returncode else "",
+        finding_of(log) if returncode else "",
         log,
         time.monotonic() - start,
         int(runs[-1]) if runs else 0,
