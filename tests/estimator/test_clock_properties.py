@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 from helpers import examples
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from estimator import engine
@@ -45,6 +45,10 @@ def fit_is_finite(clock: np.ndarray) -> bool:
 
 @examples(300)
 @given(st.sampled_from([1, 2, 16]), obc_frames())
+@example(1, [(math.nan, 0.0)])  # a NaN stamp taken into the fit
+# a stamp of −1e300 held, then mission time 1e300 on a line with it at rate 1: taken as a jump,
+# the fit of the two overflows to NaN
+@example(2, [(float(k), float(k)) for k in range(15)] + [(-1e300, 15.0), (16.0, 1e300)])
 def test_any_obc_time_frames_keep_the_clock_map_finite(window, frames):
     clock = engine.new_clock(window)
     for stamp_s, mission_s in frames:
