@@ -45,6 +45,7 @@ SOFT_RESETS = 3  # soft resets in a row that did not bring the estimate back: st
 CLOCK_JUMP_S = 0.1  # an OBC_TIME this far off the fit is an outlier, or a jump if the next is too
 CLOCK_RATE_RANGE = (1e-3, 1e4)  # mission seconds per bus second that can be real
 CLOCK_HOLDS = 3  # after this many held in a row, the fit is what is wrong
+CLOCK_LIMIT_S = 1e12  # a stamp or mission time beyond this (MISSION_TIME's uint48 µs end at 2.8e8 s) is none
 CLOCK_OK, CLOCK_JUMPED, CLOCK_HELD, CLOCK_BACK = 0, 1, 2, 3
 # [service] clock and CLOCK.source, as indices in CLOCK_MODES and CLOCK_SOURCES
 MODE_AUTO, MODE_OBC, MODE_BUS = (CLOCK_MODES.index(m) for m in ("auto", "obc", "bus"))
@@ -144,6 +145,8 @@ def clock_add(clock: np.ndarray, stamp_s: float, mission_s: float) -> int:
     resuming), and the fit starts again from the two.
     CLOCK_BACK: the same, backwards: the boards or the OBC restarted; the caller starts afresh.
     """
+    if not (abs(stamp_s) < CLOCK_LIMIT_S and abs(mission_s) < CLOCK_LIMIT_S):  # NaN too
+        return CLOCK_HELD  # no clock reads that: dropped, and the fit as it was
     n0 = int(clock[CLOCK.n])
     backwards = mission_s < clock[CLOCK.last_mission_s] - 1e-3
     off = backwards
