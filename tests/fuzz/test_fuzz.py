@@ -22,8 +22,28 @@ from hil.io.capture import read_capture
 CI_FUZZ_SECONDS = 60  # the whole run's fuzzing; the test suite takes ~26 min without it
 
 
+# Findings not fixed yet, each with why: strict, so a fix makes its test fail until the mark goes.
+OPEN_FINDINGS = {
+    name: "asammdf never returns from _read_channels on this .mf4 (outside our code; a signal does not end it)"
+    for name in (
+        "capture/timeout-6ee84f86e35a2ba6c75cdeb721da96377d4abfff",
+        "capture/timeout-89628ac9e5a3a64f06a29fe5ea2c4214bbad4a63",
+    )
+}
+
+
 def saved(folder: Path) -> list[Path]:
     return sorted(p for p in folder.glob("*/*") if p.is_file() and not p.name.startswith("."))
+
+
+def findings() -> list:
+    """Every saved finding, the open ones marked as expected to fail."""
+    out = []
+    for p in saved(CRASHES):
+        name = f"{p.parent.name}/{p.name}"
+        marks = [pytest.mark.xfail(reason=OPEN_FINDINGS[name], strict=True)] if name in OPEN_FINDINGS else []
+        out.append(pytest.param(p, id=name, marks=marks))
+    return out
 
 
 def test_a_finding_printed_as_text_is_its_input():
@@ -47,7 +67,7 @@ def test_every_target_has_seeds_and_a_crash_folder():
         assert (CRASHES / name).is_dir()
 
 
-@pytest.mark.parametrize("path", saved(CRASHES), ids=lambda p: f"{p.parent.name}/{p.name}")
+@pytest.mark.parametrize("path", findings())
 def test_a_saved_finding_no_longer_crashes_its_target(path, tmp_path):
     if not in_process(path):  # a hang or an out-of-memory: under libFuzzer's limits
         pytest.importorskip("atheris", reason="a timeout or out-of-memory input replays under atheris")
