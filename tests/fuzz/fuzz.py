@@ -20,6 +20,7 @@ into a number and still parse.
 from __future__ import annotations
 
 import json
+import signal
 import sys
 import tempfile
 from pathlib import Path
@@ -63,7 +64,17 @@ def main() -> None:
         tokens = fuzz_targets.toml_dictionary()
         (folder / "toml.dict").write_text("".join(f"{json.dumps(t)}\n" for t in tokens))
         sys.argv.insert(1, f"-dict={folder / 'toml.dict'}")
-    one_input = fuzz_targets.prepare(name, folder / "work")
+    target = fuzz_targets.prepare(name, folder / "work")
+
+    def one_input(data: bytes) -> None:
+        try:
+            target(data)
+        except BaseException:
+            # libFuzzer's alarm (its -timeout) firing while it saves the input would kill the
+            # process first (seen on a loaded machine): blocked from here to its exit.
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGALRM})
+            raise
+
     fuzz_targets.warm_up()
     if name == "toml":  # half the mutations structured (fuzz_targets.mutate_toml), half libFuzzer's
 

@@ -265,7 +265,8 @@ def main(argv: list[str]) -> int:
                     break
                 continue
             if signature(out.finding) in seen:
-                out.artifact.unlink()  # found again: one input per finding is enough
+                out.artifact.unlink()  # one input per finding is enough
+                print(f"fuzz: {name}: found again (not kept): {signature(out.finding)}", flush=True)
                 continue
             seen.add(signature(out.finding))
             found += 1
