@@ -22,6 +22,7 @@ import re
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import zlib
 from dataclasses import dataclass, field
@@ -62,22 +63,25 @@ LAUNCHER = [sys.executable, "-c", "import subprocess, sys; sys.exit(subprocess.c
 
 
 def _run(cmd: list[str], timeout_s: float) -> tuple[int, str]:
-    """``cmd`` through :data:`LAUNCHER`, in a session of its own (killed whole at the timeout):
-    its exit status and its output."""
-    proc = subprocess.Popen(
-        LAUNCHER + cmd,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        errors="replace",
-        cwd=REPO,
-        start_new_session=True,
-    )
-    try:
-        log, _ = proc.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        log, _ = proc.communicate()
+    """``cmd`` through :data:`LAUNCHER`, in a session of its own (killed whole at the timeout)
+    and a temporary folder of its own (libFuzzer ends with _exit, so the target cannot clean
+    up): its exit status and its output."""
+    with tempfile.TemporaryDirectory(prefix="hil-fuzz-") as tmp:
+        proc = subprocess.Popen(
+            LAUNCHER + cmd,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            errors="replace",
+            cwd=REPO,
+            env={**os.environ, "TMPDIR": tmp},
+            start_new_session=True,
+        )
+        try:
+            log, _ = proc.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            log, _ = proc.communicate()
     return proc.returncode, log
 
 
@@ -159,7 +163,6 @@ def in_process(path: Path) -> bool:
 
 def saved_signatures(target: str) -> set[str]:
     """The findings of the inputs saved for ``target``, replayed as test_fuzz.py does."""
-    import tempfile
     import traceback
 
     from fuzz_targets import prepare
