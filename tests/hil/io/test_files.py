@@ -4,10 +4,7 @@ full disk is one line; input files are bounded in size; every writer, recorder a
 wrapper closes its file or bus on leaving its ``with`` block, also when the block raises."""
 
 import contextlib
-import resource
-import signal
 import subprocess
-import sys
 import time
 import tracemalloc
 import zlib
@@ -16,7 +13,7 @@ import can
 import numpy as np
 import pytest
 from can.io import blf
-from helpers import REPO, start_emulate
+from helpers import run_hil, start_emulate
 
 from estimator.node import CsvSink
 from estimator.rerun_log import RerunLog
@@ -98,34 +95,12 @@ def test_a_recording_cut_by_sigkill_is_readable_up_to_its_last_second(tmp_path):
     assert len(rows) > 30  # the truth, flushed the same way (10 Hz)
 
 
-def _files_of_20_kb_at_most() -> None:
-    resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, 20_000))
-    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write beyond it fails (EFBIG), not the process
-
-
 def test_a_full_disk_is_one_line_not_a_traceback(tmp_path):
     """A write the file system refuses, as on a full disk: here a file-size limit, since an
     output is never written through a link (such as one to /dev/full)."""
-    done = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "hil",
-            "emulate",
-            "-i",
-            "virtual",
-            "-d",
-            "30",
-            "-r",
-            str(tmp_path / "full.log"),
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        preexec_fn=_files_of_20_kb_at_most,
-    )
-    err = done.stderr.strip()
-    assert done.returncode == 2 and len(err.splitlines()) == 1 and "File too large" in err, err
+    done = run_hil("emulate", "-i", "virtual", "-d", "30", "-r", tmp_path / "full.log", max_file_bytes=20_000)
+    err = done.err.strip()
+    assert done.rc == 2 and len(err.splitlines()) == 1 and "File too large" in err, err
 
 
 def test_a_scenario_file_bigger_than_any_real_one_is_refused_before_it_is_read(tmp_path):
