@@ -16,6 +16,7 @@ import gc
 import gzip
 import io
 import math
+import mmap
 import os
 import stat
 import struct
@@ -33,7 +34,7 @@ from can.io import blf
 
 from hil.errors import HilError
 from hil.icd.receiver import FrameBlock, frames_to_block
-from hil.io.mf4 import load_asammdf
+from hil.io.mf4 import check_mf4_links, load_asammdf
 from hil.io.textio import LineError, TextLines, check_input, open_input
 from hil.io.waiting import wait_until
 
@@ -265,15 +266,21 @@ class _BoundedBLFReader(can.BLFReader):
         self._resync = True
 
 
-def _mf4_reader(path: Path) -> can.MF4Reader:
+def _mf4_reader(path: Path, name: Path) -> can.MF4Reader:
     """python-can's MF4 reader on the file's path (given a file object, it would read the
-    file whole into memory first).
+    file whole into memory first), once its block chains are known to end (``name``: the
+    capture, in errors, when ``path`` is its unpacked copy).
 
     When a file cannot be opened (a cut or foreign one), asammdf's MDF4 is left half made
     and its ``__del__`` raises, on stderr after our one line: the half-made objects in the
     traceback are closed here (the temporary file they made; their own handles on the
     capture asammdf has closed), and so is the file python-can's reader had opened.
     """
+    with open(path, "rb") as file, mmap.mmap(file.fileno(), 0, access=mmap.ACCESS_READ) as data:
+        try:
+            check_mf4_links(data, name)
+        except ValueError as exc:
+            raise HilError(str(exc)) from None
     try:
         load_asammdf()
         return can.MF4Reader(str(path))
@@ -357,7 +364,7 @@ def _reader(
                 reader = _BoundedBLFReader(binary)
             elif suffix == ".mf4":
                 reader = _mf4_reader(
-                    _gunzipped(path, binary, files) if gz else _nonempty_mf4(path, raw, path)
+                    _gunzipped(path, binary, files) if gz else _nonempty_mf4(path, raw, path), path
                 )
             else:
                 reader = _CheckedSqliteReader(str(path))

@@ -23,13 +23,7 @@ CI_FUZZ_SECONDS = 60  # the whole run's fuzzing; the test suite takes ~26 min wi
 
 
 # Findings not fixed yet, each with why: strict, so a fix makes its test fail until the mark goes.
-OPEN_FINDINGS = {
-    name: "asammdf never returns from _read_channels on this .mf4 (outside our code; a signal does not end it)"
-    for name in (
-        "capture/timeout-6ee84f86e35a2ba6c75cdeb721da96377d4abfff",
-        "capture/timeout-89628ac9e5a3a64f06a29fe5ea2c4214bbad4a63",
-    )
-}
+OPEN_FINDINGS: dict[str, str] = {}
 
 
 def saved(folder: Path) -> list[Path]:

@@ -139,3 +139,48 @@ def test_python_can_imports_without_asammdf_until_an_mf4_is_used(tmp_path):
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "True"], out.stderr
+
+
+def _blocks(data: bytes, block_id: bytes) -> list[int]:
+    """The offsets of the blocks with this id (found by their id's bytes: enough for our own files)."""
+    at, out = data.find(block_id), []
+    while at >= 0:
+        out.append(at)
+        at = data.find(block_id, at + 1)
+    return out
+
+
+@pytest.mark.parametrize("block_id", [b"##CN", b"##CG", b"##DG"])
+def test_an_mf4_whose_chain_loops_back_is_one_line_not_a_hang(run, tmp_path, capsys, block_id):
+    """asammdf follows a chain of channels, groups or data groups without remembering where
+    it has been, and never returns on one that loops (as fuzzed files do): here the last
+    block of a chain is linked back to its first, and the replay refuses the file at once."""
+    data = bytearray((run / "run.mf4").read_bytes())
+    first, last = _blocks(data, block_id)[0], _blocks(data, block_id)[-1]
+    data[last + 24 : last + 32] = first.to_bytes(8, "little")  # its link to the next block
+    (tmp_path / "loop.mf4").write_bytes(data)
+    start = time.monotonic()
+    assert main(["replay", str(tmp_path / "loop.mf4"), "--rerun", "none", "-o", str(tmp_path / "o")]) == 2
+    assert time.monotonic() - start < 10
+    assert capsys.readouterr().err.strip() == (
+        f"hil replay: error: {tmp_path / 'loop.mf4'}: the MF4 block chains loop back to offset {first}"
+    )
+
+
+def test_an_mf4_link_outside_the_file_or_a_block_longer_than_it_is_one_line(run, tmp_path, capsys):
+    data = (run / "run.mf4").read_bytes()
+    cn = _blocks(data, b"##CN")[0]
+    outside = bytearray(data)
+    outside[cn + 24 : cn + 32] = (len(data) + 8).to_bytes(8, "little")
+    too_long = bytearray(data)
+    too_long[cn + 8 : cn + 16] = len(data).to_bytes(8, "little")
+    for name, bad, said in [
+        ("outside", outside, f"an MF4 link points outside the file (offset {len(data) + 8})"),
+        ("long", too_long, f"the MF4 block at offset {cn} does not fit its length"),
+    ]:
+        (tmp_path / f"{name}.mf4").write_bytes(bad)
+        assert (
+            main(["replay", str(tmp_path / f"{name}.mf4"), "--rerun", "none", "-o", str(tmp_path / name)])
+            == 2
+        )
+        assert capsys.readouterr().err.strip() == f"hil replay: error: {tmp_path / f'{name}.mf4'}: {said}"
