@@ -130,6 +130,19 @@ def _intact_prefix(data: bytes) -> tuple[int, int]:
     return end, kept
 
 
+def _first_stuck_object(data: bytes) -> tuple[int | None, int]:
+    """Walking a container's objects as python-can does (the next "LOBJ" within 8 bytes, then
+    its size on): the first one whose size is less than a header's, and that size."""
+    base = blf.OBJ_HEADER_BASE_STRUCT
+    pos = 0
+    while (pos := data.find(b"LOBJ", pos, pos + 8)) >= 0 and pos + base.size <= len(data):
+        obj_size = base.unpack_from(data, pos)[3]
+        if obj_size < base.size:
+            return pos, obj_size
+        pos += obj_size
+    return None, 0
+
+
 class _BoundedBLFReader(can.BLFReader):
     """python-can's BLF reader with its memory bounded, and damage kept to where it is.
 
@@ -218,6 +231,18 @@ class _BoundedBLFReader(can.BLFReader):
             per_frame = end / kept if kept else BLF_CAN_OBJECT_BYTES
             self._damaged(at, why, round((max(expected, len(data)) - end) / per_frame))
         self.stop()
+
+    def _parse_data(self, data: bytes) -> Iterator[can.Message]:
+        """python-can's parser, stopped before an object it cannot step over: one whose size
+        is less than its header's (python-can skips an object of an unknown header version by
+        its size, so a size of 0 is a loop that never ends)."""
+        at, size = _first_stuck_object(data)
+        if at is None:
+            yield from super()._parse_data(data)
+            return
+        yield from super()._parse_data(data[:at])
+        self._pos = at  # where the damage handling goes on from
+        raise blf.BLFParseError(f"an object of {size} bytes")
 
     @staticmethod
     def _not_a_header(data: bytes) -> str | None:
