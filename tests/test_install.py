@@ -7,8 +7,10 @@ pip builds with this environment's setuptools (``--no-build-isolation``, ``--no-
 network) and installs the package alone (``--no-deps``); the venv finds the dependencies in
 this environment's site-packages through a ``.pth`` line, which adds that folder to the path
 after the venv's own and runs none of its ``.pth`` files, so the checkout's editable install
-resolves nothing there. The demo compiles the kernels (~45 s): numba keys its cache on each
-source file's path, so the checkout's cache could not serve.
+resolves nothing there. numba keys its cache on each source file's path, so the checkout's
+cache cannot serve the install: the demo runs interpreted (``HIL_NO_JIT``; compiling every
+kernel again took ~200 s of the suite), and one small kernel, compiled by the installed
+package, shows where the cache goes.
 """
 
 from __future__ import annotations
@@ -101,15 +103,23 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Pat
     return source, venv, site
 
 
-def environment(work: Path) -> dict[str, str]:
+def environment(work: Path, **extra: str) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "HIL_NO_JIT", "PYTHONPATH")}
-    return {**env, "HOME": str(work / "home"), "XDG_CACHE_HOME": str(work / "xdg")}
+    return {**env, "HOME": str(work / "home"), "XDG_CACHE_HOME": str(work / "xdg"), **extra}
 
 
-def run_in(work: Path, *cmd: str, timeout: float) -> subprocess.CompletedProcess[str]:
+def run_in(work: Path, *cmd: str, timeout: float, **extra: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        cmd, cwd=work, env=environment(work), capture_output=True, text=True, timeout=timeout
+        cmd, cwd=work, env=environment(work, **extra), capture_output=True, text=True, timeout=timeout
     )
+
+
+# One kernel of the installed package compiled and called: numba writes its cache then.
+COMPILE_ONE = """
+import numpy as np
+from hil.physics.quaternion import quat_mul
+assert quat_mul(np.array([1.0, 0, 0, 0]), np.array([0.0, 1, 0, 0]))[1] == 1.0
+"""
 
 
 def test_the_install_is_what_runs(installed: tuple[Path, Path, Path], tmp_path: Path) -> None:
@@ -138,7 +148,7 @@ def test_the_demo_runs_installed_outside_the_checkout(
 ) -> None:
     _, venv, site = installed
     hil = str(venv / "bin" / "hil")  # the console script pip wrote
-    done = run_in(tmp_path, hil, "demo", "-d", "600", "--no-rerun", "--json", timeout=600)
+    done = run_in(tmp_path, hil, "demo", "-d", "60", "--no-rerun", "--json", timeout=600, HIL_NO_JIT="1")
     assert done.returncode == 0, done.stderr
     summary = json.loads(done.stdout)
     assert summary
@@ -146,6 +156,9 @@ def test_the_demo_runs_installed_outside_the_checkout(
     with (run / "estimates.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert len(rows) > 100
+    assert not list((tmp_path / "xdg").rglob("*.nbi"))  # interpreted: nothing compiled
+    compiled = run_in(tmp_path, str(venv / "bin" / "python"), "-c", COMPILE_ONE, timeout=300)
+    assert compiled.returncode == 0, compiled.stderr
     # numba cached in the (fresh) user cache folder, nothing beside the installed sources.
     assert list((tmp_path / "xdg" / "cubesat-hil" / "numba").glob("*/*/*.nbi"))
     assert not [p for p in site.rglob("*") if p.suffix in (".nbi", ".nbc")]
