@@ -189,8 +189,17 @@ def host_step(cmd: list[str], what: str, env: dict[str, str] | None = None) -> s
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--timeout", type=float, default=1200.0, help="seconds before the VM counts as hung")
+    p.add_argument(
+        "--numba-env",
+        action="store_true",
+        help="print the CPU description numba compiles for here, as shell exports, and exit "
+        "(.ci/run gives it to the host suite too, which then loads what was compiled for the VM)",
+    )
     p.add_argument("command", nargs=argparse.REMAINDER)
     args = p.parse_args(argv)
+    if args.numba_env:
+        print("".join(f"export {k}={shlex.quote(v)}\n" for k, v in NUMBA_ENV.items()), end="")
+        return 0
     command = (args.command[1:] if args.command[:1] == ["--"] else args.command) or SUITE
     if host_vcan0():  # a kernel with CAN: no VM needed
         print("vm: this host has vcan0; running here", file=sys.stderr)

@@ -9,7 +9,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from livebus import VCAN0, VCAN0_REQUIRED, Live
+from livebus import STUDY_RUN_S, VCAN0, VCAN0_REQUIRED, Live
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -31,3 +31,28 @@ def keep_artifacts(request, tmp_path):
     target = os.environ.get("HIL_VCAN_ARTIFACTS")
     if target:
         shutil.copytree(tmp_path, Path(target) / request.node.name, dirs_exist_ok=True)
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    """A failure's report printed as it happens: a VM cut short by its timeout never reaches
+    pytest's summary at the end, and its console is all CI shows."""
+    if report.failed:
+        print(f"\n{report.nodeid} failed ({report.when}):\n{report.longreprtext}\n", flush=True)
+
+
+@pytest.fixture(scope="session")
+def study_run_90s(tmp_path_factory):
+    """The in-process run of the seed scenario for 90 s with the study's filter (the service's,
+    livebus), against which the live runs are judged: made once, each process costing the VM
+    minutes of Python."""
+    from hil.app.pipeline import run_in_process
+    from hil.config.filter import load_filter
+    from hil.config.scenario import load_scenario, with_overrides
+    from hil.resources import SEED_SCENARIO
+
+    seed = load_scenario(SEED_SCENARIO)
+    folder = tmp_path_factory.mktemp("inproc")
+    result = run_in_process(
+        with_overrides(seed, simulation={"duration_s": STUDY_RUN_S}), load_filter(), folder, rerun_target=None
+    )
+    return result, folder

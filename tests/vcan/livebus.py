@@ -24,6 +24,7 @@ BUS = ("-i", "socketcan", "-c", "vcan0")
 # demo's, whose minute-long cold start is characterised), not their default, the flight
 # filter, whose start-up bank holds several hypotheses for longer than these runs last.
 STUDY_FILTER = DEFAULT_FILTER
+STUDY_RUN_S = 90.0  # the in-process run the live ones are judged against (conftest.study_run_90s)
 VCAN0 = Path("/sys/class/net/vcan0")
 # ci/vcan/vm.py sets HIL_VCAN_REQUIRED: there, no vcan0 is a failure (conftest), not a
 # suite of skips that would pass.

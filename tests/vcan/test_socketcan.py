@@ -15,6 +15,7 @@ from livebus import (
     BUS,
     NO_CAPABILITIES,
     START_TIMEOUT_S,
+    STUDY_RUN_S,
     VCAN0,
     attitude_errors_deg,
     errors_deg_at,
@@ -25,10 +26,7 @@ from livebus import (
     rows_of,
 )
 
-from hil.app.pipeline import run_in_process
 from hil.app.robustness import compare
-from hil.config.filter import load_filter
-from hil.config.scenario import with_overrides
 from hil.icd.codec import Codec
 from hil.icd.records import AttQuat, AttStatus, ObcTime
 from hil.io.monitor import BusMonitor
@@ -48,7 +46,7 @@ def listened_errors_deg(kept: list, truth: dict, after_s: float) -> np.ndarray:
     return errors_deg_at(t_s, np.array([r.q_orb2b for r in quats]), truth, after_s)
 
 
-def test_emulate_and_estimate_as_separate_processes_match_the_in_process_run(seed, tmp_path, live):
+def test_emulate_and_estimate_as_separate_processes_match_the_in_process_run(study_run_90s, tmp_path, live):
     """``hil emulate`` and ``hil estimate`` on vcan0 with kernel timestamps, a third python-can
     listener decoding the estimates: the accuracy of the estimates it decoded is the
     in-process run's of the same scenario and duration (the same frames, the same seed),
@@ -84,15 +82,11 @@ def test_emulate_and_estimate_as_separate_processes_match_the_in_process_run(see
     statuses = [r for r in monitor.kept if isinstance(r, AttStatus)]
     assert len(statuses) == stats["estimates_published"] > 0.97 * duration * 10, stats
     truth = read_truth(tmp_path / "cap.log.truth.csv")
-    inproc = run_in_process(
-        with_overrides(seed, simulation={"duration_s": duration}),
-        load_filter(),  # the study's, as the service is given (livebus)
-        tmp_path / "inproc",
-        rerun_target=None,
-    )
+    inproc, inproc_folder = study_run_90s
+    assert duration == STUDY_RUN_S
     assert inproc.node_stats["estimates_published"] == pytest.approx(stats["estimates_published"], rel=0.01)
     live_err = attitude_errors_deg(rows_of(tmp_path / "est"), truth, 30.0)
-    inproc_err = attitude_errors_deg(rows_of(tmp_path / "inproc"), truth, 30.0)
+    inproc_err = attitude_errors_deg(rows_of(inproc_folder), truth, 30.0)
     bus_err = listened_errors_deg(monitor.kept, truth, 30.0)
     assert len(live_err) == pytest.approx(len(inproc_err), abs=5)
     assert len(bus_err) == pytest.approx((duration - 30.0) * 10, abs=5)  # the estimates at 10 Hz
@@ -101,7 +95,7 @@ def test_emulate_and_estimate_as_separate_processes_match_the_in_process_run(see
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="the bus_off fault takes vcan0 down and up: root only")
-def test_a_bus_off_under_the_service_is_reopened_and_said_once(seed, tmp_path, live):
+def test_a_bus_off_under_the_service_is_reopened_and_said_once(study_run_90s, tmp_path, live):
     """The emulator's bus_off fault takes vcan0 down for 3 s (what the nodes see of a
     controller gone bus-off that restarts): the service says so once, reopens the bus with
     back-off when it is back, says that once, and goes on estimating from the frames after,
@@ -131,17 +125,13 @@ def test_a_bus_off_under_the_service_is_reopened_and_said_once(seed, tmp_path, l
     assert stats["lost"], stats  # the frames not sent meanwhile, counted as lost by SEQ
 
     truth = read_truth(tmp_path / "cap.log.truth.csv")
-    clean = run_in_process(
-        with_overrides(seed, simulation={"duration_s": duration}),
-        load_filter(),  # the study's, as the service is given (livebus)
-        tmp_path / "clean",
-        rerun_target=None,
-    )
+    clean, clean_folder = study_run_90s
+    assert duration == STUDY_RUN_S
     assert clean.node_stats["lost"] == {}
     result = compare(
         "bus_off, 3 s (vcan0, cold start)",
         (rows_of(tmp_path / "est"), truth, stats["estimator"]),
-        (rows_of(tmp_path / "clean"), truth, {}),
+        (rows_of(clean_folder), truth, {}),
         start_s,
         end_s,
         duration,
