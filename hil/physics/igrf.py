@@ -38,11 +38,13 @@ __all__ = [
     "ShcModel",
     "decimal_year_utc",
     "field_ecef_nt",
+    "field_ecef_nt_into",
     "field_ecef_nt_many",
     "field_rtp_nt",
     "gauss_coefficients_nt",
     "igrf14",
     "igrf14_shc_path",
+    "new_field_work",
     "read_shc",
     "schmidt_legendre_into",
 ]
@@ -164,12 +166,37 @@ def decimal_year_utc(when: datetime) -> float:
 # --- synthesis --------------------------------------------------------------------------
 
 
+def _recursion_constants(n_max: int) -> np.ndarray:
+    """The square roots of the Legendre recursion, (5, N+1, N+1), computed once so that the
+    compiled recursion is multiply-adds only (the ~300 square roots per degree-13
+    evaluation would otherwise cost half its time):
+
+    [0, n, m] (2n−1)/sqrt(n²−m²), [1, n, m] sqrt((n−1)²−m²)/sqrt(n²−m²) (n > m);
+    [2, n, m] sqrt(n²−m²); [3, m, 0] sqrt((2m−1)/(2m)) (m ≥ 2); [4, n, 0] sqrt(n(n+1)/2).
+    """
+    c = np.zeros((5, n_max + 1, n_max + 1))
+    for n in range(n_max + 1):
+        for m in range(n):
+            root = np.sqrt(float(n * n - m * m))
+            c[0, n, m] = (2 * n - 1) / root
+            c[1, n, m] = np.sqrt(max((n - 1) ** 2 - m * m, 0.0)) / root
+        for m in range(n + 1):
+            c[2, n, m] = np.sqrt(float(n * n - m * m))
+        if n >= 2:
+            c[3, n, 0] = np.sqrt((2.0 * n - 1.0) / (2.0 * n))
+        c[4, n, 0] = np.sqrt(n * (n + 1) / 2.0)
+    return c
+
+
+_K = _recursion_constants(MAX_DEGREE)  # a global array: numba compiles it in as a constant
+
+
 @inline
 def schmidt_legendre_into(
     cos_t: float, sin_t: float, degree: int, p: np.ndarray, dp: np.ndarray, p_sin: np.ndarray
 ) -> None:
     """Schmidt semi-normalised P_n^m(cos θ), dP_n^m/dθ and P_n^m / sin θ into (N+1, N+1)
-    arrays indexed ``[n, m]``, n ≤ ``degree`` (entries with m > n left untouched).
+    arrays indexed ``[n, m]``, n ≤ ``degree`` ≤ 13 (entries with m > n left untouched).
 
     P_n^m carries sin^m θ, so for m ≥ 1 the recursion runs on S_n^m = P_n^m / sin θ, which
     is a polynomial in cos θ and sin θ, finite at the poles. S obeys the same three-term
@@ -182,6 +209,7 @@ def schmidt_legendre_into(
     sin θ dP_n^m/dθ = n cos θ P_n^m − sqrt(n²−m²) P_{n−1}^m (the Schmidt form of the
     Ferrers identity), divided through by sin θ for m ≥ 1, and dP_n^0/dθ = −sqrt(n(n+1)/2)
     P_n^1 (the m = 0 functions differ from the others by √2 in Schmidt's normalisation).
+    The square roots are :func:`_recursion_constants`'.
     """
     # m = 0: P_n^0, the zonal (Legendre) polynomials, semi-normalised to themselves.
     p[0, 0] = 1.0
@@ -190,32 +218,38 @@ def schmidt_legendre_into(
     if degree >= 1:
         p[1, 0] = cos_t
     for n in range(2, degree + 1):
-        p[n, 0] = ((2 * n - 1) * cos_t * p[n - 1, 0] - (n - 1) * p[n - 2, 0]) / n
+        p[n, 0] = _K[0, n, 0] * cos_t * p[n - 1, 0] - _K[1, n, 0] * p[n - 2, 0]
     # m ≥ 1: S_n^m = P_n^m / sin θ, from the sectoral S_m^m up in n.
     s_mm = 1.0
     for m in range(1, degree + 1):
         if m >= 2:
-            s_mm *= np.sqrt((2.0 * m - 1.0) / (2.0 * m)) * sin_t
+            s_mm *= _K[3, m, 0] * sin_t
         p_sin[m, m] = s_mm
-        s_prev2 = 0.0  # S_{m−1}^m, which is zero
+        p[m, m] = sin_t * s_mm
+        dp[m, m] = m * cos_t * s_mm  # the S_{m−1}^m term is zero
+        s_prev2 = 0.0  # S_{m−1}^m
         s_prev = s_mm
         for n in range(m + 1, degree + 1):
-            s_n = ((2 * n - 1) * cos_t * s_prev - np.sqrt((n - 1.0) ** 2 - m * m) * s_prev2) / np.sqrt(
-                float(n * n - m * m)
-            )
+            s_n = _K[0, n, m] * cos_t * s_prev - _K[1, n, m] * s_prev2
             p_sin[n, m] = s_n
+            p[n, m] = sin_t * s_n
+            dp[n, m] = n * cos_t * s_n - _K[2, n, m] * s_prev
             s_prev2, s_prev = s_prev, s_n
-        for n in range(m, degree + 1):
-            p[n, m] = sin_t * p_sin[n, m]
-            below = p_sin[n - 1, m] if n > m else 0.0
-            dp[n, m] = n * cos_t * p_sin[n, m] - np.sqrt(float(n * n - m * m)) * below
     for n in range(1, degree + 1):
-        dp[n, 0] = -np.sqrt(n * (n + 1) / 2.0) * p[n, 1]
+        dp[n, 0] = -_K[4, n, 0] * p[n, 1]
+
+
+@jit
+def new_field_work(degree: int) -> np.ndarray:
+    """The synthesis' work arrays for up to ``degree`` (≤ 13), (4, N+1, N+1): P_n^m, dP_n^m/dθ,
+    P_n^m / sin θ, and cos mφ, sin mφ in rows 0 and 1 of the last. Made once and reused, so
+    that a compiled loop allocates nothing per evaluation (an allocation of these small
+    arrays costs more than half a degree-13 evaluation)."""
+    return np.empty((4, degree + 1, degree + 1))
 
 
 @inline
-def _field_rtp_into(
-    out: np.ndarray,
+def _field_rtp(
     r_m: float,
     cos_t: float,
     sin_t: float,
@@ -224,30 +258,27 @@ def _field_rtp_into(
     g: np.ndarray,
     h: np.ndarray,
     degree: int,
-    p: np.ndarray,
-    dp: np.ndarray,
-    p_sin: np.ndarray,
-) -> None:
-    """(B_r, B_θ, B_φ) in nT into ``out``, from the position's radius and the cosines and
-    sines of its colatitude and longitude; p, dp, p_sin are (N+1, N+1) work arrays.
+    work: np.ndarray,
+) -> tuple[float, float, float]:
+    """(B_r, B_θ, B_φ) in nT from the position's radius and the cosines and sines of its
+    colatitude and longitude; ``work`` from :func:`new_field_work`.
 
         B_r = Σ (n+1) (a/r)^(n+2) Σ_m (g cos mφ + h sin mφ) P_n^m
         B_θ = −Σ (a/r)^(n+2) Σ_m (g cos mφ + h sin mφ) dP_n^m/dθ
         B_φ = Σ (a/r)^(n+2) Σ_m m (g sin mφ − h cos mφ) P_n^m / sin θ
     """
+    p, dp, p_sin, cos_m, sin_m = work[0], work[1], work[2], work[3, 0], work[3, 1]
     schmidt_legendre_into(cos_t, sin_t, degree, p, dp, p_sin)
-    ratio = R_GEOMAG_REF_M / r_m
-    b_r = 0.0
-    b_t = 0.0
-    b_p = 0.0
     # cos mφ, sin mφ by rotating (cos φ, sin φ) m times: one sin/cos pair for all orders.
-    cos_m = np.empty(degree + 1)
-    sin_m = np.empty(degree + 1)
     cos_m[0], sin_m[0] = 1.0, 0.0
     for m in range(1, degree + 1):
         cos_m[m] = cos_m[m - 1] * cos_p - sin_m[m - 1] * sin_p
         sin_m[m] = sin_m[m - 1] * cos_p + cos_m[m - 1] * sin_p
+    ratio = R_GEOMAG_REF_M / r_m
     power = ratio * ratio  # (a/r)^(n+2), from n = 0
+    b_r = 0.0
+    b_t = 0.0
+    b_p = 0.0
     for n in range(1, degree + 1):
         power *= ratio
         sum_r = 0.0
@@ -262,7 +293,7 @@ def _field_rtp_into(
         b_r += (n + 1) * power * sum_r
         b_t -= power * sum_t
         b_p += power * sum_p
-    out[0], out[1], out[2] = b_r, b_t, b_p
+    return b_r, b_t, b_p
 
 
 @jit
@@ -271,35 +302,30 @@ def field_rtp_nt(
 ) -> np.ndarray:
     """(B_r, B_θ, B_φ) in nT (radial out, south, east) at geocentric radius ``r_m``,
     colatitude and east longitude, from coefficients indexed ``[n, m]`` up to ``degree``."""
-    k = degree + 1
-    p, dp, p_sin = np.empty((k, k)), np.empty((k, k)), np.empty((k, k))
-    out = np.empty(3)
+    work = new_field_work(degree)
     cos_t, sin_t = np.cos(colat_rad), np.sin(colat_rad)
     cos_p, sin_p = np.cos(lon_rad), np.sin(lon_rad)
-    _field_rtp_into(out, r_m, cos_t, sin_t, cos_p, sin_p, g_nt, h_nt, degree, p, dp, p_sin)
-    return out
+    b_r, b_t, b_p = _field_rtp(r_m, cos_t, sin_t, cos_p, sin_p, g_nt, h_nt, degree, work)
+    return np.array([b_r, b_t, b_p])
 
 
 @inline
-def _field_ecef_into(
-    out: np.ndarray,
-    x: float,
-    y: float,
-    z: float,
-    g: np.ndarray,
-    h: np.ndarray,
+def field_ecef_nt_into(
+    out_nt: np.ndarray,
+    r_ecef_m: np.ndarray,
+    g_nt: np.ndarray,
+    h_nt: np.ndarray,
     degree: int,
-    p: np.ndarray,
-    dp: np.ndarray,
-    p_sin: np.ndarray,
-    rtp: np.ndarray,
+    work: np.ndarray,
 ) -> None:
-    """B in ECEF (nT) at (x, y, z) m into ``out``.
+    """B in ECEF (nT) at ``r_ecef_m`` (3,) m into ``out_nt`` (3,); ``work`` from
+    :func:`new_field_work` (for at least ``degree``). For compiled loops: allocates nothing.
 
     θ and φ come as cosines and sines straight from the coordinates (no angle and back).
     On the axis φ is undefined; φ = 0 is taken there, and since the synthesis and the
     local basis then use the same φ, the Cartesian field is the limit from any meridian.
     """
+    x, y, z = r_ecef_m[0], r_ecef_m[1], r_ecef_m[2]
     rho2 = x * x + y * y
     r = np.sqrt(rho2 + z * z)
     rho = np.sqrt(rho2)
@@ -308,24 +334,21 @@ def _field_ecef_into(
         cos_p, sin_p = x / rho, y / rho
     else:
         cos_p, sin_p = 1.0, 0.0
-    _field_rtp_into(rtp, r, cos_t, sin_t, cos_p, sin_p, g, h, degree, p, dp, p_sin)
-    b_r, b_t, b_p = rtp[0], rtp[1], rtp[2]
+    b_r, b_t, b_p = _field_rtp(r, cos_t, sin_t, cos_p, sin_p, g_nt, h_nt, degree, work)
     # r̂ = (sθ cφ, sθ sφ, cθ), θ̂ = (cθ cφ, cθ sφ, −sθ), φ̂ = (−sφ, cφ, 0)
     horizontal = b_r * sin_t + b_t * cos_t  # the part in the equatorial plane, along (cφ, sφ)
-    out[0] = horizontal * cos_p - b_p * sin_p
-    out[1] = horizontal * sin_p + b_p * cos_p
-    out[2] = b_r * cos_t - b_t * sin_t
+    out_nt[0] = horizontal * cos_p - b_p * sin_p
+    out_nt[1] = horizontal * sin_p + b_p * cos_p
+    out_nt[2] = b_r * cos_t - b_t * sin_t
 
 
 @jit
 def field_ecef_nt(r_ecef_m: np.ndarray, g_nt: np.ndarray, h_nt: np.ndarray, degree: int) -> np.ndarray:
     """The main field B (nT) in ECEF at ``r_ecef_m`` (3,) m, ECEF, from Gauss coefficients
-    (nT, indexed ``[n, m]``, e.g. :func:`gauss_coefficients_nt`) up to ``degree``."""
-    k = degree + 1
-    p, dp, p_sin = np.empty((k, k)), np.empty((k, k)), np.empty((k, k))
-    rtp = np.empty(3)
+    (nT, indexed ``[n, m]``, e.g. :func:`gauss_coefficients_nt`) up to ``degree``. In a
+    compiled loop, :func:`field_ecef_nt_into` avoids this one's allocations."""
     out = np.empty(3)
-    _field_ecef_into(out, r_ecef_m[0], r_ecef_m[1], r_ecef_m[2], g_nt, h_nt, degree, p, dp, p_sin, rtp)
+    field_ecef_nt_into(out, r_ecef_m, g_nt, h_nt, degree, new_field_work(degree))
     return out
 
 
@@ -333,11 +356,8 @@ def field_ecef_nt(r_ecef_m: np.ndarray, g_nt: np.ndarray, h_nt: np.ndarray, degr
 def field_ecef_nt_many(r_ecef_m: np.ndarray, g_nt: np.ndarray, h_nt: np.ndarray, degree: int) -> np.ndarray:
     """:func:`field_ecef_nt` at each row of ``r_ecef_m`` (k, 3) m: B (k, 3) nT, ECEF. One set
     of coefficients (one date) for all positions; the work arrays are made once."""
-    k = degree + 1
-    p, dp, p_sin = np.empty((k, k)), np.empty((k, k)), np.empty((k, k))
-    rtp = np.empty(3)
+    work = new_field_work(degree)
     out = np.empty((r_ecef_m.shape[0], 3))
     for i in range(r_ecef_m.shape[0]):
-        x, y, z = r_ecef_m[i, 0], r_ecef_m[i, 1], r_ecef_m[i, 2]
-        _field_ecef_into(out[i], x, y, z, g_nt, h_nt, degree, p, dp, p_sin, rtp)
+        field_ecef_nt_into(out[i], r_ecef_m[i], g_nt, h_nt, degree, work)
     return out

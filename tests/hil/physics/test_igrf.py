@@ -14,9 +14,12 @@ from hil.physics.igrf import (
     MAX_DEGREE,
     decimal_year_utc,
     field_ecef_nt,
+    field_ecef_nt_into,
     field_ecef_nt_many,
+    field_rtp_nt,
     gauss_coefficients_nt,
     igrf14,
+    new_field_work,
     read_shc,
     schmidt_legendre_into,
 )
@@ -76,13 +79,22 @@ def test_the_field_matches_ppigrf_to_a_nanotesla_at_1000_positions_over_2020_to_
         assert np.abs(same_weights - expected).max() <= 1e-6, when
 
 
-def test_one_position_and_many_give_the_same_field():
+def test_one_position_many_positions_into_a_workspace_and_spherical_agree():
     rng = np.random.default_rng(1)
-    r = _ecef(*_random_positions(rng, 20))
-    g, h = gauss_coefficients_nt(2026.3)
-    many = field_ecef_nt_many(r, g, h, MAX_DEGREE)
-    for i in range(r.shape[0]):
-        np.testing.assert_array_equal(field_ecef_nt(r[i], g, h, MAX_DEGREE), many[i])
+    r_m, colat, lon = _random_positions(rng, 20)
+    r = _ecef(r_m, colat, lon)
+    work = new_field_work(MAX_DEGREE)  # one workspace for every degree up to 13
+    for degree in (13, 7, 1):
+        g, h = gauss_coefficients_nt(2026.3, degree)
+        many = field_ecef_nt_many(r, g, h, degree)
+        out = np.full(3, np.nan)
+        for i in range(r.shape[0]):
+            np.testing.assert_array_equal(field_ecef_nt(r[i], g, h, degree), many[i])
+            field_ecef_nt_into(out, r[i], g, h, degree, work)
+            np.testing.assert_array_equal(out, many[i])
+            b_r, b_t, b_p = field_rtp_nt(r_m[i], colat[i], lon[i], g, h, degree)
+            expected = _rtp_to_ecef(np.array(b_r), np.array(b_t), np.array(b_p), colat[i], lon[i])
+            np.testing.assert_allclose(many[i], expected, rtol=1e-12, atol=1e-8)
 
 
 def test_degree_one_is_the_tilted_dipole_of_geomag():
