@@ -6,7 +6,10 @@ holds the Schmidt semi-normalised Gauss coefficients g_n^m, h_n^m (nT) of every 
 model from 1900 to 2025, and a 2030 column that is the 2025 model plus five years of its
 predicted secular variation (SV). Between two epochs the coefficients are linear in the
 decimal year; past the last epoch they go on with the last interval's slope, which is
-the 2025 model's SV (the standard IGRF rule, and the line ppigrf interpolates on).
+the 2025 model's SV (the standard IGRF rule; IGRF-14 is meant for dates up to 2030).
+ppigrf differs in two ways: it interpolates linearly in seconds between the epochs'
+datetimes (≤ 0.002 yr from the decimal-year line, a few tenths of a nT at most), and it
+holds the 2030 model after 2030 (with a printed warning) instead of extrapolating.
 
 The field is the gradient of the internal potential, in geocentric spherical
 coordinates (r, colatitude θ, east longitude φ) of the Earth-fixed frame (ECEF) and the
@@ -169,7 +172,7 @@ def decimal_year_utc(when: datetime) -> float:
 def _recursion_constants(n_max: int) -> np.ndarray:
     """The square roots of the Legendre recursion, (5, N+1, N+1), computed once so that the
     compiled recursion is multiply-adds only (the ~300 square roots per degree-13
-    evaluation would otherwise cost half its time):
+    evaluation would otherwise cost two thirds of its time):
 
     [0, n, m] (2n−1)/sqrt(n²−m²), [1, n, m] sqrt((n−1)²−m²)/sqrt(n²−m²) (n > m);
     [2, n, m] sqrt(n²−m²); [3, m, 0] sqrt((2m−1)/(2m)) (m ≥ 2); [4, n, 0] sqrt(n(n+1)/2).
