@@ -276,6 +276,11 @@ def tune_sequence(
 # ----------------------------------------------------------------------------- output
 
 
+def _not_given(v: object) -> bool:
+    """The values a section's dataclass holds for "not given" (a Kepler element with a TLE)."""
+    return (isinstance(v, float) and math.isnan(v)) or v == ()
+
+
 def _toml_value(v: object) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -311,5 +316,6 @@ def toml_sections(data: dict[str, object]) -> list[str]:
     lines: list[str] = []
     for section, body in data.items():
         if isinstance(body, dict):
-            lines += ["", f"[{section}]"] + [f"{k} = {_toml_value(v)}" for k, v in body.items()]
+            given = {k: v for k, v in body.items() if not _not_given(v)}
+            lines += ["", f"[{section}]"] + [f"{k} = {_toml_value(v)}" for k, v in given.items()]
     return lines

@@ -11,6 +11,7 @@ less the scenario's ``[residuals]``.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,7 @@ from hil.config.scenario import (
     Spacecraft,
     Torques,
     Vec3,
+    check_orbit_and_field,
     load_scenario,
 )
 from hil.config.schema import MAX_MISSION_S, build_dataclass, check_inertia, check_invertible, read_toml, spec
@@ -38,6 +40,9 @@ class Model:
     scenario: str = spec(default="")  # take the sections not given here from this scenario
     circular_orbit: bool = spec(default=False)  # MODEL.md's ω0 and v = sqrt(μ/a) instead of Kepler
     max_step_s: float = spec(lo=1e-3, hi=10.0, default=0.1)
+    # ISO 8601 UTC of OBC_TIME's zero (the flight computer's epoch): the Earth's rotation, the
+    # IGRF's date and the TLE's propagation; by default the scenario's simulation.epoch_utc.
+    epoch_utc: str = spec(default="")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -161,7 +166,8 @@ _FROM_SCENARIO = ("orbit", "field", "torques", "spacecraft", "aero")
 
 def _sections_from_scenario(path: Path) -> dict[str, Any]:
     sc = load_scenario(path)
-    out: dict[str, Any] = {name: dataclasses.asdict(getattr(sc, name)) for name in _FROM_SCENARIO}
+    out: dict[str, Any] = {name: _given(dataclasses.asdict(getattr(sc, name))) for name in _FROM_SCENARIO}
+    out["model"] = {"epoch_utc": sc.simulation.epoch_utc} if sc.simulation.epoch_utc else {}
     g, m = sc.gyro, sc.mag
     out["gyro"] = {
         "misalignment": g.misalignment,
@@ -171,6 +177,14 @@ def _sections_from_scenario(path: Path) -> dict[str, Any]:
     }
     out["mag"] = {"calibration": m.calibration, "offset_ut": m.offset_ut, "noise_ut": m.noise_ut}
     return out
+
+
+def _given(table: dict[str, Any]) -> dict[str, Any]:
+    """A section as a file would give it: without the values that stand for "not given"
+    (NaN numbers, empty arrays of lines)."""
+    return {
+        k: v for k, v in table.items() if not (isinstance(v, float) and math.isnan(v)) and v not in ((), "")
+    }
 
 
 def filter_from_dict(
@@ -199,6 +213,7 @@ def filter_from_dict(
     check_inertia(np.asarray(cfg.spacecraft.inertia_kg_m2), "spacecraft.inertia_kg_m2", source)
     check_invertible(np.asarray(cfg.gyro.misalignment), "gyro.misalignment", source)
     check_invertible(np.asarray(cfg.mag.calibration), "mag.calibration", source)
+    check_orbit_and_field(cfg.orbit, cfg.field, cfg.model.epoch_utc, source, "model.epoch_utc")
     if cfg.service.min_field_ut >= cfg.service.max_field_ut:
         raise ScenarioError(f"{source}: service.min_field_ut must be below service.max_field_ut")
     return dataclasses.replace(cfg, source=source)
@@ -222,7 +237,7 @@ def filter_for_scenario(scenario_path: str | Path, base: FilterConfig | None = N
     """A filter whose model and calibration are a scenario's nominal ones, with ``base``'s tuning."""
     base = base or load_filter()
     data = {
-        "model": {**dataclasses.asdict(base.model), "scenario": str(Path(scenario_path).resolve())},
+        "model": {**_given(dataclasses.asdict(base.model)), "scenario": str(Path(scenario_path).resolve())},
         "noise": dataclasses.asdict(base.noise),
         "estimate": dataclasses.asdict(base.estimate),
         "init": dataclasses.asdict(base.init),

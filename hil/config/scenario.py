@@ -19,7 +19,9 @@ import numpy as np
 from hil.config.faults import Fault
 from hil.config.schema import MAX_MISSION_S, build_dataclass, check_inertia, check_invertible, read_toml, spec
 from hil.errors import ScenarioError
+from hil.physics.epoch import parse_epoch_utc
 from hil.physics.orbit import KeplerElements, orbital_period_s
+from hil.physics.tle import parse_tle
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -35,17 +37,34 @@ class Simulation:
     step_s: float = spec(lo=1e-4, hi=1.0, default=0.05)
     truth_rate_hz: float = spec(lo=0.1, hi=1000.0, default=10.0)
     obc_time_rate_hz: float = spec(lo=0.1, hi=100.0, default=1.0)
+    # ISO 8601 UTC: mission time 0 and OBC_TIME's zero (ICD.md); the Earth's rotation (GMST),
+    # the IGRF's date and a TLE's propagation come from it. "": none (Kepler, dipole only).
+    epoch_utc: str = spec(default="")
+
+
+KEPLER = (
+    "semi_major_axis_km",
+    "eccentricity",
+    "inclination_deg",
+    "raan_deg",
+    "arg_perigee_deg",
+    "true_anomaly_deg",
+)
 
 
 @dataclass(frozen=True, kw_only=True)
 class Orbit:
-    semi_major_axis_km: float = spec(lo=6478.0, hi=100000.0)
-    eccentricity: float = spec(lo=0.0, hi=0.9)
-    inclination_deg: float = spec(lo=0.0, hi=180.0)
-    raan_deg: float = spec(lo=-360.0, hi=360.0)
-    arg_perigee_deg: float = spec(lo=-360.0, hi=360.0)
-    true_anomaly_deg: float = spec(lo=-360.0, hi=360.0)
+    """Kepler elements at the epoch (the study's), or a TLE propagated by SGP4: one or the
+    other. An element not given is NaN."""
+
+    semi_major_axis_km: float = spec(lo=6478.0, hi=100000.0, default=math.nan)
+    eccentricity: float = spec(lo=0.0, hi=0.9, default=math.nan)
+    inclination_deg: float = spec(lo=0.0, hi=180.0, default=math.nan)
+    raan_deg: float = spec(lo=-360.0, hi=360.0, default=math.nan)
+    arg_perigee_deg: float = spec(lo=-360.0, hi=360.0, default=math.nan)
+    true_anomaly_deg: float = spec(lo=-360.0, hi=360.0, default=math.nan)
     j2: bool = spec(default=False)
+    tle: tuple[str, ...] = spec(default=(), lines=2)  # the two lines of a TLE, or none
 
     def elements(self) -> KeplerElements:
         return KeplerElements(
@@ -59,16 +78,64 @@ class Orbit:
 
     @property
     def period_s(self) -> float:
+        """The Kepler period, or a TLE's from its mean motion."""
+        if self.tle:
+            return 2.0 * math.pi / (parse_tle(*self.tle).no_kozai / 60.0)  # rad/min
         return orbital_period_s(self.semi_major_axis_km * 1e3)
 
 
 @dataclass(frozen=True, kw_only=True)
 class Field:
-    model: str = spec(choices=("axial", "tilted"), default="axial")
+    """The study's axial dipole, a tilted dipole (g10, g11, h11) turning with the Earth, or the
+    IGRF-14 to ``degree`` (13: the whole model) at the epoch plus mission time."""
+
+    model: str = spec(choices=("axial", "tilted", "igrf"), default="axial")
     g10_nt: float = spec(lo=-1e5, hi=1e5, default=-29404.8)
     g11_nt: float = spec(lo=-1e5, hi=1e5, default=-1450.9)
     h11_nt: float = spec(lo=-1e5, hi=1e5, default=4652.5)
-    gmst0_deg: float = spec(lo=-360.0, hi=360.0, default=0.0)
+    degree: int = spec(lo=1, hi=13, default=13)
+    # The Earth's rotation angle at mission time 0 with no epoch; with one, GMST (IAU-82).
+    gmst0_deg: float = spec(lo=-360.0, hi=360.0, default=math.nan)
+
+
+def check_orbit_and_field(orbit: Orbit, fld: Field, epoch_utc: str, source: str, epoch_path: str) -> None:
+    """The checks that span the orbit, the field and the epoch (``epoch_path``: where the
+    epoch is given, for the message)."""
+    given = [name for name in KEPLER if not math.isnan(getattr(orbit, name))]
+    if orbit.tle:
+        if given:
+            raise ScenarioError(
+                f"{source}: orbit.{given[0]}: give orbit.tle or the Kepler elements, not both"
+            )
+        try:
+            parse_tle(*orbit.tle)
+        except ValueError as exc:
+            raise ScenarioError(f"{source}: orbit.tle: {exc}") from None
+    else:
+        missing = [name for name in KEPLER if name not in given]
+        if missing:
+            raise ScenarioError(
+                f"{source}: orbit.{missing[0]}: missing (a Kepler element, or give orbit.tle)"
+            )
+        perigee_km = orbit.semi_major_axis_km * (1 - orbit.eccentricity)
+        if perigee_km < 6478.0:
+            raise ScenarioError(
+                f"{source}: orbit.eccentricity: perigee at {perigee_km - 6378.137:.0f} km altitude "
+                "is below 100 km"
+            )
+    if epoch_utc:
+        try:
+            parse_epoch_utc(epoch_utc)
+        except ValueError as exc:
+            raise ScenarioError(f"{source}: {epoch_path}: {exc}") from None
+        if not math.isnan(fld.gmst0_deg):
+            raise ScenarioError(
+                f"{source}: field.gmst0_deg: not with {epoch_path} (the Earth's angle is GMST then)"
+            )
+    else:
+        for needs, what in ((orbit.tle, "orbit.tle"), (fld.model == "igrf", 'field.model = "igrf"')):
+            if needs:
+                raise ScenarioError(f"{source}: {what} needs {epoch_path} (an ISO 8601 UTC time)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -207,12 +274,7 @@ def _validate_physics(sc: Scenario, source: str) -> None:
             f"{source}: thermal.period_s: expected 0 (one orbital period) or a period of at least 1 s, "
             f"got {sc.thermal.period_s:g}"
         )
-    perigee_km = sc.orbit.semi_major_axis_km * (1 - sc.orbit.eccentricity)
-    if perigee_km < 6478.0:
-        raise ScenarioError(
-            f"{source}: orbit.eccentricity: perigee at {perigee_km - 6378.137:.0f} km altitude "
-            "is below 100 km"
-        )
+    check_orbit_and_field(sc.orbit, sc.field, sc.simulation.epoch_utc, source, "simulation.epoch_utc")
 
 
 def _faults(items: Any, source: str) -> tuple[Any, ...]:

@@ -24,6 +24,7 @@ MAX_MISSION_S = (2**48 - 1) * 1e-6
 # The smallest principal moment of inertia: 10 g at 1 cm (a CubeSat's is ~0.007). Far below it
 # the torques' rate changes outrun the RK4 step: moments of 1e-300 made a NaN truth.
 MIN_MOMENT_KG_M2 = 1e-6
+MAX_LINE_CHARS = 200  # a string of an array of lines (a TLE's line is 69)
 MAX_ROWS = 16  # rows of an array of (-1, 3) rows: a polynomial's coefficients, far beyond any fit
 
 
@@ -35,10 +36,12 @@ def spec(
     choices: tuple[str, ...] | None = None,
     default: Any = dataclasses.MISSING,
     lo_open: bool = False,
+    lines: int | None = None,
 ) -> Any:
     """A dataclass field that records what values it accepts, for the loader to check
-    (``lo`` and ``hi`` bound each element of an array too)."""
-    meta = {"lo": lo, "hi": hi, "shape": shape, "choices": choices, "lo_open": lo_open}
+    (``lo`` and ``hi`` bound each element of an array too; ``lines``: an array of that many
+    strings, such as a TLE's two lines)."""
+    meta = {"lo": lo, "hi": hi, "shape": shape, "choices": choices, "lo_open": lo_open, "lines": lines}
     return field(default=default, metadata=meta)
 
 
@@ -139,6 +142,17 @@ def build_dataclass(cls: type, table: Any, where: str, source: str) -> Any:
             kwargs[name] = build_dataclass(typ, value, path, source)
             continue
         meta = dict(f.metadata)
+        if meta.get("lines"):
+            if not (
+                isinstance(value, list | tuple)
+                and len(value) == meta["lines"]
+                and all(isinstance(line, str) and len(line) <= MAX_LINE_CHARS for line in value)
+            ):
+                raise ScenarioError(
+                    f"{source}: {path}: expected an array of {meta['lines']} strings, got {shown(value)}"
+                )
+            kwargs[name] = tuple(value)
+            continue
         if meta.get("shape"):
             checked = _check_array(value, meta)
             if checked is None:

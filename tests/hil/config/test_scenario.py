@@ -63,7 +63,7 @@ def _seed_with(tmp_path, old, new):
         ("eccentricity = 0.004", 'eccentricity = "small"', "orbit.eccentricity", "a number in [0, 0.9]"),
         ("offset_ut = [3.2, -1.8, 2.5]", "offset_ut = [3.2, -1.8]", "mag.offset_ut", "shape 3"),
         ("seed = 1", "seed = 1.5", "simulation.seed", "an integer"),
-        ('model = "axial"', 'model = "igrf"', "field.model", "one of 'axial', 'tilted'"),
+        ('model = "axial"', 'model = "wmm"', "field.model", "one of 'axial', 'tilted', 'igrf'"),
         ("j2 = false", "j2 = 0", "orbit.j2", "true or false"),
         ("noise_ut = 0.88", "noise_ut = 0.88\nnoise_uT = 1", "mag.noise_uT", "unknown field"),
         ("[0.0, 0.0, 0.0067]]", "[0.0, 0.0, 0.5]]", "spacecraft.inertia_kg_m2", "triangle inequality"),
