@@ -417,7 +417,7 @@ def ekf_step_into(
     dt = t_to_s - t_from_s
     meas = vecs[VEC_MEAS]
     env, hx, nu = vecs[VEC_ENV_MID], meas[MEAS.hx : MEAS.hx + 3], meas[MEAS.nu : MEAS.nu + 3]
-    environment_into(t_from_s + 0.5 * dt, m.orbit, m.pf2eci, m.aero, m.field, env)
+    environment_into(t_from_s + 0.5 * dt, m.orbit, m.pf2eci, m.aero, m.field, m.orbit_table, m.igrf, env)
     c_ref = mats[8][0:3, 0:3]
     dcm_orb2b_into(q_ref, c_ref)
     predict_into(
@@ -427,7 +427,7 @@ def ekf_step_into(
     if is_mag:
         env_end = vecs[VEC_ENV_END]
         if dt > 0.0:
-            environment_into(t_to_s, m.orbit, m.pf2eci, m.aero, m.field, env_end)
+            environment_into(t_to_s, m.orbit, m.pf2eci, m.aero, m.field, m.orbit_table, m.igrf, env_end)
         else:
             env_end[:] = env
         b_orb_ut = env_end[ENV.b_orb_ut : ENV.b_orb_ut + 3]

@@ -199,11 +199,27 @@ CLOCK, CLOCK_HEADER = offsets(
 )
 
 # The model's flat parameter arrays (built by estimator.model, read by estimator.kernel).
-ORBIT, _ = offsets("Orbit", a_m=1, e=1, n_rad_s=1, m0_rad=1, mu_m3_s2=1, circular=1, r_earth_m=1)
+ORBIT, _ = offsets(
+    "Orbit",
+    a_m=1,
+    e=1,
+    n_rad_s=1,
+    m0_rad=1,
+    mu_m3_s2=1,
+    circular=1,
+    r_earth_m=1,
+    tabled=1,  # 1: r, v, a from ModelArrays.orbit_table (a TLE by SGP4), not Kepler's elements
+    table_t0_s=1,
+    table_step_s=1,
+)
+ORBIT_TABLE, N_ORBIT_TABLE = offsets("OrbitTable", r_m=3, v_m_s=3, a_m_s2=3)  # a row, in TEME
 AERO, _ = offsets(
     "Aero", cd_area_m2=1, rho0_kg_m3=1, h0_m=1, scale_height_m=1, r_cp_b_m=3, gravity_gradient=1
 )
-FIELD, _ = offsets("Field", b0_t=1, k=3, tilted=1, gmst0_rad=1, r_ref_m=1)
+FIELD, _ = offsets(
+    "Field", b0_t=1, k=3, tilted=1, gmst0_rad=1, r_ref_m=1, igrf=1, degree=1, earth_rate_rad_s=1
+)
+
 
 # The environment at a time (estimator.environment): the orbital frame's rate and the orbit's
 # velocity in ORB, n² = μ/r³, the air density, the field in ORB, and r, v in ECI.
@@ -216,6 +232,8 @@ class ModelArrays(NamedTuple):
     orbit: np.ndarray  # ORBIT
     pf2eci: np.ndarray  # perifocal → ECI, 3×3
     field: np.ndarray  # FIELD
+    orbit_table: np.ndarray  # rows ORBIT_TABLE every ORBIT.table_step_s (0 rows: Kepler)
+    igrf: np.ndarray  # hil.physics.igrf.PLANES (zeros: a dipole)
     max_step_s: float  # RK4 step bound
     inertia: np.ndarray  # kg m², 3×3
     inertia_inv: np.ndarray

@@ -8,9 +8,12 @@ of ~2.46e6 days holds only ~40 µs.
 
 from __future__ import annotations
 
+import math
 from datetime import UTC, date, datetime, timedelta
 
 import numpy as np
+
+from hil.physics.orbit import OMEGA_EARTH_RAD_S
 
 __all__ = [
     "GMST_EXAMPLE",
@@ -118,3 +121,12 @@ def gmst_rate_rad_s(epoch_utc: datetime, t_s: np.ndarray | float = 0.0) -> np.nd
         (_GMST_C1_S - 876600.0 * 3600.0) + (2.0 * _GMST_C2_S + 3.0 * _GMST_C3_S * t_cent) * t_cent
     ) / (DAYS_PER_CENTURY * SECONDS_PER_DAY)
     return d_seconds * (2.0 * np.pi / SECONDS_PER_DAY)
+
+
+def earth_rotation(epoch_utc: str, gmst0_deg: float) -> tuple[float, float]:
+    """The Earth's rotation angle at mission time 0 (rad) and its rate (rad/s): GMST (IAU-82)
+    from an ISO 8601 epoch, or with none ``gmst0_deg`` (NaN: 0) turning at the sidereal rate."""
+    if epoch_utc:
+        when = parse_epoch_utc(epoch_utc)
+        return float(gmst_rad(when)), float(gmst_rate_rad_s(when))
+    return (0.0 if math.isnan(gmst0_deg) else math.radians(gmst0_deg)), OMEGA_EARTH_RAD_S

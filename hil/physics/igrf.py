@@ -27,13 +27,14 @@ from __future__ import annotations
 
 import importlib.util
 from dataclasses import dataclass
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
 from hil.jit import inline, jit
+from hil.offsets import offsets
 from hil.physics.geomag import R_GEOMAG_REF_M
 
 __all__ = [
@@ -363,4 +364,71 @@ def field_ecef_nt_many(r_ecef_m: np.ndarray, g_nt: np.ndarray, h_nt: np.ndarray,
     out = np.empty((r_ecef_m.shape[0], 3))
     for i in range(r_ecef_m.shape[0]):
         field_ecef_nt_into(out[i], r_ecef_m[i], g_nt, h_nt, degree, work)
+    return out
+
+
+# The field over a run, as compiled loops take it: planes (PLANES.size, 14, 14) indexed
+# [n, m], the coefficients at mission time 0 and their rates (nT, nT/s), those at the time
+# of an evaluation, and the synthesis' work arrays, all filled in place (no allocation).
+PLANES, N_PLANES = offsets("IgrfPlanes", g0_nt=1, h0_nt=1, g_rate=1, h_rate=1, g_nt=1, h_nt=1, work=4)
+PLANE_SIZE = MAX_DEGREE + 1
+
+
+def igrf_planes(epoch_utc: datetime, degree: int) -> np.ndarray:
+    """The planes for a run from ``epoch_utc``: the coefficients to ``degree`` at the epoch
+    and their rates per second (the model's piecewise-linear secular variation, over the day
+    after the epoch), zero beyond the degree."""
+    planes = np.zeros((N_PLANES, PLANE_SIZE, PLANE_SIZE))
+    g0, h0 = gauss_coefficients_nt(decimal_year_utc(epoch_utc), degree)
+    g1, h1 = gauss_coefficients_nt(decimal_year_utc(epoch_utc + timedelta(days=1)), degree)
+    d = degree + 1
+    planes[PLANES.g0_nt, :d, :d], planes[PLANES.h0_nt, :d, :d] = g0, h0
+    planes[PLANES.g_rate, :d, :d] = (g1 - g0) / 86400.0
+    planes[PLANES.h_rate, :d, :d] = (h1 - h0) / 86400.0
+    return planes
+
+
+@inline
+def field_eci_t(
+    t_s: float,
+    r_eci_m: np.ndarray,
+    gmst0_rad: float,
+    earth_rate_rad_s: float,
+    degree: int,
+    planes: np.ndarray,
+) -> tuple[float, float, float]:
+    """The IGRF at ``r_eci_m`` (TEME, m) at mission time ``t_s``, in TEME (T): the position
+    turned into the Earth-fixed frame by the Earth's angle θ = θ0 + ω t, the synthesis there
+    with the coefficients moved on by their secular variation, the field turned back."""
+    theta = gmst0_rad + earth_rate_rad_s * t_s
+    c, s = np.cos(theta), np.sin(theta)
+    g, h = planes[PLANES.g_nt], planes[PLANES.h_nt]
+    for n in range(degree + 1):
+        for m in range(n + 1):
+            g[n, m] = planes[PLANES.g0_nt, n, m] + planes[PLANES.g_rate, n, m] * t_s
+            h[n, m] = planes[PLANES.h0_nt, n, m] + planes[PLANES.h_rate, n, m] * t_s
+    r_ecef = np.empty(3)
+    r_ecef[0] = c * r_eci_m[0] + s * r_eci_m[1]
+    r_ecef[1] = -s * r_eci_m[0] + c * r_eci_m[1]
+    r_ecef[2] = r_eci_m[2]
+    b = np.empty(3)
+    field_ecef_nt_into(b, r_ecef, g, h, degree, planes[PLANES.work : PLANES.work + 4])
+    return (c * b[0] - s * b[1]) * 1e-9, (s * b[0] + c * b[1]) * 1e-9, b[2] * 1e-9
+
+
+@jit
+def fields_eci_t(
+    t_s: np.ndarray,
+    r_eci_m: np.ndarray,
+    gmst0_rad: float,
+    earth_rate_rad_s: float,
+    degree: int,
+    planes: np.ndarray,
+) -> np.ndarray:
+    """:func:`field_eci_t` at each time and position (n, 3) m: B (n, 3) T, TEME."""
+    out = np.empty((t_s.shape[0], 3))
+    for i in range(t_s.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2] = field_eci_t(
+            t_s[i], r_eci_m[i], gmst0_rad, earth_rate_rad_s, degree, planes
+        )
     return out
