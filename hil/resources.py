@@ -23,3 +23,5 @@ SEED_SCENARIO = shipped("hil.scenarios", "seed.toml")
 DEFAULT_FILTER = shipped("hil.filters", "seed.toml")  # the study's filter: the demo's
 # The filter for real boards (gyro bias and hard iron estimated): hil estimate's and hil replay's.
 FLIGHT_FILTER = shipped("hil.filters", "flight.toml")
+# A 3U in a sun-synchronous orbit from a TLE, the IGRF-14, boards with calibration residuals.
+LEO_IGRF_SCENARIO = shipped("hil.scenarios", "leo-igrf.toml")

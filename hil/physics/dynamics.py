@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from hil.jit import jit
+from hil.jit import inline, jit
 from hil.offsets import offsets, slices
+from hil.physics.ephemeris import hermite_rv
 from hil.physics.orbit import dcm_eci2orb, gravity_accel_eci, omega_orb_eci_orb
 from hil.physics.quaternion import dcm_orb2b
 
@@ -99,8 +100,11 @@ def truth_derivative(
     r_cp_b_m: np.ndarray,
     atmosphere: np.ndarray,
     gravity_gradient_on: float,
+    orbit_acc_eci: np.ndarray,
 ) -> np.ndarray:
     """dx/dt of the full truth state ``[r_eci, v_eci, q_orb2b, ω_b]`` (13 elements).
+    ``orbit_acc_eci``: the orbit's acceleration when r, v come from an ephemeris (SGP4's,
+    hil.physics.ephemeris); NaN: two-body gravity (and J2) at r.
 
     ``atmosphere = [ρ0 (kg/m³), h0 (m), H (m), R_body (m)]`` for the exponential model;
     ``cd_area_m2 = 0`` switches the aerodynamic torque off, ``gravity_gradient_on = 0`` the
@@ -113,7 +117,7 @@ def truth_derivative(
     v = x[s.v_eci_m_s : s.v_eci_m_s + 3]
     q = x[s.q_orb2b : s.q_orb2b + 4]
     w = x[s.omega_b_rad_s : s.omega_b_rad_s + 3]
-    acc = gravity_accel_eci(r, mu_m3_s2, j2, r_ref_m)
+    acc = gravity_accel_eci(r, mu_m3_s2, j2, r_ref_m) if np.isnan(orbit_acc_eci[0]) else orbit_acc_eci
     a_in2orb = dcm_eci2orb(r, v)
     a_orb2b = dcm_orb2b(q)
     r_norm = np.sqrt(np.sum(r * r))
@@ -131,9 +135,27 @@ def truth_derivative(
     return out
 
 
+@inline
+def _on_ephemeris(y: np.ndarray, t_s: float, ephemeris: tuple) -> np.ndarray:
+    """With an ephemeris (rows in its tables), ``y``'s r, v set from it at ``t_s`` and its
+    acceleration returned; without one, NaN (gravity from r)."""
+    t0_s, step_s, r_tab, v_tab, a_tab = ephemeris
+    if r_tab.shape[0] == 0:
+        return np.full(3, np.nan)
+    r, v, a = hermite_rv(t_s, t0_s, step_s, r_tab, v_tab, a_tab)
+    s = TRUTH_STATE
+    y[s.r_eci_m : s.r_eci_m + 3] = r
+    y[s.v_eci_m_s : s.v_eci_m_s + 3] = v
+    return a
+
+
+NO_EPHEMERIS = (0.0, 1.0, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)))
+
+
 @jit
 def propagate_truth(
     x: np.ndarray,
+    t_s: float,
     duration_s: float,
     max_step_s: float,
     inertia_kg_m2: np.ndarray,
@@ -145,11 +167,16 @@ def propagate_truth(
     r_cp_b_m: np.ndarray,
     atmosphere: np.ndarray,
     gravity_gradient_on: float,
+    ephemeris: tuple,
 ) -> np.ndarray:
-    """Advance the truth state by ``duration_s`` with RK4 steps of at most ``max_step_s``.
+    """Advance the truth state at mission time ``t_s`` by ``duration_s`` with RK4 steps of
+    at most ``max_step_s``.
 
     Equal steps cover the interval exactly, so sample times need not be multiples of
-    the step. The quaternion is renormalised after each step (its sign is kept).
+    the step. The quaternion is renormalised after each step (its sign is kept). With an
+    ``ephemeris`` (t0_s, step_s, r, v, a tables: a TLE's SGP4 orbit) r and v are not
+    integrated but taken from it at each stage's time, and the attitude follows them;
+    :data:`NO_EPHEMERIS`: the orbit is integrated (two-body, J2).
     """
     if duration_s <= 0.0:
         return x.copy()
@@ -167,12 +194,21 @@ def propagate_truth(
         atmosphere,
         gravity_gradient_on,
     )
-    for _ in range(n_steps):
-        k1 = truth_derivative(y, *args)
-        k2 = truth_derivative(y + 0.5 * h * k1, *args)
-        k3 = truth_derivative(y + 0.5 * h * k2, *args)
-        k4 = truth_derivative(y + h * k3, *args)
+    for i in range(n_steps):
+        t = t_s + i * h
+        acc = _on_ephemeris(y, t, ephemeris)
+        k1 = truth_derivative(y, *args, acc)
+        y2 = y + 0.5 * h * k1
+        acc = _on_ephemeris(y2, t + 0.5 * h, ephemeris)
+        k2 = truth_derivative(y2, *args, acc)
+        y3 = y + 0.5 * h * k2
+        _on_ephemeris(y3, t + 0.5 * h, ephemeris)
+        k3 = truth_derivative(y3, *args, acc)
+        y4 = y + h * k3
+        acc = _on_ephemeris(y4, t + h, ephemeris)
+        k4 = truth_derivative(y4, *args, acc)
         y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        _on_ephemeris(y, t + h, ephemeris)
         qs = TRUTH_STATE.q_orb2b
         y[qs : qs + 4] = y[qs : qs + 4] / np.sqrt(np.sum(y[qs : qs + 4] * y[qs : qs + 4]))
     return y

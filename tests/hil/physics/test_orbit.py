@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hil.physics.dynamics import propagate_truth
+from hil.physics.dynamics import NO_EPHEMERIS, propagate_truth
 from hil.physics.orbit import (
     J2_EARTH,
     MU_EARTH_M3_S2,
@@ -63,6 +63,7 @@ def _propagate_orbit(x0, duration_s, step_s, j2):
     inertia = np.diag([0.04, 0.04, 0.007])
     return propagate_truth(
         x0,
+        0.0,
         duration_s,
         step_s,
         inertia,
@@ -74,6 +75,7 @@ def _propagate_orbit(x0, duration_s, step_s, j2):
         np.zeros(3),
         np.array([1e-12, 4e5, 6e4, R_EARTH_M]),
         0.0,
+        NO_EPHEMERIS,
     )
 
 
