@@ -201,10 +201,12 @@ def run_hil(
 FOREIGN = REPO / "tests" / "data" / "foreign"
 
 
-def foreign_filter(name: str, base: Path | None = None) -> FilterConfig:
+def foreign_filter(name: str, base: Path | None = None, field: dict | None = None) -> FilterConfig:
     """The filter for a capture of tests/data/foreign/ (its README's "To build a filter for
-    them"): the orbit, body, boards' rates, noise and calibration from ``NAME.json``, the
-    states, tuning and service of the filter file ``base`` (default filters/flight.toml)."""
+    them"): the orbit (Kepler elements, or the TLE and the epoch), body, boards' rates, noise
+    and calibration from ``NAME.json``, the states, tuning and service of the filter file
+    ``base`` (default filters/flight.toml). ``field``: for a TLE capture, another field model
+    than the full IGRF (e.g. ``{"model": "tilted", ...}``)."""
     import json
 
     from hil.config.filter import filter_from_dict
@@ -215,11 +217,14 @@ def foreign_filter(name: str, base: Path | None = None) -> FilterConfig:
     sc = spec["scenario"]
     base_path = base or FLIGHT_FILTER
     data = read_toml(base_path)
-    data["model"] = {**data.get("model", {}), "circular_orbit": True}
-    data["model"].pop("scenario", None)
     seed = read_toml(SEED_SCENARIO)
-    data.update(
-        orbit={
+    if "tle1" in sc:  # SGP4 and IGRF-14 at the UTC epoch, the exact rate of the r, v frame
+        data["model"] = {**data.get("model", {}), "circular_orbit": False, "epoch_utc": spec["epoch"]}
+        orbit = {"tle": [sc["tle1"], sc["tle2"]], "j2": False}
+        field = {"model": "igrf", "degree": 13, **(field or {})}
+    else:  # Kepler elements, MODEL.md's axial dipole and circular ORB rate
+        data["model"] = {**data.get("model", {}), "circular_orbit": True}
+        orbit = {
             "semi_major_axis_km": sc["a"] / 1e3,
             "eccentricity": sc["e"],
             "inclination_deg": sc["i"],
@@ -227,8 +232,12 @@ def foreign_filter(name: str, base: Path | None = None) -> FilterConfig:
             "arg_perigee_deg": sc["argp"],
             "true_anomaly_deg": sc["nu"],
             "j2": False,
-        },
-        field={"model": "axial", "g10_nt": -31200.0},
+        }
+        field = {"model": "axial", "g10_nt": -31200.0}
+    data["model"].pop("scenario", None)
+    data.update(
+        orbit=orbit,
+        field=field,
         torques={"gravity_gradient": True, "aerodynamic": False},
         spacecraft={"inertia_kg_m2": np.diag(sc["I"]).tolist()},
         aero=seed["aero"],  # unused: no aerodynamic torque

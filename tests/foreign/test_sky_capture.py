@@ -1,0 +1,50 @@
+"""sky-1200.log (tests/data/foreign/, a copy of ../shared/foreign/'s), from an independent
+simulator: the orbit from a TLE by SGP4, the field IGRF-14 to degree 13 in the Earth-fixed frame
+turned by GMST from the UTC epoch (its JSON gives the TLE and the epoch). The filter built from
+them alone (helpers.foreign_filter) must follow it; with the field the IGRF's dipole part, it
+cannot do as well (the README: 1.1° mean, 3.0° max between the two along this orbit)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from helpers import FOREIGN, foreign_filter, foreign_truth
+
+from estimator.metrics import CONVERGED_DEG, errors_against_truth
+from estimator.rows import ROW_FIELDS, read_estimates
+from hil.app.replay import replay_capture
+
+CONVERGED_BY_S = 600.0  # the issue's bound: below 2° within 600 s and to the end
+
+
+def replay_errors(out, cfg):
+    replay_capture(FOREIGN / "sky-1200.log", cfg, out=out, rerun_target=None)
+    columns = read_estimates(out / "estimates.csv")
+    rows = np.column_stack([columns[name] for name in ROW_FIELDS])
+    return errors_against_truth(rows, foreign_truth("sky-1200"))
+
+
+@pytest.fixture(scope="module")
+def igrf(tmp_path_factory):
+    return replay_errors(tmp_path_factory.mktemp("sky-igrf"), foreign_filter("sky-1200"))
+
+
+@pytest.fixture(scope="module")
+def dipole(tmp_path_factory):
+    """The same filter with the IGRF's tilted dipole at the epoch (the capture's JSON gives it)."""
+    g10, g11, h11 = json.loads((FOREIGN / "sky-1200.json").read_text())["dipole_g10_g11_h11_nT"]
+    field = {"model": "tilted", "g10_nt": g10, "g11_nt": g11, "h11_nt": h11}
+    return replay_errors(tmp_path_factory.mktemp("sky-dipole"), foreign_filter("sky-1200", field=field))
+
+
+def test_the_igrf_filter_is_below_2_deg_within_600_s_and_to_the_end(igrf):
+    after = igrf.t_s >= CONVERGED_BY_S
+    assert igrf.t_s[-1] > 1190.0
+    assert igrf.attitude_deg[after].max() < CONVERGED_DEG, igrf.attitude_deg[after].max()
+
+
+def test_the_igrf_filter_is_at_most_half_the_dipole_filter_s_error_after_convergence(igrf, dipole):
+    rms = [float(np.sqrt(np.mean(e.attitude_deg[e.t_s >= CONVERGED_BY_S] ** 2))) for e in (igrf, dipole)]
+    assert rms[0] <= 0.5 and rms[0] <= 0.5 * rms[1], rms
