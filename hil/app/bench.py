@@ -44,7 +44,7 @@ from hil.io.folders import write_output
 from hil.jit import jit
 from hil.physics.quaternion import dcm_orb2b
 from hil.physics.sensors import gyro_drift_rad_s
-from hil.resources import FLIGHT_FILTER, SEED_SCENARIO
+from hil.resources import FLIGHT_FILTER, LEO_IGRF_SCENARIO, SEED_SCENARIO
 from sim_bus.emulator import Emulator, run_on_bus
 
 
@@ -144,6 +144,14 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
         _run_steps(x12, p12, d["q0"], *arrays, model12)
         return n_steps
 
+    # The same on the real sky: a TLE's SGP4 table and the IGRF-14 to degree 13 (leo-igrf.toml).
+    model12_igrf = FilterModel.from_config(load_filter(FLIGHT_FILTER, scenario=LEO_IGRF_SCENARIO)).arrays()
+    _run_steps(x12, p12, d["q0"], *(a[:10] for a in arrays), model12_igrf)
+
+    def compiled12_igrf() -> int:
+        _run_steps(x12, p12, d["q0"], *arrays, model12_igrf)
+        return n_steps
+
     fields = tuple(model)  # as the Estimator passes its bundles: plain tuples type faster
 
     def from_python() -> int:  # the Estimator's call pattern: one kernel call per frame
@@ -192,19 +200,28 @@ def bench_filter(repeat: int = 5, n_steps: int = 20000, n_reference: int = 1000)
             ekf.update(d["z"][i].reshape(3, 1), HJacobian=lambda _x: jac, Hx=lambda _x: hx, R=r)
         return n_reference
 
-    ours, ours12 = timed(compiled, repeat), timed(compiled12, repeat)
+    ours, ours12, ours12_igrf = (
+        timed(compiled, repeat),
+        timed(compiled12, repeat),
+        timed(compiled12_igrf, repeat),
+    )
     python = timed(from_python, repeat)
     ref, floor = timed(filterpy_reference, repeat), timed(filterpy_floor, repeat)
     return {
         "compiled_loop_steps_s": ours,
         "compiled_loop_12_states_steps_s": ours12,
         "ratio_12_to_6_states": ours12["median"] / ours["median"],
+        "compiled_loop_12_states_igrf13_steps_s": ours12_igrf,
+        "ratio_igrf13_to_dipole_12_states": ours12_igrf["median"] / ours12["median"],
         "python_driven_steps_s": python,
         "filterpy_steps_s": ref,
         "filterpy_linear_algebra_only_steps_s": floor,
         "ratio_compiled": ours["median"] / ref["median"],
         "ratio_python_driven": python["median"] / ref["median"],
-        "target": "≥ 50× filterpy and ≥ 300,000 steps/s; 12 states ≥ 200,000 steps/s",
+        "target": (
+            "≥ 50× filterpy and ≥ 300,000 steps/s; 12 states ≥ 200,000 steps/s; "
+            "12 states with a TLE and IGRF-14 degree 13 ≥ 150,000 steps/s"
+        ),
     }
 
 

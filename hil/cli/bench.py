@@ -47,6 +47,9 @@ def format_table(r: dict) -> str:
         f"| {_r(f['compiled_loop_steps_s'])} | {f['ratio_compiled']:.0f}× | ≥ 50× and ≥ 300,000 |",
         f"| filter steps/s, compiled loop, 12 states (flight.toml) | the 6 states above "
         f"| {_r(f['compiled_loop_12_states_steps_s'])} | {f['ratio_12_to_6_states']:.2f}× | ≥ 200,000 |",
+        f"| filter steps/s, compiled loop, 12 states, TLE and IGRF-14 degree 13 (leo-igrf.toml) "
+        f"| the 12 states above | {_r(f['compiled_loop_12_states_igrf13_steps_s'])} "
+        f"| {f['ratio_igrf13_to_dipole_12_states']:.2f}× | ≥ 150,000 |",
         f"| filter steps/s, one kernel call per frame from Python | same | {_r(f['python_driven_steps_s'])} "
         f"| {f['ratio_python_driven']:.0f}× | |",
         f"| (filterpy's own linear algebra, F, H, h(x) given) | | {_r(f['filterpy_linear_algebra_only_steps_s'])} "
