@@ -1,7 +1,7 @@
 # Shortcuts for those who have make; each calls dev.py, which sets up .venv on first use.
 # `make bench` runs the performance suite (a few minutes), `make accuracy` the 10-seed accuracy report,
 # `make fuzz` each fuzz target for FUZZ_SECONDS (default 600) each.
-.PHONY: demo test test-vcan lint bench accuracy tune-validation fuzz
+.PHONY: demo test test-vcan lint bench accuracy tune-validation field-budget fuzz
 FUZZ_SECONDS ?= 600
 demo:
 	python3 dev.py demo
@@ -20,3 +20,5 @@ accuracy:
 
 tune-validation:
 	python3 dev.py python -m hil.cli.tune_validation
+field-budget:
+	python3 dev.py python -m hil.cli.field_budget
