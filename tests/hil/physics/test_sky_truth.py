@@ -5,6 +5,7 @@ r, v) and GMST (IAU-82) turning TEME into the Earth-fixed frame."""
 
 from __future__ import annotations
 
+import dataclasses
 from datetime import timedelta
 
 import numpy as np
@@ -89,3 +90,23 @@ def test_the_truth_s_orbit_is_sgp4_s_and_its_field_ppigrf_s(sky):
         assert np.abs(b_eci[k] - want).max() < 1e-9, (times[k], b_eci[k], want)  # 1 nT (ppigrf: dates)
     # the body field has the ECI field's magnitude (a rotation of it)
     np.testing.assert_allclose(np.linalg.norm(b_body, axis=1), np.linalg.norm(b_eci, axis=1), rtol=1e-12)
+
+
+def test_a_filter_s_own_epoch_maps_mission_time_onto_the_sky(sky):
+    """A flight computer whose OBC_TIME counts from an epoch 1,000 s after the scenario's: at
+    its mission time t the filter's orbit and field are the scenario's at t + 1,000 s."""
+    _, _, epoch = sky
+    own = (epoch + timedelta(seconds=1000.0)).isoformat().replace("+00:00", "Z")
+    base = load_filter(FLIGHT_FILTER, scenario=LEO_IGRF)
+    shifted = FilterModel.from_config(
+        dataclasses.replace(base, model=dataclasses.replace(base.model, epoch_utc=own))
+    )
+    model = FilterModel.from_config(base)
+    # the same instants, interpolated between other nodes of the 30 s tables (cm, cm/s apart)
+    for t in (0.0, 250.0, 4000.0):
+        a, b = shifted.environment(t), model.environment(t + 1000.0)
+        for part, tol in (("r_eci_m", 0.1), ("v_eci_m_s", 0.05), ("b_orb_ut", 1e-4), ("omega_orb", 1e-8)):
+            at = getattr(ENV, part)
+            np.testing.assert_allclose(a[at : at + 3], b[at : at + 3], rtol=0, atol=tol, err_msg=part)
+    # and not the same as without the shift (so the check can fail)
+    assert abs(shifted.field_orb_ut(0.0) - model.field_orb_ut(0.0)).max() > 1.0
