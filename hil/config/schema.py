@@ -138,6 +138,8 @@ def build_dataclass(cls: type, table: Any, where: str, source: str) -> Any:
                 raise ScenarioError(f"{source}: {path}: missing (expected {_describe(f, typ)})")
             continue
         value = table[name]
+        if _stands_for_not_given(value, f.default):  # as a section's own asdict() writes it
+            continue
         if dataclasses.is_dataclass(typ):
             kwargs[name] = build_dataclass(typ, value, path, source)
             continue
@@ -166,6 +168,14 @@ def build_dataclass(cls: type, table: Any, where: str, source: str) -> Any:
                 f"{source}: {path}: expected {_expected(meta, typ)}, got {shown(value)}"
             ) from None
     return cls(**kwargs)
+
+
+def _stands_for_not_given(value: Any, default: Any) -> bool:
+    """A NaN where the field's default is NaN (an element not given), or an empty array where
+    its default is empty (no TLE)."""
+    if isinstance(default, float) and math.isnan(default):
+        return isinstance(value, float) and math.isnan(value)
+    return default == () and isinstance(value, list | tuple) and len(value) == 0
 
 
 def _describe(f: dataclasses.Field[Any], typ: Any) -> str:
