@@ -12,6 +12,7 @@ import numpy as np
 from estimator.algebra import mv3
 from estimator.layout import AERO, ENV, FIELD, N_ENV, ORBIT, ORBIT_TABLE
 from hil.jit import inline, jit
+from hil.physics.ephemeris import hermite_into
 from hil.physics.geomag import dipole_field, tilted_dipole_eci
 from hil.physics.igrf import field_eci_t
 from hil.physics.orbit import dcm_eci2orb
@@ -40,31 +41,25 @@ def _kepler_rv_into(t_s: float, orbit: np.ndarray, pf2eci: np.ndarray, out: np.n
 
 @inline
 def _tabled_rv_into(t_s: float, orbit: np.ndarray, table: np.ndarray, out: np.ndarray) -> float:
-    """r, v (TEME) at ``t_s`` into ``out`` from the SGP4 table (cubic Hermite on r with v as its
-    slope, a linear), and the ORB frame's out-of-plane rate r (a·ŷ)/|h| (NaN outside the table)."""
-    rows = table.shape[0]
-    x = (t_s - orbit[ORBIT.table_t0_s]) / orbit[ORBIT.table_step_s]
-    if not (x >= 0.0 and x <= rows - 1.0):
-        for i in range(3):
-            out[ENV.r_eci_m + i] = np.nan
-            out[ENV.v_eci_m_s + i] = np.nan
-        return np.nan
-    k = min(int(x), rows - 2)
-    s = x - k
-    s2 = s * s
-    s3 = s2 * s
-    h = orbit[ORBIT.table_step_s]
-    p00, p10, p01, p11 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
-    d00, d10, d01, d11 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, -6 * s2 + 6 * s, 3 * s2 - 2 * s
+    """r, v (TEME) at ``t_s`` into ``out`` from the SGP4 table, and the ORB frame's out-of-plane
+    rate r (a·ŷ)/|h| (NaN outside the table)."""
     acc = np.empty(3)
-    for i in range(3):
-        r0, r1 = table[k, ORBIT_TABLE.r_m + i], table[k + 1, ORBIT_TABLE.r_m + i]
-        hv0, hv1 = h * table[k, ORBIT_TABLE.v_m_s + i], h * table[k + 1, ORBIT_TABLE.v_m_s + i]
-        out[ENV.r_eci_m + i] = p00 * r0 + p10 * hv0 + p01 * r1 + p11 * hv1
-        out[ENV.v_eci_m_s + i] = (d00 * r0 + d10 * hv0 + d01 * r1 + d11 * hv1) / h
-        acc[i] = (1.0 - s) * table[k, ORBIT_TABLE.a_m_s2 + i] + s * table[k + 1, ORBIT_TABLE.a_m_s2 + i]
     r = out[ENV.r_eci_m : ENV.r_eci_m + 3]
     v = out[ENV.v_eci_m_s : ENV.v_eci_m_s + 3]
+    t = ORBIT_TABLE
+    inside = hermite_into(
+        t_s,
+        orbit[ORBIT.table_t0_s],
+        orbit[ORBIT.table_step_s],
+        table[:, t.r_m : t.r_m + 3],
+        table[:, t.v_m_s : t.v_m_s + 3],
+        table[:, t.a_m_s2 : t.a_m_s2 + 3],
+        r,
+        v,
+        acc,
+    )
+    if not inside:
+        return np.nan
     h0, h1, h2 = r[1] * v[2] - r[2] * v[1], r[2] * v[0] - r[0] * v[2], r[0] * v[1] - r[1] * v[0]
     hn2 = h0 * h0 + h1 * h1 + h2 * h2
     rn = np.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])

@@ -11,7 +11,7 @@ import numpy as np
 
 from hil.jit import inline, jit
 from hil.offsets import offsets, slices
-from hil.physics.ephemeris import hermite_rv
+from hil.physics.ephemeris import hermite_into
 from hil.physics.orbit import dcm_eci2orb, gravity_accel_eci, omega_orb_eci_orb
 from hil.physics.quaternion import dcm_orb2b
 
@@ -142,10 +142,19 @@ def _on_ephemeris(y: np.ndarray, t_s: float, ephemeris: tuple) -> np.ndarray:
     t0_s, step_s, r_tab, v_tab, a_tab = ephemeris
     if r_tab.shape[0] == 0:
         return np.full(3, np.nan)
-    r, v, a = hermite_rv(t_s, t0_s, step_s, r_tab, v_tab, a_tab)
     s = TRUTH_STATE
-    y[s.r_eci_m : s.r_eci_m + 3] = r
-    y[s.v_eci_m_s : s.v_eci_m_s + 3] = v
+    a = np.empty(3)
+    hermite_into(
+        t_s,
+        t0_s,
+        step_s,
+        r_tab,
+        v_tab,
+        a_tab,
+        y[s.r_eci_m : s.r_eci_m + 3],
+        y[s.v_eci_m_s : s.v_eci_m_s + 3],
+        a,
+    )
     return a
 
 

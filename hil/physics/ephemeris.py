@@ -33,10 +33,10 @@ from datetime import datetime
 import numpy as np
 from sgp4.api import Satrec
 
-from hil.jit import jit
+from hil.jit import inline, jit
 from hil.physics.tle import propagate_teme
 
-__all__ = ["DEFAULT_STEP_S", "OrbitTable", "hermite_rv", "orbit_table"]
+__all__ = ["DEFAULT_STEP_S", "OrbitTable", "hermite_into", "hermite_rv", "orbit_table"]
 
 DEFAULT_STEP_S = 30.0
 _DIFF_S = 0.5  # half-interval of the central difference for a = dv/dt
@@ -80,29 +80,32 @@ def orbit_table(
     return OrbitTable(float(t_start_s), float(step_s), *(np.ascontiguousarray(x) for x in (r, v, a)))
 
 
-@jit
-def hermite_rv(
-    t_s: float, t0_s: float, step_s: float, r_tab: np.ndarray, v_tab: np.ndarray, a_tab: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+@inline
+def hermite_into(
+    t_s: float,
+    t0_s: float,
+    step_s: float,
+    r_tab: np.ndarray,
+    v_tab: np.ndarray,
+    a_tab: np.ndarray,
+    r: np.ndarray,
+    v: np.ndarray,
+    a: np.ndarray,
+) -> bool:
     """r (m), v (m/s) at ``t_s`` from the cubic Hermite interpolant of the table, and a (m/s²)
-    interpolated linearly.
+    interpolated linearly, into ``r``, ``v``, ``a`` (3,) each: whether ``t_s`` is inside the
+    table (outside, all NaN: the hot path does not raise; the filter's finite check sees it).
 
     With s = (t − t_k)/h in [0, 1] between nodes k and k + 1:
     r(s) = (2s³−3s²+1) r_k + (s³−2s²+s) h v_k + (−2s³+3s²) r_k+1 + (s³−s²) h v_k+1,
-    v = dr/dt (so r, v are consistent), a = (1 − s) a_k + s a_k+1. A time
-    outside the table gives NaN (the hot path does not raise; the filter's finite check
-    sees it).
+    v = dr/dt (so r, v are consistent), a = (1 − s) a_k + s a_k+1.
     """
     n = r_tab.shape[0]
     x = (t_s - t0_s) / step_s
-    r = np.empty(3)
-    v = np.empty(3)
-    a = np.empty(3)
     if not (x >= 0.0 and x <= n - 1.0):
-        r[:] = np.nan
-        v[:] = np.nan
-        a[:] = np.nan
-        return r, v, a
+        for i in range(3):
+            r[i] = v[i] = a[i] = np.nan
+        return False
     k = min(int(x), n - 2)
     s = x - k
     s2 = s * s
@@ -116,4 +119,14 @@ def hermite_rv(
         r[i] = p00 * r0 + p10 * hv0 + p01 * r1 + p11 * hv1
         v[i] = (d00 * r0 + d10 * hv0 + d01 * r1 + d11 * hv1) / h
         a[i] = (1.0 - s) * a_tab[k, i] + s * a_tab[k + 1, i]
+    return True
+
+
+@jit
+def hermite_rv(
+    t_s: float, t0_s: float, step_s: float, r_tab: np.ndarray, v_tab: np.ndarray, a_tab: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`hermite_into` into new arrays."""
+    r, v, a = np.empty(3), np.empty(3), np.empty(3)
+    hermite_into(t_s, t0_s, step_s, r_tab, v_tab, a_tab, r, v, a)
     return r, v, a
