@@ -512,27 +512,24 @@ class Estimator:
         """The variances beyond which an estimate says nothing (engine.valid_state): the
         attitude error's vector part is at most 1, the rate and a gyro bias at most the gyro's
         range, a hard iron at most the largest field a magnetometer can read as plausible."""
-        layout = self.model.layout
-        extra = {
-            name: var
-            for name, var in (("gyro_bias", SATURATED_GYRO_RAD_S**2), ("mag_offset", max_field_ut**2))
-            if layout.has(name)
-        }
-        return x_covariance(layout, att=1.0, rate=SATURATED_GYRO_RAD_S**2, **extra)
+        return self._p_diag(1.0, SATURATED_GYRO_RAD_S**2, SATURATED_GYRO_RAD_S**2, max_field_ut**2)
 
     def _covariance(self, var_att: float, var_rate: float) -> np.ndarray:
         """A start's covariance: these attitude and rate variances, and the augmented states'
         from the filter file's [init] (they always start at zero)."""
-        layout, init = self.model.layout, self.cfg.init
+        init = self.cfg.init
+        return self._p_diag(var_att, var_rate, init.sigma_gyro_bias_rad_s**2, init.sigma_mag_offset_ut**2)
+
+    def _p_diag(self, att: float, rate: float, gyro_bias: float, mag_offset: float) -> np.ndarray:
+        """A covariance of this filter's layout with these variances, the augmented states'
+        only where the layout has them."""
+        layout = self.model.layout
         extra = {
             name: var
-            for name, var in (
-                ("gyro_bias", init.sigma_gyro_bias_rad_s**2),
-                ("mag_offset", init.sigma_mag_offset_ut**2),
-            )
+            for name, var in (("gyro_bias", gyro_bias), ("mag_offset", mag_offset))
             if layout.has(name)
         }
-        return x_covariance(layout, att=var_att, rate=var_rate, **extra)
+        return x_covariance(layout, att=att, rate=rate, **extra)
 
     def _cold_bank(self, t: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Hypotheses that all explain the first field measurement, spread about its axis; the
