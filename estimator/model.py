@@ -176,7 +176,11 @@ def _orbit(cfg: FilterConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = sat.no_kozai / 60.0  # rad/min to rad/s
         a = (MU_EARTH_M3_S2 / (n * n)) ** (1.0 / 3.0)
         tab = orbit_table(
-            sat, parse_epoch_utc(cfg.model.epoch_utc), -ORBIT_TABLE_BEFORE_S, ORBIT_TABLE_SPAN_S
+            sat,
+            parse_epoch_utc(cfg.model.epoch_utc),
+            -ORBIT_TABLE_BEFORE_S,
+            ORBIT_TABLE_SPAN_S,
+            until_failure=True,  # a TLE far from its epoch: the table as far as SGP4 goes
         )
         table = np.ascontiguousarray(np.hstack((tab.r_teme_m, tab.v_teme_m_s, tab.a_teme_m_s2)))
         orbit = flat_array(

@@ -21,7 +21,7 @@ from hil.config.schema import MAX_MISSION_S, build_dataclass, check_inertia, che
 from hil.errors import ScenarioError
 from hil.physics.epoch import parse_epoch_utc
 from hil.physics.orbit import KeplerElements, orbital_period_s
-from hil.physics.tle import parse_tle
+from hil.physics.tle import parse_tle, propagate_teme
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -98,6 +98,9 @@ class Field:
     gmst0_deg: float = spec(lo=-360.0, hi=360.0, default=math.nan)
 
 
+IGRF_YEARS = (1900, 2035)  # the model's first epoch; 2030 plus five years on the 2025 model's SV
+
+
 def check_orbit_and_field(orbit: Orbit, fld: Field, epoch_utc: str, source: str, epoch_path: str) -> None:
     """The checks that span the orbit, the field and the epoch (``epoch_path``: where the
     epoch is given, for the message)."""
@@ -125,9 +128,19 @@ def check_orbit_and_field(orbit: Orbit, fld: Field, epoch_utc: str, source: str,
             )
     if epoch_utc:
         try:
-            parse_epoch_utc(epoch_utc)
+            when = parse_epoch_utc(epoch_utc)
         except ValueError as exc:
             raise ScenarioError(f"{source}: {epoch_path}: {exc}") from None
+        if fld.model == "igrf" and not IGRF_YEARS[0] <= when.year < IGRF_YEARS[1]:
+            raise ScenarioError(
+                f"{source}: {epoch_path}: the IGRF-14 covers {IGRF_YEARS[0]}–2030 (and a few years on its "
+                f"secular variation), not {when.year}"
+            )
+        if orbit.tle:
+            try:
+                propagate_teme(parse_tle(*orbit.tle), when, 0.0)
+            except ValueError as exc:
+                raise ScenarioError(f"{source}: orbit.tle: {exc}, at {epoch_path}") from None
         if not math.isnan(fld.gmst0_deg):
             raise ScenarioError(
                 f"{source}: field.gmst0_deg: not with {epoch_path} (the Earth's angle is GMST then)"

@@ -64,19 +64,38 @@ class OrbitTable:
 
 
 def orbit_table(
-    sat: Satrec, epoch_utc: datetime, t_start_s: float, t_end_s: float, step_s: float = DEFAULT_STEP_S
+    sat: Satrec,
+    epoch_utc: datetime,
+    t_start_s: float,
+    t_end_s: float,
+    step_s: float = DEFAULT_STEP_S,
+    *,
+    until_failure: bool = False,
 ) -> OrbitTable:
-    """SGP4 tabulated from ``t_start_s`` to at least ``t_end_s`` (mission time) every ``step_s``."""
+    """SGP4 tabulated from ``t_start_s`` to at least ``t_end_s`` (mission time) every ``step_s``.
+    ``until_failure``: where SGP4 fails within the span (a TLE far from its epoch, a decaying
+    orbit), the table ends at the last node before, instead of raising (if two nodes are left)."""
     if not step_s > 0.0 or not t_end_s >= t_start_s:
         raise ValueError(
             f"an orbit table needs step_s > 0 and t_end_s ≥ t_start_s, not {step_s}, {t_start_s}…{t_end_s}"
         )
     n = max(2, int(np.ceil((t_end_s - t_start_s) / step_s - 1e-9)) + 1)
     t = t_start_s + step_s * np.arange(n)
-    r, v = propagate_teme(sat, epoch_utc, t)
-    a = (propagate_teme(sat, epoch_utc, t + _DIFF_S)[1] - propagate_teme(sat, epoch_utc, t - _DIFF_S)[1]) / (
-        2.0 * _DIFF_S
-    )
+    if until_failure:
+        r, v = propagate_teme(sat, epoch_utc, t, nan_on_failure=True)
+        ahead, behind = (
+            propagate_teme(sat, epoch_utc, t + d, nan_on_failure=True)[1] for d in (_DIFF_S, -_DIFF_S)
+        )
+        a = (ahead - behind) / (2.0 * _DIFF_S)
+        bad = np.flatnonzero(~np.isfinite(np.hstack((r, v, a))).all(axis=1))
+        end = bad[0] if bad.size else n
+        if end < 2:
+            propagate_teme(sat, epoch_utc, t[: end + 1])  # raises, saying where and why
+        r, v, a = r[:end], v[:end], a[:end]
+    else:
+        r, v = propagate_teme(sat, epoch_utc, t)
+        ahead, behind = (propagate_teme(sat, epoch_utc, t + d)[1] for d in (_DIFF_S, -_DIFF_S))
+        a = (ahead - behind) / (2.0 * _DIFF_S)
     return OrbitTable(float(t_start_s), float(step_s), *(np.ascontiguousarray(x) for x in (r, v, a)))
 
 

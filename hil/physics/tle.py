@@ -114,7 +114,7 @@ def tle_age_s(sat: Satrec, epoch_utc: datetime) -> float:
 
 
 def propagate_teme(
-    sat: Satrec, epoch_utc: datetime, t_s: np.ndarray | float
+    sat: Satrec, epoch_utc: datetime, t_s: np.ndarray | float, *, nan_on_failure: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
     """SGP4 position (m) and velocity (m/s) in TEME at mission times ``t_s`` after ``epoch_utc``.
 
@@ -122,14 +122,17 @@ def propagate_teme(
     t/86400, so ``sgp4`` itself takes the difference to the TLE's epoch (ICD.md's
     (mission epoch − TLE epoch) + mission time) without rounding the ~2.46e6 days.
     Shapes (3,) for a scalar time, (n, 3) for n times. Raises ``ValueError`` if SGP4
-    fails at a time (a decayed orbit), naming the first such time.
+    fails at a time (a decayed orbit), naming the first such time; ``nan_on_failure``: NaN
+    rows at those times instead.
     """
     t = np.asarray(t_s, dtype=float)
     flat = np.atleast_1d(t).ravel()
     jd, fr = julian_date(epoch_utc)
     err, r_km, v_km_s = sat.sgp4_array(np.full(flat.shape, jd), fr + flat / SECONDS_PER_DAY)
     bad = np.flatnonzero(err)
-    if bad.size:
+    if bad.size and nan_on_failure:
+        r_km[bad], v_km_s[bad] = np.nan, np.nan
+    elif bad.size:
         code = int(err[bad[0]])
         raise ValueError(
             f"SGP4 fails at mission time {flat[bad[0]]:.3f} s (error {code}: {SGP4_ERRORS.get(code)})"

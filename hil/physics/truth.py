@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from hil.config.scenario import Scenario
+from hil.errors import ScenarioError
 from hil.jit import jit
 from hil.offsets import flat_array
 from hil.physics.dynamics import NO_EPHEMERIS, TRUTH_STATE, propagate_truth
@@ -119,13 +120,16 @@ def truth_ephemeris(sc: Scenario) -> tuple:
     """The ephemeris :func:`propagate_truth` takes: a TLE's SGP4 orbit over the run, or none."""
     if not sc.orbit.tle:
         return NO_EPHEMERIS
-    tab = orbit_table(
-        parse_tle(*sc.orbit.tle),
-        parse_epoch_utc(sc.simulation.epoch_utc),
-        0.0,
-        sc.simulation.duration_s + 60.0,
-        TRUTH_TABLE_STEP_S,
-    )
+    try:
+        tab = orbit_table(
+            parse_tle(*sc.orbit.tle),
+            parse_epoch_utc(sc.simulation.epoch_utc),
+            0.0,
+            sc.simulation.duration_s + 60.0,
+            TRUTH_TABLE_STEP_S,
+        )
+    except ValueError as exc:  # SGP4 fails within the run: the TLE is too far from the epoch
+        raise ScenarioError(f"{sc.source}: orbit.tle: {exc}, in the run from simulation.epoch_utc") from None
     return (tab.t0_s, tab.step_s, tab.r_teme_m, tab.v_teme_m_s, tab.a_teme_m_s2)
 
 
