@@ -169,7 +169,17 @@ def replay_capture(
             error, frames = str(exc), node.receiver.stats.received
         rows = collector.array()
         acc = None
-        if truth is not None and len(rows):
+        t_rows = rows[:, ROW.t_s] if len(rows) else rows
+        if (
+            truth is not None
+            and len(rows)
+            and not (t_rows[0] <= truth["t_s"][-1] and truth["t_s"][0] <= t_rows[-1])
+        ):
+            error = error or (
+                f"{truth_csv}: the truth covers mission time {truth['t_s'][0]:g}–{truth['t_s'][-1]:g} s, "
+                f"the estimates {t_rows[0]:g}–{t_rows[-1]:g} s: no metrics (the clock or the mission start?)"
+            )
+        elif truth is not None and len(rows):
             try:
                 acc = evaluate(rows, truth, rerun)
             except (KeyError, IndexError, ValueError) as exc:  # a truth that cannot be used

@@ -151,9 +151,11 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(jsonout.dumps(done.summary))
     else:
+        faults = done.summary.get("bus", {}).get("estimator", {}).get("faults_published", 0)
+        said = f" ({faults} of them FAULT: no valid state)" if faults else ""
         print(
             f"replayed {done.frames} frames of {args.capture}: {done.updates} filter updates, "
-            f"{done.estimates_published} estimates -> {done.folder / 'estimates.csv'}"
+            f"{done.estimates_published} estimates{said} -> {done.folder / 'estimates.csv'}"
         )
         if done.accuracy:
             e = done.accuracy

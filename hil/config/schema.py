@@ -57,6 +57,8 @@ def _expected(meta: dict[str, Any], typ: Any) -> str:
         return "an array of numbers of shape " + "×".join(str(s) for s in shape) + within
     if typ is bool:
         return "true or false"
+    if typ is str:
+        return "a string"
     kind = "an integer" if typ is int else "a number"
     if lo is not None and hi is not None:
         return f"{kind} in [{lo:g}, {hi:g}]"

@@ -87,3 +87,10 @@ def test_the_filter_s_table_ends_where_sgp4_fails_instead_of_refusing_the_filter
     full = FilterModel.from_config(load_filter(FLIGHT_FILTER, scenario=LEO_IGRF_SCENARIO))
     assert 2 < len(model.orbit_table) < len(full.orbit_table)
     assert np.isfinite(model.environment(3600.0)).all()
+
+
+def test_an_unquoted_toml_datetime_is_asked_for_as_a_string():
+    with pytest.raises(
+        ScenarioError, match=r"^x.toml: simulation.epoch_utc: expected a string, got datetime"
+    ):
+        load(TEXT.replace(EPOCH, "epoch_utc = 2026-03-20T12:00:00Z"))
