@@ -1,0 +1,183 @@
+"""One engine for "run these tasks on this machine's cores, or on a Dask cluster's workers".
+
+:class:`Workers` maps a module-level function over items, ``fn(shared, item)``, on a local
+process pool or on a Dask cluster named by its scheduler's address. ``shared`` (a scenario, a
+decoded capture) travels once per worker, never once per task; results come back in the
+items' order, and an exception a task raises is raised again in the caller.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import socket
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from typing import Any
+
+from hil.errors import HilError
+
+CONNECT_TIMEOUT_S = 10.0  # a scheduler that does not answer in this time is not there
+
+# What the pool's initializer left in this worker process: the ``shared`` of its Workers.
+_shared_in_this_process: Any = None
+
+
+def _keep_shared(shared: Any) -> None:
+    global _shared_in_this_process
+    _shared_in_this_process = shared
+
+
+def _call_with_shared(fn: Callable[[Any, Any], Any], item: Any) -> Any:
+    return fn(_shared_in_this_process, item)
+
+
+class Workers:
+    """A pool of workers for :meth:`map`: ``local_workers`` processes of this machine
+    (default: all its cores), or the workers of the Dask cluster whose scheduler is at
+    ``scheduler`` (e.g. ``tcp://10.0.0.5:8786``). A context manager: the pool is shut, or
+    the cluster let go (not stopped), on exit."""
+
+    def __init__(
+        self,
+        scheduler: str | None = None,
+        *,
+        shared: object = None,
+        local_workers: int | None = None,
+        connect_timeout_s: float = CONNECT_TIMEOUT_S,
+    ) -> None:
+        self.scheduler = scheduler
+        self._pool: ProcessPoolExecutor | None = None
+        self._client: Any = None
+        if scheduler is None:
+            self._n_workers = max(1, local_workers or os.cpu_count() or 1)
+            # fork: the initializer's argument is the parent's memory in the child, not pickled
+            # at all, and numba's compiled kernels already loaded in the parent come along.
+            self._pool = ProcessPoolExecutor(
+                self._n_workers,
+                mp_context=multiprocessing.get_context("fork"),
+                initializer=_keep_shared,
+                initargs=(shared,),
+            )
+        else:
+            self._client, self._n_workers = _connect(scheduler, connect_timeout_s)
+            try:
+                # In a list: scatter spreads a list's or a dict's items as separate pieces of
+                # data, which a shared dict must not be. hash=False: a key of its own, without
+                # hashing a capture of megabytes to make it.
+                [self._shared_future] = self._client.scatter([shared], broadcast=True, hash=False)
+            except BaseException:
+                self._client.close()
+                raise
+
+    @property
+    def n_workers(self) -> int:
+        """The pool's processes, or the cluster's workers when it was connected to."""
+        return self._n_workers
+
+    @property
+    def where(self) -> str:
+        """Where the tasks run, in a few words: '2 local processes', 'tcp://…: 2 workers'."""
+        if self.scheduler is None:
+            return f"{self._n_workers} local process{'es' if self._n_workers != 1 else ''}"
+        return f"{self.scheduler}: {self._n_workers} worker{'s' if self._n_workers != 1 else ''}"
+
+    def map(
+        self,
+        fn: Callable[[Any, Any], Any],
+        items: Iterable[Any],
+        on_result: Callable[[int, int], None] | None = None,
+    ) -> list[Any]:
+        """``fn(shared, item)`` for each item, on the workers: the results in the items' order.
+        ``fn`` is a module-level function (it is pickled by name). ``on_result`` is told
+        (results so far, tasks in all), once before the first ends and as each ends. The first
+        task to fail (in the order they end) stops the rest and its exception is raised here."""
+        items = list(items)
+        futures = self._submit(fn, items)
+        try:
+            if on_result is not None:
+                on_result(0, len(futures))
+            for done, future in enumerate(self._as_completed(futures), 1):
+                future.result()  # raises a task's exception now, not after the slowest task
+                if on_result is not None:
+                    on_result(done, len(futures))
+            return [f.result() for f in futures]
+        finally:
+            for f in futures:  # a task left after a failure (or Ctrl-C) is not run
+                f.cancel()
+
+    def _submit(self, fn: Callable[[Any, Any], Any], items: list[Any]) -> list[Any]:
+        if self._pool is not None:
+            return [self._pool.submit(_call_with_shared, fn, item) for item in items]
+        # pure=False: every task its own key. A pure task of equal arguments would run once,
+        # but hashing the items costs time and the tasks this runs write files (a run's
+        # folder), which Dask must not skip or run twice into one folder.
+        return [self._client.submit(fn, self._shared_future, item, pure=False) for item in items]
+
+    def _as_completed(self, futures: list[Any]) -> Iterator[Any]:
+        if self._pool is not None:
+            return as_completed(futures)
+        import distributed  # in-function: a local run need not import Dask
+
+        # loop=: without it as_completed looks for a default client, which ours is not.
+        return iter(distributed.as_completed(futures, loop=self._client.loop))
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+        if self._client is not None:
+            self._client.close()
+
+    def __enter__(self) -> Workers:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _connect(address: str, timeout_s: float) -> tuple[Any, int]:
+    """A Dask client of the scheduler at ``address`` and its number of workers, or one line
+    naming the address and what went wrong."""
+    import distributed  # in-function, for start-up time: Dask imports tornado, msgpack, …
+
+    _probe(address, timeout_s)
+    try:
+        # set_as_default=False: no dask.compute elsewhere in the process goes to this cluster.
+        client = distributed.Client(address, timeout=timeout_s, set_as_default=False)
+    except (OSError, ValueError, TimeoutError) as exc:
+        raise HilError(f"{address}: cannot connect to the Dask scheduler ({exc})") from None
+    try:
+        client.wait_for_workers(1, timeout=timeout_s)
+        n_workers = len(client.nthreads())
+    except (OSError, TimeoutError):
+        client.close()
+        raise HilError(
+            f"{address}: the Dask scheduler has no workers after {timeout_s:g} s "
+            f"(start `dask worker {address}` on the machines that are to run the tasks)"
+        ) from None
+    return client, n_workers
+
+
+def _probe(address: str, timeout_s: float) -> None:
+    """For a tcp:// address, one plain connection first: Dask retries a refused connection
+    until its timeout and then says only 'timed out'; this says 'refused' or 'no such host'
+    at once."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    try:
+        scheme, location = parse_address(address, strict=True)
+        if scheme != "tcp":
+            return  # tls, ucx, …: Dask's own connection says what is wrong
+        host, port = parse_host_port(location, default_port=8786)  # dask scheduler's own default
+    except ValueError as exc:
+        raise HilError(
+            f"{address}: not a Dask scheduler address such as tcp://10.0.0.5:8786 ({exc})"
+        ) from None
+    try:
+        socket.create_connection((host, port), timeout=timeout_s).close()
+    except socket.gaierror as exc:
+        raise HilError(
+            f"{address}: cannot connect to the Dask scheduler (host {host}: {exc.strerror})"
+        ) from None
+    except OSError as exc:
+        raise HilError(f"{address}: cannot connect to the Dask scheduler ({exc.strerror or exc})") from None
