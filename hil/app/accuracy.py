@@ -9,14 +9,14 @@
   estimated by filters/flight.toml (or the filter given).
 
 Each run is the whole chain on the in-process virtual bus (:func:`run_in_process`), in a
-folder of its own; runs go in parallel, one process each.
+folder of its own; runs go in parallel, one process each, on this machine's cores or on a Dask
+cluster's workers (:class:`hil.app.workers.Workers`).
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,6 +25,7 @@ import numpy as np
 
 from estimator.metrics import attitude_nees, residual_errors
 from hil.app.pipeline import run_in_process, warm_start_from_truth
+from hil.app.workers import Workers
 from hil.config.filter import filter_for_run
 from hil.config.scenario import Scenario, with_overrides
 from hil.io import jsonout
@@ -91,6 +92,14 @@ def one_run(sc: Scenario, filter_path: str | None, seed: int, regime: str, folde
     return out
 
 
+def _one_run_task(shared: tuple[Scenario, str | None], run: tuple[int, str, str]) -> dict[str, Any]:
+    """:func:`one_run` as a task of :meth:`Workers.map`: the scenario and the filter go to each
+    worker once, a run's seed, regime and folder with the run."""
+    sc, filter_path = shared
+    seed, regime, folder = run
+    return one_run(sc, filter_path, seed, regime, folder)
+
+
 def monte_carlo_nees(runs: list[dict[str, Any]]) -> float:
     """The attitude NEES averaged over the seeds at each grid time, then over the times after
     the latest seed's convergence (NaN if a seed never converged)."""
@@ -109,32 +118,36 @@ def accuracy_runs(
     *,
     seeds: int = 10,
     jobs: int = 1,
+    scheduler: str | None = None,
     out: Path | None = None,
     force: bool = False,
     regimes: tuple[str, ...] = REGIMES,
     on_run: Callable[[int, int], None] | None = None,
 ) -> AccuracyRuns:
     """Seeds 1…``seeds`` of ``sc`` (loaded from its file, with its duration) in each regime,
-    ``jobs`` at a time, into ``out`` (default a fresh ``runs/accuracy-<date>-<time>``; one not
-    empty only with ``force``, hil.io.folders). The filter
-    is :func:`filter_for_run`'s for ``filter_path``; accuracy.json is written there.
-    ``on_run`` is told (runs done, runs in all) as each run ends."""
+    ``jobs`` at a time on this machine, or on the workers of the Dask cluster whose scheduler
+    is at ``scheduler`` (``jobs`` then unused), into ``out`` (default a fresh
+    ``runs/accuracy-<date>-<time>``; one not empty only with ``force``, hil.io.folders). The
+    filter is :func:`filter_for_run`'s for ``filter_path``; accuracy.json is written there.
+    ``on_run`` is told (runs done, runs in all) as each run ends.
+
+    A run's figures are the same wherever it runs (on workers of the same CPU features: numba
+    compiles for each worker's CPU). On a cluster without a shared filesystem each run's
+    folder is written on the worker that ran it, at the same path; accuracy.json, written
+    here, holds every run's figures."""
     default = Path("runs") / time.strftime("accuracy-%Y%m%d-%H%M%S")
     out = output_folder(out, default, ACCURACY_WRITES, force=force, inputs=(filter_path, sc.source))
     fpath = str(filter_path) if filter_path else None
-    jobs_args = [
-        (sc, fpath, seed, regime, str(out / f"{regime}-seed{seed}"))
+    # Absolute: a worker's own working folder is not the caller's (on a shared filesystem the
+    # runs then land beside accuracy.json).
+    runs = [
+        (seed, regime, str(out.resolve() / f"{regime}-seed{seed}"))
         for regime in regimes
         for seed in range(1, seeds + 1)
     ]
     started = time.monotonic()
-    with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
-        futures = [pool.submit(one_run, *a) for a in jobs_args]
-        if on_run is not None:
-            on_run(0, len(futures))
-            for n, _ in enumerate(as_completed(futures), 1):
-                on_run(n, len(futures))
-        results = [f.result() for f in futures]
+    with Workers(scheduler, shared=(sc, fpath), local_workers=max(1, min(jobs, len(runs)))) as workers:
+        results = workers.map(_one_run_task, runs, on_result=on_run)
     residual_runs = [r for r in results if r["regime"] == "residuals"]
     extra = {"residuals_nees_att": monte_carlo_nees(residual_runs)} if residual_runs else {}
     for r in residual_runs:

@@ -8,7 +8,8 @@
   axis (random signs) wandering at 2e-6 rad/s/√s and 2 µT of hard iron per axis, with
   filters/flight.toml (or the filter given), reported against its targets.
 
-Each run is the whole chain on the in-process virtual bus; runs go in parallel.
+Each run is the whole chain on the in-process virtual bus; runs go in parallel, on this
+machine's cores or on a Dask cluster's workers (--scheduler).
 """
 
 from __future__ import annotations
@@ -65,7 +66,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "--jobs",
         type=integer_in(1, MAX_JOBS, why=" (processes at once)"),
         default=os.cpu_count() or 1,
-        help=f"parallel runs, 1 to {MAX_JOBS} (default: all cores)",
+        help=f"parallel runs on this machine, 1 to {MAX_JOBS} (default: all cores)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="a Dask scheduler, e.g. tcp://10.0.0.5:8786: the runs go to its workers; "
+        "default: this machine's cores (--jobs)",
     )
     add_out_arguments(p, "runs/accuracy-<date>-<time>")
     p.set_defaults(func=run)
@@ -82,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
             args.filter,
             seeds=args.seeds,
             jobs=args.jobs,
+            scheduler=args.scheduler,
             out=args.out,
             force=args.force,
             on_run=lambda n, total: status(f"{n}/{total} runs done", now=True),
