@@ -102,9 +102,16 @@ class Workers:
                 if on_result is not None:
                     on_result(done, len(futures))
             return [f.result() for f in futures]
-        finally:
-            for f in futures:  # a task left after a failure (or Ctrl-C) is not run
+        except BaseException:
+            self._cancel(futures)  # a task left after a failure (or Ctrl-C) is not run
+            raise
+
+    def _cancel(self, futures: list[Any]) -> None:
+        if self._pool is not None:
+            for f in futures:
                 f.cancel()
+        else:
+            self._client.cancel(futures)  # one message to the scheduler, not one per task
 
     def _submit(self, fn: Callable[[Any, Any], Any], items: list[Any]) -> list[Any]:
         if self._pool is not None:
