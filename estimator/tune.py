@@ -1,36 +1,53 @@
-"""Tuning the process noise Q = diag(Qq, Qq, Qq, Qω, Qω, Qω) (densities per second) from
-recorded frames, as the study did and as a lab without truth must.
+"""Tuning the filter's noise from recorded frames, as the study did and as a lab without
+truth must: any of Q's densities and R's σ's (estimator.tune_params), searched in log10 space.
 
-Objectives (smaller is better):
+Objectives (smaller is better), each scored after a burn-in and only once the start-up bank
+has chosen, so that every candidate is judged on the same updates:
 
-- ``armse``: MODEL.md's ARMSE against the truth, over the six state components and the
-  whole run, the study's criterion;
-- ``nll``: the mean negative log-likelihood of the innovations, (νᵀS⁻¹ν + log det S) per
-  update, needing no truth. It is taken after a burn-in and only once the start-up bank
-  has chosen, so that every Q is judged on the same updates.
+- ``armse``: MODEL.md's ARMSE against the truth over the six state components. The study's
+  own definition runs over the whole run (``--burn-in 0``); a cold start's first minutes
+  dominate it and leave it nearly flat in Q, so the burn-in form is the default;
+- ``nll``: the mean negative log-likelihood of the innovations, νᵀS⁻¹ν + log det S per
+  update, needing no truth;
+- ``nis``: the consistency of the innovations with their own S, |log(mean NIS / 3)|
+  (Chen et al. 2018, "Weak in the NEES?", J_NIS), needing no truth.
 
-Methods, all in log10 space so that Q stays positive by construction: Nelder–Mead
-(scipy.optimize) from a simplex of three (Qq, Qω) points, a log grid (the study's
-"graphical" method: the minimum of the grid), and the manual choice.
+Methods: a log grid (two parameters at most: the study's "graphical" method), a
+quasi-random design (Sobol or Latin hypercube, scipy.stats.qmc) for more, Nelder–Mead from
+the best of either, and the manual choice.
 
-Each capture is read and decoded once; an evaluation is then one pass of the compiled
-estimator over the decoded frames (a fraction of a second per orbit).
+Each capture is decoded once; an evaluation is one pass of the compiled estimator over its
+frames. Candidates go to ``batch_map`` in batches (a grid, a design, a Nelder–Mead round),
+which may spread them over processes or a cluster (hil.app.workers): every evaluation is
+a pure function of its point, so the result does not depend on where it ran.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import minimize
+from scipy.stats import qmc
 
 from estimator.core import Estimator
-from estimator.evaluate import evaluate
+from estimator.layout import N_CORE
+from estimator.metrics import CONVERGED_DEG, TruthErrors, convergence_time_s, errors_against_truth
 from estimator.model import FilterModel
 from estimator.rows import ROW
+from estimator.simplex import nelder_mead_batched
+from estimator.tune_params import (
+    DESIGNS,
+    METHODS,
+    OBJECTIVES,
+    Parameter,
+    grid_ranges,
+    inside_box,
+    manual_point,
+    values_of,
+)
 from hil.config.filter import FilterConfig
 from hil.errors import HilError
 from hil.icd.codec import Codec
@@ -38,17 +55,12 @@ from hil.icd.receiver import Receiver
 from hil.io.capture import read_blocks
 from hil.io.truth_file import read_truth
 
-OBJECTIVES = ("armse", "nll")
-METHODS = ("nelder-mead", "grid", "manual")
-# The study's manual choice ("by the orders of magnitude of the sensor noise"), MODEL.md.
-MANUAL_Q = (1e-10, 1e-10)
-# Nelder–Mead's start: the manual point and a step of two decades in each direction.
-START_SIMPLEX_LOG10 = ((-10.0, -10.0), (-8.0, -10.0), (-10.0, -8.0))
-GRID_LOG10 = ((-14.0, -6.0), (-14.0, -6.0))  # Qq, Qω ranges of the grid: the manual point at its centre
-# Where any method may look: two decades beyond the grid. With a filter whose model equals
-# the truth's, both objectives fall on towards Q = 0 (nothing is left for Q to cover), and
-# a filter that trusts its model that blindly is no filter to fly.
-SEARCH_BOX_LOG10 = ((-16.0, -4.0), (-16.0, -4.0))
+NIS_PER_UPDATE = 3  # each update is one sensor's three axes
+DESIGN_SEED = 0  # the design is the same for the same parameters: a tuning repeats
+POINT_DECIMALS = 9  # points this close are one evaluation
+OUTSIDE = 1e300  # the objective outside the box, or of a filter that diverged
+NM_XATOL_DECADES = 0.02
+DESIGN_STEP_DECADES = 1.0  # Nelder–Mead's first step from a design's best point
 
 
 @dataclass(frozen=True)
@@ -80,18 +92,59 @@ def load_recording(capture: str | Path, truth: str | Path | None = None) -> Reco
 
 
 @dataclass(frozen=True)
-class Evaluation:
-    """One Q over every recording."""
+class Setup:
+    """What every evaluation of one tuning shares (sent once to each worker)."""
 
-    q_att_per_s: float
-    q_rate_per_s: float
-    armse: float  # NaN without truth
-    nll: float  # mean over the updates scored
-    convergence_time_s: float  # the first recording's (NaN without truth)
-    rows: tuple[np.ndarray, ...] = field(repr=False, compare=False)
+    recordings: tuple[Recording, ...]
+    cfg: FilterConfig
+    model: FilterModel
+    params: tuple[Parameter, ...]
+    burn_in_s: float
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One point over every recording: all the objectives, so the report compares them."""
+
+    point: tuple[float, ...]  # log10 of each tuned parameter, in Setup.params' order
+    values: dict[str, float]  # the filter file's dotted paths → values
+    armse: float  # after the burn-in; NaN without truth
+    armse_whole_run: float  # the study's definition; NaN without truth
+    nll: float  # mean over the updates scored (inf if none)
+    nis_mean: float
+    updates: int  # updates scored
+    convergence_time_s: float  # the first recording's (NaN without truth, or never)
+
+    @property
+    def nis_cost(self) -> float:
+        """J_NIS = |log(mean NIS / 3)|: 0 for innovations exactly as wide as S says."""
+        if not (self.updates and self.nis_mean > 0.0):
+            return math.inf
+        return abs(math.log(self.nis_mean / NIS_PER_UPDATE))
 
     def objective(self, name: str) -> float:
-        return self.armse if name == "armse" else self.nll
+        return {"armse": self.armse, "nll": self.nll, "nis": self.nis_cost}[name]
+
+
+def model_at(model: FilterModel, params: tuple[Parameter, ...], point: tuple[float, ...]) -> FilterModel:
+    """``model`` with the point's densities in Q's diagonal and σ's in R (the rest unchanged)."""
+    q, r_gyro, r_mag = model.q_diag_per_s.copy(), model.r_gyro, model.r_mag
+    layout = model.layout
+    for p, v in zip(params, point, strict=True):
+        value = 10.0 ** float(v)
+        if p.name == "qq":
+            q[0:3] = value
+        elif p.name == "qw":
+            q[3:N_CORE] = value
+        elif p.name == "qb":
+            q[layout.gyro_bias_at : layout.gyro_bias_at + 3] = value
+        elif p.name == "qm":
+            q[layout.mag_offset_at : layout.mag_offset_at + 3] = value
+        elif p.name == "r_gyro":
+            r_gyro = np.full(3, value * value)
+        elif p.name == "r_mag":
+            r_mag = np.full(3, value * value)
+    return replace(model, q_diag_per_s=q, r_gyro=r_gyro, r_mag=r_mag)
 
 
 def run_rows(rec: Recording, cfg: FilterConfig, model: FilterModel) -> np.ndarray:
@@ -99,223 +152,320 @@ def run_rows(rec: Recording, cfg: FilterConfig, model: FilterModel) -> np.ndarra
     return Estimator(cfg, model).process_block(rec.kinds, rec.stamps_s, rec.values).rows
 
 
-def nll_terms(rows: np.ndarray, burn_in_s: float) -> np.ndarray:
-    """νᵀS⁻¹ν + log det S of each update after the burn-in, once the bank has chosen."""
+def scored(rows: np.ndarray, burn_in_s: float) -> np.ndarray:
+    """Which rows are scored: after the burn-in, once the bank has chosen."""
     if not len(rows):
-        return np.empty(0)
+        return np.zeros(0, bool)
     t = rows[:, ROW.t_s]
-    scored = (t >= t[0] + burn_in_s) & (rows[:, ROW.hypotheses] == 1)
-    return rows[scored, ROW.nis] + rows[scored, ROW.logdet_s]
+    return (t >= t[0] + burn_in_s) & (rows[:, ROW.hypotheses] == 1)
 
 
-def evaluate_q(
-    recordings: list[Recording],
-    cfg: FilterConfig,
-    model: FilterModel,
-    q_att: float,
-    q_rate: float,
-    burn_in_s: float,
-) -> Evaluation:
-    m = model.with_noise(q_att, q_rate)
-    all_rows, sq, n_sq, terms, t_conv = [], 0.0, 0, [], math.nan
-    for k, rec in enumerate(recordings):
-        rows = run_rows(rec, cfg, m)
-        all_rows.append(rows)
-        terms.append(nll_terms(rows, burn_in_s))
-        if rec.truth is not None and len(rows):
-            acc = evaluate(rows, rec.truth)
-            sq += acc.armse**2 * acc.samples  # ARMSE² · T: the sum of squared errors
-            n_sq += acc.samples
-            if k == 0:
-                t_conv = acc.convergence_time_s
-    scored = np.concatenate(terms)
-    nll = float(np.mean(scored)) if len(scored) else math.inf
-    armse = math.sqrt(sq / n_sq) if n_sq else math.nan
-    return Evaluation(q_att, q_rate, armse, nll if np.isfinite(nll) else math.inf, t_conv, tuple(all_rows))
+def squared_errors(
+    rows: np.ndarray, truth: dict[str, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray, TruthErrors]:
+    """(t, Σ over q1..q3, ω of the squared error, the errors) of each row within the truth:
+    ARMSE's terms, the estimate's quaternion sign chosen as MODEL.md's ARMSE does."""
+    err = errors_against_truth(rows, truth)
+    sign = np.where(np.sum(err.q_true * err.q_est, axis=1) < 0, -1.0, 1.0)[:, None]
+    dq = err.q_true[:, 1:4] - sign * err.q_est[:, 1:4]
+    dw = err.omega_true_rad_s - err.omega_est_rad_s
+    return err.t_s, np.sum(dq**2, axis=1) + np.sum(dw**2, axis=1), err
+
+
+def evaluate_rows(all_rows: Sequence[np.ndarray], setup: Setup, point: tuple[float, ...]) -> Evaluation:
+    """Every objective of one point from its rows (one array per recording)."""
+    sq = [0.0, 0.0]  # after the burn-in, whole run
+    n_sq = [0, 0]
+    nis, logdet, t_conv = [], [], math.nan
+    for k, (rec, rows) in enumerate(zip(setup.recordings, all_rows, strict=True)):
+        use = scored(rows, setup.burn_in_s)
+        nis.append(rows[use, ROW.nis])
+        logdet.append(rows[use, ROW.logdet_s])
+        if rec.truth is None or not len(rows):
+            continue
+        t, terms, err = squared_errors(rows, rec.truth)
+        after = t >= rows[0, ROW.t_s] + setup.burn_in_s
+        sq[0] += float(np.sum(terms[after]))
+        n_sq[0] += int(np.count_nonzero(after))
+        sq[1] += float(np.sum(terms))
+        n_sq[1] += len(t)
+        if k == 0 and len(t):
+            t_conv = convergence_time_s(t, err.attitude_deg, CONVERGED_DEG)
+    nis_all, logdet_all = np.concatenate(nis), np.concatenate(logdet)
+    n = len(nis_all)
+    nll = float(np.mean(nis_all + logdet_all)) if n else math.inf
+    return Evaluation(
+        point=tuple(float(v) for v in point),
+        values=values_of(setup.params, point),
+        armse=math.sqrt(sq[0] / n_sq[0]) if n_sq[0] else math.nan,
+        armse_whole_run=math.sqrt(sq[1] / n_sq[1]) if n_sq[1] else math.nan,
+        nll=nll if math.isfinite(nll) else math.inf,
+        nis_mean=float(np.mean(nis_all)) if n else math.nan,
+        updates=n,
+        convergence_time_s=t_conv,
+    )
+
+
+def rows_at(setup: Setup, point: tuple[float, ...]) -> list[np.ndarray]:
+    """The estimate rows of each recording at a point (for the report's figures)."""
+    model = model_at(setup.model, setup.params, point)
+    return [run_rows(rec, setup.cfg, model) for rec in setup.recordings]
+
+
+def evaluate_point(setup: Setup, point: tuple[float, ...]) -> Evaluation:
+    """One candidate: a pass over every recording, scored. Module-level and pure, so it can
+    run in any worker process."""
+    return evaluate_rows(rows_at(setup, point), setup, point)
+
+
+# Frames enough for every path an evaluation takes (the bank built, chosen between, then one filter).
+WARM_UP_FRAMES = 20_000
+
+
+def warm_up(setup: Setup) -> None:
+    """Load every kernel an evaluation calls, here: worker processes forked after this get
+    them loaded instead of each loading them from the cache."""
+    rec = setup.recordings[0]
+    n = min(len(rec.kinds), WARM_UP_FRAMES)
+    Estimator(setup.cfg, setup.model).process_block(rec.kinds[:n], rec.stamps_s[:n], rec.values[:n])
+
+
+def make_setup(
+    recordings: Sequence[Recording], cfg: FilterConfig, params: tuple[Parameter, ...], burn_in_s: float
+) -> Setup:
+    return Setup(tuple(recordings), cfg, FilterModel.from_config(cfg), params, burn_in_s)
+
+
+BatchMap = Callable[[list[tuple[float, ...]]], list[Evaluation]]
 
 
 class Objective:
-    """The objective over log10(Qq), log10(Qω), with every evaluation kept (for the report)."""
+    """The objective over a point of log10 values, with every evaluation kept (for the
+    report) and each point evaluated once. ``batch_map`` evaluates a list of points (default:
+    one after the other, here)."""
 
     def __init__(
         self,
-        recordings: list[Recording],
-        cfg: FilterConfig,
+        setup: Setup,
         name: str,
-        burn_in_s: float = 300.0,
+        *,
+        batch_map: BatchMap | None = None,
         on_eval: Callable[[Evaluation], None] | None = None,
     ) -> None:
         if name not in OBJECTIVES:
             raise HilError(f"--objective {name!r}: expected one of {', '.join(OBJECTIVES)}")
-        if name == "armse" and any(r.truth is None for r in recordings):
-            missing = next(r.path for r in recordings if r.truth is None)
+        if name == "armse" and any(r.truth is None for r in setup.recordings):
+            missing = next(r.path for r in setup.recordings if r.truth is None)
             raise HilError(
                 f"{missing}: --objective armse needs the truth (give --truth, or use --objective nll)"
             )
-        self.recordings, self.cfg, self.name, self.burn_in_s = recordings, cfg, name, burn_in_s
-        self.model = FilterModel.from_config(cfg)
+        self.setup, self.name = setup, name
         self.evaluations: list[Evaluation] = []
-        self._cache: dict[tuple[float, float], Evaluation] = {}
+        self.rounds = 0  # batches sent
+        self._cache: dict[tuple[float, ...], Evaluation] = {}
+        self._batch_map = batch_map or (lambda points: [evaluate_point(setup, p) for p in points])
         self._on_eval = on_eval
 
-    def evaluation(self, log_q: tuple[float, float]) -> Evaluation:
-        key = (round(float(log_q[0]), 9), round(float(log_q[1]), 9))
-        if key not in self._cache:
-            ev = evaluate_q(
-                self.recordings, self.cfg, self.model, 10.0 ** key[0], 10.0 ** key[1], self.burn_in_s
-            )
-            self._cache[key] = ev
-            self.evaluations.append(ev)
-            if self._on_eval is not None:
-                self._on_eval(ev)
-        return self._cache[key]
+    @property
+    def params(self) -> tuple[Parameter, ...]:
+        return self.setup.params
 
-    def __call__(self, log_q: np.ndarray) -> float:
-        (lo_q, hi_q), (lo_w, hi_w) = SEARCH_BOX_LOG10
-        if not (lo_q <= log_q[0] <= hi_q and lo_w <= log_q[1] <= hi_w):
-            return 1e300  # outside the box: Nelder–Mead contracts back into it
-        value = self.evaluation((log_q[0], log_q[1])).objective(self.name)
-        return value if np.isfinite(value) else 1e300
+    @staticmethod
+    def key(point: Sequence[float]) -> tuple[float, ...]:
+        return tuple(round(float(v), POINT_DECIMALS) for v in point)
+
+    def evaluate_many(self, points: Sequence[Sequence[float]]) -> list[Evaluation]:
+        """Each point's evaluation; those not made yet go out in one batch."""
+        keys = [self.key(p) for p in points]
+        new = list(dict.fromkeys(k for k in keys if k not in self._cache))
+        if new:
+            self.rounds += 1
+            for k, ev in zip(new, self._batch_map(new), strict=True):
+                self._cache[k] = ev
+                self.evaluations.append(ev)
+                if self._on_eval is not None:
+                    self._on_eval(ev)
+        return [self._cache[k] for k in keys]
+
+    def evaluation(self, point: Sequence[float]) -> Evaluation:
+        return self.evaluate_many([point])[0]
+
+    def value(self, ev: Evaluation) -> float:
+        v = ev.objective(self.name)
+        return v if math.isfinite(v) else OUTSIDE
+
+    def values(self, points: np.ndarray) -> np.ndarray:
+        """The objective at each row of ``points`` (Nelder–Mead's batch): OUTSIDE the box
+        without evaluating, so that Nelder–Mead contracts back into it."""
+        inside = [inside_box(self.params, p) for p in points]
+        evs = iter(self.evaluate_many([p for p, ok in zip(points, inside, strict=True) if ok]))
+        return np.array([self.value(next(evs)) if ok else OUTSIDE for ok in inside])
+
+    def rows(self, ev: Evaluation) -> list[np.ndarray]:
+        return rows_at(self.setup, ev.point)
 
 
 @dataclass(frozen=True)
 class MethodResult:
     method: str
     best: Evaluation
-    path: list[tuple[float, float, float]]  # (log10 Qq, log10 Qω, objective) in the order evaluated
-    grid: np.ndarray | None = None  # objective over the grid (rows Qq, columns Qω)
-    grid_axes: tuple[np.ndarray, np.ndarray] | None = None
+    path: list[tuple[tuple[float, ...], float]]  # (point, objective) in the order evaluated
+    grid: np.ndarray | None = None  # objective over a two-parameter grid
+    grid_axes: tuple[np.ndarray, ...] | None = None
+    rounds: int = 0  # batches it sent
+    searched: tuple[tuple[float, float], ...] | None = field(default=None)  # its bounds, log10
 
 
-def _path_since(objective: Objective, start: int) -> list[tuple[float, float, float]]:
-    return [
-        (math.log10(e.q_att_per_s), math.log10(e.q_rate_per_s), e.objective(objective.name))
-        for e in objective.evaluations[start:]
-    ]
+def _since(objective: Objective, start: int) -> list[tuple[tuple[float, ...], float]]:
+    return [(e.point, objective.value(e)) for e in objective.evaluations[start:]]
 
 
-def simplex_around(log_q: tuple[float, float], step: float) -> tuple[tuple[float, float], ...]:
-    """A start for Nelder–Mead: a point (the grid's best, say) and a step along each axis."""
-    return (log_q, (log_q[0] + step, log_q[1]), (log_q[0], log_q[1] + step))
+def _best(objective: Objective, evs: Sequence[Evaluation]) -> Evaluation:
+    """The lowest objective; the first of equals (the order of the points given)."""
+    return min(evs, key=objective.value)
 
 
-def nelder_mead(objective: Objective, max_evals: int = 60, simplex=START_SIMPLEX_LOG10) -> MethodResult:
-    """Nelder–Mead from ``simplex``; the result is never worse than its best vertex."""
-    start = len(objective.evaluations)
-    simplex = np.asarray(simplex, dtype=float)
-    res = minimize(
-        objective,
-        simplex[0],
-        method="Nelder-Mead",
-        options={"initial_simplex": simplex, "maxfev": max_evals, "xatol": 0.02, "fatol": 0.0},
+def grid(
+    objective: Objective, n: int = 9, ranges: tuple[tuple[float, float], ...] | None = None
+) -> MethodResult:
+    """The best of an n-point log grid on each axis (one or two parameters): the study's
+    "graphical" method."""
+    if len(objective.params) > 2:
+        raise HilError(
+            f"--method grid: {len(objective.params)} parameters ({n}^{len(objective.params)} points); "
+            "the grid searches one or two (--params), a design more (--method design)"
+        )
+    start, rounds = len(objective.evaluations), objective.rounds
+    ranges = ranges or grid_ranges(objective.setup.cfg, objective.params)
+    axes = tuple(np.linspace(lo, hi, n) for lo, hi in ranges)
+    points = [tuple(p) for p in np.array(np.meshgrid(*axes, indexing="ij")).reshape(len(axes), -1).T]
+    evs = objective.evaluate_many(points)
+    values = np.array([objective.value(e) for e in evs]).reshape((n,) * len(axes))
+    return MethodResult(
+        "grid",
+        _best(objective, evs),
+        _since(objective, start),
+        values,
+        axes,
+        objective.rounds - rounds,
+        ranges,
     )
-    best = objective.evaluation((res.x[0], res.x[1]))
-    return MethodResult("nelder-mead", best, _path_since(objective, start))
 
 
-def refine_from_grid(objective: Objective, grid_result: MethodResult, max_evals: int = 60) -> MethodResult:
-    """Nelder–Mead from the grid's best point with a one-cell step along each axis: the
-    study's graphical choice refined, so never worse than it."""
-    assert grid_result.grid_axes is not None
-    step = float(grid_result.grid_axes[0][1] - grid_result.grid_axes[0][0])
-    start = (math.log10(grid_result.best.q_att_per_s), math.log10(grid_result.best.q_rate_per_s))
-    return nelder_mead(objective, max_evals, simplex_around(start, step))
+def design_points(params: tuple[Parameter, ...], n: int, kind: str = "sobol") -> np.ndarray:
+    """A scrambled quasi-random design of ``n`` points in the parameters' boxes, the same
+    every time (DESIGN_SEED). Sobol wants a power of two, which ``n`` is rounded up to."""
+    d = len(params)
+    if kind == "sobol":
+        unit = qmc.Sobol(d, scramble=True, rng=DESIGN_SEED).random_base2(max(0, math.ceil(math.log2(n))))
+    elif kind == "lhs":
+        unit = qmc.LatinHypercube(d, rng=DESIGN_SEED).random(n)
+    else:
+        raise HilError(f"--design {kind!r}: expected one of {', '.join(DESIGNS)}")
+    lo = np.array([p.box_log10[0] for p in params])
+    hi = np.array([p.box_log10[1] for p in params])
+    return qmc.scale(unit, lo, hi)
 
 
-def grid(objective: Objective, n: int = 9, ranges=GRID_LOG10) -> MethodResult:
+def design(objective: Objective, n: int = 32, kind: str = "sobol") -> MethodResult:
+    """The best of a quasi-random design over the whole box, with the manual point among its
+    points (so the design is never worse than the manual choice)."""
+    start, rounds = len(objective.evaluations), objective.rounds
+    manual_p = manual_point(objective.setup.cfg, objective.params)
+    points = [manual_p, *(tuple(p) for p in design_points(objective.params, n, kind))]
+    evs = objective.evaluate_many(points)
+    box = tuple(p.box_log10 for p in objective.params)
+    return MethodResult(
+        "design",
+        _best(objective, evs),
+        _since(objective, start),
+        rounds=objective.rounds - rounds,
+        searched=box,
+    )
+
+
+def simplex_around(
+    point: Sequence[float], steps: Sequence[float], params: tuple[Parameter, ...]
+) -> np.ndarray:
+    """A start for Nelder–Mead: the point and a step along each axis, turned back inward
+    where it would leave the box."""
+    simplex = [np.asarray(point, float)]
+    for i, (p, step) in enumerate(zip(params, steps, strict=True)):
+        v = np.asarray(point, float).copy()
+        v[i] = v[i] + step if v[i] + step <= p.box_log10[1] else v[i] - step
+        simplex.append(v)
+    return np.array(simplex)
+
+
+def nelder_mead(objective: Objective, simplex: np.ndarray, max_evals: int = 60) -> MethodResult:
+    """Nelder–Mead (scipy's algorithm, evaluated a round of candidates at a time:
+    estimator.simplex) from ``simplex``; the result is never worse than its best vertex."""
+    start, rounds = len(objective.evaluations), objective.rounds
+    res = nelder_mead_batched(objective.values, simplex, maxfev=max_evals, xatol=NM_XATOL_DECADES, fatol=0.0)
+    best = objective.evaluation(tuple(res.x))
+    box = tuple(p.box_log10 for p in objective.params)
+    return MethodResult(
+        "nelder-mead", best, _since(objective, start), rounds=objective.rounds - rounds, searched=box
+    )
+
+
+def manual(objective: Objective) -> MethodResult:
+    """The study's manual Qq, Qω (the grid's centre) and the filter's own values of the rest."""
     start = len(objective.evaluations)
-    axes = (np.linspace(*ranges[0], n), np.linspace(*ranges[1], n))
-    values = np.array([[objective((a, b)) for b in axes[1]] for a in axes[0]])
-    i, j = np.unravel_index(int(np.argmin(values)), values.shape)
-    best = objective.evaluation((axes[0][i], axes[1][j]))
-    return MethodResult("grid", best, _path_since(objective, start), values, axes)
+    best = objective.evaluation(manual_point(objective.setup.cfg, objective.params))
+    return MethodResult("manual", best, _since(objective, start))
 
 
-def manual(objective: Objective, q: tuple[float, float] = MANUAL_Q) -> MethodResult:
-    start = len(objective.evaluations)
-    best = objective.evaluation((math.log10(q[0]), math.log10(q[1])))
-    return MethodResult("manual", best, _path_since(objective, start))
+def sequence_for(params: tuple[Parameter, ...]) -> tuple[str, ...]:
+    """``--method all``: the study's comparison (grid, Nelder–Mead from its best, manual)
+    for up to two parameters; for more, a design in the grid's place."""
+    return ("grid" if len(params) <= 2 else "design", "nelder-mead", "manual")
 
 
-# The grid first, so that Nelder–Mead can start from its best point (the study's
-# "graphical" choice) and refine it: then Nelder–Mead ≤ grid ≤ manual, the manual point
-# being on the grid.
-SEQUENCE = ("grid", "nelder-mead", "manual")
+def default_max_evals(params: tuple[Parameter, ...]) -> int:
+    """Nelder–Mead's default budget: the study's 60 for two parameters, 40 a parameter above."""
+    return 60 if len(params) <= 2 else 40 * len(params)
 
 
-def evaluation_budget(methods: tuple[str, ...], grid_points: int = 9, max_evals: int = 60) -> int:
-    """The most evaluations :func:`tune_sequence` makes of ``methods`` (fewer if Nelder–Mead
-    converges first or revisits a point)."""
-    return sum({"nelder-mead": max_evals, "grid": grid_points**2, "manual": 1}[m] for m in methods)
+def evaluation_budget(
+    methods: tuple[str, ...], n_params: int, grid_points: int, max_evals: int, design_size: int
+) -> int:
+    """The most evaluations scipy's sequential algorithms would make of ``methods`` (the
+    batched Nelder–Mead may evaluate a few more, speculatively)."""
+    per = {"nelder-mead": max_evals, "grid": grid_points**n_params, "design": design_size + 1, "manual": 1}
+    return sum(per[m] for m in methods)
 
 
 def tune_sequence(
-    objective: Objective, methods: tuple[str, ...] = SEQUENCE, grid_points: int = 9, max_evals: int = 60
+    objective: Objective,
+    methods: tuple[str, ...],
+    *,
+    grid_points: int = 9,
+    max_evals: int = 60,
+    design_size: int = 32,
+    design_kind: str = "sobol",
 ) -> list[MethodResult]:
     """Each of ``methods`` in turn, one result each in that order. Nelder–Mead after the grid
-    refines the grid's best point (:func:`refine_from_grid`); without the grid it starts from
-    :data:`START_SIMPLEX_LOG10`."""
+    or a design starts from its best point (one grid cell, or DESIGN_STEP_DECADES, along
+    each axis), so it refines it and is never worse; alone, from the manual point."""
     results: list[MethodResult] = []
+    params = objective.params
     for method in methods:
         if method == "nelder-mead":
-            on_grid = next((r for r in results if r.method == "grid"), None)
-            results.append(
-                refine_from_grid(objective, on_grid, max_evals)
-                if on_grid is not None
-                else nelder_mead(objective, max_evals)
-            )
+            before = next((r for r in results if r.method in ("grid", "design")), None)
+            if before is not None and before.grid_axes is not None:
+                steps = [float(a[1] - a[0]) if len(a) > 1 else 1.0 for a in before.grid_axes]
+                at = before.best.point
+            else:
+                steps = [DESIGN_STEP_DECADES] * len(params)
+                at = before.best.point if before else manual_point(objective.setup.cfg, params)
+            results.append(nelder_mead(objective, simplex_around(at, steps, params), max_evals))
         elif method == "grid":
             results.append(grid(objective, grid_points))
+        elif method == "design":
+            results.append(design(objective, design_size, design_kind))
         elif method == "manual":
             results.append(manual(objective))
         else:
-            raise ValueError(f"tuning method {method!r}: expected one of {', '.join(METHODS)}")
+            raise HilError(f"tuning method {method!r}: expected one of {', '.join(METHODS)}")
     return results
-
-
-# ----------------------------------------------------------------------------- output
-
-
-def _not_given(v: object) -> bool:
-    """The values a section's dataclass holds for "not given" (a Kepler element with a TLE)."""
-    return (isinstance(v, float) and math.isnan(v)) or v == ()
-
-
-def _toml_value(v: object) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(float(v)) if isinstance(v, float) else str(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
-def filter_toml(base: dict[str, object], base_dir: Path, q_att: float, q_rate: float, comment: str) -> str:
-    """A filter file: ``base`` (a filter file as read) with the tuned Qq and Qω in its [noise]
-    (the rest of it, the augmented states' densities, kept), its scenario path made absolute
-    so the file can live anywhere."""
-    data = {k: dict(v) if isinstance(v, dict) else v for k, v in base.items()}
-    model = data.setdefault("model", {})
-    assert isinstance(model, dict)
-    if model.get("scenario"):
-        model["scenario"] = str((base_dir / str(model["scenario"])).resolve())
-    noise = data.get("noise", {})
-    data["noise"] = {
-        **(noise if isinstance(noise, dict) else {}),
-        "q_att_per_s": q_att,
-        "q_rate_per_s": q_rate,
-    }
-    return "\n".join([f"# {line}" for line in comment.splitlines()] + toml_sections(data)) + "\n"
-
-
-def toml_sections(data: dict[str, object]) -> list[str]:
-    """The lines of a TOML file of sections of values (a filter file, a scenario)."""
-    lines: list[str] = []
-    for section, body in data.items():
-        if isinstance(body, dict):
-            given = {k: v for k, v in body.items() if not _not_given(v)}
-            lines += ["", f"[{section}]"] + [f"{k} = {_toml_value(v)}" for k, v in given.items()]
-    return lines

@@ -13,7 +13,8 @@ from scipy import stats
 
 from estimator.metrics import errors_against_truth
 from estimator.rows import NU, ROW
-from estimator.tune import SEARCH_BOX_LOG10, MethodResult, Objective
+from estimator.tune import MethodResult, Objective
+from estimator.tune_params import Parameter
 from hil.io.folders import open_output, write_output
 
 # MODEL.md, "Tuning Q in the study".
@@ -25,51 +26,40 @@ STUDY = (
 # A result this close to a bound, in decades, is on it: Nelder–Mead stops within its xatol
 # (0.02 decades) of where it would go, and 0.05 decades is 12 % in Q.
 BOUND_TOLERANCE_DECADES = 0.05
-# The two tuned densities: (name in the filter file, symbol, unit).
-Q_PARAMETERS = (("q_att_per_s", "Qq", "1/s"), ("q_rate_per_s", "Qω", "rad²/s³"))
 
 
-def search_ranges(result: MethodResult) -> tuple[tuple[float, float], tuple[float, float]] | None:
-    """Where ``result``'s method looked, log10 (Qq, Qω) ranges: the grid its axes, Nelder–Mead
-    the search box; None for the manual choice, which does not search."""
-    if result.method == "grid" and result.grid_axes is not None:
-        a, b = result.grid_axes
-        return (float(a[0]), float(a[-1])), (float(b[0]), float(b[-1]))
-    if result.method == "nelder-mead":
-        return SEARCH_BOX_LOG10
-    return None
-
-
-def bound_flags(result: MethodResult, tolerance_decades: float = BOUND_TOLERANCE_DECADES) -> list[str]:
-    """A sentence for each tuned density of ``result`` that lies on (within ``tolerance_decades``
-    of) a bound of where its method searched: the data did not pin that density down, the
-    bound did."""
-    ranges = search_ranges(result)
-    if ranges is None:
+def bound_flags(
+    result: MethodResult, params: tuple[Parameter, ...], tolerance_decades: float = BOUND_TOLERANCE_DECADES
+) -> list[str]:
+    """A sentence for each tuned parameter of ``result`` that lies on (within
+    ``tolerance_decades`` of) a bound of where its method searched (the grid its axes, a
+    design and Nelder–Mead the box; the manual choice does not search): the data did not pin
+    that parameter down, the bound did."""
+    if result.searched is None:
         return []
     flags = []
-    values = (result.best.q_att_per_s, result.best.q_rate_per_s)
-    for (name, symbol, unit), (lo, hi), q in zip(Q_PARAMETERS, ranges, values, strict=True):
-        log_q = math.log10(q)
+    for p, (lo, hi), log_v in zip(params, result.searched, result.best.point, strict=True):
+        v = 10.0**log_v
         for side, bound in (("lower", lo), ("upper", hi)):
-            if abs(log_q - bound) > tolerance_decades:
+            if abs(log_v - bound) > tolerance_decades:
                 continue
-            where = f"on the {side} bound of {symbol} ({name} = {q:.3g} {unit}"
+            where = f"on the {side} bound of {p.symbol} ({p.key} = {v:.3g} {p.unit}"
             if result.method == "grid":
-                box = SEARCH_BOX_LOG10[Q_PARAMETERS.index((name, symbol, unit))]
+                box = p.box_log10
                 flags.append(
                     f"grid: {where}; the grid spans 1e{lo:+.0f}…1e{hi:+.0f}): the minimum may lie beyond "
                     f"it, where Nelder–Mead searches (1e{box[0]:+.0f}…1e{box[1]:+.0f}; --method all)"
                 )
             else:
+                noise = "measurement noise" if p.section in ("gyro", "mag") else "process noise"
                 why = (
-                    "less process noise than the box allows: the filter's model is as good as the data can tell"
+                    f"less {noise} than the box allows: the filter's model is as good as the data can tell"
                     if side == "lower"
-                    else "more process noise than the box allows: look for an unmodelled effect or too small an R"
+                    else f"more {noise} than the box allows: look for an unmodelled effect"
                 )
                 flags.append(
                     f"{result.method}: {where}; the search box spans 1e{lo:+.0f}…1e{hi:+.0f}, fixed in "
-                    f"estimator.tune.SEARCH_BOX_LOG10): the data ask for {why}"
+                    f"estimator.tune_params.PARAMETERS): the data ask for {why}"
                 )
     return flags
 
@@ -111,10 +101,13 @@ def nis_flag(c: dict[str, float]) -> str | None:
     return None
 
 
-def method_flags(result: MethodResult, burn_in_s: float) -> list[str]:
-    """What the report flags of one method's result: bounds reached and an inconsistent NIS."""
-    nis = nis_flag(nis_consistency(result.best.rows, burn_in_s))
-    return bound_flags(result) + ([f"{result.method}: {nis}"] if nis else [])
+def method_flags(
+    result: MethodResult, params: tuple[Parameter, ...], rows: Sequence[np.ndarray], burn_in_s: float
+) -> list[str]:
+    """What the report flags of one method's result: bounds reached and an inconsistent NIS
+    (``rows``: its best point's, one array per recording)."""
+    nis = nis_flag(nis_consistency(rows, burn_in_s))
+    return bound_flags(result, params) + ([f"{result.method}: {nis}"] if nis else [])
 
 
 def figure(value: float | None, fmt: str, missing: str) -> str:
@@ -156,18 +149,17 @@ def grid_excess(values: np.ndarray, objective: str) -> tuple[np.ndarray, str]:
 
 
 def nelder_mead_track(nm: MethodResult, results: list[MethodResult]) -> np.ndarray:
-    """Nelder–Mead's points in order, (log10 Qq, log10 Qω) rows, from its start: after the grid
-    it starts from the grid's best point (estimator.tune.refine_from_grid), evaluated already
-    and so not in its path."""
-    path = np.array([p[:2] for p in nm.path]).reshape(-1, 2)
+    """Nelder–Mead's points in order, one row of log10 values each, from its start: after the
+    grid it starts from the grid's best point (estimator.tune.tune_sequence), evaluated
+    already and so not in its path."""
+    path = np.array([point for point, _ in nm.path]).reshape(len(nm.path), -1)
     grid = next((r for r in results if r.method == "grid"), None)
     if grid is None:
         return path
-    start = np.array([[math.log10(grid.best.q_att_per_s), math.log10(grid.best.q_rate_per_s)]])
-    return np.concatenate([start, path])
+    return np.concatenate([np.array([grid.best.point]), path])
 
 
-def draw_heatmap(plt, grid: MethodResult, results: list[MethodResult], objective: str):
+def draw_heatmap(plt, grid: MethodResult, results: list[MethodResult], objective: str, params):
     """The objective over the grid (above its minimum, log colour scale), the grid's minimum,
     each method's result and the Nelder–Mead path, in axes that hold all of them."""
     from matplotlib.colors import LogNorm
@@ -195,7 +187,7 @@ def draw_heatmap(plt, grid: MethodResult, results: list[MethodResult], objective
         ax.pcolormesh(
             log_qw, log_qq, np.where(np.isfinite(excess), 0.0, np.nan), shading="nearest", cmap=cmap
         )
-    (lo_q, hi_q), (lo_w, hi_w) = SEARCH_BOX_LOG10
+    (lo_q, hi_q), (lo_w, hi_w) = params[0].box_log10, params[1].box_log10
     ax.add_patch(
         plt.Rectangle(
             (lo_w, lo_q),
@@ -249,7 +241,7 @@ def draw_heatmap(plt, grid: MethodResult, results: list[MethodResult], objective
                 fontweight="bold",
             )
             points += [(float(x), float(y)) for y, x in path[:, :2]]
-        x, y = math.log10(r.best.q_rate_per_s), math.log10(r.best.q_att_per_s)
+        y, x = r.best.point
         shape, size, name = marker.get(r.method, ("o", 8, r.method))
         face = "tab:red" if r.method == "nelder-mead" else "white"
         ax.plot(x, y, shape, ms=size, mfc=face, mec="black", mew=1.0, label=name, zorder=5)
@@ -263,8 +255,8 @@ def draw_heatmap(plt, grid: MethodResult, results: list[MethodResult], objective
     half_q = (log_qq[1] - log_qq[0]) / 2 if len(log_qq) > 1 else 0.5
     ax.set_xlim(min(xs) - half_w - 0.3, max(xs) + half_w + 0.3)
     ax.set_ylim(min(ys) - half_q - 0.3, max(ys) + half_q + 0.3)
-    ax.set_xlabel("log10 Qω (q_rate_per_s, rad²/s³)")
-    ax.set_ylabel("log10 Qq (q_att_per_s, 1/s)")
+    ax.set_xlabel(f"log10 {params[1].symbol} ({params[1].key}, {params[1].unit})")
+    ax.set_ylabel(f"log10 {params[0].symbol} ({params[0].key}, {params[0].unit})")
     no_value = " (grey: no value)" if np.isnan(excess).any() else ""
     ax.set_title(f"{objective} over the {len(log_qq)} × {len(log_qw)} grid{no_value}")
     fig.legend(loc="lower center", ncol=3, fontsize=8, frameon=False)
@@ -272,56 +264,77 @@ def draw_heatmap(plt, grid: MethodResult, results: list[MethodResult], objective
     return fig
 
 
-def write_report(out: Path, objective: Objective, results: list[MethodResult], summary: dict) -> None:
-    plt = _plt()
-    name = objective.name
+def method_table(params: tuple[Parameter, ...], results: list[MethodResult], rows_of, burn_in_s: float):
+    """The report's table: each method's best point and every objective there."""
     lines = [
-        f"# Tuning Q: {name}",
-        "",
-        f"Captures: {', '.join(summary['captures'])}. Filter: {summary['filter']}. "
-        f"{summary['evaluations']} evaluations in {summary['wall_time_s']:.1f} s.",
-        "",
-        "| method | Qq | Qω | convergence time, s | ARMSE | NLL per update | mean NIS (95 % band) |",
-        "|---|---|---|---|---|---|---|",
+        "| method | "
+        + " | ".join(f"{p.symbol}, {p.unit}" for p in params)
+        + " | convergence time, s | ARMSE | ARMSE, whole run | NLL per update | J_NIS | mean NIS (95 % band) |",
+        "|---|" + "---|" * (len(params) + 6),
     ]
-    flags: list[str] = []
     for r in results:
         b = r.best
-        c = nis_consistency(b.rows, objective.burn_in_s)
-        never = "no truth" if not math.isfinite(b.armse) else "never"
+        c = nis_consistency(rows_of[r.method], burn_in_s)
+        never = "no truth" if not math.isfinite(b.armse_whole_run) else "never"
         nis = (
             f"{c['nis_mean']:.3f} ({c['band_lo']:.3f}…{c['band_hi']:.3f})" if c["updates"] else "none scored"
         )
         lines.append(
-            f"| {r.method} | {b.q_att_per_s:.3e} | {b.q_rate_per_s:.3e} | "
+            f"| {r.method} | " + " | ".join(f"{10.0**v:.3e}" for v in b.point) + " | "
             f"{figure(b.convergence_time_s, '.1f', never)} | {figure(b.armse, '.4g', 'no truth')} | "
-            f"{figure(b.nll, '.4g', 'none scored')} | {nis} |"
+            f"{figure(b.armse_whole_run, '.4g', 'no truth')} | {figure(b.nll, '.4g', 'none scored')} | "
+            f"{figure(b.nis_cost, '.4f', 'none scored')} | {nis} |"
         )
-        flags += method_flags(r, objective.burn_in_s)
+    return lines
+
+
+def write_report(
+    out: Path,
+    objective: Objective,
+    results: list[MethodResult],
+    summary: dict,
+    rows_of: dict[str, list[np.ndarray]],
+) -> None:
+    """report.md and its figures; ``rows_of``: each method's best point's rows, per recording."""
+    plt = _plt()
+    name, params, burn_in_s = objective.name, objective.params, objective.setup.burn_in_s
+    lines = [
+        f"# Tuning the filter's noise: {name}",
+        "",
+        f"Captures: {', '.join(summary['captures'])}. Filter: {summary['filter']}. "
+        f"{summary['evaluations']} evaluations in {summary['rounds']} rounds, {summary['wall_time_s']:.1f} s "
+        f"({summary['workers']}). Scored after a burn-in of {burn_in_s:g} s; ARMSE over the whole run is "
+        "the study's definition.",
+        "",
+        *method_table(params, results, rows_of, burn_in_s),
+    ]
+    flags: list[str] = []
+    for r in results:
+        flags += method_flags(r, params, rows_of[r.method], burn_in_s)
     if flags:
         lines += ["", "**Flags:**", ""] + [f"- {f}" for f in flags]
     else:
         lines += ["", "No result on a search bound; every mean NIS inside its 95 % band."]
     lines += [
         "",
-        "The study's own (MODEL.md; its scenario and filter, not this run's):",
+        "The study's own (MODEL.md; its scenario and filter, not this run's; ARMSE over the whole run):",
         "",
         "| method | Qq | Qω | convergence time, s | ARMSE |",
         "|---|---|---|---|---|",
     ]
     lines += [f"| {m} | {q:.3e} | {w:.3e} | {c:.0f} | {a:.4g} |" for m, q, w, c, a in STUDY]
     grid = next((r for r in results if r.grid is not None), None)
-    if grid is not None and grid.grid_axes is not None:
-        fig = draw_heatmap(plt, grid, results, name)
+    if grid is not None and grid.grid_axes is not None and len(params) == 2:
+        fig = draw_heatmap(plt, grid, results, name, params)
         with open_output(out / "heatmap.png", "wb") as f:
             fig.savefig(f, dpi=110, format="png")
         plt.close(fig)
         lines += ["", f"![{name} over the grid, with the Nelder–Mead path](heatmap.png)"]
-    truth = objective.recordings[0].truth
+    truth = objective.setup.recordings[0].truth
     if truth is not None:
         fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
         for r in results:
-            err = errors_against_truth(r.best.rows[0], truth)
+            err = errors_against_truth(rows_of[r.method][0], truth)
             rate_err_deg_s = np.degrees(np.linalg.norm(err.omega_est_rad_s - err.omega_true_rad_s, axis=1))
             ax1.semilogy(err.t_s, np.maximum(err.attitude_deg, 1e-4), lw=0.7, label=r.method)
             ax2.semilogy(err.t_s, np.maximum(rate_err_deg_s, 1e-6), lw=0.7)
@@ -334,10 +347,10 @@ def write_report(out: Path, objective: Objective, results: list[MethodResult], s
             fig.savefig(f, dpi=110, format="png")
         plt.close(fig)
         lines += ["", "![attitude and rate error against time, each method's Q](errors.png)"]
-    if name == "nll":
-        best = min(results, key=lambda r: r.best.nll)
-        rows = best.best.rows[0]
-        c = nis_consistency(best.best.rows, objective.burn_in_s)
+    if name in ("nll", "nis"):
+        best = min(results, key=lambda r: objective.value(r.best))
+        rows = rows_of[best.method][0]
+        c = nis_consistency(rows_of[best.method], burn_in_s)
         verdict = nis_flag(c) or (
             f"mean NIS {c['nis_mean']:.3f} over {c['updates']} updates, inside its 95 % band "
             f"[{c['band_lo']:.3f}, {c['band_hi']:.3f}]"
@@ -349,7 +362,7 @@ def write_report(out: Path, objective: Objective, results: list[MethodResult], s
         ]
         fig, ax = plt.subplots(figsize=(7, 3.6))
         for kind, label in ((0, "gyro"), (1, "magnetometer")):
-            ac = innovation_autocorrelation(rows, objective.burn_in_s, kind)
+            ac = innovation_autocorrelation(rows, burn_in_s, kind)
             for i, axis in enumerate("xyz"):
                 ax.plot(range(1, len(ac) + 1), ac[:, i], ".-", lw=0.7, label=f"{label} {axis}")
         n = c["updates"] / 2

@@ -1,6 +1,7 @@
-"""Tuning the filter's process noise Q from captures (``hil tune``): the recordings loaded,
-:func:`estimator.tune.tune_sequence` run over them, and its outcome written: the winner's
-filter file (filter.toml), the figures of every method (tune.json) and the report."""
+"""Tuning the filter's noise from captures (``hil tune``): the recordings loaded,
+:func:`estimator.tune.tune_sequence` run over them on this machine's cores or a Dask
+cluster (hil.app.workers), and its outcome written: the winner's filter file
+(filter.toml), the figures of every method (tune.json) and the report."""
 
 from __future__ import annotations
 
@@ -12,7 +13,10 @@ from pathlib import Path
 from typing import Any
 
 from estimator import tune
+from estimator.tune_output import filter_toml
+from estimator.tune_params import parse_params
 from estimator.tune_report import method_flags, nis_consistency, write_report
+from hil.app.workers import Workers
 from hil.config.filter import load_filter
 from hil.config.schema import read_toml
 from hil.errors import HilError
@@ -47,34 +51,43 @@ def tune_captures(
     *,
     truths: list[Path] | None = None,
     objective: str = "armse",
+    params: str | None = None,
     method: str = "all",
     grid_points: int = 9,
-    max_evals: int = 60,
+    max_evals: int | None = None,
+    design_size: int = 32,
+    design_kind: str = "sobol",
     burn_in_s: float = 300.0,
     out: Path | None = None,
     force: bool = False,
+    scheduler: str | None = None,
+    local_workers: int | None = None,
     on_eval: Callable[[int, int, float], None] | None = None,
 ) -> Tuning:
-    """Tune the Q of the filter file ``filter_path`` over ``captures`` (everything else in it
-    is kept), by ``method`` (one of :data:`estimator.tune.METHODS`, or ``all``: the three in
-    :data:`estimator.tune.SEQUENCE`), and write the outcome into ``out`` (default a fresh
+    """Tune ``params`` (``--params``' text; None: estimator.tune_params.default_params) of the
+    filter file ``filter_path`` over ``captures`` (everything else in it is kept), by
+    ``method`` (one of :data:`estimator.tune.METHODS`, or ``all``:
+    :func:`estimator.tune.sequence_for`), and write the outcome into ``out`` (default a fresh
     ``runs/tune-<date>-<time>``; one not empty only with ``force``, hil.io.folders), chosen
-    before the tuning starts.
+    before the tuning starts. Candidates are evaluated on ``scheduler``'s Dask workers, or on
+    ``local_workers`` processes here (default one per core).
 
     ``on_eval(done, budget, best)`` is called before the first evaluation (``done`` 0) and
     after each one, with the most evaluations the methods may make and the best objective
     value so far.
     """
     cfg = load_filter(filter_path)
+    chosen = parse_params(params, cfg)
     filter_data = read_toml(filter_path)
     truth_files, notes = truths_for(captures, truths)
     default = Path("runs") / time.strftime("tune-%Y%m%d-%H%M%S")
     inputs = (*captures, *truth_files, filter_path)
     out = output_folder(out, default, TUNE_WRITES, force=force, inputs=inputs)
     pairs = zip(captures, truth_files, strict=True)
-    recordings = [tune.load_recording(c, t) for c, t in pairs]
-    methods = tune.SEQUENCE if method == "all" else (method,)
-    budget = tune.evaluation_budget(methods, grid_points, max_evals)
+    setup = tune.make_setup([tune.load_recording(c, t) for c, t in pairs], cfg, chosen, burn_in_s)
+    methods = tune.sequence_for(chosen) if method == "all" else (method,)
+    max_evals = max_evals or tune.default_max_evals(chosen)
+    budget = tune.evaluation_budget(methods, len(chosen), grid_points, max_evals, design_size)
     done, best = 0, math.inf
 
     def evaluated(ev: tune.Evaluation) -> None:
@@ -86,45 +99,69 @@ def tune_captures(
 
     if on_eval is not None:
         on_eval(0, budget, math.inf)
-    scored = tune.Objective(recordings, cfg, objective, burn_in_s, evaluated)
     started = time.monotonic()
-    results = tune.tune_sequence(scored, methods, grid_points, max_evals)
-    winner = min(results, key=lambda r: r.best.objective(objective))
+    if scheduler is None:
+        tune.warm_up(setup)
+    with Workers(scheduler, shared=setup, local_workers=local_workers) as workers:
+        scored = tune.Objective(
+            setup,
+            objective,
+            batch_map=lambda points: workers.map(tune.evaluate_point, points),
+            on_eval=evaluated,
+        )
+        results = tune.tune_sequence(
+            scored,
+            methods,
+            grid_points=grid_points,
+            max_evals=max_evals,
+            design_size=design_size,
+            design_kind=design_kind,
+        )
+        where = workers.where
+    wall_s = time.monotonic() - started
+    winner = min(results, key=lambda r: scored.value(r.best))
     comment = (
         f"Tuned by `hil tune --objective {objective}` ({winner.method}) over "
         + ", ".join(str(c) for c in captures)
         + f"\nfrom {cfg.source}"
     )
-    text = tune.filter_toml(
-        filter_data, filter_path.parent, winner.best.q_att_per_s, winner.best.q_rate_per_s, comment
+    write_output(
+        out / "filter.toml", filter_toml(filter_data, filter_path.parent, winner.best.values, comment)
     )
-    write_output(out / "filter.toml", text)
+    rows_of = {r.method: scored.rows(r.best) for r in results}
     summary = {
         "objective": objective,
+        "params": [p.name for p in chosen],
+        "burn_in_s": burn_in_s,
         "captures": [str(c) for c in captures],
         "filter": cfg.source,
-        "wall_time_s": round(time.monotonic() - started, 2),
+        "wall_time_s": round(wall_s, 2),
+        "workers": where,
         "evaluations": len(scored.evaluations),
+        "rounds": scored.rounds,
         "winner": winner.method,
+        "best": winner.best.values,
         "notes": notes,
-        "methods": [_method_row(r, burn_in_s) for r in results],
+        "methods": [_method_row(r, chosen, rows_of[r.method], burn_in_s) for r in results],
     }
     write_output(out / "tune.json", jsonout.dumps(summary) + "\n")
-    write_report(out, scored, results, summary)
+    write_report(out, scored, results, summary, rows_of)
     return Tuning(summary, out)
 
 
-def _method_row(r: tune.MethodResult, burn_in_s: float) -> dict[str, object]:
+def _method_row(r: tune.MethodResult, params, rows, burn_in_s: float) -> dict[str, object]:
     b = r.best
     return {
         "method": r.method,
-        "q_att_per_s": b.q_att_per_s,
-        "q_rate_per_s": b.q_rate_per_s,
+        "values": b.values,
         "armse": b.armse,
+        "armse_whole_run": b.armse_whole_run,
         "nll": b.nll,
+        "nis_cost": b.nis_cost,
         "convergence_time_s": b.convergence_time_s,
         "evaluations": len(r.path),
-        "nis": nis_consistency(b.rows, burn_in_s),
+        "rounds": r.rounds,
+        "nis": nis_consistency(rows, burn_in_s),
         # On a search bound, a mean NIS outside its band: sentences (estimator.tune_report).
-        "flags": method_flags(r, burn_in_s),
+        "flags": method_flags(r, params, rows, burn_in_s),
     }

@@ -1,10 +1,13 @@
-"""``hil tune CAPTURE...``: the filter's process noise Q from recorded frames.
+"""``hil tune CAPTURE...``: the filter's noise (Q's densities, the boards' σ) from recorded frames.
 
 ``--objective armse`` minimises MODEL.md's ARMSE against the truth (beside each capture,
-or ``--truth``), as the study did; ``--objective nll`` minimises the innovations' negative
-log-likelihood and needs no truth. ``--method`` picks Nelder–Mead, the log grid or the
-manual choice; ``all`` (the default) runs the three and compares them. Writes a filter
-file that ``hil estimate --filter`` and ``hil replay --filter`` take, and a report.
+or ``--truth``), as the study did; ``nll`` the innovations' negative log-likelihood and
+``nis`` their consistency with S, both from the frames alone. ``--method`` picks the log
+grid (up to two parameters), a quasi-random design (more), Nelder–Mead or the manual
+choice; ``all`` (the default) runs the grid or design, Nelder–Mead from its best, and the
+manual choice, and compares them. Candidates run on this machine's cores, or on a Dask
+cluster's workers with ``--scheduler``. Writes a filter file that ``hil estimate --filter``
+and ``hil replay --filter`` take, and a report.
 """
 
 from __future__ import annotations
@@ -16,12 +19,17 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+from estimator.tune_params import DESIGNS, METHODS, OBJECTIVES, help_text
 from hil.cli.common import MAX_MISSION_S, add_out_arguments, fmt, integer_in, number_in
 from hil.resources import DEFAULT_FILTER
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser("tune", help="tune the process noise Q from captures", description=__doc__)
+    p = sub.add_parser(
+        "tune",
+        help="tune the filter's noise (Q, R) from captures",
+        description=__doc__,
+    )
     p.add_argument("captures", type=Path, nargs="+", metavar="CAPTURE", help="python-can captures")
     p.add_argument(
         "-t",
@@ -34,23 +42,48 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     )
     p.add_argument(
         "--objective",
-        choices=("armse", "nll"),
+        choices=OBJECTIVES,
         default="armse",
-        help="armse: MODEL.md's ARMSE against the truth, as the study; nll: the innovations' "
-        "negative log-likelihood, from the frames alone",
+        help="armse: MODEL.md's ARMSE against the truth (after --burn-in; 0 for the study's "
+        "whole-run definition); nll: the innovations' negative log-likelihood; nis: "
+        "|log(mean NIS / 3)|, the innovations' consistency (Chen et al. 2018); nll and nis "
+        "from the frames alone (default: armse)",
+    )
+    p.add_argument(
+        "--params",
+        metavar="P,P,...",
+        help="what to tune, searched in log10 within these bounds: "
+        + help_text()
+        + " (default: qq,qw, qb and qm where the filter has those states, r_gyro,r_mag)",
     )
     p.add_argument(
         "--method",
-        choices=("all", "nelder-mead", "grid", "manual"),
+        choices=("all", *METHODS),
         default="all",
-        help="Nelder–Mead from the grid's best, the log grid, the manual choice, or all three compared",
+        help="grid: a log grid (one or two parameters); design: a quasi-random design over the "
+        "bounds; nelder-mead; manual: the study's Qq = Qω = 1e-10 and the filter's own values; "
+        "all (the default): the grid (two parameters) or the design (more), Nelder–Mead from its "
+        "best, and manual",
+    )
+    p.add_argument(
+        "--design",
+        choices=DESIGNS,
+        default="sobol",
+        help="the quasi-random design: scrambled Sobol (default) or Latin hypercube (scipy.stats.qmc)",
+    )
+    p.add_argument(
+        "--design-points",
+        type=integer_in(4, 4096),
+        default=32,
+        metavar="N",
+        help="the design's points, 4 to 4,096 (default 32; Sobol rounds up to a power of two)",
     )
     p.add_argument(
         "-f",
         "--filter",
         type=Path,
         default=DEFAULT_FILTER,
-        help="the filter to tune (default: filters/seed.toml); everything but Q is kept",
+        help="the filter to tune (default: filters/seed.toml); everything not tuned is kept",
     )
     p.add_argument(
         "--grid-points",
@@ -61,15 +94,29 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.add_argument(
         "--max-evals",
         type=integer_in(3, 10_000),
-        default=60,
-        help="Nelder–Mead's evaluation budget, 3 to 10,000 (default 60)",
+        default=None,
+        help="Nelder–Mead's evaluation budget, 3 to 10,000 (default 60 for up to two "
+        "parameters, 40 a parameter for more)",
     )
     p.add_argument(
         "--burn-in",
         type=number_in(0.0, MAX_MISSION_S, why=" (OBC_TIME's range)"),
         default=300.0,
         metavar="S",
-        help="nll: updates in the first S seconds are not scored (default 300)",
+        help="the first S seconds of each capture are not scored, by any objective (default 300)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="a Dask scheduler, e.g. tcp://10.0.0.5:8786: candidates go to its workers "
+        "(default: this machine's cores)",
+    )
+    p.add_argument(
+        "--workers",
+        type=integer_in(1, 256),
+        default=None,
+        metavar="N",
+        help="without --scheduler, processes on this machine (default: one per core)",
     )
     add_out_arguments(p, "runs/tune-<date>-<time>")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -85,12 +132,17 @@ def run(args: argparse.Namespace) -> int:
             args.filter,
             truths=args.truth,
             objective=args.objective,
+            params=args.params,
             method=args.method,
+            design_size=args.design_points,
+            design_kind=args.design,
             grid_points=args.grid_points,
             max_evals=args.max_evals,
             burn_in_s=args.burn_in,
             out=args.out,
             force=args.force,
+            scheduler=args.scheduler,
+            local_workers=args.workers,
             on_eval=bar.update,
         )
     for note in done.summary["notes"]:
@@ -136,20 +188,25 @@ class EvaluationBar:
 
 def format_table(summary: dict) -> str:
     """The methods' results, words where a figure is not known, then what the report flags."""
+    keys = list(summary["methods"][0]["values"]) if summary["methods"] else []
+    names = summary.get("params", keys)
     lines = [
         f"hil tune: {summary['objective']} over {len(summary['captures'])} capture(s), "
-        f"{summary['evaluations']} evaluations in {summary['wall_time_s']:.1f} s",
-        f"{'method':<12} {'Qq':>10} {'Qω':>10} {'conv., s':>9} {'ARMSE':>10} {'NLL':>11} {'mean NIS':>9}",
+        f"{summary['evaluations']} evaluations in {summary['rounds']} rounds, "
+        f"{summary['wall_time_s']:.1f} s ({summary['workers']})",
+        f"{'method':<12} "
+        + " ".join(f"{n:>10}" for n in names)
+        + f" {'conv., s':>9} {'ARMSE':>10} {'NLL':>11} {'J_NIS':>8} {'mean NIS':>9}",
     ]
     flags = []
     for m in summary["methods"]:
-        no_truth = not _known(m["armse"])
+        no_truth = not _known(m["armse_whole_run"])
         nis = m.get("nis", {})
         lines.append(
-            f"{m['method']:<12} {m['q_att_per_s']:>10.3e} {m['q_rate_per_s']:>10.3e} "
+            f"{m['method']:<12} " + " ".join(f"{m['values'][k]:>10.3e}" for k in keys) + " "
             f"{fmt(m['convergence_time_s'], '9.1f', 'no truth' if no_truth else 'never'):>9} "
             f"{fmt(m['armse'], '10.4g', 'no truth'):>10} {fmt(m['nll'], '11.4g', 'none scored'):>11} "
-            f"{fmt(nis.get('nis_mean'), '9.3f', 'none'):>9}"
+            f"{fmt(m['nis_cost'], '8.4f', 'none'):>8} {fmt(nis.get('nis_mean'), '9.3f', 'none'):>9}"
         )
         flags += m.get("flags", [])
     lines += [f"flag: {f}" for f in flags]

@@ -40,23 +40,31 @@ def tune(capture, out, *extra):
 
 
 def test_nelder_mead_is_no_worse_than_the_grid_which_is_no_worse_than_manual(capture, tmp_path):
-    summary = tune(capture, tmp_path / "all", "--objective", "armse")
+    summary = tune(capture, tmp_path / "all", "--objective", "armse", "--params", "qq,qw")
     armse = {m["method"]: m["armse"] for m in summary["methods"]}
     assert armse["nelder-mead"] <= armse["grid"] <= armse["manual"]
     assert (tmp_path / "all" / "report.md").is_file() and (tmp_path / "all" / "heatmap.png").is_file()
 
 
-def test_the_same_capture_gives_the_same_tuned_q(capture, tmp_path):
-    first = tune(capture, tmp_path / "a", "--method", "nelder-mead")["methods"][0]
-    second = tune(capture, tmp_path / "b", "--method", "nelder-mead")["methods"][0]
-    assert (first["q_att_per_s"], first["q_rate_per_s"]) == (second["q_att_per_s"], second["q_rate_per_s"])
+def test_the_same_capture_gives_the_same_tuned_values(capture, tmp_path):
+    first = tune(capture, tmp_path / "a", "--method", "nelder-mead", "--params", "qq,qw")["methods"][0]
+    second = tune(capture, tmp_path / "b", "--method", "nelder-mead", "--params", "qq,qw")["methods"][0]
+    assert first["values"] == second["values"] and set(first["values"]) == {
+        "noise.q_att_per_s",
+        "noise.q_rate_per_s",
+    }
 
 
 def test_the_tuned_filter_file_is_what_replay_takes(capture, tmp_path):
-    summary = tune(capture, tmp_path / "t", "--method", "grid", "--objective", "nll", "--burn-in", "100")
+    summary = tune(capture, tmp_path / "t", "--method", "grid", "--objective", "nll", "--burn-in", "100",
+                   "--params", "qq,qw")  # fmt: skip
     cfg = load_filter(tmp_path / "t" / "filter.toml")
     grid = summary["methods"][0]
-    assert (cfg.noise.q_att_per_s, cfg.noise.q_rate_per_s) == (grid["q_att_per_s"], grid["q_rate_per_s"])
+    assert summary["best"] == grid["values"]
+    assert (cfg.noise.q_att_per_s, cfg.noise.q_rate_per_s) == (
+        grid["values"]["noise.q_att_per_s"],
+        grid["values"]["noise.q_rate_per_s"],
+    )
     assert (
         main(
             [
@@ -169,15 +177,18 @@ def test_the_nll_optimum_is_within_1_5_times_the_armse_optimum(capture, tmp_path
     """Tuned from the frames alone, Q must do nearly as well as Q tuned against the truth:
     the ARMSE it achieves within 1.5× (the validation issue's factor)."""
     from estimator import tune as t
+    from estimator.tune_params import parse_params
 
     cfg = load_filter()
+    params = parse_params("qq,qw", cfg)
     rec = t.load_recording(capture, capture.with_name("run.log.truth.csv"))
-    by_armse = t.grid(t.Objective([rec], cfg, "armse"), 5).best
-    hidden = t.Recording(rec.path, rec.kinds, rec.stamps_s, rec.values, None)
-    by_nll = t.grid(t.Objective([hidden], cfg, "nll", burn_in_s=100.0), 5).best
-    judged = t.Objective([rec], cfg, "armse").evaluation(
-        (np.log10(by_nll.q_att_per_s), np.log10(by_nll.q_rate_per_s))
+    with_truth = t.make_setup([rec], cfg, params, 100.0)
+    by_armse = t.grid(t.Objective(with_truth, "armse"), 5).best
+    hidden = t.make_setup(
+        [t.Recording(rec.path, rec.kinds, rec.stamps_s, rec.values, None)], cfg, params, 100.0
     )
+    by_nll = t.grid(t.Objective(hidden, "nll"), 5).best
+    judged = t.evaluate_point(with_truth, by_nll.point)
     assert np.isnan(by_nll.armse)  # the nll tuner never saw the truth
     assert judged.armse <= 1.5 * by_armse.armse
 
@@ -187,12 +198,13 @@ def test_a_tuned_flight_filter_keeps_its_states_and_their_densities(tmp_path):
     augmented states, their random-walk densities and start-up σ as they were."""
     import dataclasses
 
-    from estimator.tune import filter_toml
+    from estimator.tune_output import filter_toml
     from hil.config.schema import read_toml
     from hil.resources import FLIGHT_FILTER
 
     path = tmp_path / "filter.toml"
-    path.write_text(filter_toml(read_toml(FLIGHT_FILTER), FLIGHT_FILTER.parent, 2e-10, 3e-12, "tuned"))
+    values = {"noise.q_att_per_s": 2e-10, "noise.q_rate_per_s": 3e-12}
+    path.write_text(filter_toml(read_toml(FLIGHT_FILTER), FLIGHT_FILTER.parent, values, "tuned"))
     base, tuned = load_filter(FLIGHT_FILTER), load_filter(path)
     assert (tuned.noise.q_att_per_s, tuned.noise.q_rate_per_s) == (2e-10, 3e-12)
     assert tuned.estimate == base.estimate and tuned.init == base.init
@@ -210,11 +222,14 @@ def test_the_tuner_tunes_the_flight_filter_s_q_and_keeps_its_states(capture, tmp
     from hil.resources import FLIGHT_FILTER
 
     summary = tune(capture, tmp_path / "t", "--method", "nelder-mead", "--objective", "nll",
-                   "--max-evals", "8", "--burn-in", "100", "-f", str(FLIGHT_FILTER))  # fmt: skip
+                   "--max-evals", "8", "--burn-in", "100", "-f", str(FLIGHT_FILTER), "--params", "qq,qw")  # fmt: skip
     cfg = load_filter(tmp_path / "t" / "filter.toml")
     best = summary["methods"][0]
     assert best["evaluations"] >= 3 and np.isfinite(best["nll"])
-    assert (cfg.noise.q_att_per_s, cfg.noise.q_rate_per_s) == (best["q_att_per_s"], best["q_rate_per_s"])
+    assert (cfg.noise.q_att_per_s, cfg.noise.q_rate_per_s) == (
+        best["values"]["noise.q_att_per_s"],
+        best["values"]["noise.q_rate_per_s"],
+    )
     assert cfg.estimate.gyro_bias and cfg.estimate.mag_offset
     assert cfg.noise.q_mag_offset_per_s == load_filter(FLIGHT_FILTER).noise.q_mag_offset_per_s
 
@@ -222,22 +237,37 @@ def test_the_tuner_tunes_the_flight_filter_s_q_and_keeps_its_states(capture, tmp
 # ----------------------------------------------------------------------------- the report's flags
 
 
+def qq_qw():
+    from estimator.tune_params import PARAMETERS
+
+    return (PARAMETERS["qq"], PARAMETERS["qw"])
+
+
 def result_at(method, q_att, q_rate, *, grid_log10=(-14.0, -6.0)):
-    """A method's result at (Qq, Qω) with no rows, as the report's flags take it."""
+    """A method's result at (Qq, Qω), as the report's flags take it: searched over the grid's
+    axes, the box (Nelder–Mead), or nothing (manual)."""
     from estimator.tune import Evaluation, MethodResult
 
-    best = Evaluation(q_att, q_rate, math.nan, 0.0, math.nan, rows=())
-    if method != "grid":
+    point = (math.log10(q_att), math.log10(q_rate))
+    best = Evaluation(point, {}, math.nan, math.nan, 0.0, 3.0, 1, math.nan)
+    if method == "manual":
         return MethodResult(method, best, [])
+    if method != "grid":
+        return MethodResult(method, best, [], searched=tuple(p.box_log10 for p in qq_qw()))
     axes = (np.linspace(*grid_log10, 5), np.linspace(*grid_log10, 5))
-    return MethodResult(method, best, [], np.zeros((5, 5)), axes)
+    return MethodResult(method, best, [], np.zeros((5, 5)), axes, searched=(grid_log10, grid_log10))
+
+
+def qq_qw_result(method, q_att, q_rate):
+    """(result, its parameters) as bound_flags takes them."""
+    return result_at(method, q_att, q_rate), qq_qw()
 
 
 def test_a_result_on_the_search_box_s_lower_bound_is_flagged_naming_the_parameter():
     from estimator.tune_report import bound_flags
 
-    (flag,) = bound_flags(result_at("nelder-mead", 1e-10, 1e-16))
-    assert "lower bound of Qω" in flag and "q_rate_per_s = 1e-16" in flag and "1e-16…1e-4" in flag
+    (flag,) = bound_flags(*qq_qw_result("nelder-mead", 1e-10, 1e-16))
+    assert "lower bound of Qω" in flag and "noise.q_rate_per_s = 1e-16" in flag and "1e-16…1e-4" in flag
 
 
 def test_a_result_within_the_tolerance_of_the_upper_bound_is_flagged_and_one_inside_it_is_not():
@@ -245,21 +275,21 @@ def test_a_result_within_the_tolerance_of_the_upper_bound_is_flagged_and_one_ins
 
     near = 10 ** (-4.0 - 0.9 * BOUND_TOLERANCE_DECADES)
     inside = 10 ** (-4.0 - 1.1 * BOUND_TOLERANCE_DECADES)
-    (flag,) = bound_flags(result_at("nelder-mead", near, 1e-10))
+    (flag,) = bound_flags(*qq_qw_result("nelder-mead", near, 1e-10))
     assert "upper bound of Qq" in flag and "q_att_per_s" in flag
-    assert bound_flags(result_at("nelder-mead", inside, 1e-10)) == []
-    assert bound_flags(result_at("nelder-mead", 1e-10, 1e-10)) == []
+    assert bound_flags(*qq_qw_result("nelder-mead", inside, 1e-10)) == []
+    assert bound_flags(*qq_qw_result("nelder-mead", 1e-10, 1e-10)) == []
 
 
 def test_the_grid_s_bounds_are_its_own_edges_and_the_manual_choice_has_none():
     from estimator.tune_report import bound_flags
 
-    flags = bound_flags(result_at("grid", 1e-14, 1e-6))
+    flags = bound_flags(*qq_qw_result("grid", 1e-14, 1e-6))
     assert len(flags) == 2
     assert "lower bound of Qq" in flags[0] and "upper bound of Qω" in flags[1]
     assert all("the grid spans 1e-14…1e-6" in f for f in flags)
-    assert bound_flags(result_at("grid", 1e-10, 1e-8)) == []
-    assert bound_flags(result_at("manual", 1e-16, 1e-4)) == []
+    assert bound_flags(*qq_qw_result("grid", 1e-10, 1e-8)) == []
+    assert bound_flags(*qq_qw_result("manual", 1e-16, 1e-4)) == []
 
 
 def nis_rows(nis_values):
@@ -295,3 +325,141 @@ def test_the_nis_is_scored_after_the_burn_in_only_and_none_scored_is_said_in_wor
     assert nis_flag(nis_consistency(rows, burn_in_s=10.0)) is None
     flag = nis_flag(nis_consistency(rows, burn_in_s=1000.0))
     assert "no update scored" in flag and "nan" not in flag
+
+
+# ----------------------------------------------------------------------------- what is tuned
+
+
+@pytest.mark.parametrize("name", ["qq", "qw", "qb", "qm", "r_gyro", "r_mag"])
+def test_each_parameter_reaches_its_place_in_the_filter_and_the_written_file(name, tmp_path):
+    """A parameter moved by a decade changes its own entries of Q or R and nothing else, and
+    the filter file written with it gives the same model when read back."""
+    from estimator.model import FilterModel
+    from estimator.tune import model_at
+    from estimator.tune_output import filter_toml
+    from estimator.tune_params import PARAMETERS, filter_value, parse_params, values_of
+    from hil.config.schema import read_toml
+    from hil.resources import FLIGHT_FILTER
+
+    cfg = load_filter(FLIGHT_FILTER)
+    base = FilterModel.from_config(cfg)
+    (p,) = parse_params(name, cfg)
+    point = (math.log10(filter_value(cfg, p)) + 1.0,)
+    moved = model_at(base, (p,), point)
+    changed = {
+        field: np.flatnonzero(getattr(moved, field) != getattr(base, field))
+        for field in ("q_diag_per_s", "r_gyro", "r_mag")
+    }
+    layout = base.layout
+    expected = {
+        "qq": ("q_diag_per_s", [0, 1, 2]),
+        "qw": ("q_diag_per_s", [3, 4, 5]),
+        "qb": ("q_diag_per_s", list(range(layout.gyro_bias_at, layout.gyro_bias_at + 3))),
+        "qm": ("q_diag_per_s", list(range(layout.mag_offset_at, layout.mag_offset_at + 3))),
+        "r_gyro": ("r_gyro", [0, 1, 2]),
+        "r_mag": ("r_mag", [0, 1, 2]),
+    }[name]
+    for field, at in changed.items():
+        assert at.tolist() == (expected[1] if field == expected[0] else []), field
+    scale = 100.0 if name.startswith("r_") else 10.0  # R holds σ², Q the density itself
+    assert np.allclose(
+        getattr(moved, expected[0])[expected[1]], scale * getattr(base, expected[0])[expected[1]]
+    )
+    written = tmp_path / "filter.toml"
+    written.write_text(
+        filter_toml(read_toml(FLIGHT_FILTER), FLIGHT_FILTER.parent, values_of((p,), point), "x")
+    )
+    again = FilterModel.from_config(load_filter(written))
+    for field in ("q_diag_per_s", "r_gyro", "r_mag"):
+        assert np.array_equal(getattr(again, field), getattr(moved, field)), field
+    assert PARAMETERS[name].key in values_of((p,), point)
+
+
+def emulated(tmp_path, name, gyro_noise_factor):
+    """400 s of the seed scenario whose gyro's noise is ``gyro_noise_factor`` × the nominal."""
+    import dataclasses
+
+    from estimator.tune_output import toml_sections
+    from hil.config.scenario import load_scenario, with_overrides
+    from hil.resources import SEED_SCENARIO
+
+    sc = load_scenario(SEED_SCENARIO)
+    sc = with_overrides(sc, gyro={"noise_rad_s": gyro_noise_factor * sc.gyro.noise_rad_s})
+    path = tmp_path / f"{name}.toml"
+    data = {k: v for k, v in dataclasses.asdict(sc).items() if k != "source"}
+    path.write_text("\n".join(toml_sections(data)) + "\n")
+    capture = tmp_path / f"{name}.log"
+    assert main(["emulate", "-s", str(path), "-i", "virtual", "-d", "400", "--record", str(capture)]) == 0
+    return capture
+
+
+def test_a_capture_with_doubled_gyro_noise_makes_nll_choose_about_twice_the_gyro_sigma(tmp_path):
+    """The filter's R is tuned from the frames alone: the σ it finds follows the boards'."""
+    found = {}
+    for name, factor in (("nominal", 1.0), ("doubled", 2.0)):
+        summary = tune(emulated(tmp_path, name, factor), tmp_path / f"t-{name}", "--objective", "nll",
+                       "--params", "r_gyro", "--method", "nelder-mead", "--burn-in", "100")  # fmt: skip
+        found[name] = summary["best"]["gyro.noise_rad_s"]
+    nominal = load_filter().gyro.noise_rad_s
+    assert found["doubled"] > found["nominal"]
+    assert 0.8 < found["nominal"] / nominal < 1.25 and 1.6 < found["doubled"] / found["nominal"] < 2.5, found
+
+
+def test_the_study_s_armse_is_the_whole_run_and_the_burn_in_drops_the_start(capture, tmp_path):
+    whole = tune(capture, tmp_path / "a", "--method", "manual", "--burn-in", "0")["methods"][0]
+    later = tune(capture, tmp_path / "b", "--method", "manual", "--burn-in", "200")["methods"][0]
+    assert whole["armse"] == whole["armse_whole_run"] == later["armse_whole_run"]
+    assert later["armse"] < whole["armse"]  # the cold start's first minutes dominate the whole run's
+
+
+def test_the_nis_objective_is_the_log_of_the_mean_nis_over_three(capture, tmp_path):
+    summary = tune(capture, tmp_path / "n", "--objective", "nis", "--method", "manual", "--burn-in", "100")
+    m = summary["methods"][0]
+    assert m["nis_cost"] == pytest.approx(abs(math.log(m["nis"]["nis_mean"] / 3.0)), rel=1e-12)
+
+
+def test_more_than_two_parameters_take_a_design_not_a_grid(capture, tmp_path, capsys):
+    args = ["tune", str(capture), "-o", str(tmp_path / "g"), "--no-progress", "--method", "grid"]
+    assert main([*args, "--params", "qq,qw,r_mag"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--method design" in err[0]
+    assert main([*args, "--params", "qq,qb"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no gyro_bias state" in err[0]
+
+
+def test_a_design_then_nelder_mead_is_no_worse_than_the_design_nor_the_manual_choice(capture, tmp_path):
+    summary = tune(capture, tmp_path / "d", "--params", "qq,qw,r_gyro,r_mag", "--design-points", "8",
+                   "--burn-in", "100")  # fmt: skip
+    armse = {m["method"]: m["armse"] for m in summary["methods"]}
+    assert armse["nelder-mead"] <= armse["design"] <= armse["manual"]
+    assert set(summary["best"]) == {
+        "noise.q_att_per_s",
+        "noise.q_rate_per_s",
+        "gyro.noise_rad_s",
+        "mag.noise_ut",
+    }
+
+
+def test_candidates_on_two_processes_give_what_one_after_the_other_gives(capture):
+    """The batched search (a grid round, Nelder–Mead's rounds) on two worker processes finds
+    the very evaluations the sequential one does, in one process."""
+    from estimator import tune as t
+    from estimator.tune_params import parse_params
+    from hil.app.workers import Workers
+
+    cfg = load_filter()
+    setup = t.make_setup(
+        [t.load_recording(capture, capture.with_name("run.log.truth.csv"))],
+        cfg,
+        parse_params("qq,qw", cfg),
+        100.0,
+    )
+    here = t.Objective(setup, "armse")
+    seq = t.tune_sequence(here, ("grid", "nelder-mead"), grid_points=3, max_evals=8)
+    with Workers(None, shared=setup, local_workers=2) as w:
+        there = t.Objective(setup, "armse", batch_map=lambda pts: w.map(t.evaluate_point, pts))
+        par = t.tune_sequence(there, ("grid", "nelder-mead"), grid_points=3, max_evals=8)
+    # repr: every float to its last bit, and NaN (a diverged candidate's NLL) equal to NaN
+    assert [repr(r.best) for r in par] == [repr(r.best) for r in seq]
+    assert sorted(map(repr, there.evaluations)) == sorted(map(repr, here.evaluations))

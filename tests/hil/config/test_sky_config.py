@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from estimator.model import FilterModel
-from estimator.tune import toml_sections
+from estimator.tune_output import toml_sections
 from hil.config.filter import load_filter
 from hil.config.scenario import scenario_from_dict
 from hil.errors import ScenarioError
