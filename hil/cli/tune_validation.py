@@ -1,7 +1,7 @@
 """``python -m hil.cli.tune_validation [OUT]`` (``make tune-validation``): truth-free tuning
 against tuning with the truth on recordings the filter does not match (docs/tuning.md). A
 report for developers, not a ``hil`` subcommand: it prints each scenario's row as JSON as it
-is done, then the table."""
+is done, then the table; exit 1 if a scenario misses a target."""
 
 from __future__ import annotations
 
@@ -11,16 +11,19 @@ from pathlib import Path
 
 
 def format_table(rows: list[dict]) -> str:
+    """The σ's the nll finds against the boards' true ones, and the ARMSE of each tuning."""
     lines = [
-        "| scenario | armse-tuned Qq, Qω | its ARMSE | nll-tuned Qq, Qω (truth unseen) | its ARMSE | ratio |",
-        "|---|---|---|---|---|---|",
+        "| scenario | true σ_gyro, rad/s | nll-tuned (error) | true σ_mag, µT | nll-tuned (error) "
+        "| armse-tuned ARMSE | nll-tuned ARMSE (truth unseen) | ratio | passed |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        a, n = r["armse_tuned"], r["nll_tuned"]
+        t, n, e = r["true_sigma"], r["nll_tuned"], r["sigma_error"]
+        g, m = "gyro.noise_rad_s", "mag.noise_ut"
         lines.append(
-            f"| {r['scenario']}: {r['description']} | {a['q_att_per_s']:.2e}, {a['q_rate_per_s']:.2e} | "
-            f"{a['armse']:.4g} | {n['q_att_per_s']:.2e}, {n['q_rate_per_s']:.2e} | {n['armse']:.4g} | "
-            f"{r['ratio']:.2f} |"
+            f"| {r['scenario']}: {r['description']} | {t[g]:.3e} | {n[g]:.3e} ({100 * e[g]:+.1f} %) | "
+            f"{t[m]:.3f} | {n[m]:.3f} ({100 * e[m]:+.1f} %) | {r['armse_tuned']['armse']:.4g} | "
+            f"{n['armse']:.4g} | {r['ratio']:.2f} | {'yes' if r['passed'] else 'no'} |"
         )
     return "\n".join(lines)
 
@@ -32,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args[0]) if args else None  # default: runs/tune-validation, replaced whole
     rows = validate(out, on_row=lambda row: print(json.dumps(row), file=sys.stderr, flush=True))
     print(format_table(rows))
-    return 0
+    return 0 if all(r["passed"] for r in rows) else 1
 
 
 if __name__ == "__main__":
