@@ -36,16 +36,18 @@ from estimator.core import Estimator
 from estimator.layout import N_CORE
 from estimator.metrics import CONVERGED_DEG, TruthErrors, convergence_time_s, errors_against_truth
 from estimator.model import FilterModel
-from estimator.rows import ROW
+from estimator.rows import N_ROW, ROW
 from estimator.simplex import nelder_mead_batched
 from estimator.tune_params import (
     DESIGNS,
     METHODS,
     OBJECTIVES,
     Parameter,
+    design_ranges,
     grid_ranges,
     inside_box,
     manual_point,
+    start_point,
     values_of,
 )
 from hil.config.filter import FilterConfig
@@ -61,6 +63,8 @@ POINT_DECIMALS = 9  # points this close are one evaluation
 OUTSIDE = 1e300  # the objective outside the box, or of a filter that diverged
 NM_XATOL_DECADES = 0.02
 DESIGN_STEP_DECADES = 1.0  # Nelder–Mead's first step from a design's best point
+BLOCK_FRAMES = 16_384  # frames per call of the estimator in an evaluation
+GIVE_UP_RESTARTS = 3  # a candidate whose filter starts again from cold this often has diverged
 
 
 @dataclass(frozen=True)
@@ -147,9 +151,20 @@ def model_at(model: FilterModel, params: tuple[Parameter, ...], point: tuple[flo
     return replace(model, q_diag_per_s=q, r_gyro=r_gyro, r_mag=r_mag)
 
 
-def run_rows(rec: Recording, cfg: FilterConfig, model: FilterModel) -> np.ndarray:
-    """The estimate rows of one pass of the estimator over a recording."""
-    return Estimator(cfg, model).process_block(rec.kinds, rec.stamps_s, rec.values).rows
+def run_rows(rec: Recording, cfg: FilterConfig, model: FilterModel) -> np.ndarray | None:
+    """The estimate rows of one pass of the estimator over a recording, or None for a filter
+    that started again from cold GIVE_UP_RESTARTS times: such a candidate is never the best,
+    and restarting, the bank of hypotheses costs a whole filter each. In blocks, so that it
+    can stop; the estimator's state runs on across them (rows as one block's)."""
+    est = Estimator(cfg, model)
+    parts = []
+    for at in range(0, len(rec.kinds), BLOCK_FRAMES):
+        block = slice(at, at + BLOCK_FRAMES)
+        parts.append(est.process_block(rec.kinds[block], rec.stamps_s[block], rec.values[block]).rows)
+        counts = est.counts
+        if counts["divergence_restarts"] + counts["invalid_state_resets"] >= GIVE_UP_RESTARTS:
+            return None
+    return np.concatenate(parts) if parts else np.empty((0, N_ROW))
 
 
 def scored(rows: np.ndarray, burn_in_s: float) -> np.ndarray:
@@ -172,8 +187,21 @@ def squared_errors(
     return err.t_s, np.sum(dq**2, axis=1) + np.sum(dw**2, axis=1), err
 
 
-def evaluate_rows(all_rows: Sequence[np.ndarray], setup: Setup, point: tuple[float, ...]) -> Evaluation:
-    """Every objective of one point from its rows (one array per recording)."""
+def diverged(setup: Setup, point: tuple[float, ...]) -> Evaluation:
+    """A candidate given up on (:func:`run_rows`): no objective has a value."""
+    nan = math.nan
+    return Evaluation(
+        tuple(float(v) for v in point), values_of(setup.params, point), nan, nan, math.inf, nan, 0, nan
+    )
+
+
+def evaluate_rows(
+    all_rows: Sequence[np.ndarray | None], setup: Setup, point: tuple[float, ...]
+) -> Evaluation:
+    """Every objective of one point from its rows (one array per recording; None for a
+    recording on which the filter diverged)."""
+    if any(rows is None for rows in all_rows):
+        return diverged(setup, point)
     sq = [0.0, 0.0]  # after the burn-in, whole run
     n_sq = [0, 0]
     nis, logdet, t_conv = [], [], math.nan
@@ -206,10 +234,16 @@ def evaluate_rows(all_rows: Sequence[np.ndarray], setup: Setup, point: tuple[flo
     )
 
 
-def rows_at(setup: Setup, point: tuple[float, ...]) -> list[np.ndarray]:
-    """The estimate rows of each recording at a point (for the report's figures)."""
+def rows_at(setup: Setup, point: tuple[float, ...]) -> list[np.ndarray | None]:
+    """The estimate rows of each recording at a point; None from the first on which the
+    filter diverged on (the rest are not run)."""
     model = model_at(setup.model, setup.params, point)
-    return [run_rows(rec, setup.cfg, model) for rec in setup.recordings]
+    out: list[np.ndarray | None] = []
+    for rec in setup.recordings:
+        out.append(run_rows(rec, setup.cfg, model))
+        if out[-1] is None:
+            return out + [None] * (len(setup.recordings) - len(out))
+    return out
 
 
 def evaluate_point(setup: Setup, point: tuple[float, ...]) -> Evaluation:
@@ -302,7 +336,9 @@ class Objective:
         return np.array([self.value(next(evs)) if ok else OUTSIDE for ok in inside])
 
     def rows(self, ev: Evaluation) -> list[np.ndarray]:
-        return rows_at(self.setup, ev.point)
+        """The rows of an evaluation's point (for the report: an empty array where the filter
+        diverged)."""
+        return [np.empty((0, N_ROW)) if r is None else r for r in rows_at(self.setup, ev.point)]
 
 
 @dataclass(frozen=True)
@@ -352,29 +388,35 @@ def grid(
     )
 
 
-def design_points(params: tuple[Parameter, ...], n: int, kind: str = "sobol") -> np.ndarray:
-    """A scrambled quasi-random design of ``n`` points in the parameters' boxes, the same
-    every time (DESIGN_SEED). Sobol wants a power of two, which ``n`` is rounded up to."""
-    d = len(params)
+def design_points(ranges: tuple[tuple[float, float], ...], n: int, kind: str = "sobol") -> np.ndarray:
+    """A scrambled quasi-random design of ``n`` points in ``ranges`` (log10, one per
+    parameter), the same every time (DESIGN_SEED). Sobol wants a power of two, which ``n`` is
+    rounded up to."""
+    d = len(ranges)
     if kind == "sobol":
         unit = qmc.Sobol(d, scramble=True, rng=DESIGN_SEED).random_base2(max(0, math.ceil(math.log2(n))))
     elif kind == "lhs":
         unit = qmc.LatinHypercube(d, rng=DESIGN_SEED).random(n)
     else:
         raise HilError(f"--design {kind!r}: expected one of {', '.join(DESIGNS)}")
-    lo = np.array([p.box_log10[0] for p in params])
-    hi = np.array([p.box_log10[1] for p in params])
+    lo, hi = np.array(ranges).T
     return qmc.scale(unit, lo, hi)
 
 
 def design(objective: Objective, n: int = 32, kind: str = "sobol") -> MethodResult:
-    """The best of a quasi-random design over the whole box, with the manual point among its
-    points (so the design is never worse than the manual choice)."""
+    """The best of a quasi-random design about the filter's own values
+    (estimator.tune_params.design_ranges), with the manual point and the filter's own among
+    its points: so the design is never worse than either."""
     start, rounds = len(objective.evaluations), objective.rounds
-    manual_p = manual_point(objective.setup.cfg, objective.params)
-    points = [manual_p, *(tuple(p) for p in design_points(objective.params, n, kind))]
+    cfg, params = objective.setup.cfg, objective.params
+    ranges = design_ranges(cfg, params)
+    points = [
+        manual_point(cfg, params),
+        start_point(cfg, params),
+        *(tuple(p) for p in design_points(ranges, n, kind)),
+    ]
     evs = objective.evaluate_many(points)
-    box = tuple(p.box_log10 for p in objective.params)
+    box = ranges
     return MethodResult(
         "design",
         _best(objective, evs),
@@ -423,8 +465,9 @@ def sequence_for(params: tuple[Parameter, ...]) -> tuple[str, ...]:
 
 
 def default_max_evals(params: tuple[Parameter, ...]) -> int:
-    """Nelder–Mead's default budget: the study's 60 for two parameters, 40 a parameter above."""
-    return 60 if len(params) <= 2 else 40 * len(params)
+    """Nelder–Mead's default budget: the study's 60 for two parameters, 30 a parameter above
+    (with a design of 32, six parameters stay within 300 evaluations, speculative ones too)."""
+    return 60 if len(params) <= 2 else 30 * len(params)
 
 
 def evaluation_budget(
@@ -432,7 +475,7 @@ def evaluation_budget(
 ) -> int:
     """The most evaluations scipy's sequential algorithms would make of ``methods`` (the
     batched Nelder–Mead may evaluate a few more, speculatively)."""
-    per = {"nelder-mead": max_evals, "grid": grid_points**n_params, "design": design_size + 1, "manual": 1}
+    per = {"nelder-mead": max_evals, "grid": grid_points**n_params, "design": design_size + 2, "manual": 1}
     return sum(per[m] for m in methods)
 
 

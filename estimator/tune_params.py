@@ -32,6 +32,7 @@ class Parameter:
     unit: str
     box_log10: tuple[float, float]  # where every method may look
     grid_half_decades: float  # the grid's half-width about its centre
+    design_half_decades: float  # the design's half-width about the filter's own value
     state: str = ""  # the augmented state it drives ("" for the study's six)
 
     @property
@@ -43,17 +44,19 @@ class Parameter:
         return self.key.split(".")[1]
 
 
-# The boxes: two decades beyond the study's grid for Q; for R from far below any MEMS board's
+# The design looks within two decades of the filter file's densities (a filter's author knows
+# their order of magnitude) and a factor 3 of its σ's (a datasheet's, off by the bus's noise);
+# Nelder–Mead then walks on anywhere in the box. The boxes: two decades beyond the study's grid for Q; for R from far below any MEMS board's
 # noise to past the filter file's limits' reach (gyro σ ≤ 1 rad/s, field σ ≤ 100 µT).
 PARAMETERS: dict[str, Parameter] = {
     p.name: p
     for p in (
-        Parameter("qq", "noise.q_att_per_s", "Qq", "1/s", (-16.0, -4.0), 4.0),
-        Parameter("qw", "noise.q_rate_per_s", "Qω", "rad²/s³", (-16.0, -4.0), 4.0),
-        Parameter("qb", "noise.q_gyro_bias_per_s", "Qb", "rad²/s³", (-18.0, -6.0), 3.0, "gyro_bias"),
-        Parameter("qm", "noise.q_mag_offset_per_s", "Qm", "µT²/s", (-12.0, 0.0), 3.0, "mag_offset"),
-        Parameter("r_gyro", "gyro.noise_rad_s", "σ_gyro", "rad/s", (-5.0, -1.0), 1.0),
-        Parameter("r_mag", "mag.noise_ut", "σ_mag", "µT", (-2.0, 1.5), 1.0),
+        Parameter("qq", "noise.q_att_per_s", "Qq", "1/s", (-16.0, -4.0), 4.0, 2.0),
+        Parameter("qw", "noise.q_rate_per_s", "Qω", "rad²/s³", (-16.0, -4.0), 4.0, 2.0),
+        Parameter("qb", "noise.q_gyro_bias_per_s", "Qb", "rad²/s³", (-18.0, -6.0), 3.0, 2.0, "gyro_bias"),
+        Parameter("qm", "noise.q_mag_offset_per_s", "Qm", "µT²/s", (-12.0, 0.0), 3.0, 2.0, "mag_offset"),
+        Parameter("r_gyro", "gyro.noise_rad_s", "σ_gyro", "rad/s", (-5.0, -1.0), 1.0, 0.5),
+        Parameter("r_mag", "mag.noise_ut", "σ_mag", "µT", (-2.0, 1.5), 1.0, 0.5),
     )
 }
 # The study's manual choice of Qq and Qω ("by the orders of magnitude of the sensor noise",
@@ -119,6 +122,15 @@ def grid_ranges(cfg: FilterConfig, params: tuple[Parameter, ...]) -> tuple[tuple
     for p, c in zip(params, manual_point(cfg, params), strict=True):
         lo, hi = p.box_log10
         out.append((max(lo, c - p.grid_half_decades), min(hi, c + p.grid_half_decades)))
+    return tuple(out)
+
+
+def design_ranges(cfg: FilterConfig, params: tuple[Parameter, ...]) -> tuple[tuple[float, float], ...]:
+    """Where the quasi-random design looks: about the filter's own values, inside the box."""
+    out = []
+    for p, c in zip(params, start_point(cfg, params), strict=True):
+        lo, hi = p.box_log10
+        out.append((max(lo, c - p.design_half_decades), min(hi, c + p.design_half_decades)))
     return tuple(out)
 
 

@@ -31,9 +31,11 @@ from estimator import kernel, measurement
 from estimator.core import Estimator
 from estimator.model import FilterModel
 from estimator.node import EstimatorNode
+from hil.app.bench_tune import bench_cluster, bench_flight_tuning, bench_study_tuning
 from hil.app.replay import replay_into
 from hil.config.filter import load_filter
 from hil.config.scenario import load_scenario, with_overrides
+from hil.errors import HilError
 from hil.icd.codec import Codec
 from hil.icd.receiver import Receiver
 from hil.icd.records import GyroHk, GyroRate, MagField, ObcTime
@@ -506,16 +508,19 @@ def bench_demo(folder: Path, repeat: int = 3) -> dict[str, Any]:
 
 
 def run_all(
-    out: Path | None = None, quick: bool = False, say: Callable[[str], None] = lambda text: None
+    out: Path | None = None,
+    quick: bool = False,
+    only: tuple[str, ...] | None = None,
+    say: Callable[[str], None] = lambda text: None,
 ) -> tuple[dict[str, Any], Path]:
-    """Every benchmark in turn, the results so far written to the JSON file ``out`` (default
-    ``runs/bench-<date>-<time>.json``) after each; ``say`` hears which one starts. Returns
-    the results and the file."""
+    """Every benchmark in turn (or those named in ``only``), the results so far written to the
+    JSON file ``out`` (default ``runs/bench-<date>-<time>.json``) after each; ``say`` hears
+    which one starts. Returns the results and the file."""
     out = out or Path("runs") / time.strftime("bench-%Y%m%d-%H%M%S.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     folder = Path(".cache/bench")
     results: dict[str, Any] = {"machine": machine()}
-    log, blf = make_capture(folder)
+    log, blf = make_capture(folder) if not only or {"replay", "growth"} & set(only) else (None, None)
     steps = [
         ("filter", lambda: bench_filter(repeat=3 if quick else 5)),
         ("replay", lambda: bench_replay(log, blf, repeat=1 if quick else 3)),
@@ -523,8 +528,23 @@ def run_all(
         ("growth", lambda: bench_growth(log, folder, (0.25, 1.0, 4.0) if quick else (0.25, 1.0, 4.0, 16.0))),
         ("startup", bench_startup),
         ("demo", lambda: bench_demo(folder, repeat=1 if quick else 3)),
+        (
+            "tune",
+            lambda: {
+                "study": bench_study_tuning(folder, quick),
+                "flight": bench_flight_tuning(folder, quick),
+            },
+        ),
+        ("cluster", lambda: bench_cluster(folder, quick)),
     ]
+    unknown = set(only or ()) - {name for name, _ in steps}
+    if unknown:
+        raise HilError(
+            f"--only: no benchmark {', '.join(sorted(unknown))} (expected {', '.join(n for n, _ in steps)})"
+        )
     for name, fn in steps:
+        if only and name not in only:
+            continue
         say(f"{name} …")
         results[name] = fn()
         write_output(out, jsonout.dumps(results) + "\n")

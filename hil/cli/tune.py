@@ -96,7 +96,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         type=integer_in(3, 10_000),
         default=None,
         help="Nelder–Mead's evaluation budget, 3 to 10,000 (default 60 for up to two "
-        "parameters, 40 a parameter for more)",
+        "parameters, 30 a parameter for more)",
     )
     p.add_argument(
         "--burn-in",

@@ -463,3 +463,37 @@ def test_candidates_on_two_processes_give_what_one_after_the_other_gives(capture
     # repr: every float to its last bit, and NaN (a diverged candidate's NLL) equal to NaN
     assert [repr(r.best) for r in par] == [repr(r.best) for r in seq]
     assert sorted(map(repr, there.evaluations)) == sorted(map(repr, here.evaluations))
+
+
+def test_an_evaluation_in_blocks_gives_the_rows_of_one_pass(capture, monkeypatch):
+    """The tuner runs the estimator in blocks so that it can give up on a diverging candidate;
+    the rows are those of one call over the whole capture, to the last bit."""
+    from estimator import tune as t
+    from estimator.core import Estimator
+
+    cfg = load_filter()
+    rec = t.load_recording(capture)
+    whole = Estimator(cfg).process_block(rec.kinds, rec.stamps_s, rec.values).rows
+    monkeypatch.setattr(t, "BLOCK_FRAMES", 1000)  # many blocks, one frame-to-frame edge each
+    blocks = t.run_rows(rec, cfg, t.FilterModel.from_config(cfg))
+    assert len(rec.kinds) > 5 * 1000 and np.array_equal(blocks, whole, equal_nan=True)
+
+
+def test_a_candidate_whose_filter_keeps_diverging_is_given_up_on(capture):
+    """σ_mag at the box's floor, 0.01 µT (the boards' is 0.88): the gate refuses the field, the
+    filter diverges and restarts and restarts; the evaluation stops and says no objective
+    has a value."""
+    from estimator import tune as t
+    from estimator.core import Estimator
+    from estimator.tune_params import parse_params
+
+    cfg = load_filter()
+    rec = t.load_recording(capture)
+    setup = t.make_setup([rec], cfg, parse_params("r_mag", cfg), 100.0)
+    est = Estimator(cfg, t.model_at(setup.model, setup.params, (-2.0,)))
+    est.process_block(rec.kinds, rec.stamps_s, rec.values)
+    counts = est.counts
+    assert counts["divergence_restarts"] + counts["invalid_state_resets"] > t.GIVE_UP_RESTARTS  # it does
+    ev = t.evaluate_point(setup, (-2.0,))
+    assert ev.updates == 0 and ev.nll == math.inf and math.isnan(ev.nis_mean)
+    assert t.Objective(setup, "nll").value(ev) == t.OUTSIDE
