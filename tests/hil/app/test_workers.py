@@ -101,3 +101,29 @@ def test_accuracy_on_the_cluster_gives_the_local_figures(cluster, seed, tmp_path
     assert figures(remote.runs) == figures(local.runs)
     # a shared filesystem here: each run's folder beside accuracy.json, as locally
     assert (tmp_path / "cluster" / "warm-seed2" / "estimates.csv").is_file()
+
+
+def test_tuning_on_the_cluster_finds_what_the_local_cores_find(cluster, tmp_path):
+    """``hil tune --scheduler``: the capture goes to the workers once, the candidates as tasks;
+    the search, its every evaluation and the filter file written are the local run's."""
+    from hil.app.tuning import tune_captures
+    from hil.cli import main
+    from hil.resources import DEFAULT_FILTER
+
+    capture = tmp_path / "run.log"
+    assert main(["emulate", "-i", "virtual", "-d", "300", "--record", str(capture)]) == 0
+    runs = {}
+    for where, scheduler in (("local", None), ("cluster", cluster)):
+        done = tune_captures(
+            [capture], DEFAULT_FILTER, params="qq,qw,r_mag", method="all", design_size=4, max_evals=10,
+            burn_in_s=100.0, out=tmp_path / where, scheduler=scheduler, local_workers=2,
+        )  # fmt: skip
+        runs[where] = done
+    local, remote = (runs[w].summary for w in ("local", "cluster"))
+    assert remote["workers"].endswith(": 2 workers") and local["workers"] == "2 local processes"
+    # As JSON: every figure to its last digit, NaN (no truth) as null on both sides.
+    same = {k: v for k, v in local.items() if k not in ("wall_time_s", "workers")}
+    assert jsonout.dumps({k: remote[k] for k in same}) == jsonout.dumps(same)
+    assert local["evaluations"] > 10
+    text = {w: (runs[w].folder / "filter.toml").read_text() for w in runs}
+    assert text["cluster"] == text["local"]
