@@ -125,8 +125,9 @@ def ours(frame_id: int, data: bytes) -> bool:
 
 
 def test_the_estimator_keeps_its_accuracy_through_a_cangen_flood(tmp_path, live):
-    """``cangen`` floods random frames (random identifiers, lengths and payloads) and frames on
-    MAG_FIELD's identifier with a bad CRC beside the boards, from the boards' first frame
+    """``cangen`` floods random frames (random identifiers and payloads, seven bytes: every ICD
+    frame has eight, so none can pass for one by chance, as one in a few hundred runs of random
+    lengths did) and frames on MAG_FIELD's identifier with a bad CRC beside the boards, from the boards' first frame
     until before their last (an independent listener checks it: in the VM a process takes
     ~35 s to start, longer than a flood begun with it would last): every one is counted as
     foreign or bad, none is used, and the attitude is the one the boards' frames alone give.
@@ -151,7 +152,7 @@ def test_the_estimator_keeps_its_accuracy_through_a_cangen_flood(tmp_path, live)
         assert seen.boards_on.wait(START_TIMEOUT_S), "no board frame on vcan0"
         floods = [
             live.spawn(
-                ["cangen", "vcan0", "-g", "20", "-I", "r", "-L", "r", "-D", "r", "-n", str(random_frames)]
+                ["cangen", "vcan0", "-g", "20", "-I", "r", "-L", "7", "-D", "r", "-n", str(random_frames)]
             ),
             live.spawn(
                 [
