@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -11,7 +11,6 @@ from estimator.layout import (
     AERO,
     ENV,
     FIELD,
-    N_CORE,
     N_ORBIT_TABLE,
     ORBIT,
     ModelArrays,
@@ -132,12 +131,6 @@ class FilterModel:
             max_step_s=cfg.model.max_step_s,
             layout=layout,
         )
-
-    def with_noise(self, q_att_per_s: float, q_rate_per_s: float) -> FilterModel:
-        """The same model with another process noise of the study's states (for a Q study or a
-        tuner); the augmented states' densities stay as they are."""
-        q = np.concatenate(([q_att_per_s] * 3, [q_rate_per_s] * 3, self.q_diag_per_s[N_CORE:]))
-        return replace(self, q_diag_per_s=q)
 
     # Thin conveniences over the kernel, for the estimator and the tests.
 
