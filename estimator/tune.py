@@ -62,6 +62,7 @@ DESIGN_SEED = 0  # the design is the same for the same parameters: a tuning repe
 POINT_DECIMALS = 9  # points this close are one evaluation
 OUTSIDE = 1e300  # the objective outside the box, or of a filter that diverged
 NM_XATOL_DECADES = 0.02
+SPECULATE_UP_TO_PARAMS = 2
 DESIGN_STEP_DECADES = 1.0  # Nelder–Mead's first step from a design's best point
 BLOCK_FRAMES = 16_384  # frames per call of the estimator in an evaluation
 GIVE_UP_RESTARTS = 3  # a candidate whose filter starts again from cold this often has diverged
@@ -440,10 +441,16 @@ def simplex_around(
 
 
 def nelder_mead(objective: Objective, simplex: np.ndarray, max_evals: int = 60) -> MethodResult:
-    """Nelder–Mead (scipy's algorithm, evaluated a round of candidates at a time:
-    estimator.simplex) from ``simplex``; the result is never worse than its best vertex."""
+    """Nelder–Mead (scipy's algorithm, evaluated a round of candidates at a time for up to
+    SPECULATE_UP_TO_PARAMS parameters: estimator.simplex) from ``simplex``; the result is
+    never worse than its best vertex."""
     start, rounds = len(objective.evaluations), objective.rounds
-    res = nelder_mead_batched(objective.values, simplex, maxfev=max_evals, xatol=NM_XATOL_DECADES, fatol=0.0)
+    # Speculation (the reflection and the expansion in one round) pays in two dimensions; in six
+    # it doubled the evaluations without fewer rounds (hil bench, 2026-12-18): off there.
+    speculate = len(objective.params) <= SPECULATE_UP_TO_PARAMS
+    res = nelder_mead_batched(
+        objective.values, simplex, maxfev=max_evals, xatol=NM_XATOL_DECADES, fatol=0.0, speculate=speculate
+    )
     best = objective.evaluation(tuple(res.x))
     box = tuple(p.box_log10 for p in objective.params)
     return MethodResult(
