@@ -3,7 +3,7 @@ each searched in log10 space inside a box, and how a point of that space becomes
 
 A point is a tuple of log10 values, one per tuned parameter in the order the user chose
 them; its values go to the filter file under their dotted paths (``noise.q_att_per_s``),
-and to the compiled model as Q's diagonal or R's (estimator.tune.model_at). Light to
+and to the compiled model as Q's diagonal or R's (estimator.tune_eval.model_at). Light to
 import: the command line's help reads it.
 """
 

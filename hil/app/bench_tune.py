@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import minimize
 
-from estimator import tune
+from estimator import tune, tune_eval
 from estimator.tune_params import parse_params
 from hil.app.dask_cluster import local_dask_cluster
 from hil.app.tune_validation import simulate
@@ -37,23 +37,23 @@ def tune_capture(folder: Path, orbits: float) -> Path:
     return capture
 
 
-def _setup(capture: Path, filter_path: Path | None, params: str) -> tune.Setup:
+def _setup(capture: Path, filter_path: Path | None, params: str) -> tune_eval.Setup:
     cfg = load_filter(filter_path) if filter_path else load_filter()
-    rec = tune.load_recording(capture, truth_paths(capture)[0])
-    return tune.make_setup([rec], cfg, parse_params(params, cfg), 300.0)
+    rec = tune_eval.load_recording(capture, truth_paths(capture)[0])
+    return tune_eval.make_setup([rec], cfg, parse_params(params, cfg), 300.0)
 
 
-def one_evaluation_s(setup: tune.Setup, repeat: int = 3) -> float:
+def one_evaluation_s(setup: tune_eval.Setup, repeat: int = 3) -> float:
     point = tune.manual_point(setup.cfg, setup.params)
     times = []
     for _ in range(repeat):
         t0 = time.perf_counter()
-        tune.evaluate_point(setup, point)
+        tune_eval.evaluate_point(setup, point)
         times.append(time.perf_counter() - t0)
     return float(np.median(times))
 
 
-def sequential_search(setup: tune.Setup, grid_points: int, max_evals: int) -> dict[str, Any]:
+def sequential_search(setup: tune_eval.Setup, grid_points: int, max_evals: int) -> dict[str, Any]:
     """The study's sequence one candidate at a time: the grid, then scipy's Nelder–Mead from its
     best, then the manual choice, in this process."""
     t0 = time.perf_counter()
@@ -81,10 +81,10 @@ def sequential_search(setup: tune.Setup, grid_points: int, max_evals: int) -> di
 
 
 def batched_search(
-    setup: tune.Setup, methods: tuple[str, ...], workers: Workers, **budget: int
+    setup: tune_eval.Setup, methods: tuple[str, ...], workers: Workers, **budget: int
 ) -> dict[str, Any]:
     t0 = time.perf_counter()
-    scored = tune.Objective(setup, "armse", batch_map=lambda pts: workers.map(tune.evaluate_point, pts))
+    scored = tune.Objective(setup, "armse", batch_map=lambda pts: workers.map(tune_eval.evaluate_point, pts))
     results = tune.tune_sequence(scored, methods, **budget)
     nm = next(r for r in results if r.method == "nelder-mead")
     return {
@@ -100,7 +100,7 @@ def bench_study_tuning(folder: Path, quick: bool) -> dict[str, Any]:
     """Qq, Qω of filters/seed.toml on one orbit at 10 Hz (a quarter with ``quick``): 9 × 9 grid,
     Nelder–Mead up to 60, manual."""
     setup = _setup(tune_capture(folder, 0.25 if quick else 1.0), None, "qq,qw")
-    tune.warm_up(setup)
+    tune_eval.warm_up(setup)
     one = one_evaluation_s(setup)
     seq = sequential_search(setup, 9, 60)
     with Workers(None, shared=setup) as w:
@@ -121,7 +121,7 @@ def bench_flight_tuning(folder: Path, quick: bool) -> dict[str, Any]:
     """The six parameters of filters/flight.toml on one orbit, ``hil tune``'s defaults: a
     32-point Sobol design, then Nelder–Mead (30 a parameter), on this machine's cores."""
     setup = _setup(tune_capture(folder, 0.25 if quick else 1.0), FLIGHT_FILTER, "qq,qw,qb,qm,r_gyro,r_mag")
-    tune.warm_up(setup)
+    tune_eval.warm_up(setup)
     one = one_evaluation_s(setup, repeat=1 if quick else 3)
     design_size = 32
     with Workers(None, shared=setup) as w:
@@ -152,10 +152,12 @@ def bench_cluster(folder: Path, quick: bool) -> dict[str, Any]:
     results = {}
     for workers in (1, 2):
         with local_dask_cluster(workers) as address, Workers(address, shared=setup) as w:
-            w.map(tune.evaluate_point, [tune.manual_point(setup.cfg, setup.params)] * workers)  # load kernels
+            w.map(
+                tune_eval.evaluate_point, [tune.manual_point(setup.cfg, setup.params)] * workers
+            )  # load kernels
             t0 = time.perf_counter()
             scored = tune.Objective(
-                setup, "armse", batch_map=lambda pts, w=w: w.map(tune.evaluate_point, pts)
+                setup, "armse", batch_map=lambda pts, w=w: w.map(tune_eval.evaluate_point, pts)
             )
             tune.grid(scored, n)
             out[f"workers_{workers}_s"] = time.perf_counter() - t0

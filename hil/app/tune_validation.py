@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from estimator import tune
+from estimator import tune, tune_eval
 from estimator.tune_output import toml_sections
 from estimator.tune_params import default_params
 from hil.app.accuracy import residuals_of
@@ -105,11 +105,11 @@ def simulate(sc: Scenario, capture: Path) -> None:
                 writer.on_message_received(m)
 
 
-def tuned(setup: tune.Setup, objective: str, workers: Workers, design_size: int, max_evals: int):
+def tuned(setup: tune_eval.Setup, objective: str, workers: Workers, design_size: int, max_evals: int):
     """The design, then Nelder–Mead from its best (``hil tune``'s sequence for more than two
     parameters): Nelder–Mead's result and the objective."""
     scored = tune.Objective(
-        setup, objective, batch_map=lambda points: workers.map(tune.evaluate_point, points)
+        setup, objective, batch_map=lambda points: workers.map(tune_eval.evaluate_point, points)
     )
     results = tune.tune_sequence(
         scored, ("design", "nelder-mead"), design_size=design_size, max_evals=max_evals
@@ -140,17 +140,17 @@ def validate(
             FLIGHT_FILTER, scenario=write_scenario(case.nominal, out / f"{case.name}.nominal.toml")
         )
         params = default_params(cfg)
-        recs = [tune.load_recording(c, truth_paths(c)[0]) for c in captures]
-        with_truth = tune.make_setup(recs, cfg, params, BURN_IN_S)
+        recs = [tune_eval.load_recording(c, truth_paths(c)[0]) for c in captures]
+        with_truth = tune_eval.make_setup(recs, cfg, params, BURN_IN_S)
         hidden = dataclasses.replace(  # what the nll tuner sees
             with_truth, recordings=tuple(dataclasses.replace(r, truth=None) for r in recs)
         )
-        tune.warm_up(with_truth)
+        tune_eval.warm_up(with_truth)
         with Workers(None, shared=with_truth, local_workers=local_workers) as w:
             by_armse, _ = tuned(with_truth, "armse", w, design_size, max_evals)
         with Workers(None, shared=hidden, local_workers=local_workers) as w:
             by_nll, scored = tuned(hidden, "nll", w, design_size, max_evals)
-        judged = tune.evaluate_point(with_truth, by_nll.point)  # the truth, read only now
+        judged = tune_eval.evaluate_point(with_truth, by_nll.point)  # the truth, read only now
         true_sigma = {
             "gyro.noise_rad_s": case.truths[0].gyro.noise_rad_s,
             "mag.noise_ut": case.truths[0].mag.noise_ut,

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from estimator import tune
+from estimator import tune, tune_eval
 from estimator.tune_output import filter_toml
 from estimator.tune_params import parse_params
 from estimator.tune_report import method_flags, nis_consistency, write_report
@@ -84,13 +84,13 @@ def tune_captures(
     inputs = (*captures, *truth_files, filter_path)
     out = output_folder(out, default, TUNE_WRITES, force=force, inputs=inputs)
     pairs = zip(captures, truth_files, strict=True)
-    setup = tune.make_setup([tune.load_recording(c, t) for c, t in pairs], cfg, chosen, burn_in_s)
+    setup = tune_eval.make_setup([tune_eval.load_recording(c, t) for c, t in pairs], cfg, chosen, burn_in_s)
     methods = tune.sequence_for(chosen) if method == "all" else (method,)
     max_evals = max_evals or tune.default_max_evals(chosen)
     budget = tune.evaluation_budget(methods, len(chosen), grid_points, max_evals, design_size)
     done, best = 0, math.inf
 
-    def evaluated(ev: tune.Evaluation) -> None:
+    def evaluated(ev: tune_eval.Evaluation) -> None:
         nonlocal done, best
         done += 1
         best = min(best, ev.objective(objective))
@@ -101,12 +101,12 @@ def tune_captures(
         on_eval(0, budget, math.inf)
     started = time.monotonic()
     if scheduler is None:
-        tune.warm_up(setup)
+        tune_eval.warm_up(setup)
     with Workers(scheduler, shared=setup, local_workers=local_workers) as workers:
         scored = tune.Objective(
             setup,
             objective,
-            batch_map=lambda points: workers.map(tune.evaluate_point, points),
+            batch_map=lambda points: workers.map(tune_eval.evaluate_point, points),
             on_eval=evaluated,
         )
         results = tune.tune_sequence(

@@ -177,18 +177,19 @@ def test_the_nll_optimum_is_within_1_5_times_the_armse_optimum(capture, tmp_path
     """Tuned from the frames alone, Q must do nearly as well as Q tuned against the truth:
     the ARMSE it achieves within 1.5× (the validation issue's factor)."""
     from estimator import tune as t
+    from estimator import tune_eval as te
     from estimator.tune_params import parse_params
 
     cfg = load_filter()
     params = parse_params("qq,qw", cfg)
-    rec = t.load_recording(capture, capture.with_name("run.log.truth.csv"))
-    with_truth = t.make_setup([rec], cfg, params, 100.0)
+    rec = te.load_recording(capture, capture.with_name("run.log.truth.csv"))
+    with_truth = te.make_setup([rec], cfg, params, 100.0)
     by_armse = t.grid(t.Objective(with_truth, "armse"), 5).best
-    hidden = t.make_setup(
-        [t.Recording(rec.path, rec.kinds, rec.stamps_s, rec.values, None)], cfg, params, 100.0
+    hidden = te.make_setup(
+        [te.Recording(rec.path, rec.kinds, rec.stamps_s, rec.values, None)], cfg, params, 100.0
     )
     by_nll = t.grid(t.Objective(hidden, "nll"), 5).best
-    judged = t.evaluate_point(with_truth, by_nll.point)
+    judged = te.evaluate_point(with_truth, by_nll.point)
     assert np.isnan(by_nll.armse)  # the nll tuner never saw the truth
     assert judged.armse <= 1.5 * by_armse.armse
 
@@ -246,7 +247,8 @@ def qq_qw():
 def result_at(method, q_att, q_rate, *, grid_log10=(-14.0, -6.0)):
     """A method's result at (Qq, Qω), as the report's flags take it: searched over the grid's
     axes, the box (Nelder–Mead), or nothing (manual)."""
-    from estimator.tune import Evaluation, MethodResult
+    from estimator.tune import MethodResult
+    from estimator.tune_eval import Evaluation
 
     point = (math.log10(q_att), math.log10(q_rate))
     best = Evaluation(point, {}, math.nan, math.nan, 0.0, 3.0, 1, math.nan)
@@ -335,7 +337,7 @@ def test_each_parameter_reaches_its_place_in_the_filter_and_the_written_file(nam
     """A parameter moved by a decade changes its own entries of Q or R and nothing else, and
     the filter file written with it gives the same model when read back."""
     from estimator.model import FilterModel
-    from estimator.tune import model_at
+    from estimator.tune_eval import model_at
     from estimator.tune_output import filter_toml
     from estimator.tune_params import PARAMETERS, filter_value, parse_params, values_of
     from hil.config.schema import read_toml
@@ -445,12 +447,13 @@ def test_candidates_on_two_processes_give_what_one_after_the_other_gives(capture
     """The batched search (a grid round, Nelder–Mead's rounds) on two worker processes finds
     the very evaluations the sequential one does, in one process."""
     from estimator import tune as t
+    from estimator import tune_eval as te
     from estimator.tune_params import parse_params
     from hil.app.workers import Workers
 
     cfg = load_filter()
-    setup = t.make_setup(
-        [t.load_recording(capture, capture.with_name("run.log.truth.csv"))],
+    setup = te.make_setup(
+        [te.load_recording(capture, capture.with_name("run.log.truth.csv"))],
         cfg,
         parse_params("qq,qw", cfg),
         100.0,
@@ -458,7 +461,7 @@ def test_candidates_on_two_processes_give_what_one_after_the_other_gives(capture
     here = t.Objective(setup, "armse")
     seq = t.tune_sequence(here, ("grid", "nelder-mead"), grid_points=3, max_evals=8)
     with Workers(None, shared=setup, local_workers=2) as w:
-        there = t.Objective(setup, "armse", batch_map=lambda pts: w.map(t.evaluate_point, pts))
+        there = t.Objective(setup, "armse", batch_map=lambda pts: w.map(te.evaluate_point, pts))
         par = t.tune_sequence(there, ("grid", "nelder-mead"), grid_points=3, max_evals=8)
     # repr: every float to its last bit, and NaN (a diverged candidate's NLL) equal to NaN
     assert [repr(r.best) for r in par] == [repr(r.best) for r in seq]
@@ -468,14 +471,14 @@ def test_candidates_on_two_processes_give_what_one_after_the_other_gives(capture
 def test_an_evaluation_in_blocks_gives_the_rows_of_one_pass(capture, monkeypatch):
     """The tuner runs the estimator in blocks so that it can give up on a diverging candidate;
     the rows are those of one call over the whole capture, to the last bit."""
-    from estimator import tune as t
+    from estimator import tune_eval as te
     from estimator.core import Estimator
 
     cfg = load_filter()
-    rec = t.load_recording(capture)
+    rec = te.load_recording(capture)
     whole = Estimator(cfg).process_block(rec.kinds, rec.stamps_s, rec.values).rows
-    monkeypatch.setattr(t, "BLOCK_FRAMES", 1000)  # many blocks, one frame-to-frame edge each
-    blocks = t.run_rows(rec, cfg, t.FilterModel.from_config(cfg))
+    monkeypatch.setattr(te, "BLOCK_FRAMES", 1000)  # many blocks, one frame-to-frame edge each
+    blocks = te.run_rows(rec, cfg, te.FilterModel.from_config(cfg))
     assert len(rec.kinds) > 5 * 1000 and np.array_equal(blocks, whole, equal_nan=True)
 
 
@@ -484,16 +487,17 @@ def test_a_candidate_whose_filter_keeps_diverging_is_given_up_on(capture):
     filter diverges and restarts and restarts; the evaluation stops and says no objective
     has a value."""
     from estimator import tune as t
+    from estimator import tune_eval as te
     from estimator.core import Estimator
     from estimator.tune_params import parse_params
 
     cfg = load_filter()
-    rec = t.load_recording(capture)
-    setup = t.make_setup([rec], cfg, parse_params("r_mag", cfg), 100.0)
-    est = Estimator(cfg, t.model_at(setup.model, setup.params, (-2.0,)))
+    rec = te.load_recording(capture)
+    setup = te.make_setup([rec], cfg, parse_params("r_mag", cfg), 100.0)
+    est = Estimator(cfg, te.model_at(setup.model, setup.params, (-2.0,)))
     est.process_block(rec.kinds, rec.stamps_s, rec.values)
     counts = est.counts
-    assert counts["divergence_restarts"] + counts["invalid_state_resets"] > t.GIVE_UP_RESTARTS  # it does
-    ev = t.evaluate_point(setup, (-2.0,))
+    assert counts["divergence_restarts"] + counts["invalid_state_resets"] > te.GIVE_UP_RESTARTS  # it does
+    ev = te.evaluate_point(setup, (-2.0,))
     assert ev.updates == 0 and ev.nll == math.inf and math.isnan(ev.nis_mean)
     assert t.Objective(setup, "nll").value(ev) == t.OUTSIDE
