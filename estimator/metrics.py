@@ -84,6 +84,14 @@ class Accuracy:
         }
 
 
+def state_errors(
+    q_est: np.ndarray, w_est: np.ndarray, q_true: np.ndarray, w_true: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """ARMSE's error terms: q1..q3 (the estimate's sign chosen so that q_true · q_est ≥ 0) and ω."""
+    sign = np.where(np.sum(q_true * q_est, axis=1) < 0, -1.0, 1.0)[:, None]
+    return q_true[:, 1:4] - (q_est * sign)[:, 1:4], w_true - w_est
+
+
 def accuracy(
     t_s: np.ndarray, q_est: np.ndarray, w_est: np.ndarray, q_true: np.ndarray, w_true: np.ndarray
 ) -> Accuracy:
@@ -94,12 +102,9 @@ def accuracy(
     chosen so that q_true · q_est ≥ 0.
     """
     err = attitude_error_deg(q_true, q_est)
-    sign = np.where(np.sum(q_true * q_est, axis=1) < 0, -1.0, 1.0)[:, None]
-    q_aligned = q_est * sign
     t_conv = convergence_time_s(t_s, err)
     after = t_s >= t_conv if np.isfinite(t_conv) else np.zeros(len(t_s), bool)
-    dq = q_true[:, 1:4] - q_aligned[:, 1:4]
-    dw = w_true - w_est
+    dq, dw = state_errors(q_est, w_est, q_true, w_true)
     sigma_q = np.sqrt(np.mean(dq**2, axis=1))
     sigma_w = np.degrees(np.sqrt(np.mean(dw**2, axis=1)))
     # ARMSE = sqrt((1/T) Σ_i Σ_t (x − x̂)²), T the number of time samples.

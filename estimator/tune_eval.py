@@ -13,7 +13,13 @@ import numpy as np
 
 from estimator.core import Estimator
 from estimator.layout import N_CORE
-from estimator.metrics import CONVERGED_DEG, TruthErrors, convergence_time_s, errors_against_truth
+from estimator.metrics import (
+    CONVERGED_DEG,
+    TruthErrors,
+    convergence_time_s,
+    errors_against_truth,
+    state_errors,
+)
 from estimator.model import FilterModel
 from estimator.rows import N_ROW, ROW
 from estimator.tune_params import Parameter, values_of
@@ -143,9 +149,7 @@ def squared_errors(
     """(t, Σ over q1..q3, ω of the squared error, the errors) of each row within the truth:
     ARMSE's terms, the estimate's quaternion sign chosen as MODEL.md's ARMSE does."""
     err = errors_against_truth(rows, truth)
-    sign = np.where(np.sum(err.q_true * err.q_est, axis=1) < 0, -1.0, 1.0)[:, None]
-    dq = err.q_true[:, 1:4] - sign * err.q_est[:, 1:4]
-    dw = err.omega_true_rad_s - err.omega_est_rad_s
+    dq, dw = state_errors(err.q_est, err.omega_est_rad_s, err.q_true, err.omega_true_rad_s)
     return err.t_s, np.sum(dq**2, axis=1) + np.sum(dw**2, axis=1), err
 
 

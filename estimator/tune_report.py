@@ -14,6 +14,7 @@ from scipy import stats
 from estimator.metrics import errors_against_truth
 from estimator.rows import NU, ROW
 from estimator.tune import MethodResult, Objective
+from estimator.tune_eval import scored
 from estimator.tune_params import Parameter
 from hil.io.folders import open_output, write_output
 
@@ -69,7 +70,7 @@ def nis_consistency(rows: np.ndarray | Sequence[np.ndarray], burn_in_s: float) -
     chosen; pooled over the recordings when given several row arrays) against the two-sided
     95 % band of χ²(3N)/N."""
     parts = [rows] if isinstance(rows, np.ndarray) else list(rows)
-    nis = np.concatenate([np.empty(0)] + [_scored(r, burn_in_s)[:, ROW.nis] for r in parts])
+    nis = np.concatenate([np.empty(0)] + [r[scored(r, burn_in_s), ROW.nis] for r in parts])
     n = len(nis)
     lo, hi = (stats.chi2.ppf([0.025, 0.975], 3 * n) / n) if n else (math.nan, math.nan)
     return {
@@ -78,13 +79,6 @@ def nis_consistency(rows: np.ndarray | Sequence[np.ndarray], burn_in_s: float) -
         "band_lo": float(lo),
         "band_hi": float(hi),
     }
-
-
-def _scored(rows: np.ndarray, burn_in_s: float) -> np.ndarray:
-    if not len(rows):
-        return rows
-    t = rows[:, ROW.t_s]
-    return rows[(t >= t[0] + burn_in_s) & (rows[:, ROW.hypotheses] == 1)]
 
 
 def nis_flag(c: dict[str, float]) -> str | None:
@@ -117,8 +111,7 @@ def figure(value: float | None, fmt: str, missing: str) -> str:
 
 def innovation_autocorrelation(rows: np.ndarray, burn_in_s: float, kind: int, lags: int = 20) -> np.ndarray:
     """Normalised autocorrelation of each innovation axis of one sensor (rows: lag 1…lags)."""
-    t = rows[:, ROW.t_s]
-    sel = (t >= t[0] + burn_in_s) & (rows[:, ROW.hypotheses] == 1) & (rows[:, ROW.kind] == kind)
+    sel = scored(rows, burn_in_s) & (rows[:, ROW.kind] == kind)
     nu = rows[sel][:, NU]
     nu = nu - nu.mean(axis=0)
     var = np.sum(nu**2, axis=0)

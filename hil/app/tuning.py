@@ -128,7 +128,12 @@ def tune_captures(
     write_output(
         out / "filter.toml", filter_toml(filter_data, filter_path.parent, winner.best.values, comment)
     )
-    rows_of = {r.method: scored.rows(r.best) for r in results}
+    # Each best point's rows once: Nelder–Mead often ends where the grid or the design did.
+    rows_at_point: dict[tuple[float, ...], list] = {}
+    for r in results:
+        if r.best.point not in rows_at_point:
+            rows_at_point[r.best.point] = scored.rows(r.best)
+    rows_of = {r.method: rows_at_point[r.best.point] for r in results}
     summary = {
         "objective": objective,
         "params": [p.name for p in chosen],
