@@ -21,10 +21,9 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import can
 import numpy as np
 
-from estimator import engine, kernel
+from estimator import clock, engine, kernel, outputs
 from estimator.layout import (
     CLOCK,
     CLOCK_SOURCES,
@@ -41,10 +40,9 @@ from estimator.layout import (
     x_vector,
 )
 from estimator.model import FilterModel
-from estimator.rows import ROW
+from estimator.published import Estimates
 from hil.config.filter import CLOCK_MODES, FilterConfig
-from hil.icd.codec import Codec
-from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, AttQuat, AttRate, AttStatus, Flags, Kind, Mode, Record
+from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, Kind, Record
 from hil.offsets import flat_array
 from hil.physics.quaternion import quat_mul
 
@@ -53,41 +51,6 @@ from hil.physics.quaternion import quat_mul
 SATURATED_GYRO_RAD_S, SATURATED_MAG_UT = 2.0 - 2.0**-14, 163.835
 
 RowSink = Callable[[np.ndarray], None]  # takes a block of rows, one per filter step
-
-# What each published estimate frame carries: columns of a row, gathered into one array.
-PUBLISHED_ROW_COLUMNS = [ROW.q1, ROW.q2, ROW.q3, ROW.omega_x_rad_s, ROW.omega_y_rad_s, ROW.omega_z_rad_s]
-PUBLISHED_ROW_COLUMNS += [ROW.sigma_att_deg, ROW.sigma_rate_rad_s, ROW.mode, ROW.flags]
-N_PUBLISHED = len(PUBLISHED_ROW_COLUMNS)
-PUBLISHED: tuple[tuple[type, list[int]], ...] = (
-    (AttQuat, [0, 1, 2]),
-    (AttRate, [3, 4, 5]),
-    (AttStatus, [6, 7, 8, 9]),
-)
-# ATT_STATUS's SIGMA_ATT and SIGMA_RATE at 0xFFFF mean "unknown" (ICD): a larger σ is sent one
-# step below, as at least that.
-SIGMA_UNKNOWN_DEG, SIGMA_UNKNOWN_RAD_S = 0xFFFF * 0.001, 0xFFFF * 1e-6
-SIGMA_MAX_DEG, SIGMA_MAX_RAD_S = 0xFFFE * 0.001, 0xFFFE * 1e-6
-
-
-def publishable(values: np.ndarray) -> np.ndarray:
-    """Which estimates (rows of PUBLISHED's values) the bus contract can carry: finite, the
-    quaternion's vector part within the unit ball, the rate within ATT_RATE's range."""
-    finite = np.isfinite(values).all(axis=1)
-    with np.errstate(invalid="ignore"):
-        unit = np.einsum("ij,ij->i", values[:, 0:3], values[:, 0:3]) <= 1.0 + 1e-12
-        in_range = np.abs(values[:, 3:6]).max(axis=1) < 2.0
-        sigma = (values[:, 6] >= 0) & (values[:, 7] >= 0)
-    values[:, 6] = np.minimum(values[:, 6], SIGMA_MAX_DEG)
-    values[:, 7] = np.minimum(values[:, 7], SIGMA_MAX_RAD_S)
-    return finite & unit & in_range & sigma
-
-
-def fault_values(flags: np.ndarray) -> np.ndarray:
-    """PUBLISHED's values of FAULT estimates (ICD): ATT_STATUS with σ unknown, MODE FAULT,
-    these FLAGS; the quaternion and rate are not sent."""
-    v = np.zeros((len(flags), N_PUBLISHED))
-    v[:, 6], v[:, 7], v[:, 8], v[:, 9] = SIGMA_UNKNOWN_DEG, SIGMA_UNKNOWN_RAD_S, Mode.FAULT, flags
-    return v
 
 
 def clock_line(info: dict[str, object], obc_wait_s: float) -> str:
@@ -105,10 +68,10 @@ def clock_line(info: dict[str, object], obc_wait_s: float) -> str:
 
 class ClockMap:
     """Mission time from a frame timestamp: a line fitted to the recent OBC_TIME frames
-    (estimator.engine.clock_add), over the array the compiled loop reads."""
+    (estimator.clock.clock_add), over the array the compiled loop reads."""
 
     def __init__(self, window: int) -> None:
-        self.array = engine.new_clock(window)
+        self.array = clock.new_clock(window)
 
     @property
     def ready(self) -> bool:
@@ -130,13 +93,13 @@ class ClockMap:
         return None if math.isnan(last) else float(last)
 
     def clear(self) -> None:
-        engine.clock_clear(self.array)
+        clock.clock_clear(self.array)
 
     def add(self, timestamp_s: float, mission_time_s: float) -> None:
-        engine.clock_add(self.array, timestamp_s, mission_time_s)
+        clock.clock_add(self.array, timestamp_s, mission_time_s)
 
     def mission_time(self, timestamp_s: float) -> float:
-        return float(engine.clock_time(self.array, timestamp_s))
+        return float(clock.clock_time(self.array, timestamp_s))
 
 
 @dataclass
@@ -162,69 +125,6 @@ class WarmStart:
     sigma_att_deg: float
     sigma_rate_rad_s: float
     study_state: bool = False  # start as the study's filter: qv the attitude's own vector part, no reference
-
-
-@dataclass(frozen=True)
-class Estimates:
-    """What a block of frames produced: the rows of every filter step, and what was published
-    (a row's index, or −1 for a FAULT with ``published_faults`` its FLAGS; the frame's
-    timestamp), their SEQ counting from ``first_seq``."""
-
-    rows: np.ndarray
-    published_rows: np.ndarray
-    published_stamps_s: np.ndarray
-    first_seq: int
-    frame_t_s: np.ndarray  # per frame: the mission time of a measurement used (NaN for other frames)
-    published_faults: np.ndarray
-
-    def _published(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(seqs, the estimates' values as PUBLISHED reads them, whether each is one):
-        a FAULT, or a row the bus contract cannot carry (publishable), is ATT_STATUS alone."""
-        k = len(self.published_rows)
-        values = np.zeros((k, N_PUBLISHED))
-        ok = self.published_rows >= 0
-        values[ok] = self.rows[self.published_rows[ok]][:, PUBLISHED_ROW_COLUMNS]
-        ok &= publishable(values)
-        values[~ok] = fault_values(
-            np.where(self.published_faults[~ok] > 0, self.published_faults[~ok], Flags.STATE_INVALID)
-        )
-        seqs = (self.first_seq + np.arange(k)) & 0xFF
-        return seqs, values, ok
-
-    def messages(self, codec: Codec) -> list[can.Message]:
-        """The published estimates as frames, encoded a kind at a time: ATT_QUAT, ATT_RATE and
-        ATT_STATUS for an estimate, ATT_STATUS alone for a FAULT."""
-        if not len(self.published_rows):
-            return []
-        seqs, values, ok = self._published()
-        stamps = np.asarray(self.published_stamps_s, dtype=float)
-        per_kind = []
-        for rtype, cols in PUBLISHED:
-            sent = ok if rtype is not AttStatus else np.ones(len(ok), dtype=bool)
-            msgs = codec.encode_many(rtype, stamps[sent], values[sent][:, cols], seqs[sent])[0]
-            per_kind.append(iter(msgs))
-        out: list[can.Message] = []
-        for good in ok.tolist():
-            out += [
-                next(m)
-                for m, (rtype, _) in zip(per_kind, PUBLISHED, strict=True)
-                if good or rtype is AttStatus
-            ]
-        return out
-
-    def records(self) -> list[Record]:
-        """The records of :meth:`messages`, in the same order."""
-        if not len(self.published_rows):
-            return []
-        seqs, values, ok = self._published()
-        out: list[Record] = []
-        for j, stamp in enumerate(self.published_stamps_s.tolist()):
-            out += [
-                rtype.from_values(stamp, int(seqs[j]), values[j, cols].tolist())
-                for rtype, cols in PUBLISHED
-                if ok[j] or rtype is AttStatus
-            ]
-        return out
 
 
 def quat_between(u: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -368,7 +268,7 @@ class Estimator:
         state[STATE.n_bank] = 1
         bank = Bank(*(a.copy() for a in self._bank))
         bank.qs[0] = q
-        engine.emit(
+        outputs.emit(
             state, self.settings, 0.0, int(Kind.MAG_FIELD), 0, bank, self._model_arrays, new_outputs(1)
         )
 
@@ -420,13 +320,13 @@ class Estimator:
                 self.warm_start = None  # a warm start belongs to the first start only
             elif need == engine.NEED_INIT:
                 if not self._initialise(t, int(kinds[i]), values[i, :3].copy()):
-                    engine.emit_fault(
+                    outputs.emit_fault(
                         st, self.settings, self._counts, t, i, out
                     )  # if no estimate since a fault
                     i += 1  # else the same frame again, now with a filter
             else:  # NEED_SELECT: the bank has taken a magnetometer update
                 self._select(t)
-                engine.emit(st, self.settings, t, int(kinds[i]), i, self._bank, self._model_arrays, out)
+                outputs.emit(st, self.settings, t, int(kinds[i]), i, self._bank, self._model_arrays, out)
                 i += 1
         m, k = int(st[STATE.rows]), int(st[STATE.pubs])
         est = Estimates(
@@ -509,7 +409,7 @@ class Estimator:
         return self._covariance(s_q**2, (sigma_rate_rad_s or self.cfg.init.sigma_rate_rad_s) ** 2)
 
     def _largest_p(self, max_field_ut: float) -> np.ndarray:
-        """The variances beyond which an estimate says nothing (engine.valid_state): the
+        """The variances beyond which an estimate says nothing (checks.valid_state): the
         attitude error's vector part is at most 1, the rate and a gyro bias at most the gyro's
         range, a hard iron at most the largest field a magnetometer can read as plausible."""
         return self._p_diag(1.0, SATURATED_GYRO_RAD_S**2, SATURATED_GYRO_RAD_S**2, max_field_ut**2)
@@ -565,7 +465,7 @@ class Estimator:
         """
         n = int(self.state[STATE.n_bank])
         scores = self._bank.scores
-        # +inf: failed engine.valid_state (engine.bank_valid leaves at least one)
+        # +inf: failed checks.valid_state (outputs.bank_valid leaves at least one)
         order = [int(h) for h in np.argsort(scores[:n], kind="stable") if np.isfinite(scores[h])]
         attitudes = {h: kernel.attitude(self._bank.xs[h], self._bank.qs[h]) for h in order}
         kept: list[int] = []
@@ -592,4 +492,4 @@ class Estimator:
     def best(self) -> Hypothesis:
         """The hypothesis the estimate reports (the lowest −2 log-likelihood)."""
         n = int(self.state[STATE.n_bank])
-        return self.bank[engine.best_index(n, self._bank.scores)]
+        return self.bank[outputs.best_index(n, self._bank.scores)]

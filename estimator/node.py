@@ -16,7 +16,8 @@ from typing import IO
 import can
 import numpy as np
 
-from estimator.core import Estimates, Estimator, clock_line
+from estimator.core import Estimator, clock_line
+from estimator.published import Estimates
 from estimator.rerun_log import RerunLog
 from estimator.rows import (
     GYRO_BIAS,

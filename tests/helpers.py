@@ -81,8 +81,9 @@ def run_filter(
     return est, rows.array(), tap.truth()
 
 
-def warm_start_drawn(sc: Scenario, rng: np.random.Generator, sigma_att_deg: float = 3.0,
-                     sigma_rate_deg_s: float = 0.02) -> WarmStart:  # fmt: skip
+def warm_start_drawn(
+    sc: Scenario, rng: np.random.Generator, sigma_att_deg: float = 3.0, sigma_rate_deg_s: float = 0.02
+) -> WarmStart:
     """A warm start whose errors from the scenario's initial state are drawn from the 1-σ it
     declares, so that its P0 is true (for NEES over a Monte Carlo)."""
     from hil.physics.quaternion import quat_from_axis_angle, quat_mul

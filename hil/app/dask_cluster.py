@@ -38,14 +38,42 @@ def local_dask_cluster(
         procs: list[subprocess.Popen[bytes]] = []
         stack.callback(_stop_all, procs)
         scheduler_file = folder / "scheduler.json"
-        procs.append(_start(folder, "scheduler", "dask_scheduler", "--host", "127.0.0.1", "--port", "0",
-                            "--scheduler-file", str(scheduler_file), "--no-dashboard"))  # fmt: skip
+        procs.append(
+            _start(
+                folder,
+                "scheduler",
+                "dask_scheduler",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                "0",
+                "--scheduler-file",
+                str(scheduler_file),
+                "--no-dashboard",
+            )
+        )
         address = _scheduler_address(scheduler_file, procs[0], folder, deadline)
         for i in range(n_workers):
-            procs.append(_start(folder, f"worker-{i}", "dask_worker", "--scheduler-file", str(scheduler_file),
-                                "--host", "127.0.0.1", "--nthreads", str(nthreads), "--nworkers", "1",
-                                "--no-dashboard", "--local-directory", str(folder),
-                                "--death-timeout", str(WORKER_DEATH_TIMEOUT_S)))  # fmt: skip
+            procs.append(
+                _start(
+                    folder,
+                    f"worker-{i}",
+                    "dask_worker",
+                    "--scheduler-file",
+                    str(scheduler_file),
+                    "--host",
+                    "127.0.0.1",
+                    "--nthreads",
+                    str(nthreads),
+                    "--nworkers",
+                    "1",
+                    "--no-dashboard",
+                    "--local-directory",
+                    str(folder),
+                    "--death-timeout",
+                    str(WORKER_DEATH_TIMEOUT_S),
+                )
+            )
         _wait_for_workers(address, n_workers, procs, folder, deadline)
         yield address
 

@@ -18,7 +18,8 @@ import numpy as np
 from estimator.metrics import convergence_time_s, errors_against_truth
 from estimator.model import FilterModel
 from estimator.rows import ROW_FIELDS, read_estimates
-from hil.app import bench
+from hil.app import bench_filter
+from hil.app.bench_timing import timed
 from hil.app.replay import replay_capture
 from hil.app.tune_validation import simulate
 from hil.config.filter import FilterConfig, load_filter
@@ -44,20 +45,20 @@ def field_models(sc: Scenario) -> dict[str, Field]:
 
 def steps_per_s(cfg: FilterConfig, n_steps: int = 20000, repeat: int = 5) -> float:
     """The compiled loop's median steps per second for this filter on the seed scenario's frames."""
-    d = bench.filter_inputs(n_steps)
+    d = bench_filter.filter_inputs(n_steps)
     arrays = (d["t_from"], d["t_to"], d["is_mag"], d["z"], d["temp"])
     model = FilterModel.from_config(cfg)
     n = model.layout.n
     x0 = np.concatenate((d["x0"], np.zeros(n - 6)))
     p0 = np.diag(np.concatenate(([1e-3] * 3, [1e-6] * 3, [1e-5] * 3, [4.0] * 3))[:n])
     bundle = model.arrays()
-    bench._run_steps(x0, p0, d["q0"], *(a[:10] for a in arrays), bundle)  # compiled outside the timing
+    bench_filter.run_steps(x0, p0, d["q0"], *(a[:10] for a in arrays), bundle)  # compiled outside the timing
 
     def run() -> int:
-        bench._run_steps(x0, p0, d["q0"], *arrays, bundle)
+        bench_filter.run_steps(x0, p0, d["q0"], *arrays, bundle)
         return n_steps
 
-    return bench.timed(run, repeat)["median"]
+    return timed(run, repeat)["median"]
 
 
 def field_budget(

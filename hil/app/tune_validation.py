@@ -79,12 +79,20 @@ def cases(duration_scale: float = 1.0) -> list[Case]:
     )
     off = {"aero": {"cop_offset_b_m": COP_ACTUAL_M}}
     return [
-        Case("seed", "the study's boards at 10 Hz; two captures tuned at once", base,
-             (_truth_of(base, 31), _truth_of(base, 32))),
+        Case(
+            "seed",
+            "the study's boards at 10 Hz; two captures tuned at once",
+            base,
+            (_truth_of(base, 31), _truth_of(base, 32)),
+        ),
         Case("slow", "5 Hz, nominal σ ×1.5; centre of pressure off", slow, (_truth_of(slow, 33, **off),)),
-        Case("fast", "50 Hz, nominal σ ×½; centre of pressure off, J2", fast,
-             (_truth_of(fast, 34, **off, orbit={"j2": True}),)),
-    ]  # fmt: skip
+        Case(
+            "fast",
+            "50 Hz, nominal σ ×½; centre of pressure off, J2",
+            fast,
+            (_truth_of(fast, 34, **off, orbit={"j2": True}),),
+        ),
+    ]
 
 
 def write_scenario(sc: Scenario, path: Path) -> Path:

@@ -204,8 +204,10 @@ def finite_float(text: str) -> float:
 def final_error_lines(final: dict[str, list[float]]) -> list[tuple[str, str]]:
     """The summary's ``final_errors`` (the last estimate minus the truth, per axis) as
     (label with unit, worst axis), for the states present."""
-    labels = {"gyro_bias_deg_s": ("final gyro-bias error, worst axis, deg/s", ".4f"),
-              "mag_offset_ut": ("final hard-iron error, worst axis, µT", ".3f")}  # fmt: skip
+    labels = {
+        "gyro_bias_deg_s": ("final gyro-bias error, worst axis, deg/s", ".4f"),
+        "mag_offset_ut": ("final hard-iron error, worst axis, µT", ".3f"),
+    }
     return [
         (label, format(max(abs(v) for v in final[key]), spec))
         for key, (label, spec) in labels.items()

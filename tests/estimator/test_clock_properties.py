@@ -1,4 +1,4 @@
-"""Properties of the clock map (estimator.engine.clock_add and clock_time) over any sequence of
+"""Properties of the clock map (estimator.clock.clock_add and clock_time) over any sequence of
 OBC_TIME frames, NaN, ±inf, 1e300 and negative stamps or mission times among them: it never
 raises, a frame it holds moves nothing, and the map it keeps is finite."""
 
@@ -11,10 +11,10 @@ from helpers import examples
 from hypothesis import example, given
 from hypothesis import strategies as st
 
-from estimator import engine
+from estimator import clock as clock_map
 from estimator.layout import CLOCK
 
-CODES = (engine.CLOCK_OK, engine.CLOCK_JUMPED, engine.CLOCK_HELD, engine.CLOCK_BACK)
+CODES = (clock_map.CLOCK_OK, clock_map.CLOCK_JUMPED, clock_map.CLOCK_HELD, clock_map.CLOCK_BACK)
 HOSTILE = [math.nan, math.inf, -math.inf, 1e300, -1e300, -1e9, 1e9, 0.0, -0.0, 5e-324]
 FIT = (CLOCK.ref_stamp_s, CLOCK.offset_s, CLOCK.rate)
 
@@ -50,20 +50,20 @@ def fit_is_finite(clock: np.ndarray) -> bool:
 # the fit of the two overflows to NaN
 @example(2, [(float(k), float(k)) for k in range(15)] + [(-1e300, 15.0), (16.0, 1e300)])
 def test_any_obc_time_frames_keep_the_clock_map_finite(window, frames):
-    clock = engine.new_clock(window)
+    clock = clock_map.new_clock(window)
     for stamp_s, mission_s in frames:
         before = clock.copy()
-        code = engine.clock_add(clock, stamp_s, mission_s)
+        code = clock_map.clock_add(clock, stamp_s, mission_s)
         assert code in CODES
-        if code == engine.CLOCK_BACK:  # the estimator starts afresh, then takes the frame again
-            engine.clock_clear(clock)
-            code = engine.clock_add(clock, stamp_s, mission_s)
-            assert code in CODES and code != engine.CLOCK_BACK
-        if code == engine.CLOCK_HELD:  # one frame moves nothing
+        if code == clock_map.CLOCK_BACK:  # the estimator starts afresh, then takes the frame again
+            clock_map.clock_clear(clock)
+            code = clock_map.clock_add(clock, stamp_s, mission_s)
+            assert code in CODES and code != clock_map.CLOCK_BACK
+        if code == clock_map.CLOCK_HELD:  # one frame moves nothing
             assert np.array_equal(clock[list(FIT)], before[list(FIT)], equal_nan=True)
             assert clock[CLOCK.n] == before[CLOCK.n]
         if clock[CLOCK.n] > 0:
             assert fit_is_finite(clock), f"the map after {stamp_s!r}, {mission_s!r}: {clock[list(FIT)]}"
             assert 0 < clock[CLOCK.rate] < math.inf
-            assert math.isfinite(engine.clock_time(clock, clock[CLOCK.ref_stamp_s] + 0.5))
+            assert math.isfinite(clock_map.clock_time(clock, clock[CLOCK.ref_stamp_s] + 0.5))
         assert 0 <= clock[CLOCK.n] <= window

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimator import engine
+from estimator import clock, engine, outputs
 from estimator.layout import (
     CLOCK,
     CLOCK_HEADER,
@@ -46,7 +46,7 @@ def test_offsets_are_consecutive_and_sized():
 def test_the_engine_arrays_are_as_long_as_their_layouts():
     assert engine.new_state().shape == (N_STATE,)
     assert STATE.held_stamp_s + 1 == N_STATE  # the last field
-    assert engine.new_clock(8).shape == (CLOCK_HEADER + 2 * 8,)
+    assert clock.new_clock(8).shape == (CLOCK_HEADER + 2 * 8,)
     assert max(CLOCK) < CLOCK_HEADER
     assert len(SETTINGS) == len(set(SETTINGS)) and X.rate == 3
 
@@ -88,7 +88,7 @@ def test_the_engine_writes_each_row_column_where_the_schema_says():
     x = np.array([0.0, 0.0, 0.0, 0.1, 0.2, 0.3])
     p = np.diag([1e-4, 2e-4, 3e-4, 4e-6, 5e-6, 6e-6])
     q_ref = np.array([0.0, 1.0, 0.0, 0.0])  # 180° about x; the row's q0 ≥ 0 stays 0 here
-    engine.write_row(
+    outputs.write_row(
         out,
         12.5,
         Kind.MAG_FIELD,
@@ -120,7 +120,7 @@ def test_the_row_writer_puts_the_augmented_states_in_their_columns():
     x = np.arange(12.0) / 100
     p = np.diag(np.arange(1.0, 13.0) ** 2)
     nu, nis = np.zeros(3), np.zeros(2)
-    engine.write_row(out, 1.0, Kind.GYRO_RATE, x, p, np.array([1.0, 0, 0, 0]), nu, nis, 0, 0, 1, 6, 9)
+    outputs.write_row(out, 1.0, Kind.GYRO_RATE, x, p, np.array([1.0, 0, 0, 0]), nu, nis, 0, 0, 1, 6, 9)
     assert out[GYRO_BIAS].tolist() == x[6:9].tolist() and out[MAG_OFFSET].tolist() == x[9:12].tolist()
     assert out[SIGMA_GYRO_BIAS].tolist() == [7.0, 8.0, 9.0] and out[SIGMA_MAG_OFFSET].tolist() == [
         10.0,

@@ -16,9 +16,10 @@ from helpers import examples
 from hypothesis import given
 from hypothesis import strategies as st
 
-from estimator.core import PUBLISHED, PUBLISHED_ROW_COLUMNS, Estimator
+from estimator.core import Estimator
 from estimator.layout import AUGMENTED, STATE
 from estimator.model import FilterModel
+from estimator.published import PUBLISHED, PUBLISHED_ROW_COLUMNS
 from estimator.rows import ROW, csv_columns
 from hil.config.filter import FilterConfig, load_filter
 from hil.config.scenario import load_scenario, with_overrides

@@ -11,8 +11,19 @@ from hil.icd.records import Mode
 
 def test_mode_spans_are_the_runs_of_one_mode_each_ending_where_the_next_begins():
     t = np.arange(8) * 0.5
-    mode = np.array([Mode.INIT, Mode.INIT, Mode.CONVERGING, Mode.TRACKING, Mode.TRACKING, Mode.DEGRADED,
-                     Mode.TRACKING, Mode.TRACKING], dtype=float)  # fmt: skip
+    mode = np.array(
+        [
+            Mode.INIT,
+            Mode.INIT,
+            Mode.CONVERGING,
+            Mode.TRACKING,
+            Mode.TRACKING,
+            Mode.DEGRADED,
+            Mode.TRACKING,
+            Mode.TRACKING,
+        ],
+        dtype=float,
+    )
     assert mode_spans(t, mode) == [
         ModeSpan(0.0, 1.0, Mode.INIT),
         ModeSpan(1.0, 1.5, Mode.CONVERGING),
@@ -49,8 +60,8 @@ def run_rows(n=2000, gyro_bias=False):
     rows = np.full((n, N_ROW), np.nan)
     rows[:, ROW.t_s] = 0.05 * np.arange(n)
     rows[:, ROW.kind] = np.arange(n) % 2
-    rows[:, ROW.q0:ROW.q3 + 1] = [1.0, 0.0, 0.0, 0.0]  # fmt: skip
-    rows[:, ROW.omega_x_rad_s:ROW.omega_z_rad_s + 1] = 0.0  # fmt: skip
+    rows[:, ROW.q0 : ROW.q3 + 1] = [1.0, 0.0, 0.0, 0.0]
+    rows[:, ROW.omega_x_rad_s : ROW.omega_z_rad_s + 1] = 0.0
     rows[:, ROW.sigma_att_deg] = np.geomspace(30.0, 0.3, n)
     rows[:, ROW.nis] = np.random.default_rng(1).chisquare(3, n)
     rows[:, ROW.hypotheses] = 1

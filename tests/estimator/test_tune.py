@@ -56,8 +56,18 @@ def test_the_same_capture_gives_the_same_tuned_values(capture, tmp_path):
 
 
 def test_the_tuned_filter_file_is_what_replay_takes(capture, tmp_path):
-    summary = tune(capture, tmp_path / "t", "--method", "grid", "--objective", "nll", "--burn-in", "100",
-                   "--params", "qq,qw")  # fmt: skip
+    summary = tune(
+        capture,
+        tmp_path / "t",
+        "--method",
+        "grid",
+        "--objective",
+        "nll",
+        "--burn-in",
+        "100",
+        "--params",
+        "qq,qw",
+    )
     cfg = load_filter(tmp_path / "t" / "filter.toml")
     grid = summary["methods"][0]
     assert summary["best"] == grid["values"]
@@ -222,8 +232,22 @@ def test_the_tuner_tunes_the_flight_filter_s_q_and_keeps_its_states(capture, tmp
     into a filter file that still estimates the gyro bias and the hard iron."""
     from hil.resources import FLIGHT_FILTER
 
-    summary = tune(capture, tmp_path / "t", "--method", "nelder-mead", "--objective", "nll",
-                   "--max-evals", "8", "--burn-in", "100", "-f", str(FLIGHT_FILTER), "--params", "qq,qw")  # fmt: skip
+    summary = tune(
+        capture,
+        tmp_path / "t",
+        "--method",
+        "nelder-mead",
+        "--objective",
+        "nll",
+        "--max-evals",
+        "8",
+        "--burn-in",
+        "100",
+        "-f",
+        str(FLIGHT_FILTER),
+        "--params",
+        "qq,qw",
+    )
     cfg = load_filter(tmp_path / "t" / "filter.toml")
     best = summary["methods"][0]
     assert best["evaluations"] >= 3 and np.isfinite(best["nll"])
@@ -399,8 +423,18 @@ def test_a_capture_with_doubled_gyro_noise_makes_nll_choose_about_twice_the_gyro
     """The filter's R is tuned from the frames alone: the σ it finds follows the boards'."""
     found = {}
     for name, factor in (("nominal", 1.0), ("doubled", 2.0)):
-        summary = tune(emulated(tmp_path, name, factor), tmp_path / f"t-{name}", "--objective", "nll",
-                       "--params", "r_gyro", "--method", "nelder-mead", "--burn-in", "100")  # fmt: skip
+        summary = tune(
+            emulated(tmp_path, name, factor),
+            tmp_path / f"t-{name}",
+            "--objective",
+            "nll",
+            "--params",
+            "r_gyro",
+            "--method",
+            "nelder-mead",
+            "--burn-in",
+            "100",
+        )
         found[name] = summary["best"]["gyro.noise_rad_s"]
     nominal = load_filter().gyro.noise_rad_s
     assert found["doubled"] > found["nominal"]
@@ -431,8 +465,9 @@ def test_more_than_two_parameters_take_a_design_not_a_grid(capture, tmp_path, ca
 
 
 def test_a_design_then_nelder_mead_is_no_worse_than_the_design_nor_the_manual_choice(capture, tmp_path):
-    summary = tune(capture, tmp_path / "d", "--params", "qq,qw,r_gyro,r_mag", "--design-points", "8",
-                   "--burn-in", "100")  # fmt: skip
+    summary = tune(
+        capture, tmp_path / "d", "--params", "qq,qw,r_gyro,r_mag", "--design-points", "8", "--burn-in", "100"
+    )
     armse = {m["method"]: m["armse"] for m in summary["methods"]}
     assert armse["nelder-mead"] <= armse["design"] <= armse["manual"]
     assert set(summary["best"]) == {

@@ -47,8 +47,13 @@ def _first_stamp(path) -> float:
 
 
 def _restamped(msg: can.Message, t: float) -> can.Message:
-    return can.Message(timestamp=t, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
-                       data=msg.data, channel=msg.channel)  # fmt: skip
+    return can.Message(
+        timestamp=t,
+        arbitration_id=msg.arbitration_id,
+        is_extended_id=msg.is_extended_id,
+        data=msg.data,
+        channel=msg.channel,
+    )
 
 
 def _rms_after_convergence(folder, truth):
@@ -64,8 +69,12 @@ def test_a_capture_without_obc_time_converges_as_the_original(capture, codec, tm
     path, truth = capture
     ids = {codec.frame_id(t) for t in (ObcTime,)}
     t0 = _first_stamp(path)
-    bench = _rewrite(path, tmp_path / "noobc.log", lambda m: m.arbitration_id not in ids,
-                     lambda t: OFFSET_S + (t - t0) * (1 + DRIFT))  # fmt: skip
+    bench = _rewrite(
+        path,
+        tmp_path / "noobc.log",
+        lambda m: m.arbitration_id not in ids,
+        lambda t: OFFSET_S + (t - t0) * (1 + DRIFT),
+    )
     cfg = load_filter(DEFAULT_FILTER)
     said = []
     replay_capture(path, cfg, truth_csv=truth_paths(path)[0], out=tmp_path / "a", rerun_target=None)
@@ -110,9 +119,15 @@ def _played(capture, tmp_path, name, **kwargs):
     """Replay ``capture`` onto a fresh virtual channel; what a listener there received."""
     channel = f"bench-{name}-{id(tmp_path)}"
     with can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) as listener:
-        done = replay_capture(capture, load_filter(DEFAULT_FILTER), out=tmp_path / name, rerun_target=None,
-                              bus_config={"interface": "virtual", "channel": channel}, speed=1000.0,
-                              **kwargs)  # fmt: skip
+        done = replay_capture(
+            capture,
+            load_filter(DEFAULT_FILTER),
+            out=tmp_path / name,
+            rerun_target=None,
+            bus_config={"interface": "virtual", "channel": channel},
+            speed=1000.0,
+            **kwargs,
+        )
         got = []
         while (msg := listener.recv(0.2)) is not None:
             got.append(msg)

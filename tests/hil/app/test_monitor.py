@@ -46,7 +46,7 @@ def test_the_table_names_each_frame_with_its_counts_and_last_value_in_the_dbc_s_
     )
     # The columns line up: each value of the last column starts where its header does.
     start = lines[1].index("LAST VALUE")
-    assert all(line[start - 2 : start] == "  " and line[start] != " " for line in lines[1:-1])  # fmt: skip
+    assert all(line[start - 2 : start] == "  " and line[start] != " " for line in lines[1:-1])
     assert len(table_rows(hand_made_snapshot(), formats)) == 6
 
 

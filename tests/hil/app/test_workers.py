@@ -115,9 +115,17 @@ def test_tuning_on_the_cluster_finds_what_the_local_cores_find(cluster, tmp_path
     runs = {}
     for where, scheduler in (("local", None), ("cluster", cluster)):
         done = tune_captures(
-            [capture], DEFAULT_FILTER, params="qq,qw,r_mag", method="all", design_size=4, max_evals=10,
-            burn_in_s=100.0, out=tmp_path / where, scheduler=scheduler, local_workers=2,
-        )  # fmt: skip
+            [capture],
+            DEFAULT_FILTER,
+            params="qq,qw,r_mag",
+            method="all",
+            design_size=4,
+            max_evals=10,
+            burn_in_s=100.0,
+            out=tmp_path / where,
+            scheduler=scheduler,
+            local_workers=2,
+        )
         runs[where] = done
     local, remote = (runs[w].summary for w in ("local", "cluster"))
     assert remote["workers"].endswith(": 2 workers") and local["workers"] == "2 local processes"

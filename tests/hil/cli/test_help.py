@@ -62,8 +62,22 @@ def test_a_missing_default_is_caught():
 
 def test_the_bus_options_are_python_can_s():
     p = _subparsers()["estimate"]
-    args = p.parse_args(["-i", "virtual", "-c", "x", "--fd", "--data-bitrate", "2000000",
-                         "--bus-kwargs", "receive_own_messages=True", "--can-filter", "0A0:7F0", "0B0~7FF"])  # fmt: skip
+    args = p.parse_args(
+        [
+            "-i",
+            "virtual",
+            "-c",
+            "x",
+            "--fd",
+            "--data-bitrate",
+            "2000000",
+            "--bus-kwargs",
+            "receive_own_messages=True",
+            "--can-filter",
+            "0A0:7F0",
+            "0B0~7FF",
+        ]
+    )
     from hil.cli.common import bus_config_from_args
 
     config = bus_config_from_args(args)

@@ -46,13 +46,23 @@ def traffic(codec, t0_s, rng):
         good = codec.to_message(gyro[k])[0]
         data = bytearray(good.data)
         data[7] ^= 0x5A
-        frames.append(can.Message(timestamp=good.timestamp + 0.0125, arbitration_id=0x0A0, is_extended_id=False, data=data))  # fmt: skip
+        frames.append(
+            can.Message(
+                timestamp=good.timestamp + 0.0125, arbitration_id=0x0A0, is_extended_id=False, data=data
+            )
+        )
     short = codec.to_message(mag[3])[0]
-    frames.append(can.Message(timestamp=short.timestamp + 0.02, arbitration_id=0x0B0, is_extended_id=False, data=short.data[:7]))  # fmt: skip
+    frames.append(
+        can.Message(
+            timestamp=short.timestamp + 0.02, arbitration_id=0x0B0, is_extended_id=False, data=short.data[:7]
+        )
+    )
     again = codec.to_message(hk[0])[0]
     again.timestamp += 0.01
     frames.append(again)
-    frames.append(can.Message(timestamp=t0_s + 0.5, arbitration_id=0x123, is_extended_id=False, data=bytes(8)))  # fmt: skip
+    frames.append(
+        can.Message(timestamp=t0_s + 0.5, arbitration_id=0x123, is_extended_id=False, data=bytes(8))
+    )
     frames.sort(key=lambda m: m.timestamp)
     sent = {"GYRO_RATE": gyro, "MAG_FIELD": mag, "OBC_TIME": obc, "GYRO_HK": hk, "ATT_STATUS": status}
     return frames, sent, len(dropped)
@@ -150,9 +160,13 @@ def test_an_interface_python_can_does_not_know_is_refused_by_its_own_choices(cap
 def test_a_signal_ends_it_with_the_final_table_and_exit_status_0(sig):
     cmd = [sys.executable, "-m", "hil", "monitor", "-i", "virtual", "-c", "alone"]
     proc = subprocess.Popen(
-        cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        cmd,
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )  # fmt: skip
+    )
     try:
         assert "listening on virtual:alone" in proc.stderr.readline()
         proc.send_signal(sig)

@@ -69,9 +69,11 @@ def test_an_out_folder_that_is_not_empty_is_refused_in_one_line(args, capture, t
     (out / "summary.json").write_text("an earlier run's")
     rc, _, err = hil(*(a.format(capture=capture) for a in args), "-o", out)
     assert rc == 2
-    assert one_error_line(err).endswith(f"{out}: exists and is not empty; choose another -o, or give "
-                                        "--force to write into it (the files this command writes are "
-                                        "replaced, the rest left)")  # fmt: skip
+    assert one_error_line(err).endswith(
+        f"{out}: exists and is not empty; choose another -o, or give "
+        "--force to write into it (the files this command writes are "
+        "replaced, the rest left)"
+    )
     assert sorted(os.listdir(out)) == ["notes.txt", "summary.json"]
     assert (out / "summary.json").read_text() == "an earlier run's"
 
@@ -215,11 +217,18 @@ def test_a_cut_capture_s_replay_writes_its_summary_with_the_error(capture, tmp_p
 def test_convert_refuses_to_write_over_its_input(tmp_path, how):
     table = tmp_path / "X.csv"
     rows = [f"{0.1 * i:.1f},0.01,0.0,0.0,20.0,5.0,10.0,20.0" for i in range(50)]
-    table.write_text("t_s,gyro_x_rad_s,gyro_y_rad_s,gyro_z_rad_s,mag_x_ut,mag_y_ut,mag_z_ut,temp_degc\n"
-                     + "\n".join(rows) + "\n")  # fmt: skip
+    table.write_text(
+        "t_s,gyro_x_rad_s,gyro_y_rad_s,gyro_z_rad_s,mag_x_ut,mag_y_ut,mag_z_ut,temp_degc\n"
+        + "\n".join(rows)
+        + "\n"
+    )
     before = table.read_text()
-    out = {"same": table, "dot": tmp_path / "." / "X.csv", "symlink": tmp_path / "link.csv",
-           "hardlink": tmp_path / "hard.csv"}[how]  # fmt: skip
+    out = {
+        "same": table,
+        "dot": tmp_path / "." / "X.csv",
+        "symlink": tmp_path / "link.csv",
+        "hardlink": tmp_path / "hard.csv",
+    }[how]
     if how == "symlink":
         out.symlink_to(table)
     if how == "hardlink":

@@ -69,8 +69,17 @@ def test_a_realtime_replay_waiting_on_a_frame_stamped_1e300_stops_at_sigterm(cap
     """Its second frame stamped 1e300 (python-can's MessageSync slept 60 s there, deaf to
     SIGTERM), the rest 100 s long: stopped 10 s in, it ends with its files closed."""
     far = with_a_stamp_far_ahead(capture, tmp_path / "far.log", at=1, stretch=10.0)
-    proc = start("replay", far, "--realtime", "--rerun", "none", "-o", tmp_path / "out",
-                 until_file=tmp_path / "out" / "estimates.csv", then_s=10.0)  # fmt: skip
+    proc = start(
+        "replay",
+        far,
+        "--realtime",
+        "--rerun",
+        "none",
+        "-o",
+        tmp_path / "out",
+        until_file=tmp_path / "out" / "estimates.csv",
+        then_s=10.0,
+    )
     took, rc, err = stopped_within(proc)
     assert took < 20 and rc == 0, (took, rc, err)
     assert "stopped by SIGTERM; files closed" in err
@@ -82,8 +91,11 @@ def test_a_frame_stamped_1e300_is_not_waited_for_and_the_rest_keeps_its_timing(c
     started = time.monotonic()
     done = subprocess.run(
         [sys.executable, "-m", "hil", "replay", far, *pace, "--rerun", "none", "-o", tmp_path / "out"],
-        cwd=REPO, capture_output=True, text=True, timeout=240,
-    )  # fmt: skip
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     took = time.monotonic() - started
     assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr
     with can.LogReader(str(capture)) as reader:
@@ -121,8 +133,9 @@ def test_a_wait_ends_at_its_deadline_or_as_soon_as_it_is_stopped():
 
 def test_a_slow_emulation_stops_at_sigterm_between_its_instants(tmp_path):
     rec = tmp_path / "slow.log"
-    proc = start("emulate", "-i", "virtual", "-d", "10", "--speed", "0.001", "-r", rec,
-                 until_file=rec, then_s=5.0)  # fmt: skip
+    proc = start(
+        "emulate", "-i", "virtual", "-d", "10", "--speed", "0.001", "-r", rec, until_file=rec, then_s=5.0
+    )
     took, rc, err = stopped_within(proc)  # its next instant is due in 100 s
     assert took < 20 and rc == 0, (took, rc, err)
     assert "stopped by SIGTERM; files closed" in err
@@ -130,16 +143,36 @@ def test_a_slow_emulation_stops_at_sigterm_between_its_instants(tmp_path):
 
 def test_an_emulation_paced_at_its_slowest_stops_at_sigterm(tmp_path):
     """--speed 0.001 (the slowest; 1e-300 is refused as an argument): an instant every 100 s."""
-    proc = start("emulate", "-i", "virtual", "-d", "10", "--speed", "0.001", "-r", tmp_path / "s.log",
-                 until_file=tmp_path / "s.log", then_s=5.0)  # fmt: skip
+    proc = start(
+        "emulate",
+        "-i",
+        "virtual",
+        "-d",
+        "10",
+        "--speed",
+        "0.001",
+        "-r",
+        tmp_path / "s.log",
+        until_file=tmp_path / "s.log",
+        then_s=5.0,
+    )
     took, rc, err = stopped_within(proc)
     assert took < 20 and rc == 0 and "Traceback" not in err, (took, rc, err)
 
 
 def test_sigint_also_ends_a_replay_s_wait(capture, tmp_path):
     far = with_a_stamp_far_ahead(capture, tmp_path / "far.log", at=1)
-    proc = start("replay", far, "--speed", "0.001", "--rerun", "none", "-o", tmp_path / "out",
-                 until_file=tmp_path / "out" / "estimates.csv")  # fmt: skip
+    proc = start(
+        "replay",
+        far,
+        "--speed",
+        "0.001",
+        "--rerun",
+        "none",
+        "-o",
+        tmp_path / "out",
+        until_file=tmp_path / "out" / "estimates.csv",
+    )
     took, rc, err = stopped_within(proc, signal.SIGINT)
     assert took < 20 and rc == 0, (took, rc, err)
     assert "stopped by SIGINT" in err

@@ -19,7 +19,8 @@ from helpers import run_hil
 from hil.cli import main
 from hil.errors import HilError
 from hil.io import capture as capture_module
-from hil.io.capture import MAX_BLF_OBJECT_BYTES, read_blocks, read_capture
+from hil.io.blf import MAX_BLF_OBJECT_BYTES
+from hil.io.capture import read_blocks, read_capture
 from hil.io.mf4 import load_asammdf
 
 

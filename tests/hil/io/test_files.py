@@ -22,8 +22,9 @@ from hil.cli import main
 from hil.config.scenario import load_scenario
 from hil.config.schema import MAX_TOML_BYTES
 from hil.errors import ScenarioError
+from hil.io.blf import MAX_BLF_OBJECT_BYTES
 from hil.io.bus import Recorder, ReopeningBus, SafeWriter, resolve_bus_config
-from hil.io.capture import MAX_BLF_OBJECT_BYTES, read_blocks
+from hil.io.capture import read_blocks
 from hil.io.textio import MAX_LINE_BYTES
 from hil.io.truth_file import TRUTH_COLUMNS, TruthWriter, read_truth, truth_metadata
 

@@ -1,0 +1,113 @@
+"""What an Estimator publishes: the estimates of a block of frames (:class:`Estimates`), as
+the bus contract carries them (ICD, Estimator → bus: ATT_QUAT, ATT_RATE, ATT_STATUS; a FAULT
+as ATT_STATUS alone), and the checks that a row can be carried at all.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import can
+import numpy as np
+
+from estimator.rows import ROW
+from hil.icd.codec import Codec
+from hil.icd.records import AttQuat, AttRate, AttStatus, Flags, Mode, Record
+
+# What each published estimate frame carries: columns of a row, gathered into one array.
+PUBLISHED_ROW_COLUMNS = [ROW.q1, ROW.q2, ROW.q3, ROW.omega_x_rad_s, ROW.omega_y_rad_s, ROW.omega_z_rad_s]
+PUBLISHED_ROW_COLUMNS += [ROW.sigma_att_deg, ROW.sigma_rate_rad_s, ROW.mode, ROW.flags]
+N_PUBLISHED = len(PUBLISHED_ROW_COLUMNS)
+PUBLISHED: tuple[tuple[type, list[int]], ...] = (
+    (AttQuat, [0, 1, 2]),
+    (AttRate, [3, 4, 5]),
+    (AttStatus, [6, 7, 8, 9]),
+)
+# ATT_STATUS's SIGMA_ATT and SIGMA_RATE at 0xFFFF mean "unknown" (ICD): a larger σ is sent one
+# step below, as at least that.
+SIGMA_UNKNOWN_DEG, SIGMA_UNKNOWN_RAD_S = 0xFFFF * 0.001, 0xFFFF * 1e-6
+SIGMA_MAX_DEG, SIGMA_MAX_RAD_S = 0xFFFE * 0.001, 0xFFFE * 1e-6
+
+
+def publishable(values: np.ndarray) -> np.ndarray:
+    """Which estimates (rows of PUBLISHED's values) the bus contract can carry: finite, the
+    quaternion's vector part within the unit ball, the rate within ATT_RATE's range."""
+    finite = np.isfinite(values).all(axis=1)
+    with np.errstate(invalid="ignore"):
+        unit = np.einsum("ij,ij->i", values[:, 0:3], values[:, 0:3]) <= 1.0 + 1e-12
+        in_range = np.abs(values[:, 3:6]).max(axis=1) < 2.0
+        sigma = (values[:, 6] >= 0) & (values[:, 7] >= 0)
+    values[:, 6] = np.minimum(values[:, 6], SIGMA_MAX_DEG)
+    values[:, 7] = np.minimum(values[:, 7], SIGMA_MAX_RAD_S)
+    return finite & unit & in_range & sigma
+
+
+def fault_values(flags: np.ndarray) -> np.ndarray:
+    """PUBLISHED's values of FAULT estimates (ICD): ATT_STATUS with σ unknown, MODE FAULT,
+    these FLAGS; the quaternion and rate are not sent."""
+    v = np.zeros((len(flags), N_PUBLISHED))
+    v[:, 6], v[:, 7], v[:, 8], v[:, 9] = SIGMA_UNKNOWN_DEG, SIGMA_UNKNOWN_RAD_S, Mode.FAULT, flags
+    return v
+
+
+@dataclass(frozen=True)
+class Estimates:
+    """What a block of frames produced: the rows of every filter step, and what was published
+    (a row's index, or −1 for a FAULT with ``published_faults`` its FLAGS; the frame's
+    timestamp), their SEQ counting from ``first_seq``."""
+
+    rows: np.ndarray
+    published_rows: np.ndarray
+    published_stamps_s: np.ndarray
+    first_seq: int
+    frame_t_s: np.ndarray  # per frame: the mission time of a measurement used (NaN for other frames)
+    published_faults: np.ndarray
+
+    def _published(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(seqs, the estimates' values as PUBLISHED reads them, whether each is one):
+        a FAULT, or a row the bus contract cannot carry (publishable), is ATT_STATUS alone."""
+        k = len(self.published_rows)
+        values = np.zeros((k, N_PUBLISHED))
+        ok = self.published_rows >= 0
+        values[ok] = self.rows[self.published_rows[ok]][:, PUBLISHED_ROW_COLUMNS]
+        ok &= publishable(values)
+        values[~ok] = fault_values(
+            np.where(self.published_faults[~ok] > 0, self.published_faults[~ok], Flags.STATE_INVALID)
+        )
+        seqs = (self.first_seq + np.arange(k)) & 0xFF
+        return seqs, values, ok
+
+    def messages(self, codec: Codec) -> list[can.Message]:
+        """The published estimates as frames, encoded a kind at a time: ATT_QUAT, ATT_RATE and
+        ATT_STATUS for an estimate, ATT_STATUS alone for a FAULT."""
+        if not len(self.published_rows):
+            return []
+        seqs, values, ok = self._published()
+        stamps = np.asarray(self.published_stamps_s, dtype=float)
+        per_kind = []
+        for rtype, cols in PUBLISHED:
+            sent = ok if rtype is not AttStatus else np.ones(len(ok), dtype=bool)
+            msgs = codec.encode_many(rtype, stamps[sent], values[sent][:, cols], seqs[sent])[0]
+            per_kind.append(iter(msgs))
+        out: list[can.Message] = []
+        for good in ok.tolist():
+            out += [
+                next(m)
+                for m, (rtype, _) in zip(per_kind, PUBLISHED, strict=True)
+                if good or rtype is AttStatus
+            ]
+        return out
+
+    def records(self) -> list[Record]:
+        """The records of :meth:`messages`, in the same order."""
+        if not len(self.published_rows):
+            return []
+        seqs, values, ok = self._published()
+        out: list[Record] = []
+        for j, stamp in enumerate(self.published_stamps_s.tolist()):
+            out += [
+                rtype.from_values(stamp, int(seqs[j]), values[j, cols].tolist())
+                for rtype, cols in PUBLISHED
+                if ok[j] or rtype is AttStatus
+            ]
+        return out
