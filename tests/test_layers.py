@@ -157,3 +157,15 @@ def test_the_cycle_check_finds_a_cycle_among_leaves():
     graph = import_graph()
     graph["hil.physics.orbit"] = graph["hil.physics.orbit"] | {"hil.physics.geomag"}
     assert ["hil.physics.geomag", "hil.physics.orbit"] in cycles(graph)
+
+
+MAX_MODULE_LINES = 500  # a file longer than this holds more than one job: split it along them
+
+
+def test_no_module_is_longer_than_one_job_needs():
+    long = {
+        name: n
+        for name, path in project_modules().items()
+        if (n := len(path.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES
+    }
+    assert not long, f"over {MAX_MODULE_LINES} lines: {long}"
