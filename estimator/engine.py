@@ -1,6 +1,7 @@
-"""The estimator's per-frame logic, compiled: mission time from the OBC clock, the gyro
-temperature, the checks on each measurement, the filter step, estimate rows and the
-publishing schedule, over a block of decoded frames in one call.
+"""The estimator's per-frame loop, compiled: over a block of decoded frames in one call, each
+frame put on mission time (estimator.clock), checked (estimator.checks), stepped through the
+filter (estimator.kernel) and given out as a row and, when due, an estimate
+(estimator.outputs).
 
 The live service calls :func:`run_block` with a block of one frame, replay and the
 tuner with blocks of thousands; either way each frame meets the same code. The loop
