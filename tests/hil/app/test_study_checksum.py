@@ -1,11 +1,13 @@
 """The study's filter, bit for bit: `hil demo -d 600 --json --no-rerun` writes the estimates it
-wrote when the checksum in tests/data was recorded. A change that moves it changes the study's
-filter (or its emulated boards): re-record the checksum only when that is the intent, and say so.
+wrote when the checksums in tests/data were recorded. A change that moves it changes the study's
+filter (or its emulated boards): re-record the checksums only when that is the intent, and say so.
 
-The last bits depend on the CPU's vector instructions (numpy dispatches its transcendental
-functions by them, and numba compiles for the host), so a checksum is recorded per x86
-microarchitecture level as numpy reports it: the same code gives 008fd731… on an AVX-512
-machine and 02ad0064… on an AVX2 one."""
+The last bits depend on the machine (numpy dispatches its transcendental functions by the CPU's
+vector instructions and numba compiles for the host), and not by any one flag: the same code gave
+008fd731… on an Intel AVX-512 machine, 02ad0064… on an AVX2 one and on an AMD Zen 5 with
+AVX-512. So every checksum recorded is one the unchanged filter writes somewhere, and the demo
+must write one of them; a change to the filter writes none. On a new machine whose rounding is a
+third kind, run the tree before the change there and add its checksum with the machine's name."""
 
 from __future__ import annotations
 
@@ -13,26 +15,15 @@ import contextlib
 import hashlib
 import io
 
-import pytest
 from helpers import REPO
-from numpy._core._multiarray_umath import __cpu_features__
 
 from hil.cli import main
 
 DATA = REPO / "tests" / "data" / "demo-600-estimates.sha256"
 
 
-def cpu_level() -> str:
-    """The highest x86-64 microarchitecture level numpy finds here (X86_V2, X86_V3, X86_V4)."""
-    levels = [name for name in ("X86_V2", "X86_V3", "X86_V4") if __cpu_features__.get(name)]
-    return levels[-1] if levels else "other"
-
-
 def test_the_demo_writes_the_recorded_estimates_bit_for_bit(tmp_path):
-    recorded = dict(line.split()[1::-1] for line in DATA.read_text().splitlines() if line.strip())
-    level = cpu_level()
-    if level not in recorded:
-        pytest.skip(f"no checksum recorded for an {level} CPU in {DATA.name}")
+    recorded = {line.split()[0] for line in DATA.read_text().splitlines() if line.strip()}
     out = tmp_path / "demo"
     with contextlib.redirect_stdout(io.StringIO()):
         assert main(["demo", "-d", "600", "--json", "--no-rerun", "-o", str(out)]) == 0
@@ -40,4 +31,5 @@ def test_the_demo_writes_the_recorded_estimates_bit_for_bit(tmp_path):
     lines = (out / "estimates.csv").read_text(encoding="utf-8").splitlines()
     assert lines[0].endswith(",mode_name,flag_names")
     numbers = "".join(line.rsplit(",", 2)[0] + "\n" for line in lines)
-    assert hashlib.sha256(numbers.encode()).hexdigest() == recorded[level]
+    written = hashlib.sha256(numbers.encode()).hexdigest()
+    assert written in recorded, f"{written} is none of the checksums in {DATA.name}"
