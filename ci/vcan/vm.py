@@ -195,19 +195,10 @@ def main(argv: list[str]) -> int:
         help="print the CPU description numba compiles for here, as shell exports, and exit "
         "(.ci/run gives it to the host suite too, which then loads what was compiled for the VM)",
     )
-    p.add_argument(
-        "--packages",
-        action="store_true",
-        help="install the Debian packages the VM needs if missing, and exit (.ci/run does this "
-        "first: the host suite's VM tests need qemu while the vcan suite runs beside them)",
-    )
     p.add_argument("command", nargs=argparse.REMAINDER)
     args = p.parse_args(argv)
     if args.numba_env:
         print("".join(f"export {k}={shlex.quote(v)}\n" for k, v in NUMBA_ENV.items()), end="")
-        return 0
-    if args.packages:
-        ensure_packages(for_vm=not host_vcan0())
         return 0
     command = (args.command[1:] if args.command[:1] == ["--"] else args.command) or SUITE
     if host_vcan0():  # a kernel with CAN: no VM needed
