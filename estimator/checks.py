@@ -1,5 +1,7 @@
-"""The defences of the compiled loop: a state every later step can rely on, readings no
-working board can produce, a stuck sensor, a diverged filter, stamps that jump.
+"""The defences of the compiled loop: a state every later step can rely on (for the one
+filter and for the start-up bank), readings no working board can produce, a stuck sensor, a
+diverged filter, stamps that jump; and what the loop does with a refused reading (coast on
+the model) and without a temperature yet (the gyro's reference).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from estimator.layout import (
     N_CORE,
     SETTINGS,
     STATE,
+    Bank,
     ModelArrays,
     X,
 )
@@ -61,6 +64,28 @@ def valid_state(
                 v -= scratch[i, k] * scratch[j, k]
             scratch[i, j] = v / scratch[j, j]
     return True
+
+
+@jit
+def bank_valid(
+    state: np.ndarray, settings: np.ndarray, counts: np.ndarray, bank: Bank, scratch: np.ndarray
+) -> bool:
+    """After a step of the start-up bank: a hypothesis that fails :func:`valid_state` scores
+    +inf (never reported, pruned at the next selection); none left, the bank is dropped
+    (returns False) as :func:`diverged` drops the one filter."""
+    n_bank = int(state[STATE.n_bank])
+    left = 0
+    for h in range(n_bank):
+        if np.isfinite(bank.scores[h]) and valid_state(bank.xs[h], bank.qs[h], bank.ps[h], settings, scratch):
+            left += 1
+        else:
+            bank.scores[h] = np.inf
+    if left:
+        return True
+    counts[COUNTS.invalid_state_resets] += 1
+    state[STATE.invalid] = state[STATE.reset] = 1.0
+    state[STATE.n_bank] = 0.0
+    return False
 
 
 @inline

@@ -465,7 +465,7 @@ class Estimator:
         """
         n = int(self.state[STATE.n_bank])
         scores = self._bank.scores
-        # +inf: failed checks.valid_state (outputs.bank_valid leaves at least one)
+        # +inf: failed checks.valid_state (checks.bank_valid leaves at least one)
         order = [int(h) for h in np.argsort(scores[:n], kind="stable") if np.isfinite(scores[h])]
         attitudes = {h: kernel.attitude(self._bank.xs[h], self._bank.qs[h]) for h in order}
         kept: list[int] = []

@@ -20,6 +20,7 @@ from estimator import kernel
 from estimator.checks import (
     STAMP_BACK,
     STAMP_HELD,
+    bank_valid,
     coasts,
     diverged,
     implausible,
@@ -53,7 +54,7 @@ from estimator.layout import (
     Outputs,
     Workspace,
 )
-from estimator.outputs import bank_valid, emit, emit_fault
+from estimator.outputs import emit, emit_fault
 from hil.icd.records import Kind
 from hil.jit import jit
 

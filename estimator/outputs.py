@@ -10,7 +10,6 @@ import math
 import numpy as np
 
 from estimator import kernel
-from estimator.checks import valid_state
 from estimator.layout import (
     COUNTS,
     N_CORE,
@@ -103,28 +102,6 @@ def write_row(
         for i in range(3):
             out[value + i] = x[at + i] if at >= 0 else np.nan
             out[sigma + i] = math.sqrt(max(0.0, p[at + i, at + i])) if at >= 0 else np.nan
-
-
-@jit
-def bank_valid(
-    state: np.ndarray, settings: np.ndarray, counts: np.ndarray, bank: Bank, scratch: np.ndarray
-) -> bool:
-    """After a step of the start-up bank: a hypothesis that fails :func:`valid_state` scores
-    +inf (never reported, pruned at the next selection); none left, the bank is dropped
-    (returns False) as :func:`diverged` drops the one filter."""
-    n_bank = int(state[STATE.n_bank])
-    left = 0
-    for h in range(n_bank):
-        if np.isfinite(bank.scores[h]) and valid_state(bank.xs[h], bank.qs[h], bank.ps[h], settings, scratch):
-            left += 1
-        else:
-            bank.scores[h] = np.inf
-    if left:
-        return True
-    counts[COUNTS.invalid_state_resets] += 1
-    state[STATE.invalid] = state[STATE.reset] = 1.0
-    state[STATE.n_bank] = 0.0
-    return False
 
 
 @inline

@@ -2,7 +2,8 @@
 
 hil's leaves (physics, icd, config, io, and the few modules beside them) ← sim_bus, estimator
 ← hil.app ← hil.cli: a module imports only its own group or the layers below, and sim_bus
-and estimator never import each other. No import cycle anywhere.
+and estimator never import each other. No import cycle anywhere. And no file of the packages or
+the tests over MAX_MODULE_LINES.
 """
 
 from __future__ import annotations
@@ -37,6 +38,10 @@ def module_name(path: Path) -> str:
 
 def project_modules() -> dict[str, Path]:
     return {module_name(p): p for pkg in PACKAGES for p in sorted((REPO / pkg).rglob("*.py"))}
+
+
+def suite_modules() -> dict[str, Path]:
+    return {module_name(p): p for p in sorted((REPO / "tests").rglob("*.py"))}
 
 
 def imports_of(path: Path, modules: set[str]) -> set[str]:
@@ -165,7 +170,7 @@ MAX_MODULE_LINES = 500  # a file longer than this holds more than one job: split
 def test_no_module_is_longer_than_one_job_needs():
     long = {
         name: n
-        for name, path in project_modules().items()
+        for name, path in [*project_modules().items(), *suite_modules().items()]
         if (n := len(path.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES
     }
     assert not long, f"over {MAX_MODULE_LINES} lines: {long}"

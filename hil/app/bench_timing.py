@@ -1,5 +1,5 @@
-"""How every bench times what it runs: rates over repetitions after one untimed run, as a
-median with the spread."""
+"""How the rate benches (filter steps, replay frames) time what they run: items per second
+over repetitions after one untimed run, as a median with the spread."""
 
 from __future__ import annotations
 

@@ -10,10 +10,13 @@ import struct
 import zlib
 from collections.abc import Iterator
 from contextlib import suppress
+from pathlib import Path
 from typing import BinaryIO
 
 import can
 from can.io import blf
+
+from hil.errors import HilError
 
 MAX_BLF_OBJECT_BYTES = 16 * 2**20  # a BLF object, packed or unpacked; loggers write 128 KiB containers
 
@@ -264,3 +267,26 @@ class BoundedBLFReader(can.BLFReader):
         self.damage.append((at, why))
         self.lost += lost
         self._resync = True
+
+
+def check_complete(path: Path, reader: object) -> None:
+    """After the last frame: python-can's BLF reader stops quietly where a file was cut;
+    the file's header says how long it was written (unpacked, for a .blf.gz)."""
+    if not isinstance(reader, BoundedBLFReader):
+        return
+    written, read = reader.file_size, reader.file.consumed
+    if written and read < written:
+        raise HilError(
+            f"{path}: truncated: {read} of the {written} bytes written; the frames before the cut were used"
+        )
+    if reader.damage:
+        (at, why), n = reader.damage[0], len(reader.damage)
+        lost = (
+            f"about {reader.lost} frame{'s' if reader.lost > 1 else ''} lost"
+            if reader.lost
+            else "no frame lost"
+        )
+        raise HilError(
+            f"{path}: damaged in {n} place{'s' if n > 1 else ''}, the first at byte {at} ({why}); "
+            f"{lost}, every other frame used"
+        )

@@ -1,7 +1,7 @@
 """Replay: the estimator's code path over a python-can capture (.log, .blf, .asc, .mf4, ...).
 
-Captures are streamed through python-can's readers, never loaded whole: text lines and BLF
-objects are bounded here; an MF4 file is given to asammdf by its path, which maps it
+Captures are streamed through python-can's readers, never loaded whole: text lines are
+bounded here, BLF objects in hil.io.blf; an MF4 file is given to asammdf by its path, which maps it
 (mmap) and reads its records in chunks, and bounds nothing more. By default
 as fast as possible, in blocks of frames that the compiled decoder and estimator take
 in one call each; ``paced`` plays them at a factor of their original timing against
@@ -31,7 +31,7 @@ import can
 
 from hil.errors import HilError
 from hil.icd.receiver import FrameBlock, frames_to_block
-from hil.io.blf import BoundedBLFReader
+from hil.io.blf import BoundedBLFReader, check_complete
 from hil.io.mf4 import check_mf4_links, load_asammdf
 from hil.io.textio import LineError, TextLines, check_input, open_input
 from hil.io.waiting import wait_until
@@ -149,7 +149,7 @@ def _reader(
             raise HilError(f"{where}: cannot open capture ({exc})") from None
         with reader:
             yield iter(reader), lines
-            _check_complete(path, reader)
+            check_complete(path, reader)
 
 
 def _empty_file(file: IO[bytes]) -> bool:
@@ -226,29 +226,6 @@ def _check_python_can_csv(path: Path, lines: TextLines) -> None:
             f"{path}: a table of sensor samples, not a capture: make one with hil convert {path.name} -o CAPTURE"
         )
     raise HilError(f"{path}: not a python-can CSV capture (its first line is not {CSV_HEADER})")
-
-
-def _check_complete(path: Path, reader: object) -> None:
-    """After the last frame: python-can's BLF reader stops quietly where a file was cut;
-    the file's header says how long it was written (unpacked, for a .blf.gz)."""
-    if not isinstance(reader, BoundedBLFReader):
-        return
-    written, read = reader.file_size, reader.file.consumed
-    if written and read < written:
-        raise HilError(
-            f"{path}: truncated: {read} of the {written} bytes written; the frames before the cut were used"
-        )
-    if isinstance(reader, BoundedBLFReader) and reader.damage:
-        (at, why), n = reader.damage[0], len(reader.damage)
-        lost = (
-            f"about {reader.lost} frame{'s' if reader.lost > 1 else ''} lost"
-            if reader.lost
-            else "no frame lost"
-        )
-        raise HilError(
-            f"{path}: damaged in {n} place{'s' if n > 1 else ''}, the first at byte {at} ({why}); "
-            f"{lost}, every other frame used"
-        )
 
 
 def _no_frames(path: str | Path) -> HilError:

@@ -11,10 +11,19 @@ from helpers import examples
 from hypothesis import example, given
 from hypothesis import strategies as st
 
-from estimator import clock as clock_map
+from estimator.clock import (
+    CLOCK_BACK,
+    CLOCK_HELD,
+    CLOCK_JUMPED,
+    CLOCK_OK,
+    clock_add,
+    clock_clear,
+    clock_time,
+    new_clock,
+)
 from estimator.layout import CLOCK
 
-CODES = (clock_map.CLOCK_OK, clock_map.CLOCK_JUMPED, clock_map.CLOCK_HELD, clock_map.CLOCK_BACK)
+CODES = (CLOCK_OK, CLOCK_JUMPED, CLOCK_HELD, CLOCK_BACK)
 HOSTILE = [math.nan, math.inf, -math.inf, 1e300, -1e300, -1e9, 1e9, 0.0, -0.0, 5e-324]
 FIT = (CLOCK.ref_stamp_s, CLOCK.offset_s, CLOCK.rate)
 
@@ -50,20 +59,20 @@ def fit_is_finite(clock: np.ndarray) -> bool:
 # the fit of the two overflows to NaN
 @example(2, [(float(k), float(k)) for k in range(15)] + [(-1e300, 15.0), (16.0, 1e300)])
 def test_any_obc_time_frames_keep_the_clock_map_finite(window, frames):
-    clock = clock_map.new_clock(window)
+    clock = new_clock(window)
     for stamp_s, mission_s in frames:
         before = clock.copy()
-        code = clock_map.clock_add(clock, stamp_s, mission_s)
+        code = clock_add(clock, stamp_s, mission_s)
         assert code in CODES
-        if code == clock_map.CLOCK_BACK:  # the estimator starts afresh, then takes the frame again
-            clock_map.clock_clear(clock)
-            code = clock_map.clock_add(clock, stamp_s, mission_s)
-            assert code in CODES and code != clock_map.CLOCK_BACK
-        if code == clock_map.CLOCK_HELD:  # one frame moves nothing
+        if code == CLOCK_BACK:  # the estimator starts afresh, then takes the frame again
+            clock_clear(clock)
+            code = clock_add(clock, stamp_s, mission_s)
+            assert code in CODES and code != CLOCK_BACK
+        if code == CLOCK_HELD:  # one frame moves nothing
             assert np.array_equal(clock[list(FIT)], before[list(FIT)], equal_nan=True)
             assert clock[CLOCK.n] == before[CLOCK.n]
         if clock[CLOCK.n] > 0:
             assert fit_is_finite(clock), f"the map after {stamp_s!r}, {mission_s!r}: {clock[list(FIT)]}"
             assert 0 < clock[CLOCK.rate] < math.inf
-            assert math.isfinite(clock_map.clock_time(clock, clock[CLOCK.ref_stamp_s] + 0.5))
+            assert math.isfinite(clock_time(clock, clock[CLOCK.ref_stamp_s] + 0.5))
         assert 0 <= clock[CLOCK.n] <= window
