@@ -5,6 +5,7 @@ as ATT_STATUS alone), and the checks that a row can be carried at all.
 
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import dataclass
 
 import can
@@ -14,14 +15,19 @@ from estimator.rows import ROW
 from hil.icd.codec import Codec
 from hil.icd.records import AttQuat, AttRate, AttStatus, Flags, Mode, Record
 
-# What each published estimate frame carries: columns of a row, gathered into one array.
-PUBLISHED_ROW_COLUMNS = [ROW.q1, ROW.q2, ROW.q3, ROW.omega_x_rad_s, ROW.omega_y_rad_s, ROW.omega_z_rad_s]
-PUBLISHED_ROW_COLUMNS += [ROW.sigma_att_deg, ROW.sigma_rate_rad_s, ROW.mode, ROW.flags]
-N_PUBLISHED = len(PUBLISHED_ROW_COLUMNS)
+# What the published frames carry, named as the row's columns: a row's values gathered into one
+# array (PUB names its columns), and which of them each frame encodes.
+PUBLISHED_FIELDS = ("q1", "q2", "q3", "omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s")
+PUBLISHED_FIELDS += ("sigma_att_deg", "sigma_rate_rad_s", "mode", "flags")
+PUBLISHED_ROW_COLUMNS = [getattr(ROW, name) for name in PUBLISHED_FIELDS]
+N_PUBLISHED = len(PUBLISHED_FIELDS)
+PUB = namedtuple("Published", PUBLISHED_FIELDS)(*range(N_PUBLISHED))
+PUB_QV = slice(PUB.q1, PUB.q3 + 1)
+PUB_OMEGA = slice(PUB.omega_x_rad_s, PUB.omega_z_rad_s + 1)
 PUBLISHED: tuple[tuple[type, list[int]], ...] = (
-    (AttQuat, [0, 1, 2]),
-    (AttRate, [3, 4, 5]),
-    (AttStatus, [6, 7, 8, 9]),
+    (AttQuat, [PUB.q1, PUB.q2, PUB.q3]),
+    (AttRate, [PUB.omega_x_rad_s, PUB.omega_y_rad_s, PUB.omega_z_rad_s]),
+    (AttStatus, [PUB.sigma_att_deg, PUB.sigma_rate_rad_s, PUB.mode, PUB.flags]),
 )
 # ATT_STATUS's SIGMA_ATT and SIGMA_RATE at 0xFFFF mean "unknown" (ICD): a larger σ is sent one
 # step below, as at least that.
@@ -34,11 +40,11 @@ def publishable(values: np.ndarray) -> np.ndarray:
     quaternion's vector part within the unit ball, the rate within ATT_RATE's range."""
     finite = np.isfinite(values).all(axis=1)
     with np.errstate(invalid="ignore"):
-        unit = np.einsum("ij,ij->i", values[:, 0:3], values[:, 0:3]) <= 1.0 + 1e-12
-        in_range = np.abs(values[:, 3:6]).max(axis=1) < 2.0
-        sigma = (values[:, 6] >= 0) & (values[:, 7] >= 0)
-    values[:, 6] = np.minimum(values[:, 6], SIGMA_MAX_DEG)
-    values[:, 7] = np.minimum(values[:, 7], SIGMA_MAX_RAD_S)
+        unit = np.einsum("ij,ij->i", values[:, PUB_QV], values[:, PUB_QV]) <= 1.0 + 1e-12
+        in_range = np.abs(values[:, PUB_OMEGA]).max(axis=1) < 2.0
+        sigma = (values[:, PUB.sigma_att_deg] >= 0) & (values[:, PUB.sigma_rate_rad_s] >= 0)
+    values[:, PUB.sigma_att_deg] = np.minimum(values[:, PUB.sigma_att_deg], SIGMA_MAX_DEG)
+    values[:, PUB.sigma_rate_rad_s] = np.minimum(values[:, PUB.sigma_rate_rad_s], SIGMA_MAX_RAD_S)
     return finite & unit & in_range & sigma
 
 
@@ -46,7 +52,8 @@ def fault_values(flags: np.ndarray) -> np.ndarray:
     """PUBLISHED's values of FAULT estimates (ICD): ATT_STATUS with σ unknown, MODE FAULT,
     these FLAGS; the quaternion and rate are not sent."""
     v = np.zeros((len(flags), N_PUBLISHED))
-    v[:, 6], v[:, 7], v[:, 8], v[:, 9] = SIGMA_UNKNOWN_DEG, SIGMA_UNKNOWN_RAD_S, Mode.FAULT, flags
+    v[:, PUB.sigma_att_deg], v[:, PUB.sigma_rate_rad_s] = SIGMA_UNKNOWN_DEG, SIGMA_UNKNOWN_RAD_S
+    v[:, PUB.mode], v[:, PUB.flags] = Mode.FAULT, flags
     return v
 
 

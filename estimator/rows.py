@@ -169,3 +169,9 @@ def read_estimates(path: str | Path) -> dict[str, np.ndarray]:
         data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, usecols=numeric).reshape(-1, len(numeric))
     out = {header[i]: data[:, j] for j, i in enumerate(numeric)}
     return {name: out.get(name, np.full(len(data), np.nan)) for name in ROW_FIELDS}
+
+
+def read_rows(path: str | Path) -> np.ndarray:
+    """An estimates CSV as rows in memory's layout (n×N_ROW, columns by :data:`ROW`)."""
+    columns = read_estimates(path)
+    return np.column_stack([columns[name] for name in ROW_FIELDS]).reshape(-1, N_ROW)

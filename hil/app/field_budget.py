@@ -17,7 +17,7 @@ import numpy as np
 
 from estimator.metrics import convergence_time_s, errors_against_truth
 from estimator.model import FilterModel
-from estimator.rows import ROW_FIELDS, read_estimates
+from estimator.rows import read_rows
 from hil.app import bench_filter
 from hil.app.bench_timing import timed
 from hil.app.replay import replay_capture
@@ -31,7 +31,7 @@ from hil.resources import FLIGHT_FILTER, LEO_IGRF_SCENARIO
 
 SEEDS = (1, 2, 3)
 DURATION_S = 3000.0  # about half an orbit: the filter converges in ~300 s on leo-igrf.toml
-AFTER_S = 600.0  # "after convergence": the 600 s bound for the IGRF filter
+AFTER_S = 600.0  # "after convergence": an IGRF filter converges within 600 s
 DEGREES = (1, 5, 8, 13)
 
 
@@ -83,8 +83,7 @@ def field_budget(
             for name, fld in models.items():
                 out = Path(tmp) / f"seed{seed}-{name.replace(' ', '-')}"
                 replay_capture(capture, dataclasses.replace(cfg, field=fld), out=out, rerun_target=None)
-                columns = read_estimates(out / "estimates.csv")
-                err = errors_against_truth(np.column_stack([columns[c] for c in ROW_FIELDS]), truth)
+                err = errors_against_truth(read_rows(out / "estimates.csv"), truth)
                 errors[name].append(err.attitude_deg[err.t_s >= after_s])
                 converged[name].append(convergence_time_s(err.t_s, err.attitude_deg))
     rows = []

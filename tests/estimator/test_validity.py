@@ -13,7 +13,7 @@ from helpers import decoded_instants
 from estimator.core import Estimator
 from estimator.metrics import errors_against_truth
 from estimator.node import RowCollector
-from estimator.rows import csv_columns
+from estimator.rows import ROW, csv_columns
 from hil.app.pipeline import warm_start_from_truth
 from hil.config.filter import load_filter
 from hil.config.scenario import with_overrides
@@ -154,4 +154,4 @@ def test_a_real_pause_in_the_stamps_is_confirmed_by_the_next_frame_and_starts_ag
     ]
     est, rows, _ = run(sc, shifted)
     assert est.counts["gap_resets"] == 1
-    assert rows[-1, 0] > 200.0
+    assert rows[-1, ROW.t_s] > 200.0

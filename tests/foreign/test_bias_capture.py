@@ -16,10 +16,9 @@ from estimator.rows import (
     GYRO_BIAS,
     MAG_OFFSET,
     ROW,
-    ROW_FIELDS,
     SIGMA_GYRO_BIAS,
     SIGMA_MAG_OFFSET,
-    read_estimates,
+    read_rows,
 )
 from hil.app.replay import replay_capture
 
@@ -28,8 +27,7 @@ from hil.app.replay import replay_capture
 def replayed(tmp_path_factory):
     out = tmp_path_factory.mktemp("bias")
     replay_capture(FOREIGN / "bias-1200.log", foreign_filter("bias-1200"), out=out, rerun_target=None)
-    columns = read_estimates(out / "estimates.csv")
-    return np.column_stack([columns[name] for name in ROW_FIELDS]), foreign_truth("bias-1200")
+    return read_rows(out / "estimates.csv"), foreign_truth("bias-1200")
 
 
 def test_the_flight_filter_converges_within_600_s_and_stays_below_2_deg(replayed):

@@ -8,21 +8,19 @@ from __future__ import annotations
 import dataclasses
 import json
 
-import numpy as np
 import pytest
 from helpers import FOREIGN, foreign_filter, foreign_truth
 
 from estimator.metrics import CONVERGED_DEG, errors_against_truth
-from estimator.rows import ROW, ROW_FIELDS, read_estimates
+from estimator.rows import ROW, read_rows
 from hil.app.replay import replay_capture
 
 
 def _replay(out, cfg):
     said: list[str] = []
     replay_capture(FOREIGN / "noobc-600.log", cfg, out=out, rerun_target=None, on_clock=said.append)
-    columns = read_estimates(out / "estimates.csv")
     summary = json.loads((out / "summary.json").read_text())
-    return np.column_stack([columns[name] for name in ROW_FIELDS]), summary, said
+    return read_rows(out / "estimates.csv"), summary, said
 
 
 @pytest.fixture(scope="module")

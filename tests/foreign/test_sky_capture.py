@@ -13,17 +13,15 @@ import pytest
 from helpers import FOREIGN, foreign_filter, foreign_truth
 
 from estimator.metrics import CONVERGED_DEG, errors_against_truth
-from estimator.rows import ROW_FIELDS, read_estimates
+from estimator.rows import read_rows
 from hil.app.replay import replay_capture
 
-CONVERGED_BY_S = 600.0  # the bound: below 2° within 600 s and to the end
+CONVERGED_BY_S = 600.0  # the bound for real-sky captures: below 2° within 600 s and to the end
 
 
 def replay_errors(out, cfg):
     replay_capture(FOREIGN / "sky-1200.log", cfg, out=out, rerun_target=None)
-    columns = read_estimates(out / "estimates.csv")
-    rows = np.column_stack([columns[name] for name in ROW_FIELDS])
-    return errors_against_truth(rows, foreign_truth("sky-1200"))
+    return errors_against_truth(read_rows(out / "estimates.csv"), foreign_truth("sky-1200"))
 
 
 @pytest.fixture(scope="module")

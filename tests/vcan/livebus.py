@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from estimator.rows import ROW, ROW_FIELDS, Q, read_estimates
+from estimator.metrics import errors_against_truth
+from estimator.rows import N_ROW, ROW, Q, read_rows
 from hil.cli import main
 from hil.resources import DEFAULT_FILTER
 
@@ -70,8 +71,7 @@ def hil_here(*args: str) -> str:
 
 def rows_of(folder: Path) -> np.ndarray:
     """The estimate rows a service or replay wrote to ``folder``/estimates.csv."""
-    columns = read_estimates(folder / "estimates.csv")
-    return np.column_stack([columns[name] for name in ROW_FIELDS])
+    return read_rows(folder / "estimates.csv")
 
 
 class Service:
@@ -169,20 +169,17 @@ def attitude_errors_deg(rows: np.ndarray, truth: dict[str, np.ndarray], after_s:
     """Each row's attitude error against the truth, for the rows after mission time ``after_s``
     (a cold start of the seed scenario is within a few degrees by 30 s and converges by
     ~160 s: a short run is compared on its errors, not on a convergence time)."""
-    return errors_deg_at(rows[:, ROW.t_s], rows[:, Q], truth, after_s)
+    return errors_against_truth(rows[rows[:, ROW.t_s] > after_s], truth).attitude_deg
 
 
 def errors_deg_at(
     t_s: np.ndarray, q_est: np.ndarray, truth: dict[str, np.ndarray], after_s: float
 ) -> np.ndarray:
-    """The attitude error of estimates ``q_est`` at mission times ``t_s``, against the truth,
-    for those after ``after_s`` and within the truth's span."""
-    from estimator.metrics import interpolate_truth
-    from hil.physics.quaternion import attitude_error_deg
-
-    sel = (t_s > after_s) & (t_s <= truth["t_s"][-1])
-    q_true, _ = interpolate_truth(truth, t_s[sel])
-    return attitude_error_deg(q_true, q_est[sel])
+    """:func:`attitude_errors_deg` of estimates decoded from the bus: quaternions ``q_est`` at
+    mission times ``t_s``, as rows with nothing else known."""
+    rows = np.full((len(t_s), N_ROW), np.nan)
+    rows[:, ROW.t_s], rows[:, Q] = t_s, q_est
+    return attitude_errors_deg(rows, truth, after_s)
 
 
 def rms(a: np.ndarray) -> float:

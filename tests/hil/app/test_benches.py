@@ -13,7 +13,7 @@ import pytest
 from helpers import emulate_to_capture
 
 from estimator.metrics import convergence_time_s, errors_against_truth
-from estimator.rows import ROW_FIELDS, read_estimates
+from estimator.rows import read_rows
 from hil.app.replay import estimate_ids, replay_capture
 from hil.cli import main
 from hil.config.filter import load_filter
@@ -57,9 +57,7 @@ def _restamped(msg: can.Message, t: float) -> can.Message:
 
 
 def _rms_after_convergence(folder, truth):
-    cols = read_estimates(folder / "estimates.csv")
-    rows = np.column_stack([cols[n] for n in ROW_FIELDS])
-    err = errors_against_truth(rows, truth)
+    err = errors_against_truth(read_rows(folder / "estimates.csv"), truth)
     t_conv = convergence_time_s(err.t_s, err.attitude_deg)
     after = err.t_s > t_conv
     return t_conv, float(np.sqrt(np.mean(err.attitude_deg[after] ** 2)))

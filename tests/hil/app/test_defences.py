@@ -15,10 +15,16 @@ from hil.config.faults import Fault
 from hil.config.filter import load_filter
 from hil.config.scenario import with_overrides
 from hil.icd.codec import Codec
-from hil.icd.records import AttQuat, AttRate, AttStatus, Mode
+from hil.icd.records import AttQuat, AttRate, AttStatus, Flags, Mode
 
 MODE, FLAGS = ROW.mode, ROW.flags
-DEGRADED, GYRO_STALE, MAG_STALE, MEAS_REJECTED, RESET = 3, 0x01, 0x02, 0x04, 0x08  # ICD ATT_STATUS
+DEGRADED = Mode.DEGRADED
+GYRO_STALE, MAG_STALE, MEAS_REJECTED, RESET = (
+    Flags.GYRO_STALE,
+    Flags.MAG_STALE,
+    Flags.MEAS_REJECTED,
+    Flags.RESET,
+)
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +109,7 @@ def test_a_stuck_magnetometer_is_caught_by_its_repeats_and_not_used(seed, long_b
     window = 100 * int(seed.mag.rate_hz)  # the frames in [150, 250)
     assert counts["stuck_mag"] == window - cfg.service.stuck_after  # all but the first 20 of one reading
     assert counts.get("divergence_resets", 0) == 0  # none of it used long enough to pull the estimate off
-    t, mode, flags = rows[:, 0], rows[:, MODE].astype(int), rows[:, FLAGS].astype(int)
+    t, mode, flags = rows[:, ROW.t_s], rows[:, MODE].astype(int), rows[:, FLAGS].astype(int)
     caught = (t > 150 + cfg.service.stuck_after / seed.mag.rate_hz + cfg.service.stale_timeout_s + 0.2) & (
         t < 250
     )
@@ -138,7 +144,7 @@ def test_without_the_repeat_check_a_stuck_magnetometer_resets_the_filter_which_c
 def test_a_silent_sensor_degrades_the_mode_and_the_filter_propagates_meanwhile(base, clean):
     run = faulted(base, Fault(kind="silent", sensor="gyro", start_s=200, end_s=230))
     rows = run[0]
-    t, mode, flags = rows[:, 0], rows[:, MODE].astype(int), rows[:, FLAGS].astype(int)
+    t, mode, flags = rows[:, ROW.t_s], rows[:, MODE].astype(int), rows[:, FLAGS].astype(int)
     silent = (t > 201.5) & (t < 230)  # the stale timeout is 1 s
     assert np.all(mode[silent] == DEGRADED) and np.all(flags[silent] & GYRO_STALE)
     assert np.all(mode[t > 232] != DEGRADED)

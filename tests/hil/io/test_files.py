@@ -17,7 +17,7 @@ from helpers import run_hil, start_emulate
 
 from estimator.node import CsvSink
 from estimator.rerun_log import RerunLog
-from estimator.rows import ROW_FIELDS, read_estimates
+from estimator.rows import ROW, ROW_FIELDS, read_estimates
 from hil.cli import main
 from hil.config.scenario import load_scenario
 from hil.config.schema import MAX_TOML_BYTES
@@ -293,18 +293,18 @@ def test_a_truth_writer_left_by_an_error_has_flushed_and_closed_its_file(tmp_pat
 def test_a_csv_sink_left_by_an_error_has_flushed_and_closed_its_file(tmp_path):
     path = tmp_path / "estimates.csv"
     rows = np.zeros((3, len(ROW_FIELDS)))
-    rows[:, 0] = [0.1, 0.2, 0.3]
+    rows[:, ROW.t_s] = [0.1, 0.2, 0.3]
     with pytest.raises(BodyRaised), CsvSink(path) as sink:
         sink(rows)
         raise BodyRaised
-    np.testing.assert_array_equal(read_estimates(path)["t_s"], rows[:, 0])
+    np.testing.assert_array_equal(read_estimates(path)["t_s"], rows[:, ROW.t_s])
     sink.close()
 
 
 def test_a_rerun_log_left_by_an_error_has_sent_what_it_buffered_and_closed_its_file(tmp_path):
     path = tmp_path / "run.rrd"
     rows = np.zeros((3, len(ROW_FIELDS)))
-    rows[:, 0], rows[:, 2] = [0.1, 0.2, 0.3], 1.0  # three instants, unit quaternions
+    rows[:, ROW.t_s], rows[:, ROW.q0] = [0.1, 0.2, 0.3], 1.0  # three instants, unit quaternions
     with pytest.raises(BodyRaised), RerunLog(f"save:{path}") as log:
         log.rows(rows)  # under a batch: buffered, not sent
         size_open = path.stat().st_size
