@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
 from hil.errors import ScenarioError
+from hil.icd.records import MAX_MISSION_S
 from hil.resources import FLIGHT_FILTER, SEED_SCENARIO
 
 if TYPE_CHECKING:
@@ -332,9 +333,6 @@ def _number(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
 
 
-# OBC_TIME's MISSION_TIME, uint48 µs: no run lasts longer (hil.config.schema.MAX_MISSION_S, which a
-# test holds equal; not imported here, for start-up time: it imports numpy)
-MAX_MISSION_S = (2**48 - 1) * 1e-6
 mission_seconds = number_in(0.0, MAX_MISSION_S, lo_open=True, why=" (OBC_TIME's range, 8.9 years)")
 # Pacing: below a thousandth of real time a second of frames takes 17 minutes; above a
 # million times it is as fast as possible anyway ('max').

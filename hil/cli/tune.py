@@ -20,7 +20,8 @@ from types import TracebackType
 from typing import Any
 
 from estimator.tune_params import DESIGNS, METHODS, OBJECTIVES, help_text
-from hil.cli.common import MAX_MISSION_S, add_out_arguments, fmt, integer_in, number_in
+from hil.cli.common import add_out_arguments, fmt, integer_in, number_in
+from hil.icd.records import MAX_MISSION_S
 from hil.resources import DEFAULT_FILTER
 
 

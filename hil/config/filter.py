@@ -30,8 +30,9 @@ from hil.config.scenario import (
     check_orbit_and_field,
     load_scenario,
 )
-from hil.config.schema import MAX_MISSION_S, build_dataclass, check_inertia, check_invertible, read_toml, spec
+from hil.config.schema import build_dataclass, check_inertia, check_invertible, read_toml, spec
 from hil.errors import ScenarioError
+from hil.icd.records import MAX_MISSION_S
 from hil.resources import DEFAULT_FILTER, SEED_SCENARIO
 
 

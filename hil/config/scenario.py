@@ -17,8 +17,9 @@ from typing import Any
 import numpy as np
 
 from hil.config.faults import Fault
-from hil.config.schema import MAX_MISSION_S, build_dataclass, check_inertia, check_invertible, read_toml, spec
+from hil.config.schema import build_dataclass, check_inertia, check_invertible, read_toml, spec
 from hil.errors import ScenarioError
+from hil.icd.records import MAX_MISSION_S
 from hil.physics.epoch import parse_epoch_utc
 from hil.physics.orbit import KeplerElements, orbital_period_s
 from hil.physics.tle import parse_tle, propagate_teme

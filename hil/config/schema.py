@@ -18,9 +18,6 @@ from hil.errors import HilError, ScenarioError
 from hil.io.textio import decode_utf8, read_bounded
 
 MAX_TOML_BYTES = 1 << 20
-# OBC_TIME's MISSION_TIME is uint48 microseconds (8.9 years): no mission time can lie beyond it,
-# so no run, and no span of one, is longer.
-MAX_MISSION_S = (2**48 - 1) * 1e-6
 # The smallest principal moment of inertia: 10 g at 1 cm (a CubeSat's is ~0.007). Far below it
 # the torques' rate changes outrun the RK4 step: moments of 1e-300 made a NaN truth.
 MIN_MOMENT_KG_M2 = 1e-6

@@ -14,6 +14,10 @@ MAX_SIGNALS = 4  # payload signals per frame in the ICD
 
 Vec3 = tuple[float, float, float]
 
+# OBC_TIME's MISSION_TIME is uint48 microseconds (8.9 years): no mission time can lie beyond it,
+# so no run, and no span of one, is longer.
+MAX_MISSION_S = (2**48 - 1) * 1e-6
+
 
 @dataclass(frozen=True, slots=True)
 class ObcTime:

@@ -49,12 +49,11 @@ import numpy as np
 
 from hil.errors import HilError
 from hil.icd.codec import Codec
-from hil.icd.records import GyroHk, GyroRate, MagField, MagHk, ObcTime
+from hil.icd.records import MAX_MISSION_S, GyroHk, GyroRate, MagField, MagHk, ObcTime
 from hil.io.bus import SafeWriter, check_record_path
 from hil.io.textio import bounded_lines, open_input
 
 TIME_COLUMNS = {"t_s": 1.0, "t_us": 1e-6}  # name: seconds per unit
-MAX_T_S = (2**48 - 1) * 1e-6  # OBC_TIME's MISSION_TIME: uint48 microseconds (8.9 years)
 # The series a table can carry: its columns and its name in messages.
 SERIES = {
     "gyro": (("gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s"), "gyro"),
@@ -250,12 +249,12 @@ def _time(path: Path, line: int, name: str, text: str, scale: float) -> float:
     except ValueError:
         raise HilError(f"{path}, line {line}: {name} = {shown!r} is not a number") from None
     except OverflowError:  # an integer too large for a float
-        t = MAX_T_S + 1.0
+        t = MAX_MISSION_S + 1.0
     if not math.isfinite(t) or t < 0:
         raise HilError(f"{path}, line {line}: {name} = {shown} (times are finite and not negative)")
-    if t > MAX_T_S:
+    if t > MAX_MISSION_S:
         raise HilError(
-            f"{path}, line {line}: {name} = {shown} is beyond OBC_TIME's range ({MAX_T_S:.0f} s, 8.9 years)"
+            f"{path}, line {line}: {name} = {shown} is beyond OBC_TIME's range ({MAX_MISSION_S:.0f} s, 8.9 years)"
         )
     return t
 

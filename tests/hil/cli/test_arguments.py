@@ -70,11 +70,3 @@ def test_a_fault_window_that_ends_before_it_starts_is_refused(tmp_path):
     """Before: ``--window 400 300`` ran the whole table of faults in an empty window."""
     run = run_hil("faults", "--window", "400", "300", "-o", tmp_path / "f", cwd=tmp_path, timeout_s=60)
     assert "expected START < END" in run.one_line_error("faults", "--window 400 300")
-
-
-def test_the_cli_bounds_mission_time_as_the_schema_does():
-    from hil.cli.common import MAX_MISSION_S as cli
-    from hil.config.schema import MAX_MISSION_S as schema
-    from hil.io.samples import MAX_T_S as samples
-
-    assert cli == schema == samples

@@ -11,7 +11,7 @@ import cantools
 import pytest
 
 from hil.icd.codec import Codec
-from hil.icd.records import RECORD_TYPES, Flags, HkStatus, Kind, Mode
+from hil.icd.records import MAX_MISSION_S, RECORD_TYPES, Flags, HkStatus, Kind, Mode
 from hil.resources import DEFAULT_DBC
 
 
@@ -32,6 +32,12 @@ def test_each_kind_is_a_dbc_message_and_the_codec_maps_its_identifier_to_it(db):
         msg = db.get_message_by_name(kind.name)
         assert codec.id_kind[msg.frame_id] == kind
         assert RECORD_TYPES[kind] is codec.layouts[msg.frame_id].record_type
+
+
+def test_the_longest_mission_is_obc_times_range(db):
+    signal = db.get_message_by_name("OBC_TIME").get_signal_by_name("MISSION_TIME")
+    assert signal.length == 48 and not signal.is_signed
+    assert MAX_MISSION_S == (2**signal.length - 1) * signal.scale == signal.maximum
 
 
 def test_mode_is_the_dbc_value_table(db):
