@@ -34,10 +34,19 @@ from hil.io.truth_file import read_truth
 from hil.resources import FLIGHT_FILTER
 
 REGIMES = ("warm", "cold", "residuals")
-# The residuals regime's boards (the issue's "Real boards I"): per axis, random signs per seed.
+# The residuals regime's boards (docs/accuracy.md, real boards): per axis, random signs per seed.
 RESIDUAL_GYRO_BIAS_DEG_S, RESIDUAL_MAG_OFFSET_UT, RESIDUAL_BIAS_RW_RAD_S_SQRT_S = 0.1, 2.0, 2e-6
 ACCURACY_WRITES = ("accuracy.json", *(f"{r}-seed*" for r in REGIMES))  # replaced with --force
 NEES_GRID_S = 1.0  # the attitude NEES is averaged over seeds on this grid of mission time
+# The residuals regime's targets ("Real boards I", docs/accuracy.md), each for the worst seed,
+# and the band of its Monte Carlo attitude NEES (3 dof).
+RESIDUAL_TARGETS = {
+    "convergence_time_s": 600.0,
+    "attitude_error_rms_deg": 0.5,
+    "gyro_bias_error_deg_s": 0.01,
+    "mag_offset_error_ut": 0.1,
+}
+NEES_ATT_BAND = (2.0, 4.5)
 
 
 @dataclass(frozen=True)
@@ -112,6 +121,76 @@ def monte_carlo_nees(runs: list[dict[str, Any]]) -> float:
     return float(np.nanmean(per_time[times > t_conv]))
 
 
+def _mean(runs: list[dict[str, Any]], key: str) -> float:
+    """The mean over the seeds that have the figure (a seed that never converged has none)."""
+    values = [r[key] for r in runs if r.get(key) is not None and not np.isnan(r[key])]
+    return float(np.mean(values)) if values else float("nan")
+
+
+def _worst(values: list[float]) -> float:
+    """The largest, or NaN if any is NaN (a seed that never converged is the worst)."""
+    return float("nan") if any(np.isnan(v) for v in values) else max(values)
+
+
+def _worst_axis(run: dict[str, Any], key: str) -> float:
+    errors = run.get("final_errors", {}).get(key)
+    return max(abs(v) for v in errors) if errors else float("nan")
+
+
+def regime_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """A regime's means over its seeds, and its worst seed by convergence time."""
+    worst = max(
+        runs, key=lambda r: r["convergence_time_s"] if not np.isnan(r["convergence_time_s"]) else 1e18
+    )
+    return {
+        "mean": {k: _mean(runs, k) for k in ("convergence_time_s", "sigma_q", "sigma_w_deg_s")},
+        "worst_seed": worst["seed"],
+        "worst_convergence_time_s": worst["convergence_time_s"],
+    }
+
+
+def residuals_summary(runs: list[dict[str, Any]], nees_att: float) -> dict[str, Any]:
+    """The residuals regime against its targets: each seed's figures (a residual's worst axis),
+    the worst seed's, and whether each target and the NEES band are met (NaN, a seed that never
+    converged, meets none)."""
+    seeds = [
+        {
+            "seed": r["seed"],
+            "convergence_time_s": r["convergence_time_s"],
+            "attitude_error_rms_deg": r["attitude_error_deg"]["rms"],
+            "gyro_bias_error_deg_s": _worst_axis(r, "gyro_bias_deg_s"),
+            "mag_offset_error_ut": _worst_axis(r, "mag_offset_ut"),
+        }
+        for r in runs
+    ]
+    worst = {k: _worst([s[k] for s in seeds]) for k in RESIDUAL_TARGETS}
+    met = {k: bool(worst[k] <= RESIDUAL_TARGETS[k]) for k in RESIDUAL_TARGETS}
+    lo, hi = NEES_ATT_BAND
+    return {
+        "targets": RESIDUAL_TARGETS,
+        "nees_att_band": NEES_ATT_BAND,
+        "seeds": seeds,
+        "worst": worst,
+        "met": met,
+        "nees_att": nees_att,
+        "nees_att_met": bool(lo <= nees_att <= hi),
+    }
+
+
+def summary(runs: list[dict[str, Any]], nees_att: float | None) -> dict[str, Any]:
+    """accuracy.json's "summary": each regime's means and worst seed, the residuals regime's
+    targets and verdicts."""
+    out: dict[str, Any] = {}
+    for regime in REGIMES:
+        mine = [r for r in runs if r["regime"] == regime]
+        if mine:
+            out[regime] = regime_summary(mine)
+    mine = [r for r in runs if r["regime"] == "residuals"]
+    if mine:
+        out["residuals"]["targets"] = residuals_summary(mine, float("nan") if nees_att is None else nees_att)
+    return out
+
+
 def accuracy_runs(
     sc: Scenario,
     filter_path: Path | None,
@@ -159,6 +238,7 @@ def accuracy_runs(
         "duration_s": sc.simulation.duration_s,
         "runs": results,
         **extra,
+        "summary": summary(results, extra.get("residuals_nees_att")),
         "wall_time_s": time.monotonic() - started,
     }
     path = out / "accuracy.json"

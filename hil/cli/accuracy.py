@@ -15,7 +15,6 @@ machine's cores or on a Dask cluster's workers (--scheduler).
 from __future__ import annotations
 
 import argparse
-import math
 import os
 from pathlib import Path
 
@@ -95,28 +94,22 @@ def run(args: argparse.Namespace) -> int:
             on_run=lambda n, total: status(f"{n}/{total} runs done", now=True),
             **chosen,
         )
-    print(format_report(done.runs, done.report.get("residuals_nees_att")))
+    print(format_report(done.report))
     print(f"written: {done.path}")
     return 0
 
 
-def _mean(rows: list[dict], key: str) -> float:
-    import numpy as np  # in-function, for start-up time
-
-    vals = [r[key] for r in rows if r.get(key) is not None and not math.isnan(r[key])]
-    return float(np.mean(vals)) if vals else float("nan")
-
-
-def format_report(results: list[dict], nees_att: float | None = None) -> str:
+def format_report(report: dict) -> str:
+    """accuracy.json as the tables `hil accuracy` prints: a regime's seeds, its mean and worst
+    seed (its "summary"), the residuals regime against its targets."""
     from estimator.evaluate import STUDY  # in-function, for start-up time: it imports numba
 
+    results, summary = report["runs"], report["summary"]
     lines = []
     warm = [r for r in results if r["regime"] == "warm"]
     cold = [r for r in results if r["regime"] == "cold"]
     if warm:
-        worst = max(
-            warm, key=lambda r: r["convergence_time_s"] if not math.isnan(r["convergence_time_s"]) else 1e18
-        )
+        mean = summary["warm"]["mean"]
         lines += [
             "warm start (10° and 0.05 deg/s per axis from the truth):",
             "| seed | convergence, s | ⟨σ_q⟩ | ⟨σ_ω⟩, deg/s | attitude error RMS, deg | ARMSE |",
@@ -126,13 +119,15 @@ def format_report(results: list[dict], nees_att: float | None = None) -> str:
                 f"| {fmt(r['attitude_error_deg']['rms'], '.3f', NOT_CONVERGED)} | {fmt(r['armse'], '.5f', NOT_CONVERGED)} |"
                 for r in warm
             ),
-            f"| **mean** | **{fmt(_mean(warm, 'convergence_time_s'), '.1f', NEVER)}** | **{fmt(_mean(warm, 'sigma_q'), '.5f', NOT_CONVERGED)}** | "
-            f"**{fmt(_mean(warm, 'sigma_w_deg_s'), '.5f', NOT_CONVERGED)}** | | |",
+            f"| **mean** | **{fmt(mean['convergence_time_s'], '.1f', NEVER)}** | **{fmt(mean['sigma_q'], '.5f', NOT_CONVERGED)}** | "
+            f"**{fmt(mean['sigma_w_deg_s'], '.5f', NOT_CONVERGED)}** | | |",
             f"| study | {STUDY['convergence_time_s']:g} | {STUDY['sigma_q']:g} | {STUDY['sigma_w_deg_s']:g} | | |",
-            f"worst seed: {worst['seed']} (convergence {fmt(worst['convergence_time_s'], '.1f', NEVER)} s)",
+            f"worst seed: {summary['warm']['worst_seed']} "
+            f"(convergence {fmt(summary['warm']['worst_convergence_time_s'], '.1f', NEVER)} s)",
             "",
         ]
     if cold:
+        mean = summary["cold"]["mean"]
         lines += [
             "cold start (random true attitude, filter initialised from the first measurements):",
             "| seed | time to < 2° for good, s | ⟨σ_q⟩ | ⟨σ_ω⟩, deg/s | attitude error RMS, deg |",
@@ -142,36 +137,25 @@ def format_report(results: list[dict], nees_att: float | None = None) -> str:
                 f"| {fmt(r['attitude_error_deg']['rms'], '.3f', NOT_CONVERGED)} |"
                 for r in cold
             ),
-            f"| **mean** | **{fmt(_mean(cold, 'convergence_time_s'), '.1f', NEVER)}** | **{fmt(_mean(cold, 'sigma_q'), '.5f', NOT_CONVERGED)}** | "
-            f"**{fmt(_mean(cold, 'sigma_w_deg_s'), '.5f', NOT_CONVERGED)}** | |",
+            f"| **mean** | **{fmt(mean['convergence_time_s'], '.1f', NEVER)}** | **{fmt(mean['sigma_q'], '.5f', NOT_CONVERGED)}** | "
+            f"**{fmt(mean['sigma_w_deg_s'], '.5f', NOT_CONVERGED)}** | |",
             "",
         ]
-    residual = [r for r in results if r["regime"] == "residuals"]
-    if residual:
-        lines += _residuals_report(residual, nees_att)
+    if "residuals" in summary:
+        lines += _residuals_report(summary["residuals"]["targets"])
     return "\n".join(lines).rstrip("\n")
 
 
-def _worst(values: list[float]) -> float:
-    """The largest, or NaN if any is NaN (a seed that never converged is the worst)."""
-    return float("nan") if any(math.isnan(v) for v in values) else max(values)
-
-
-def _worst_axis(r: dict, key: str) -> float:
-    errors = r.get("final_errors", {}).get(key)
-    return max(abs(v) for v in errors) if errors else float("nan")
-
-
-def _residuals_report(runs: list[dict], nees_att: float | None) -> list[str]:
+def _residuals_report(targets: dict) -> list[str]:
     """The residuals regime's table and its targets ("Real boards I")."""
-    conv = [r["convergence_time_s"] for r in runs]
-    rms = [r["attitude_error_deg"]["rms"] for r in runs]
-    bias = [_worst_axis(r, "gyro_bias_deg_s") for r in runs]
-    offset = [_worst_axis(r, "mag_offset_ut") for r in runs]
-    nees = float("nan") if nees_att is None else nees_att
+    worst, met, limit = targets["worst"], targets["met"], targets["targets"]
+    lo, hi = targets["nees_att_band"]
 
-    def met(ok: bool) -> str:
+    def verdict(ok: bool) -> str:
         return "met" if ok else "**not met**"
+
+    def shown(key: str, spec: str, missing: str) -> str:
+        return f"{fmt(worst[key], spec, missing)} ({verdict(met[key])})"
 
     return [
         "residuals (cold start; gyro bias 0.1 deg/s per axis, random walk 2e-6 rad/s/√s, hard iron 2 µT per axis):",
@@ -179,12 +163,14 @@ def _residuals_report(runs: list[dict], nees_att: float | None) -> list[str]:
         "| final hard-iron error, µT (worst axis) |",
         "|---|---|---|---|---|",
         *(
-            f"| {r['seed']} | {fmt(c, '.1f', NEVER)} | {fmt(e, '.3f', NOT_CONVERGED)} | {fmt(b, '.4f', NOT_ESTIMATED)} | {fmt(o, '.3f', NOT_ESTIMATED)} |"
-            for r, c, e, b, o in zip(runs, conv, rms, bias, offset, strict=True)
+            f"| {s['seed']} | {fmt(s['convergence_time_s'], '.1f', NEVER)} | {fmt(s['attitude_error_rms_deg'], '.3f', NOT_CONVERGED)} "
+            f"| {fmt(s['gyro_bias_error_deg_s'], '.4f', NOT_ESTIMATED)} | {fmt(s['mag_offset_error_ut'], '.3f', NOT_ESTIMATED)} |"
+            for s in targets["seeds"]
         ),
-        "| target | ≤ 600 every seed | ≤ 0.5 | ≤ 0.01 | ≤ 0.1 |",
-        f"| worst | {fmt(_worst(conv), '.1f', NEVER)} ({met(_worst(conv) <= 600.0)}) | {fmt(_worst(rms), '.3f', NOT_CONVERGED)} ({met(_worst(rms) <= 0.5)}) "
-        f"| {fmt(_worst(bias), '.4f', NOT_ESTIMATED)} ({met(_worst(bias) <= 0.01)}) | {fmt(_worst(offset), '.3f', NOT_ESTIMATED)} ({met(_worst(offset) <= 0.1)}) |",
-        f"Monte Carlo NEES of the attitude (3 dof), mean over seeds then time after convergence: {fmt(nees, '.2f', 'no seed converged')} "
-        f"(target [2.0, 4.5]: {met(2.0 <= nees <= 4.5)})",
+        f"| target | ≤ {limit['convergence_time_s']:g} every seed | ≤ {limit['attitude_error_rms_deg']:g} "
+        f"| ≤ {limit['gyro_bias_error_deg_s']:g} | ≤ {limit['mag_offset_error_ut']:g} |",
+        f"| worst | {shown('convergence_time_s', '.1f', NEVER)} | {shown('attitude_error_rms_deg', '.3f', NOT_CONVERGED)} "
+        f"| {shown('gyro_bias_error_deg_s', '.4f', NOT_ESTIMATED)} | {shown('mag_offset_error_ut', '.3f', NOT_ESTIMATED)} |",
+        f"Monte Carlo NEES of the attitude (3 dof), mean over seeds then time after convergence: {fmt(targets['nees_att'], '.2f', 'no seed converged')} "
+        f"(target [{lo}, {hi}]: {verdict(targets['nees_att_met'])})",
     ]
