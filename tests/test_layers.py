@@ -174,3 +174,40 @@ def test_no_module_is_longer_than_one_job_needs():
         if (n := len(path.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES
     }
     assert not long, f"over {MAX_MODULE_LINES} lines: {long}"
+
+
+def suite_imports(source: str, suite: set[str]) -> list[str]:
+    """The test suite's modules (``suite``: their names as a test imports them, and ``tests``)
+    that ``source`` imports."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [node.module]
+        else:
+            continue
+        found += [n for n in names if n.split(".")[0] in suite]
+    return found
+
+
+def suite_names() -> set[str]:
+    """What a test's `import X` may name of the suite: its top package and every module's own name."""
+    return {"tests", "conftest", *(name.split(".")[-1] for name in suite_modules())} - set(PACKAGES)
+
+
+def test_no_production_module_imports_the_test_suite():
+    suite = suite_names()
+    hits = {
+        name: found
+        for name, path in project_modules().items()
+        if (found := suite_imports(path.read_text(encoding="utf-8"), suite))
+    }
+    assert not hits, f"production code imports the tests: {hits}"
+
+
+def test_the_suite_check_catches_an_import_of_a_helper():
+    suite = suite_names()
+    assert "helpers" in suite and "livebus" in suite
+    assert suite_imports("def f():\n    from helpers import REPO\n", suite) == ["helpers"]
+    assert suite_imports("import tests.helpers\n", suite) == ["tests.helpers"]
