@@ -87,11 +87,6 @@ class ClockMap:
         t = self.array[CLOCK.first_sensor_stamp_s]
         return None if math.isnan(t) else float(t)
 
-    @property
-    def last_mission_time_s(self) -> float | None:
-        last = self.array[CLOCK.last_mission_s]
-        return None if math.isnan(last) else float(last)
-
     def clear(self) -> None:
         clock.clock_clear(self.array)
 

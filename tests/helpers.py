@@ -4,6 +4,7 @@ code never imports this."""
 
 from __future__ import annotations
 
+import json
 import os
 import resource
 import signal
@@ -21,13 +22,16 @@ from hypothesis import settings
 
 from estimator.core import Estimator, WarmStart
 from estimator.node import RowCollector
-from hil.config.filter import FilterConfig
+from hil.config.filter import FilterConfig, filter_from_dict
 from hil.config.scenario import Scenario
+from hil.config.schema import read_toml
 from hil.icd.codec import Codec
 from hil.icd.receiver import Receiver
 from hil.icd.records import Record
 from hil.io.bus import Recorder, open_bus, resolve_bus_config
 from hil.io.truth_file import TruthInMemory, TruthWriter, read_truth, truth_metadata, truth_paths
+from hil.physics.quaternion import quat_from_axis_angle, quat_mul
+from hil.resources import FLIGHT_FILTER, SEED_SCENARIO
 from sim_bus.emulator import Emulator, RunSummary, run_on_bus
 
 REPO = Path(__file__).resolve().parents[1]
@@ -86,7 +90,6 @@ def warm_start_drawn(
 ) -> WarmStart:
     """A warm start whose errors from the scenario's initial state are drawn from the 1-σ it
     declares, so that its P0 is true (for NEES over a Monte Carlo)."""
-    from hil.physics.quaternion import quat_from_axis_angle, quat_mul
 
     sigma_att, sigma_w = np.radians(sigma_att_deg), np.radians(sigma_rate_deg_s)
     rotvec = rng.standard_normal(3) * sigma_att
@@ -208,11 +211,6 @@ def foreign_filter(name: str, base: Path | None = None, field: dict | None = Non
     and calibration from ``NAME.json``, the states, tuning and service of the filter file
     ``base`` (default filters/flight.toml). ``field``: for a TLE capture, another field model
     than the full IGRF (e.g. ``{"model": "tilted", ...}``)."""
-    import json
-
-    from hil.config.filter import filter_from_dict
-    from hil.config.schema import read_toml
-    from hil.resources import FLIGHT_FILTER, SEED_SCENARIO
 
     spec = json.loads((FOREIGN / f"{name}.json").read_text())
     sc = spec["scenario"]

@@ -1,4 +1,4 @@
-"""``hil bench``: the performance issue's benchmarks, each beside its baseline in one run.
+"""``hil bench``: the benchmarks of docs/performance.md, each beside its baseline in one run.
 
 Prints a table of figures and ratios and writes them to JSON. Takes a few minutes
 (``--quick`` for a shorter pass); the captures it needs are made once in .cache/bench/.

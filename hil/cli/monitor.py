@@ -15,6 +15,7 @@ import sys
 from typing import IO, TYPE_CHECKING
 
 from hil.cli.common import add_bus_arguments, bus_config_from_args, positive_float
+from hil.io import jsonout
 
 if TYPE_CHECKING:
     from hil.app.monitor import SignalFormat
@@ -50,7 +51,6 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
 
 def run(args: argparse.Namespace) -> int:
     from hil.app.monitor import render_table, run_monitor, snapshot_dict  # in-function: numba
-    from hil.io import jsonout
 
     config = bus_config_from_args(args)
     live = sys.stdout.isatty() and not args.json

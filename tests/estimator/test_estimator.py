@@ -6,15 +6,16 @@ from helpers import decoded_instants, run_filter, warm_start_drawn
 from scipy import stats
 
 from estimator import kernel, measurement
-from estimator.core import Estimator, WarmStart
+from estimator.core import ClockMap, Estimator, WarmStart
 from estimator.layout import XS
 from estimator.metrics import convergence_time_s, errors_against_truth
+from estimator.model import FilterModel
 from estimator.rows import OMEGA, Q
 from hil.app.pipeline import warm_start_from_truth
 from hil.config.filter import load_filter
 from hil.config.scenario import with_overrides
 from hil.icd.codec import Codec
-from hil.icd.records import GyroRate, MagField
+from hil.icd.records import AttQuat, AttStatus, Flags, GyroRate, MagField
 from hil.physics.quaternion import quat_conj, quat_from_axis_angle, quat_mul
 
 
@@ -116,7 +117,6 @@ def test_a_cold_start_finds_the_attitude_from_the_measurements_alone(seed):
 
 
 def test_the_clock_map_follows_a_bus_that_runs_at_another_rate_and_offset():
-    from estimator.core import ClockMap
 
     clock = ClockMap(window=8)
     for k in range(20):  # OBC_TIME every mission second, stamped by a bus clock running 2.5× fast
@@ -127,7 +127,6 @@ def test_the_clock_map_follows_a_bus_that_runs_at_another_rate_and_offset():
 
 def test_a_saturated_reading_is_not_used_and_flags_meas_rejected(seed):
     """A gyro frame at the end of its range says only that the rate is beyond it."""
-    from hil.icd.records import AttStatus, Flags, GyroRate
 
     sc = with_overrides(seed, simulation={"duration_s": 30.0})
     est = Estimator(load_filter())
@@ -165,7 +164,6 @@ def test_calibration_inverts_the_sensor_models_row_by_row_and_in_blocks():
     """The calibrated readings the service logs are the sensor models run backwards: for
     readings made by the filter's own h (gyro at several temperatures, magnetometer), the
     block form returns the body vectors that made them, and each row as the single form does."""
-    from estimator.model import FilterModel
 
     m = FilterModel.from_config(load_filter())
     rng = np.random.default_rng(7)
@@ -207,7 +205,6 @@ def test_estimates_keep_their_rate_when_the_bus_stamps_jitter(seed):
     """On a live bus the frames of each instant arrive late by a varying few ms (the boards'
     node wakes late, the kernel stamps on receipt), so the mission times of the steps
     jitter about the publish grid: still one estimate per 0.1 s slot, none lost, no burst."""
-    from hil.icd.records import AttQuat
 
     rng = np.random.default_rng(3)
 
@@ -258,7 +255,6 @@ def test_the_clock_map_starts_again_when_the_boards_clock_jumps_and_drops_a_lone
     a new fit once a second frame confirms the new line, keeping the rate: from then the
     frames are mapped right at once, not after a window of frames that mixes both sides.
     A single frame that arrived late (an outlier) changes nothing."""
-    from estimator.core import ClockMap
 
     clock = ClockMap(window=8)
     for k in range(10):  # 1.5× real time: mission = 1.5 (stamp − t0)

@@ -3,6 +3,7 @@ the arrays they lay out, and the row writer column by column."""
 
 from __future__ import annotations
 
+import cantools
 import numpy as np
 import pytest
 
@@ -18,6 +19,7 @@ from estimator.layout import (
     x_covariance,
     x_vector,
 )
+from estimator.node import CsvSink
 from estimator.rows import (
     GYRO_BIAS,
     MAG_OFFSET,
@@ -28,9 +30,12 @@ from estimator.rows import (
     SIGMA_MAG_OFFSET,
     csv_columns,
     csv_header,
+    empty_rows,
+    read_estimates,
 )
 from hil.icd.records import Flags, Kind, Mode
 from hil.offsets import flat_array, offsets
+from hil.resources import DEFAULT_DBC
 
 
 def test_offsets_are_consecutive_and_sized():
@@ -130,11 +135,6 @@ def test_the_row_writer_puts_the_augmented_states_in_their_columns():
 
 
 def test_estimates_csv_names_mode_and_flags_as_the_dbc_does(tmp_path):
-    import cantools
-
-    from estimator.node import CsvSink
-    from estimator.rows import ROW, empty_rows, read_estimates
-    from hil.resources import DEFAULT_DBC
 
     rows = np.zeros((3, empty_rows().shape[1]))
     rows[:, ROW.mode] = [0, 2, 3]

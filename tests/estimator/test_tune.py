@@ -1,13 +1,30 @@
 """The tuner on simulated captures, through the command line as a user runs it."""
 
+import dataclasses
 import json
 import math
 
 import numpy as np
 import pytest
 
+from estimator import tune as t
+from estimator import tune_eval as te
+from estimator.core import Estimator
+from estimator.model import FilterModel
+from estimator.rows import read_estimates
+from estimator.tune_eval import model_at
+from estimator.tune_output import filter_toml, toml_sections
+from estimator.tune_params import PARAMETERS, filter_value, parse_params, values_of
+from hil.app.workers import Workers
 from hil.cli import main
 from hil.config.filter import load_filter
+from hil.config.scenario import load_scenario, with_overrides
+from hil.config.schema import read_toml
+from hil.icd.codec import Codec
+from hil.icd.receiver import Receiver
+from hil.icd.records import GyroHk, GyroRate, MagField
+from hil.io.capture import read_capture
+from hil.resources import FLIGHT_FILTER, SEED_SCENARIO
 
 
 @pytest.fixture(scope="module")
@@ -106,11 +123,6 @@ def samples_from_capture(capture, out):
     time: the magnetometer's 0.05 s phase is dropped to the gyro's instants)."""
     import numpy as np
 
-    from hil.icd.codec import Codec
-    from hil.icd.receiver import Receiver
-    from hil.icd.records import GyroHk, GyroRate, MagField
-    from hil.io.capture import read_capture
-
     rx, gyro, mag, temp = Receiver(Codec.load()), [], [], 20.0
     t0 = None
     for msg in read_capture(capture):
@@ -135,7 +147,6 @@ def test_a_sample_table_becomes_a_capture_that_replay_and_tune_take(capture, tmp
     out = tmp_path / "lab.log"
     assert main(["convert", str(table), "-o", str(out)]) == 0
     assert main(["replay", str(out), "-o", str(tmp_path / "r"), "--rerun", "none"]) == 0
-    from estimator.rows import read_estimates
 
     est = read_estimates(tmp_path / "r" / "estimates.csv")
     assert len(est["t_s"]) > 5000 and est["sigma_att_deg"][-1] < 1.0  # it converged on the lab's data
@@ -185,10 +196,7 @@ def test_a_bad_sample_table_is_one_line_naming_the_file_the_line_and_the_problem
 
 def test_the_nll_optimum_is_within_1_5_times_the_armse_optimum(capture, tmp_path):
     """Tuned from the frames alone, Q must do nearly as well as Q tuned against the truth:
-    the ARMSE it achieves within 1.5× (the validation issue's factor)."""
-    from estimator import tune as t
-    from estimator import tune_eval as te
-    from estimator.tune_params import parse_params
+    the ARMSE it achieves within 1.5×."""
 
     cfg = load_filter()
     params = parse_params("qq,qw", cfg)
@@ -207,11 +215,6 @@ def test_the_nll_optimum_is_within_1_5_times_the_armse_optimum(capture, tmp_path
 def test_a_tuned_flight_filter_keeps_its_states_and_their_densities(tmp_path):
     """The filter file the tuner writes from filters/flight.toml: Qq and Qω replaced, the
     augmented states, their random-walk densities and start-up σ as they were."""
-    import dataclasses
-
-    from estimator.tune_output import filter_toml
-    from hil.config.schema import read_toml
-    from hil.resources import FLIGHT_FILTER
 
     path = tmp_path / "filter.toml"
     values = {"noise.q_att_per_s": 2e-10, "noise.q_rate_per_s": 3e-12}
@@ -230,7 +233,6 @@ def test_a_tuned_flight_filter_keeps_its_states_and_their_densities(tmp_path):
 def test_the_tuner_tunes_the_flight_filter_s_q_and_keeps_its_states(capture, tmp_path):
     """`hil tune -f filters/flight.toml`: Nelder–Mead on the 12-state filter, its result written
     into a filter file that still estimates the gyro bias and the hard iron."""
-    from hil.resources import FLIGHT_FILTER
 
     summary = tune(
         capture,
@@ -266,12 +268,6 @@ def test_the_tuner_tunes_the_flight_filter_s_q_and_keeps_its_states(capture, tmp
 def test_each_parameter_reaches_its_place_in_the_filter_and_the_written_file(name, tmp_path):
     """A parameter moved by a decade changes its own entries of Q or R and nothing else, and
     the filter file written with it gives the same model when read back."""
-    from estimator.model import FilterModel
-    from estimator.tune_eval import model_at
-    from estimator.tune_output import filter_toml
-    from estimator.tune_params import PARAMETERS, filter_value, parse_params, values_of
-    from hil.config.schema import read_toml
-    from hil.resources import FLIGHT_FILTER
 
     cfg = load_filter(FLIGHT_FILTER)
     base = FilterModel.from_config(cfg)
@@ -309,11 +305,6 @@ def test_each_parameter_reaches_its_place_in_the_filter_and_the_written_file(nam
 
 def emulated(tmp_path, name, gyro_noise_factor):
     """400 s of the seed scenario whose gyro's noise is ``gyro_noise_factor`` × the nominal."""
-    import dataclasses
-
-    from estimator.tune_output import toml_sections
-    from hil.config.scenario import load_scenario, with_overrides
-    from hil.resources import SEED_SCENARIO
 
     sc = load_scenario(SEED_SCENARIO)
     sc = with_overrides(sc, gyro={"noise_rad_s": gyro_noise_factor * sc.gyro.noise_rad_s})
@@ -387,10 +378,6 @@ def test_a_design_then_nelder_mead_is_no_worse_than_the_design_nor_the_manual_ch
 def test_candidates_on_two_processes_give_what_one_after_the_other_gives(capture):
     """The batched search (a grid round, Nelder–Mead's rounds) on two worker processes finds
     the very evaluations the sequential one does, in one process."""
-    from estimator import tune as t
-    from estimator import tune_eval as te
-    from estimator.tune_params import parse_params
-    from hil.app.workers import Workers
 
     cfg = load_filter()
     setup = te.make_setup(
@@ -412,8 +399,6 @@ def test_candidates_on_two_processes_give_what_one_after_the_other_gives(capture
 def test_an_evaluation_in_blocks_gives_the_rows_of_one_pass(capture, monkeypatch):
     """The tuner runs the estimator in blocks so that it can give up on a diverging candidate;
     the rows are those of one call over the whole capture, to the last bit."""
-    from estimator import tune_eval as te
-    from estimator.core import Estimator
 
     cfg = load_filter()
     rec = te.load_recording(capture)
@@ -427,10 +412,6 @@ def test_a_candidate_whose_filter_keeps_diverging_is_given_up_on(capture):
     """σ_mag at the box's floor, 0.01 µT (the boards' is 0.88): the gate refuses the field, the
     filter diverges and restarts and restarts; the evaluation stops and says no objective
     has a value."""
-    from estimator import tune as t
-    from estimator import tune_eval as te
-    from estimator.core import Estimator
-    from estimator.tune_params import parse_params
 
     cfg = load_filter()
     rec = te.load_recording(capture)

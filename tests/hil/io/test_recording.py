@@ -22,7 +22,7 @@ from hil.io.capture import read_capture
 from hil.io.truth_file import truth_paths
 from hil.resources import FLIGHT_FILTER
 
-MAX_MISSING_S = 1.0  # what the issue allows a kill to lose
+MAX_MISSING_S = 1.0  # a kill may lose the last flush interval (0.5 s) and no more than a second
 POLL_S = 0.005
 
 
