@@ -167,7 +167,7 @@ def residuals_summary(runs: list[dict[str, Any]], nees_att: float) -> dict[str, 
     met = {k: bool(worst[k] <= RESIDUAL_TARGETS[k]) for k in RESIDUAL_TARGETS}
     lo, hi = NEES_ATT_BAND
     return {
-        "targets": RESIDUAL_TARGETS,
+        "limits": RESIDUAL_TARGETS,
         "nees_att_band": NEES_ATT_BAND,
         "seeds": seeds,
         "worst": worst,

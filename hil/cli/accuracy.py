@@ -148,7 +148,7 @@ def format_report(report: dict) -> str:
 
 def _residuals_report(targets: dict) -> list[str]:
     """The residuals regime's table and its targets ("Real boards I")."""
-    worst, met, limit = targets["worst"], targets["met"], targets["targets"]
+    worst, met, limit = targets["worst"], targets["met"], targets["limits"]
     lo, hi = targets["nees_att_band"]
 
     def verdict(ok: bool) -> str:

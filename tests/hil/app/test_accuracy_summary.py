@@ -63,3 +63,13 @@ def test_the_printed_tables_say_which_target_is_not_met():
     assert worst.startswith("| worst | 700.0 (**not met**) | 0.100 (met) |"), worst
     assert "(target [2.0, 4.5]: met)" in text
     assert "| target | ≤ 600 every seed | ≤ 0.5 | ≤ 0.01 | ≤ 0.1 |" in text
+
+
+def test_the_warm_and_cold_tables_print_each_seed_the_mean_and_the_worst_seed():
+    runs = [run(1, "warm", 100.0), run(2, "warm", 300.0), run(1, "cold", 50.0), run(2, "cold", NAN)]
+    lines = format_report({"runs": runs, "summary": summary(runs, None)}).splitlines()
+    means = [line for line in lines if line.startswith("| **mean**")]
+    assert means[0].startswith("| **mean** | **200.0** | **0.00150** | **0.00300** |"), means
+    assert means[1].startswith("| **mean** | **50.0** |"), means
+    assert "worst seed: 2 (convergence 300.0 s)" in lines
+    assert sum(line.startswith("| 2 |") for line in lines) == 2
