@@ -90,7 +90,6 @@ def warm_start_drawn(
 ) -> WarmStart:
     """A warm start whose errors from the scenario's initial state are drawn from the 1-σ it
     declares, so that its P0 is true (for NEES over a Monte Carlo)."""
-
     sigma_att, sigma_w = np.radians(sigma_att_deg), np.radians(sigma_rate_deg_s)
     rotvec = rng.standard_normal(3) * sigma_att
     q0 = quat_mul(np.asarray(sc.initial.q_orb2b), quat_from_axis_angle(rotvec, np.linalg.norm(rotvec)))
@@ -211,7 +210,6 @@ def foreign_filter(name: str, base: Path | None = None, field: dict | None = Non
     and calibration from ``NAME.json``, the states, tuning and service of the filter file
     ``base`` (default filters/flight.toml). ``field``: for a TLE capture, another field model
     than the full IGRF (e.g. ``{"model": "tilted", ...}``)."""
-
     spec = json.loads((FOREIGN / f"{name}.json").read_text())
     sc = spec["scenario"]
     base_path = base or FLIGHT_FILTER

@@ -117,7 +117,6 @@ def test_a_cold_start_finds_the_attitude_from_the_measurements_alone(seed):
 
 
 def test_the_clock_map_follows_a_bus_that_runs_at_another_rate_and_offset():
-
     clock = ClockMap(window=8)
     for k in range(20):  # OBC_TIME every mission second, stamped by a bus clock running 2.5× fast
         clock.add(1.7e9 + 2.5 * k, float(k))
@@ -127,7 +126,6 @@ def test_the_clock_map_follows_a_bus_that_runs_at_another_rate_and_offset():
 
 def test_a_saturated_reading_is_not_used_and_flags_meas_rejected(seed):
     """A gyro frame at the end of its range says only that the rate is beyond it."""
-
     sc = with_overrides(seed, simulation={"duration_s": 30.0})
     est = Estimator(load_filter())
     statuses = []
@@ -164,7 +162,6 @@ def test_calibration_inverts_the_sensor_models_row_by_row_and_in_blocks():
     """The calibrated readings the service logs are the sensor models run backwards: for
     readings made by the filter's own h (gyro at several temperatures, magnetometer), the
     block form returns the body vectors that made them, and each row as the single form does."""
-
     m = FilterModel.from_config(load_filter())
     rng = np.random.default_rng(7)
     omega_b = rng.normal(0.0, 0.02, (5, 3))
@@ -205,7 +202,6 @@ def test_estimates_keep_their_rate_when_the_bus_stamps_jitter(seed):
     """On a live bus the frames of each instant arrive late by a varying few ms (the boards'
     node wakes late, the kernel stamps on receipt), so the mission times of the steps
     jitter about the publish grid: still one estimate per 0.1 s slot, none lost, no burst."""
-
     rng = np.random.default_rng(3)
 
     def wake_late(frames):
@@ -255,7 +251,6 @@ def test_the_clock_map_starts_again_when_the_boards_clock_jumps_and_drops_a_lone
     a new fit once a second frame confirms the new line, keeping the rate: from then the
     frames are mapped right at once, not after a window of frames that mixes both sides.
     A single frame that arrived late (an outlier) changes nothing."""
-
     clock = ClockMap(window=8)
     for k in range(10):  # 1.5× real time: mission = 1.5 (stamp − t0)
         clock.add(1.7e9 + k / 1.5, float(k))

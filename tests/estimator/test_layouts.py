@@ -135,7 +135,6 @@ def test_the_row_writer_puts_the_augmented_states_in_their_columns():
 
 
 def test_estimates_csv_names_mode_and_flags_as_the_dbc_does(tmp_path):
-
     rows = np.zeros((3, empty_rows().shape[1]))
     rows[:, ROW.mode] = [0, 2, 3]
     rows[:, ROW.flags] = [0x08, 0, 0x01 | 0x02]

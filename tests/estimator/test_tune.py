@@ -121,8 +121,6 @@ def test_armse_without_truth_is_one_clear_error(capture, tmp_path, capsys):
 def samples_from_capture(capture, out):
     """A lab's sample table, made from a capture's decoded frames (gyro and mag pair up by
     time: the magnetometer's 0.05 s phase is dropped to the gyro's instants)."""
-    import numpy as np
-
     rx, gyro, mag, temp = Receiver(Codec.load()), [], [], 20.0
     t0 = None
     for msg in read_capture(capture):
@@ -215,7 +213,6 @@ def test_the_nll_optimum_is_within_1_5_times_the_armse_optimum(capture, tmp_path
 def test_a_tuned_flight_filter_keeps_its_states_and_their_densities(tmp_path):
     """The filter file the tuner writes from filters/flight.toml: Qq and Qω replaced, the
     augmented states, their random-walk densities and start-up σ as they were."""
-
     path = tmp_path / "filter.toml"
     values = {"noise.q_att_per_s": 2e-10, "noise.q_rate_per_s": 3e-12}
     path.write_text(filter_toml(read_toml(FLIGHT_FILTER), FLIGHT_FILTER.parent, values, "tuned"))
@@ -233,7 +230,6 @@ def test_a_tuned_flight_filter_keeps_its_states_and_their_densities(tmp_path):
 def test_the_tuner_tunes_the_flight_filter_s_q_and_keeps_its_states(capture, tmp_path):
     """`hil tune -f filters/flight.toml`: Nelder–Mead on the 12-state filter, its result written
     into a filter file that still estimates the gyro bias and the hard iron."""
-
     summary = tune(
         capture,
         tmp_path / "t",
@@ -268,7 +264,6 @@ def test_the_tuner_tunes_the_flight_filter_s_q_and_keeps_its_states(capture, tmp
 def test_each_parameter_reaches_its_place_in_the_filter_and_the_written_file(name, tmp_path):
     """A parameter moved by a decade changes its own entries of Q or R and nothing else, and
     the filter file written with it gives the same model when read back."""
-
     cfg = load_filter(FLIGHT_FILTER)
     base = FilterModel.from_config(cfg)
     (p,) = parse_params(name, cfg)
@@ -305,7 +300,6 @@ def test_each_parameter_reaches_its_place_in_the_filter_and_the_written_file(nam
 
 def emulated(tmp_path, name, gyro_noise_factor):
     """400 s of the seed scenario whose gyro's noise is ``gyro_noise_factor`` × the nominal."""
-
     sc = load_scenario(SEED_SCENARIO)
     sc = with_overrides(sc, gyro={"noise_rad_s": gyro_noise_factor * sc.gyro.noise_rad_s})
     path = tmp_path / f"{name}.toml"
@@ -378,7 +372,6 @@ def test_a_design_then_nelder_mead_is_no_worse_than_the_design_nor_the_manual_ch
 def test_candidates_on_two_processes_give_what_one_after_the_other_gives(capture):
     """The batched search (a grid round, Nelder–Mead's rounds) on two worker processes finds
     the very evaluations the sequential one does, in one process."""
-
     cfg = load_filter()
     setup = te.make_setup(
         [te.load_recording(capture, capture.with_name("run.log.truth.csv"))],
@@ -399,7 +392,6 @@ def test_candidates_on_two_processes_give_what_one_after_the_other_gives(capture
 def test_an_evaluation_in_blocks_gives_the_rows_of_one_pass(capture, monkeypatch):
     """The tuner runs the estimator in blocks so that it can give up on a diverging candidate;
     the rows are those of one call over the whole capture, to the last bit."""
-
     cfg = load_filter()
     rec = te.load_recording(capture)
     whole = Estimator(cfg).process_block(rec.kinds, rec.stamps_s, rec.values).rows
@@ -412,7 +404,6 @@ def test_a_candidate_whose_filter_keeps_diverging_is_given_up_on(capture):
     """σ_mag at the box's floor, 0.01 µT (the boards' is 0.88): the gate refuses the field, the
     filter diverges and restarts and restarts; the evaluation stops and says no objective
     has a value."""
-
     cfg = load_filter()
     rec = te.load_recording(capture)
     setup = te.make_setup([rec], cfg, parse_params("r_mag", cfg), 100.0)
