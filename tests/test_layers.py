@@ -2,13 +2,14 @@
 
 hil's leaves (physics, icd, config, io, and the few modules beside them) ← sim_bus, estimator
 ← hil.app ← hil.cli: a module imports only its own group or the layers below, and sim_bus
-and estimator never import each other. No import cycle anywhere. And no file of the packages or
-the tests over MAX_MODULE_LINES.
+and estimator never import each other. No import cycle anywhere, no production module importing
+the test suite, and no file of the packages or the tests over MAX_MODULE_LINES.
 """
 
 from __future__ import annotations
 
 import ast
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -44,21 +45,23 @@ def suite_modules() -> dict[str, Path]:
     return {module_name(p): p for p in sorted((REPO / "tests").rglob("*.py"))}
 
 
+def imported(source: str) -> Iterator[tuple[str, list[str]]]:
+    """Every absolute import in ``source``, anywhere in it (in functions too): the module, and
+    the names a ``from`` import takes from it (none for ``import module``)."""
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            yield from ((a.name, []) for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            yield node.module, [a.name for a in node.names]
+
+
 def imports_of(path: Path, modules: set[str]) -> set[str]:
     """The project modules ``path`` imports, anywhere in it (in functions too)."""
     found: set[str] = set()
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-        if isinstance(node, ast.Import):
-            names = [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            # `from hil.io import jsonout` imports the module hil.io.jsonout
-            names = [
-                f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in modules else node.module
-                for a in node.names
-            ]
-        else:
-            continue
-        found |= {n for n in names if n in modules}
+    for module, names in imported(path.read_text(encoding="utf-8")):
+        # `from hil.io import jsonout` imports the module hil.io.jsonout
+        targets = [f"{module}.{n}" if f"{module}.{n}" in modules else module for n in names] or [module]
+        found |= {t for t in targets if t in modules}
     return found
 
 
@@ -179,16 +182,7 @@ def test_no_module_is_longer_than_one_job_needs():
 def suite_imports(source: str, suite: set[str]) -> list[str]:
     """The test suite's modules (``suite``: their names as a test imports them, and ``tests``)
     that ``source`` imports."""
-    found = []
-    for node in ast.walk(ast.parse(source)):
-        if isinstance(node, ast.Import):
-            names = [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names = [node.module]
-        else:
-            continue
-        found += [n for n in names if n.split(".")[0] in suite]
-    return found
+    return [module for module, _ in imported(source) if module.split(".")[0] in suite]
 
 
 def suite_names() -> set[str]:

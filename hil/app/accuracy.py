@@ -38,8 +38,8 @@ REGIMES = ("warm", "cold", "residuals")
 RESIDUAL_GYRO_BIAS_DEG_S, RESIDUAL_MAG_OFFSET_UT, RESIDUAL_BIAS_RW_RAD_S_SQRT_S = 0.1, 2.0, 2e-6
 ACCURACY_WRITES = ("accuracy.json", *(f"{r}-seed*" for r in REGIMES))  # replaced with --force
 NEES_GRID_S = 1.0  # the attitude NEES is averaged over seeds on this grid of mission time
-# The residuals regime's targets ("Real boards I", docs/accuracy.md), each for the worst seed,
-# and the band of its Monte Carlo attitude NEES (3 dof).
+# The residuals regime's targets (docs/accuracy.md), each for the worst seed, and the band of
+# its Monte Carlo attitude NEES (3 dof).
 RESIDUAL_TARGETS = {
     "convergence_time_s": 600.0,
     "attitude_error_rms_deg": 0.5,
@@ -185,9 +185,8 @@ def summary(runs: list[dict[str, Any]], nees_att: float | None) -> dict[str, Any
         mine = [r for r in runs if r["regime"] == regime]
         if mine:
             out[regime] = regime_summary(mine)
-    mine = [r for r in runs if r["regime"] == "residuals"]
-    if mine:
-        out["residuals"]["targets"] = residuals_summary(mine, float("nan") if nees_att is None else nees_att)
+        if mine and regime == "residuals":
+            out[regime]["targets"] = residuals_summary(mine, float("nan") if nees_att is None else nees_att)
     return out
 
 
