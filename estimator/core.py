@@ -42,7 +42,7 @@ from estimator.layout import (
 from estimator.model import FilterModel
 from estimator.published import Estimates
 from hil.config.filter import CLOCK_MODES, FilterConfig
-from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, Kind, Record
+from hil.icd.records import MAX_SIGNALS, Kind
 from hil.offsets import flat_array
 from hil.physics.quaternion import quat_mul
 
@@ -188,9 +188,12 @@ class Estimator:
         self._pending_gyro: np.ndarray | None = None
         self._pending_mag: np.ndarray | None = None
         self._first_mag_t_s: float | None = None  # mission time of the first pending MAG_FIELD
-        self._one_kind = np.zeros(1, dtype=np.int64)
-        self._one_stamp = np.zeros(1)
-        self._one_values = np.zeros((1, MAX_SIGNALS))
+
+    def set_saturation(self, gyro_rad_s: float, mag_ut: float) -> None:
+        """The magnitudes beyond which a bus's gyro and magnetometer readings may have been
+        clipped (its profile's signal ranges; the ICD's by default): such a reading is not used."""
+        self.settings[SETTINGS.saturated_gyro_rad_s] = gyro_rad_s
+        self.settings[SETTINGS.saturated_mag_ut] = mag_ut
 
     # ------------------------------------------------------------------ views
 
@@ -269,20 +272,8 @@ class Estimator:
 
     # ------------------------------------------------------------------ inputs
 
-    def process(self, rec: Record) -> list[Record]:
-        """Take one decoded record; return the estimate records to publish now (maybe none)."""
-        return self.process_one(rec).records()
-
-    def process_one(self, rec: Record) -> Estimates:
-        """:meth:`process_block` for one decoded record."""
-        self._one_kind[0] = RECORD_TYPES.index(type(rec))
-        self._one_stamp[0] = rec.timestamp_s
-        values = rec.values()
-        self._one_values[0, : len(values)] = values
-        return self.process_block(self._one_kind, self._one_stamp, self._one_values)
-
     def process_block(self, kinds: np.ndarray, stamps_s: np.ndarray, values: np.ndarray) -> Estimates:
-        """Take a block of decoded frames (kind: index in RECORD_TYPES, −1 for a frame not to
+        """Take a block of decoded frames (kind: hil.icd.records.Kind, −1 for a frame not to
         use; frame timestamps; signal values, n×MAX_SIGNALS) and return what it produced."""
         n = len(kinds)
         out = new_outputs(n)

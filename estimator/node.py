@@ -32,8 +32,8 @@ from estimator.rows import (
 )
 from hil.errors import write_error
 from hil.icd.codec import Codec
-from hil.icd.receiver import FrameBlock, Receiver
-from hil.icd.records import MAX_SIGNALS, RECORD_TYPES, Kind, Mode
+from hil.icd.receiver import FrameBlock, Receiver, frames_to_block
+from hil.icd.records import GyroRate, Kind, MagField, Mode
 from hil.io.folders import open_output
 
 STATS_WINDOW = 200_000
@@ -54,6 +54,7 @@ class EstimatorNode(can.Listener):
         self.codec = codec
         self.receiver = Receiver(codec)
         self.estimator = estimator
+        estimator.set_saturation(codec.saturation(GyroRate), codec.saturation(MagField))
         self.publish = publish
         self.rerun = rerun
         # The latest STATS_WINDOW estimates only: a service runs for days.
@@ -68,25 +69,15 @@ class EstimatorNode(can.Listener):
 
     def warm_up(self) -> None:
         """Compile (or load) the decoder and the estimator before the first frame arrives."""
-        Receiver(self.codec).accept(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=bytes(8)))
+        Receiver(self.codec).accept_block(frames_to_block([can.Message(arbitration_id=0x7FF, data=bytes(8))]))
         self.estimator.warm_up()
 
     def on_message_received(self, msg: can.Message) -> None:
+        """A live frame: a block of one, through the same decoder and estimator as replay."""
         start = time.perf_counter()
-        rec = self.receiver.accept(msg)
-        if rec is None:
-            return
-        kind = RECORD_TYPES.index(type(rec))
-        out = self.estimator.process_one(rec)
-        if self.on_clock is not None:
-            self._say_clock()
-        if self.rerun is not None and kind in (Kind.GYRO_RATE, Kind.MAG_FIELD):
-            values = np.zeros((1, MAX_SIGNALS))
-            values[0, :3] = rec.values()
-            self._log_measurements(np.array([kind]), values, out.frame_t_s, self.estimator.temp_gyro_degc)
+        out = self.on_block(frames_to_block([msg]))
         if not len(out.published_rows):
             return
-        self._publish(out)
         self.latencies_s.append(time.perf_counter() - start)
         self.ages_s.append(time.time() - msg.timestamp)
         self.age_banked.append(len(self.estimator.bank) > 1)

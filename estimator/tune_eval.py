@@ -26,7 +26,9 @@ from estimator.tune_params import Parameter, values_of
 from hil.config.filter import FilterConfig
 from hil.errors import HilError
 from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.receiver import Receiver
+from hil.icd.records import GyroRate, MagField
 from hil.io.capture import read_blocks
 from hil.io.truth_file import read_truth
 
@@ -44,10 +46,14 @@ class Recording:
     stamps_s: np.ndarray
     values: np.ndarray
     truth: dict[str, np.ndarray] | None
+    saturation: tuple[float, float] = (math.inf, math.inf)  # the bus's gyro (rad/s) and mag (µT) rails
 
 
-def load_recording(capture: str | Path, truth: str | Path | None = None) -> Recording:
-    codec = Codec.load()
+def load_recording(
+    capture: str | Path, truth: str | Path | None = None, codec: Codec | None = None
+) -> Recording:
+    """A capture decoded once by ``codec`` (a bus profile's; default the ICD's)."""
+    codec = codec or icd_codec()
     rx = Receiver(codec)
     parts = [rx.accept_block(block) for block in read_blocks(capture)]
     if not parts:
@@ -60,6 +66,7 @@ def load_recording(capture: str | Path, truth: str | Path | None = None) -> Reco
         np.ascontiguousarray(np.concatenate([p.timestamp_s for p in parts])[used]),
         np.ascontiguousarray(np.concatenate([p.values for p in parts])[used]),
         read_truth(truth) if truth is not None else None,
+        (codec.saturation(GyroRate), codec.saturation(MagField)),
     )
 
 
@@ -125,6 +132,7 @@ def run_rows(rec: Recording, cfg: FilterConfig, model: FilterModel) -> np.ndarra
     and restarting, the bank of hypotheses costs a whole filter each. In blocks, so that it
     can stop; the estimator's state runs on across them (rows as one block's)."""
     est = Estimator(cfg, model)
+    est.set_saturation(*rec.saturation)
     parts = []
     for at in range(0, len(rec.kinds), BLOCK_FRAMES):
         block = slice(at, at + BLOCK_FRAMES)

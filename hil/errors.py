@@ -13,6 +13,11 @@ class DbcError(HilError):
     """The DBC does not implement the layout this project relies on."""
 
 
+class ProfileError(HilError, ValueError):
+    """A bus profile (or the database or EDS it names) that cannot be used, naming the file,
+    the key and the value."""
+
+
 class BusError(HilError):
     """A CAN bus that cannot be opened or used."""
 

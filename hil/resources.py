@@ -1,7 +1,8 @@
-"""The files the package ships: the DBC, the scenario files and the filter files.
+"""The files the package ships: the DBC, the bus profiles, the scenario and filter files.
 
-They are top-level folders of the repository (``dbc/``, ``scenarios/``, ``filters/``) and
-data packages of the wheel (``hil.dbc``, ``hil.scenarios``, ``hil.filters``, mapped from
+They are top-level folders of the repository (``dbc/``, ``profiles/``, ``scenarios/``,
+``filters/``) and data packages of the wheel (``hil.dbc``, ``hil.profiles``, ``hil.scenarios``,
+``hil.filters``, mapped from
 those folders in pyproject.toml), so the same lookup works from a checkout, an editable
 install and a plain ``pip install``.
 """
@@ -19,6 +20,8 @@ def shipped(package: str, name: str) -> Path:
 
 
 DEFAULT_DBC = shipped("hil.dbc", "adcs.dbc")
+# The ICD as a bus profile (docs/bus-profiles.md): every command's default bus.
+DEFAULT_PROFILE = shipped("hil.profiles", "icd.toml")
 SEED_SCENARIO = shipped("hil.scenarios", "seed.toml")
 DEFAULT_FILTER = shipped("hil.filters", "seed.toml")  # the study's filter: the demo's
 # The filter for real boards (gyro bias and hard iron estimated): hil estimate's and hil replay's.

@@ -94,10 +94,11 @@ class _Board:
         truth: np.ndarray,
         temps_degc: np.ndarray,
         walk: np.ndarray | None = None,
-    ) -> list[can.Message]:
+    ) -> list[can.Message | None]:
         """The frames of a block of events, in order: a reading from ``truth`` (the rate or
         field row of each event) or, where ``is_hk``, a housekeeping frame. ``walk``: what a
-        wandering residual adds to each event's reading (n×3, sensor axes), or None."""
+        wandering residual adds to each event's reading (n×3, sensor axes), or None. A frame
+        that rides in another (a profile's message of two records) is None."""
         draws = np.where(is_hk, 1, 3)
         normals = self.rng.standard_normal(int(draws.sum()))
         offsets = np.cumsum(draws) - draws
@@ -111,7 +112,7 @@ class _Board:
         readings, encode_saturated = self._encode(self.reading_type, stamps_s[reading], out)
         saturated = clipped | encode_saturated
         hk_temps = temps_degc + self._temp_noise_degc * normals[offsets]
-        result: list[can.Message] = []
+        result: list[can.Message | None] = []
         r = 0
         for i in range(len(stamps_s)):  # the STATUS latch, in event order
             if not is_hk[i]:
@@ -123,9 +124,9 @@ class _Board:
             if temps_degc[i] > self._overtemp_degc:
                 status |= HkStatus.OVERTEMP
             self._saturated_since_hk = False
-            (msg,), sat = self._encode(self.hk_type, stamps_s[i : i + 1], np.array([[hk_temps[i], status]]))
+            msgs, sat = self._encode(self.hk_type, stamps_s[i : i + 1], np.array([[hk_temps[i], status]]))
             self._saturated_since_hk |= bool(sat[0])
-            result.append(msg)
+            result.append(msgs[0] if msgs else None)  # None: it rides in another frame (a profile's)
         return result
 
 
@@ -185,10 +186,10 @@ class ObcClock:
         self.codec = codec
         self._seq = 0
 
-    def frames(self, stamps_s: np.ndarray, mission_times_s: np.ndarray) -> list[can.Message]:
+    def frames(self, stamps_s: np.ndarray, mission_times_s: np.ndarray) -> list[can.Message | None]:
         msgs, _ = self.codec.encode_many(ObcTime, stamps_s, mission_times_s[:, None], self._seq)
         self._seq = (self._seq + len(stamps_s)) & 0xFF
-        return msgs
+        return msgs if msgs else [None] * len(stamps_s)  # a bus without a mission clock
 
 
 def board_temperatures_degc(sc: Scenario, t_s: float) -> tuple[float, float]:

@@ -138,14 +138,14 @@ class Emulator:
                 where[ev].append(i)
         placed: list[tuple[int, int, can.Message]] = []
 
-        def place(events: tuple[Event, ...], msgs: list[can.Message]) -> None:
+        def place(events: tuple[Event, ...], msgs: list[can.Message | None]) -> None:
             order = sorted((i, ev.value) for ev in events for i in where[ev])
-            placed.extend((i, v, m) for (i, v), m in zip(order, msgs, strict=True))
+            placed.extend((i, v, m) for (i, v), m in zip(order, msgs, strict=True) if m is not None)
 
         obc = np.array(where[Event.OBC_TIME], dtype=int)
         place((Event.OBC_TIME,), self.obc.frames(stamps[obc], times[obc]))
         residuals = (self.gyro_bias.at(times), self.mag_offset.at(times))
-        for board, reading, hk, truth, column, walk in (
+        boards = [
             (
                 self.gyro,
                 Event.GYRO_RATE,
@@ -155,7 +155,11 @@ class Emulator:
                 self.gyro_bias,
             ),
             (self.mag, Event.MAG_FIELD, Event.MAG_HK, b_b, 1, self.mag_offset),
-        ):
+        ]
+        # A board whose housekeeping rides in the other's frames (a profile's message of two)
+        # goes first, so that those frames carry this chunk's values (each board has its own rng).
+        boards.sort(key=lambda b: not self.codec.rides(b[0].hk_type))
+        for board, reading, hk, truth, column, walk in boards:
             events = sorted((i, ev.value) for ev in (reading, hk) for i in where[ev])
             idx = np.array([i for i, _ in events], dtype=int)
             is_hk = np.array([v == hk.value for _, v in events], dtype=bool)

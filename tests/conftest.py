@@ -14,6 +14,7 @@ from hypothesis import settings
 
 from hil.config.scenario import Scenario, load_scenario, with_overrides
 from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.resources import SEED_SCENARIO
 
 # No deadline: a property's first example may compile its kernels (numba). "ci" is the profile
@@ -40,7 +41,7 @@ def seed() -> Scenario:
 
 @pytest.fixture(scope="session")
 def codec() -> Codec:
-    return Codec.load()
+    return icd_codec()
 
 
 @pytest.fixture(scope="session")

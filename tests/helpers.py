@@ -22,12 +22,14 @@ from hypothesis import settings
 
 from estimator.core import Estimator, WarmStart
 from estimator.node import RowCollector
+from estimator.published import Estimates
 from hil.config.filter import FilterConfig, filter_from_dict
 from hil.config.scenario import Scenario
 from hil.config.schema import read_toml
 from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.receiver import Receiver
-from hil.icd.records import Record
+from hil.icd.records import MAX_SIGNALS, Kind, Record
 from hil.io.bus import Recorder, open_bus, resolve_bus_config
 from hil.io.truth_file import TruthInMemory, TruthWriter, read_truth, truth_metadata, truth_paths
 from hil.physics.quaternion import quat_from_axis_angle, quat_mul
@@ -64,6 +66,19 @@ def decoded_instants(
         yield t_s, [rec for rec in map(rx.accept, frames) if rec is not None]
 
 
+def feed_one(est: Estimator, rec: Record) -> Estimates:
+    """One decoded record into the estimator, as a block of one (what the live node does
+    with a frame): what it produced."""
+    values = np.zeros((1, MAX_SIGNALS))
+    values[0, : len(rec.values())] = rec.values()
+    return est.process_block(np.array([Kind[rec.FRAME]], dtype=np.int64), np.array([rec.timestamp_s]), values)
+
+
+def feed(est: Estimator, rec: Record) -> list[Record]:
+    """:func:`feed_one`, the estimate records it published."""
+    return feed_one(est, rec).records()
+
+
 def run_filter(
     sc: Scenario,
     cfg: FilterConfig,
@@ -73,13 +88,13 @@ def run_filter(
 ) -> tuple[Estimator, np.ndarray, dict[str, np.ndarray]]:
     """The emulator's frames straight into an estimator (the codec in between): the estimator,
     its rows and the truth. ``on_step(est, truth)`` after each instant once the filter runs."""
-    codec = Codec.load()
+    codec = icd_codec()
     tap = TruthInMemory()
     rows = RowCollector()
     est = Estimator(cfg, warm_start=warm, sinks=[rows])
     for _, records in decoded_instants(sc, codec, truth_writer=tap):
         for rec in records:
-            est.process(rec)
+            feed(est, rec)
         if on_step is not None and est.bank:
             on_step(est, tap)
     return est, rows.array(), tap.truth()

@@ -4,11 +4,11 @@ import sys
 
 import can
 
-from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.receiver import Receiver
 from hil.icd.records import GyroRate
 
-codec = Codec.load()
+codec = icd_codec()
 tx, rx = can.Bus(interface="socketcan", channel="vcan0"), can.Bus(interface="socketcan", channel="vcan0")
 try:
     for seq in range(100):

@@ -228,8 +228,8 @@ def main(argv: list[str]) -> int:
     # Compile (or load) on the host what the VM will run: the estimator's and the codec's
     # kernels, then the emulator's (a short demo).
     warm = (
-        "from hil.icd.codec import Codec; from estimator.core import Estimator; from hil.config.filter import "
-        "load_filter; from estimator.node import EstimatorNode; EstimatorNode(Codec.load(), Estimator(load_filter())).warm_up()"
+        "from hil.icd.profile import icd_codec; from estimator.core import Estimator; from hil.config.filter import "
+        "load_filter; from estimator.node import EstimatorNode; EstimatorNode(icd_codec(), Estimator(load_filter())).warm_up()"
     )
     host_step([str(python), "-c", warm], "compiling the estimator", env)
     host_step(

@@ -33,7 +33,7 @@ from hil.app.replay import replay_into
 from hil.config.filter import load_filter
 from hil.config.scenario import load_scenario, with_overrides
 from hil.errors import HilError
-from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.records import GyroRate, MagField, ObcTime
 from hil.io import jsonout
 from hil.io.bus import Recorder, open_bus, resolve_bus_config
@@ -47,7 +47,7 @@ def record_scenario(sc, path: Path) -> None:
     """Emulate ``sc`` flat out on a virtual bus and record it to ``path``."""
     config = resolve_bus_config("virtual", f"bench-{time.monotonic_ns()}")
     with open_bus(config, preserve_timestamps=True) as bus, Recorder(config, path) as recorder:
-        run_on_bus(Emulator(sc, Codec.load()), bus, sc.simulation.duration_s, recorder=recorder)
+        run_on_bus(Emulator(sc, icd_codec()), bus, sc.simulation.duration_s, recorder=recorder)
 
 
 def make_capture(folder: Path, orbits: float = 1.0) -> tuple[Path, Path]:
@@ -67,7 +67,7 @@ def make_capture(folder: Path, orbits: float = 1.0) -> tuple[Path, Path]:
 
 def replay_frames(path: Path) -> int:
     """Read, decode and filter a capture as ``hil replay`` does (blocks, no output files)."""
-    return replay_into(EstimatorNode(Codec.load(), Estimator(load_filter())), path)
+    return replay_into(EstimatorNode(icd_codec(), Estimator(load_filter())), path)
 
 
 def read_frames(path: Path) -> int:
@@ -95,7 +95,7 @@ def tile_capture(src: Path, dst: Path, factor: float) -> int:
     """A capture ``factor`` times as long, by repeating ``src`` with its clock running on."""
     frames = list(read_capture(src))
     span = frames[-1].timestamp - frames[0].timestamp + 0.1
-    codec = Codec.load()
+    codec = icd_codec()
     n_total = int(len(frames) * factor)
     seq: dict[int, int] = {}
     with can.Logger(str(dst)) as writer:
@@ -188,7 +188,7 @@ def bench_live(folder: Path, frames_per_s: float = 8000.0) -> dict[str, Any]:
     clock that runs ~27× faster than mission time (its OBC_TIME fit does).
     """
     frames = list(read_capture(live_capture(folder)))
-    codec = Codec.load()
+    codec = icd_codec()
     readings = {codec.frame_id(GyroRate), codec.frame_id(MagField)}
     sensor = sum(1 for m in frames if m.arbitration_id in readings)
     span = frames[-1].timestamp - frames[0].timestamp
@@ -198,7 +198,7 @@ def bench_live(folder: Path, frames_per_s: float = 8000.0) -> dict[str, Any]:
         config = resolve_bus_config("virtual", f"live-{time.monotonic_ns()}")
         with open_bus(config) as tx, open_bus(config) as svc_bus:
             est = Estimator(load_filter())
-            node = EstimatorNode(Codec.load(), est, publish=svc_bus.send)
+            node = EstimatorNode(icd_codec(), est, publish=svc_bus.send)
             node.warm_up()
             counted = [0]
             listener = _Counter(counted) if counting_only else node

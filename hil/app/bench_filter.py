@@ -15,7 +15,7 @@ from estimator.model import FilterModel
 from hil.app.bench_timing import timed
 from hil.config.filter import load_filter
 from hil.config.scenario import load_scenario, with_overrides
-from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.receiver import Receiver
 from hil.icd.records import GyroHk, GyroRate, MagField
 from hil.jit import jit
@@ -28,7 +28,7 @@ from sim_bus.emulator import Emulator
 def filter_inputs(n_steps: int) -> dict[str, Any]:
     """Real filter inputs: the seed scenario's frames, decoded, with the model's environment."""
     sc = with_overrides(load_scenario(SEED_SCENARIO), simulation={"duration_s": n_steps / 20 + 2})
-    codec = Codec.load()
+    codec = icd_codec()
     rx = Receiver(codec)
     m = FilterModel.from_config(load_filter())
     times, is_mag, zs, temp = [], [], [], 20.0

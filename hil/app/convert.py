@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil.icd.codec import Codec
+from hil.icd.profile import BusProfile, icd_codec
 from hil.io.folders import refuse_overwriting_inputs
 from hil.io.samples import read_samples, samples_to_capture
 
@@ -23,12 +23,19 @@ class Conversion:
 
 
 def convert_samples(
-    tables: Path | Sequence[Path], capture: Path, base_time_s: float = 0.0, obc_time: bool = True
+    tables: Path | Sequence[Path],
+    capture: Path,
+    base_time_s: float = 0.0,
+    obc_time: bool = True,
+    profile: BusProfile | None = None,
 ) -> Conversion:
     """Write the samples of ``tables`` (one, or several merged by time) to ``capture`` as
     frames stamped ``base_time_s`` + t, with OBC_TIME frames unless not ``obc_time``; a
-    capture that is one of the tables (by any name) is refused before anything is read."""
+    capture that is one of the tables (by any name) is refused before anything is read. The
+    frames are the ICD's, or ``profile``'s (its messages, units, axes, counters and CRCs)."""
     refuse_overwriting_inputs([capture], [tables] if isinstance(tables, Path) else tables)
     samples = read_samples(tables)
-    frames = samples_to_capture(samples, capture, Codec.load(), base_time_s, obc_time)
+    frames = samples_to_capture(
+        samples, capture, icd_codec() if profile is None else profile.codec, base_time_s, obc_time
+    )
     return Conversion(len(samples.gyro), len(samples.mag), frames)

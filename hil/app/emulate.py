@@ -11,7 +11,7 @@ from typing import Any
 
 from hil.app.shutdown import StopRequested
 from hil.config.scenario import Scenario
-from hil.icd.codec import Codec
+from hil.icd.profile import BusProfile, icd_codec
 from hil.io.bus import Recorder, check_record_path, open_bus
 from hil.io.truth_file import TruthWriter, truth_metadata, truth_paths
 from sim_bus.emulator import Emulator, RunSummary, run_on_bus
@@ -43,18 +43,20 @@ def emulate(
     record: Path | None = None,
     truth_csv: Path | None = None,
     on_progress: Callable[[float], None] | None = None,
+    profile: BusProfile | None = None,
 ) -> Emulation:
     """Run the emulator on the bus ``bus_config`` describes; every file is complete on return.
 
     ``speed`` as :func:`pace_for` takes it. With ``record``, the bus is recorded there and the
     truth goes beside it (``truth_csv`` is then not used); without, the truth goes to
     ``truth_csv`` if given. ``on_progress`` sees the mission time after each instant.
+    ``profile``: the bus profile the boards speak (default the ICD's).
     """
     pace = pace_for(speed, bus_config)
     truth_csv = truth_paths(record)[0] if record else truth_csv
     if record:
         check_record_path(record)
-    codec = Codec.load()
+    codec = icd_codec() if profile is None else profile.codec
     # Signals are taken from here on: one while the bus and files are opened still ends the run
     # with every file complete.
     with StopRequested() as stop, contextlib.ExitStack() as stack:

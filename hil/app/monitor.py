@@ -19,9 +19,10 @@ from typing import Any
 
 from hil.app.shutdown import StopRequested
 from hil.icd.codec import Codec, RejectReason
+from hil.icd.profile import BusProfile, load_profile
 from hil.icd.records import Flags, HkStatus, Record
 from hil.io.bus import ReopeningBus
-from hil.io.monitor import BusMonitor, FrameStats, MonitorSnapshot
+from hil.io.monitor import BusMonitor, FrameStats, MonitorSnapshot, record_label
 
 # Named bits of a signal, as the ICD names them (the DBC only says so in a comment).
 BIT_NAMES: dict[tuple[str, str], type[IntEnum]] = {
@@ -49,30 +50,56 @@ class SignalFormat:
     choices: dict[int, str]
     bits: type[IntEnum] | None = None
     unknown: float | None = None
+    unit_scale: float = 1.0  # the profile's unit into the record's (hil.icd.layouts.SignalLayout)
+    unit_offset: float = 0.0
+    axes_column: tuple[float, ...] | None = None  # this signal's column of the profile's axes
 
 
 def signal_formats(codec: Codec) -> dict[str, tuple[SignalFormat, ...]]:
-    """Each frame's payload signals, in their order in the record's values, from the DBC."""
+    """Each record's signals as the profile names them, in their order in the record's values,
+    by its label in a snapshot (hil.io.monitor.record_label)."""
     formats = {}
     for layout in codec.layouts.values():
-        msg = codec.db.get_message_by_name(layout.name)
-        sigs = []
-        for lay in layout.signals:
-            sig = msg.get_signal_by_name(lay.name)
-            key = (layout.name, lay.name)
-            unknown = ((1 << lay.length) - 1) * lay.scale + lay.offset if key in UNKNOWN_AT_ALL_ONES else None
-            sigs.append(
-                SignalFormat(
-                    name=lay.name,
-                    unit=sig.unit or "",
-                    decimals=max(0, math.ceil(-math.log10(lay.scale) - 1e-9)),
-                    choices={int(k): str(v) for k, v in (sig.choices or {}).items()},
-                    bits=BIT_NAMES.get(key),
-                    unknown=unknown,
+        msg = codec.db.get_message_by_name(layout.name) if codec.db is not None else None
+        for part in layout.parts:
+            sigs = []
+            for i, lay in enumerate(part.signals):
+                sig = msg.get_signal_by_name(lay.name) if msg is not None else None
+                key = (layout.name, lay.name)
+                unknown = (
+                    ((1 << lay.length) - 1) * lay.scale + lay.offset if key in UNKNOWN_AT_ALL_ONES else None
                 )
-            )
-        formats[layout.name] = tuple(sigs)
+                sigs.append(
+                    SignalFormat(
+                        name=lay.name,
+                        unit=(sig.unit or "") if sig is not None else "",
+                        decimals=max(0, math.ceil(-math.log10(abs(lay.scale)) - 1e-9)),
+                        choices={
+                            int(k): str(v)
+                            for k, v in ((sig.choices if sig is not None else None) or {}).items()
+                        },
+                        bits=BIT_NAMES.get(key),
+                        unknown=unknown,
+                        unit_scale=lay.unit_scale,
+                        unit_offset=lay.unit_offset,
+                        axes_column=tuple(row[i] for row in part.axes) if part.rotated else None,
+                    )
+                )
+            formats[record_label(layout.name, part.record_type)] = tuple(sigs)
     return formats
+
+
+def shown_values(formats: Sequence[SignalFormat], values: Sequence[float]) -> list[float]:
+    """A record's values as its signals carry them: back in the board's signal axes and the
+    database's units (the ICD's are the record's own)."""
+    out = []
+    for fmt, v in zip(formats, values, strict=False):
+        if fmt.axes_column is not None:
+            v = sum(a * x for a, x in zip(fmt.axes_column, values[:3], strict=True))  # s = axesᵀ · v_board
+        out.append(
+            v if (fmt.unit_scale, fmt.unit_offset) == (1.0, 0.0) else (v - fmt.unit_offset) / fmt.unit_scale
+        )
+    return out
 
 
 def bit_names(value: int, bits: type[IntEnum]) -> str:
@@ -136,7 +163,9 @@ def _other_rejected(rejected: dict[str, int]) -> str:
 
 
 def frame_row(stats: FrameStats, formats: Sequence[SignalFormat]) -> tuple[str, ...]:
-    last = format_values(formats, stats.last.values()) if stats.last is not None else "–"
+    last = (
+        format_values(formats, shown_values(formats, stats.last.values())) if stats.last is not None else "–"
+    )
     return (
         stats.frame,
         f"0x{stats.frame_id:03X}",
@@ -191,7 +220,7 @@ def render_table(snap: MonitorSnapshot, formats: dict[str, tuple[SignalFormat, .
 
 
 def last_dict(record: Record, formats: Sequence[SignalFormat]) -> dict[str, Any]:
-    values = record.values()
+    values = shown_values(formats, record.values())
     labels = {f.name: label for f, v in zip(formats, values, strict=True) if (label := signal_label(f, v))}
     return {
         "timestamp_s": record.timestamp_s,
@@ -250,12 +279,14 @@ def run_monitor(
     every_s: float | None = None,
     on_snapshot: Callable[[MonitorSnapshot, dict[str, tuple[SignalFormat, ...]], str], None] | None = None,
     say: Callable[[str], None] = lambda text: None,
+    profile: BusProfile | None = None,
 ) -> MonitorRun:
     """Listen on the bus ``bus_config`` describes until SIGINT or SIGTERM, or for
     ``duration_s`` wall seconds, calling ``on_snapshot`` every ``every_s``; the final
     snapshot is returned. A bus that fails is reopened with back-off (said through ``say``).
-    Nothing is sent on the bus."""
-    codec = Codec.load()
+    Nothing is sent on the bus. ``profile``: the bus profile whose frames are shown (default
+    the ICD's)."""
+    codec = (profile or load_profile()).codec
     formats = signal_formats(codec)
     monitor = BusMonitor(codec)
     bus = f"{bus_config.get('interface')}:{bus_config.get('channel')}"

@@ -24,7 +24,7 @@ from estimator.node import CsvSink, EstimatorNode, RowCollector
 from estimator.rerun_log import open_rerun
 from hil.config.filter import FilterConfig
 from hil.config.scenario import Scenario
-from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.receiver import frames_to_block
 from hil.icd.records import AttQuat, AttRate, AttStatus
 from hil.io import jsonout
@@ -121,7 +121,7 @@ def run_in_process(
 ) -> RunResult:
     ensure_folder(folder)
     files = RunFiles.in_folder(folder)
-    codec = Codec.load()
+    codec = icd_codec()
     config = resolve_bus_config("virtual", f"hil-{uuid.uuid4().hex[:12]}")
     with contextlib.ExitStack() as stack:
         emu_bus = stack.enter_context(open_bus(config, preserve_timestamps=True))

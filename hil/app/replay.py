@@ -18,11 +18,13 @@ from estimator.node import CsvSink, EstimatorNode, RowCollector
 from estimator.rerun_log import open_rerun
 from estimator.rows import ROW
 from estimator.summary_figure import write_summary_png
+from hil.app.bus_profile import profile_for
 from hil.app.pipeline import warm_start_near
 from hil.app.shutdown import StopRequested
 from hil.config.filter import FilterConfig
 from hil.errors import HilError
 from hil.icd.codec import Codec
+from hil.icd.profile import BusProfile
 from hil.icd.records import AttQuat, AttRate, AttStatus, Mode
 from hil.io import jsonout
 from hil.io.bus import open_bus
@@ -109,6 +111,7 @@ def replay_capture(
     on_clock: Callable[[str], None] | None = None,
     on_progress: Callable[[int, float | None], None] | None = None,
     stream: bool = False,
+    profile: BusProfile | None = None,
 ) -> Replay:
     """The estimator over ``capture`` into ``out`` (default ``CAPTURE.replay/`` beside it,
     replaced whole; an ``out`` not empty only with ``force``, hil.io.folders): estimates.csv,
@@ -122,7 +125,8 @@ def replay_capture(
     0.05 deg/s from the truth's first row; ``on_clock``: told once which clock maps the
     frames' stamps to mission time (estimator.core.clock_line); ``on_progress``: told the
     frames read so far and the filter's mission time, every block (or 100 frames, paced);
-    ``stream``: the capture may be a FIFO or device (read once, as it comes).
+    ``stream``: the capture may be a FIFO or device (read once, as it comes); ``profile``:
+    the bus profile the capture speaks (default the filter's ``[service] profile``, else the ICD).
     """
     check_capture(capture, stream=stream)
     truth_note = None
@@ -134,7 +138,7 @@ def replay_capture(
     default = capture.with_name(capture.name + ".replay")
     inputs = (capture, truth_csv, cfg.source)
     out = output_folder(out, default, REPLAY_WRITES, force=force, replace_default=True, inputs=inputs)
-    codec = Codec.load()
+    codec = (profile or profile_for(None, cfg)).codec
     # Signals are taken from here on: one while the outputs are opened still ends the replay
     # with every file complete.
     with StopRequested() as stop, contextlib.ExitStack() as stack:
@@ -185,7 +189,7 @@ def replay_capture(
             except (KeyError, IndexError, ValueError) as exc:  # a truth that cannot be used
                 error = error or f"{truth_csv}: no metrics against this truth ({type(exc).__name__}: {exc})"
                 truth = None  # nor drawn
-    sensors = node.receiver.stats.accepted_by_frame
+    sensors = node.receiver.stats.accepted_by_record
     sensors_said = sensor_notes(sensors.get("GYRO_RATE", 0), sensors.get("MAG_FIELD", 0))
     if not sensors.get("MAG_FIELD", 0) and not stop.requested:
         error = error or f"{capture}: {sensors_said[0]}"
@@ -228,7 +232,7 @@ def replay_capture(
 def estimate_ids(codec: Codec) -> frozenset[int]:
     """The IDs of the estimate frames (ATT_*): a capture's own are not played again by default,
     or a flight computer would see each estimate twice."""
-    return frozenset(codec.frame_id(t) for t in (AttQuat, AttRate, AttStatus))
+    return frozenset(codec.frame_id(t) for t in (AttQuat, AttRate, AttStatus) if codec.carries(t))
 
 
 def sensor_notes(gyro_frames: int, mag_frames: int) -> list[str]:

@@ -26,6 +26,7 @@ from hil.config.faults import Fault
 from hil.config.filter import FilterConfig
 from hil.config.scenario import Scenario, with_overrides
 from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.receiver import FrameBlock, Receiver, frames_to_block
 from hil.icd.records import AttQuat, AttRate, AttStatus, Kind, Mode
 from hil.io.capture import BLOCK_FRAMES
@@ -188,7 +189,7 @@ def fault_table(
 ) -> tuple[list[CaseResult], list[GarbageResult]]:
     """Each fault of :func:`fault_cases` in [start_s, end_s), then valid-CRC garbage on each
     of GARBAGE_SHARES of the sensor frames there, against the clean run."""
-    codec = Codec.load()
+    codec = icd_codec()
     base = with_overrides(dataclasses.replace(sc, faults=()), simulation={"duration_s": duration_s})
     clean = run(base, cfg, codec)
     out = []
@@ -292,7 +293,7 @@ def fuzz(sc: Scenario, cfg: FilterConfig, n_random: int = 1_000_000, seed: int =
     """``n_random`` random frames (half on random identifiers, half on the ICD's with random
     lengths and payloads) mixed at random times into the scenario's own frames, through
     the block decoder and the filter."""
-    codec = Codec.load()
+    codec = icd_codec()
     rng = np.random.default_rng(seed)
     frames = [m for _, fs in Emulator(sc, codec).frames(sc.simulation.duration_s) for m in fs]
     good = frames_to_block(frames)

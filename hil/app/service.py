@@ -21,10 +21,11 @@ import can
 from estimator.core import Estimator
 from estimator.node import CsvSink, EstimatorNode, LastRow, status_text
 from estimator.rerun_log import open_rerun
+from hil.app.bus_profile import profile_for
 from hil.app.replay import sensor_notes
 from hil.app.shutdown import StopRequested
 from hil.config.filter import FilterConfig
-from hil.icd.codec import Codec
+from hil.icd.profile import BusProfile
 from hil.io import jsonout
 from hil.io.bus import ReopeningBus, SafeWriter, check_record_path
 from hil.io.folders import output_folder, write_output
@@ -51,6 +52,7 @@ def run_service(
     duration_s: float | None = None,
     say: Callable[[str], None] = lambda text: None,
     on_status: Callable[[str], None] | None = None,
+    profile: BusProfile | None = None,
 ) -> ServiceRun:
     """Serve on the bus ``bus_config`` describes until a signal, or for ``duration_s``.
 
@@ -59,13 +61,20 @@ def run_service(
     capture of the traffic, the estimates sent included; ``say``: where the service's
     messages go (the bus it listens on, a bus that failed and came back, the clock);
     ``on_status``: a line of live status (estimator.node.status_text), a few times a second. Every file is
-    complete on return, also after SIGTERM.
+    complete on return, also after SIGTERM. ``profile``: the bus profile the boards speak
+    (default the filter's ``[service] profile``, else the ICD's); without estimate messages in
+    it, nothing is published (said once).
     """
     default = Path("runs") / time.strftime("estimate-%Y%m%d-%H%M%S")
     out = output_folder(out, default, SERVICE_WRITES, force=force, inputs=(cfg.source,))
     if record:
         check_record_path(record)
-    codec = Codec.load()
+    profile = profile or profile_for(None, cfg, say=say)
+    codec = profile.codec
+    if not profile.publishes:
+        say(
+            f"profile {profile.path.name} has no [estimate] messages: the estimates are not published on the bus"
+        )
     # Signals are taken from here on: a SIGTERM during the warm-up still ends with every
     # file complete and the stats written.
     with StopRequested() as stop, contextlib.ExitStack() as stack:
@@ -106,7 +115,7 @@ def run_service(
             if writer is not None:
                 writer.maybe_flush()  # the last frames before a quiet bus reach the file too
             if not sensors_said and time.monotonic() - started >= SENSOR_NOTE_AFTER_S:
-                got = node.receiver.stats.accepted_by_frame
+                got = node.receiver.stats.accepted_by_record
                 for note in sensor_notes(got.get("GYRO_RATE", 0), got.get("MAG_FIELD", 0)):
                     say(f"after {SENSOR_NOTE_AFTER_S:g} s, {note}")
                 sensors_said = True

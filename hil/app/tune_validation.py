@@ -24,7 +24,7 @@ from hil.app.accuracy import residuals_of
 from hil.app.workers import Workers
 from hil.config.filter import load_filter
 from hil.config.scenario import Scenario, load_scenario, with_overrides
-from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.io import jsonout
 from hil.io.bus import SafeWriter
 from hil.io.folders import output_folder, write_output
@@ -106,7 +106,7 @@ def simulate(sc: Scenario, capture: Path) -> None:
         TruthWriter(truth_paths(capture)[0], truth_metadata(sc)) as truth_writer,
         SafeWriter(capture) as writer,
     ):
-        for _, msgs in Emulator(sc, Codec.load(), truth_writer=truth_writer).frames(
+        for _, msgs in Emulator(sc, icd_codec(), truth_writer=truth_writer).frames(
             sc.simulation.duration_s, 1e9
         ):
             for m in msgs:

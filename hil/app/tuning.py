@@ -16,6 +16,7 @@ from estimator import tune, tune_eval
 from estimator.tune_output import filter_toml
 from estimator.tune_params import parse_params
 from estimator.tune_report import method_flags, nis_consistency, write_report
+from hil.app.bus_profile import profile_for
 from hil.app.workers import Workers
 from hil.config.filter import load_filter
 from hil.config.schema import read_toml
@@ -63,6 +64,7 @@ def tune_captures(
     scheduler: str | None = None,
     local_workers: int | None = None,
     on_eval: Callable[[int, int, float], None] | None = None,
+    profile: Path | None = None,
 ) -> Tuning:
     """Tune ``params`` (``--params``' text; None: estimator.tune_params.default_params) of the
     filter file ``filter_path`` over ``captures`` (everything else in it is kept), by
@@ -74,9 +76,11 @@ def tune_captures(
 
     ``on_eval(done, budget, best)`` is called before the first evaluation (``done`` 0) and
     after each one, with the most evaluations the methods may make and the best objective
-    value so far.
+    value so far. ``profile``: the bus profile file the captures speak (default the filter's
+    ``[service] profile``, else the ICD's).
     """
     cfg = load_filter(filter_path)
+    codec = profile_for(profile, cfg).codec
     chosen = parse_params(params, cfg)
     filter_data = read_toml(filter_path)
     truth_files, notes = truths_for(captures, truths)
@@ -84,7 +88,9 @@ def tune_captures(
     inputs = (*captures, *truth_files, filter_path)
     out = output_folder(out, default, TUNE_WRITES, force=force, inputs=inputs)
     pairs = zip(captures, truth_files, strict=True)
-    setup = tune_eval.make_setup([tune_eval.load_recording(c, t) for c, t in pairs], cfg, chosen, burn_in_s)
+    setup = tune_eval.make_setup(
+        [tune_eval.load_recording(c, t, codec) for c, t in pairs], cfg, chosen, burn_in_s
+    )
     methods = tune.sequence_for(chosen) if method == "all" else (method,)
     max_evals = max_evals or tune.default_max_evals(chosen)
     budget = tune.evaluation_budget(methods, len(chosen), grid_points, max_evals, design_size)

@@ -140,6 +140,18 @@ def add_flight_filter_argument(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_profile_argument(p: argparse.ArgumentParser) -> None:
+    """``--profile FILE``: the bus profile the boards speak (docs/bus-profiles.md)."""
+    p.add_argument(
+        "--profile",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="bus profile: which messages of which DBC or CANopen node carry the readings "
+        "(default: the filter file's [service] profile, else profiles/icd.toml, the ICD)",
+    )
+
+
 def add_out_arguments(p: argparse.ArgumentParser, default: str) -> None:
     """``-o/--out DIR`` (``default`` says where otherwise) and ``--force`` (hil.io.folders)."""
     p.add_argument("-o", "--out", type=Path, help=f"output folder, new or empty (default: {default})")

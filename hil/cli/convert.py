@@ -10,9 +10,10 @@ where a board has no sample at a row's instant. The columns and units are in
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
-from hil.cli.common import number_in
+from hil.cli.common import add_profile_argument, number_in
 
 # A capture's stamps are dates too (BLF's, ASC's and MF4's headers): a Unix time a 32-bit clock
 # holds, which every format's date takes.
@@ -54,13 +55,17 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="write no OBC_TIME frames: a bench's bus, the boards alone (default: OBC_TIME at 1 Hz, "
         "mission time t)",
     )
+    add_profile_argument(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.app.bus_profile import profile_for
     from hil.app.convert import convert_samples  # in-function, for start-up time: the codec imports numba
 
-    done = convert_samples(args.tables, args.out, args.base_time, args.obc_time)
+    say = lambda note: print(f"hil convert: {note}", file=sys.stderr)  # noqa: E731
+    profile = profile_for(args.profile, say=say)
+    done = convert_samples(args.tables, args.out, args.base_time, args.obc_time, profile=profile)
     print(
         f"hil convert: {done.gyro_samples} gyro and {done.mag_samples} magnetometer samples -> "
         f"{done.frames} frames in {args.out}"

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 
 from hil.cli.common import (
     add_bus_arguments,
+    add_profile_argument,
     add_scenario_arguments,
     bus_config_from_args,
     progress_bar,
@@ -47,17 +48,27 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "it as PATH.truth.csv/.json (default: not recorded)",
     )
     p.add_argument("--truth", type=Path, metavar="CSV", help="truth file when not recording (default: none)")
+    add_profile_argument(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.app.bus_profile import profile_for
     from hil.app.emulate import emulate  # in-function, for start-up time: the run imports numba
 
     sc = scenario_from_args(args)
     config = bus_config_from_args(args)
+    say = lambda note: print(f"hil emulate: {note}", file=sys.stderr)  # noqa: E731
+    profile = profile_for(args.profile, epoch_utc=sc.simulation.epoch_utc, say=say)
     with progress_bar(sc.simulation.duration_s, "emulate") as update:
         result = emulate(
-            sc, config, speed=args.speed, record=args.record, truth_csv=args.truth, on_progress=update
+            sc,
+            config,
+            speed=args.speed,
+            record=args.record,
+            truth_csv=args.truth,
+            on_progress=update,
+            profile=profile,
         )
     if result.stopped_by:
         print(f"hil emulate: stopped by {result.stopped_by}; files closed", file=sys.stderr)

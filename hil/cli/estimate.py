@@ -16,6 +16,7 @@ from hil.cli.common import (
     add_bus_arguments,
     add_flight_arguments,
     add_out_arguments,
+    add_profile_argument,
     bus_config_from_args,
     flight_filter_from_args,
     positive_float,
@@ -48,10 +49,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         metavar="S",
         help="stop after S seconds (default: run until stopped)",
     )
+    add_profile_argument(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.app.bus_profile import profile_for
     from hil.app.service import run_service  # in-function, for start-up time: the service imports numba
 
     cfg = flight_filter_from_args(args)
@@ -72,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
             duration_s=args.duration,
             say=say,
             on_status=lambda text: status(text, now=True),
+            profile=profile_for(args.profile, cfg, say=say),
         )
     stats = served.stats
     rejected = ", ".join(f"{k} {v}" for k, v in stats["rejected"].items()) or "none"

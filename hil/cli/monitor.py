@@ -14,7 +14,7 @@ import shutil
 import sys
 from typing import IO, TYPE_CHECKING
 
-from hil.cli.common import add_bus_arguments, bus_config_from_args, positive_float
+from hil.cli.common import add_bus_arguments, add_profile_argument, bus_config_from_args, positive_float
 from hil.io import jsonout
 
 if TYPE_CHECKING:
@@ -46,10 +46,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         action="store_true",
         help="print the final counts, rates and last values as JSON instead of the table",
     )
+    add_profile_argument(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.app.bus_profile import CANOPEN_TIME_EPOCH, profile_for
     from hil.app.monitor import render_table, run_monitor, snapshot_dict  # in-function: numba
 
     config = bus_config_from_args(args)
@@ -65,8 +67,15 @@ def run(args: argparse.Namespace) -> int:
             print(render_table(snap, formats, bus) + "\n", flush=True)
 
     every_s = REDRAW_S if live else args.interval
+    # No filter here to give an epoch: a CANopen TIME clock is shown as seconds since its own.
+    profile = profile_for(args.profile, epoch_utc=CANOPEN_TIME_EPOCH, say=say)
     result = run_monitor(
-        config, duration_s=args.duration, every_s=every_s, on_snapshot=show if every_s else None, say=say
+        config,
+        duration_s=args.duration,
+        every_s=every_s,
+        on_snapshot=show if every_s else None,
+        say=say,
+        profile=profile,
     )
     if result.stopped_by:
         say(f"stopped by {result.stopped_by}")

@@ -12,6 +12,7 @@ from hil.cli.common import (
     add_bus_arguments,
     add_flight_arguments,
     add_out_arguments,
+    add_profile_argument,
     bus_config_from_args,
     final_error_lines,
     flight_filter_from_args,
@@ -83,6 +84,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="save:PATH, spawn, connect:URL, or none (default: run.rrd in the output folder)",
     )
     p.add_argument("--warm-start", action="store_true", help="start from the truth, 10° and 0.05 deg/s off")
+    add_profile_argument(p)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
 
@@ -117,7 +119,10 @@ def run(args: argparse.Namespace) -> int:
         raise HilError(
             "--can-filter chooses what a bus receives; replay only sends (filter the capture instead)"
         )
+    from hil.app.bus_profile import profile_for
+
     cfg = flight_filter_from_args(args)
+    profile = profile_for(args.profile, cfg, say=lambda note: print(f"hil replay: {note}", file=sys.stderr))
     first: list[tuple[float, int]] = []  # (wall time, frames) at the first report: the rate from there
 
     def progress(frames: int, t_s: float | None) -> None:
@@ -145,6 +150,7 @@ def run(args: argparse.Namespace) -> int:
             on_clock=clock.append,
             on_progress=progress,
             stream=args.stream,
+            profile=profile,
         )
     for note in clock + done.notes:
         print(f"hil replay: {note}", file=sys.stderr)

@@ -20,7 +20,7 @@ from types import TracebackType
 from typing import Any
 
 from estimator.tune_params import DESIGNS, METHODS, OBJECTIVES, help_text
-from hil.cli.common import add_out_arguments, fmt, integer_in, number_in
+from hil.cli.common import add_out_arguments, add_profile_argument, fmt, integer_in, number_in
 from hil.icd.records import MAX_MISSION_S
 from hil.resources import DEFAULT_FILTER
 
@@ -121,6 +121,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     )
     add_out_arguments(p, "runs/tune-<date>-<time>")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_profile_argument(p)
     p.set_defaults(func=run)
 
 
@@ -145,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
             scheduler=args.scheduler,
             local_workers=args.workers,
             on_eval=bar.update,
+            profile=args.profile,
         )
     for note in done.summary["notes"]:
         print(f"hil tune: {note}", file=sys.stderr)

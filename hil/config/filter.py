@@ -143,6 +143,9 @@ class Service:
     clock: str = spec(choices=CLOCK_MODES, default="auto")
     obc_wait_s: float = spec(lo=0.0, hi=3600.0, default=2.0)
     mission_start_s: float = spec(lo=-1e9, hi=1e9, default=0.0)
+    # The bus profile (docs/bus-profiles.md) the boards speak, beside this file; "": the ICD's.
+    # A command's --profile wins over it.
+    profile: str = spec(default="")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -210,6 +213,11 @@ def filter_from_dict(
                 data[name] = {**table, **data[name]}
             else:
                 data.setdefault(name, table)
+    service = data.get("service")
+    if isinstance(service, dict) and isinstance(service.get("profile"), str) and service["profile"]:
+        where = Path(service["profile"])
+        if not where.is_absolute():  # beside the filter file, as [model] scenario
+            data["service"] = {**service, "profile": str((base_dir or Path.cwd()) / where)}
     cfg = build_dataclass(FilterConfig, data, "", source)
     check_inertia(np.asarray(cfg.spacecraft.inertia_kg_m2), "spacecraft.inertia_kg_m2", source)
     check_invertible(np.asarray(cfg.gyro.misalignment), "gyro.misalignment", source)

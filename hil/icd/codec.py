@@ -1,11 +1,10 @@
-"""The codec: the DBC loaded once, frames to typed records and back.
+"""The codec: a bus profile compiled once, frames to values and back.
 
-The DBC (``dbc/adcs.dbc``) is the single source of identifiers, bit positions,
-factors and ranges. At load time each message's layout is compiled into a few
-shifts and masks (the ICD puts every signal in bytes 0..5, SEQ in byte 6 and CRC
-in byte 7, little-endian), so decoding a frame costs a handful of integer
-operations instead of a general DBC decode. cantools' own decoder is the
-reference the tests compare against.
+The profile (hil.icd.profile; the ICD's own is ``profiles/icd.toml``) is the single source of
+identifiers, bit positions, factors, units, axes, counters and CRCs. At load time it becomes
+a few flat tables (hil.icd.tables), so decoding a frame costs a handful of integer operations
+instead of a general database decode, for the ICD's DBC, a vendor's or a CANopen node's TPDOs
+alike. cantools' and canopen's own encoders are the references the tests compare against.
 
 Decoding never raises: a frame that cannot be used returns its :class:`RejectReason`.
 """
@@ -14,29 +13,22 @@ from __future__ import annotations
 
 import math
 from enum import Enum
-from pathlib import Path
 
 import can
-import cantools
 import numpy as np
 
-from hil.errors import DbcError
-from hil.icd.crc import CRC8_TABLE, e2e_crc_of
-from hil.icd.layouts import compile_layouts
-from hil.icd.records import CRC_BYTE, FRAME_DLC, MAX_SIGNALS, RECORD_TYPES, SEQ_BYTE, Record
+from hil.icd.crc import frame_crc
+from hil.icd.layouts import MessageLayout
+from hil.icd.records import FRAME_DLC, MAX_SIGNALS, RECORD_TYPES, Record
+from hil.icd.tables import MAX_PARTS, MSG, PART, SIGNAL, compile_tables
 from hil.jit import jit
-from hil.offsets import flat_array, offsets
-from hil.resources import DEFAULT_DBC
-
-# One payload signal in the compiled decoder's table (from a SignalLayout).
-SIGNAL, N_SIGNAL = offsets("Signal", start_bit=1, length=1, signed=1, scale=1, offset=1, raw_min=1, raw_max=1)
 
 
 class RejectReason(str, Enum):
     """Why a received frame was not used; each is counted, none is raised."""
 
     UNKNOWN_ID = "unknown_id"  # a frame that is not ours (foreign traffic)
-    NOT_DATA = "not_data"  # a remote, error or extended-identifier frame on one of our ids
+    NOT_DATA = "not_data"  # a remote or error frame, or one of our ids in the other id format
     WRONG_DLC = "wrong_dlc"
     BAD_CRC = "bad_crc"
     REPEATED_SEQ = "repeated_seq"
@@ -46,15 +38,7 @@ class RejectReason(str, Enum):
 # The codes the compiled decoder returns: 0 accepted, else 1 + the index in REJECT_REASONS.
 REJECT_REASONS: tuple[RejectReason, ...] = tuple(RejectReason)
 R_UNKNOWN_ID, R_NOT_DATA, R_WRONG_DLC, R_BAD_CRC, R_REPEATED_SEQ, R_OUT_OF_ORDER = (
-    1 + REJECT_REASONS.index(r)
-    for r in (
-        RejectReason.UNKNOWN_ID,
-        RejectReason.NOT_DATA,
-        RejectReason.WRONG_DLC,
-        RejectReason.BAD_CRC,
-        RejectReason.REPEATED_SEQ,
-        RejectReason.OUT_OF_ORDER,
-    )
+    1 + REJECT_REASONS.index(r) for r in RejectReason
 )
 FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR = 1, 2, 4
 MAX_FRAME_ID = 2**29 - 1  # a CAN identifier has at most 29 bits
@@ -79,223 +63,395 @@ def frame_bytes(data: bytes | bytearray) -> bytes:
     return bytes(data[:FRAME_DLC]).ljust(FRAME_DLC, b"\0")
 
 
+# ----------------------------------------------------------------------------- compiled
+
+
+@jit
+def find_message(
+    frame_id: int, extended: bool, std_msg: np.ndarray, ext_ids: np.ndarray, ext_msg: np.ndarray
+) -> int:
+    """The message index of an identifier in its format (11- or 29-bit), −1 if none."""
+    if extended:
+        j = np.searchsorted(ext_ids, frame_id)
+        return ext_msg[j] if j < ext_ids.shape[0] and ext_ids[j] == frame_id else -1
+    return std_msg[frame_id] if 0 <= frame_id < std_msg.shape[0] else -1
+
+
+@jit
+def frame_words(data: np.ndarray) -> tuple[int, int]:
+    """The 8 data bytes as a little-endian and as a big-endian 64-bit word."""
+    le = np.int64(0)
+    be = np.int64(0)
+    for b in range(FRAME_DLC):
+        le |= np.int64(data[b]) << (8 * b)
+        be |= np.int64(data[b]) << (8 * (7 - b))
+    return le, be
+
+
+@jit
+def raw_of(le: int, be: int, sig: np.ndarray) -> int:
+    """A signal's raw integer (two's complement if signed) from the frame's words."""
+    shift, length = np.int64(sig[SIGNAL.shift]), np.int64(sig[SIGNAL.length])
+    word = be if sig[SIGNAL.big] != 0.0 else le
+    raw = (word >> shift) & ((np.int64(1) << length) - 1)
+    if sig[SIGNAL.signed] != 0.0 and (raw >> (length - 1)) != 0:
+        raw -= np.int64(1) << length
+    return raw
+
+
+@jit
+def put_raw(le: int, be: int, sig: np.ndarray, raw: int) -> tuple[int, int]:
+    shift, length = np.int64(sig[SIGNAL.shift]), np.int64(sig[SIGNAL.length])
+    bits = (np.int64(raw) & ((np.int64(1) << length) - 1)) << shift
+    if sig[SIGNAL.big] != 0.0:
+        return le, be | bits
+    return le | bits, be
+
+
+@jit
+def value_of(raw: int, sig: np.ndarray) -> float:
+    return (raw * sig[SIGNAL.scale] + sig[SIGNAL.offset]) * sig[SIGNAL.unit_scale] + sig[SIGNAL.unit_offset]
+
+
 @jit
 def decode_one(
     frame_id: int,
     dlc: int,
     flags: int,
     data: np.ndarray,
-    id_kind: np.ndarray,
+    std_msg: np.ndarray,
+    ext_ids: np.ndarray,
+    ext_msg: np.ndarray,
+    msgs: np.ndarray,
+    parts: np.ndarray,
     signals: np.ndarray,
-    n_signals: np.ndarray,
-    crc_table: np.ndarray,
+    crc_tables: np.ndarray,
+    crc_spec: np.ndarray,
     values_out: np.ndarray,
 ) -> tuple[int, int]:
-    """One frame: its kind (index in RECORD_TYPES, −1 if not ours) and reason code (0 if
-    accepted); the scaled signal values go to ``values_out``. ``signals[kind, i]`` is payload
-    signal i laid out by :data:`SIGNAL`, compiled from the DBC."""
-    kind = id_kind[frame_id] if 0 <= frame_id < id_kind.shape[0] else -1
-    if kind < 0:
-        return -1, R_UNKNOWN_ID
-    if flags != 0:
-        return kind, R_NOT_DATA
-    if dlc != FRAME_DLC:
-        return kind, R_WRONG_DLC
-    if e2e_crc_of(frame_id, data, crc_table) != data[CRC_BYTE]:
-        return kind, R_BAD_CRC
-    word = np.int64(0)
-    for b in range(SEQ_BYTE):
-        word |= np.int64(data[b]) << (8 * b)
-    for i in range(n_signals[kind]):
-        start, length = (
-            np.int64(signals[kind, i, SIGNAL.start_bit]),
-            np.int64(signals[kind, i, SIGNAL.length]),
-        )
-        raw = (word >> start) & ((np.int64(1) << length) - 1)
-        if signals[kind, i, SIGNAL.signed] != 0.0 and (raw >> (length - 1)) != 0:
-            raw -= np.int64(1) << length
-        values_out[i] = raw * signals[kind, i, SIGNAL.scale] + signals[kind, i, SIGNAL.offset]
-    return kind, 0
+    """One frame: its message index (−1 if not ours) and reason code (0 if accepted); part
+    k's values (in the record's unit and the board's axes) go to ``values_out[k]``."""
+    extended = (flags & FLAG_EXTENDED) != 0
+    m = find_message(frame_id, extended, std_msg, ext_ids, ext_msg)
+    if m < 0:
+        other = find_message(frame_id, not extended, std_msg, ext_ids, ext_msg)
+        return (other, R_NOT_DATA) if other >= 0 else (-1, R_UNKNOWN_ID)
+    if (flags & ~FLAG_EXTENDED) != 0:
+        return m, R_NOT_DATA
+    msg = msgs[m]
+    if dlc != msg[MSG.dlc]:
+        return m, R_WRONG_DLC
+    le, be = frame_words(data)
+    n_parts = int(msg[MSG.n_parts])
+    kind_crc = int(msg[MSG.crc_kind])
+    if kind_crc != 0:
+        crc = frame_crc(
+            kind_crc, frame_id, int(msg[MSG.crc_id_bytes]), data, dlc, int(msg[MSG.crc_byte]),
+            int(msg[MSG.crc_bytes]), crc_tables, crc_spec,
+        )  # fmt: skip
+        if crc != raw_of(le, be, signals[parts.shape[0] + m, 1]):
+            return m, R_BAD_CRC
+    first = int(msg[MSG.first_part])
+    for k in range(n_parts):
+        part = parts[first + k]
+        n = int(part[PART.n_signals])
+        if part[PART.summed] != 0.0:
+            total = 0.0
+            for i in range(n):
+                total += value_of(raw_of(le, be, signals[first + k, i]), signals[first + k, i])
+            values_out[k, 0] = total
+            continue
+        for i in range(n):
+            values_out[k, i] = value_of(raw_of(le, be, signals[first + k, i]), signals[first + k, i])
+        if part[PART.rotated] != 0.0:  # v_board = axes · s
+            s0, s1, s2 = values_out[k, 0], values_out[k, 1], values_out[k, 2]
+            for r in range(3):
+                a = PART.axes + 3 * r
+                values_out[k, r] = part[a] * s0 + part[a + 1] * s1 + part[a + 2] * s2
+    return m, 0
+
+
+@jit
+def counter_of(m: int, data: np.ndarray, msgs: np.ndarray, parts: np.ndarray, signals: np.ndarray) -> int:
+    """Message m's counter in a frame, −1 if it has none."""
+    if msgs[m, MSG.counter] == 0.0:
+        return -1
+    le, be = frame_words(data)
+    return raw_of(le, be, signals[parts.shape[0] + m, 0])
 
 
 ENCODED, SATURATED, REFUSED = 0, 1, 2  # what encode_one did with a frame's values
 
 
 @jit
+def _scaled(value: float, sig: np.ndarray) -> float:
+    """:func:`value_of` backwards: the raw value (not rounded) of a value."""
+    return ((value - sig[SIGNAL.unit_offset]) / sig[SIGNAL.unit_scale] - sig[SIGNAL.offset]) / sig[
+        SIGNAL.scale
+    ]
+
+
+@jit
+def _raw_for(value: float, sig: np.ndarray) -> tuple[int, bool]:
+    """The raw integer nearest a value (halves to even), clamped to the signal's range."""
+    scaled = _scaled(value, sig)
+    if scaled > sig[SIGNAL.raw_max]:
+        return np.int64(sig[SIGNAL.raw_max]), True
+    if scaled < sig[SIGNAL.raw_min]:
+        return np.int64(sig[SIGNAL.raw_min]), True
+    return np.int64(np.rint(scaled)), False
+
+
+@jit
 def encode_one(
     frame_id: int,
-    kind: int,
+    m: int,
     values: np.ndarray,
     seq: int,
+    msgs: np.ndarray,
+    parts: np.ndarray,
     signals: np.ndarray,
-    crc_table: np.ndarray,
+    crc_tables: np.ndarray,
+    crc_spec: np.ndarray,
     out: np.ndarray,
 ) -> int:
-    """The 8 data bytes of a frame into ``out`` (SEQ and CRC included); returns ENCODED,
-    SATURATED (a value was beyond its signal's range and is clamped to the range end) or
-    REFUSED (a value is not finite: it has no raw value, and ``out`` is left as it was).
-    Values are rounded to the nearest step, halves to even."""
-    for i in range(values.shape[0]):
-        if not np.isfinite(values[i]):
-            return REFUSED
-    word = np.int64(0)
+    """Message m's data bytes into ``out`` (counter and CRC included) from part k's values
+    in ``values[k]``; returns ENCODED, SATURATED (a value was beyond its signal's range and
+    is clamped to the range end) or REFUSED (a value is not finite: it has no raw value, and
+    ``out`` is left as it was). A summed part (a clock of days and milliseconds) fills its
+    signals in order, each with what the ones before left."""
+    msg = msgs[m]
+    first, n_parts = int(msg[MSG.first_part]), int(msg[MSG.n_parts])
+    for k in range(n_parts):
+        n = 1 if parts[first + k, PART.summed] != 0.0 else int(parts[first + k, PART.n_signals])
+        for i in range(n):
+            if not np.isfinite(values[k, i]):
+                return REFUSED
+    le = np.int64(0)
+    be = np.int64(0)
     saturated = False
-    for i in range(values.shape[0]):
-        start, length = (
-            np.int64(signals[kind, i, SIGNAL.start_bit]),
-            np.int64(signals[kind, i, SIGNAL.length]),
-        )
-        raw_min, raw_max = signals[kind, i, SIGNAL.raw_min], signals[kind, i, SIGNAL.raw_max]
-        scaled = (values[i] - signals[kind, i, SIGNAL.offset]) / signals[kind, i, SIGNAL.scale]
-        if scaled > raw_max:
-            raw, saturated = np.int64(raw_max), True
-        elif scaled < raw_min:
-            raw, saturated = np.int64(raw_min), True
-        else:
-            raw = np.int64(np.rint(scaled))
-        word |= (raw & ((np.int64(1) << length) - 1)) << start
-    for b in range(SEQ_BYTE):
-        out[b] = (word >> (8 * b)) & 0xFF
-    out[SEQ_BYTE] = seq & 0xFF
-    out[CRC_BYTE] = e2e_crc_of(frame_id, out, crc_table)
+    s = np.empty(MAX_SIGNALS)
+    for k in range(n_parts):
+        part, sig = parts[first + k], signals[first + k]
+        n = int(part[PART.n_signals])
+        if part[PART.summed] != 0.0:
+            rest = values[k, 0]
+            for i in range(n):
+                raw, clipped = _raw_for(rest, sig[i])
+                if i < n - 1:  # the coarser signals take whole steps, the last the remainder
+                    raw = np.int64(np.floor(_scaled(rest, sig[i])))
+                    rest -= value_of(raw, sig[i])
+                saturated |= clipped
+                le, be = put_raw(le, be, sig[i], raw)
+            continue
+        for i in range(n):
+            s[i] = values[k, i]
+        if part[PART.rotated] != 0.0:  # s = axesᵀ · v_board (axes are orthogonal)
+            for c in range(3):
+                a = PART.axes + c
+                s[c] = part[a] * values[k, 0] + part[a + 3] * values[k, 1] + part[a + 6] * values[k, 2]
+        for i in range(n):
+            raw, clipped = _raw_for(s[i], sig[i])
+            saturated |= clipped
+            le, be = put_raw(le, be, sig[i], raw)
+    if msg[MSG.counter] != 0.0:
+        cnt = signals[parts.shape[0] + m, 0]
+        le, be = put_raw(le, be, cnt, seq & ((np.int64(1) << np.int64(cnt[SIGNAL.length])) - 1))
+    for b in range(FRAME_DLC):
+        out[b] = ((le >> (8 * b)) | (be >> (8 * (7 - b)))) & 0xFF
+    kind_crc = int(msg[MSG.crc_kind])
+    if kind_crc != 0:
+        crc = frame_crc(
+            kind_crc, frame_id, int(msg[MSG.crc_id_bytes]), out, int(msg[MSG.dlc]), int(msg[MSG.crc_byte]),
+            int(msg[MSG.crc_bytes]), crc_tables, crc_spec,
+        )  # fmt: skip
+        le, be = put_raw(le, be, signals[parts.shape[0] + m, 1], crc)
+        for b in range(FRAME_DLC):
+            out[b] = ((le >> (8 * b)) | (be >> (8 * (7 - b)))) & 0xFF
     return SATURATED if saturated else ENCODED
 
 
 @jit
 def encode_block(
     frame_id: int,
-    kind: int,
+    m: int,
     values: np.ndarray,
     seqs: np.ndarray,
+    msgs: np.ndarray,
+    parts: np.ndarray,
     signals: np.ndarray,
-    crc_table: np.ndarray,
+    crc_tables: np.ndarray,
+    crc_spec: np.ndarray,
     out: np.ndarray,
 ) -> np.ndarray:
-    """:func:`encode_one` for each row of ``values`` (one frame kind) with its SEQ: the data
-    bytes into ``out`` (n×8), and what became of each (ENCODED, SATURATED, REFUSED)."""
+    """:func:`encode_one` for each row of ``values`` (n × MAX_PARTS × MAX_SIGNALS) with its
+    counter: the data bytes into ``out`` (n×8), and what became of each."""
     codes = np.zeros(values.shape[0], dtype=np.int64)
     for r in range(values.shape[0]):
-        codes[r] = encode_one(frame_id, kind, values[r], seqs[r], signals, crc_table, out[r])
+        codes[r] = encode_one(
+            frame_id, m, values[r], seqs[r], msgs, parts, signals, crc_tables, crc_spec, out[r]
+        )
     return codes
 
 
+# ----------------------------------------------------------------------------- the codec
+
+
 class Codec:
-    """Encodes records to ICD frames and decodes frames to records, per the DBC."""
+    """Encodes records to a profile's frames and decodes its frames to records.
 
-    def __init__(self, db: cantools.database.Database) -> None:
-        self.db = db
-        self.layouts = compile_layouts(db)
-        self._by_type = {lay.record_type: lay for lay in self.layouts.values()}
-        # The layouts as the compiled decoder's tables.
-        self.id_kind = np.full(2048, -1, dtype=np.int64)
-        self.signals = np.zeros((len(RECORD_TYPES), MAX_SIGNALS, N_SIGNAL))
-        self.n_signals = np.zeros(len(RECORD_TYPES), dtype=np.int64)
-        for lay in self.layouts.values():
-            kind = RECORD_TYPES.index(lay.record_type)
-            self.id_kind[lay.frame_id] = kind
-            self.n_signals[kind] = len(lay.signals)
-            for i, sig in enumerate(lay.signals):
-                self.signals[kind, i] = flat_array(
-                    SIGNAL,
-                    start_bit=sig.start_bit,
-                    length=sig.length,
-                    signed=float(sig.signed),
-                    scale=sig.scale,
-                    offset=sig.offset,
-                    raw_min=sig.raw_min,
-                    raw_max=sig.raw_max,
-                )
-        self.tables = (self.id_kind, self.signals, self.n_signals, CRC8_TABLE)
+    A message carrying several records (a vendor's IMU frame with the rate and the
+    temperature) is sent with its first record; the others ride in it at the values last
+    encoded for them (zero before any): encode a riding record before the frames it rides in.
+    """
 
-    @classmethod
-    def load(cls, path: str | Path = DEFAULT_DBC) -> Codec:
-        try:
-            db = cantools.database.load_file(str(path), strict=True)
-        except FileNotFoundError:
-            raise DbcError(f"{path}: DBC file not found") from None
-        except Exception as exc:  # cantools raises several parse error types
-            raise DbcError(f"{path}: cannot parse DBC ({exc})") from exc
-        return cls(db)  # type: ignore[arg-type]
+    def __init__(self, messages: list[MessageLayout], name: str = "icd", db: object = None) -> None:
+        self.name = name
+        self.db = db  # the cantools database the messages came from (None for a CANopen node)
+        self.messages = messages
+        self.layouts = {lay.frame_id: lay for lay in messages}
+        self.tables = compile_tables(messages)
+        self.max_parts = max((len(lay.parts) for lay in messages), default=1)
+        # kind → (message index, part index in it); n_signals[kind]: values its record has
+        self._carrier: dict[int, tuple[int, int]] = {}
+        self.n_signals = np.array([_n_values(t) for t in RECORD_TYPES], dtype=np.int64)
+        for m, lay in enumerate(messages):
+            for k, part in enumerate(lay.parts):
+                self._carrier.setdefault(part.kind, (m, k))
+        self._riding: dict[
+            tuple[int, int], tuple[np.ndarray, np.ndarray]
+        ] = {}  # (message, part): stamps, values
+
+    def carries(self, record_type: type) -> bool:
+        return RECORD_TYPES.index(record_type) in self._carrier
+
+    def saturation(self, record_type: type) -> float:
+        """The smallest magnitude at either end of the ranges of a record's signals, in its
+        unit: beyond it a board may have clipped the reading (inf if the profile lacks it)."""
+        if not self.carries(record_type):
+            return math.inf
+        m, k = self._carrier[RECORD_TYPES.index(record_type)]
+        return min(s.magnitude_limit for s in self.messages[m].parts[k].signals)
+
+    def message_of(self, record_type: type) -> MessageLayout:
+        return self.messages[self._carrier[RECORD_TYPES.index(record_type)][0]]
 
     def frame_id(self, record_type: type) -> int:
-        return self._by_type[record_type].frame_id
+        return self.message_of(record_type).frame_id
 
     def frame_name(self, frame_id: int) -> str:
-        """The DBC message name of an identifier, or its hex for a frame not ours."""
+        """The message name of an identifier, or its hex for a frame not ours."""
         layout = self.layouts.get(frame_id)
         return layout.name if layout is not None else hex(frame_id)
 
+    def message_index(self, frame_id: int, extended: bool) -> int:
+        t = self.tables
+        return int(find_message(frame_id_or_unknown(frame_id), extended, t.std_msg, t.ext_ids, t.ext_msg))
+
     # -- encoding
 
+    def rides(self, record_type: type) -> bool:
+        """Whether the record rides in another's frames (it is not its message's first)."""
+        kind = RECORD_TYPES.index(record_type)
+        return kind in self._carrier and self._carrier[kind][1] != 0
+
+    def _encode_rows(
+        self, record_type: type, stamps_s: np.ndarray, values: np.ndarray, seqs: np.ndarray
+    ) -> tuple[MessageLayout, np.ndarray, np.ndarray] | None:
+        """Message rows for a block of one record's values: a riding record's values are kept
+        (with their stamps) for the frames of its message's first record, each of which
+        carries the latest of them at or before its own stamp (the earliest known before)."""
+        kind = RECORD_TYPES.index(record_type)
+        m, k = self._carrier[kind]
+        lay = self.messages[m]
+        n, width = values.shape
+        if k != 0:
+            stamps_before, values_before = self._riding.get((m, k), (np.empty(0), np.empty((0, width))))
+            self._riding[(m, k)] = (
+                np.concatenate([stamps_before[-1:], stamps_s]),
+                np.concatenate([values_before[-1:], values]),
+            )
+            return None
+        rows = np.zeros((n, MAX_PARTS, MAX_SIGNALS))
+        rows[:, 0, :width] = values
+        for (mm, kk), (stamps, kept) in self._riding.items():
+            if mm == m and len(stamps):
+                at = np.maximum(np.searchsorted(stamps, stamps_s, side="right") - 1, 0)
+                rows[:, kk, : kept.shape[1]] = kept[at]
+        data = np.empty((n, FRAME_DLC), dtype=np.uint8)
+        t = self.tables
+        codes = encode_block(
+            lay.frame_id, m, rows, seqs, t.msgs, t.parts, t.signals, t.crc_tables, t.crc_spec, data
+        )
+        return lay, data, codes
+
     def encode(self, record: Record) -> tuple[bytes, bool]:
-        """The 8 data bytes of ``record`` (SEQ and CRC included) and whether a value saturated.
+        """The data bytes of ``record`` (counter and CRC included) and whether a value saturated.
 
         Values are rounded to the nearest step; a value outside the signal's range is
         clamped to the range end. A value that is not finite raises ValueError: it has no
         raw value, and no frame may carry one (ICD).
         """
-        layout = self._by_type[type(record)]
-        values = record.values()
-        for sig, value in zip(layout.signals, values, strict=True):
+        lay = self.message_of(type(record))
+        values = np.array([record.values()], dtype=float)
+        for name, value in zip(self._value_names(type(record)), values[0], strict=False):
             if not math.isfinite(value):
-                raise ValueError(f"{layout.name}.{sig.name}: cannot encode {value}")
-        out = np.empty(FRAME_DLC, dtype=np.uint8)
-        kind = RECORD_TYPES.index(type(record))
-        code = encode_one(
-            layout.frame_id, kind, np.array(values, dtype=float), record.seq, self.signals, CRC8_TABLE, out
+                raise ValueError(f"{lay.name}.{name}: cannot encode {value}")
+        done = self._encode_rows(
+            type(record), np.array([record.timestamp_s]), values, np.array([record.seq], dtype=np.int64)
         )
-        return out.tobytes(), code == SATURATED
+        if done is None:
+            return b"", False
+        lay, data, codes = done
+        return data[0, : lay.dlc].tobytes(), bool(codes[0] == SATURATED)
 
     def encode_many(
         self, record_type: type, stamps_s: np.ndarray, values: np.ndarray, seq: int | np.ndarray
     ) -> tuple[list[can.Message], np.ndarray]:
-        """Frames of one kind from rows of values, SEQ counting on from ``seq`` (or one SEQ
-        per row), and whether each saturated: :meth:`to_message` for many at once. A value
-        that is not finite raises ValueError, naming the signal and the row."""
-        layout = self._by_type[record_type]
+        """Frames of one kind from rows of values, the counter counting on from ``seq`` (or
+        one per row), and whether each saturated: :meth:`to_message` for many at once. A
+        value that is not finite raises ValueError, naming the signal and the row. A record
+        riding in another's message gives no frames (its values go into that one's), nor does
+        one the profile has no message for."""
         n = len(stamps_s)
-        data = np.empty((n, FRAME_DLC), dtype=np.uint8)
-        values = np.ascontiguousarray(values, dtype=float).reshape(n, len(layout.signals))
+        if not self.carries(record_type):  # the profile has no message for it
+            return [], np.zeros(n, dtype=bool)
+        values = np.ascontiguousarray(values, dtype=float).reshape(n, -1)
         seqs = np.asarray(seq, dtype=np.int64) if np.ndim(seq) else seq + np.arange(n, dtype=np.int64)
-        codes = encode_block(
-            layout.frame_id,
-            RECORD_TYPES.index(record_type),
-            values,
-            seqs,
-            self.signals,
-            CRC8_TABLE,
-            data,
-        )
-        refused = np.flatnonzero(codes == REFUSED)
-        if len(refused):
-            r = int(refused[0])
-            col = int(np.flatnonzero(~np.isfinite(values[r]))[0])
+        bad = ~np.isfinite(values)
+        if bad.any():
+            r, col = (int(i) for i in np.argwhere(bad)[0])
+            lay = self.message_of(record_type)
             raise ValueError(
-                f"{layout.name}.{layout.signals[col].name}: cannot encode {values[r, col]} (row {r})"
+                f"{lay.name}.{self._value_names(record_type)[col]}: cannot encode {values[r, col]} (row {r})"
             )
-        saturated = codes == SATURATED
-        raw = data.tobytes()
-        fid = layout.frame_id
+        done = self._encode_rows(record_type, np.asarray(stamps_s, dtype=float), values, seqs)
+        if done is None:
+            return [], np.zeros(n, dtype=bool)
+        lay, data, codes = done
+        raw, fid, ext, dlc = data.tobytes(), lay.frame_id, lay.extended, lay.dlc
         msgs = [
-            can.Message(timestamp=t, arbitration_id=fid, is_extended_id=False, data=raw[8 * i : 8 * i + 8])
+            can.Message(timestamp=t, arbitration_id=fid, is_extended_id=ext, data=raw[8 * i : 8 * i + dlc])
             for i, t in enumerate(stamps_s.tolist())
         ]
-        return msgs, saturated
+        return msgs, codes == SATURATED
 
     def to_message(self, record: Record) -> tuple[can.Message, bool]:
         """A python-can message carrying ``record``, timestamped with its ``timestamp_s``."""
         data, saturated = self.encode(record)
+        lay = self.message_of(type(record))
         msg = can.Message(
-            timestamp=record.timestamp_s,
-            arbitration_id=self._by_type[type(record)].frame_id,
-            is_extended_id=False,
-            data=data,
+            timestamp=record.timestamp_s, arbitration_id=lay.frame_id, is_extended_id=lay.extended, data=data
         )
         return msg, saturated
 
+    def _value_names(self, record_type: type) -> list[str]:
+        m, k = self._carrier[RECORD_TYPES.index(record_type)]
+        return [s.name for s in self.messages[m].parts[k].signals]
+
     # -- decoding
 
-    def decode(
+    def decode_all(
         self,
         arbitration_id: int,
         data: bytes | bytearray,
@@ -304,21 +460,35 @@ class Codec:
         is_extended_id: bool = False,
         is_remote_frame: bool = False,
         is_error_frame: bool = False,
-    ) -> Record | RejectReason:
-        """The record a frame carries, or why it cannot be used. Never raises."""
+    ) -> list[Record] | RejectReason:
+        """The records a frame carries, or why it cannot be used. Never raises."""
         flags = flag_bits(is_extended_id, is_remote_frame, is_error_frame)
         data8 = frame_bytes(data)
-        values = np.empty(MAX_SIGNALS)
-        kind, reason = decode_one(
-            frame_id_or_unknown(arbitration_id),
-            len(data),
-            flags,
-            np.frombuffer(data8, np.uint8),
-            *self.tables,
-            values,
+        values = np.zeros((MAX_PARTS, MAX_SIGNALS))
+        raw = np.frombuffer(data8, np.uint8)
+        m, reason = decode_one(
+            frame_id_or_unknown(arbitration_id), len(data), flags, raw, *self.tables, values
         )
         if reason:
             return REJECT_REASONS[reason - 1]
-        record_type = RECORD_TYPES[kind]
-        n = int(self.n_signals[kind])
-        return record_type.from_values(timestamp_s, data8[SEQ_BYTE], values[:n].tolist())  # type: ignore[no-any-return]
+        return self.records_of(m, values, timestamp_s, counter_of(m, raw, *self.tables[3:6]))
+
+    def decode(
+        self, arbitration_id: int, data: bytes | bytearray, timestamp_s: float, **flags: bool
+    ) -> Record | RejectReason:
+        """The (first) record a frame carries, or why it cannot be used. Never raises."""
+        out = self.decode_all(arbitration_id, data, timestamp_s, **flags)
+        return out if isinstance(out, RejectReason) else out[0]
+
+    def records_of(self, m: int, values: np.ndarray, timestamp_s: float, seq: int) -> list[Record]:
+        """Message m's records from its decoded values (one row per part)."""
+        return [
+            part.record_type.from_values(
+                timestamp_s, max(seq, 0), values[k, : self.n_signals[part.kind]].tolist()
+            )
+            for k, part in enumerate(self.messages[m].parts)
+        ]
+
+
+def _n_values(record_type: type) -> int:
+    return len(record_type.from_values(0.0, 0, [0.0] * MAX_SIGNALS).values())

@@ -1,4 +1,4 @@
-"""Receiving: frames as columns, the ICD's SEQ rule, and the counts a receiver keeps."""
+"""Receiving: frames as columns, the counter rule, and the counts a receiver keeps."""
 
 from __future__ import annotations
 
@@ -13,34 +13,38 @@ from hil.icd.codec import (
     R_REPEATED_SEQ,
     REJECT_REASONS,
     Codec,
+    counter_of,
     decode_one,
     frame_bytes,
     frame_flags,
     frame_id_or_unknown,
 )
-from hil.icd.records import FRAME_DLC, MAX_SIGNALS, RECORD_TYPES, SEQ_BYTE, Record
+from hil.icd.records import FRAME_DLC, MAX_SIGNALS, RECORD_TYPES, Record
+from hil.icd.tables import MAX_PARTS, MSG, PART
 from hil.jit import jit
 
-# A SEQ up to this far behind the last is a late frame (rejected, the last SEQ kept); further
-# behind, it is a jump forward after a silence (counted as lost, the frame used).
+# A counter up to this far behind the last is a late frame (rejected, the last kept); further
+# behind, it is a jump forward after a silence (counted as lost, the frame used). A counter of
+# few bits keeps a quarter of its cycle for this.
 SEQ_BEHIND = 16
 
 
 @jit
-def seq_gap(last_seq: np.ndarray, kind: int, seq: int) -> int:
-    """The ICD's SEQ rule for an accepted frame: frames lost before it, or −1 if it repeats
-    the last SEQ, −2 if it is up to SEQ_BEHIND behind it (out of order); neither is used.
-    The first frame of a kind only sets the SEQ."""
-    last = last_seq[kind]
+def seq_gap(last_seq: np.ndarray, m: int, seq: int, modulus: int) -> int:
+    """The ICD's SEQ rule for an accepted frame of message m, for a counter counting modulo
+    ``modulus``: frames lost before it, or −1 if it repeats the last counter, −2 if it is up
+    to SEQ_BEHIND behind it (out of order); neither is used. The first frame of a message
+    only sets the counter."""
+    last = last_seq[m]
     if last >= 0:
-        gap = (seq - last - 1) & 0xFF
-        if gap == 0xFF:
+        gap = (seq - last - 1) % modulus
+        if gap == modulus - 1:
             return -1
-        if gap >= 0xFF - SEQ_BEHIND:
+        if gap >= modulus - 1 - min(SEQ_BEHIND, modulus // 4):
             return -2
     else:
         gap = 0
-    last_seq[kind] = seq
+    last_seq[m] = seq
     return gap
 
 
@@ -50,21 +54,44 @@ def accept_one(
     dlc: int,
     flags: int,
     data: np.ndarray,
-    id_kind: np.ndarray,
+    std_msg: np.ndarray,
+    ext_ids: np.ndarray,
+    ext_msg: np.ndarray,
+    msgs: np.ndarray,
+    parts: np.ndarray,
     signals: np.ndarray,
-    n_signals: np.ndarray,
-    crc_table: np.ndarray,
+    crc_tables: np.ndarray,
+    crc_spec: np.ndarray,
     last_seq: np.ndarray,
     values_out: np.ndarray,
-) -> tuple[int, int, int]:
-    """:func:`decode_one` then :func:`seq_gap`: (kind, reason code, frames lost before it)."""
-    kind, reason = decode_one(frame_id, dlc, flags, data, id_kind, signals, n_signals, crc_table, values_out)
+) -> tuple[int, int, int, int]:
+    """:func:`decode_one` then :func:`seq_gap`: (message, reason code, frames lost before
+    it, its counter or −1)."""
+    m, reason = decode_one(
+        frame_id,
+        dlc,
+        flags,
+        data,
+        std_msg,
+        ext_ids,
+        ext_msg,
+        msgs,
+        parts,
+        signals,
+        crc_tables,
+        crc_spec,
+        values_out,
+    )
     if reason != 0:
-        return kind, reason, 0
-    gap = seq_gap(last_seq, kind, data[SEQ_BYTE])
+        return m, reason, 0, -1
+    seq = counter_of(m, data, msgs, parts, signals)
+    if seq < 0:
+        return m, 0, 0, -1
+    modulus = np.int64(1) << np.int64(signals[parts.shape[0] + m, 0, 1])  # the counter's length
+    gap = seq_gap(last_seq, m, seq, modulus)
     if gap < 0:
-        return kind, R_REPEATED_SEQ if gap == -1 else R_OUT_OF_ORDER, 0
-    return kind, 0, gap
+        return m, R_REPEATED_SEQ if gap == -1 else R_OUT_OF_ORDER, 0, seq
+    return m, 0, gap, seq
 
 
 @jit
@@ -73,32 +100,55 @@ def decode_block(
     dlc: np.ndarray,
     flags: np.ndarray,
     data: np.ndarray,
-    id_kind: np.ndarray,
+    std_msg: np.ndarray,
+    ext_ids: np.ndarray,
+    ext_msg: np.ndarray,
+    msgs: np.ndarray,
+    parts: np.ndarray,
     signals: np.ndarray,
-    n_signals: np.ndarray,
-    crc_table: np.ndarray,
+    crc_tables: np.ndarray,
+    crc_spec: np.ndarray,
     last_seq: np.ndarray,
+    frame_out: np.ndarray,
+    msg_out: np.ndarray,
     kind_out: np.ndarray,
     reason_out: np.ndarray,
     values_out: np.ndarray,
     lost_out: np.ndarray,
-) -> None:
-    """:func:`accept_one` over a block of frames (``data`` n×8)."""
+    seq_out: np.ndarray,
+) -> int:
+    """:func:`accept_one` over a block of frames (``data`` n×8): one row per record an
+    accepted frame carries, one row (kind −1) per frame not used; returns the rows."""
+    values = np.zeros((MAX_PARTS, MAX_SIGNALS))
+    r = 0
     for j in range(ids.shape[0]):
-        kind_out[j], reason_out[j], lost_out[j] = accept_one(
-            ids[j], dlc[j], flags[j], data[j], id_kind, signals, n_signals, crc_table, last_seq, values_out[j]
-        )
+        m, reason, lost, seq = accept_one(
+            ids[j], dlc[j], flags[j], data[j], std_msg, ext_ids, ext_msg, msgs, parts, signals,
+            crc_tables, crc_spec, last_seq, values,
+        )  # fmt: skip
+        n_rows = 1 if reason != 0 else int(msgs[m, MSG.n_parts])
+        first = 0 if reason != 0 else int(msgs[m, MSG.first_part])
+        for k in range(n_rows):
+            frame_out[r], msg_out[r], reason_out[r], lost_out[r], seq_out[r] = j, m, reason, lost, seq
+            kind_out[r] = -1 if reason != 0 else int(parts[first + k, PART.kind])
+            for i in range(MAX_SIGNALS):
+                values_out[r, i] = values[k, i] if reason == 0 else 0.0
+            lost = 0  # a frame's losses count once
+            r += 1
+    return r
 
 
 @dataclass
 class RxStats:
-    """Counts kept by a receiver; ``lost`` is inferred from SEQ jumps."""
+    """Counts kept by a receiver, per frame (not per record); ``lost`` is inferred from
+    counter jumps. Keyed by message name."""
 
     received: int = 0
     accepted: int = 0
     rejected: Counter[str] = field(default_factory=Counter)
     lost: Counter[str] = field(default_factory=Counter)
-    accepted_by_frame: Counter[str] = field(default_factory=Counter)
+    accepted_by_frame: Counter[str] = field(default_factory=Counter)  # by message name
+    accepted_by_record: Counter[str] = field(default_factory=Counter)  # by record (GYRO_RATE, …)
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -107,6 +157,7 @@ class RxStats:
             "rejected": dict(self.rejected),
             "lost": dict(self.lost),
             "accepted_by_frame": dict(self.accepted_by_frame),
+            "accepted_by_record": dict(self.accepted_by_record),
         }
 
 
@@ -150,93 +201,96 @@ def frames_to_block(messages: list[can.Message]) -> FrameBlock:
 
 @dataclass(frozen=True)
 class DecodedBlock:
-    """A decoded :class:`FrameBlock`: per frame its kind (index in RECORD_TYPES, −1 if not
-    ours), reason code (0 if accepted) and up to MAX_SIGNALS values."""
+    """A decoded :class:`FrameBlock`, one row per record (a frame carrying two records gives
+    two rows, a frame not used one): its frame's index and message (−1 if not ours), kind
+    (hil.icd.records.Kind, −1 if not used), reason code (0 if accepted), up to MAX_SIGNALS
+    values and the frame's counter (−1 if it has none)."""
 
     timestamp_s: np.ndarray
     kind: np.ndarray
     reason: np.ndarray
     values: np.ndarray
     seq: np.ndarray
+    frame: np.ndarray
+    msg: np.ndarray
 
     def __len__(self) -> int:
         return int(self.kind.shape[0])
 
 
 class Receiver:
-    """Decodes messages and applies the ICD's SEQ rule, keeping :class:`RxStats`.
+    """Decodes frames by a profile's codec and applies the counter rule, keeping :class:`RxStats`.
 
-    A repeated SEQ rejects the frame; a jump counts the skipped frames as lost and
-    the frame itself is used. The first frame of an identifier only sets the SEQ.
-    Frames come one at a time (:meth:`accept`) or as a block (:meth:`accept_block`),
-    through the same compiled decoder.
+    A repeated counter rejects the frame; a jump counts the skipped frames as lost and the
+    frame itself is used. The first frame of an identifier only sets the counter. Frames
+    come as a block (:meth:`accept_block`; a live bus gives blocks of one), through the same
+    compiled decoder.
     """
 
     def __init__(self, codec: Codec) -> None:
         self.codec = codec
         self.stats = RxStats()
-        self._last_seq = np.full(len(RECORD_TYPES), -1, dtype=np.int64)
-        self._values = np.empty(MAX_SIGNALS)
+        self._last_seq = np.full(max(1, len(codec.messages)), -1, dtype=np.int64)
+        self._names = [lay.name for lay in codec.messages]
 
     def accept(self, msg: can.Message) -> Record | None:
-        self.stats.received += 1
-        data8 = frame_bytes(msg.data)
-        kind, reason, lost = accept_one(
-            frame_id_or_unknown(msg.arbitration_id),
-            len(msg.data),
-            frame_flags(msg),
-            np.frombuffer(data8, np.uint8),
-            *self.codec.tables,
-            self._last_seq,
-            self._values,
-        )
-        if reason:
-            self.stats.rejected[REJECT_REASONS[reason - 1].value] += 1
-            return None
-        record_type = RECORD_TYPES[kind]
-        if lost:
-            self.stats.lost[record_type.FRAME] += lost
-        self.stats.accepted += 1
-        self.stats.accepted_by_frame[record_type.FRAME] += 1
-        values = self._values[: self.codec.n_signals[kind]].tolist()
-        return record_type.from_values(msg.timestamp, data8[SEQ_BYTE], values)  # type: ignore[no-any-return]
+        """The first record of one frame, or None if it is not used (tools and tests; the
+        estimator takes blocks)."""
+        records = self.accept_records(msg)
+        return records[0] if records else None
+
+    def accept_records(self, msg: can.Message) -> list[Record]:
+        """The records of one frame ([] if it is not used)."""
+        dec = self.accept_block(frames_to_block([msg]))
+        if dec.kind[0] < 0:
+            return []
+        m = int(dec.msg[0])
+        return self.codec.records_of(m, dec.values, float(dec.timestamp_s[0]), int(dec.seq[0]))
 
     def accept_block(self, block: FrameBlock) -> DecodedBlock:
-        n = len(block)
-        kind = np.empty(n, np.int64)
-        reason = np.empty(n, np.int64)
+        n = len(block) * self.codec.max_parts
+        frame, msg, kind, reason, lost, seq = (np.empty(n, np.int64) for _ in range(6))
         values = np.zeros((n, MAX_SIGNALS))
-        lost = np.empty(n, np.int64)
-        decode_block(
-            block.ids,
-            block.dlc,
-            block.flags,
-            block.data,
-            *self.codec.tables,
-            self._last_seq,
-            kind,
-            reason,
-            values,
-            lost,
+        rows = decode_block(
+            block.ids, block.dlc, block.flags, block.data, *self.codec.tables, self._last_seq,
+            frame, msg, kind, reason, values, lost, seq,
+        )  # fmt: skip
+        frame, msg, kind, reason, lost, seq, values = (
+            a[:rows] for a in (frame, msg, kind, reason, lost, seq, values)
         )
+        self._count(len(block), frame, msg, reason, lost, kind)
+        return DecodedBlock(block.timestamp_s[frame], kind, reason, values, seq, frame, msg)
+
+    def _count(
+        self,
+        n: int,
+        frame: np.ndarray,
+        msg: np.ndarray,
+        reason: np.ndarray,
+        lost: np.ndarray,
+        kind: np.ndarray,
+    ) -> None:
         s = self.stats
+        for k, count in enumerate(np.bincount(kind[kind >= 0], minlength=len(RECORD_TYPES))):
+            if count:
+                s.accepted_by_record[RECORD_TYPES[k].FRAME] += int(count)
         s.received += n
-        ok = reason == 0
+        first = np.ones(len(frame), dtype=bool)
+        first[1:] = frame[1:] != frame[:-1]  # one row per frame for the counts
+        ok = first & (reason == 0)
         s.accepted += int(ok.sum())
-        for code, count in enumerate(np.bincount(reason, minlength=1 + len(REJECT_REASONS))):
+        for code, count in enumerate(np.bincount(reason[first], minlength=1 + len(REJECT_REASONS))):
             if code and count:
                 s.rejected[REJECT_REASONS[code - 1].value] += int(count)
-        for k, (count, gone) in enumerate(
+        n_msgs = len(self._names)
+        for m, (count, gone) in enumerate(
             zip(
-                np.bincount(kind[ok], minlength=len(RECORD_TYPES)),
-                np.bincount(kind[ok], lost[ok], minlength=len(RECORD_TYPES)),
+                np.bincount(msg[ok], minlength=n_msgs),
+                np.bincount(msg[ok], lost[ok], minlength=n_msgs),
                 strict=True,
             )
         ):
             if count:
-                s.accepted_by_frame[RECORD_TYPES[k].FRAME] += int(count)
+                s.accepted_by_frame[self._names[m]] += int(count)
             if gone:
-                s.lost[RECORD_TYPES[k].FRAME] += int(gone)
-        return DecodedBlock(
-            block.timestamp_s, np.where(ok, kind, -1), reason, values, block.data[:, SEQ_BYTE]
-        )
+                s.lost[self._names[m]] += int(gone)

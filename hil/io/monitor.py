@@ -64,6 +64,12 @@ def rate_of(stamps_s: list[float]) -> float:
     return (len(stamps_s) - 1) / span if span > 0 else math.nan
 
 
+def record_label(message: str, record_type: type) -> str:
+    """How a record is named in a snapshot: the ICD's message name, or the record and the
+    profile's message that carries it (``GYRO_RATE (IMU_GYRO)``)."""
+    return record_type.FRAME if message == record_type.FRAME else f"{record_type.FRAME} ({message})"
+
+
 class BusMonitor(can.Listener):
     """A python-can listener that checks each frame (DLC, CRC, SEQ) and times each stream.
 
@@ -75,6 +81,8 @@ class BusMonitor(can.Listener):
 
     def __init__(self, codec: Codec, keep: tuple[type, ...] = (), window_s: float = RATE_WINDOW_S) -> None:
         self._receiver = Receiver(codec)
+        # a message's first record's kind: where a rejected frame of it is counted
+        self._first_kind = np.array([lay.parts[0].kind for lay in codec.messages] or [-1], dtype=np.int64)
         self.keep = keep
         self.window_s = window_s
         self._kept: list[object] = []
@@ -114,7 +122,7 @@ class BusMonitor(can.Listener):
             name = RECORD_TYPES[kind].FRAME
             self.first_s.setdefault(name, float(stamps[0]))
             self.last_s[name] = float(stamps[-1])
-        self._tally(block.ids, dec.timestamp_s, dec.reason, dec.kind, dec.values, dec.seq)
+        self._tally(dec.msg, dec.timestamp_s, dec.reason, dec.kind, dec.values, dec.seq)
         if self._keep_kinds:
             n_values = self._receiver.codec.n_signals
             for i in np.flatnonzero(np.isin(dec.kind, self._keep_kinds)):
@@ -126,7 +134,7 @@ class BusMonitor(can.Listener):
 
     def _tally(
         self,
-        ids: np.ndarray,
+        msgs: np.ndarray,
         stamps_s: np.ndarray,
         reason: np.ndarray,
         accepted_kind: np.ndarray,
@@ -134,9 +142,9 @@ class BusMonitor(can.Listener):
         seq: np.ndarray,
     ) -> None:
         """The per-identifier counts, recent timestamps and last records of a decoded block."""
-        id_kind = self._receiver.codec.id_kind
-        ours = (ids >= 0) & (ids < id_kind.shape[0])
-        kind = np.where(ours, id_kind[np.where(ours, ids, 0)], -1)
+        first_kind = self._first_kind
+        kind = np.where(msgs >= 0, first_kind[np.maximum(msgs, 0)], -1)
+        kind = np.where(accepted_kind >= 0, accepted_kind, kind)
         self._foreign += int((kind < 0).sum())
         self._received_by_kind += np.bincount(kind[kind >= 0], minlength=len(RECORD_TYPES))
         for k in np.unique(kind[kind >= 0]).tolist():
@@ -176,16 +184,20 @@ class BusMonitor(can.Listener):
             now_s = self._clock[0] + (now - self._clock[1]) if self._clock else math.nan
             stats = self._receiver.stats
             frames = []
+            codec = self._receiver.codec
             for k, rtype in enumerate(RECORD_TYPES):
-                name = rtype.FRAME
+                if not codec.carries(rtype):  # a profile without estimates, or without a clock
+                    continue
+                name = codec.message_of(rtype).name
+                label = record_label(name, rtype)
                 recent = [t for t in self._recent_s[k] if t > now_s - self.window_s]
                 span = self._span_s[k]
                 received = int(self._received_by_kind[k])
                 mean = (received - 1) / (span[1] - span[0]) if span and span[1] > span[0] else math.nan
                 frames.append(
                     FrameStats(
-                        frame=name,
-                        frame_id=self._receiver.codec.frame_id(rtype),
+                        frame=label,
+                        frame_id=codec.frame_id(rtype),
                         received=received,
                         accepted=stats.accepted_by_frame.get(name, 0),
                         lost=stats.lost.get(name, 0),
@@ -214,6 +226,6 @@ class BusMonitor(can.Listener):
 
     def rate_hz(self, frame: str) -> float:
         """Mean rate of one frame stream over the frames seen, from their timestamps."""
-        n = self.receiver.stats.accepted_by_frame.get(frame, 0)
+        n = self.receiver.stats.accepted_by_record.get(frame, 0)
         span = self.last_s.get(frame, 0.0) - self.first_s.get(frame, 0.0)
         return (n - 1) / span if n > 1 and span > 0 else float("nan")

@@ -310,12 +310,13 @@ def samples_to_capture(
         latest = np.searchsorted(temps.t_s, t_hk, side="right") - 1  # the last one at or before
         t_hk, temp_degc = t_hk[latest >= 0], temps.values[latest[latest >= 0], 0]
         streams.append((rtype, t_hk, np.stack((temp_degc, np.zeros_like(temp_degc)), axis=1)))
-    frames = heapq.merge(
-        *(
-            _tagged(codec.encode_many(rtype, np.round(timestamp_base_s + t_s, 6), values, 0)[0], order)
-            for order, (rtype, t_s, values) in enumerate(streams)
-        )
-    )
+    # A record riding in another's frames (a profile's message of two) is encoded first.
+    encoding = sorted(enumerate(streams), key=lambda s: not codec.rides(s[1][0]))
+    encoded = {
+        order: codec.encode_many(rtype, np.round(timestamp_base_s + t_s, 6), values, 0)[0]
+        for order, (rtype, t_s, values) in encoding
+    }
+    frames = heapq.merge(*(_tagged(encoded[order], order) for order in range(len(streams))))
     try:
         writer = SafeWriter(out)
     except (OSError, ValueError, NotImplementedError) as exc:

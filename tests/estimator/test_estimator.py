@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from helpers import decoded_instants, run_filter, warm_start_drawn
+from helpers import decoded_instants, feed, run_filter, warm_start_drawn
 from scipy import stats
 
 from estimator import kernel, measurement
@@ -14,7 +14,7 @@ from estimator.rows import OMEGA, Q
 from hil.app.pipeline import warm_start_from_truth
 from hil.config.filter import load_filter
 from hil.config.scenario import with_overrides
-from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.records import AttQuat, AttStatus, Flags, GyroRate, MagField
 from hil.physics.quaternion import quat_conj, quat_from_axis_angle, quat_mul
 
@@ -129,11 +129,11 @@ def test_a_saturated_reading_is_not_used_and_flags_meas_rejected(seed):
     sc = with_overrides(seed, simulation={"duration_s": 30.0})
     est = Estimator(load_filter())
     statuses = []
-    for _, records in decoded_instants(sc, Codec.load()):
+    for _, records in decoded_instants(sc, icd_codec()):
         for rec in records:
             if isinstance(rec, GyroRate) and rec.seq == 200:
                 rec = GyroRate(rec.timestamp_s, rec.seq, (2.0, rec.rate_rad_s[1], rec.rate_rad_s[2]))
-            statuses += [r for r in est.process(rec) if isinstance(r, AttStatus)]
+            statuses += [r for r in feed(est, rec) if isinstance(r, AttStatus)]
     assert est.counts["saturated_rejected"] == 1
     flagged = [s for s in statuses if s.flags & Flags.MEAS_REJECTED]
     assert len(flagged) == 1
@@ -143,7 +143,7 @@ def test_a_restart_of_the_boards_restarts_the_estimate(seed):
     """Mission time going back (the boards or the OBC restarted) starts the filter afresh
     instead of calling every later frame late."""
     sc = with_overrides(seed, simulation={"duration_s": 40.0})
-    codec = Codec.load()
+    codec = icd_codec()
     est = Estimator(load_filter())
     published_per_run = []
     for run in range(2):
@@ -151,7 +151,7 @@ def test_a_restart_of_the_boards_restarts_the_estimate(seed):
         run_sc = with_overrides(sc, simulation={"seed": 10 + run})
         for _, records in decoded_instants(run_sc, codec, duration_s=40.0, timestamp_base_s=1000.0 * run):
             for rec in records:
-                est.process(rec)
+                feed(est, rec)
         published_per_run.append(est.published - before)
     assert est.counts["restarts"] == 1
     assert est.counts["late"] < 5
@@ -192,9 +192,9 @@ def run_restamped(seed, duration, restamp):
     sc = with_overrides(seed, simulation={"duration_s": duration})
     est = Estimator(load_filter())
     accepted = []
-    for _, records in decoded_instants(sc, Codec.load(), duration_s=duration, restamp=restamp):
+    for _, records in decoded_instants(sc, icd_codec(), duration_s=duration, restamp=restamp):
         for rec in records:
-            accepted.append((rec, est.process(rec)))
+            accepted.append((rec, feed(est, rec)))
     return est, accepted
 
 
@@ -240,9 +240,9 @@ def test_frames_delayed_one_by_one_are_used_and_only_a_stamp_that_runs_back_is_l
     unused = counts["awaiting_temperature"] + counts["awaiting_both_sensors"]  # before the start
     assert counts["gyro_updates"] + counts["mag_updates"] == len(sensor) - unused
     t_before = est.t_s
-    est.process(sensor[-30])  # stamped 1.5 s back
+    feed(est, sensor[-30])  # stamped 1.5 s back
     assert est.counts["late"] == 1 and est.t_s == t_before
-    est.process(sensor[0])  # stamped two minutes back
+    feed(est, sensor[0])  # stamped two minutes back
     assert est.counts["late"] == 1 and est.counts["off_stamps"] == 1 and est.t_s == t_before
 
 

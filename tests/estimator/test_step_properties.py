@@ -23,14 +23,14 @@ from estimator.published import PUBLISHED, PUBLISHED_ROW_COLUMNS
 from estimator.rows import ROW, csv_columns
 from hil.config.filter import FilterConfig, load_filter
 from hil.config.scenario import load_scenario, with_overrides
-from hil.icd.codec import Codec
 from hil.icd.crc import e2e_crc
+from hil.icd.profile import icd_codec
 from hil.icd.receiver import Receiver, frames_to_block
 from hil.icd.records import AttQuat, AttStatus, Mode
 from hil.resources import DEFAULT_FILTER, FLIGHT_FILTER, SEED_SCENARIO
 from sim_bus.emulator import Emulator
 
-CODEC = Codec.load()
+CODEC = icd_codec()
 DURATION_S = 20.0  # the filter starts within 2 s and selects its hypothesis within 20
 
 

@@ -20,7 +20,7 @@ from hil.cli import main
 from hil.config.filter import load_filter
 from hil.config.scenario import load_scenario, with_overrides
 from hil.config.schema import read_toml
-from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.receiver import Receiver
 from hil.icd.records import GyroHk, GyroRate, MagField
 from hil.io.capture import read_capture
@@ -121,7 +121,7 @@ def test_armse_without_truth_is_one_clear_error(capture, tmp_path, capsys):
 def samples_from_capture(capture, out):
     """A lab's sample table, made from a capture's decoded frames (gyro and mag pair up by
     time: the magnetometer's 0.05 s phase is dropped to the gyro's instants)."""
-    rx, gyro, mag, temp = Receiver(Codec.load()), [], [], 20.0
+    rx, gyro, mag, temp = Receiver(icd_codec()), [], [], 20.0
     t0 = None
     for msg in read_capture(capture):
         rec = rx.accept(msg)

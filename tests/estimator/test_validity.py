@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from helpers import decoded_instants
+from helpers import decoded_instants, feed, feed_one
 
 from estimator.core import Estimator
 from estimator.metrics import errors_against_truth
@@ -17,7 +17,7 @@ from estimator.rows import ROW, csv_columns
 from hil.app.pipeline import warm_start_from_truth
 from hil.config.filter import load_filter
 from hil.config.scenario import with_overrides
-from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.records import AttQuat, AttRate, AttStatus, Flags, GyroRate, MagField, Mode, ObcTime
 from hil.io.truth_file import TruthInMemory
 
@@ -27,14 +27,14 @@ def records(seed):
     """120 s of the seed scenario's decoded frames, and their truth."""
     tap = TruthInMemory()
     sc = with_overrides(seed, simulation={"duration_s": 120.0})
-    recs = [r for _, rs in decoded_instants(sc, Codec.load(), truth_writer=tap) for r in rs]
+    recs = [r for _, rs in decoded_instants(sc, icd_codec(), truth_writer=tap) for r in rs]
     return sc, recs, tap.truth()
 
 
 def run(sc, recs, cfg=None):
     rows = RowCollector()
     est = Estimator(cfg or load_filter(), warm_start=warm_start_from_truth(sc, seed=3), sinks=[rows])
-    published = [p for rec in recs for p in est.process(rec)]
+    published = [p for rec in recs for p in feed(est, rec)]
     return est, rows.array(), published
 
 
@@ -97,15 +97,15 @@ def test_a_state_that_is_no_estimate_is_published_as_a_fault_and_the_filter_star
     the next estimate due is ATT_STATUS alone (ICD: MODE FAULT, σ unknown, STATE_INVALID), its
     SEQ taken so a receiver sees the gap; the filter starts again and publishes estimates."""
     sc, recs, _ = records
-    codec = Codec.load()
+    codec = icd_codec()
     est = Estimator(load_filter(), warm_start=warm_start_from_truth(sc, seed=3))
     half = len(recs) // 2
-    before = [p for rec in recs[:half] for p in est.process(rec)]
+    before = [p for rec in recs[:half] for p in feed(est, rec)]
     p = est.bank[0].p
     p[0, 1] = p[1, 0] = 2.0 * math.sqrt(p[0, 0] * p[1, 1])  # symmetric, finite, not positive definite
     frames = []
     for rec in recs[half:]:
-        out = est.process_one(rec)
+        out = feed_one(est, rec)
         frames += out.messages(codec)
     after = [codec.decode(m.arbitration_id, m.data, m.timestamp) for m in frames]
     assert est.counts["invalid_state_resets"] == 1 and est.counts["faults_published"] >= 1

@@ -30,7 +30,7 @@ from hil.config.faults import Fault
 from hil.config.filter import FilterConfig, load_filter
 from hil.config.scenario import Scenario, load_scenario
 from hil.errors import HilError
-from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.receiver import Receiver, frames_to_block
 from hil.io.capture import read_blocks, read_capture
 from hil.resources import SEED_SCENARIO
@@ -39,7 +39,7 @@ from hil.resources import SEED_SCENARIO
 CAPTURE_SUFFIXES = (".log", ".asc", ".csv", ".trc", ".blf", ".db", ".mf4")
 BLOCK_FRAMES = 64  # small blocks: a cut after a few frames still meets the block path twice
 
-_CODEC = Codec.load()
+_CODEC = icd_codec()
 
 
 def capture_input(suffix: str, content: bytes) -> bytes:

@@ -23,7 +23,7 @@ sys.path.insert(0, str(HERE))
 from fuzz_targets import CAPTURE_SUFFIXES, capture_input  # noqa: E402
 
 from hil.config.scenario import load_scenario, with_overrides  # noqa: E402
-from hil.icd.codec import Codec  # noqa: E402
+from hil.icd.profile import icd_codec  # noqa: E402
 from hil.io.mf4 import load_asammdf  # noqa: E402
 from hil.resources import DEFAULT_FILTER, FLIGHT_FILTER, SEED_SCENARIO  # noqa: E402
 from sim_bus.emulator import Emulator  # noqa: E402
@@ -40,7 +40,7 @@ q_rate_per_s = 1e-11
 
 
 def frames() -> list[can.Message]:
-    codec = Codec.load()
+    codec = icd_codec()
     sc = with_overrides(load_scenario(SEED_SCENARIO), simulation={"duration_s": SECONDS})
     msgs = [m for _, instant in Emulator(sc, codec).frames(SECONDS, 1000.0) for m in instant]
     t = msgs[-1].timestamp

@@ -8,7 +8,7 @@ from helpers import decoded_instants
 from scipy import stats
 
 from hil.config.scenario import with_overrides
-from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.records import GyroRate
 from hil.io.truth_file import TruthInMemory
 from sim_bus.residuals import WALK_STEP_S, RandomWalk
@@ -45,7 +45,7 @@ def test_the_truth_and_the_gyro_follow_the_walk_and_the_boards_noise_is_unchange
     """A bias walk fast enough to see in 60 s: the truth's bias column wanders, the drift column
     includes it, and each gyro reading minus its no-walk twin is the walk at its time (the
     boards' noise draws are the same with or without it)."""
-    codec = Codec.load()
+    codec = icd_codec()
     base = with_overrides(seed, simulation={"duration_s": 60.0})
     walking = with_overrides(base, residuals={"gyro_bias_rw_rad_s_sqrt_s": 1e-4})
     runs = {}

@@ -13,8 +13,8 @@ import pytest
 from livebus import BUS, START_TIMEOUT_S, hil, hil_here, needs_vcan0, rows_of
 
 from estimator.rows import ROW, Q
-from hil.icd.codec import Codec
 from hil.icd.crc import e2e_crc
+from hil.icd.profile import icd_codec
 from hil.physics.quaternion import attitude_error_deg
 
 pytestmark = needs_vcan0
@@ -115,7 +115,7 @@ class Frames(can.Listener):
             self.boards_on.set()
 
 
-CODEC = Codec.load()
+CODEC = icd_codec()
 ESTIMATES = {i for i, lay in CODEC.layouts.items() if lay.name.startswith("ATT_")}
 
 

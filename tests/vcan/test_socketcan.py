@@ -27,7 +27,7 @@ from livebus import (
 )
 
 from hil.app.robustness import compare
-from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.records import AttQuat, AttStatus, ObcTime
 from hil.io.monitor import BusMonitor
 from hil.io.truth_file import read_truth
@@ -57,7 +57,7 @@ def test_emulate_and_estimate_as_separate_processes_match_the_in_process_run(stu
     caps = live.capabilities_of(service)
     assert caps["CapEff"] == caps["CapPrm"] == 0, caps
     bus = can.Bus(interface="socketcan", channel="vcan0")
-    monitor = BusMonitor(Codec.load(), keep=(ObcTime, AttQuat, AttStatus))
+    monitor = BusMonitor(icd_codec(), keep=(ObcTime, AttQuat, AttStatus))
     notifier = can.Notifier(bus, [monitor])
     try:
         live.run(

@@ -14,7 +14,7 @@ from hil.app.robustness import compare, fuzz, garbage_case, out_of_contract, run
 from hil.config.faults import Fault
 from hil.config.filter import load_filter
 from hil.config.scenario import with_overrides
-from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.records import AttQuat, AttRate, AttStatus, Flags, Mode
 
 MODE, FLAGS = ROW.mode, ROW.flags
@@ -34,7 +34,7 @@ def base(seed):
 
 @pytest.fixture(scope="module")
 def clean(base):
-    return run_case(base, load_filter(), Codec.load())
+    return run_case(base, load_filter(), icd_codec())
 
 
 @pytest.fixture(scope="module")
@@ -45,11 +45,11 @@ def long_base(seed):
 
 @pytest.fixture(scope="module")
 def long_clean(long_base):
-    return run_case(long_base, load_filter(), Codec.load())
+    return run_case(long_base, load_filter(), icd_codec())
 
 
 def faulted(base, *faults):
-    return run_case(dataclasses.replace(base, faults=faults), load_filter(), Codec.load())
+    return run_case(dataclasses.replace(base, faults=faults), load_filter(), icd_codec())
 
 
 def test_live_sensors_never_trip_the_repeat_check(base, clean):
@@ -65,7 +65,7 @@ def test_a_frame_run_again_when_the_filter_starts_is_not_taken_for_a_repeat(seed
     would drop it, and the readings after, if it counted."""
     cfg = load_filter()
     cfg = dataclasses.replace(cfg, service=dataclasses.replace(cfg.service, stuck_after=1))
-    _, _, counts = run_case(with_overrides(seed, simulation={"duration_s": 30.0}), cfg, Codec.load())
+    _, _, counts = run_case(with_overrides(seed, simulation={"duration_s": 30.0}), cfg, icd_codec())
     assert counts["initialisations"] == 1
     assert counts.get("stuck_gyro", 0) == counts.get("stuck_mag", 0) == 0
     assert counts["gyro_updates"] + counts["mag_updates"] >= 2 * 10 * 30 - 2
@@ -91,7 +91,7 @@ def test_without_the_gate_the_same_spikes_pull_the_attitude_off(base, clean):
     cfg = load_filter()
     cfg = dataclasses.replace(cfg, service=dataclasses.replace(cfg.service, gate_nis=0.0))
     spikes = Fault(kind="spike", sensor="gyro", start_s=200, end_s=400, probability=0.05, magnitude=0.2)
-    run = run_case(dataclasses.replace(base, faults=(spikes,)), cfg, Codec.load())
+    run = run_case(dataclasses.replace(base, faults=(spikes,)), cfg, icd_codec())
     r = compare("spikes, no gate", run, clean, 200, 400, 600)
     assert run[2].get("gated_gyro", 0) == 0
     assert r.max_error_in_fault_deg > r.clean_error_after_deg + 1.0
@@ -129,7 +129,7 @@ def test_without_the_repeat_check_a_stuck_magnetometer_resets_the_filter_which_c
     cfg = load_filter()
     cfg = dataclasses.replace(cfg, service=dataclasses.replace(cfg.service, stuck_after=0))
     stuck = Fault(kind="stuck", sensor="mag", start_s=150, end_s=250)
-    run = run_case(dataclasses.replace(long_base, faults=(stuck,)), cfg, Codec.load())
+    run = run_case(dataclasses.replace(long_base, faults=(stuck,)), cfg, icd_codec())
     assert long_clean[2].get("stuck_gyro", 0) == long_clean[2].get("stuck_mag", 0) == 0
     r = compare("mag stuck, no repeat check", run, long_clean, 150, 250, 900)
     rows, _, counts = run
@@ -177,7 +177,7 @@ def test_the_flight_filter_s_gate_and_resets_work_on_its_12_states(seed):
     cfg = dataclasses.replace(cfg, service=dataclasses.replace(cfg.service, stuck_after=0))
     stuck = Fault(kind="stuck", sensor="mag", start_s=150, end_s=250)
     sc = dataclasses.replace(with_overrides(seed, simulation={"duration_s": 1500.0}), faults=(stuck,))
-    rows, truth, counts = run_case(sc, cfg, Codec.load())
+    rows, truth, counts = run_case(sc, cfg, icd_codec())
     assert (
         counts["gated_mag"] >= 20 and counts["divergence_resets"] + counts.get("divergence_restarts", 0) >= 1
     )
@@ -192,7 +192,7 @@ def test_the_flight_filter_s_gate_and_resets_work_on_its_12_states(seed):
 
 @pytest.fixture(scope="module")
 def long_clean_run(long_base):
-    return run(long_base, load_filter(), Codec.load())
+    return run(long_base, load_filter(), icd_codec())
 
 
 @pytest.mark.parametrize("share", [0.2, 1.0])
@@ -205,7 +205,7 @@ def test_valid_crc_garbage_never_reaches_the_rows_or_the_bus_and_the_filter_reco
     Now: no row non-finite, no frame out of the contract, at 20 % nearly every valid reading
     used and the error within 2× the clean run's; at 100 % the estimate coasts on the model and
     is back within 2× of the clean run's error within 60 s of the end (the `hil faults` case)."""
-    g = garbage_case(long_base, load_filter(), Codec.load(), long_clean_run, share, 300.0, 420.0)
+    g = garbage_case(long_base, load_filter(), icd_codec(), long_clean_run, share, 300.0, 420.0)
     assert g.garbage_frames > 0.9 * share * 2 * 10 * 120
     assert g.non_finite_rows == 0 and g.invalid_published == 0
     if share < 1.0:

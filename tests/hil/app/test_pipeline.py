@@ -16,7 +16,7 @@ from hil.app.pipeline import run_in_process
 from hil.cli import main
 from hil.config.filter import load_filter
 from hil.config.scenario import with_overrides
-from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.records import AttQuat, AttRate, AttStatus, Flags, Mode
 from hil.io.monitor import BusMonitor
 from hil.resources import DEFAULT_FILTER
@@ -183,7 +183,7 @@ def test_a_silent_magnetometer_makes_the_mode_degraded(live, tmp_path):
 
 def test_the_service_on_a_notifier_estimates_what_the_emulator_sends(tmp_path):
     channel = f"service-{time.monotonic_ns()}"
-    codec = Codec.load()
+    codec = icd_codec()
     watcher_bus = can.Bus(interface="virtual", channel=channel)
     watcher = BusMonitor(codec, keep=(AttStatus,))
     notifier = can.Notifier(watcher_bus, [watcher])
@@ -297,7 +297,7 @@ def test_block_boundaries_do_not_change_the_estimates(live):
     outputs = []
     for size in (1, 97, 4096):
         rows = RowCollector()
-        node = EstimatorNode(Codec.load(), Estimator(load_filter(), sinks=[rows]))
+        node = EstimatorNode(icd_codec(), Estimator(load_filter(), sinks=[rows]))
         for block in read_blocks(live.files.capture, size):
             node.on_block(block)
         outputs.append(

@@ -11,13 +11,13 @@ import pytest
 from helpers import start_emulate
 
 from hil.cli import main
-from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.receiver import Receiver
 from hil.io.truth_file import TRUTH_COLUMNS, read_truth
 
 
 def read_capture(path):
-    rx = Receiver(Codec.load())
+    rx = Receiver(icd_codec())
     with can.LogReader(path) as reader:
         records = [r for r in map(rx.accept, reader) if r is not None]
     return rx, records

@@ -12,12 +12,13 @@ from helpers import examples
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hil.icd.codec import Codec, RejectReason
+from hil.icd.codec import RejectReason
 from hil.icd.crc import e2e_crc
-from hil.icd.layouts import FrameLayout
+from hil.icd.layouts import MessageLayout
+from hil.icd.profile import icd_codec
 from hil.icd.records import RECORD_TYPES
 
-CODEC = Codec.load()
+CODEC = icd_codec()
 LAYOUTS = sorted(CODEC.layouts.values(), key=lambda lay: lay.frame_id)
 OUR_IDS = [lay.frame_id for lay in LAYOUTS]
 
@@ -32,12 +33,12 @@ identifiers = st.one_of(
 )
 
 
-def value_range(layout: FrameLayout) -> list[tuple[float, float]]:
+def value_range(layout: MessageLayout) -> list[tuple[float, float]]:
     """Each payload signal's lowest and highest encodable value."""
     return [(s.raw_min * s.scale + s.offset, s.raw_max * s.scale + s.offset) for s in layout.signals]
 
 
-def bit_range(layout: FrameLayout) -> list[tuple[float, float]]:
+def bit_range(layout: MessageLayout) -> list[tuple[float, float]]:
     """Each payload signal's lowest and highest value its bits can hold (the DBC's range may be
     narrower: ATT_STATUS MODE is 0..4 in 8 bits; a decoder passes a foreign 5 through)."""
     out = []
@@ -47,7 +48,7 @@ def bit_range(layout: FrameLayout) -> list[tuple[float, float]]:
     return out
 
 
-def record_of(layout: FrameLayout, timestamp_s: float, seq: int, values: list[float]) -> object:
+def record_of(layout: MessageLayout, timestamp_s: float, seq: int, values: list[float]) -> object:
     """A record of the layout's type holding ``values`` as they are (no rounding, NaN kept)."""
     rtype = layout.record_type
     if len(values) == 3:  # one vector field (rate, field, qv, ω)
@@ -56,7 +57,7 @@ def record_of(layout: FrameLayout, timestamp_s: float, seq: int, values: list[fl
 
 
 @st.composite
-def in_range_records(draw: st.DrawFn) -> tuple[FrameLayout, object]:
+def in_range_records(draw: st.DrawFn) -> tuple[MessageLayout, object]:
     layout = draw(st.sampled_from(LAYOUTS))
     values = [draw(st.floats(lo, hi)) for lo, hi in value_range(layout)]
     seq = draw(st.integers(0, 255))

@@ -11,11 +11,11 @@ from helpers import examples
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hil.icd.codec import Codec
 from hil.icd.crc import e2e_crc
+from hil.icd.profile import icd_codec
 from hil.icd.receiver import Receiver, RxStats, frames_to_block
 
-CODEC = Codec.load()
+CODEC = icd_codec()
 OUR_IDS = sorted(CODEC.layouts)
 
 

@@ -10,7 +10,7 @@ import re
 import cantools
 import pytest
 
-from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.records import MAX_MISSION_S, RECORD_TYPES, Flags, HkStatus, Kind, Mode
 from hil.resources import DEFAULT_DBC
 
@@ -26,11 +26,11 @@ def bits_in_comment(comment: str) -> dict[str, int]:
 
 
 def test_each_kind_is_a_dbc_message_and_the_codec_maps_its_identifier_to_it(db):
-    codec = Codec(db)
+    codec = icd_codec()
     assert [k.name for k in Kind] == [t.FRAME for t in RECORD_TYPES]
     for kind in Kind:
         msg = db.get_message_by_name(kind.name)
-        assert codec.id_kind[msg.frame_id] == kind
+        assert codec.layouts[msg.frame_id].kinds == (kind,)
         assert RECORD_TYPES[kind] is codec.layouts[msg.frame_id].record_type
 
 

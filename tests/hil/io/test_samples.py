@@ -10,7 +10,7 @@ from helpers import run_hil
 
 from estimator.rows import read_estimates
 from hil.cli import main
-from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec
 from hil.icd.receiver import Receiver
 from hil.icd.records import GyroHk, GyroRate, MagField, MagHk, ObcTime
 from hil.io.capture import read_capture
@@ -21,7 +21,7 @@ GYRO_STEP, MAG_STEP, TEMP_STEP = 2.0**-14, 0.005, 0.01  # the ICD's factors
 
 def decoded(capture):
     """(record, timestamp) of every frame, through the receiver, which must accept them all."""
-    rx = Receiver(Codec.load())
+    rx = Receiver(icd_codec())
     out = [(rx.accept(msg), msg.timestamp) for msg in read_capture(capture)]
     assert all(rec is not None for rec, _ in out) and not rx.stats.rejected
     return out
