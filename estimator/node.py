@@ -50,8 +50,12 @@ class EstimatorNode(can.Listener):
         publish: Callable[[can.Message], None] | None = None,
         rerun: RerunLog | None = None,
         on_clock: Callable[[str], None] | None = None,
+        publish_codec: Codec | None = None,
     ) -> None:
+        """``publish_codec``: the codec the estimates are published in (default ``codec``'s:
+        another for a replay played to a bus of another profile)."""
         self.codec = codec
+        self.publish_codec = publish_codec or codec
         self.receiver = Receiver(codec)
         self.estimator = estimator
         estimator.set_saturation(codec.saturation(GyroRate), codec.saturation(MagField))
@@ -106,7 +110,7 @@ class EstimatorNode(can.Listener):
     def _publish(self, out: Estimates) -> None:
         if self.publish is None:  # replay without a bus encodes nothing
             return
-        for frame in out.messages(self.codec):
+        for frame in out.messages(self.publish_codec):
             try:
                 self.publish(frame)
             except can.CanError:

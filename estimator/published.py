@@ -86,23 +86,24 @@ class Estimates:
 
     def messages(self, codec: Codec) -> list[can.Message]:
         """The published estimates as frames, encoded a kind at a time: ATT_QUAT, ATT_RATE and
-        ATT_STATUS for an estimate, ATT_STATUS alone for a FAULT."""
+        ATT_STATUS for an estimate, ATT_STATUS alone for a FAULT (those of them the codec's
+        profile has messages for)."""
         if not len(self.published_rows):
             return []
         seqs, values, ok = self._published()
         stamps = np.asarray(self.published_stamps_s, dtype=float)
-        per_kind = []
-        for rtype, cols in PUBLISHED:
+        # Of a profile's messages: those it has, a record riding in another's encoded first.
+        carried = [(rtype, cols) for rtype, cols in PUBLISHED if codec.carries(rtype)]
+        per_kind = {}
+        for rtype, cols in sorted(carried, key=lambda c: not codec.rides(c[0])):
             sent = ok if rtype is not AttStatus else np.ones(len(ok), dtype=bool)
-            msgs = codec.encode_many(rtype, stamps[sent], values[sent][:, cols], seqs[sent])[0]
-            per_kind.append(iter(msgs))
+            per_kind[rtype] = iter(
+                codec.encode_many(rtype, stamps[sent], values[sent][:, cols], seqs[sent])[0]
+            )
+        framed = [rtype for rtype, _ in carried if not codec.rides(rtype)]
         out: list[can.Message] = []
         for good in ok.tolist():
-            out += [
-                next(m)
-                for m, (rtype, _) in zip(per_kind, PUBLISHED, strict=True)
-                if good or rtype is AttStatus
-            ]
+            out += [next(per_kind[rtype]) for rtype in framed if good or rtype is AttStatus]
         return out
 
     def records(self) -> list[Record]:

@@ -206,6 +206,7 @@ class RunSummary:
     mission_time_s: float = 0.0
     wall_time_s: float = 0.0
     sent: Counter[str] = field(default_factory=Counter)
+    withheld: Counter[str] = field(default_factory=Counter)  # frames ``may_send`` kept off the bus
     send_errors: int = 0
     stalls: int = 0  # times pacing fell more than MAX_LAG_S behind and resumed from there
     stalled_s: float = 0.0  # wall time those stalls took
@@ -235,6 +236,7 @@ def run_on_bus(
     on_progress: Callable[[float], None] | None = None,
     after_send: tuple[Callable[[], None], ...] = (),
     on_sent: Callable[[can.Message], None] | None = None,
+    may_send: Callable[[can.Message], bool] | None = None,
 ) -> RunSummary:
     """Send the emulator's frames on ``bus``.
 
@@ -244,7 +246,9 @@ def run_on_bus(
     :data:`MAX_LAG_S` (a slow machine, a paused process) moves the start instead of
     bursting (counted in ``stalls``); without it, frames go out as fast as the bus takes them. ``after_send`` hooks run
     after each instant's frames (in-process nodes drain their buses there), before the
-    recorder takes what is on the bus; ``on_sent`` sees each frame sent.
+    recorder takes what is on the bus; ``on_sent`` sees each frame sent. ``may_send`` sees
+    each frame before it is sent: the frames it refuses are not sent (counted in ``withheld``;
+    a CANopen node that is not OPERATIONAL sends no TPDO).
     """
     summary = RunSummary()
     started = time.monotonic()
@@ -270,6 +274,9 @@ def run_on_bus(
                 summary.interrupted = True
                 break
         for msg in messages:
+            if may_send is not None and not may_send(msg):
+                summary.withheld[emulator.codec.frame_name(msg.arbitration_id)] += 1
+                continue
             try:
                 bus.send(msg)
                 summary.sent[emulator.codec.frame_name(msg.arbitration_id)] += 1

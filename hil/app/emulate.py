@@ -14,6 +14,7 @@ from hil.config.scenario import Scenario
 from hil.icd.profile import BusProfile, icd_codec
 from hil.io.bus import Recorder, check_record_path, open_bus
 from hil.io.truth_file import TruthWriter, truth_metadata, truth_paths
+from sim_bus.canopen_node import CanopenNode
 from sim_bus.emulator import Emulator, RunSummary, run_on_bus
 from sim_bus.faults import BusOff
 
@@ -50,7 +51,9 @@ def emulate(
     ``speed`` as :func:`pace_for` takes it. With ``record``, the bus is recorded there and the
     truth goes beside it (``truth_csv`` is then not used); without, the truth goes to
     ``truth_csv`` if given. ``on_progress`` sees the mission time after each instant.
-    ``profile``: the bus profile the boards speak (default the ICD's).
+    ``profile``: the bus profile the boards speak (default the ICD's); a CANopen profile's
+    boards are its node as well (sim_bus.canopen_node: boot-up, heartbeat, NMT), whose TPDOs
+    are withheld while it is not OPERATIONAL (counted in the summary's ``withheld``).
     """
     pace = pace_for(speed, bus_config)
     truth_csv = truth_paths(record)[0] if record else truth_csv
@@ -64,6 +67,12 @@ def emulate(
         recorder = stack.enter_context(Recorder(bus_config, record)) if record else None
         truth = stack.enter_context(TruthWriter(truth_csv, truth_metadata(sc))) if truth_csv else None
         emulator = Emulator(sc, codec, truth_writer=truth)
+        # After the recorder, so that the capture has the boot-up frame; closed before the bus.
+        node = (
+            stack.enter_context(CanopenNode.for_profile(bus, profile))
+            if profile is not None and profile.canopen_node_id is not None
+            else None
+        )
         bus_off = BusOff(sc.faults, bus_config)
 
         def progress_and_bus_off(t_s: float) -> None:
@@ -83,5 +92,6 @@ def emulate(
                 recorder=recorder,
                 should_stop=stop,
                 on_progress=progress,
+                may_send=node.may_send if node is not None else None,
             )
     return Emulation(summary, record, truth_csv, stop.signal_name if stop.requested else None)

@@ -20,6 +20,7 @@ from estimator.rows import ROW
 from estimator.summary_figure import write_summary_png
 from hil.app.bus_profile import profile_for
 from hil.app.pipeline import warm_start_near
+from hil.app.reencode import Reencoder
 from hil.app.shutdown import StopRequested
 from hil.config.filter import FilterConfig
 from hil.errors import HilError
@@ -47,11 +48,12 @@ def replay_into(
     should_stop: Callable[[], bool] = lambda: False,
     on_progress: Callable[[int], None] | None = None,
     stream: bool = False,
+    reencode: Reencoder | None = None,
 ) -> int:
     """Feed a capture to ``node`` and play it onto ``to_bus``: every frame but those with an ID
     in ``not_played`` and, given a ``channel_map`` (recorded channel → the bus's, as
     canplayer's ``vcan0=can0``), only those recorded on a channel it maps. Returns the number
-    of frames read."""
+    of frames read. ``reencode``: play each frame re-encoded into another profile instead."""
     n = 0
     if not realtime and speed is None and to_bus is None:
         for block in read_blocks(capture, stream=stream):
@@ -71,10 +73,11 @@ def replay_into(
             target = msg.channel if channel_map is None else channel_map.get(str(msg.channel))
             if target is not None:
                 msg.channel = target
-                try:
-                    to_bus.send(msg)
-                except can.CanError:
-                    node.publish_errors += 1
+                for played in [msg] if reencode is None else reencode.frames(msg):
+                    try:
+                        to_bus.send(played)
+                    except can.CanError:
+                        node.publish_errors += 1
         node.on_message_received(msg)
         n += 1
         if on_progress is not None and n % 100 == 0:
@@ -112,6 +115,7 @@ def replay_capture(
     on_progress: Callable[[int, float | None], None] | None = None,
     stream: bool = False,
     profile: BusProfile | None = None,
+    to_profile: BusProfile | None = None,
 ) -> Replay:
     """The estimator over ``capture`` into ``out`` (default ``CAPTURE.replay/`` beside it,
     replaced whole; an ``out`` not empty only with ``force``, hil.io.folders): estimates.csv,
@@ -126,7 +130,9 @@ def replay_capture(
     frames' stamps to mission time (estimator.core.clock_line); ``on_progress``: told the
     frames read so far and the filter's mission time, every block (or 100 frames, paced);
     ``stream``: the capture may be a FIFO or device (read once, as it comes); ``profile``:
-    the bus profile the capture speaks (default the filter's ``[service] profile``, else the ICD).
+    the bus profile the capture speaks (default the filter's ``[service] profile``, else the ICD);
+    ``to_profile``: the profile of the bus the frames and estimates are played to (default the
+    capture's: the frames as recorded).
     """
     check_capture(capture, stream=stream)
     truth_note = None
@@ -153,7 +159,12 @@ def replay_capture(
         )
         bus = stack.enter_context(open_bus(bus_config)) if bus_config is not None else None
         node = EstimatorNode(
-            codec, estimator, publish=bus.send if bus else None, rerun=rerun, on_clock=on_clock
+            codec,
+            estimator,
+            publish=bus.send if bus else None,
+            rerun=rerun,
+            on_clock=on_clock,
+            publish_codec=to_profile.codec if to_profile is not None else None,
         )
         error: str | None = None  # once the estimates are being written, said in summary.json too
         try:
@@ -168,6 +179,9 @@ def replay_capture(
                 should_stop=stop,
                 on_progress=None if on_progress is None else lambda n: on_progress(n, estimator.t_s),
                 stream=stream,
+                reencode=None
+                if to_profile is None
+                else Reencoder(codec, to_profile.codec, keep_estimates=echo_estimates),
             )
         except HilError as exc:  # a capture cut or corrupt: the frames before it were used
             error, frames = str(exc), node.receiver.stats.received

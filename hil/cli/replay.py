@@ -85,6 +85,14 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     )
     p.add_argument("--warm-start", action="store_true", help="start from the truth, 10° and 0.05 deg/s off")
     add_profile_argument(p)
+    p.add_argument(
+        "--to-profile",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="with --to-bus: play the frames and the estimates re-encoded into this bus profile "
+        "(e.g. a vendor capture to a flight computer that speaks profiles/icd.toml)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
 
@@ -113,8 +121,8 @@ def channel_pair(text: str) -> tuple[str, str]:
 def run(args: argparse.Namespace) -> int:
     from hil.app.replay import replay_capture  # in-function, for start-up time: the replay imports numba
 
-    if (args.echo_estimates or args.map) and not args.to_bus:
-        raise HilError("--echo-estimates and --map go with --to-bus")
+    if (args.echo_estimates or args.map or args.to_profile) and not args.to_bus:
+        raise HilError("--echo-estimates, --map and --to-profile go with --to-bus")
     if args.can_filter:
         raise HilError(
             "--can-filter chooses what a bus receives; replay only sends (filter the capture instead)"
@@ -122,7 +130,8 @@ def run(args: argparse.Namespace) -> int:
     from hil.app.bus_profile import profile_for
 
     cfg = flight_filter_from_args(args)
-    profile = profile_for(args.profile, cfg, say=lambda note: print(f"hil replay: {note}", file=sys.stderr))
+    say = lambda note: print(f"hil replay: {note}", file=sys.stderr)  # noqa: E731
+    profile = profile_for(args.profile, cfg, say=say)
     first: list[tuple[float, int]] = []  # (wall time, frames) at the first report: the rate from there
 
     def progress(frames: int, t_s: float | None) -> None:
@@ -151,6 +160,7 @@ def run(args: argparse.Namespace) -> int:
             on_progress=progress,
             stream=args.stream,
             profile=profile,
+            to_profile=profile_for(args.to_profile, cfg, say=say) if args.to_profile else None,
         )
     for note in clock + done.notes:
         print(f"hil replay: {note}", file=sys.stderr)

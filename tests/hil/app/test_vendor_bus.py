@@ -9,10 +9,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from helpers import FOREIGN, foreign_filter, foreign_truth
-from profile_reencode import icd_to_vendor, strip_obc
+from profile_reencode import icd_crc, icd_to_vendor, strip_obc
 
 from estimator.metrics import convergence_time_s, errors_against_truth
-from estimator.rows import Q, ROW, read_rows
+from estimator.rows import ROW, Q, read_rows
 from hil.app.bus_profile import profile_for
 from hil.app.replay import replay_capture
 from hil.physics.quaternion import attitude_error_deg
@@ -66,3 +66,49 @@ def test_foreign_captures_in_the_vendor_dialect_keep_their_accuracy(tmp_path, na
     )
     assert t_conv < 600.0
     assert vendor_rms <= 1.2 * icd_rms, (vendor_rms, icd_rms)
+
+
+def test_a_vendor_capture_plays_to_an_icd_bus_re_encoded(tmp_path):
+    """hil replay --profile vendor --to-bus --to-profile icd: a flight computer on the ICD sees
+    the vendor's readings as ICD frames (CRC and SEQ its own), and the estimates as the ICD's."""
+    import can
+    import cantools
+
+    from hil.resources import DEFAULT_DBC, DEFAULT_PROFILE
+
+    with can.LogReader(FOREIGN / "noobc-600.log") as reader, can.Logger(tmp_path / "short.log") as w:
+        first_s = None
+        for msg in reader:  # the first minute
+            first_s = msg.timestamp if first_s is None else first_s
+            if msg.timestamp - first_s > 60.0:
+                break
+            w.on_message_received(msg)
+    icd_to_vendor(tmp_path / "short.log", tmp_path / "vendor.log")
+    cfg = foreign_filter("noobc-600")
+    db = cantools.database.load_file(str(DEFAULT_DBC))
+    channel = f"reencode-{tmp_path.name}"
+    with can.Bus(interface="virtual", channel=channel) as flight_computer:
+        replay_capture(
+            tmp_path / "vendor.log",
+            cfg,
+            out=tmp_path / "out",
+            rerun_target=None,
+            bus_config={"interface": "virtual", "channel": channel},
+            profile=profile_for(VENDOR, cfg),
+            to_profile=profile_for(DEFAULT_PROFILE, cfg),
+        )
+        seen = []
+        while (msg := flight_computer.recv(timeout=0.0)) is not None:
+            seen.append(msg)
+    names = [db.get_message_by_frame_id(m.arbitration_id).name for m in seen]  # every frame an ICD one
+    assert {"GYRO_RATE", "MAG_FIELD", "GYRO_HK", "MAG_HK", "ATT_QUAT", "ATT_STATUS"} <= set(names)
+    with can.LogReader(tmp_path / "short.log") as reader:
+        icd = [db.decode_message(m.arbitration_id, m.data) for m in reader if m.arbitration_id == 0x0A0]
+    played = [(m, db.decode_message(m.arbitration_id, m.data)) for m in seen if m.arbitration_id == 0x0A0]
+    assert len(played) == len(icd)
+    assert all(m.data[7] == icd_crc(m.arbitration_id, m.data) for m in seen)  # the ICD's own CRC
+    for (_, values), original in zip(played, icd, strict=True):  # in the capture's order
+        for axis in "XYZ":  # within the vendor's half step (0.001 deg/s) and the ICD's half step
+            assert (
+                abs(values[f"RATE_{axis}"] - original[f"RATE_{axis}"]) <= np.radians(0.001) + 2**-15 + 1e-12
+            )
