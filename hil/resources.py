@@ -22,6 +22,9 @@ def shipped(package: str, name: str) -> Path:
 DEFAULT_DBC = shipped("hil.dbc", "adcs.dbc")
 # The ICD as a bus profile (docs/bus-profiles.md): every command's default bus.
 DEFAULT_PROFILE = shipped("hil.profiles", "icd.toml")
+# Worked examples (docs/bus-profiles.md): a vendor's DBC, and a CANopen node's EDS.
+EXAMPLE_VENDOR_PROFILE = shipped("hil.profiles", "example-vendor.toml")
+EXAMPLE_CANOPEN_PROFILE = shipped("hil.profiles", "example-canopen.toml")
 SEED_SCENARIO = shipped("hil.scenarios", "seed.toml")
 DEFAULT_FILTER = shipped("hil.filters", "seed.toml")  # the study's filter: the demo's
 # The filter for real boards (gyro bias and hard iron estimated): hil estimate's and hil replay's.

@@ -4,6 +4,7 @@ code never imports this."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import resource
@@ -266,6 +267,23 @@ def foreign_filter(name: str, base: Path | None = None, field: dict | None = Non
         },
     )
     return filter_from_dict(data, f"{base_path.name} for {name}")
+
+
+def foreign_filter_file(name: str, path: Path, base: Path | None = None) -> Path:
+    """:func:`foreign_filter` written as a filter file at ``path`` (for what takes a file)."""
+    from estimator.tune_output import filter_toml
+
+    cfg = foreign_filter(name, base)
+    data = {
+        k: dataclasses.asdict(getattr(cfg, k))
+        for k in (f.name for f in dataclasses.fields(cfg))
+        if k != "source"
+    }
+    data = {k: {n: v for n, v in table.items() if v not in ("", ())} for k, table in data.items()}
+    path.write_text(
+        filter_toml(data, path.parent, {}, f"{name}'s filter (tests/helpers.py)"), encoding="utf-8"
+    )
+    return path
 
 
 def foreign_truth(name: str) -> dict[str, np.ndarray]:

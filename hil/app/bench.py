@@ -33,30 +33,36 @@ from hil.app.replay import replay_into
 from hil.config.filter import load_filter
 from hil.config.scenario import load_scenario, with_overrides
 from hil.errors import HilError
-from hil.icd.profile import icd_codec
+from hil.icd.codec import Codec
+from hil.icd.profile import icd_codec, load_profile
 from hil.icd.records import GyroRate, MagField, ObcTime
 from hil.io import jsonout
 from hil.io.bus import Recorder, open_bus, resolve_bus_config
 from hil.io.capture import read_capture
 from hil.io.folders import write_output
-from hil.resources import SEED_SCENARIO
+from hil.resources import EXAMPLE_VENDOR_PROFILE, SEED_SCENARIO
 from sim_bus.emulator import Emulator, run_on_bus
 
 
-def record_scenario(sc, path: Path) -> None:
-    """Emulate ``sc`` flat out on a virtual bus and record it to ``path``."""
+def record_scenario(sc, path: Path, codec: Codec | None = None) -> None:
+    """Emulate ``sc`` flat out on a virtual bus and record it to ``path`` (in ``codec``'s
+    profile, default the ICD's)."""
     config = resolve_bus_config("virtual", f"bench-{time.monotonic_ns()}")
     with open_bus(config, preserve_timestamps=True) as bus, Recorder(config, path) as recorder:
-        run_on_bus(Emulator(sc, icd_codec()), bus, sc.simulation.duration_s, recorder=recorder)
+        run_on_bus(Emulator(sc, codec or icd_codec()), bus, sc.simulation.duration_s, recorder=recorder)
 
 
 def make_capture(folder: Path, orbits: float = 1.0) -> tuple[Path, Path]:
-    """A one-orbit capture of the seed scenario as .log and .blf (made once, then reused)."""
+    """A one-orbit capture of the seed scenario as .log and .blf, and as the example vendor
+    profile's .log (made once, then reused)."""
     folder.mkdir(parents=True, exist_ok=True)
     log, blf = folder / "orbit.log", folder / "orbit.blf"
+    sc = load_scenario(SEED_SCENARIO)
+    sc = with_overrides(sc, simulation={"duration_s": sc.orbit.period_s * orbits})
     if not log.exists():
-        sc = load_scenario(SEED_SCENARIO)
-        record_scenario(with_overrides(sc, simulation={"duration_s": sc.orbit.period_s * orbits}), log)
+        record_scenario(sc, log)
+    if not vendor_capture(folder).exists():
+        record_scenario(sc, vendor_capture(folder), load_profile(EXAMPLE_VENDOR_PROFILE).codec)
     if not blf.exists():
         with can.LogReader(str(log)) as reader, can.Logger(str(blf)) as writer:
             for msg in reader:
@@ -65,9 +71,15 @@ def make_capture(folder: Path, orbits: float = 1.0) -> tuple[Path, Path]:
     return log, blf
 
 
-def replay_frames(path: Path) -> int:
-    """Read, decode and filter a capture as ``hil replay`` does (blocks, no output files)."""
-    return replay_into(EstimatorNode(icd_codec(), Estimator(load_filter())), path)
+def vendor_capture(folder: Path) -> Path:
+    return folder / "orbit-vendor.log"
+
+
+def replay_frames(path: Path, profile: Path | None = None) -> int:
+    """Read, decode and filter a capture as ``hil replay`` does (blocks, no output files), in
+    the bus profile ``profile`` (default the ICD's)."""
+    codec = icd_codec() if profile is None else load_profile(profile).codec
+    return replay_into(EstimatorNode(codec, Estimator(load_filter())), path)
 
 
 def read_frames(path: Path) -> int:
@@ -88,6 +100,19 @@ def bench_replay(log: Path, blf: Path, repeat: int = 3) -> dict[str, Any]:
             "replay_frames_s": replay,
             "ratio": replay["median"] / read["median"],
         }
+    # The same orbit in a vendor's dialect (29-bit, big-endian, deg/s and mG, other axes, 4-bit
+    # counters), beside the ICD's .log in the same run: one decoder for both.
+    vendor = vendor_capture(log.parent)
+    read = timed(lambda: read_frames(vendor), repeat)
+    replay = timed(lambda: replay_frames(vendor, EXAMPLE_VENDOR_PROFILE), repeat)
+    out["vendor_log"] = {
+        "profile": EXAMPLE_VENDOR_PROFILE.name,
+        "read_only_frames_s": read,
+        "replay_frames_s": replay,
+        "ratio": replay["median"] / read["median"],
+        "ratio_to_icd_log": replay["median"] / out["log"]["replay_frames_s"]["median"],
+        "target": "≥ 80 % of the ICD's .log replay frames/s",
+    }
     return out
 
 

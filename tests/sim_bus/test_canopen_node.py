@@ -86,6 +86,7 @@ class Master:
         self.channel = channel
         self.seen = Seen()
         self.network = canopen.Network()
+        self.network.NOTIFIER_CYCLE = 0.1  # its receive thread's poll: disconnect waits for one
         self.network.listeners.append(self.seen)
         self.network.connect(interface="virtual", channel=channel)
         self.remote = self.network.add_node(NODE_ID, str(IMU_EDS))
@@ -128,22 +129,29 @@ def master():
 
 
 def test_heartbeat_at_its_period_and_nmt_stop_and_start_gate_the_tpdos(master):
-    """Boot-up 0x00, then the heartbeat every 0x1017 ms (1000, read by SDO); NMT stop to the
-    node's id: no TPDO after it, TIME frames on, heartbeat 0x04; NMT start to all (node 0):
-    TPDOs back, heartbeat 0x05; the summary counts what was withheld."""
-    # Every event in every 8-instant chunk of a paced run: hil.icd.codec.Codec.encode_many cannot
-    # yet encode an empty block (a chunk without OBC_TIME or housekeeping), so every paced
-    # emulation fails with the scenario's 1 Hz rates.
-    sc = sky(10.0, {"obc_time_rate_hz": 10.0}, gyro={"hk_rate_hz": 10.0}, mag={"hk_rate_hz": 10.0})
+    """Boot-up 0x00, then the heartbeat every 0x1017 ms (1000, read by SDO), OPERATIONAL (a stop
+    to another node changes nothing); NMT stop to the node's id: no TPDO after it, TIME frames
+    on, heartbeat 0x04; NMT start to all (node 0): TPDOs back, heartbeat 0x05; reset
+    communication: the boot-up frame again, and TPDOs; the summary counts what was withheld."""
+    # Every event at every instant: hil.icd.codec.Codec.encode_many cannot yet encode an empty
+    # block, which a chunk of a paced run without OBC_TIME, housekeeping or a magnetometer
+    # reading is (8 instants), so every paced emulation of the scenario's own rates fails.
+    every = {"hk_rate_hz": 10.0, "phase_s": 0.0}
+    sc = sky(12.0, {"obc_time_rate_hz": 10.0}, gyro=every, mag=every)
     t0 = time.monotonic()
     master.emulate(sc, speed=1.0)
     seen = master.seen
     boot = seen.wait(HEARTBEAT, t0, b"\x00", timeout=60.0)  # the compiled kernels' load first
     first = seen.wait(TPDO1, boot, timeout=30.0)
+    # PRE-OPERATIONAL after the boot-up, then OPERATIONAL by itself (auto_start)
+    assert seen.between({HEARTBEAT}, boot, math.inf)[0][2] in (b"\x7f", b"\x05")
     assert master.remote.sdo[0x1017].raw == 1000  # the EDS's producer heartbeat time, over SDO
-    seen.wait(HEARTBEAT, max(first, boot + 2.5), bytes([OPERATIONAL]))
-    beats = [t for t, i, d in seen.between({HEARTBEAT}, boot, math.inf)][1:]  # after the boot-up
+    master.network.send_message(0, [0x02, NODE_ID + 1])  # a stop to another node: not this one's
+    beats = [seen.wait(HEARTBEAT, first, timeout=2.5)]
+    while len(beats) < 3:  # timed once the emulation runs (a kernel compiling holds the GIL)
+        beats.append(seen.wait(HEARTBEAT, beats[-1], timeout=2.5))
     np.testing.assert_allclose(np.diff(beats), 1.0, atol=0.1)
+    assert {d for _, _, d in seen.between({HEARTBEAT}, first, math.inf)} == {bytes([OPERATIONAL])}
 
     stop = time.monotonic()
     master.remote.nmt.state = "STOPPED"  # [0x02, 0x12] on 0x000
@@ -155,14 +163,18 @@ def test_heartbeat_at_its_period_and_nmt_stop_and_start_gate_the_tpdos(master):
     assert len(seen.between({TIME}, stop + 0.1, start)) >= 10  # TIME at 10 Hz: not the node's
     assert seen.wait(TPDO1, start, timeout=1.0) - start < 0.5
     seen.wait(HEARTBEAT, start, bytes([OPERATIONAL]), timeout=2.5)
+    reset = time.monotonic()
+    master.remote.nmt.state = "RESET COMMUNICATION"  # [0x82, 0x12]: boot-up again, then started
+    seen.wait(HEARTBEAT, reset, b"\x00", timeout=0.5)
+    seen.wait(TPDO1, reset, timeout=0.5)
 
     summary = master.join().summary
-    assert summary.sent["TIME"] == 101  # 10 s at 10 Hz, both ends
+    assert summary.sent["TIME"] == 121  # 12 s at 10 Hz, both ends
     withheld = summary.withheld
     assert set(withheld) == {"TPDO1", "TPDO2", "TPDO3"}, withheld
     assert 12 <= withheld["TPDO1"] <= 30, withheld  # 10 Hz for the 1.5 s to 2.6 s it was stopped
     received = settled(lambda: len(seen.between({TPDO1}, 0.0, math.inf)), summary.sent["TPDO1"])
-    assert received == summary.sent["TPDO1"] == 101 - withheld["TPDO1"]
+    assert received == summary.sent["TPDO1"] == 121 - withheld["TPDO1"]
 
 
 def test_a_master_reading_tpdo1_through_canopen_s_pdo_maps_gets_the_gyro_model_of_the_truth(master, tmp_path):

@@ -112,3 +112,38 @@ def test_a_vendor_capture_plays_to_an_icd_bus_re_encoded(tmp_path):
             assert (
                 abs(values[f"RATE_{axis}"] - original[f"RATE_{axis}"]) <= np.radians(0.001) + 2**-15 + 1e-12
             )
+
+
+def test_tuning_from_the_vendor_frames_finds_the_boards_true_noise_as_from_the_icds(tmp_path):
+    """hil tune --profile, from the frames alone (nll): the gyro's and the magnetometer's σ
+    within 10 % of the noise the foreign simulator's boards really have (its JSON's sg_true,
+    sm_true), from the ICD's frames and from the vendor's."""
+    import json
+
+    from helpers import foreign_filter_file
+
+    from hil.app.tuning import tune_captures
+
+    spec = json.loads((FOREIGN / "noobc-600.json").read_text())
+    filter_path = foreign_filter_file("noobc-600", tmp_path / "noobc.toml")
+    icd_to_vendor(FOREIGN / "noobc-600.log", tmp_path / "vendor.log")
+    found = {}
+    for name, capture, profile in (
+        ("icd", FOREIGN / "noobc-600.log", None),
+        ("vendor", tmp_path / "vendor.log", VENDOR),
+    ):
+        done = tune_captures(
+            [capture],
+            filter_path,
+            objective="nll",
+            params="r_gyro,r_mag",
+            method="nelder-mead",
+            burn_in_s=200.0,
+            out=tmp_path / name,
+            local_workers=1,
+            profile=profile,
+        )
+        found[name] = done.summary["best"]["values"]
+    for name, values in found.items():
+        assert values["gyro.noise_rad_s"] == pytest.approx(spec["sg_true"], rel=0.10), (name, values)
+        assert values["mag.noise_ut"] == pytest.approx(spec["sm_true"] * 1e6, rel=0.10), (name, values)
