@@ -269,8 +269,11 @@ def foreign_filter(name: str, base: Path | None = None, field: dict | None = Non
     return filter_from_dict(data, f"{base_path.name} for {name}")
 
 
-def foreign_filter_file(name: str, path: Path, base: Path | None = None) -> Path:
-    """:func:`foreign_filter` written as a filter file at ``path`` (for what takes a file)."""
+def foreign_filter_file(
+    name: str, path: Path, base: Path | None = None, values: dict[str, float] | None = None
+) -> Path:
+    """:func:`foreign_filter` written as a filter file at ``path`` (for what takes a file), with
+    ``values`` (dotted paths, ``gyro.noise_rad_s``) put in."""
     from estimator.tune_output import filter_toml
 
     cfg = foreign_filter(name, base)
@@ -281,7 +284,7 @@ def foreign_filter_file(name: str, path: Path, base: Path | None = None) -> Path
     }
     data = {k: {n: v for n, v in table.items() if v not in ("", ())} for k, table in data.items()}
     path.write_text(
-        filter_toml(data, path.parent, {}, f"{name}'s filter (tests/helpers.py)"), encoding="utf-8"
+        filter_toml(data, path.parent, values or {}, f"{name}'s filter (tests/helpers.py)"), encoding="utf-8"
     )
     return path
 

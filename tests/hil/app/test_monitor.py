@@ -70,3 +70,33 @@ def test_the_json_gives_each_frame_s_units_as_the_dbc_has_them(codec):
     assert status["signals"]["SIGMA_RATE"] == 2e-5
     assert out["rejected"] == {"bad_crc": 3, "unknown_id": 1, "wrong_dlc": 1}
     assert out["frames"]["ATT_QUAT"]["last"] is None
+
+
+def test_a_vendor_profile_is_shown_in_its_own_names_and_units():
+    """hil monitor --profile: the vendor's frames (cantools' encoder) under the vendor's message
+    and signal names, their values back in its units and its signals' axes."""
+    import can
+    import cantools
+    from helpers import REPO
+
+    from hil.icd.profile import load_profile
+    from hil.io.monitor import BusMonitor
+
+    profiles = REPO / "tests" / "data" / "profiles"
+    db = cantools.database.load_file(str(profiles / "vendor.dbc"))
+    codec = load_profile(profiles / "vendor.toml").codec
+    gyro, mag = db.get_message_by_name("IMU_GYRO"), db.get_message_by_name("MAG_VEC")
+    frames = [
+        can.Message(timestamp=1.0, arbitration_id=gyro.frame_id, is_extended_id=True,
+                    data=gyro.encode({"GX": 1.5, "GY": -0.25, "GZ": 0.002, "GYRO_CNT": 3})),
+        can.Message(timestamp=1.0, arbitration_id=mag.frame_id, is_extended_id=True,
+                    data=mag.encode({"MX": 120.0, "MY": -300.5, "MZ": 5.0, "MAG_CNT": 3})),
+    ]  # fmt: skip
+    monitor = BusMonitor(codec)
+    for msg in frames:
+        monitor.on_message_received(msg)
+    text = render_table(monitor.snapshot(1.0), signal_formats(codec), "virtual:x")
+    rows = {line.split("  ")[0]: line for line in text.splitlines()[2:-1]}
+    assert rows["GYRO_RATE (IMU_GYRO)"].endswith("GX 1.500 deg/s  GY -0.250 deg/s  GZ 0.002 deg/s")
+    assert rows["MAG_FIELD (MAG_VEC)"].endswith("MX 120.00 mG  MY -300.50 mG  MZ 5.00 mG")
+    assert "0x18FF1021" in rows["GYRO_RATE (IMU_GYRO)"]

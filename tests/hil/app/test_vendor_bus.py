@@ -117,7 +117,7 @@ def test_a_vendor_capture_plays_to_an_icd_bus_re_encoded(tmp_path):
 def test_tuning_from_the_vendor_frames_finds_the_boards_true_noise_as_from_the_icds(tmp_path):
     """hil tune --profile, from the frames alone (nll): the gyro's and the magnetometer's σ
     within 10 % of the noise the foreign simulator's boards really have (its JSON's sg_true,
-    sm_true), from the ICD's frames and from the vendor's."""
+    sm_true), from the ICD's frames and from the vendor's, starting 3 times off."""
     import json
 
     from helpers import foreign_filter_file
@@ -125,7 +125,8 @@ def test_tuning_from_the_vendor_frames_finds_the_boards_true_noise_as_from_the_i
     from hil.app.tuning import tune_captures
 
     spec = json.loads((FOREIGN / "noobc-600.json").read_text())
-    filter_path = foreign_filter_file("noobc-600", tmp_path / "noobc.toml")
+    off = {"gyro.noise_rad_s": 3.0 * spec["sg_true"], "mag.noise_ut": spec["sm_true"] * 1e6 / 3.0}
+    filter_path = foreign_filter_file("noobc-600", tmp_path / "noobc.toml", values=off)
     icd_to_vendor(FOREIGN / "noobc-600.log", tmp_path / "vendor.log")
     found = {}
     for name, capture, profile in (
@@ -140,10 +141,46 @@ def test_tuning_from_the_vendor_frames_finds_the_boards_true_noise_as_from_the_i
             method="nelder-mead",
             burn_in_s=200.0,
             out=tmp_path / name,
-            local_workers=1,
+            local_workers=2,
             profile=profile,
         )
-        found[name] = done.summary["best"]["values"]
+        found[name] = done.summary["best"]
     for name, values in found.items():
         assert values["gyro.noise_rad_s"] == pytest.approx(spec["sg_true"], rel=0.10), (name, values)
         assert values["mag.noise_ut"] == pytest.approx(spec["sm_true"] * 1e6, rel=0.10), (name, values)
+
+
+def test_a_filter_file_names_its_bus_profile_and_the_command_line_wins(tmp_path):
+    """[service] profile, beside the filter file: hil replay reads the vendor's frames with
+    it; --profile profiles/icd.toml overrides it (and then nothing is the ICD's: refused)."""
+    import shutil
+    import tomllib
+
+    from helpers import foreign_filter_file, run_hil
+
+    from estimator.tune_output import toml_sections
+    from hil.resources import DEFAULT_PROFILE
+
+    for name in ("vendor.toml", "vendor.dbc"):
+        shutil.copy(VENDOR.parent / name, tmp_path / name)
+    path = foreign_filter_file("noobc-600", tmp_path / "f.toml")
+    data = tomllib.loads(path.read_text())
+    data["service"]["profile"] = "vendor.toml"
+    path.write_text("\n".join(toml_sections(data)) + "\n")
+    icd_to_vendor(FOREIGN / "noobc-600.log", tmp_path / "vendor.log")
+    done = run_hil("replay", tmp_path / "vendor.log", "-f", path, "--rerun", "none", "-o", tmp_path / "a")
+    assert done.rc == 0, done.err
+    assert len(read_rows(tmp_path / "a" / "estimates.csv")) > 10_000
+    refused = run_hil(
+        "replay",
+        tmp_path / "vendor.log",
+        "-f",
+        path,
+        "--profile",
+        DEFAULT_PROFILE,
+        "--rerun",
+        "none",
+        "-o",
+        tmp_path / "b",
+    )
+    assert refused.rc != 0 and "no GYRO_RATE or MAG_FIELD frames accepted" in refused.err, refused
