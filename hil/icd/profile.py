@@ -29,6 +29,7 @@ from hil.icd.layouts import (
     PartLayout,
     SignalLayout,
     limited_raw_range,
+    raw_range,
 )
 from hil.icd.profile_values import ProfileValues
 from hil.icd.records import Kind
@@ -220,7 +221,7 @@ class _Builder(ProfileValues):
                 if "status" in table
                 else []
             )
-        sigs = (_with_unit(sig, factor[0] * extra, factor[1] * 1.0 + offset), *status)
+        sigs = (_with_unit(sig, factor[0] * extra, factor[1] + offset), *status)
         self._add(msg, PartLayout(kind, sigs), f"{key}.message")
 
     def _clock(self, table: dict[str, Any]) -> None:
@@ -406,13 +407,10 @@ class _Builder(ProfileValues):
         if lo > hi or (raw and (scale, offset) != (1.0, 0.0)):
             what = "an empty raw range" if lo > hi else f"a scale {scale} or offset {offset}"
             raise self.fail(key, f"{sig_name!r} has {what}")
-        full_lo, full_hi = limited_raw_range(sig.length, sig.is_signed, scale, offset, None, None)
+        # The database's range must fit the bits (within a step), else the signal is too short.
+        ends = sorted(r * scale + offset for r in raw_range(sig.length, sig.is_signed))
         for bound in (sig.minimum, sig.maximum):
-            if bound is not None and not (
-                min(full_lo * scale, full_hi * scale) + offset - abs(scale)
-                <= bound
-                <= max(full_lo * scale, full_hi * scale) + offset + abs(scale)
-            ):
+            if bound is not None and not ends[0] - abs(scale) <= bound <= ends[1] + abs(scale):
                 raise self.fail(
                     key, f"{sig_name!r}: {sig.length} bits at {scale} cannot reach its range's end {bound}"
                 )

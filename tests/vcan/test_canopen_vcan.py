@@ -12,6 +12,7 @@ import can
 from canopen_peer import CANOPEN_PROFILE, NODE_ID
 from livebus import BUS, Service, hil, needs_vcan0, rows_of
 
+from hil.config.scenario import load_scenario
 from hil.resources import FLIGHT_FILTER, LEO_IGRF_SCENARIO
 
 pytestmark = needs_vcan0
@@ -73,7 +74,9 @@ def test_emulate_and_estimate_on_the_canopen_profile_as_separate_processes(tmp_p
     beats = [bytes(m.data) for m in frames if m.arbitration_id == HEARTBEAT]
     assert beats[0] == b"\x00" and set(beats[1:]) <= {b"\x7f", b"\x05"}, beats[:3]  # boot-up, then started
     assert len(beats) >= duration / speed - 2  # one a second (0x1017)
-    assert on_bus[TPDO1] == duration * 10 + 1 and on_bus[TIME] == duration + 1, on_bus
+    sc = load_scenario(SCENARIO)
+    assert on_bus[TPDO1] == duration * sc.gyro.rate_hz + 1, on_bus  # both ends
+    assert on_bus[TIME] == duration * sc.simulation.obc_time_rate_hz + 1, on_bus
     got = stats["accepted_by_record"]
     assert got["GYRO_RATE"] == on_bus[TPDO1] and got["MAG_FIELD"] == on_bus[TPDO2], (got, on_bus)
     assert got["GYRO_HK"] == got["MAG_HK"] == on_bus[TPDO3] and got["OBC_TIME"] == on_bus[TIME], (got, on_bus)
