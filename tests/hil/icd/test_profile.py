@@ -217,3 +217,56 @@ def test_the_cli_refuses_a_bad_profile_in_one_line_exit_2(tmp_path):
     line = done.one_line_error("replay", f"{path}: gyro.unit: 'furlongs'")
     assert "does not convert to rate" in line
     assert not (tmp_path / "o").exists()
+
+
+def _canopen_copy(tmp_path, edit):
+    shutil.copy(PROFILES / "imu.eds", tmp_path / "imu.eds")
+    text = (PROFILES / "canopen.toml").read_text()
+    edited = edit(text)
+    assert edited != text, "the edit must change the profile"
+    (tmp_path / "p.toml").write_text(edited)
+    return tmp_path / "p.toml"
+
+
+EPOCH = "2026-03-20T12:00:00Z"
+BAD_CANOPEN = [
+    (
+        'objects = ["GyroRate.X", "GyroRate.Y", "GyroRate.Z"]',
+        'objects = ["GyroRate.X", "GyroRate.Y", "GyroRate.W"]',
+        "gyro.objects: GyroRate.W",
+    ),
+    ('object = "0x6002:01"', 'object = "0x6002:07"', "gyro.temperature.object: 0x6002:07"),
+    ('object = "0x6002:01"', 'object = "0x1017"', "gyro.temperature.object: 0x1017 is mapped by no TPDO"),
+    (
+        'objects = ["GyroRate.X", "GyroRate.Y", "GyroRate.Z"]',
+        'objects = ["GyroRate.X", "GyroRate.Y", "MagField.Z"]',
+        "gyro.objects: ['GyroRate.X', 'GyroRate.Y', 'MagField.Z']: expected objects of one TPDO",
+    ),
+    ("node_id = 0x12", "node_id = 200", "canopen.node_id: 200: expected a node id 1..127"),
+    ('eds = "imu.eds"', 'eds = "none.eds"', "none.eds"),
+]
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "said"), BAD_CANOPEN, ids=[b[2].split(":")[0] + str(i) for i, b in enumerate(BAD_CANOPEN)]
+)
+def test_a_canopen_mistake_is_one_line_naming_file_key_and_value(tmp_path, old, new, said):
+    path = _canopen_copy(tmp_path, lambda t: t.replace(old, new, 1))
+    with pytest.raises(ProfileError) as err:
+        load_profile(path, EPOCH)
+    text = str(err.value)
+    assert "\n" not in text and said in text, text
+
+
+def test_a_canopen_time_clock_needs_the_filters_epoch(tmp_path):
+    with pytest.raises(ProfileError, match=r"canopen.time: the TIME object is UTC: .* needs an epoch_utc"):
+        load_profile(PROFILES / "canopen.toml")
+    codec = load_profile(PROFILES / "canopen.toml", EPOCH).codec
+    from hil.icd.records import ObcTime
+
+    (msg,), _ = codec.encode_many(ObcTime, np.array([0.0]), np.array([[3600.25]]), 0)
+    assert msg.arbitration_id == 0x100 and len(msg.data) == 6
+    ms = int.from_bytes(msg.data[:4], "little") & 0x0FFFFFFF
+    days = int.from_bytes(msg.data[4:6], "little")
+    assert (days, ms) == (15419, (12 * 3600 + 3600) * 1000 + 250)  # 2026-03-20 is day 15419 after 1984-01-01
+    assert codec.decode(0x100, msg.data, 0.0).mission_time_s == pytest.approx(3600.25, abs=1e-6)
