@@ -195,6 +195,11 @@ class Estimator:
         self.settings[SETTINGS.saturated_gyro_rad_s] = gyro_rad_s
         self.settings[SETTINGS.saturated_mag_ut] = mag_ut
 
+    def assume_gyro_temperature(self) -> None:
+        """A bus that does not carry the gyro's temperature: the gyro is used at once, its
+        drift taken at the calibration's reference temperature (no drift term)."""
+        self.state[STATE.temp_gyro_degc] = self.model.gyro_ref_temp_degc
+
     # ------------------------------------------------------------------ views
 
     @property

@@ -33,7 +33,7 @@ from estimator.rows import (
 from hil.errors import write_error
 from hil.icd.codec import Codec
 from hil.icd.receiver import FrameBlock, Receiver, frames_to_block
-from hil.icd.records import GyroRate, Kind, MagField, Mode
+from hil.icd.records import GyroHk, GyroRate, Kind, MagField, Mode
 from hil.io.folders import open_output
 
 STATS_WINDOW = 200_000
@@ -59,6 +59,8 @@ class EstimatorNode(can.Listener):
         self.receiver = Receiver(codec)
         self.estimator = estimator
         estimator.set_saturation(codec.saturation(GyroRate), codec.saturation(MagField))
+        if not codec.carries(GyroHk):
+            estimator.assume_gyro_temperature()
         self.publish = publish
         self.rerun = rerun
         # The latest STATS_WINDOW estimates only: a service runs for days.

@@ -81,7 +81,7 @@ class Estimates:
         values[~ok] = fault_values(
             np.where(self.published_faults[~ok] > 0, self.published_faults[~ok], Flags.STATE_INVALID)
         )
-        seqs = (self.first_seq + np.arange(k)) & 0xFF
+        seqs = self.first_seq + np.arange(k)  # the codec wraps them at its counters' width
         return seqs, values, ok
 
     def messages(self, codec: Codec) -> list[can.Message]:
@@ -114,7 +114,7 @@ class Estimates:
         out: list[Record] = []
         for j, stamp in enumerate(self.published_stamps_s.tolist()):
             out += [
-                rtype.from_values(stamp, int(seqs[j]), values[j, cols].tolist())
+                rtype.from_values(stamp, int(seqs[j]) & 0xFF, values[j, cols].tolist())  # the ICD's SEQ
                 for rtype, cols in PUBLISHED
                 if ok[j] or rtype is AttStatus
             ]

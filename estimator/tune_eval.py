@@ -28,7 +28,7 @@ from hil.errors import HilError
 from hil.icd.codec import Codec
 from hil.icd.profile import icd_codec
 from hil.icd.receiver import Receiver
-from hil.icd.records import GyroRate, MagField
+from hil.icd.records import GyroHk, GyroRate, MagField
 from hil.io.capture import read_blocks
 from hil.io.truth_file import read_truth
 
@@ -47,6 +47,7 @@ class Recording:
     values: np.ndarray
     truth: dict[str, np.ndarray] | None
     saturation: tuple[float, float] = (math.inf, math.inf)  # the bus's gyro (rad/s) and mag (µT) rails
+    gyro_temperature: bool = True  # whether the bus carries it (else the reference temperature)
 
 
 def load_recording(
@@ -67,6 +68,7 @@ def load_recording(
         np.ascontiguousarray(np.concatenate([p.values for p in parts])[used]),
         read_truth(truth) if truth is not None else None,
         (codec.saturation(GyroRate), codec.saturation(MagField)),
+        codec.carries(GyroHk),
     )
 
 
@@ -133,6 +135,8 @@ def run_rows(rec: Recording, cfg: FilterConfig, model: FilterModel) -> np.ndarra
     can stop; the estimator's state runs on across them (rows as one block's)."""
     est = Estimator(cfg, model)
     est.set_saturation(*rec.saturation)
+    if not rec.gyro_temperature:
+        est.assume_gyro_temperature()
     parts = []
     for at in range(0, len(rec.kinds), BLOCK_FRAMES):
         block = slice(at, at + BLOCK_FRAMES)

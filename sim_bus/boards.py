@@ -84,7 +84,7 @@ class _Board:
         self, record_type: type, stamps_s: np.ndarray, values: np.ndarray
     ) -> tuple[list[can.Message], np.ndarray]:
         seq = self._seq.get(record_type, 0)
-        self._seq[record_type] = (seq + len(stamps_s)) & 0xFF
+        self._seq[record_type] = seq + len(stamps_s)  # the codec wraps it at its counter's width
         return self.codec.encode_many(record_type, stamps_s, values, seq)
 
     def frames(
@@ -188,7 +188,7 @@ class ObcClock:
 
     def frames(self, stamps_s: np.ndarray, mission_times_s: np.ndarray) -> list[can.Message | None]:
         msgs, _ = self.codec.encode_many(ObcTime, stamps_s, mission_times_s[:, None], self._seq)
-        self._seq = (self._seq + len(stamps_s)) & 0xFF
+        self._seq += len(stamps_s)
         return msgs if msgs else [None] * len(stamps_s)  # a bus without a mission clock
 
 

@@ -19,6 +19,7 @@ from typing import Any
 
 from hil.app.shutdown import StopRequested
 from hil.icd.codec import Codec, RejectReason
+from hil.icd.layouts import PartLayout
 from hil.icd.profile import BusProfile, load_profile
 from hil.icd.records import Flags, HkStatus, Record
 from hil.io.bus import ReopeningBus
@@ -62,9 +63,12 @@ def signal_formats(codec: Codec) -> dict[str, tuple[SignalFormat, ...]]:
     for layout in codec.layouts.values():
         msg = codec.db.get_message_by_name(layout.name) if codec.db is not None else None
         for part in layout.parts:
+            if part.combine == "sum" or msg is None:  # a CANopen node's: in the record's units
+                formats[record_label(layout.name, part.record_type)] = record_formats(part)
+                continue
             sigs = []
             for i, lay in enumerate(part.signals):
-                sig = msg.get_signal_by_name(lay.name) if msg is not None else None
+                sig = msg.get_signal_by_name(lay.name)
                 key = (layout.name, lay.name)
                 unknown = (
                     ((1 << lay.length) - 1) * lay.scale + lay.offset if key in UNKNOWN_AT_ALL_ONES else None
@@ -72,12 +76,9 @@ def signal_formats(codec: Codec) -> dict[str, tuple[SignalFormat, ...]]:
                 sigs.append(
                     SignalFormat(
                         name=lay.name,
-                        unit=(sig.unit or "") if sig is not None else "",
+                        unit=sig.unit or "",
                         decimals=max(0, math.ceil(-math.log10(abs(lay.scale)) - 1e-9)),
-                        choices={
-                            int(k): str(v)
-                            for k, v in ((sig.choices if sig is not None else None) or {}).items()
-                        },
+                        choices={int(k): str(v) for k, v in (sig.choices or {}).items()},
                         bits=BIT_NAMES.get(key),
                         unknown=unknown,
                         unit_scale=lay.unit_scale,
@@ -87,6 +88,25 @@ def signal_formats(codec: Codec) -> dict[str, tuple[SignalFormat, ...]]:
                 )
             formats[record_label(layout.name, part.record_type)] = tuple(sigs)
     return formats
+
+
+# A record's values where the profile has no database to name them: the record's own.
+RECORD_VALUES = {
+    "OBC_TIME": (("MISSION_TIME", "s", 3),),
+    "GYRO_RATE": (("RATE_X", "rad/s", 5), ("RATE_Y", "rad/s", 5), ("RATE_Z", "rad/s", 5)),
+    "MAG_FIELD": (("FIELD_X", "uT", 3), ("FIELD_Y", "uT", 3), ("FIELD_Z", "uT", 3)),
+    "GYRO_HK": (("TEMP", "degC", 2), ("STATUS", "", 0)),
+    "MAG_HK": (("TEMP", "degC", 2), ("STATUS", "", 0)),
+}
+
+
+def record_formats(part: PartLayout) -> tuple[SignalFormat, ...]:
+    """A part's values as its record has them (a CANopen node's objects, a summed clock)."""
+    names = RECORD_VALUES[part.record_type.FRAME][: part.n_values]
+    return tuple(
+        SignalFormat(name, unit, decimals, {}, bits=HkStatus if name == "STATUS" else None)
+        for name, unit, decimals in names
+    )
 
 
 def shown_values(formats: Sequence[SignalFormat], values: Sequence[float]) -> list[float]:
@@ -192,10 +212,11 @@ def totals(snap: MonitorSnapshot) -> dict[str, Any]:
         rejected.update(f.rejected)
     if snap.foreign:
         rejected[RejectReason.UNKNOWN_ID.value] += snap.foreign
+    per_id = {f.frame_id: f for f in snap.frames}  # a message of two records once
     return {
         "received": snap.received,
-        "accepted": sum(f.accepted for f in snap.frames),
-        "lost": sum(f.lost for f in snap.frames),
+        "accepted": sum(f.accepted for f in per_id.values()),
+        "lost": sum(f.lost for f in per_id.values()),
         "rejected": dict(sorted(rejected.items())),
     }
 

@@ -80,10 +80,10 @@ def tune_captures(
     ``[service] profile``, else the ICD's).
     """
     cfg = load_filter(filter_path)
-    codec = profile_for(profile, cfg).codec
     chosen = parse_params(params, cfg)
     filter_data = read_toml(filter_path)
     truth_files, notes = truths_for(captures, truths)
+    codec = profile_for(profile, cfg, say=notes.append).codec
     default = Path("runs") / time.strftime("tune-%Y%m%d-%H%M%S")
     inputs = (*captures, *truth_files, filter_path)
     out = output_folder(out, default, TUNE_WRITES, force=force, inputs=inputs)

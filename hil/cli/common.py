@@ -140,15 +140,19 @@ def add_flight_filter_argument(p: argparse.ArgumentParser) -> None:
     )
 
 
-def add_profile_argument(p: argparse.ArgumentParser) -> None:
-    """``--profile FILE``: the bus profile the boards speak (docs/bus-profiles.md)."""
+def add_profile_argument(p: argparse.ArgumentParser, *, with_filter: bool = True) -> None:
+    """``--profile FILE``: the bus profile the boards speak (docs/bus-profiles.md); its
+    default is the filter file's ``[service] profile`` for a command that takes one."""
+    default = (
+        "the filter file's [service] profile, else profiles/icd.toml" if with_filter else "profiles/icd.toml"
+    )
     p.add_argument(
         "--profile",
         type=Path,
         default=None,
         metavar="FILE",
-        help="bus profile: which messages of which DBC or CANopen node carry the readings "
-        "(default: the filter file's [service] profile, else profiles/icd.toml, the ICD)",
+        help=f"bus profile: which messages of which DBC or CANopen node carry the readings "
+        f"(docs/bus-profiles.md; default: {default}, the ICD)",
     )
 
 

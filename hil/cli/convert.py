@@ -55,7 +55,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="write no OBC_TIME frames: a bench's bus, the boards alone (default: OBC_TIME at 1 Hz, "
         "mission time t)",
     )
-    add_profile_argument(p)
+    add_profile_argument(p, with_filter=False)
     p.set_defaults(func=run)
 
 

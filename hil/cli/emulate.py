@@ -48,7 +48,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "it as PATH.truth.csv/.json (default: not recorded)",
     )
     p.add_argument("--truth", type=Path, metavar="CSV", help="truth file when not recording (default: none)")
-    add_profile_argument(p)
+    add_profile_argument(p, with_filter=False)
     p.set_defaults(func=run)
 
 

@@ -46,7 +46,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         action="store_true",
         help="print the final counts, rates and last values as JSON instead of the table",
     )
-    add_profile_argument(p)
+    add_profile_argument(p, with_filter=False)
     p.set_defaults(func=run)
 
 

@@ -410,11 +410,12 @@ class Codec:
     ) -> tuple[list[can.Message], np.ndarray]:
         """Frames of one kind from rows of values, the counter counting on from ``seq`` (or
         one per row), and whether each saturated: :meth:`to_message` for many at once. A
-        value that is not finite raises ValueError, naming the signal and the row. A record
+        value that is not finite raises ValueError, naming the signal and the row. The counter
+        is taken modulo its message's counter width. A record
         riding in another's message gives no frames (its values go into that one's), nor does
         one the profile has no message for."""
         n = len(stamps_s)
-        if not self.carries(record_type):  # the profile has no message for it
+        if not n or not self.carries(record_type):  # none, or the profile has no message for it
             return [], np.zeros(n, dtype=bool)
         values = np.ascontiguousarray(values, dtype=float).reshape(n, -1)
         seqs = np.asarray(seq, dtype=np.int64) if np.ndim(seq) else seq + np.arange(n, dtype=np.int64)

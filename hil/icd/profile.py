@@ -41,9 +41,12 @@ MAX_PROFILE_BYTES = 1 << 20
 MAX_SIGNAL_BITS = 52  # a float64 holds every integer up to 2**53 exactly
 CANOPEN_EPOCH = datetime(1984, 1, 1, tzinfo=UTC)  # CiA 301 TIME_OF_DAY counts days from here
 
-TOP_KEYS = {"database", "canopen", "gyro", "mag", "clock", "integrity", "estimate", "name"}
-READING_KEYS = {"message", "signals", "objects", "unit", "axes", "scale", "temperature"}
-SCALAR_KEYS = {"message", "signal", "object", "unit", "scale", "status", "offset_s"}
+TOP_KEYS = {"database", "canopen", "gyro", "mag", "clock", "integrity", "estimate"}
+# A database profile names messages and signals, a CANopen one objects of the EDS.
+READING_KEYS = {"unit", "axes", "scale", "temperature"}
+DATABASE_READING, CANOPEN_READING = {"message", "signals"}, {"objects"}
+SCALAR_KEYS = {"unit", "scale", "status"}
+DATABASE_SCALAR, CANOPEN_SCALAR = {"message", "signal"}, {"object"}
 INTEGRITY_KEYS = {"counter", "crc", "crc_kind", "crc_covers"}
 ESTIMATE_KEYS = {"quat": {"message", "signals"}, "rate": {"message", "signals", "unit"},
                  "status": {"message", "sigma_att", "sigma_rate", "mode", "flags", "sigma_att_unit", "sigma_rate_unit"}}  # fmt: skip
@@ -169,7 +172,7 @@ class _Builder(ProfileValues):
 
     def _reading(self, name: str, kind: int, quantity: str, hk_kind: int) -> PartLayout:
         table = self._table(self.doc, name, name)
-        self._keys(table, READING_KEYS, name)
+        self._keys(table, READING_KEYS | (CANOPEN_READING if self.od is not None else DATABASE_READING), name)
         factor = self._unit(table, name, quantity)
         extra = self._number(table, "scale", f"{name}.scale", 1.0)
         axes = self._axes(table.get("axes", IDENTITY), f"{name}.axes")
@@ -198,7 +201,10 @@ class _Builder(ProfileValues):
         return part
 
     def _scalar(self, table: dict[str, Any], key: str, kind: int, quantity: str) -> None:
-        self._keys(table, SCALAR_KEYS - ({"offset_s"} if quantity != "time" else {"status"}), key)
+        allowed = SCALAR_KEYS | (CANOPEN_SCALAR if self.od is not None else DATABASE_SCALAR)
+        if quantity == "time":  # a clock has no status bits, and may be offset
+            allowed = (allowed - {"status"}) | {"offset_s"}
+        self._keys(table, allowed, key)
         factor = self._unit(table, key, quantity)
         extra = self._number(table, "scale", f"{key}.scale", 1.0)
         offset = self._number(table, "offset_s", f"{key}.offset_s", 0.0) if quantity == "time" else 0.0
@@ -293,6 +299,8 @@ class _Builder(ProfileValues):
     # -- messages
 
     def _messages(self, integrity: dict[str, Any]) -> list[MessageLayout]:
+        if integrity and self.db is None:
+            raise self.fail("integrity", "a CANopen node's TPDOs carry no counter or CRC signals to name")
         for name in integrity:
             if name not in self.parts:
                 raise self.fail(
@@ -405,8 +413,12 @@ class _Builder(ProfileValues):
         scale, offset = float(sig.conversion.scale), float(sig.conversion.offset)
         lo, hi = limited_raw_range(sig.length, sig.is_signed, scale, offset, sig.minimum, sig.maximum)
         if lo > hi or (raw and (scale, offset) != (1.0, 0.0)):
-            what = "an empty raw range" if lo > hi else f"a scale {scale} or offset {offset}"
-            raise self.fail(key, f"{sig_name!r} has {what}")
+            if lo > hi:
+                raise self.fail(key, f"{sig_name!r} has an empty raw range")
+            raise self.fail(
+                key,
+                f"{sig_name!r}: a counter or CRC is a raw signal, this one has scale {scale}, offset {offset}",
+            )
         # The database's range must fit the bits (within a step), else the signal is too short.
         ends = sorted(r * scale + offset for r in raw_range(sig.length, sig.is_signed))
         for bound in (sig.minimum, sig.maximum):

@@ -14,6 +14,13 @@ from hil.icd.layouts import Axes
 from hil.icd.units import unit_factor, unit_names
 
 ORTHOGONAL_TOL = 1e-6
+QUANTITY_NAMES = {
+    "rate": "angular rate",
+    "field": "magnetic field",
+    "temperature": "temperature",
+    "time": "time",
+    "angle": "angle",
+}
 
 
 class ProfileValues:
@@ -69,7 +76,7 @@ class ProfileValues:
         if factor is None:
             raise self.fail(
                 f"{key}.{name}",
-                f"{unit!r} does not convert to {quantity} (expected one of {unit_names(quantity)})",
+                f"{unit!r} is not a unit of {QUANTITY_NAMES[quantity]} (expected one of {unit_names(quantity)})",
             )
         return factor
 

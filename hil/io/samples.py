@@ -276,6 +276,20 @@ def _values(path: Path, line: int, name: str, columns: list[str], cells: list[st
     return values
 
 
+def _check_profile_ranges(samples: Samples, codec: Codec) -> None:
+    """A profile's readings narrower than the ICD's (a vendor's ±65 deg/s gyro): a sample
+    beyond them is refused, not clamped into the frame."""
+    for rtype, series, name in ((GyroRate, samples.gyro, "gyro"), (MagField, samples.mag, "mag")):
+        limit, unit, _ = LIMITS[name]
+        rail = codec.saturation(rtype)
+        if rail < 0.999 * limit and len(series.values) and np.abs(series.values).max() > rail:
+            worst = float(np.abs(series.values).max())
+            raise HilError(
+                f"a {name} sample of {worst:g} {unit} is beyond ±{rail:g} {unit}, the range of "
+                f"{codec.message_of(rtype).name} in the profile {codec.name}"
+            )
+
+
 def _first_of_second(t_s: np.ndarray) -> np.ndarray:
     """Where each whole second's first instant is (``t_s`` increasing)."""
     if not len(t_s):
@@ -293,6 +307,7 @@ def samples_to_capture(
     """Write the frames of the samples to a python-can capture (OBC_TIME among them unless
     not ``obc_time``); returns the frame count."""
     out = check_record_path(out)
+    _check_profile_ranges(samples, codec)
     streams: list[tuple[type, np.ndarray, np.ndarray]] = []  # per instant, an emulator's order
     if obc_time:
         t_any = np.union1d(samples.gyro.t_s, samples.mag.t_s)

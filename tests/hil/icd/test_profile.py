@@ -131,8 +131,8 @@ BAD = [
         'signals = ["GX", "GY", "GQ"]',
         "gyro.signals: 'GQ' is not a signal of IMU_GYRO",
     ),
-    ('unit = "deg/s"', 'unit = "deg"', "gyro.unit: 'deg' does not convert to rate"),
-    ('unit = "mG"', 'unit = "Oe"', "mag.unit: 'Oe' does not convert to field"),
+    ('unit = "deg/s"', 'unit = "deg"', "gyro.unit: 'deg' is not a unit of angular rate"),
+    ('unit = "mG"', 'unit = "Oe"', "mag.unit: 'Oe' is not a unit of magnetic field"),
     (
         "axes = [[0, 1, 0], [1, 0, 0], [0, 0, -1]]",
         "axes = [[0, 1, 0], [1, 0, 0], [0, 0.5, -1]]",
@@ -151,7 +151,7 @@ BAD = [
     (
         'counter = "GYRO_CNT"',
         'counter = "GX"',
-        "integrity.IMU_GYRO.counter: 'GX' has a scale 0.002 or offset 0.0",
+        "integrity.IMU_GYRO.counter: 'GX': a counter or CRC is a raw signal, this one has scale 0.002",
     ),
     (
         'counter = "GYRO_CNT"',
@@ -215,7 +215,7 @@ def test_the_cli_refuses_a_bad_profile_in_one_line_exit_2(tmp_path):
         "replay", REPO / "tests/data/foreign/noobc-600.log", "--profile", path, "-o", tmp_path / "o"
     )
     line = done.one_line_error("replay", f"{path}: gyro.unit: 'furlongs'")
-    assert "does not convert to rate" in line
+    assert "is not a unit of angular rate" in line
     assert not (tmp_path / "o").exists()
 
 
@@ -243,6 +243,12 @@ BAD_CANOPEN = [
         "gyro.objects: ['GyroRate.X', 'GyroRate.Y', 'MagField.Z']: expected objects of one TPDO",
     ),
     ("node_id = 0x12", "node_id = 200", "canopen.node_id: 200: expected a node id 1..127"),
+    ("[gyro]", '[gyro]\nmessage = "IMU"', "gyro.message: unknown key"),
+    (
+        "[mag]",
+        '[integrity.TPDO1]\ncounter = "X"\n[mag]',
+        "integrity: a CANopen node's TPDOs carry no counter",
+    ),
     ('eds = "imu.eds"', 'eds = "none.eds"', "none.eds"),
 ]
 
