@@ -29,9 +29,7 @@ from hil.icd.canopen_layouts import load_od
 if TYPE_CHECKING:
     from hil.icd.profile import BusProfile
 
-BOOT_UP = 0x00  # the boot-up frame's data, and the INITIALISING state
 COMMANDS = {0x01: "start", 0x02: "stop", 0x80: "pre-operational", 0x81: "reset node", 0x82: "reset communication"}  # fmt: skip
-STATE_CODES = {"STOPPED": 0x04, "OPERATIONAL": 0x05, "PRE-OPERATIONAL": 0x7F, "INITIALISING": 0x00}
 COMMUNICATION_AREA = range(0x1000, 0x2000)  # what a reset communication sets back to the EDS's values
 NOTIFIER_CYCLE_S = 0.1  # the receive thread's poll: closing waits for one at most
 
@@ -135,8 +133,12 @@ class CanopenNode:
         self.node.tpdo.read(from_od=True)  # the TPDO maps of the EDS: their COB-IDs
         self.tpdo_cob_ids = frozenset(m.cob_id for m in self.node.tpdo.map.values() if m.enabled)
         self.network.connect()  # the receive thread (a Notifier) on the shared bus
-        with self._lock:
-            self._boot(reset_node=True)
+        try:
+            with self._lock:
+                self._boot(reset_node=True)
+        except BaseException:  # a bus that fails at the boot-up leaves no thread behind
+            self.close()
+            raise
 
     @classmethod
     def for_profile(cls, bus: can.BusABC, profile: BusProfile, **kwargs: Any) -> CanopenNode:

@@ -90,8 +90,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         type=Path,
         default=None,
         metavar="FILE",
-        help="with --to-bus: play the frames and the estimates re-encoded into this bus profile "
-        "(e.g. a vendor capture to a flight computer that speaks profiles/icd.toml)",
+        help="with --to-bus: play the frames and the estimates re-encoded into this bus profile, "
+        "e.g. a vendor capture to a flight computer that speaks profiles/icd.toml (default: as recorded)",
     )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)

@@ -63,10 +63,9 @@ class Seen(can.Listener):
             return [f for f in self.frames if t0 < f[0] < t1 and f[1] in can_ids]
 
 
-def sky(duration_s: float, simulation: dict | None = None, **sections: dict) -> Scenario:
+def sky(duration_s: float, **sections: dict) -> Scenario:
     """scenarios/leo-igrf.toml (it has an epoch_utc, which the TIME clock needs) for ``duration_s``."""
-    sc = load_scenario(LEO_IGRF_SCENARIO)
-    return with_overrides(sc, simulation={"duration_s": duration_s, **(simulation or {})}, **sections)
+    return with_overrides(load_scenario(LEO_IGRF_SCENARIO), simulation={"duration_s": duration_s}, **sections)
 
 
 def settled(count, target: int, timeout: float = 10.0) -> int:
@@ -133,11 +132,7 @@ def test_heartbeat_at_its_period_and_nmt_stop_and_start_gate_the_tpdos(master):
     to another node changes nothing); NMT stop to the node's id: no TPDO after it, TIME frames
     on, heartbeat 0x04; NMT start to all (node 0): TPDOs back, heartbeat 0x05; reset
     communication: the boot-up frame again, and TPDOs; the summary counts what was withheld."""
-    # Every event at every instant: hil.icd.codec.Codec.encode_many cannot yet encode an empty
-    # block, which a chunk of a paced run without OBC_TIME, housekeeping or a magnetometer
-    # reading is (8 instants), so every paced emulation of the scenario's own rates fails.
-    every = {"hk_rate_hz": 10.0, "phase_s": 0.0}
-    sc = sky(12.0, {"obc_time_rate_hz": 10.0}, gyro=every, mag=every)
+    sc = sky(10.0)
     t0 = time.monotonic()
     master.emulate(sc, speed=1.0)
     seen = master.seen
@@ -156,11 +151,11 @@ def test_heartbeat_at_its_period_and_nmt_stop_and_start_gate_the_tpdos(master):
     stop = time.monotonic()
     master.remote.nmt.state = "STOPPED"  # [0x02, 0x12] on 0x000
     seen.wait(HEARTBEAT, stop, bytes([STOPPED]), timeout=2.5)
-    time.sleep(max(0.0, stop + 1.5 - time.monotonic()))
+    time.sleep(max(0.0, stop + 2.0 - time.monotonic()))
     start = time.monotonic()
     master.network.nmt.state = "OPERATIONAL"  # [0x01, 0x00]: to every node
     assert seen.between(TPDOS, stop + 0.1, start) == []
-    assert len(seen.between({TIME}, stop + 0.1, start)) >= 10  # TIME at 10 Hz: not the node's
+    assert len(seen.between({TIME}, stop + 0.1, start)) >= 1  # TIME at 1 Hz: not the node's
     assert seen.wait(TPDO1, start, timeout=1.0) - start < 0.5
     seen.wait(HEARTBEAT, start, bytes([OPERATIONAL]), timeout=2.5)
     reset = time.monotonic()
@@ -169,12 +164,12 @@ def test_heartbeat_at_its_period_and_nmt_stop_and_start_gate_the_tpdos(master):
     seen.wait(TPDO1, reset, timeout=0.5)
 
     summary = master.join().summary
-    assert summary.sent["TIME"] == 121  # 12 s at 10 Hz, both ends
+    assert summary.sent["TIME"] == 11  # 10 s at 1 Hz, both ends
     withheld = summary.withheld
     assert set(withheld) == {"TPDO1", "TPDO2", "TPDO3"}, withheld
-    assert 12 <= withheld["TPDO1"] <= 30, withheld  # 10 Hz for the 1.5 s to 2.6 s it was stopped
+    assert 18 <= withheld["TPDO1"] <= 30, withheld  # 10 Hz for the 2 s to 2.6 s it was stopped
     received = settled(lambda: len(seen.between({TPDO1}, 0.0, math.inf)), summary.sent["TPDO1"])
-    assert received == summary.sent["TPDO1"] == 121 - withheld["TPDO1"]
+    assert received == summary.sent["TPDO1"] == 101 - withheld["TPDO1"]
 
 
 def test_a_master_reading_tpdo1_through_canopen_s_pdo_maps_gets_the_gyro_model_of_the_truth(master, tmp_path):
