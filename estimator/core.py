@@ -195,6 +195,12 @@ class Estimator:
         self.settings[SETTINGS.saturated_gyro_rad_s] = gyro_rad_s
         self.settings[SETTINGS.saturated_mag_ut] = mag_ut
 
+    def without_mission_clock(self) -> None:
+        """A bus that carries no mission-time message: ``auto`` takes the bus stamps at once
+        instead of waiting ``obc_wait_s`` for one (``obc``, asked for, still waits)."""
+        if self.settings[SETTINGS.clock_mode] == clock.MODE_AUTO:
+            self.settings[SETTINGS.clock_mode] = clock.MODE_BUS
+
     def assume_gyro_temperature(self) -> None:
         """A bus that does not carry the gyro's temperature: the gyro is used at once, its
         drift taken at the calibration's reference temperature (no drift term)."""

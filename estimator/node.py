@@ -33,7 +33,7 @@ from estimator.rows import (
 from hil.errors import write_error
 from hil.icd.codec import Codec
 from hil.icd.receiver import FrameBlock, Receiver, frames_to_block
-from hil.icd.records import GyroHk, GyroRate, Kind, MagField, Mode
+from hil.icd.records import GyroHk, GyroRate, Kind, MagField, Mode, ObcTime
 from hil.io.folders import open_output
 
 STATS_WINDOW = 200_000
@@ -61,6 +61,8 @@ class EstimatorNode(can.Listener):
         estimator.set_saturation(codec.saturation(GyroRate), codec.saturation(MagField))
         if not codec.carries(GyroHk):
             estimator.assume_gyro_temperature()
+        if not codec.carries(ObcTime):
+            estimator.without_mission_clock()
         self.publish = publish
         self.rerun = rerun
         # The latest STATS_WINDOW estimates only: a service runs for days.

@@ -28,7 +28,7 @@ from hil.errors import HilError
 from hil.icd.codec import Codec
 from hil.icd.profile import icd_codec
 from hil.icd.receiver import Receiver
-from hil.icd.records import GyroHk, GyroRate, MagField
+from hil.icd.records import GyroHk, GyroRate, MagField, ObcTime
 from hil.io.capture import read_blocks
 from hil.io.truth_file import read_truth
 
@@ -48,6 +48,7 @@ class Recording:
     truth: dict[str, np.ndarray] | None
     saturation: tuple[float, float] = (math.inf, math.inf)  # the bus's gyro (rad/s) and mag (µT) rails
     gyro_temperature: bool = True  # whether the bus carries it (else the reference temperature)
+    mission_clock: bool = True  # whether the bus carries a mission-time message
 
 
 def load_recording(
@@ -69,6 +70,7 @@ def load_recording(
         read_truth(truth) if truth is not None else None,
         (codec.saturation(GyroRate), codec.saturation(MagField)),
         codec.carries(GyroHk),
+        codec.carries(ObcTime),
     )
 
 
@@ -137,6 +139,8 @@ def run_rows(rec: Recording, cfg: FilterConfig, model: FilterModel) -> np.ndarra
     est.set_saturation(*rec.saturation)
     if not rec.gyro_temperature:
         est.assume_gyro_temperature()
+    if not rec.mission_clock:
+        est.without_mission_clock()
     parts = []
     for at in range(0, len(rec.kinds), BLOCK_FRAMES):
         block = slice(at, at + BLOCK_FRAMES)

@@ -6,6 +6,8 @@ profile path is checked against an encoder that is not the project's."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from helpers import FOREIGN, foreign_filter, foreign_truth
@@ -25,10 +27,11 @@ def _replay(capture, cfg, out, profile=None):
     return read_rows(out / "estimates.csv")
 
 
-def _after_convergence_rms_deg(rows, truth) -> tuple[float, float]:
+def _after_convergence_rms_deg(rows, truth, after_s: float) -> tuple[float, float]:
+    """The run's T_conv, and its RMS of θ after the later of T_conv and ``after_s``."""
     err = errors_against_truth(rows, truth)
     t_conv = convergence_time_s(err.t_s, err.attitude_deg)
-    after = err.t_s > t_conv
+    after = err.t_s > max(t_conv, after_s)
     return t_conv, float(np.sqrt(np.mean(err.attitude_deg[after] ** 2)))
 
 
@@ -39,6 +42,8 @@ def noobc(tmp_path_factory):
     strip_obc(FOREIGN / "noobc-600.log", d / "icd.log")
     icd_to_vendor(FOREIGN / "noobc-600.log", d / "vendor.log")
     cfg = foreign_filter("noobc-600")
+    # The bus stamps at once on both (a profile without a clock message does so under "auto").
+    cfg = dataclasses.replace(cfg, service=dataclasses.replace(cfg.service, clock="bus"))
     return _replay(d / "icd.log", cfg, d / "icd"), _replay(d / "vendor.log", cfg, d / "vendor", VENDOR)
 
 
@@ -57,15 +62,21 @@ def test_the_vendor_frames_give_the_icd_frames_attitude_within_the_quantisation(
 
 @pytest.mark.parametrize("name", ["bias-1200", "noobc-600"])
 def test_foreign_captures_in_the_vendor_dialect_keep_their_accuracy(tmp_path, name):
+    """RMS of θ over the same span, after the later of the two runs' T_conv: without a clock
+    message the vendor's run takes the bus stamps at once where the ICD's waits 2 s for an
+    OBC_TIME, and may converge earlier (noobc-600: 80 s against 211 s), its RMS then taken
+    over a longer, earlier span."""
     cfg = foreign_filter(name)
     truth = foreign_truth(name)
-    _, icd_rms = _after_convergence_rms_deg(_replay(FOREIGN / f"{name}.log", cfg, tmp_path / "icd"), truth)
+    icd = _replay(FOREIGN / f"{name}.log", cfg, tmp_path / "icd")
     icd_to_vendor(FOREIGN / f"{name}.log", tmp_path / "vendor.log")
-    t_conv, vendor_rms = _after_convergence_rms_deg(
-        _replay(tmp_path / "vendor.log", cfg, tmp_path / "vendor", VENDOR), truth
+    vendor = _replay(tmp_path / "vendor.log", cfg, tmp_path / "vendor", VENDOR)
+    t_conv = max(
+        _after_convergence_rms_deg(icd, truth, 0.0)[0], _after_convergence_rms_deg(vendor, truth, 0.0)[0]
     )
     assert t_conv < 600.0
-    assert vendor_rms <= 1.2 * icd_rms, (vendor_rms, icd_rms)
+    icd_rms, vendor_rms = (_after_convergence_rms_deg(rows, truth, t_conv)[1] for rows in (icd, vendor))
+    assert vendor_rms <= 1.2 * icd_rms, (vendor_rms, icd_rms, t_conv)
 
 
 def test_a_vendor_capture_plays_to_an_icd_bus_re_encoded(tmp_path):
