@@ -30,6 +30,7 @@ TPDO1, TPDO2, TPDO3, TIME = 0x180 + NODE_ID, 0x280 + NODE_ID, 0x380 + NODE_ID, 0
 TPDOS = {TPDO1, TPDO2, TPDO3}
 STOPPED, OPERATIONAL = 0x04, 0x05
 GYRO_STEP_RAD_S = math.radians(4e-3)  # canopen.toml: raw counts of 4 mdps
+COMPILE_S = 600.0  # the longest the emulation may take to start
 GYRO_AXES = np.array([[1, 0, 0], [0, -1, 0], [0, 0, -1]])  # canopen.toml: omega_board = axes @ s
 
 
@@ -105,7 +106,7 @@ class Master:
         self.thread = threading.Thread(target=run, daemon=True)
         self.thread.start()
 
-    def join(self, timeout: float = 60.0):
+    def join(self, timeout: float = COMPILE_S):
         assert self.thread is not None
         self.thread.join(timeout)
         assert not self.thread.is_alive(), "the emulation did not end"
@@ -116,7 +117,7 @@ class Master:
 
     def close(self) -> None:
         if self.thread is not None:
-            self.thread.join(60.0)
+            self.thread.join(COMPILE_S)
         self.network.disconnect()
 
 
@@ -136,8 +137,9 @@ def test_heartbeat_at_its_period_and_nmt_stop_and_start_gate_the_tpdos(master):
     t0 = time.monotonic()
     master.emulate(sc, speed=1.0)
     seen = master.seen
-    boot = seen.wait(HEARTBEAT, t0, b"\x00", timeout=60.0)  # the compiled kernels' load first
-    first = seen.wait(TPDO1, boot, timeout=30.0)
+    # The compiled kernels load in a second; compiling them, after an edit, takes minutes.
+    boot = seen.wait(HEARTBEAT, t0, b"\x00", timeout=COMPILE_S)
+    first = seen.wait(TPDO1, boot, timeout=COMPILE_S)
     # PRE-OPERATIONAL after the boot-up, then OPERATIONAL by itself (auto_start)
     assert seen.between({HEARTBEAT}, boot, math.inf)[0][2] in (b"\x7f", b"\x05")
     assert master.remote.sdo[0x1017].raw == 1000  # the EDS's producer heartbeat time, over SDO

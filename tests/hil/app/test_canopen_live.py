@@ -26,6 +26,9 @@ SKY_EPOCH = "2026-04-10T06:02:00.000000Z"  # sky-1200.json
 REPLAY_S = 120.0  # of the capture's mission time
 SPEED = 20.0
 TIME_COB_ID = 0x100
+# The service's warm-up loads the compiled kernels in a second; compiling them, after an edit
+# of the estimator, takes minutes on a slow machine.
+START_TIMEOUT_S = 600.0
 
 
 class Received(can.Listener):
@@ -42,7 +45,7 @@ def play(channel: str, frames: list[can.Message], listening: threading.Event, se
     """The CANopen node of imu.eds on ``channel``: boot-up, heartbeat (0x1017) and OPERATIONAL,
     canopen's way; then each TPDO of ``frames`` through its own TPDO map (the map's data set,
     ``transmit``) and each TIME frame as the flight computer's, paced at SPEED."""
-    assert listening.wait(120), "the service never said it listens"
+    assert listening.wait(START_TIMEOUT_S), "the service never said it listens"
     network = canopen.Network()
     network.NOTIFIER_CYCLE = 0.1  # its receive thread's poll: disconnect waits for one
     network.listeners.append(heard)
@@ -91,7 +94,15 @@ def test_the_service_estimates_from_a_live_canopen_node(tmp_path):
         if text.startswith("listening"):
             listening.set()
 
-    peer = threading.Thread(target=play, args=(channel, frames, listening, sent, heard))
+    failed: list[BaseException] = []
+
+    def peer_run() -> None:
+        try:
+            play(channel, frames, listening, sent, heard)
+        except BaseException as exc:  # re-raised below, in the test's thread
+            failed.append(exc)
+
+    peer = threading.Thread(target=peer_run)
     peer.start()
     try:
         served = run_service(
@@ -107,6 +118,8 @@ def test_the_service_estimates_from_a_live_canopen_node(tmp_path):
         listening.set()  # a service that failed to start leaves the peer waiting no longer
         peer.join(60)
     assert not peer.is_alive()
+    if failed:
+        raise failed[0]
 
     stats = served.stats
     tpdo1, tpdo2, tpdo3 = (0x180 + NODE_ID, 0x280 + NODE_ID, 0x380 + NODE_ID)
