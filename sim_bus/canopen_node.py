@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import threading
 import time
-import tomllib
 from collections import Counter
 from collections.abc import Callable
 from types import TracebackType
@@ -146,9 +145,8 @@ class CanopenNode:
         profile names it, ``$NODEID`` resolved."""
         if profile.canopen_node_id is None:
             raise ValueError(f"{profile.path}: not a CANopen profile")
-        with open(profile.path, "rb") as f:  # load_profile has read and checked it already
-            eds = profile.path.parent / tomllib.load(f)["canopen"]["eds"]
-        od = load_od(eds, profile.canopen_node_id, f"{profile.path}: canopen.eds")
+        assert profile.canopen_eds is not None  # set with canopen_node_id
+        od = load_od(profile.canopen_eds, profile.canopen_node_id, f"{profile.path}: canopen.eds")
         return cls(bus, od, profile.canopen_node_id, **kwargs)
 
     # -- state

@@ -2,8 +2,8 @@
 
 The TPDOs come from canopen's own PDO maps (read from the EDS, each mapped variable's raw value
 set, the map's ``data`` taken), the TIME frames from canopen's TIME_OF_DAY format and epoch:
-the reference encoder the project's compiled codec is checked against (tests/data/profiles/
-imu.eds and canopen.toml). ``icd_to_canopen`` rewrites an ICD capture as that node's traffic.
+the reference encoder the project's compiled codec is checked against (profiles/
+imu.eds and example-canopen.toml). ``icd_to_canopen`` rewrites an ICD capture as that node's traffic.
 Tests only: it imports nothing from hil.
 """
 
@@ -27,9 +27,9 @@ from canopen.objectdictionary import ODArray, ODRecord, datatypes
 from canopen.pdo.base import PdoVariable
 from profile_reencode import ATT_FRAMES, GYRO_HK, GYRO_RATE, ICD_DBC, MAG_FIELD, MAG_HK, OBC_TIME, icd_crc
 
-PROFILES = Path(__file__).resolve().parent / "data" / "profiles"
-IMU_EDS = PROFILES / "imu.eds"
-CANOPEN_PROFILE = PROFILES / "canopen.toml"
+PROFILES = Path(__file__).resolve().parents[1] / "profiles"
+IMU_EDS = PROFILES / "example-imu.eds"
+CANOPEN_PROFILE = PROFILES / "example-canopen.toml"
 NODE_ID = 0x12
 
 # canopen's own TIME constants: its epoch (1984-01-01 as a Unix time) and the day

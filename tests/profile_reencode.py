@@ -1,5 +1,5 @@
 """ICD captures rewritten for the bus-profile tests: without the OBC clock and the estimates
-(`strip_obc`), or in a vendor's dialect (`icd_to_vendor`: tests/data/profiles/vendor.dbc and
+(`strip_obc`), or in a vendor's dialect (`icd_to_vendor`: profiles/example-vendor.dbc and
 vendor.toml) packed by cantools' own encoder, so that the profile path is checked against an
 encoder that is not the project's codec. Tests only: it imports nothing from hil."""
 
@@ -18,7 +18,7 @@ from cantools.database.can import Message as DbcMessage
 
 REPO = Path(__file__).resolve().parents[1]
 ICD_DBC = REPO / "dbc" / "adcs.dbc"
-VENDOR_DBC = Path(__file__).resolve().parent / "data" / "profiles" / "vendor.dbc"
+VENDOR_DBC = Path(__file__).resolve().parents[1] / "profiles" / "example-vendor.dbc"
 
 OBC_TIME = 0x010
 ATT_FRAMES = frozenset({0x0C0, 0x0C1, 0x0C2})  # ATT_QUAT, ATT_RATE, ATT_STATUS

@@ -47,7 +47,10 @@ import json, os, sys
 import estimator, hil, hil.cli, hil.jit, hil.resources, sim_bus
 print(json.dumps({
     "modules": {m.__name__: m.__file__ for m in (hil, estimator, sim_bus, hil.cli)},
-    "files": [str(p) for p in (hil.resources.DEFAULT_DBC, hil.resources.SEED_SCENARIO, hil.resources.DEFAULT_FILTER)],
+    "files": [str(p) for p in (hil.resources.DEFAULT_DBC, hil.resources.DEFAULT_PROFILE, hil.resources.SEED_SCENARIO,
+                               hil.resources.DEFAULT_FILTER, hil.resources.EXAMPLE_VENDOR_PROFILE,
+                               hil.resources.EXAMPLE_CANOPEN_PROFILE)],
+
     "cache": os.environ["NUMBA_CACHE_DIR"],
     "path": sys.path,
 }))
@@ -114,6 +117,13 @@ def run_in(work: Path, *cmd: str, timeout: float, **extra: str) -> subprocess.Co
     )
 
 
+LOAD_PROFILES = """
+from hil.icd.profile import load_profile
+from hil.resources import DEFAULT_PROFILE, EXAMPLE_CANOPEN_PROFILE, EXAMPLE_VENDOR_PROFILE
+for p in (DEFAULT_PROFILE, EXAMPLE_VENDOR_PROFILE, EXAMPLE_CANOPEN_PROFILE):
+    print(len(load_profile(p, "2026-01-01T00:00:00Z").codec.messages))
+"""
+
 # One kernel of the installed package compiled and called: numba writes its cache then.
 COMPILE_ONE = """
 import numpy as np
@@ -141,6 +151,10 @@ def test_the_install_is_what_runs(installed: tuple[Path, Path, Path], tmp_path: 
         )
     assert Path(probe["cache"]) == tmp_path / "xdg" / "cubesat-hil" / "numba" / source_hash(site)
     assert not (tmp_path / "xdg").exists()  # importing writes no cache
+    # each shipped profile loads its database or EDS from the install: the ICD's 8 messages,
+    # the vendor's 6, the CANopen node's 3 TPDOs and TIME
+    loaded = run_in(tmp_path, str(venv / "bin" / "python"), "-c", LOAD_PROFILES, timeout=120)
+    assert loaded.returncode == 0 and loaded.stdout.split() == ["8", "6", "4"], loaded.stdout + loaded.stderr
 
 
 def test_the_demo_runs_installed_outside_the_checkout(

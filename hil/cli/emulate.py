@@ -87,6 +87,11 @@ def format_summary(s: RunSummary, record: Path | None, truth_csv: Path | None) -
     ]
     if s.send_errors:
         lines.append(f"send errors: {s.send_errors}")
+    if s.withheld:
+        lines.append(
+            "withheld while the CANopen node was not OPERATIONAL: "
+            + ", ".join(f"{k} {v}" for k, v in sorted(s.withheld.items()))
+        )
     if s.stalls:
         lines.append(
             f"pacing stalled {s.stalls} times ({s.stalled_s:.2f} s in all): resumed from there, no burst"

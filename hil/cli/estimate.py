@@ -65,6 +65,8 @@ def run(args: argparse.Namespace) -> int:
             status.clear()
             print(f"hil estimate: {text}", file=sys.stderr)
 
+        profile = profile_for(args.profile, cfg, say=say)
+
         served = run_service(
             cfg,
             config,
@@ -75,13 +77,18 @@ def run(args: argparse.Namespace) -> int:
             duration_s=args.duration,
             say=say,
             on_status=lambda text: status(text, now=True),
-            profile=profile_for(args.profile, cfg, say=say),
+            profile=profile,
         )
     stats = served.stats
     rejected = ", ".join(f"{k} {v}" for k, v in stats["rejected"].items()) or "none"
     lost = ", ".join(f"{k} {v}" for k, v in stats["lost"].items()) or "none"
     print(
         f"received {stats['received']} frames, accepted {stats['accepted']}, rejected: {rejected}; lost: {lost}; "
-        f"published {stats['estimates_published']} estimates -> {served.folder}/stats.json"
+        + (
+            f"published {stats['estimates_published']} estimates"
+            if profile.publishes
+            else f"made {stats['estimates_published']} estimates (none on the bus: the profile has no [estimate])"
+        )
+        + f" -> {served.folder}/stats.json"
     )
     return 0

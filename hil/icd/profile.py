@@ -61,6 +61,7 @@ class BusProfile:
     codec: Codec
     notes: tuple[str, ...] = ()
     canopen_node_id: int | None = None
+    canopen_eds: Path | None = None  # the node's EDS or DCF, for the emulator's NMT side
 
     @property
     def name(self) -> str:
@@ -117,6 +118,7 @@ class _Builder(ProfileValues):
         self.db: Any = None
         self.od: Any = None
         self.node_id: int | None = None
+        self.eds: Path | None = None
 
     # -- the whole
 
@@ -137,7 +139,7 @@ class _Builder(ProfileValues):
             self._table(self.doc, "integrity", "integrity") if "integrity" in self.doc else {}
         )
         codec = Codec(messages, self.path.stem, self.db)
-        return BusProfile(self.path, codec, tuple(self.notes), self.node_id)
+        return BusProfile(self.path, codec, tuple(self.notes), self.node_id, self.eds)
 
     # -- sources
 

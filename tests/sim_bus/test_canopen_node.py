@@ -1,7 +1,7 @@
 """The emulator as a CANopen node (sim_bus/canopen_node.py through hil.app.emulate), judged by a
 master built with the canopen library on python-can's virtual bus: the boot-up frame, the
 heartbeat at the EDS's 0x1017 period, NMT stop and start gating the TPDOs (TIME, the flight
-computer's, going on), and TPDO1 read through canopen's own PDO maps of imu.eds matching the
+computer's, going on), and TPDO1 read through canopen's own PDO maps of example-imu.eds matching the
 truth within one step of its 4 mdps."""
 
 from __future__ import annotations
@@ -29,9 +29,9 @@ HEARTBEAT = 0x700 + NODE_ID
 TPDO1, TPDO2, TPDO3, TIME = 0x180 + NODE_ID, 0x280 + NODE_ID, 0x380 + NODE_ID, 0x100
 TPDOS = {TPDO1, TPDO2, TPDO3}
 STOPPED, OPERATIONAL = 0x04, 0x05
-GYRO_STEP_RAD_S = math.radians(4e-3)  # canopen.toml: raw counts of 4 mdps
+GYRO_STEP_RAD_S = math.radians(4e-3)  # example-canopen.toml: raw counts of 4 mdps
 COMPILE_S = 600.0  # the longest the emulation may take to start
-GYRO_AXES = np.array([[1, 0, 0], [0, -1, 0], [0, 0, -1]])  # canopen.toml: omega_board = axes @ s
+GYRO_AXES = np.array([[1, 0, 0], [0, -1, 0], [0, 0, -1]])  # example-canopen.toml: omega_board = axes @ s
 
 
 class Seen(can.Listener):
@@ -79,7 +79,7 @@ def settled(count, target: int, timeout: float = 10.0) -> int:
 
 
 class Master:
-    """A canopen Network on the channel with the node of imu.eds as a RemoteNode; the
+    """A canopen Network on the channel with the node of example-imu.eds as a RemoteNode; the
     emulation (hil.app.emulate with the CANopen profile) in a thread beside it."""
 
     def __init__(self, channel: str) -> None:
@@ -175,7 +175,7 @@ def test_heartbeat_at_its_period_and_nmt_stop_and_start_gate_the_tpdos(master):
 
 
 def test_a_master_reading_tpdo1_through_canopen_s_pdo_maps_gets_the_gyro_model_of_the_truth(master, tmp_path):
-    """Noiseless boards, flat out: each TPDO1 canopen's PDO map of imu.eds decodes (read from
+    """Noiseless boards, flat out: each TPDO1 canopen's PDO map of example-imu.eds decodes (read from
     the EDS, a callback per frame) is the gyro model applied to the truth, within one step;
     its mission time from the TIME frames, decoded with canopen's TIME_OF_DAY format."""
     sc = sky(60.0, gyro={"noise_rad_s": 0.0, "temp_noise_degc": 0.0}, mag={"noise_ut": 0.0})

@@ -1,5 +1,5 @@
 """The vcan suite on a CANopen bus: ``hil emulate`` and ``hil estimate`` with the CANopen profile
-(tests/data/profiles/canopen.toml, its node imu.eds) as two processes on vcan0. The emulator is
+(profiles/example-canopen.toml, its node example-imu.eds) as two processes on vcan0. The emulator is
 that node (sim_bus/canopen_node.py: boot-up, heartbeat by the kernel's broadcast manager, its
 TPDOs) and sends the TIME frames; the service takes every TPDO and TIME frame, keeps mission
 time on the TIME clock and estimates."""

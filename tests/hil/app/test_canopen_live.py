@@ -1,6 +1,6 @@
 """The estimator service on a live CANopen bus: ``run_service`` with the CANopen profile on
 python-can's virtual bus, and beside it a CANopen node played by the canopen library itself (a
-``LocalNode`` of imu.eds: boot-up, heartbeat, its TPDO maps transmitting) sending the first
+``LocalNode`` of example-imu.eds: boot-up, heartbeat, its TPDO maps transmitting) sending the first
 120 s of the foreign capture sky-1200 as tests/canopen_peer.py converts it, with the TIME frames,
 in order and 20 times faster than real time. The service takes every TPDO and TIME frame,
 rejects only the node's NMT frames (foreign to it), keeps mission time on the TIME clock and
@@ -42,7 +42,7 @@ class Received(can.Listener):
 
 
 def play(channel: str, frames: list[can.Message], listening: threading.Event, sent: Counter, heard: Received):
-    """The CANopen node of imu.eds on ``channel``: boot-up, heartbeat (0x1017) and OPERATIONAL,
+    """The CANopen node of example-imu.eds on ``channel``: boot-up, heartbeat (0x1017) and OPERATIONAL,
     canopen's way; then each TPDO of ``frames`` through its own TPDO map (the map's data set,
     ``transmit``) and each TIME frame as the flight computer's, paced at SPEED."""
     assert listening.wait(START_TIMEOUT_S), "the service never said it listens"

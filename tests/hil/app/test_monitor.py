@@ -82,9 +82,9 @@ def test_a_vendor_profile_is_shown_in_its_own_names_and_units():
     from hil.icd.profile import load_profile
     from hil.io.monitor import BusMonitor
 
-    profiles = REPO / "tests" / "data" / "profiles"
-    db = cantools.database.load_file(str(profiles / "vendor.dbc"))
-    codec = load_profile(profiles / "vendor.toml").codec
+    profiles = REPO / "profiles"
+    db = cantools.database.load_file(str(profiles / "example-vendor.dbc"))
+    codec = load_profile(profiles / "example-vendor.toml").codec
     gyro, mag = db.get_message_by_name("IMU_GYRO"), db.get_message_by_name("MAG_VEC")
     frames = [
         can.Message(timestamp=1.0, arbitration_id=gyro.frame_id, is_extended_id=True,

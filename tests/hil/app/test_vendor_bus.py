@@ -1,4 +1,4 @@
-"""A vendor's bus through a profile (tests/data/profiles/vendor.toml): 29-bit identifiers, a
+"""A vendor's bus through a profile (profiles/example-vendor.toml): 29-bit identifiers, a
 big-endian gyro in deg/s and a little-endian magnetometer in mG in other axes, temperatures in
 K and °C in one message, 4-bit counters, no CRC and no mission-time message. Its frames are
 packed by cantools' own encoder (tests/profile_reencode.py) from the foreign captures, so the
@@ -18,8 +18,9 @@ from estimator.rows import ROW, Q, read_rows
 from hil.app.bus_profile import profile_for
 from hil.app.replay import replay_capture
 from hil.physics.quaternion import attitude_error_deg
+from hil.resources import EXAMPLE_VENDOR_PROFILE
 
-VENDOR = FOREIGN.parent / "profiles" / "vendor.toml"
+VENDOR = EXAMPLE_VENDOR_PROFILE
 
 
 def _replay(capture, cfg, out, profile=None):
@@ -172,11 +173,11 @@ def test_a_filter_file_names_its_bus_profile_and_the_command_line_wins(tmp_path)
     from estimator.tune_output import toml_sections
     from hil.resources import DEFAULT_PROFILE
 
-    for name in ("vendor.toml", "vendor.dbc"):
+    for name in ("example-vendor.toml", "example-vendor.dbc"):
         shutil.copy(VENDOR.parent / name, tmp_path / name)
     path = foreign_filter_file("noobc-600", tmp_path / "f.toml")
     data = tomllib.loads(path.read_text())
-    data["service"]["profile"] = "vendor.toml"
+    data["service"]["profile"] = "example-vendor.toml"
     path.write_text("\n".join(toml_sections(data)) + "\n")
     icd_to_vendor(FOREIGN / "noobc-600.log", tmp_path / "vendor.log")
     done = run_hil("replay", tmp_path / "vendor.log", "-f", path, "--rerun", "none", "-o", tmp_path / "a")

@@ -1,5 +1,5 @@
 """hil.icd.canopen_layouts against the canopen library's own encoder: every layout read from
-tests/data/profiles/imu.eds extracts, by plain bit arithmetic done here, the raw value canopen's
+profiles/example-imu.eds extracts, by plain bit arithmetic done here, the raw value canopen's
 PDO maps packed; the three ways to name an object agree; the errors a user can cause are one
 line naming the file, the key and the value; the TIME layouts read canopen's TIME format back."""
 
@@ -29,7 +29,7 @@ from hil.errors import ProfileError
 from hil.icd.canopen_layouts import PdoSignal, load_od, object_signal, time_signals
 from hil.icd.layouts import SignalLayout
 
-WHERE = "canopen.toml: canopen.eds"
+WHERE = "example-canopen.toml: canopen.eds"
 PROFILE = tomllib.loads(CANOPEN_PROFILE.read_text(encoding="utf-8"))
 GYRO_REFS = PROFILE["gyro"]["objects"]
 MAG_REFS = PROFILE["mag"]["objects"]
@@ -56,8 +56,8 @@ def extract(data: bytes, sig: SignalLayout) -> int:
     return raw - (1 << sig.length) if sig.signed and raw >> (sig.length - 1) else raw
 
 
-def edited_eds(tmp_path: Path, edits: dict[tuple[str, str], str], name: str = "imu.eds") -> Path:
-    """A copy of imu.eds with ``(section, key) → value`` set (added to the section if absent)."""
+def edited_eds(tmp_path: Path, edits: dict[tuple[str, str], str], name: str = "example-imu.eds") -> Path:
+    """A copy of example-imu.eds with ``(section, key) → value`` set (added to the section if absent)."""
     out: list[str] = []
     section, pending = "", dict(edits)
 

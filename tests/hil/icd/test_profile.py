@@ -20,9 +20,9 @@ from hil.icd.profile import load_profile
 from hil.icd.receiver import Receiver, frames_to_block
 from hil.icd.records import GyroHk, GyroRate, Kind, MagField, MagHk
 
-PROFILES = REPO / "tests" / "data" / "profiles"
-VENDOR = PROFILES / "vendor.toml"
-VENDOR_DB = cantools.database.load_file(str(PROFILES / "vendor.dbc"), strict=True)
+PROFILES = REPO / "profiles"
+VENDOR = PROFILES / "example-vendor.toml"
+VENDOR_DB = cantools.database.load_file(str(PROFILES / "example-vendor.dbc"), strict=True)
 GYRO_AXES = np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1]], dtype=float)
 MAG_AXES = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], dtype=float)
 
@@ -116,7 +116,7 @@ def test_a_reflection_in_axes_is_accepted_with_a_note(tmp_path):
 
 
 def _vendor_copy(tmp_path, edit):
-    shutil.copy(PROFILES / "vendor.dbc", tmp_path / "vendor.dbc")
+    shutil.copy(PROFILES / "example-vendor.dbc", tmp_path / "example-vendor.dbc")
     text = VENDOR.read_text()
     edited = edit(text)
     assert edited != text, "the edit must change the profile"
@@ -125,7 +125,11 @@ def _vendor_copy(tmp_path, edit):
 
 
 BAD = [
-    ('message = "IMU_GYRO"', 'message = "IMU_GYR"', "gyro.message: 'IMU_GYR' is not a message of vendor.dbc"),
+    (
+        'message = "IMU_GYRO"',
+        'message = "IMU_GYR"',
+        "gyro.message: 'IMU_GYR' is not a message of example-vendor.dbc",
+    ),
     (
         'signals = ["GX", "GY", "GZ"]',
         'signals = ["GX", "GY", "GQ"]',
@@ -169,7 +173,7 @@ BAD = [
         "integrity.NOT_OURS: names a message that carries none of the profile's readings",
     ),
     (
-        'database = "vendor.dbc"',
+        'database = "example-vendor.dbc"',
         'database = "missing.dbc"',
         "database: 'missing.dbc': no such file beside the profile",
     ),
@@ -187,12 +191,12 @@ def test_a_mistake_is_one_line_naming_file_key_and_value(tmp_path, old, new, sai
 
 
 def test_a_signal_too_short_for_its_range_is_refused(tmp_path):
-    dbc = (PROFILES / "vendor.dbc").read_text()
+    dbc = (PROFILES / "example-vendor.dbc").read_text()
     short = dbc.replace(
         "SG_ GX : 7|16@0- (0.002,0) [-65.536|65.534]", "SG_ GX : 7|16@0- (0.002,0) [-200|200]"
     )
     assert short != dbc
-    (tmp_path / "vendor.dbc").write_text(short)
+    (tmp_path / "example-vendor.dbc").write_text(short)
     (tmp_path / "p.toml").write_text(VENDOR.read_text())
     with pytest.raises(
         ProfileError, match=r"gyro.signals: 'GX': 16 bits at 0.002 cannot reach its range's end"
@@ -220,8 +224,8 @@ def test_the_cli_refuses_a_bad_profile_in_one_line_exit_2(tmp_path):
 
 
 def _canopen_copy(tmp_path, edit):
-    shutil.copy(PROFILES / "imu.eds", tmp_path / "imu.eds")
-    text = (PROFILES / "canopen.toml").read_text()
+    shutil.copy(PROFILES / "example-imu.eds", tmp_path / "example-imu.eds")
+    text = (PROFILES / "example-canopen.toml").read_text()
     edited = edit(text)
     assert edited != text, "the edit must change the profile"
     (tmp_path / "p.toml").write_text(edited)
@@ -249,7 +253,7 @@ BAD_CANOPEN = [
         '[integrity.TPDO1]\ncounter = "X"\n[mag]',
         "integrity: a CANopen node's TPDOs carry no counter",
     ),
-    ('eds = "imu.eds"', 'eds = "none.eds"', "none.eds"),
+    ('eds = "example-imu.eds"', 'eds = "none.eds"', "none.eds"),
 ]
 
 
@@ -266,8 +270,8 @@ def test_a_canopen_mistake_is_one_line_naming_file_key_and_value(tmp_path, old, 
 
 def test_a_canopen_time_clock_needs_the_filters_epoch(tmp_path):
     with pytest.raises(ProfileError, match=r"canopen.time: the TIME object is UTC: .* needs an epoch_utc"):
-        load_profile(PROFILES / "canopen.toml")
-    codec = load_profile(PROFILES / "canopen.toml", EPOCH).codec
+        load_profile(PROFILES / "example-canopen.toml")
+    codec = load_profile(PROFILES / "example-canopen.toml", EPOCH).codec
     from hil.icd.records import ObcTime
 
     (msg,), _ = codec.encode_many(ObcTime, np.array([0.0]), np.array([[3600.25]]), 0)
