@@ -87,6 +87,13 @@ def _replay_rows(rp: dict) -> list[str]:
             f"{_r(x['read_only_frames_s'])} | {_r(x['replay_frames_s'])} | {100 * x['ratio']:.0f} % "
             "| ≥ 100,000 and ≥ 40 % |"
         )
+    v = rp.get("vendor_log")
+    if v is not None:
+        lines.append(
+            f"| replay, the orbit in {v['profile']}'s frames `.log`, frames/s | the ICD's `.log` above: "
+            f"{_r(rp['log']['replay_frames_s'])} | {_r(v['replay_frames_s'])} | {100 * v['ratio_to_icd_log']:.0f} % "
+            "| ≥ 80 % |"
+        )
     return lines
 
 
