@@ -8,7 +8,7 @@ import numpy as np
 
 from hil.icd.codec import Codec
 from hil.icd.receiver import Receiver, frames_to_block
-from hil.icd.records import RECORD_TYPES, AttQuat, AttRate, AttStatus
+from hil.icd.records import RECORD_TYPES, AttQuat, AttRate, AttStatus, Kind
 
 ESTIMATES = (AttQuat, AttRate, AttStatus)  # the replay publishes its own
 
@@ -21,9 +21,7 @@ class Reencoder:
     def __init__(self, source: Codec, target: Codec, *, keep_estimates: bool = False) -> None:
         self.receiver = Receiver(source)
         self.target = target
-        self._drop = (
-            frozenset(RECORD_TYPES.index(t) for t in ESTIMATES) if not keep_estimates else frozenset()
-        )
+        self._drop = frozenset(Kind[t.FRAME] for t in ESTIMATES) if not keep_estimates else frozenset()
         self._seq = np.zeros(len(RECORD_TYPES), dtype=np.int64)
 
     def frames(self, msg: can.Message) -> list[can.Message]:

@@ -312,29 +312,29 @@ class Codec:
         self.layouts = {lay.frame_id: lay for lay in messages}
         self.tables = compile_tables(messages)
         self.max_parts = max((len(lay.parts) for lay in messages), default=1)
-        # kind → (message index, part index in it); n_signals[kind]: values its record has
-        self._carrier: dict[int, tuple[int, int]] = {}
+        # record type → (message index, part index in it); n_signals[kind]: values its record has
+        self._carrier: dict[type, tuple[int, int]] = {}
         self.n_signals = np.array([_n_values(t) for t in RECORD_TYPES], dtype=np.int64)
         for m, lay in enumerate(messages):
             for k, part in enumerate(lay.parts):
-                self._carrier.setdefault(part.kind, (m, k))
+                self._carrier.setdefault(part.record_type, (m, k))
         self._riding: dict[
             tuple[int, int], tuple[np.ndarray, np.ndarray]
         ] = {}  # (message, part): stamps, values
 
     def carries(self, record_type: type) -> bool:
-        return RECORD_TYPES.index(record_type) in self._carrier
+        return record_type in self._carrier
 
     def saturation(self, record_type: type) -> float:
         """The smallest magnitude at either end of the ranges of a record's signals, in its
         unit: beyond it a board may have clipped the reading (inf if the profile lacks it)."""
         if not self.carries(record_type):
             return math.inf
-        m, k = self._carrier[RECORD_TYPES.index(record_type)]
+        m, k = self._carrier[record_type]
         return min(s.magnitude_limit for s in self.messages[m].parts[k].signals)
 
     def message_of(self, record_type: type) -> MessageLayout:
-        return self.messages[self._carrier[RECORD_TYPES.index(record_type)][0]]
+        return self.messages[self._carrier[record_type][0]]
 
     def frame_id(self, record_type: type) -> int:
         return self.message_of(record_type).frame_id
@@ -352,8 +352,7 @@ class Codec:
 
     def rides(self, record_type: type) -> bool:
         """Whether the record rides in another's frames (it is not its message's first)."""
-        kind = RECORD_TYPES.index(record_type)
-        return kind in self._carrier and self._carrier[kind][1] != 0
+        return record_type in self._carrier and self._carrier[record_type][1] != 0
 
     def _encode_rows(
         self, record_type: type, stamps_s: np.ndarray, values: np.ndarray, seqs: np.ndarray
@@ -361,8 +360,7 @@ class Codec:
         """Message rows for a block of one record's values: a riding record's values are kept
         (with their stamps) for the frames of its message's first record, each of which
         carries the latest of them at or before its own stamp (the earliest known before)."""
-        kind = RECORD_TYPES.index(record_type)
-        m, k = self._carrier[kind]
+        m, k = self._carrier[record_type]
         lay = self.messages[m]
         n, width = values.shape
         if k != 0:
@@ -447,7 +445,7 @@ class Codec:
         return msg, saturated
 
     def _value_names(self, record_type: type) -> list[str]:
-        m, k = self._carrier[RECORD_TYPES.index(record_type)]
+        m, k = self._carrier[record_type]
         return [s.name for s in self.messages[m].parts[k].signals]
 
     # -- decoding

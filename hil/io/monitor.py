@@ -13,7 +13,7 @@ import numpy as np
 
 from hil.icd.codec import REJECT_REASONS, Codec
 from hil.icd.receiver import Receiver, frames_to_block
-from hil.icd.records import RECORD_TYPES, Record
+from hil.icd.records import RECORD_TYPES, Kind, Record
 from hil.io.capture import BLOCK_FRAMES
 
 RATE_WINDOW_S = 5.0  # the recent window a stream's rate is measured over
@@ -89,7 +89,7 @@ class BusMonitor(can.Listener):
         self.first_s: dict[str, float] = {}
         self.last_s: dict[str, float] = {}
         self._pending: list[can.Message] = []
-        self._keep_kinds = [RECORD_TYPES.index(t) for t in keep]
+        self._keep_kinds = [Kind[t.FRAME] for t in keep]
         self._lock = threading.Lock()
         n = len(RECORD_TYPES)
         self._received_by_kind = np.zeros(n, np.int64)

@@ -10,6 +10,7 @@ from helpers import run_hil
 
 from estimator.rows import read_estimates
 from hil.cli import main
+from hil.errors import HilError
 from hil.icd.profile import icd_codec
 from hil.icd.receiver import Receiver
 from hil.icd.records import GyroHk, GyroRate, MagField, MagHk, ObcTime
@@ -348,3 +349,39 @@ def test_a_capture_written_to_a_full_disk_is_one_line_naming_it(tmp_path, suffix
     full = tmp_path / f"full{suffix}"
     run = run_hil("convert", table, "-o", full, timeout_s=60, max_file_bytes=20_000)
     assert run.one_line_error("convert", full) == f"hil convert: error: {full}: File too large"
+
+
+def test_a_table_converts_into_a_vendor_profile_s_frames_cantools_reads_back(tmp_path):
+    """hil convert --profile: the same table as the vendor's frames (29-bit, big-endian deg/s,
+    mG in other axes, both temperatures in one frame), read back by cantools; a sample beyond
+    the vendor gyro's ±65.5 deg/s is refused in one line rather than clamped."""
+    import cantools
+
+    from hil.app.convert import convert_samples
+    from hil.icd.profile import load_profile
+    from hil.resources import EXAMPLE_VENDOR_PROFILE
+
+    profile = load_profile(EXAMPLE_VENDOR_PROFILE)
+    db = cantools.database.load_file(str(EXAMPLE_VENDOR_PROFILE.with_suffix(".dbc")))
+    lines = [HEADER] + [f"{0.1 * i:.1f},0.1,-0.2,0.3,20.0,-30.0,40.0,21.5,-3.25" for i in range(30)]
+    (tmp_path / "t.csv").write_text("\n".join(lines) + "\n")
+    done = convert_samples(tmp_path / "t.csv", tmp_path / "v.log", profile=profile)
+    with can.LogReader(tmp_path / "v.log") as reader:
+        frames = [(m, db.decode_message(m.arbitration_id, m.data)) for m in reader]
+    names = [db.get_message_by_frame_id(m.arbitration_id).name for m, _ in frames]
+    assert names.count("IMU_GYRO") == names.count("MAG_VEC") == 30 and names.count("IMU_TEMP") == 3
+    assert done.frames == len(frames) and all(m.is_extended_id for m, _ in frames)
+    gyro = next(v for (m, v), n in zip(frames, names, strict=True) if n == "IMU_GYRO")
+    # signals s = axesᵀ · ω_board: GX = ω_y, GY = ω_x, GZ = −ω_z, in deg/s
+    assert [gyro[s] for s in ("GX", "GY", "GZ")] == pytest.approx(np.degrees([-0.2, 0.1, -0.3]), abs=0.001)
+    mag = next(v for (m, v), n in zip(frames, names, strict=True) if n == "MAG_VEC")
+    # MX = −b_y, MY = −b_z, MZ = b_x, in mG (1 µT = 10 mG)
+    assert [mag[s] for s in ("MX", "MY", "MZ")] == pytest.approx([300.0, -400.0, 200.0], abs=0.025)
+    temp = next(v for (m, v), n in zip(frames, names, strict=True) if n == "IMU_TEMP")
+    assert (temp["GYRO_T"], temp["MAG_T"]) == pytest.approx((294.65, -3.25), abs=0.005)
+    fast = [HEADER, "0.0,1.5,0,0,20,0,0,20,20"]  # 86 deg/s: within the ICD's ±2 rad/s, not the vendor's
+    (tmp_path / "fast.csv").write_text("\n".join(fast) + "\n")
+    with pytest.raises(
+        HilError, match=r"a gyro sample of 1.5 rad/s is beyond ±1.14\d* rad/s, the range of IMU_GYRO"
+    ):
+        convert_samples(tmp_path / "fast.csv", tmp_path / "f.log", profile=profile)
