@@ -207,12 +207,12 @@ def check_inertia(inertia: np.ndarray, path: str, source: str) -> None:
         )
 
 
-def read_toml(path: str | Path) -> dict[str, Any]:
+def read_toml(path: str | Path, what: str = "scenario or filter file") -> dict[str, Any]:
     """A TOML file's document, or :class:`ScenarioError` naming the file and the problem. Read
     from a regular file only, and at most MAX_TOML_BYTES of it (a hostile or mistaken file,
     /dev/zero or a FIFO, must neither exhaust memory nor block)."""
     try:
-        text = decode_utf8(read_bounded(path, "scenario or filter file", MAX_TOML_BYTES), path)
+        text = decode_utf8(read_bounded(path, what, MAX_TOML_BYTES), path)
     except HilError as exc:
         raise ScenarioError(str(exc)) from None
     try:

@@ -11,7 +11,6 @@ is read and compiles the profile into a :class:`~hil.icd.codec.Codec`; the ICD i
 from __future__ import annotations
 
 import functools
-import tomllib
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -19,7 +18,8 @@ from typing import Any
 
 import cantools
 
-from hil.errors import HilError, ProfileError
+from hil.config.schema import read_toml
+from hil.errors import ProfileError, ScenarioError
 from hil.icd.codec import Codec
 from hil.icd.layouts import (
     CRC_KINDS,
@@ -34,10 +34,8 @@ from hil.icd.layouts import (
 from hil.icd.profile_values import ProfileValues
 from hil.icd.records import Kind
 from hil.icd.tables import MAX_PARTS, overlapping
-from hil.io.textio import decode_utf8, read_bounded
 from hil.resources import DEFAULT_PROFILE
 
-MAX_PROFILE_BYTES = 1 << 20
 MAX_SIGNAL_BITS = 52  # a float64 holds every integer up to 2**53 exactly
 CANOPEN_EPOCH = datetime(1984, 1, 1, tzinfo=UTC)  # CiA 301 TIME_OF_DAY counts days from here
 
@@ -96,15 +94,9 @@ def icd_codec() -> Codec:
 
 def _read(path: Path) -> dict[str, Any]:
     try:
-        text = decode_utf8(read_bounded(path, "bus profile", MAX_PROFILE_BYTES), path)
-    except HilError as exc:
+        return read_toml(path, "bus profile")
+    except ScenarioError as exc:  # the same bounded read as a filter file's, said of a profile
         raise ProfileError(str(exc)) from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ProfileError(f"{path}: invalid TOML: {exc}") from None
-    except RecursionError:
-        raise ProfileError(f"{path}: invalid TOML: nested too deeply") from None
 
 
 class _Builder(ProfileValues):
