@@ -48,6 +48,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def subcommand_parser(parser: argparse.ArgumentParser, name: str) -> argparse.ArgumentParser:
+    """The parser of subcommand ``name``."""
+    (action,) = (a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return action.choices[name]  # type: ignore[no-any-return]
+
+
 def version() -> str:
     """This package's version and its bus libraries', from their metadata (nothing imported)."""
     parts = [f"hil {metadata.version('cubesat-hil')}"]
@@ -62,7 +68,9 @@ def version() -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     restrict_umask()  # outputs never group- or world-writable (docs/reliability.md, files)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:  # said by the subcommand's parser, which knows its own options
+        subcommand_parser(parser, args.command).error(f"unrecognized arguments: {' '.join(unknown)}")
     try:
         return int(args.func(args) or 0)
     except HilError as exc:

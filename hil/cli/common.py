@@ -29,7 +29,12 @@ if TYPE_CHECKING:
 
 class OneLineParser(argparse.ArgumentParser):
     """A parser whose mistakes are one line on stderr and exit status 2, as every other
-    mistake's (argparse's own prints the whole usage first)."""
+    mistake's (argparse's own prints the whole usage first). No option is taken from its
+    prefix: ``--realtim`` is a mistake, not ``--realtime`` (a 20-minute real-time replay)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")

@@ -70,3 +70,16 @@ def test_a_fault_window_that_ends_before_it_starts_is_refused(tmp_path):
     """Before: ``--window 400 300`` ran the whole table of faults in an empty window."""
     run = run_hil("faults", "--window", "400", "300", "-o", tmp_path / "f", cwd=tmp_path, timeout_s=60)
     assert "expected START < END" in run.one_line_error("faults", "--window 400 300")
+
+
+@pytest.mark.parametrize("option", ["--realtim", "--warm", "--bogus"])
+def test_no_option_is_taken_from_its_prefix_and_the_subcommand_names_its_own_help(capsys, option):
+    """``--realtim`` is not ``--realtime`` (which would start a 20-minute real-time replay), and
+    the one line points at the subcommand's help, where its options are."""
+    from hil.cli import main
+
+    with pytest.raises(SystemExit) as done:
+        main(["replay", "capture.log", option])
+    err = capsys.readouterr().err
+    assert done.value.code == 2 and err.count("\n") == 1
+    assert err == f"hil replay: error: unrecognized arguments: {option} (see hil replay --help)\n"
