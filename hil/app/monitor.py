@@ -22,7 +22,7 @@ from hil.icd.codec import Codec, RejectReason
 from hil.icd.layouts import PartLayout
 from hil.icd.profile import BusProfile, load_profile
 from hil.icd.records import Flags, HkStatus, Record
-from hil.io.bus import ReopeningBus
+from hil.io.bus import VIRTUAL_NOTE, ReopeningBus
 from hil.io.monitor import BusMonitor, FrameStats, MonitorSnapshot, record_label
 
 # Named bits of a signal, as the ICD names them (the DBC only says so in a comment).
@@ -315,6 +315,8 @@ def run_monitor(
         monitor.warm_up()  # compiled before the bus opens: the first frames are not held up
         with ReopeningBus(bus_config, [monitor], say=say) as live:
             say(f"listening on {bus}; Ctrl-C to stop")
+            if bus_config.get("interface") == "virtual":
+                say(VIRTUAL_NOTE)
             started = time.monotonic()
             next_at = started + every_s if every_s else math.inf
 

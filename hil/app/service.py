@@ -27,7 +27,7 @@ from hil.app.shutdown import StopRequested
 from hil.config.filter import FilterConfig
 from hil.icd.profile import BusProfile
 from hil.io import jsonout
-from hil.io.bus import ReopeningBus, SafeWriter, check_record_path
+from hil.io.bus import VIRTUAL_NOTE, ReopeningBus, SafeWriter, check_record_path
 from hil.io.folders import output_folder, write_output
 
 SERVICE_WRITES = ("estimates.csv", "run.rrd", "stats.json")  # replaced with --force (hil.io.folders)
@@ -103,6 +103,8 @@ def run_service(
             f"listening on {bus_config['interface']}:{bus_config.get('channel')} (filter {cfg.source}); "
             "Ctrl-C to stop"
         )
+        if bus_config.get("interface") == "virtual":
+            say(VIRTUAL_NOTE)
         started = time.monotonic()
 
         def done() -> bool:

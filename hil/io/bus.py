@@ -60,7 +60,24 @@ def open_bus(config: dict[str, Any], *, preserve_timestamps: bool = False) -> ca
     try:
         return can.Bus(**kwargs)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
-        raise BusError(f"cannot open CAN bus {where}: {exc}") from None
+        raise BusError(f"cannot open CAN bus {where}: {exc}{_what_to_do(kwargs, exc)}") from None
+
+
+VIRTUAL_NOTE = (
+    "python-can's virtual bus reaches only this process: for another process on this machine "
+    "use -i udp_multicast (docs/cli.md)"
+)
+
+
+def _what_to_do(config: dict[str, Any], exc: BaseException) -> str:
+    """What to do about the errors a machine without CAN gives (docs/cli.md, buses)."""
+    errno = getattr(exc, "errno", None) or getattr(getattr(exc, "__cause__", None), "errno", None)
+    if config.get("interface") == "socketcan" and (errno == 97 or "Address family" in str(exc)):
+        return (
+            "; this kernel has no SocketCAN (AF_CAN): use -i udp_multicast between processes, "
+            "or -i virtual within one"
+        )
+    return ""
 
 
 def check_record_path(path: str | Path) -> Path:

@@ -83,3 +83,20 @@ def test_no_option_is_taken_from_its_prefix_and_the_subcommand_names_its_own_hel
     err = capsys.readouterr().err
     assert done.value.code == 2 and err.count("\n") == 1
     assert err == f"hil replay: error: unrecognized arguments: {option} (see hil replay --help)\n"
+
+
+def test_socketcan_on_a_kernel_without_can_says_what_to_use_instead(capsys):
+    """No AF_CAN here (nor in CI's host): the one line names udp_multicast and virtual."""
+    import socket
+
+    from hil.cli import main
+
+    if hasattr(socket, "AF_CAN"):
+        try:
+            socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+            pytest.skip("this kernel has SocketCAN")
+        except OSError:
+            pass
+    assert main(["monitor", "-i", "socketcan", "-c", "vcan0", "-d", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no SocketCAN (AF_CAN): use -i udp_multicast between processes" in err
