@@ -24,15 +24,29 @@ def _toml_value(v: object) -> str:
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
-def filter_toml(base: dict[str, object], base_dir: Path, values: dict[str, float], comment: str) -> str:
+def filter_toml(
+    base: dict[str, object],
+    base_dir: Path,
+    values: dict[str, float],
+    comment: str,
+    profile: Path | None = None,
+) -> str:
     """A filter file: ``base`` (a filter file as read) with ``values`` (dotted paths such as
-    ``noise.q_att_per_s`` or ``gyro.noise_rad_s``) put in, the rest of it kept, its scenario
-    path made absolute so the file can live anywhere."""
+    ``noise.q_att_per_s`` or ``gyro.noise_rad_s``) put in, the rest of it kept, its scenario and
+    bus profile paths made absolute so the file can live anywhere; ``profile``: the bus profile
+    the captures were read with, if it was not the file's own."""
     data = {k: dict(v) if isinstance(v, dict) else v for k, v in base.items()}
     model = data.setdefault("model", {})
     assert isinstance(model, dict)
     if model.get("scenario"):
         model["scenario"] = str((base_dir / str(model["scenario"])).resolve())
+    service = data.get("service")
+    if profile is not None or (isinstance(service, dict) and service.get("profile")):
+        service = dict(service) if isinstance(service, dict) else {}
+        service["profile"] = str(
+            profile.resolve() if profile is not None else (base_dir / service["profile"]).resolve()
+        )
+        data["service"] = service
     for key, value in values.items():
         section, name = key.split(".")
         table = data.get(section)

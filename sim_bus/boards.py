@@ -109,9 +109,14 @@ class _Board:
             out += walk[reading]
         clipped = np.abs(out).max(axis=1) > self._full_scale  # the sensor's own range
         out[clipped] = np.clip(out[clipped], -self._full_scale, self._full_scale)
+        hk_temps = temps_degc + self._temp_noise_degc * normals[offsets]
+        if self.codec.rides(self.hk_type):  # the temperature rides in the readings' frames: first
+            hk = np.flatnonzero(is_hk)
+            self.codec.encode_many(
+                self.hk_type, stamps_s[hk], np.stack((hk_temps[hk], np.zeros(len(hk))), axis=1), 0
+            )
         readings, encode_saturated = self._encode(self.reading_type, stamps_s[reading], out)
         saturated = clipped | encode_saturated
-        hk_temps = temps_degc + self._temp_noise_degc * normals[offsets]
         result: list[can.Message | None] = []
         r = 0
         for i in range(len(stamps_s)):  # the STATUS latch, in event order

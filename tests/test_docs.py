@@ -28,8 +28,7 @@ def test_every_relative_link_resolves_inside_the_repository(page):
             continue
         path, _, anchor = target.partition("#")
         where = (page.parent / path).resolve() if path else page
-        if not where.is_relative_to(REPO) or not where.exists():
-            bad.append(target)
-        elif anchor and where.suffix == ".md" and anchor not in _anchors(where):
+        missing = not where.is_relative_to(REPO) or not where.exists()
+        if missing or (anchor and where.suffix == ".md" and anchor not in _anchors(where)):
             bad.append(target)
     assert bad == [], f"{page.name}: {bad}"

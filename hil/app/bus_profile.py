@@ -7,7 +7,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 from hil.config.filter import FilterConfig
+from hil.errors import HilError
 from hil.icd.profile import BusProfile, load_profile
+from hil.icd.records import ObcTime
 
 CANOPEN_TIME_EPOCH = "1984-01-01T00:00:00Z"  # CiA 301's TIME_OF_DAY counts from here
 
@@ -23,6 +25,11 @@ def profile_for(
     (default the filter's ``model.epoch_utc``)."""
     chosen = path or (cfg.service.profile if cfg is not None else "") or None
     profile = load_profile(chosen, epoch_utc or (cfg.model.epoch_utc if cfg is not None else ""))
+    if cfg is not None and cfg.service.clock == "obc" and not profile.codec.carries(ObcTime):
+        raise HilError(
+            f'{cfg.source}: service.clock = "obc" (or --clock obc) needs a mission-time message, '
+            f"and the bus profile {profile.path.name} has none ([clock]): use auto or bus"
+        )
     for note in profile.notes:
         if say is not None:
             say(note)

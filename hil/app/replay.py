@@ -205,6 +205,12 @@ def replay_capture(
                 truth = None  # nor drawn
     sensors = node.receiver.stats.accepted_by_record
     sensors_said = sensor_notes(sensors.get("GYRO_RATE", 0), sensors.get("MAG_FIELD", 0))
+    rx = node.receiver.stats
+    if rx.received and rx.rejected.get("unknown_id", 0) == rx.received:  # not one frame of the profile's
+        sensors_said[:1] = [
+            f"none of its {rx.received} frames is a message of the bus profile {codec.name} "
+            "(is it the boards' profile? --profile, docs/bus-profiles.md)"
+        ]
     if not sensors.get("MAG_FIELD", 0) and not stop.requested:
         error = error or f"{capture}: {sensors_said[0]}"
     notes = (
@@ -217,6 +223,7 @@ def replay_capture(
         "notes": notes,
         "truth": str(truth_csv) if truth_csv else None,
         "filter": cfg.source,
+        "profile": str(profile.path) if profile is not None else cfg.service.profile or "icd",
         **(acc.as_dict() if acc else {}),
         "bus": node.stats(),
         "files": {

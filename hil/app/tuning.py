@@ -132,7 +132,8 @@ def tune_captures(
         + f"\nfrom {cfg.source}"
     )
     write_output(
-        out / "filter.toml", filter_toml(filter_data, filter_path.parent, winner.best.values, comment)
+        out / "filter.toml",
+        filter_toml(filter_data, filter_path.parent, winner.best.values, comment, profile),
     )
     # Each best point's rows once: Nelder–Mead often ends where the grid or the design did.
     rows_at_point: dict[tuple[float, ...], list] = {}

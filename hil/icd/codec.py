@@ -181,6 +181,9 @@ def counter_of(m: int, data: np.ndarray, msgs: np.ndarray, parts: np.ndarray, si
 
 
 ENCODED, SATURATED, REFUSED = 0, 1, 2  # what encode_one did with a frame's values
+# A riding record's values kept for its carrier's frames: an emulator's chunk of them (its
+# housekeeping comes one frame at a time) and more, in bounded memory.
+RIDING_KEPT = 4096
 
 
 @jit
@@ -363,11 +366,12 @@ class Codec:
         m, k = self._carrier[record_type]
         lay = self.messages[m]
         n, width = values.shape
-        if k != 0:
+        if k != 0:  # kept, stamped, for its carrier's frames (the last RIDING_KEPT at least)
             stamps_before, values_before = self._riding.get((m, k), (np.empty(0), np.empty((0, width))))
+            keep = max(0, RIDING_KEPT - n)
             self._riding[(m, k)] = (
-                np.concatenate([stamps_before[-1:], stamps_s]),
-                np.concatenate([values_before[-1:], values]),
+                np.concatenate([stamps_before[len(stamps_before) - keep :], stamps_s]),
+                np.concatenate([values_before[len(values_before) - keep :], values]),
             )
             return None
         rows = np.zeros((n, MAX_PARTS, MAX_SIGNALS))

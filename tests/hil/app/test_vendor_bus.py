@@ -135,6 +135,7 @@ def test_tuning_from_the_vendor_frames_finds_the_boards_true_noise_as_from_the_i
     from helpers import foreign_filter_file
 
     from hil.app.tuning import tune_captures
+    from hil.config.filter import load_filter
 
     spec = json.loads((FOREIGN / "noobc-600.json").read_text())
     off = {"gyro.noise_rad_s": 3.0 * spec["sg_true"], "mag.noise_ut": spec["sm_true"] * 1e6 / 3.0}
@@ -157,6 +158,8 @@ def test_tuning_from_the_vendor_frames_finds_the_boards_true_noise_as_from_the_i
             profile=profile,
         )
         found[name] = done.summary["best"]
+        written = load_filter(done.folder / "filter.toml").service.profile  # the tuned file reads them too
+        assert written == ("" if profile is None else str(profile.resolve())), written
     for name, values in found.items():
         assert values["gyro.noise_rad_s"] == pytest.approx(spec["sg_true"], rel=0.10), (name, values)
         assert values["mag.noise_ut"] == pytest.approx(spec["sm_true"] * 1e6, rel=0.10), (name, values)
@@ -164,7 +167,8 @@ def test_tuning_from_the_vendor_frames_finds_the_boards_true_noise_as_from_the_i
 
 def test_a_filter_file_names_its_bus_profile_and_the_command_line_wins(tmp_path):
     """[service] profile, beside the filter file: hil replay reads the vendor's frames with
-    it; --profile profiles/icd.toml overrides it (and then nothing is the ICD's: refused)."""
+    it; --profile profiles/icd.toml overrides it (and then nothing is the ICD's: refused, with
+    a hint at the profile); clock = "obc" on a profile without a clock message is refused."""
     import shutil
     import tomllib
 
@@ -180,7 +184,9 @@ def test_a_filter_file_names_its_bus_profile_and_the_command_line_wins(tmp_path)
     data["service"]["profile"] = "example-vendor.toml"
     path.write_text("\n".join(toml_sections(data)) + "\n")
     icd_to_vendor(FOREIGN / "noobc-600.log", tmp_path / "vendor.log")
-    done = run_hil("replay", tmp_path / "vendor.log", "-f", path, "--rerun", "none", "-o", tmp_path / "a")
+    done = run_hil(  # the first hil process may compile the kernels
+        "replay", tmp_path / "vendor.log", "-f", path, "--rerun", "none", "-o", tmp_path / "a", timeout_s=900
+    )
     assert done.rc == 0, done.err
     assert len(read_rows(tmp_path / "a" / "estimates.csv")) > 10_000
     refused = run_hil(
@@ -195,4 +201,9 @@ def test_a_filter_file_names_its_bus_profile_and_the_command_line_wins(tmp_path)
         "-o",
         tmp_path / "b",
     )
-    assert refused.rc != 0 and "no GYRO_RATE or MAG_FIELD frames accepted" in refused.err, refused
+    obc = run_hil("replay", tmp_path / "vendor.log", "-f", path, "--clock", "obc", "-o", tmp_path / "c")
+    obc.one_line_error("replay", 'service.clock = "obc" (or --clock obc) needs a mission-time message')
+    line = refused.one_line_error(
+        "replay", "is a message of the bus profile icd (is it the boards' profile? --profile"
+    )
+    assert "none of its 15603 frames" in line

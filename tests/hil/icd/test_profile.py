@@ -280,3 +280,15 @@ def test_a_canopen_time_clock_needs_the_filters_epoch(tmp_path):
     days = int.from_bytes(msg.data[4:6], "little")
     assert (days, ms) == (15419, (12 * 3600 + 3600) * 1000 + 250)  # 2026-03-20 is day 15419 after 1984-01-01
     assert codec.decode(0x100, msg.data, 0.0).mission_time_s == pytest.approx(3600.25, abs=1e-6)
+
+
+def test_a_riding_record_sent_one_at_a_time_rides_at_its_own_time():
+    """An emulator's housekeeping comes a frame at a time; the carrier's frames of a later block
+    each carry the riding value of their own time, not the block's last."""
+    codec = load_profile(VENDOR).codec
+    stamps = np.arange(5.0)
+    for t in stamps:
+        codec.encode_many(MagHk, np.array([t]), np.array([[10.0 + t, 0.0]]), 0)
+    msgs, _ = codec.encode_many(GyroHk, stamps + 0.5, np.full((5, 2), 20.0), 0)
+    mag_t = [VENDOR_DB.decode_message(m.arbitration_id, m.data)["MAG_T"] for m in msgs]
+    assert mag_t == pytest.approx([10.0, 11.0, 12.0, 13.0, 14.0])
