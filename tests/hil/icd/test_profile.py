@@ -115,13 +115,18 @@ def test_a_reflection_in_axes_is_accepted_with_a_note(tmp_path):
     assert len(notes) == 1 and "gyro.axes" in notes[0] and "reflection" in notes[0]
 
 
-def _vendor_copy(tmp_path, edit):
-    shutil.copy(PROFILES / "example-vendor.dbc", tmp_path / "example-vendor.dbc")
-    text = VENDOR.read_text()
+def _edited_copy(tmp_path, profile, beside, edit):
+    """A copy of a shipped profile, edited, with the file it names (``beside``) next to it."""
+    shutil.copy(PROFILES / beside, tmp_path / beside)
+    text = (PROFILES / profile).read_text()
     edited = edit(text)
     assert edited != text, "the edit must change the profile"
     (tmp_path / "p.toml").write_text(edited)
     return tmp_path / "p.toml"
+
+
+def _vendor_copy(tmp_path, edit):
+    return _edited_copy(tmp_path, "example-vendor.toml", "example-vendor.dbc", edit)
 
 
 BAD = [
@@ -224,12 +229,7 @@ def test_the_cli_refuses_a_bad_profile_in_one_line_exit_2(tmp_path):
 
 
 def _canopen_copy(tmp_path, edit):
-    shutil.copy(PROFILES / "example-imu.eds", tmp_path / "example-imu.eds")
-    text = (PROFILES / "example-canopen.toml").read_text()
-    edited = edit(text)
-    assert edited != text, "the edit must change the profile"
-    (tmp_path / "p.toml").write_text(edited)
-    return tmp_path / "p.toml"
+    return _edited_copy(tmp_path, "example-canopen.toml", "example-imu.eds", edit)
 
 
 EPOCH = "2026-03-20T12:00:00Z"
