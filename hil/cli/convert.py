@@ -23,7 +23,7 @@ MAX_BASE_TIME_S = 2.0**32 - 1
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "convert",
-        help="CSV tables of sensor samples into a capture of ICD frames",
+        help="CSV tables of sensor samples into a capture of ICD frames (or a bus profile's)",
         description=__doc__,
     )
     p.add_argument(

@@ -1,7 +1,8 @@
 """``hil estimate``: the estimator service on a live CAN bus.
 
-Receives and decodes the sensor frames with the DBC, runs the filter, and publishes
-ATT_QUAT, ATT_RATE and ATT_STATUS at the configured rate. Counts of received,
+Receives and decodes the sensor frames by the bus profile (the ICD's by default), runs the
+filter, and publishes the estimates at the configured rate: ATT_QUAT, ATT_RATE and ATT_STATUS
+on the ICD, the profile's [estimate] messages otherwise (none if it has none). Counts of received,
 rejected (by reason) and lost frames are printed on exit and written as JSON.
 """
 

@@ -1,7 +1,7 @@
-"""``hil monitor``: a live decoded view of the ICD frames on a CAN bus.
+"""``hil monitor``: a live decoded view of a bus profile's frames on a CAN bus (the ICD's by default).
 
-One line per frame type: its rate over the recent window, frames received, SEQ gaps (lost),
-CRC errors and other rejections, and its last value with the DBC's units, redrawn in place
+One line per record: its rate over the recent window, frames received, counter gaps (lost),
+CRC errors and other rejections, and its last value with the database's names and units, redrawn in place
 a few times a second on a terminal. Elsewhere (a pipe, a file) the table is printed at the
 end, and every ``--interval`` seconds if given. Ctrl-C or SIGTERM ends it with the final
 table (exit status 0).
@@ -25,7 +25,7 @@ REDRAW_S = 0.25  # a terminal's refresh period
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser("monitor", help="show the decoded ICD frames on a CAN bus, live", description=__doc__)
+    p = sub.add_parser("monitor", help="show the decoded frames on a CAN bus, live", description=__doc__)
     add_bus_arguments(p)
     p.add_argument(
         "-d",
