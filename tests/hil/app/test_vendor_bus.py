@@ -61,7 +61,7 @@ def test_the_vendor_frames_give_the_icd_frames_attitude_within_the_quantisation(
     assert between_deg.max() > 0.0  # the gyro's steps differ (0.002 deg/s against 2^-14 rad/s)
 
 
-@pytest.mark.parametrize("name", ["bias-1200", "noobc-600"])
+@pytest.mark.parametrize("name", ["bias-1200", "noobc-600", "sky-1200"])
 def test_foreign_captures_in_the_vendor_dialect_keep_their_accuracy(tmp_path, name):
     """RMS of θ over the same span, after the later of the two runs' T_conv: without a clock
     message the vendor's run takes the bus stamps at once where the ICD's waits 2 s for an
