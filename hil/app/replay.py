@@ -188,14 +188,13 @@ def replay_capture(
         rows = collector.array()
         acc = None
         t_rows = rows[:, ROW.t_s] if len(rows) else rows
-        if (
-            truth is not None
-            and len(rows)
-            and not (t_rows[0] <= truth["t_s"][-1] and truth["t_s"][0] <= t_rows[-1])
-        ):
+        covered = truth_coverage(t_rows, truth["t_s"]) if truth is not None and len(rows) else 1.0
+        if covered < MIN_TRUTH_COVERAGE:
+            assert truth is not None
             error = error or (
                 f"{truth_csv}: the truth covers mission time {truth['t_s'][0]:g}–{truth['t_s'][-1]:g} s, "
-                f"the estimates {t_rows[0]:g}–{t_rows[-1]:g} s: no metrics (the clock or the mission start?)"
+                f"the estimates {t_rows[0]:g}–{t_rows[-1]:g} s ({100 * covered:.0f} % of them): no metrics "
+                "(this capture's truth? the clock or the mission start?)"
             )
         elif truth is not None and len(rows):
             try:
@@ -248,6 +247,18 @@ def replay_capture(
         notes,
         stop.signal_name if stop.requested else None,
     )
+
+
+MIN_TRUTH_COVERAGE = 0.9  # of the estimates' span: less, and the truth is another run's
+
+
+def truth_coverage(t_rows_s: np.ndarray, t_truth_s: np.ndarray) -> float:
+    """The share of the estimates' span of mission time that the truth's span covers."""
+    span = t_rows_s[-1] - t_rows_s[0]
+    inside = min(t_rows_s[-1], t_truth_s[-1]) - max(t_rows_s[0], t_truth_s[0])
+    if span <= 0:
+        return 1.0 if t_truth_s[0] <= t_rows_s[0] <= t_truth_s[-1] else 0.0
+    return float(max(0.0, inside) / span)
 
 
 def estimate_ids(codec: Codec) -> frozenset[int]:

@@ -33,5 +33,6 @@ def test_a_replay_beyond_the_tle_table_says_its_estimates_are_faults_and_a_truth
     assert off.rc == 2, off.out + off.err
     assert off.err.strip().splitlines()[-1] == (
         f"hil replay: error: {capture}.truth.csv: the truth covers mission time 0–60 s, "
-        "the estimates 20000–20060 s: no metrics (the clock or the mission start?)"
+        "the estimates 20000–20060 s (0 % of them): no metrics "
+        "(this capture's truth? the clock or the mission start?)"
     )
