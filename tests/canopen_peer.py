@@ -9,7 +9,6 @@ Tests only: it imports nothing from hil.
 
 from __future__ import annotations
 
-import bisect
 import math
 import re
 import tomllib
@@ -25,7 +24,7 @@ import numpy as np
 from canopen import timestamp
 from canopen.objectdictionary import ODArray, ODRecord, datatypes
 from canopen.pdo.base import PdoVariable
-from profile_reencode import ATT_FRAMES, GYRO_HK, GYRO_RATE, ICD_DBC, MAG_FIELD, MAG_HK, OBC_TIME, icd_crc
+from profile_reencode import GYRO_HK, GYRO_RATE, ICD_DBC, MAG_FIELD, MAG_HK, OBC_TIME, icd_frames, mag_hk_at
 
 PROFILES = Path(__file__).resolve().parents[1] / "profiles"
 IMU_EDS = PROFILES / "example-imu.eds"
@@ -159,17 +158,6 @@ def time_frame(utc: datetime, stamp_s: float, channel: Any = None) -> can.Messag
     return _message(timestamp.TimeProducer.cob_id, data, stamp_s, channel)
 
 
-def _valid_icd(icd: Any, msg: can.Message) -> bool:
-    """An ICD data frame of 11 bits with its message's DLC and a good CRC in byte 7."""
-    if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
-        return False
-    try:
-        length = icd.get_message_by_frame_id(msg.arbitration_id).length
-    except KeyError:
-        return False
-    return msg.dlc == length == len(msg.data) and msg.data[7] == icd_crc(msg.arbitration_id, msg.data)
-
-
 def _axes_t(section: dict[str, Any]) -> np.ndarray:
     """A profile's axes (board = axes @ signals) transposed: their inverse, checked orthogonal."""
     axes = np.array(section.get("axes", np.eye(3)), dtype=float)
@@ -227,12 +215,8 @@ def icd_to_canopen(
         ),
     }
 
-    with can.LogReader(src) as reader:  # the whole capture: the temperatures look ahead
-        frames = [m for m in reader if m.arbitration_id not in ATT_FRAMES and _valid_icd(icd, m)]
-    mag_hk = [(m.timestamp, icd.decode_message(MAG_HK, m.data)) for m in frames if m.arbitration_id == MAG_HK]
-    mag_hk_times = [t for t, _ in mag_hk]
-    if not mag_hk and any(m.arbitration_id == GYRO_HK for m in frames):
-        raise ValueError(f"{src}: GYRO_HK without any MAG_HK, no magnetometer temperature to send")
+    frames = icd_frames(src, icd, frozenset({OBC_TIME, GYRO_RATE, MAG_FIELD, GYRO_HK, MAG_HK}))
+    mag_hk = mag_hk_at(src, icd, frames)
 
     written = 0
     with can.Logger(dst) as writer:
@@ -250,7 +234,7 @@ def icd_to_canopen(
                 )
             elif fid == GYRO_HK:
                 fields = icd.decode_message(fid, m.data, decode_choices=False)
-                mag_fields = mag_hk[max(bisect.bisect_right(mag_hk_times, m.timestamp) - 1, 0)][1]
+                mag_fields = mag_hk(m.timestamp)
                 temps = [
                     (fields["TEMP"] + TEMP_OFFSET[gyro_t["unit"]]) / gyro_t.get("scale", 1),
                     (mag_fields["TEMP"] + TEMP_OFFSET[mag_t["unit"]]) / mag_t.get("scale", 1),

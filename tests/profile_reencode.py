@@ -8,6 +8,7 @@ from __future__ import annotations
 import bisect
 import math
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 
 import can
@@ -65,6 +66,23 @@ def _valid_icd(icd: Database, msg: can.Message) -> bool:
     """A sensor frame the estimator would accept: the message's DLC and a good CRC in byte 7."""
     length = icd.get_message_by_frame_id(msg.arbitration_id).length
     return msg.dlc == length == len(msg.data) and msg.data[7] == icd_crc(msg.arbitration_id, msg.data)
+
+
+def icd_frames(src: Path, icd: Database, ids: frozenset[int]) -> list[can.Message]:
+    """The whole capture's good ICD frames with one of ``ids`` (11-bit data frames, the
+    message's DLC, a good CRC): whole, since a temperature frame looks ahead for the MAG_HK."""
+    with can.LogReader(src) as reader:
+        return [m for m in reader if _is_icd(m, ids) and _valid_icd(icd, m)]
+
+
+def mag_hk_at(src: Path, icd: Database, frames: list[can.Message]) -> Callable[[float], dict]:
+    """The fields of the latest MAG_HK at or before a time (the first one before any): the
+    magnetometer's temperature a combined temperature frame carries."""
+    mag_hk = [(m.timestamp, icd.decode_message(MAG_HK, m.data)) for m in frames if m.arbitration_id == MAG_HK]
+    if not mag_hk and any(m.arbitration_id == GYRO_HK for m in frames):
+        raise ValueError(f"{src}: GYRO_HK without any MAG_HK, no magnetometer temperature to send")
+    times = [t for t, _ in mag_hk]
+    return lambda t: mag_hk[max(bisect.bisect_right(times, t) - 1, 0)][1]
 
 
 def _encode(message: DbcMessage, values: dict[str, float]) -> bytes:
@@ -127,17 +145,8 @@ def icd_to_vendor(src: Path, dst: Path, vendor_dbc: Path = VENDOR_DBC) -> int:
     counters = {name: section["counter"] for name, section in profile.get("integrity", {}).items()}
     sent = dict.fromkeys(counters, 0)
 
-    wanted = frozenset({*sensors, GYRO_HK, MAG_HK})
-    with can.LogReader(src) as reader:  # the whole capture: the temperatures look ahead
-        frames = [m for m in reader if _is_icd(m, wanted) and _valid_icd(icd, m)]
-    mag_hk = [
-        (m.timestamp, icd.decode_message(MAG_HK, m.data)["TEMP"])
-        for m in frames
-        if m.arbitration_id == MAG_HK
-    ]
-    mag_hk_times = [t for t, _ in mag_hk]
-    if not mag_hk and any(m.arbitration_id == GYRO_HK for m in frames):
-        raise ValueError(f"{src}: GYRO_HK without any MAG_HK, no magnetometer temperature to send")
+    frames = icd_frames(src, icd, frozenset({*sensors, GYRO_HK, MAG_HK}))
+    mag_hk = mag_hk_at(src, icd, frames)
 
     written = 0
     with can.Logger(dst) as writer:
@@ -149,10 +158,9 @@ def icd_to_vendor(src: Path, dst: Path, vendor_dbc: Path = VENDOR_DBC) -> int:
                 values = dict(zip(signals, s.tolist(), strict=True))
             elif m.arbitration_id == GYRO_HK:
                 name = gyro_t["message"]
-                latest = max(bisect.bisect_right(mag_hk_times, m.timestamp) - 1, 0)
                 values = {
                     gyro_t["signal"]: fields["TEMP"] + TEMP_OFFSET[gyro_t["unit"]],
-                    mag_t["signal"]: mag_hk[latest][1] + TEMP_OFFSET[mag_t["unit"]],
+                    mag_t["signal"]: mag_hk(m.timestamp)["TEMP"] + TEMP_OFFSET[mag_t["unit"]],
                 }
             else:
                 continue  # MAG_HK: read above, sent inside the temperature frames

@@ -31,7 +31,6 @@ CRC_NAMES: tuple[str, ...] = tuple(CRC_PARAMS)
 # Row k of CRC_TABLES is crc kind k + 1's table (0 means no CRC); CRC_SPEC its width, init, xorout.
 CRC_TABLES = np.array([_crc_table(p, w) for w, p, _, _ in CRC_PARAMS.values()], dtype=np.int64)
 CRC_SPEC = np.array([(w, i, x) for w, _, i, x in CRC_PARAMS.values()], dtype=np.int64)
-CRC8_TABLE = np.array(_crc_table(0x1D, 8), dtype=np.uint8)
 
 
 @jit
@@ -70,8 +69,9 @@ def crc_of(name: str, payload: bytes | bytearray) -> int:
 
 def crc8_sae_j1850(data: bytes | bytearray, crc: int = 0xFF) -> int:
     """CRC-8/SAE-J1850: poly 0x1D, init 0xFF, not reflected, xorout 0xFF."""
+    table = CRC_TABLES[CRC_NAMES.index("crc8-sae-j1850")]
     for b in bytes(data):
-        crc = int(CRC8_TABLE[crc ^ b])
+        crc = int(table[crc ^ b])
     return crc ^ 0xFF
 
 

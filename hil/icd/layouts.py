@@ -10,9 +10,9 @@ turns them into the flat arrays the compiled codec reads.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-from hil.icd.records import RECORD_TYPES, Kind
+from hil.icd.records import RECORD_TYPES
 
 IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 Axes = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
@@ -113,7 +113,6 @@ class MessageLayout:
     counter: SignalLayout | None = None
     crc: CrcLayout | None = None
     cycle_time_ms: int | None = None
-    units: dict[str, str] = field(default_factory=dict, compare=False)  # signal → the database's unit
 
     @property
     def kinds(self) -> tuple[int, ...]:
@@ -154,6 +153,3 @@ def limited_raw_range(
     if maximum is not None:
         hi = min(hi, math.floor((maximum - offset) / scale + 1e-9))
     return lo, hi
-
-
-KIND_NAMES = {k.name: int(k) for k in Kind}

@@ -11,7 +11,7 @@ is read and compiles the profile into a :class:`~hil.icd.codec.Codec`; the ICD i
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -28,6 +28,7 @@ from hil.icd.layouts import (
     MessageLayout,
     PartLayout,
     SignalLayout,
+    bits_of,
     limited_raw_range,
     raw_range,
 )
@@ -106,7 +107,7 @@ class _Builder(ProfileValues):
         self.path, self.doc, self.epoch_utc = path, doc, epoch_utc
         self.notes: list[str] = []
         self.parts: dict[str, list[PartLayout]] = {}  # message name → its parts
-        self.frames: dict[str, dict[str, Any]] = {}  # message name → frame_id, extended, dlc, units, cycle
+        self.frames: dict[str, dict[str, Any]] = {}  # message name → frame_id, extended, dlc, cycle
         self.db: Any = None
         self.od: Any = None
         self.node_id: int | None = None
@@ -249,7 +250,7 @@ class _Builder(ProfileValues):
         # mission time = days · 86400 + ms / 1000 − (epoch − 1984-01-01): days first (coarser)
         day = _with_unit(days, 86400.0, -since_1984_s)
         milli = _with_unit(ms, 1e-3, 0.0)
-        self.frames["TIME"] = {"frame_id": cob_id, "extended": False, "dlc": dlc, "units": {}, "cycle": None}
+        self.frames["TIME"] = {"frame_id": cob_id, "extended": False, "dlc": dlc, "cycle": None}
         self.parts.setdefault("TIME", []).append(PartLayout(Kind.OBC_TIME, (day, milli), combine="sum"))
 
     def _estimates(self, table: dict[str, Any]) -> None:
@@ -330,7 +331,6 @@ class _Builder(ProfileValues):
                 counter,
                 crc,
                 frame["cycle"],
-                frame["units"],
             )
             self._check_bits(lay)
             out.append(lay)
@@ -350,7 +350,7 @@ class _Builder(ProfileValues):
         if (
             sig.length != width
             or sig.signed
-            or min(_bits(sig)) % 8
+            or min(bits_of(sig)) % 8
             or (sig.big_endian and width == 8 and sig.start_bit % 8 != 7)
         ):
             raise self.fail(
@@ -362,7 +362,7 @@ class _Builder(ProfileValues):
     def _check_bits(self, lay: MessageLayout) -> None:
         sigs = [*lay.signals, *([lay.counter] if lay.counter else []), *([lay.crc.signal] if lay.crc else [])]
         for sig in sigs:
-            if max(_bits(sig)) >= 8 * lay.dlc or min(_bits(sig)) < 0:
+            if max(bits_of(sig)) >= 8 * lay.dlc or min(bits_of(sig)) < 0:
                 raise self.fail(lay.name, f"signal {sig.name} lies outside the message's {lay.dlc} bytes")
         both = overlapping(sigs)
         if both is not None:
@@ -386,7 +386,7 @@ class _Builder(ProfileValues):
         if name not in self.frames:
             self.frames[name] = {
                 "frame_id": msg.frame_id, "extended": bool(msg.is_extended_frame), "dlc": int(msg.length),
-                "units": {s.name: s.unit or "" for s in msg.signals}, "cycle": msg.cycle_time,
+                "cycle": msg.cycle_time,
             }  # fmt: skip
             if msg.length > 8:
                 raise self.fail(key, f"{name!r} is {msg.length} bytes long: CAN FD frames are not supported")
@@ -448,22 +448,13 @@ class _Builder(ProfileValues):
                 "frame_id": first.cob_id,
                 "extended": False,
                 "dlc": first.dlc,
-                "units": {},
                 "cycle": None,
             }
         return first.pdo_name, [f.signal for f in found]
 
 
 def _with_unit(sig: SignalLayout, scale: float, offset: float) -> SignalLayout:
-    from dataclasses import replace
-
     return replace(sig, unit_scale=scale, unit_offset=offset)
-
-
-def _bits(sig: SignalLayout) -> set[int]:
-    from hil.icd.layouts import bits_of
-
-    return bits_of(sig)
 
 
 def _one_line(exc: Exception) -> str:
