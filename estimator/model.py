@@ -78,13 +78,14 @@ class FilterModel:
         epoch = cfg.model.epoch_utc
         orbit, pf2eci, table = _orbit(cfg)
         ae = cfg.aero
+        drag = cfg.torques.aerodynamic and ae is not None  # no [aero] is allowed only with it off
         aero = flat_array(
             AERO,
-            cd_area_m2=ae.drag_coefficient * ae.area_m2 if cfg.torques.aerodynamic else 0.0,
-            rho0_kg_m3=ae.rho0_kg_m3,
-            h0_m=ae.h0_km * 1e3,
-            scale_height_m=ae.scale_height_km * 1e3,
-            r_cp_b_m=ae.cop_offset_b_m,
+            cd_area_m2=ae.drag_coefficient * ae.area_m2 if drag else 0.0,
+            rho0_kg_m3=ae.rho0_kg_m3 if ae else 0.0,
+            h0_m=ae.h0_km * 1e3 if ae else 0.0,
+            scale_height_m=ae.scale_height_km * 1e3 if ae else 1.0,
+            r_cp_b_m=ae.cop_offset_b_m if ae else (0.0, 0.0, 0.0),
             gravity_gradient=1.0 if cfg.torques.gravity_gradient else 0.0,
         )
         f = cfg.field

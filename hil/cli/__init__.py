@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from importlib import metadata
 
 from hil.cli import accuracy, bench, convert, demo, emulate, estimate, faults, monitor, replay, tune
+from hil.cli import filter as filter_cmd
 from hil.cli.common import HelpFormatter, OneLineParser, SubcommandParser
 from hil.errors import HilError
 from hil.io.folders import restrict_umask
@@ -26,7 +27,7 @@ EXIT_STATUSES = """exit status:
        attitude, a bus that will not open
   130  interrupted (Ctrl-C)"""
 
-SUBCOMMANDS = (demo, emulate, estimate, monitor, replay, tune, convert, accuracy, faults, bench)
+SUBCOMMANDS = (demo, emulate, estimate, monitor, replay, tune, convert, filter_cmd, accuracy, faults, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -71,17 +72,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     args, unknown = parser.parse_known_args(argv)
     if unknown:  # said by the subcommand's parser, which knows its own options
         subcommand_parser(parser, args.command).error(f"unrecognized arguments: {' '.join(unknown)}")
+    name = f"hil {args.command}" + (f" {args.action}" if getattr(args, "action", None) else "")
     try:
         return int(args.func(args) or 0)
-    except HilError as exc:
-        print(f"hil {args.command}: error: {exc}", file=sys.stderr)
+    except HilError as exc:  # a file's problems all at once: a line each
+        for line in str(exc).splitlines() or [""]:
+            print(f"{name}: error: {line}", file=sys.stderr)
         return 2
     except OSError as exc:  # a full disk, a folder gone: the file and the reason, not a traceback
         where = f"{exc.filename}: " if exc.filename else ""
-        print(f"hil {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        print(f"{name}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"hil {args.command}: interrupted", file=sys.stderr)
+        print(f"{name}: interrupted", file=sys.stderr)
         return 130
 
 

@@ -16,8 +16,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from hil.config.scenario import (
     MAG_RANGE_UT,
     Aero,
@@ -30,7 +28,7 @@ from hil.config.scenario import (
     check_orbit_and_field,
     load_scenario,
 )
-from hil.config.schema import build_dataclass, check_inertia, check_invertible, read_toml, spec
+from hil.config.schema import collect_dataclass, invertible_problem, raise_problems, read_toml, spec
 from hil.errors import ScenarioError
 from hil.icd.records import MAX_MISSION_S
 from hil.resources import DEFAULT_FILTER, SEED_SCENARIO
@@ -48,17 +46,20 @@ class Model:
 
 @dataclass(frozen=True, kw_only=True)
 class GyroCalibration:
-    misalignment: Mat3 = spec(shape=(3, 3), lo=-10.0, hi=10.0)  # as a scenario's [gyro]
+    misalignment: Mat3 = spec(shape=(3, 3), lo=-10.0, hi=10.0, check=invertible_problem)  # A, as a scenario's
     alpha_ref_temp_degc: float = spec(lo=-100.0, hi=150.0)
     alpha_coeffs_rad_s: tuple[Vec3, ...] = spec(shape=(-1, 3), lo=-1.0, hi=1.0)
     noise_rad_s: float = spec(lo=0.0, lo_open=True, hi=1.0)
+    # The board's sample rate, as described (0: not given): the verdict compares the frames' own.
+    rate_hz: float = spec(lo=0.0, hi=1000.0, default=0.0)
 
 
 @dataclass(frozen=True, kw_only=True)
 class MagCalibration:
-    calibration: Mat3 = spec(shape=(3, 3), lo=-10.0, hi=10.0)  # as a scenario's [mag]
+    calibration: Mat3 = spec(shape=(3, 3), lo=-10.0, hi=10.0, check=invertible_problem)  # M, as a scenario's
     offset_ut: Vec3 = spec(shape=(3,), lo=-MAG_RANGE_UT, hi=MAG_RANGE_UT)
     noise_ut: float = spec(lo=0.0, lo_open=True, hi=100.0)
+    rate_hz: float = spec(lo=0.0, hi=1000.0, default=0.0)  # as the gyro's
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -155,7 +156,7 @@ class FilterConfig:
     field: Field = dataclasses.field(default_factory=Field)
     torques: Torques = dataclasses.field(default_factory=Torques)
     spacecraft: Spacecraft
-    aero: Aero
+    aero: Aero | None = None  # needed only with torques.aerodynamic
     gyro: GyroCalibration
     mag: MagCalibration
     noise: Noise
@@ -218,13 +219,18 @@ def filter_from_dict(
         where = Path(service["profile"])
         if not where.is_absolute():  # beside the filter file, as [model] scenario
             data["service"] = {**service, "profile": str((base_dir or Path.cwd()) / where)}
-    cfg = build_dataclass(FilterConfig, data, "", source)
-    check_inertia(np.asarray(cfg.spacecraft.inertia_kg_m2), "spacecraft.inertia_kg_m2", source)
-    check_invertible(np.asarray(cfg.gyro.misalignment), "gyro.misalignment", source)
-    check_invertible(np.asarray(cfg.mag.calibration), "mag.calibration", source)
-    check_orbit_and_field(cfg.orbit, cfg.field, cfg.model.epoch_utc, source, "model.epoch_utc")
+    problems: list[str] = []
+    cfg = collect_dataclass(FilterConfig, data, "", source, problems)
+    raise_problems(problems)
+    if cfg.torques.aerodynamic and cfg.aero is None:
+        problems.append(f"{source}: aero: missing (torques.aerodynamic is on; or set it false)")
     if cfg.service.min_field_ut >= cfg.service.max_field_ut:
-        raise ScenarioError(f"{source}: service.min_field_ut must be below service.max_field_ut")
+        problems.append(f"{source}: service.min_field_ut must be below service.max_field_ut")
+    try:
+        check_orbit_and_field(cfg.orbit, cfg.field, cfg.model.epoch_utc, source, "model.epoch_utc")
+    except ScenarioError as exc:
+        problems.append(str(exc))
+    raise_problems(problems)
     return dataclasses.replace(cfg, source=source)
 
 

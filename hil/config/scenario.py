@@ -17,7 +17,15 @@ from typing import Any
 import numpy as np
 
 from hil.config.faults import Fault
-from hil.config.schema import build_dataclass, check_inertia, check_invertible, read_toml, spec
+from hil.config.schema import (
+    check_invertible,
+    collect_dataclass,
+    inertia_problem,
+    invertible_problem,
+    raise_problems,
+    read_toml,
+    spec,
+)
 from hil.errors import ScenarioError
 from hil.icd.records import MAX_MISSION_S
 from hil.physics.epoch import parse_epoch_utc
@@ -154,7 +162,9 @@ def check_orbit_and_field(orbit: Orbit, fld: Field, epoch_utc: str, source: str,
 
 @dataclass(frozen=True, kw_only=True)
 class Spacecraft:
-    inertia_kg_m2: Mat3 = spec(shape=(3, 3), lo=-1e6, hi=1e6)  # the ISS is ~1e8; a CubeSat ~0.05
+    inertia_kg_m2: Mat3 = spec(
+        shape=(3, 3), lo=-1e6, hi=1e6, check=inertia_problem
+    )  # the ISS is ~1e8; a CubeSat ~0.05
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -199,7 +209,7 @@ class Gyro:
     hk_rate_hz: float = spec(lo=0.1, hi=10.0, default=1.0)
     noise_rad_s: float = spec(lo=0.0, hi=1.0)
     range_rad_s: float = spec(lo=0.0, lo_open=True, hi=2.0, default=2.0)  # GYRO_RATE carries ±2 rad/s
-    misalignment: Mat3 = spec(shape=(3, 3), lo=-10.0, hi=10.0)  # near the identity (and invertible)
+    misalignment: Mat3 = spec(shape=(3, 3), lo=-10.0, hi=10.0, check=invertible_problem)  # near the identity
     alpha_ref_temp_degc: float = spec(lo=-100.0, hi=150.0, default=25.0)
     alpha_coeffs_rad_s: tuple[Vec3, ...] = spec(shape=(-1, 3), lo=-1.0, hi=1.0)  # per °C^k: a drift in rad/s
     temp_offset_degc: float = spec(lo=-50.0, hi=50.0, default=0.0)
@@ -214,7 +224,7 @@ class Mag:
     hk_rate_hz: float = spec(lo=0.1, hi=10.0, default=1.0)
     noise_ut: float = spec(lo=0.0, hi=100.0)
     range_ut: float = spec(lo=0.0, lo_open=True, hi=163.84, default=163.84)  # MAG_FIELD carries ±163.84 µT
-    calibration: Mat3 = spec(shape=(3, 3), lo=-10.0, hi=10.0)  # near the identity (and invertible)
+    calibration: Mat3 = spec(shape=(3, 3), lo=-10.0, hi=10.0, check=invertible_problem)  # near the identity
     offset_ut: Vec3 = spec(shape=(3,), lo=-MAG_RANGE_UT, hi=MAG_RANGE_UT)  # beyond it every reading saturates
     temp_offset_degc: float = spec(lo=-50.0, hi=50.0, default=0.0)
     temp_noise_degc: float = spec(lo=0.0, hi=10.0, default=0.05)
@@ -265,12 +275,10 @@ class Scenario:
 
 
 def _validate_physics(sc: Scenario, source: str) -> None:
-    """Checks that span fields: a matrix that must be invertible, an inertia that is physical."""
-    check_inertia(np.asarray(sc.spacecraft.inertia_kg_m2), "spacecraft.inertia_kg_m2", source)
+    """Checks that span fields: a board's matrix with its residual still invertible, the
+    orbit with its field and epoch (each field's own checks were made as it was read)."""
     res = sc.residuals
     for path, mat in (
-        ("gyro.misalignment", np.asarray(sc.gyro.misalignment)),
-        ("mag.calibration", np.asarray(sc.mag.calibration)),
         ("residuals.gyro_misalignment", np.asarray(sc.gyro.misalignment) + np.asarray(res.gyro_misalignment)),
         ("residuals.mag_calibration", np.asarray(sc.mag.calibration) + np.asarray(res.mag_calibration)),
     ):
@@ -291,17 +299,23 @@ def _validate_physics(sc: Scenario, source: str) -> None:
     check_orbit_and_field(sc.orbit, sc.field, sc.simulation.epoch_utc, source, "simulation.epoch_utc")
 
 
-def _faults(items: Any, source: str) -> tuple[Any, ...]:
+def _faults(items: Any, source: str, problems: list[str]) -> tuple[Any, ...]:
     if not isinstance(items, list):
-        raise ScenarioError(f"{source}: faults: expected [[faults]] tables")
-    return tuple(build_dataclass(Fault, item, f"faults[{i}]", source) for i, item in enumerate(items))
+        problems.append(f"{source}: faults: expected [[faults]] tables")
+        return ()
+    return tuple(
+        collect_dataclass(Fault, item, f"faults[{i}]", source, problems) for i, item in enumerate(items)
+    )
 
 
 def scenario_from_dict(data: dict[str, Any], source: str = "<memory>") -> Scenario:
-    """Build and validate a scenario from an already-parsed TOML document."""
+    """Build and validate a scenario from an already-parsed TOML document: every problem of
+    its fields at once, then (when they are all right) the checks that span them."""
     data = dict(data)
-    faults = _faults(data.pop("faults"), source) if "faults" in data else ()
-    sc = build_dataclass(Scenario, data, "", source)
+    problems: list[str] = []
+    faults = _faults(data.pop("faults"), source, problems) if "faults" in data else ()
+    sc = collect_dataclass(Scenario, data, "", source, problems)
+    raise_problems(problems)
     sc = dataclasses.replace(sc, source=source, faults=faults)
     _validate_physics(sc, source)
     return sc

@@ -8,6 +8,7 @@ import dataclasses
 import math
 import tomllib
 import typing
+from collections.abc import Callable
 from dataclasses import field
 from pathlib import Path
 from typing import Any
@@ -34,11 +35,14 @@ def spec(
     default: Any = dataclasses.MISSING,
     lo_open: bool = False,
     lines: int | None = None,
+    check: Callable[[np.ndarray], str | None] | None = None,
 ) -> Any:
     """A dataclass field that records what values it accepts, for the loader to check
     (``lo`` and ``hi`` bound each element of an array too; ``lines``: an array of that many
-    strings, such as a TLE's two lines)."""
+    strings, such as a TLE's two lines; ``check``: for an array, what else it must be, as the
+    text of the problem or None, e.g. :func:`invertible_problem`)."""
     meta = {"lo": lo, "hi": hi, "shape": shape, "choices": choices, "lo_open": lo_open, "lines": lines}
+    meta["check"] = check
     return field(default=default, metadata=meta)
 
 
@@ -117,16 +121,34 @@ def _check_scalar(value: Any, typ: Any, meta: dict[str, Any]) -> Any:
 
 
 def build_dataclass(cls: type, table: Any, where: str, source: str) -> Any:
-    """Instantiate dataclass ``cls`` from a TOML table, checking every field."""
+    """Instantiate dataclass ``cls`` from a TOML table, checking every field. Every problem
+    in the table is reported at once, one line each naming its key (one :class:`ScenarioError`
+    whose message has a line per problem): a file is fixed in one round, not one per key."""
+    problems: list[str] = []
+    built = collect_dataclass(cls, table, where, source, problems)
+    raise_problems(problems)
+    return built
+
+
+def raise_problems(problems: list[str]) -> None:
+    """The problems found, as one :class:`ScenarioError` (a line each), if there are any."""
+    if problems:
+        raise ScenarioError("\n".join(problems))
+
+
+def collect_dataclass(cls: type, table: Any, where: str, source: str, problems: list[str]) -> Any:
+    """:func:`build_dataclass` adding its problems to ``problems``: the instance, or None if
+    any field of it (or of a table within it) was wrong."""
     if not isinstance(table, dict):
-        raise ScenarioError(f"{source}: {where}: expected a table ([{where}])")
+        problems.append(f"{source}: {where}: expected a table ([{where}])")
+        return None
     hints = {f.name: f for f in dataclasses.fields(cls) if f.init and f.name not in ("source", "faults")}
-    unknown = sorted(set(table) - set(hints))
-    if unknown:
-        known = ", ".join(hints)
-        what = f"{where}.{unknown[0]}" if where else unknown[0]
-        kind = "field" if where else "section"
-        raise ScenarioError(f"{source}: {what}: unknown {kind} (expected one of {known})")
+    known = ", ".join(hints)
+    kind = "field" if where else "section"
+    for name in sorted(set(table) - set(hints)):
+        what = f"{where}.{name}" if where else name
+        problems.append(f"{source}: {what}: unknown {kind} (expected one of {known})")
+    before = len(problems)
     kwargs: dict[str, Any] = {}
     for name, f in hints.items():
         path = f"{where}.{name}" if where else name
@@ -134,39 +156,43 @@ def build_dataclass(cls: type, table: Any, where: str, source: str) -> Any:
         if name not in table:
             has_default = f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
             if not has_default:
-                raise ScenarioError(f"{source}: {path}: missing (expected {_describe(f, typ)})")
+                problems.append(f"{source}: {path}: missing (expected {_describe(f, typ)})")
             continue
         value = table[name]
         if _stands_for_not_given(value, f.default):  # as a section's own asdict() writes it
             continue
         if dataclasses.is_dataclass(typ):
-            kwargs[name] = build_dataclass(typ, value, path, source)
-            continue
-        meta = dict(f.metadata)
-        if meta.get("lines"):
-            if not (
-                isinstance(value, list | tuple)
-                and len(value) == meta["lines"]
-                and all(isinstance(line, str) and len(line) <= MAX_LINE_CHARS for line in value)
-            ):
-                raise ScenarioError(
-                    f"{source}: {path}: expected an array of {meta['lines']} strings, got {shown(value)}"
-                )
-            kwargs[name] = tuple(value)
-            continue
-        if meta.get("shape"):
-            checked = _check_array(value, meta)
-            if checked is None:
-                raise ScenarioError(f"{source}: {path}: expected {_expected(meta, typ)}, got {shown(value)}")
-            kwargs[name] = checked
+            kwargs[name] = collect_dataclass(typ, value, path, source, problems)
             continue
         try:
-            kwargs[name] = _check_scalar(value, typ, meta)
-        except ValueError:
-            raise ScenarioError(
-                f"{source}: {path}: expected {_expected(meta, typ)}, got {shown(value)}"
-            ) from None
-    return cls(**kwargs)
+            kwargs[name] = _field_value(value, typ, dict(f.metadata))
+        except ValueError as exc:
+            problems.append(f"{source}: {path}: {exc}")
+    return cls(**kwargs) if len(problems) == before and not set(table) - set(hints) else None
+
+
+def _field_value(value: Any, typ: Any, meta: dict[str, Any]) -> Any:
+    """A field's checked value, or ValueError saying what was expected."""
+    if meta.get("lines"):
+        if not (
+            isinstance(value, list | tuple)
+            and len(value) == meta["lines"]
+            and all(isinstance(line, str) and len(line) <= MAX_LINE_CHARS for line in value)
+        ):
+            raise ValueError(f"expected an array of {meta['lines']} strings, got {shown(value)}")
+        return tuple(value)
+    if meta.get("shape"):
+        checked = _check_array(value, meta)
+        if checked is None:
+            raise ValueError(f"expected {_expected(meta, typ)}, got {shown(value)}")
+        problem = meta["check"](np.asarray(checked)) if meta.get("check") else None
+        if problem:
+            raise ValueError(problem)
+        return checked
+    try:
+        return _check_scalar(value, typ, meta)
+    except ValueError:
+        raise ValueError(f"expected {_expected(meta, typ)}, got {shown(value)}") from None
 
 
 def _stands_for_not_given(value: Any, default: Any) -> bool:
@@ -184,27 +210,39 @@ def _describe(f: dataclasses.Field[Any], typ: Any) -> str:
 
 
 def _resolve(cls: type, name: str) -> Any:
-
+    """A field's type: the class itself for ``X | None`` (an optional table), the origin of a
+    generic (``tuple`` for ``tuple[float, ...]``)."""
     hint = typing.get_type_hints(cls)[name]
+    args = [a for a in typing.get_args(hint) if a is not type(None)]
+    if type(None) in typing.get_args(hint) and len(args) == 1:
+        hint = args[0]
     origin = typing.get_origin(hint)
     return hint if origin is None else origin
 
 
-def check_invertible(mat: np.ndarray, path: str, source: str) -> None:
+def invertible_problem(mat: np.ndarray) -> str | None:
     """A calibration matrix must be invertible: the models use its inverse."""
     if not np.all(np.isfinite(mat)) or np.linalg.cond(mat) > 1e6:
-        raise ScenarioError(f"{source}: {path}: expected an invertible (well-conditioned) matrix")
+        return "expected an invertible (well-conditioned) matrix"
+    return None
 
 
-def check_inertia(inertia: np.ndarray, path: str, source: str) -> None:
+def inertia_problem(inertia: np.ndarray) -> str | None:
     if not np.allclose(inertia, inertia.T, rtol=0, atol=1e-12 * np.abs(inertia).max()):
-        raise ScenarioError(f"{source}: {path}: expected a symmetric matrix")
+        return "expected a symmetric matrix"
     eig = np.linalg.eigvalsh(inertia)
     if eig[0] < MIN_MOMENT_KG_M2 or eig[0] + eig[1] < eig[2] * (1 - 1e-9):
-        raise ScenarioError(
-            f"{source}: {path}: expected a positive-definite inertia (moments ≥ {MIN_MOMENT_KG_M2:g} kg m²) whose "
-            f"principal moments satisfy the triangle inequality, got moments {[float(f'{m:.6g}') for m in eig]}"
+        return (
+            f"expected a positive-definite inertia (moments ≥ {MIN_MOMENT_KG_M2:g} kg m²) whose principal "
+            f"moments satisfy the triangle inequality, got moments {[float(f'{m:.6g}') for m in eig]}"
         )
+    return None
+
+
+def check_invertible(mat: np.ndarray, path: str, source: str) -> None:
+    problem = invertible_problem(mat)
+    if problem:
+        raise ScenarioError(f"{source}: {path}: {problem}")
 
 
 def read_toml(path: str | Path, what: str = "scenario or filter file") -> dict[str, Any]:
