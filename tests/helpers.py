@@ -5,7 +5,6 @@ code never imports this."""
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import resource
 import signal
@@ -24,6 +23,7 @@ from hypothesis import settings
 from estimator.core import Estimator, WarmStart
 from estimator.node import RowCollector
 from estimator.published import Estimates
+from hil.config.calibration import calibration_sections, filter_document, read_calibration
 from hil.config.filter import FilterConfig, filter_from_dict
 from hil.config.scenario import Scenario
 from hil.config.schema import read_toml
@@ -34,7 +34,7 @@ from hil.icd.records import MAX_SIGNALS, Kind, Record
 from hil.io.bus import Recorder, open_bus, resolve_bus_config
 from hil.io.truth_file import TruthInMemory, TruthWriter, read_truth, truth_metadata, truth_paths
 from hil.physics.quaternion import quat_from_axis_angle, quat_mul
-from hil.resources import FLIGHT_FILTER, SEED_SCENARIO
+from hil.resources import FLIGHT_FILTER
 from sim_bus.emulator import Emulator, RunSummary, run_on_bus
 
 REPO = Path(__file__).resolve().parents[1]
@@ -221,52 +221,21 @@ FOREIGN = REPO / "tests" / "data" / "foreign"
 
 
 def foreign_filter(name: str, base: Path | None = None, field: dict | None = None) -> FilterConfig:
-    """The filter for a capture of tests/data/foreign/ (its README's "To build a filter for
-    them"): the orbit (Kepler elements, or the TLE and the epoch), body, boards' rates, noise
-    and calibration from ``NAME.json``, the states, tuning and service of the filter file
-    ``base`` (default filters/flight.toml). ``field``: for a TLE capture, another field model
-    than the full IGRF (e.g. ``{"model": "tilted", ...}``)."""
-    spec = json.loads((FOREIGN / f"{name}.json").read_text())
-    sc = spec["scenario"]
+    """The filter for a capture of tests/data/foreign/ as `hil filter new` writes it from
+    ``NAME.json`` (its README's "To build a filter for them"), with the states, tuning and
+    service of the filter file ``base`` (default filters/flight.toml). The Kepler captures'
+    field is that simulator's axial dipole (g10 = −31,200 nT, its README); ``field``: for a TLE
+    capture, another field model than the full IGRF (e.g. ``{"model": "tilted", ...}``)."""
     base_path = base or FLIGHT_FILTER
+    cal = read_calibration(FOREIGN / f"{name}.json")
+    if "tle1" in cal.get("scenario", cal):
+        cal["field"] = {"model": "igrf", "degree": 13, **(field or {})}
+    else:
+        cal["field"] = {"model": "axial", "g10_nt": -31200.0}
     data = read_toml(base_path)
-    seed = read_toml(SEED_SCENARIO)
-    if "tle1" in sc:  # SGP4 and IGRF-14 at the UTC epoch, the exact rate of the r, v frame
-        data["model"] = {**data.get("model", {}), "circular_orbit": False, "epoch_utc": spec["epoch"]}
-        orbit = {"tle": [sc["tle1"], sc["tle2"]], "j2": False}
-        field = {"model": "igrf", "degree": 13, **(field or {})}
-    else:  # Kepler elements, MODEL.md's axial dipole and circular ORB rate
-        data["model"] = {**data.get("model", {}), "circular_orbit": True}
-        orbit = {
-            "semi_major_axis_km": sc["a"] / 1e3,
-            "eccentricity": sc["e"],
-            "inclination_deg": sc["i"],
-            "raan_deg": sc["raan"],
-            "arg_perigee_deg": sc["argp"],
-            "true_anomaly_deg": sc["nu"],
-            "j2": False,
-        }
-        field = {"model": "axial", "g10_nt": -31200.0}
-    data["model"].pop("scenario", None)
-    data.update(
-        orbit=orbit,
-        field=field,
-        torques={"gravity_gradient": True, "aerodynamic": False},
-        spacecraft={"inertia_kg_m2": np.diag(sc["I"]).tolist()},
-        aero=seed["aero"],  # unused: no aerodynamic torque
-        gyro={
-            "misalignment": spec["A"],
-            "alpha_ref_temp_degc": spec["T_ref_C"],
-            "alpha_coeffs_rad_s": [[0.0, 0.0, 0.0], spec["alpha_per_degC"]],  # linear about T_ref
-            "noise_rad_s": sc["sg"],
-        },
-        mag={
-            "calibration": spec["M"],
-            "offset_ut": (np.asarray(spec["x0"]) * 1e6).tolist(),
-            "noise_ut": sc["sm"] * 1e6,
-        },
-    )
-    return filter_from_dict(data, f"{base_path.name} for {name}")
+    states = tuple(k for k, on in data.get("estimate", {}).items() if on)
+    sections, _ = calibration_sections(cal, f"{name}.json")
+    return filter_from_dict(filter_document(sections, data, states), f"{base_path.name} for {name}")
 
 
 def foreign_filter_file(
@@ -290,16 +259,7 @@ def foreign_filter_file(
 
 
 def foreign_truth(name: str) -> dict[str, np.ndarray]:
-    """A foreign capture's truth in our truth file's names (hil.io.truth_file): the attitude and
-    rate at each ``t_s``, and where present the residuals the calibration misses."""
-    with np.load(FOREIGN / f"{name}-truth.npz", allow_pickle=False) as npz:
-        d = {k: npz[k] for k in npz.files}
-    out = {"t_s": d["t"]}
-    out.update({f"q{i}": d["q"][:, i] for i in range(4)})
-    out.update({f"omega_{a}_rad_s": d["w"][:, i] for i, a in enumerate("xyz")})
-    if "gyro_bias" in d:
-        out.update({f"gyro_bias_{a}_rad_s": d["gyro_bias"][:, i] for i, a in enumerate("xyz")})
-    if "mag_offset_extra" in d:
-        b_m = np.broadcast_to(np.asarray(d["mag_offset_extra"]) * 1e6, (len(d["t"]), 3))
-        out.update({f"mag_offset_{a}_ut": b_m[:, i] for i, a in enumerate("xyz")})
-    return out
+    """A foreign capture's truth in our truth file's names (hil.io.truth_file reads its .npz):
+    the attitude and rate at each ``t_s``, and where present the residuals the calibration
+    misses."""
+    return read_truth(FOREIGN / f"{name}-truth.npz")
