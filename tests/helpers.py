@@ -249,7 +249,7 @@ def foreign_filter_file(
     data = {
         k: dataclasses.asdict(getattr(cfg, k))
         for k in (f.name for f in dataclasses.fields(cfg))
-        if k != "source"
+        if k != "source" and getattr(cfg, k) is not None  # no [aero] without drag
     }
     data = {k: {n: v for n, v in table.items() if v not in ("", ())} for k, table in data.items()}
     path.write_text(
