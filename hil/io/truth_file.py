@@ -1,21 +1,28 @@
 """The truth file: a CSV (one row per truth sample, mission time in seconds) with a JSON
 sidecar holding the constants (the boards' true calibration among them). It never goes
-onto the sensor bus."""
+onto the sensor bus. :func:`read_truth` also reads the independent simulator's numpy
+``.npz`` truth (:data:`NPZ_LAYOUT`) into the CSV's names."""
 
 from __future__ import annotations
 
 import json
+import math
+import os
 import re
+import struct
 import time
 import warnings
+import zipfile
+import zlib
 from array import array
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import asdict
 from pathlib import Path
 from types import TracebackType
-from typing import IO
+from typing import IO, BinaryIO
 
 import numpy as np
+from numpy.lib import format as npy_format
 
 from hil.config.scenario import Scenario
 from hil.errors import HilError, write_error
@@ -176,29 +183,46 @@ TRUTH_NEEDED = ("t_s", "q0", "q1", "q2", "q3", "omega_x_rad_s", "omega_y_rad_s",
 UNIT_TOLERANCE = 1e-3  # |q| − 1 allowed in a truth row: ours are written to 12 digits, others' may not be
 
 
-def read_truth(csv_path: str | Path) -> dict[str, np.ndarray]:
-    """Columns of a truth CSV as arrays, keyed by their header's names, every one of
-    :data:`TRUTH_NEEDED` among them.
+def read_truth(path: str | Path) -> dict[str, np.ndarray]:
+    """A truth file's columns as arrays, keyed by the truth CSV's names, every one of
+    :data:`TRUTH_NEEDED` among them: a truth CSV, or a numpy ``.npz``
+    in the independent simulator's layout (:data:`NPZ_LAYOUT`), told apart by their first bytes
+    (a zip archive is an ``.npz``, whatever its name)."""
+    path = Path(path)
+    with open_input(path, "truth file") as f:
+        head = f.peek(len(ZIP_MAGIC))[: len(ZIP_MAGIC)]
+        if head in (ZIP_MAGIC, EMPTY_ZIP_MAGIC):
+            return truth_from_arrays(path, _npz_arrays(path, f))
+        if path.suffix.lower() == ".npz":
+            what = "a numpy .npy array" if head == npy_format.MAGIC_PREFIX[:4] else "not a zip archive"
+            raise HilError(f"{path}: {what}, not a numpy .npz truth (a zip of named arrays: {NPZ_LAYOUT})")
+        return _read_truth_csv(path, f)
+
+
+def _read_truth_csv(path: Path, f: BinaryIO) -> dict[str, np.ndarray]:
+    """Columns of a truth CSV as arrays, keyed by their header's names.
 
     Streamed (the arrays are all it holds); a file cut short by a crash is read up to its
     last complete row. A truth is finite, in strictly increasing time and its quaternions
     unit: anything else is one error naming the line.
     """
-    path = Path(csv_path)
     line_of = array("l")  # the file's line number of each row read
-    with open_input(path, "truth file") as f:
-        lines = bounded_lines(f, path)
-        header = [name.strip() for name in next(lines, "").rstrip("\n").split(",")]
-        _check_header(path, header)
-        try:
-            with warnings.catch_warnings():  # no rows at all: said below
-                warnings.simplefilter("ignore", UserWarning)
-                rows = _numbered_rows(path, lines, len(header), line_of)
-                data = np.loadtxt(rows, delimiter=",", ndmin=2).reshape(-1, len(header))
-        except ValueError as exc:  # numpy's "… at row R, column C"
-            at = re.search(r"at row (\d+), column \d+", str(exc))
-            where = f"{path}, line {line_of[int(at[1])]}" if at and int(at[1]) < len(line_of) else str(path)
-            raise HilError(f"{where}: a truth row is not numeric ({exc})") from None
+    lines = bounded_lines(f, path)
+    try:
+        first = next(lines, "")
+    except HilError as exc:  # a binary file: say what a truth file is
+        raise HilError(f"{exc}; {TRUTH_FORMATS}") from None
+    header = [name.strip() for name in first.rstrip("\n").split(",")]
+    _check_header(path, header)
+    try:
+        with warnings.catch_warnings():  # no rows at all: said below
+            warnings.simplefilter("ignore", UserWarning)
+            rows = _numbered_rows(path, lines, len(header), line_of)
+            data = np.loadtxt(rows, delimiter=",", ndmin=2).reshape(-1, len(header))
+    except ValueError as exc:  # numpy's "… at row R, column C"
+        at = re.search(r"at row (\d+), column \d+", str(exc))
+        where = f"{path}, line {line_of[int(at[1])]}" if at and int(at[1]) < len(line_of) else str(path)
+        raise HilError(f"{where}: a truth row is not numeric ({exc})") from None
     if len(data) < 2:
         raise HilError(f"{path}: the truth file has {len(data)} complete rows; at least 2 are needed")
     _check_rows(path, data, header, line_of)
@@ -251,3 +275,159 @@ def _check_rows(path: Path, data: np.ndarray, header: list[str], line_of: array)
         raise HilError(
             f"{path}, line {line_of[off[0]]}: q0..q3 of norm {norm[off[0]]:.6g}, not a unit quaternion"
         )
+
+
+# ----------------------------------------------------------------------------- the .npz truth
+
+ZIP_MAGIC = b"PK\x03\x04"  # a zip's first member: numpy's .npz is a zip of .npy files
+EMPTY_ZIP_MAGIC = b"PK\x05\x06"  # a zip's end record, all an archive of no member holds
+# The independent simulator's truth arrays (tests/data/foreign/README.md) we read, and the
+# width of each one's rows (None: one value a row). Its others (the calibration, r_teme, …)
+# are not read at all.
+NPZ_WIDTHS: dict[str, int | None] = {"t": None, "q": 4, "w": 3, "gyro_bias": 3, "mag_offset_extra": 3}
+NPZ_NEEDED = ("t", "q", "w")
+NPZ_LAYOUT = (
+    "t (s, mission time), q (N×4, Hamilton, scalar first, body in ORB), w (N×3, rad/s, body rates); "
+    "optional gyro_bias (N×3, rad/s, gyro axes), mag_offset_extra (3 or N×3, T, magnetometer axes)"
+)
+TRUTH_FORMATS = (
+    "a truth file is a CSV whose header names t_s, q0..q3 and omega_{x,y,z}_rad_s, or a numpy .npz "
+    "of arrays t, q, w (docs/cli.md)"
+)
+TESLA_TO_UT = 1e6
+# Bounds that an .npz claiming anything is read within: a truth's archive has a handful of
+# members, and an array of 256 MiB is 8.4 million quaternions (9.7 days at 10 Hz).
+MAX_NPZ_MEMBERS = 256
+MAX_NPZ_DIRECTORY_BYTES = 1 << 20  # zipfile reads the central directory whole
+MAX_NPZ_ARRAY_BYTES = 1 << 28
+MAX_NPY_HEADER_BYTES = 10_000  # numpy's own default
+ZIP_END_RECORD_BYTES = 22  # without its comment, which is at most 65,535 bytes
+ZIP_COMMENT_MAX_BYTES = 0xFFFF
+# What reading a broken or hostile archive raises (an encrypted member: RuntimeError).
+NPZ_ERRORS = (
+    zipfile.BadZipFile,
+    zlib.error,
+    ValueError,
+    EOFError,
+    OSError,
+    NotImplementedError,
+    RuntimeError,
+)
+
+
+def zip_directory(tail: bytes) -> tuple[int, int] | None:
+    """(members, central directory bytes) as the end record in ``tail`` (a zip's last bytes)
+    gives them; None when no end record is there (zipfile then says what is wrong). A zip64
+    archive's fields are 0xFFFF and 0xFFFFFFFF: beyond any truth's bounds."""
+    at = tail.rfind(EMPTY_ZIP_MAGIC)
+    if at < 0 or len(tail) - at < ZIP_END_RECORD_BYTES:
+        return None
+    members, directory_bytes = struct.unpack_from("<HI", tail, at + 10)
+    return members, directory_bytes
+
+
+def _check_zip_directory(path: Path, f: BinaryIO) -> None:
+    """The archive's central directory within bounds, before zipfile reads it whole and
+    makes an object per member."""
+    size = f.seek(0, os.SEEK_END)
+    tail_bytes = min(size, ZIP_END_RECORD_BYTES + ZIP_COMMENT_MAX_BYTES)
+    f.seek(size - tail_bytes)
+    found = zip_directory(f.read(tail_bytes))
+    f.seek(0)
+    if found is not None and (found[0] > MAX_NPZ_MEMBERS or found[1] > MAX_NPZ_DIRECTORY_BYTES):
+        raise HilError(
+            f"{path}: a zip of {found[0]} members in a directory of {found[1]} bytes; a truth .npz has "
+            f"at most {MAX_NPZ_MEMBERS} (of {NPZ_LAYOUT})"
+        )
+
+
+def _check_npy_header(path: Path, name: str, member: IO[bytes]) -> None:
+    """An array's .npy header: numbers (no objects, no records), within MAX_NPZ_ARRAY_BYTES,
+    checked before numpy allocates what the header claims."""
+    version = npy_format.read_magic(member)
+    if version not in ((1, 0), (2, 0), (3, 0)):
+        raise ValueError(f".npy format version {version[0]}.{version[1]}")
+    read_header = npy_format.read_array_header_1_0 if version == (1, 0) else npy_format.read_array_header_2_0
+    shape, _, dtype = read_header(member, max_header_size=MAX_NPY_HEADER_BYTES)
+    if dtype.kind not in "fiu" or dtype.fields is not None or dtype.shape != ():
+        raise HilError(f"{path}: array {name!r} is of {dtype}; a truth array holds numbers (float or int)")
+    nbytes = math.prod(shape) * dtype.itemsize
+    if nbytes > MAX_NPZ_ARRAY_BYTES:
+        raise HilError(
+            f"{path}: array {name!r} of shape {shape} is {nbytes:,} bytes; a truth array is at most "
+            f"{MAX_NPZ_ARRAY_BYTES:,}"
+        )
+
+
+def _npz_arrays(path: Path, f: BinaryIO) -> dict[str, np.ndarray]:
+    """The arrays of :data:`NPZ_WIDTHS` an .npz holds (``f`` open on it), each read only
+    after its header is checked; no pickle is ever loaded."""
+    _check_zip_directory(path, f)
+    try:
+        npz = np.load(f, allow_pickle=False)
+    except NPZ_ERRORS as exc:
+        raise HilError(f"{path}: not a readable numpy .npz ({exc})") from None
+    arrays: dict[str, np.ndarray] = {}
+    with npz:
+        members = set(npz.zip.namelist())
+        for name in NPZ_WIDTHS:
+            if name not in npz.files:
+                continue
+            try:
+                with npz.zip.open(name + ".npy" if name + ".npy" in members else name) as member:
+                    _check_npy_header(path, name, member)
+                arrays[name] = npz[name]
+            except NPZ_ERRORS as exc:
+                raise HilError(f"{path}: array {name!r} cannot be read ({exc})") from None
+    return arrays
+
+
+def truth_from_arrays(source: str | Path, arrays: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The independent simulator's truth arrays (:data:`NPZ_LAYOUT`) in our truth CSV's names,
+    checked as a CSV's rows are: the arrays needed, each of N rows of its width, finite, ``t``
+    strictly increasing, ``q`` unit; anything else is one error naming ``source`` and the array.
+    ``mag_offset_extra`` (tesla; one vector or one a row) becomes ``mag_offset_*_ut``."""
+    missing = [name for name in NPZ_NEEDED if name not in arrays]
+    if missing:
+        raise HilError(f"{source}: no array {missing[0]!r}; a truth .npz has {NPZ_LAYOUT}")
+    a = {name: np.asarray(arrays[name], dtype=float) for name in NPZ_WIDTHS if name in arrays}
+    t = a["t"]
+    if t.ndim != 1:
+        raise HilError(f"{source}: array 't' of shape {t.shape}; it holds one mission time a row, shape (N,)")
+    n = len(t)
+    for name, v in a.items():
+        width = NPZ_WIDTHS[name]
+        one_vector = name == "mag_offset_extra" and v.shape == (3,)  # constant over the run
+        if width is not None and v.shape != (n, width) and not one_vector:
+            also = " or (3,)" if name == "mag_offset_extra" else ""
+            raise HilError(
+                f"{source}: array {name!r} of shape {v.shape}; expected ({n}, {width}){also}, as 't' has {n} rows"
+            )
+    if n < 2:
+        raise HilError(f"{source}: array 't' has {n} rows; at least 2 are needed")
+    for name, v in a.items():
+        bad = np.argwhere(~np.isfinite(v))
+        if len(bad):
+            at = tuple(int(i) for i in bad[0])
+            raise HilError(f"{source}: {name}[{', '.join(map(str, at))}] = {v[at]} (a truth is finite)")
+    back = np.flatnonzero(np.diff(t) <= 0)
+    if len(back):
+        i = int(back[0]) + 1
+        raise HilError(
+            f"{source}: t[{i}] = {t[i]:.12g} s is not after t[{i - 1}] = {t[i - 1]:.12g} s; time must increase"
+        )
+    q, w = a["q"], a["w"]
+    with np.errstate(over="ignore"):  # a component of 1e300: its norm is inf, said below
+        norm = np.linalg.norm(q, axis=1)
+    off = np.flatnonzero(np.abs(norm - 1.0) > UNIT_TOLERANCE)
+    if len(off):
+        raise HilError(f"{source}: q[{off[0]}] of norm {norm[off[0]]:.6g}, not a unit quaternion")
+    out = {"t_s": t}
+    out.update({f"q{i}": q[:, i] for i in range(4)})
+    out.update({f"omega_{axis}_rad_s": w[:, i] for i, axis in enumerate("xyz")})
+    if "gyro_bias" in a:
+        out.update({f"gyro_bias_{axis}_rad_s": a["gyro_bias"][:, i] for i, axis in enumerate("xyz")})
+    if "mag_offset_extra" in a:
+        b_m_ut = np.broadcast_to(a["mag_offset_extra"] * TESLA_TO_UT, (n, 3))
+        out.update({f"mag_offset_{axis}_ut": b_m_ut[:, i] for i, axis in enumerate("xyz")})
+    return out
