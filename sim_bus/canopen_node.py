@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 import can
 import canopen
+from can.broadcastmanager import ThreadBasedCyclicSendTask
 from canopen.network import PeriodicMessageTask
 
 from hil.icd.canopen_layouts import load_od
@@ -38,15 +39,15 @@ class _StampingNetwork(canopen.Network):
 
     Only where the bus sends the sender's stamps (python-can's virtual bus with
     ``preserve_timestamps``, as the emulator opens it) does a stamp matter: canopen leaves it 0
-    (1970 in a capture). There the heartbeat runs as python-can's thread-based cyclic task with a
-    stamp at each send; elsewhere as the bus's own (SocketCAN: the kernel's broadcast manager)."""
+    (1970 in a capture). The heartbeat runs as python-can's thread-based cyclic task, stamped at
+    each send, on every bus: SocketCAN's own (the kernel's broadcast manager) needs the can-bcm
+    module, which a kernel with vcan and can-raw need not have ("Protocol not supported")."""
 
     NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
 
     def __init__(self, bus: can.BusABC, clock: Callable[[], float]) -> None:
         super().__init__(bus)
         self.clock = clock
-        self.stamps = bool(getattr(bus, "preserve_timestamps", False))
 
     def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
         msg = can.Message(
@@ -63,7 +64,7 @@ class _StampingNetwork(canopen.Network):
     def send_periodic(
         self, can_id: int, data: bytes, period: float, remote: bool = False
     ) -> PeriodicMessageTask:
-        return _StampedTask(can_id, data, period, self.bus, remote, self.clock if self.stamps else None)
+        return _StampedTask(can_id, data, period, self.bus, remote, self.clock, self.send_lock)
 
 
 class _StampedTask(PeriodicMessageTask):
@@ -74,21 +75,22 @@ class _StampedTask(PeriodicMessageTask):
         period: float,
         bus: can.BusABC,
         remote: bool,
-        clock: Callable[[], float] | None,
+        clock: Callable[[], float],
+        send_lock: threading.Lock,
     ) -> None:
         self.clock = clock
+        self.send_lock = send_lock  # the network's: one frame at a time from the node
         super().__init__(can_id, data, period, bus, remote)
 
     def _start(self) -> None:
-        if self.clock is None:
-            super()._start()
-            return
         clock = self.clock
 
         def stamp(msg: can.Message) -> None:
             msg.timestamp = clock()
 
-        self._task = self.bus.send_periodic(self.msg, self.period, modifier_callback=stamp)
+        self._task = ThreadBasedCyclicSendTask(
+            self.bus, self.send_lock, self.msg, self.period, modifier_callback=stamp
+        )
 
 
 class CanopenNode:
