@@ -22,7 +22,7 @@ from hil.icd.codec import Codec, RejectReason
 from hil.icd.layouts import PartLayout
 from hil.icd.profile import BusProfile, load_profile
 from hil.icd.records import Flags, HkStatus, Record
-from hil.io.bus import VIRTUAL_NOTE, ReopeningBus
+from hil.io.bus import VIRTUAL_NOTE, ReopeningBus, bus_name
 from hil.io.monitor import BusMonitor, FrameStats, MonitorSnapshot, record_label
 
 # Named bits of a signal, as the ICD names them (the DBC only says so in a comment).
@@ -310,7 +310,7 @@ def run_monitor(
     codec = (profile or load_profile()).codec
     formats = signal_formats(codec)
     monitor = BusMonitor(codec)
-    bus = f"{bus_config.get('interface')}:{bus_config.get('channel')}"
+    bus = bus_name(bus_config)
     with StopRequested() as stop:
         monitor.warm_up()  # compiled before the bus opens: the first frames are not held up
         with ReopeningBus(bus_config, [monitor], say=say) as live:

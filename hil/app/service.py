@@ -27,7 +27,7 @@ from hil.app.shutdown import StopRequested
 from hil.config.filter import FilterConfig
 from hil.icd.profile import BusProfile
 from hil.io import jsonout
-from hil.io.bus import VIRTUAL_NOTE, ReopeningBus, SafeWriter, check_record_path
+from hil.io.bus import VIRTUAL_NOTE, ReopeningBus, SafeWriter, bus_name, check_record_path
 from hil.io.folders import output_folder, write_output
 
 SERVICE_WRITES = ("estimates.csv", "run.rrd", "stats.json")  # replaced with --force (hil.io.folders)
@@ -86,11 +86,17 @@ def run_service(
         last = LastRow()
         estimator = Estimator(cfg, sinks=[csv_sink, last] + ([rerun.rows] if rerun else []))
         live: ReopeningBus | None = None
+        channel = bus_config.get("channel")
 
         def publish(msg: can.Message) -> None:
+            """Send an estimate frame and record it: the bus does not give it back (udp_multicast's
+            loops it back, hil.io.multicast drops it), so it is recorded here, once, on the bus's
+            channel as the frames received are (not the writer's default, vcan0 in a .log)."""
             assert live is not None
             live.send(msg)
             if writer is not None:
+                if msg.channel is None:
+                    msg.channel = channel
                 writer.on_message_received(msg)
 
         node = EstimatorNode(codec, estimator, publish=publish, rerun=rerun, on_clock=say)
@@ -99,10 +105,7 @@ def run_service(
         stack.callback(sys.setswitchinterval, sys.getswitchinterval())
         sys.setswitchinterval(0.0005)  # the Notifier thread gets the GIL within 0.5 ms of a frame
         live = stack.enter_context(ReopeningBus(bus_config, listeners, say=say))
-        say(
-            f"listening on {bus_config['interface']}:{bus_config.get('channel')} (filter {cfg.source}); "
-            "Ctrl-C to stop"
-        )
+        say(f"listening on {bus_name(bus_config)} (filter {cfg.source}); Ctrl-C to stop")
         if bus_config.get("interface") == "virtual":
             say(VIRTUAL_NOTE)
         started = time.monotonic()

@@ -1,6 +1,7 @@
 """Opening python-can buses and recording them, with errors a user can act on.
 
-Callers get a plain :class:`can.BusABC`; the one wrapper, :class:`ReopeningBus`, is for the
+Callers get a plain :class:`can.BusABC` (on udp_multicast, hil.io.multicast's, which does not
+receive its own frames back); the one wrapper, :class:`ReopeningBus`, is for the
 live service, which must outlive a bus that fails. Interface and channel fall back to
 python-can's own configuration (``CAN_INTERFACE``, ``CAN_CHANNEL``, ``~/.canrc``...),
 exactly as its command-line tools do.
@@ -9,6 +10,8 @@ exactly as its command-line tools do.
 from __future__ import annotations
 
 import contextlib
+import functools
+import ipaddress
 import threading
 import time
 from collections.abc import Callable
@@ -19,6 +22,7 @@ from typing import Any
 import can
 
 from hil.errors import BusError, write_error
+from hil.io import multicast
 from hil.io.folders import check_output_path, claim_output
 from hil.io.mf4 import load_asammdf
 from hil.io.waiting import wait_until
@@ -48,16 +52,32 @@ def resolve_bus_config(interface: str | None, channel: str | None, **extra: Any)
         )
     if config["interface"] == "virtual":
         config.setdefault("channel", "hil")
+    if config["interface"] == multicast.INTERFACE:
+        config = multicast.with_user_defaults(config)
     return config
 
 
+def bus_name(config: dict[str, Any]) -> str:
+    """The bus as the commands name it: ``interface:channel``, and udp_multicast's port (which
+    a peer must give too)."""
+    name = f"{config.get('interface')}:{config.get('channel')}"
+    if config.get("interface") == multicast.INTERFACE and config.get("port") is not None:
+        name += f" port {config['port']}"
+    return name
+
+
 def open_bus(config: dict[str, Any], *, preserve_timestamps: bool = False) -> can.BusABC:
-    """Open a bus; on the virtual bus, optionally keep the sender's timestamps."""
+    """Open a bus; on the virtual bus, optionally keep the sender's timestamps; udp_multicast
+    on the user's group and port unless the config names them (hil.io.multicast)."""
     kwargs = dict(config)
     if kwargs.get("interface") == "virtual":
         kwargs["preserve_timestamps"] = preserve_timestamps
-    where = f"{kwargs.get('interface')}:{kwargs.get('channel')}"
+    if kwargs.get("interface") == multicast.INTERFACE:
+        kwargs = multicast.with_user_defaults(kwargs)  # as resolve_bus_config gives it
+    where = bus_name(kwargs)
     try:
+        if kwargs.get("interface") == multicast.INTERFACE:
+            return multicast.OwnFramesDroppedBus(**{k: v for k, v in kwargs.items() if k != "interface"})
         return can.Bus(**kwargs)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         raise BusError(f"cannot open CAN bus {where}: {exc}{_what_to_do(kwargs, exc)}") from None
@@ -77,6 +97,8 @@ def _what_to_do(config: dict[str, Any], exc: BaseException) -> str:
             "; this kernel has no SocketCAN (AF_CAN): use -i udp_multicast between processes, "
             "or -i virtual within one"
         )
+    if config.get("interface") == multicast.INTERFACE and errno == 19:  # ENODEV: no route to the group
+        return "; no network interface here carries multicast (none is up): use -i virtual within one process"
     return ""
 
 
@@ -133,15 +155,24 @@ def _open_writer(path: Path, flush_interval_s: float) -> can.Listener:
     return can.Logger(path)
 
 
+@functools.lru_cache(maxsize=64)  # a capture has a few names, each on every frame
+def _is_multicast_group(name: str) -> bool:
+    try:
+        return ipaddress.ip_address(name).is_multicast
+    except ValueError:
+        return False
+
+
 class SafeWriter(can.Listener):
     """A python-can writer that tolerates the virtual bus's free-form channel names and
     reaches its file at least every ``flush_interval_s``.
 
     BLF stores the channel as a small integer and python-can takes the digits of a
     channel name as its number: ``hil-demo-1734`` would overflow it. Such names are
-    recorded as the default channel. Frames may come from one thread and :meth:`maybe_flush`
-    from another (a live service's receive thread, and its main loop while the bus is
-    quiet). A context manager: the file is closed on exit.
+    recorded as the default channel; so is a udp_multicast group, but in a candump log
+    (.log), which writes names, where it is the frame's channel. Frames may come from one
+    thread and :meth:`maybe_flush` from another (a live service's receive thread, and its
+    main loop while the bus is quiet). A context manager: the file is closed on exit.
     """
 
     def __init__(self, path: str | Path, flush_interval_s: float = RECORD_FLUSH_S) -> None:
@@ -150,6 +181,7 @@ class SafeWriter(can.Listener):
         self.writer = _open_writer(Path(path), flush_interval_s)
         self.file = getattr(self.writer, "file", None)
         self._stopped = False
+        self._writes_names = Path(path).suffix.lower() == ".log"
         self._flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
         self._lock = threading.Lock()  # python-can's writers are not thread-safe (BLF's buffer)
@@ -159,6 +191,7 @@ class SafeWriter(can.Listener):
             isinstance(msg.channel, str)
             and not msg.channel.isdigit()
             and not msg.channel.startswith(("can", "vcan"))
+            and not (self._writes_names and _is_multicast_group(msg.channel))
         ):
             msg.channel = None
         with self._lock:
@@ -324,7 +357,7 @@ class ReopeningBus:
         self.config = config
         self.listeners = listeners
         self.say = say
-        self.where = f"{config.get('interface')}:{config.get('channel')}"
+        self.where = bus_name(config)
         self.reopens = 0
         self.received = 0
         self._outage_since: float | None = None
