@@ -10,6 +10,9 @@ from estimator.rows import AUGMENTED_STATES, OMEGA, ROW, Q
 from hil.physics.quaternion import attitude_error_deg
 
 CONVERGED_DEG = 2.0
+# `hil tune`'s default --burn-in: the first 300 s of a capture are not scored (a cold start
+# converges in 95–225 s on the foreign captures).
+BURN_IN_S = 300.0
 
 
 def interpolate_truth(truth: dict[str, np.ndarray], t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -66,6 +69,9 @@ class Accuracy:
     attitude_error_mean_deg: float
     attitude_error_rms_deg: float
     samples: int
+    # The same ARMSE over the samples after BURN_IN_S only: what `hil tune` scores by default
+    # (its --burn-in), named apart so that the two are never taken for one another.
+    armse_after_burn_in: float = float("nan")
     # The last estimate's errors in the augmented states (residual_errors), when both the
     # filter and the truth have them: gyro_bias_deg_s, mag_offset_ut, per axis.
     final_errors: dict[str, list[float]] = field(default_factory=dict)
@@ -78,6 +84,7 @@ class Accuracy:
             "sigma_q": d["sigma_q"],
             "sigma_w_deg_s": d["sigma_w_deg_s"],
             "armse": d["armse"],
+            "armse_after_burn_in": {"burn_in_s": BURN_IN_S, "armse": d["armse_after_burn_in"]},
             "attitude_error_deg": {"mean": d["attitude_error_mean_deg"], "rms": d["attitude_error_rms_deg"]},
             "samples": d["samples"],
             **extra,
@@ -109,12 +116,15 @@ def accuracy(
     sigma_w = np.degrees(np.sqrt(np.mean(dw**2, axis=1)))
     # ARMSE = sqrt((1/T) Σ_i Σ_t (x − x̂)²), T the number of time samples.
     armse = float(np.sqrt(np.sum(dq**2) + np.sum(dw**2)) / np.sqrt(len(t_s)))
+    late = t_s >= t_s[0] + BURN_IN_S if len(t_s) else np.zeros(0, bool)
+    terms = np.sum(dq**2, axis=1) + np.sum(dw**2, axis=1)
     nan = float("nan")
     return Accuracy(
         convergence_time_s=t_conv,
         sigma_q=float(np.mean(sigma_q[after])) if after.any() else nan,
         sigma_w_deg_s=float(np.mean(sigma_w[after])) if after.any() else nan,
         armse=armse,
+        armse_after_burn_in=float(np.sqrt(np.mean(terms[late]))) if late.any() else float("nan"),
         attitude_error_mean_deg=float(np.mean(err[after])) if after.any() else nan,
         attitude_error_rms_deg=float(np.sqrt(np.mean(err[after] ** 2))) if after.any() else nan,
         samples=len(t_s),

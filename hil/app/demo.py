@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from estimator.summary_figure import write_summary_png
+from estimator.verdict import Verdict, verdict_for
 from hil.app.pipeline import RUN_WRITES, run_in_process, warm_start_from_truth, write_summary
 from hil.app.shutdown import StopRequested
 from hil.config.filter import FilterConfig
@@ -23,6 +24,7 @@ class Demo:
     folder: Path
     mission_time_s: float  # how far the run got (all of it unless stopped)
     stopped_by: str | None  # the signal that ended the run early (SIGINT, SIGTERM), if one did
+    verdict: Verdict  # whether the estimates can be trusted, from the frames alone
 
 
 def demo(
@@ -53,7 +55,11 @@ def demo(
             should_stop=stop,
             on_progress=on_progress,
         )
+    stats = result.node_stats
+    verdict = verdict_for(result.rows, stats.get("estimator", {}), cfg, stats.get("accepted_by_record", {}))  # type: ignore[arg-type]
+    result.extra["verdict"] = verdict.as_dict()
     summary = write_summary(result, sc, cfg, "warm" if warm else "cold")
     title = f"hil demo {Path(sc.source).name} ({Path(cfg.source).name}, {'warm' if warm else 'cold'} start)"
     write_summary_png(out / "summary.png", result.rows, result.truth, title)
-    return Demo(summary, out, result.emulation.mission_time_s, stop.signal_name if stop.requested else None)
+    stopped = stop.signal_name if stop.requested else None
+    return Demo(summary, out, result.emulation.mission_time_s, stopped, verdict)

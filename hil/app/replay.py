@@ -18,6 +18,7 @@ from estimator.node import CsvSink, EstimatorNode, RowCollector
 from estimator.rerun_log import open_rerun
 from estimator.rows import ROW
 from estimator.summary_figure import write_summary_png
+from estimator.verdict import Verdict, verdict_for
 from hil.app.bus_profile import profile_for
 from hil.app.pipeline import warm_start_near
 from hil.app.reencode import Reencoder
@@ -95,6 +96,7 @@ class Replay:
     folder: Path
     notes: list[str]  # what the capture's sensors allow, when not everything (sensor_notes)
     stopped_by: str | None  # the signal that ended the replay early (SIGINT, SIGTERM), if one did
+    verdict: Verdict  # whether the estimates can be trusted, from the frames alone
 
 
 def replay_capture(
@@ -212,18 +214,33 @@ def replay_capture(
         ]
     if not sensors.get("MAG_FIELD", 0) and not stop.requested:
         error = error or f"{capture}: {sensors_said[0]}"
+    if not len(rows) and not stop.requested:
+        faults = node.estimator.published  # with no row, each one was a FAULT
+        why = (
+            f"{faults} estimates published, every one a FAULT: no valid state (an orbit beyond its table?)"
+            if faults
+            else refusals(node.estimator.counts)
+        )
+        error = error or f"{capture}: no estimate at all ({why})"
     notes = (
         ([truth_note] if truth_note else []) + sensors_said + filter_notes(rows, node.estimator.counts, cfg)
     )
+    verdict = verdict_for(rows, node.estimator.counts, cfg, sensors)
+    interrupted = stop.signal_name if stop.requested else None
     summary = {
         "capture": str(capture),
         "frames": frames,
         "error": error,
+        # A replay stopped early: its metrics and verdict are of the part it read.
+        "interrupted": interrupted is not None,
+        "stopped_by": interrupted,
+        "stopped_at_s": node.estimator.t_s if interrupted else None,
+        "verdict": verdict.as_dict(),
         "notes": notes,
         "truth": str(truth_csv) if truth_csv else None,
         "filter": cfg.source,
         "profile": str(profile.path) if profile is not None else cfg.service.profile or "icd",
-        **(acc.as_dict() if acc else {}),
+        **({**acc.as_dict(), "partial": interrupted is not None} if acc else {}),
         "bus": node.stats(),
         "files": {
             "estimates": str(out / "estimates.csv"),
@@ -245,7 +262,8 @@ def replay_capture(
         acc.as_dict() if acc else None,
         out,
         notes,
-        stop.signal_name if stop.requested else None,
+        interrupted,
+        verdict,
     )
 
 
@@ -259,6 +277,29 @@ def truth_coverage(t_rows_s: np.ndarray, t_truth_s: np.ndarray) -> float:
     if span <= 0:
         return 1.0 if t_truth_s[0] <= t_rows_s[0] <= t_truth_s[-1] else 0.0
     return float(max(0.0, inside) / span)
+
+
+REFUSALS = {
+    "saturated_rejected": "saturated",
+    "implausible_field": "a field outside the plausible range",
+    "implausible_field_step": "field steps",
+    "implausible_gyro_step": "gyro steps",
+    "non_finite_readings": "non-finite",
+    "stuck_mag": "stuck magnetometer",
+    "stuck_gyro": "stuck gyro",
+    "awaiting_clock": "waiting for a clock",
+    "awaiting_temperature": "waiting for a gyro temperature",
+    "off_stamps": "off the clock",
+    "bad_stamps": "no usable stamp",
+}
+
+
+def refusals(counts: Mapping[str, int]) -> str:
+    """Why readings were not used, the commonest first, in words."""
+    said = sorted(((counts.get(k, 0), w) for k, w in REFUSALS.items() if counts.get(k, 0)), reverse=True)
+    if not said:
+        return "no reading was refused: is the clock or the profile right?"
+    return "readings refused: " + ", ".join(f"{n} {w}" for n, w in said[:3])
 
 
 def estimate_ids(codec: Codec) -> frozenset[int]:

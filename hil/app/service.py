@@ -21,6 +21,8 @@ import can
 from estimator.core import Estimator
 from estimator.node import CsvSink, EstimatorNode, LastRow, status_text
 from estimator.rerun_log import open_rerun
+from estimator.rows import read_rows
+from estimator.verdict import Verdict, verdict_for
 from hil.app.bus_profile import profile_for
 from hil.app.replay import sensor_notes
 from hil.app.shutdown import StopRequested
@@ -39,6 +41,7 @@ SENSOR_NOTE_AFTER_S = 10.0  # then say once if a sensor has sent nothing (a boar
 class ServiceRun:
     stats: dict[str, Any]  # the node's counts and the bus's reopens, as in stats.json
     folder: Path  # estimates.csv, run.rrd (by default) and stats.json
+    verdict: Verdict  # whether the estimates can be trusted, from the frames alone
 
 
 def run_service(
@@ -127,6 +130,10 @@ def run_service(
             if on_status is not None and time.monotonic() >= next_status:
                 on_status(status_text(node.receiver.stats.as_dict(), last.row))
                 next_status += STATUS_PERIOD_S
-    stats = {**node.stats(), "bus_reopens": live.reopens}
+    # Judged from estimates.csv, closed complete by now: a day on the bus is not held in memory.
+    verdict = verdict_for(
+        read_rows(out / "estimates.csv"), estimator.counts, cfg, node.receiver.stats.accepted_by_record
+    )
+    stats = {**node.stats(), "bus_reopens": live.reopens, "verdict": verdict.as_dict()}
     write_output(out / "stats.json", jsonout.dumps(stats) + "\n")
-    return ServiceRun(stats, out)
+    return ServiceRun(stats, out, verdict)

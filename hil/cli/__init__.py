@@ -19,13 +19,13 @@ from hil.cli.common import HelpFormatter, OneLineParser, SubcommandParser
 from hil.errors import HilError
 from hil.io.folders import restrict_umask
 
-EXIT_STATUSES = """exit status:
-  0    done (a fault asked for with --fault is not a failure)
-  1    the run finished but failed what it is for; the summary says what (the demo: frames
-       lost or refused that no fault asked for)
-  2    a mistake in what was given: an option, a file, a capture that cannot give an
-       attitude, a bus that will not open
-  130  interrupted (Ctrl-C)"""
+EXIT_STATUSES = """exit status (the first that applies; docs/cli.md, exit statuses):
+  130  interrupted by Ctrl-C (143: by SIGTERM): files closed, the summary says interrupted
+  2    a mistake in what was given (an option, a file, a bus that will not open) or a write
+       error; or a run that estimates gave no estimate at all
+  1    the run finished but failed what it is for: a verdict of FAILED (the summary says
+       why), the demo's frames lost or refused that no fault asked for
+  0    done: a verdict of HEALTHY, or SUSPECT (said on stderr)"""
 
 SUBCOMMANDS = (demo, emulate, estimate, monitor, replay, tune, convert, filter_cmd, accuracy, faults, bench)
 

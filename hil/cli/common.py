@@ -23,6 +23,7 @@ from hil.icd.records import MAX_MISSION_S
 from hil.resources import FLIGHT_FILTER, SEED_SCENARIO
 
 if TYPE_CHECKING:
+    from estimator.verdict import Verdict
     from hil.config.filter import FilterConfig
     from hil.config.scenario import Scenario
 
@@ -447,3 +448,29 @@ def _mission_time_bar(tqdm: Any, total_s: float, desc: str) -> Any:
         bar_format="{desc} {percentage:3.0f}%|{bar}| "
         "{n_fmt}/{total_fmt} s mission time [{elapsed}<{remaining}]",
     )
+
+
+INTERRUPTED_STATUS = {"SIGINT": 130, "SIGTERM": 143}  # 128 + the signal's number, as a shell says
+
+
+def verdict_exit(prog: str, verdict: Verdict, stopped_by: str | None, *, stdout: bool = True) -> int:
+    """Say a run's verdict and return its exit status (docs/cli.md, exit statuses):
+    interrupted 130 or 143, FAILED 1, SUSPECT or HEALTHY 0. HEALTHY is said on stdout with
+    the figures (on stderr when not ``stdout``: it holds JSON); SUSPECT and FAILED on stderr
+    with their reasons."""
+    if stopped_by:
+        print(
+            f"{prog}: stopped by {stopped_by}; files closed (interrupted: the metrics and the verdict "
+            "are of the part read)",
+            file=sys.stderr,
+        )
+    if verdict.empty and not stopped_by:
+        print(f"{prog}: error: no estimate at all (the summary says what was received)", file=sys.stderr)
+        return 2
+    if verdict.word == "HEALTHY":
+        print(f"verdict: {verdict.line()}", file=sys.stdout if stdout else sys.stderr)
+    else:
+        print(f"{prog}: verdict {verdict.line()}", file=sys.stderr)
+    if stopped_by:
+        return INTERRUPTED_STATUS.get(stopped_by, 130)
+    return 1 if verdict.word == "FAILED" else 0

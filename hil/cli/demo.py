@@ -71,9 +71,14 @@ def run(args: argparse.Namespace) -> int:
             f"hil demo: stopped by {result.stopped_by} at {result.mission_time_s:.0f} s; files closed",
             file=sys.stderr,
         )
+    word = result.verdict.word
+    print(
+        f"verdict: {result.verdict.line()}", file=sys.stderr if args.json or word != "HEALTHY" else sys.stdout
+    )
     # Frames lost or refused are a failure of the run, unless a fault asked for them.
     lst = summary["bus"]["listener"]
-    return 0 if sc.faults or (not lst["rejected"] and not lst["lost"]) else 1
+    lost = not sc.faults and (lst["rejected"] or lst["lost"])
+    return 1 if lost or (word == "FAILED" and not result.stopped_by) else 0
 
 
 def format_table(s: dict, out: Path) -> str:

@@ -21,6 +21,7 @@ from hil.cli.common import (
     bus_config_from_args,
     flight_filter_from_args,
     positive_float,
+    verdict_exit,
 )
 
 
@@ -92,4 +93,4 @@ def run(args: argparse.Namespace) -> int:
         )
         + f" -> {served.folder}/stats.json"
     )
-    return 0
+    return verdict_exit("hil estimate", served.verdict, None)

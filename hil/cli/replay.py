@@ -18,6 +18,7 @@ from hil.cli.common import (
     flight_filter_from_args,
     fmt,
     paced_speed,
+    verdict_exit,
 )
 from hil.errors import HilError
 from hil.io import jsonout
@@ -101,12 +102,17 @@ def accuracy_line(e: dict) -> str:
     """The replay's metrics against the truth in one line, in words where a figure is missing."""
     if not e.get("samples"):
         return "no metrics: the truth does not cover the capture's mission times"
+    late = e.get("armse_after_burn_in", {})
+    armse = (  # the study's, and the one `hil tune` scores, each by its name
+        f"ARMSE {fmt(e['armse'], '.5f')} (six states, whole run), "
+        f"ARMSE after {late.get('burn_in_s', 0):g} s {fmt(late.get('armse'), '.5f')} (hil tune's score)"
+    )
     if e["convergence_time_s"] is None or e["convergence_time_s"] != e["convergence_time_s"]:
-        return f"never converged (θ < 2° to the end); ARMSE {fmt(e['armse'], '.5f')}"
+        return f"never converged (θ < 2° to the end); {armse}"
     err = e["attitude_error_deg"]
     return (
         f"convergence {e['convergence_time_s']:.1f} s, ⟨σ_q⟩ {fmt(e['sigma_q'], '.5f')}, "
-        f"⟨σ_ω⟩ {fmt(e['sigma_w_deg_s'], '.5f')} deg/s, ARMSE {fmt(e['armse'], '.5f')}, attitude error "
+        f"⟨σ_ω⟩ {fmt(e['sigma_w_deg_s'], '.5f')} deg/s, {armse}, attitude error "
         f"mean {fmt(err['mean'], '.3f')}° RMS {fmt(err['rms'], '.3f')}°"
     )
 
@@ -178,6 +184,4 @@ def run(args: argparse.Namespace) -> int:
             print(accuracy_line(e))
             for label, value in final_error_lines(e.get("final_errors", {})):
                 print(f"{label}: {value}")
-    if done.stopped_by:
-        print(f"hil replay: stopped by {done.stopped_by}; files closed", file=sys.stderr)
-    return 0
+    return verdict_exit("hil replay", done.verdict, done.stopped_by, stdout=not args.json)

@@ -1,6 +1,7 @@
 """Signals end every wait (real ``hil`` processes): a paced replay and a slow emulation stop at
 SIGTERM however long their next frame is due, and a frame stamped 1e300 is not waited for."""
 
+import json
 import signal
 import subprocess
 import sys
@@ -81,8 +82,10 @@ def test_a_realtime_replay_waiting_on_a_frame_stamped_1e300_stops_at_sigterm(cap
         then_s=10.0,
     )
     took, rc, err = stopped_within(proc)
-    assert took < 20 and rc == 0, (took, rc, err)
+    assert took < 20 and rc == 143, (took, rc, err)  # interrupted (docs/cli.md, exit statuses)
     assert "stopped by SIGTERM; files closed" in err
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["interrupted"] and summary["stopped_by"] == "SIGTERM"
 
 
 @pytest.mark.parametrize("pace", [("--realtime",), ("--speed", "4")])
@@ -174,7 +177,7 @@ def test_sigint_also_ends_a_replay_s_wait(capture, tmp_path):
         until_file=tmp_path / "out" / "estimates.csv",
     )
     took, rc, err = stopped_within(proc, signal.SIGINT)
-    assert took < 20 and rc == 0, (took, rc, err)
+    assert took < 20 and rc == 130, (took, rc, err)
     assert "stopped by SIGINT" in err
 
 
