@@ -7,8 +7,10 @@ every file. A second Ctrl-C raises KeyboardInterrupt for the impatient.
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
+from collections.abc import Iterator
 from types import FrameType, TracebackType
 
 
@@ -30,6 +32,58 @@ class StopRequested:
         self.signal_name = signal.Signals(signum).name
 
     def __enter__(self) -> StopRequested:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)  # type: ignore[arg-type]
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM, raised where the main thread is (:class:`SignalsRaise`); a
+    KeyboardInterrupt, so that what undoes a Ctrl-C undoes it too. ``signal_name``: which."""
+
+    def __init__(self, signal_name: str) -> None:
+        super().__init__(signal_name)
+        self.signal_name = signal_name
+
+
+class SignalsRaise:
+    """Context manager that turns SIGINT and SIGTERM into :class:`Interrupted`, for a caller
+    that waits on others (worker processes, a cluster) rather than looping over frames: the
+    wait is broken off at once, and the caller's ``with`` and ``except`` blocks do the rest.
+    What must not be cut (a line of a log, and its count) goes in :meth:`deferred`."""
+
+    def __init__(self) -> None:
+        self._previous: dict[int, object] = {}
+        self._deferring = 0
+        self._pending: str | None = None
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        name = signal.Signals(signum).name
+        if self._deferring:
+            self._pending = self._pending or name
+            return
+        raise Interrupted(name)
+
+    @contextlib.contextmanager
+    def deferred(self) -> Iterator[None]:
+        """A signal that comes inside is raised when the block ends (unless it raised itself)."""
+        self._deferring += 1
+        try:
+            yield
+        finally:
+            self._deferring -= 1
+        if self._pending and not self._deferring:
+            name, self._pending = self._pending, None
+            raise Interrupted(name)
+
+    def __enter__(self) -> SignalsRaise:
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._previous[sig] = signal.signal(sig, self._handle)
