@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 import socket
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -23,9 +24,12 @@ CONNECT_TIMEOUT_S = 10.0  # a scheduler that does not answer in this time is not
 _shared_in_this_process: Any = None
 
 
-def _keep_shared(shared: Any) -> None:
+def _keep_shared(shared: Any, ignore_signals: bool = False) -> None:
     global _shared_in_this_process
     _shared_in_this_process = shared
+    if ignore_signals:  # the caller's process takes Ctrl-C (sent to the whole group) and ends the pool
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
 
 
 def _call_with_shared(fn: Callable[[Any, Any], Any], item: Any) -> Any:
@@ -36,7 +40,9 @@ class Workers:
     """A pool of workers for :meth:`map`: ``local_workers`` processes of this machine
     (default: all its cores), or the workers of the Dask cluster whose scheduler is at
     ``scheduler`` (e.g. ``tcp://10.0.0.5:8786``). A context manager: the pool is shut, or
-    the cluster let go (not stopped), on exit."""
+    the cluster let go (not stopped), on exit. ``ignore_signals``: the local processes ignore
+    SIGINT and SIGTERM, so that a Ctrl-C is the caller's to handle, not a traceback from each
+    (the pool then ends when the tasks running finish)."""
 
     def __init__(
         self,
@@ -45,6 +51,7 @@ class Workers:
         shared: object = None,
         local_workers: int | None = None,
         connect_timeout_s: float = CONNECT_TIMEOUT_S,
+        ignore_signals: bool = False,
     ) -> None:
         self.scheduler = scheduler
         self._pool: ProcessPoolExecutor | None = None
@@ -57,7 +64,7 @@ class Workers:
                 self._n_workers,
                 mp_context=multiprocessing.get_context("fork"),
                 initializer=_keep_shared,
-                initargs=(shared,),
+                initargs=(shared, ignore_signals),
             )
         else:
             self._client, self._n_workers = _connect(scheduler, connect_timeout_s)
@@ -87,18 +94,24 @@ class Workers:
         fn: Callable[[Any, Any], Any],
         items: Iterable[Any],
         on_result: Callable[[int, int], None] | None = None,
+        on_each: Callable[[int, Any], None] | None = None,
     ) -> list[Any]:
         """``fn(shared, item)`` for each item, on the workers: the results in the items' order.
         ``fn`` is a module-level function (it is pickled by name). ``on_result`` is told
-        (results so far, tasks in all), once before the first ends and as each ends. The first
-        task to fail (in the order they end) stops the rest and its exception is raised here."""
+        (results so far, tasks in all), once before the first ends and as each ends;
+        ``on_each`` (the item's index, its result) as each ends, in the order they end. The
+        first task to fail (in the order they end) stops the rest and its exception is raised
+        here."""
         items = list(items)
         futures = self._submit(fn, items)
+        index = {future: i for i, future in enumerate(futures)}
         try:
             if on_result is not None:
                 on_result(0, len(futures))
             for done, future in enumerate(self._as_completed(futures), 1):
-                future.result()  # raises a task's exception now, not after the slowest task
+                result = future.result()  # raises a task's exception now, not after the slowest task
+                if on_each is not None:
+                    on_each(index[future], result)
                 if on_result is not None:
                     on_result(done, len(futures))
             return [f.result() for f in futures]
