@@ -25,7 +25,7 @@ a pure function of its point, so the result does not depend on where it ran.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -66,7 +66,10 @@ BatchMap = Callable[[list[tuple[float, ...]]], list[Evaluation]]
 class Objective:
     """The objective over a point of log10 values, with every evaluation kept (for the
     report) and each point evaluated once. ``batch_map`` evaluates a list of points (default:
-    one after the other, here)."""
+    one after the other, here). ``known``: evaluations made before (an interrupted run's log,
+    keyed by :meth:`key`), taken instead of evaluating their points again: every evaluation
+    is a pure function of its point, and the searches deterministic, so a resumed search
+    walks the same path and counts the same evaluations and rounds."""
 
     def __init__(
         self,
@@ -75,6 +78,7 @@ class Objective:
         *,
         batch_map: BatchMap | None = None,
         on_eval: Callable[[Evaluation], None] | None = None,
+        known: Mapping[tuple[float, ...], Evaluation] | None = None,
     ) -> None:
         if name not in OBJECTIVES:
             raise HilError(f"--objective {name!r}: expected one of {', '.join(OBJECTIVES)}")
@@ -85,8 +89,10 @@ class Objective:
             )
         self.setup, self.name = setup, name
         self.evaluations: list[Evaluation] = []
-        self.rounds = 0  # batches sent
+        self.rounds = 0  # batches of new points, whether sent or all known
+        self.reused = 0  # evaluations taken from ``known``
         self._cache: dict[tuple[float, ...], Evaluation] = {}
+        self._known = dict(known or {})
         self._batch_map = batch_map or (lambda points: [evaluate_point(setup, p) for p in points])
         self._on_eval = on_eval
 
@@ -104,7 +110,11 @@ class Objective:
         new = list(dict.fromkeys(k for k in keys if k not in self._cache))
         if new:
             self.rounds += 1
-            for k, ev in zip(new, self._batch_map(new), strict=True):
+            todo = [k for k in new if k not in self._known]
+            made = dict(zip(todo, self._batch_map(todo), strict=True)) if todo else {}
+            for k in new:  # in the points' order, known or not: the path of an uninterrupted run
+                ev = made[k] if k in made else self._known.pop(k)
+                self.reused += k not in made
                 self._cache[k] = ev
                 self.evaluations.append(ev)
                 if self._on_eval is not None:
