@@ -7,13 +7,15 @@ grid (up to two parameters), a quasi-random design (more), Nelder–Mead or the 
 choice; ``all`` (the default) runs the grid or design, Nelder–Mead from its best, and the
 manual choice, and compares them. Candidates run on this machine's cores, or on a Dask
 cluster's workers with ``--scheduler``. Writes a filter file that ``hil estimate --filter``
-and ``hil replay --filter`` take, and a report.
+and ``hil replay --filter`` take, and a report. Every evaluation is logged as it finishes
+(evaluations.jsonl): an interrupted run is continued by the same command with ``--resume``.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
 from pathlib import Path
 from types import TracebackType
@@ -38,8 +40,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         type=Path,
         action="append",
         metavar="FILE",
-        help="a capture's truth CSV; repeat it, once per capture, in the captures' order "
-        "(default: the truth beside each capture, if there)",
+        help="a capture's truth (CSV, or numpy .npz); repeat it, once per capture, in the "
+        "captures' order (default: the truth beside each capture, if there)",
     )
     p.add_argument(
         "--objective",
@@ -120,16 +122,47 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="without --scheduler, processes on this machine (default: one per core)",
     )
     add_out_arguments(p, "runs/tune-<date>-<time>")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the interrupted tuning in the -o folder: the same command, whose "
+        "evaluations are taken from its evaluations.jsonl instead of made again",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_profile_argument(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.app.tuning import tune_captures  # in-function, for start-up time: the tuner imports numba
+    from hil.app.tuning import TuningInterrupted  # in-function, for start-up time: the tuner imports numba
+
+    try:
+        done = _tune(args)
+    except TuningInterrupted as stop:
+        print(interrupted_line(stop.signal_name, stop.saved, stop.log, stop.folder), file=sys.stderr)
+        return 128 + signal.Signals[stop.signal_name].value  # as a shell says it: 130, 143
+    for note in done.summary["notes"]:
+        print(f"hil tune: {note}", file=sys.stderr)
+    print(format_table(done.summary))
+    print(f"filter file: {done.folder / 'filter.toml'}   report: {done.folder / 'report.md'}")
+    return 0
+
+
+def interrupted_line(signal_name: str, saved: int, log: Path, folder: Path) -> str:
+    """What an interrupted tuning says: what it kept, and how to go on from it."""
+    if not saved:
+        return f"hil tune: interrupted by {signal_name} before any evaluation finished: nothing to resume"
+    return (
+        f"hil tune: interrupted by {signal_name}; {saved} evaluation{'s' if saved != 1 else ''} saved "
+        f"in {log}: run the same command with --resume -o {folder} to go on from them"
+    )
+
+
+def _tune(args: argparse.Namespace) -> Any:
+    from hil.app.tuning import tune_captures
 
     with EvaluationBar(args.objective, shown=not args.no_progress) as bar:
-        done = tune_captures(
+        return tune_captures(
             args.captures,
             args.filter,
             truths=args.truth,
@@ -147,12 +180,8 @@ def run(args: argparse.Namespace) -> int:
             local_workers=args.workers,
             on_eval=bar.update,
             profile=args.profile,
+            resume=args.resume,
         )
-    for note in done.summary["notes"]:
-        print(f"hil tune: {note}", file=sys.stderr)
-    print(format_table(done.summary))
-    print(f"filter file: {done.folder / 'filter.toml'}   report: {done.folder / 'report.md'}")
-    return 0
 
 
 class EvaluationBar:
