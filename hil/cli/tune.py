@@ -222,13 +222,15 @@ def format_table(summary: dict) -> str:
     """The methods' results, words where a figure is not known, then what the report flags."""
     keys = list(summary["methods"][0]["values"]) if summary["methods"] else []
     names = summary.get("params", keys)
+    # ARMSE is the study's (six states, whole run); the score after the burn-in has its own name.
+    after = f"after {summary.get('burn_in_s', 0):g} s"
     lines = [
         f"hil tune: {summary['objective']} over {len(summary['captures'])} capture(s), "
         f"{summary['evaluations']} evaluations in {summary['rounds']} rounds, "
         f"{summary['wall_time_s']:.1f} s ({summary['workers']})",
         f"{'method':<12} "
         + " ".join(f"{n:>10}" for n in names)
-        + f" {'conv., s':>9} {'ARMSE':>10} {'NLL':>11} {'J_NIS':>8} {'mean NIS':>9}",
+        + f" {'conv., s':>9} {'ARMSE':>10} {after:>12} {'NLL':>11} {'J_NIS':>8} {'mean NIS':>9}",
     ]
     flags = []
     for m in summary["methods"]:
@@ -237,7 +239,8 @@ def format_table(summary: dict) -> str:
         lines.append(
             f"{m['method']:<12} " + " ".join(f"{m['values'][k]:>10.3e}" for k in keys) + " "
             f"{fmt(m['convergence_time_s'], '9.1f', 'no truth' if no_truth else 'never'):>9} "
-            f"{fmt(m['armse'], '10.4g', 'no truth'):>10} {fmt(m['nll'], '11.4g', 'none scored'):>11} "
+            f"{fmt(m['armse_whole_run'], '10.4g', 'no truth'):>10} {fmt(m['armse'], '12.4g', 'no truth'):>12} "
+            f"{fmt(m['nll'], '11.4g', 'none scored'):>11} "
             f"{fmt(m['nis_cost'], '8.4f', 'none'):>8} {fmt(nis.get('nis_mean'), '9.3f', 'none'):>9}"
         )
         flags += m.get("flags", [])
