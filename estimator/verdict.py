@@ -24,14 +24,14 @@ LAST_PART, LAST_PART_MIN_S = 0.25, 60.0
 CHI2_3_99 = 11.345  # χ²(3) at 99 %: a consistent filter's NIS is inside 99 % of the time
 # FAILED below these, SUSPECT below the second (docs/accuracy.md, the verdict: measured).
 TRACKING_FAILED, TRACKING_SUSPECT = 0.5, 0.95
-NIS_INSIDE_FAILED, NIS_INSIDE_SUSPECT = 0.5, 0.9
+NIS_INSIDE_FAILED, NIS_INSIDE_SUSPECT = 0.8, 0.95
 MEAN_NIS_SUSPECT = (0.2, 10.0)  # the magnetometer's mean NIS over the last part (3 if consistent)
 WHITENESS_SUSPECT = 0.3  # lag-1 autocorrelation of the magnetometer's innovations
 BOUND_SIGMAS = 4.0  # an augmented state this many start-up σ from zero: at its bound
 RATE_TOLERANCE = 0.05  # a board's frame rate this far from its description
-# A cold start converges within this (hil accuracy's worst seed, docs/accuracy.md): a shorter
-# run that is not tracking may be converging still, SUSPECT rather than FAILED.
-CONVERGE_WITHIN_S = 600.0
+# A shorter run that is not tracking may be converging still: SUSPECT rather than FAILED.
+# 1.5× the slowest cold start measured (289 s, docs/accuracy.md, the verdict).
+CONVERGE_WITHIN_S = 450.0
 
 CAUSES = (
     "calibration (A, M, x0), units or axes of the readings (the bus profile), the orbit or epoch, the clock"
@@ -134,7 +134,10 @@ def judge(
     if np.isfinite(mean_nis) and not MEAN_NIS_SUSPECT[0] <= mean_nis <= MEAN_NIS_SUSPECT[1]:
         suspect.append(f"the magnetometer's mean NIS {mean_nis:.2f} (3 if consistent)")
     if np.isfinite(white) and white > WHITENESS_SUSPECT:
-        suspect.append(f"the magnetometer's innovations are not white (lag-1 correlation {white:.2f})")
+        # Correlated innovations while not tracking all the time: the model is not these boards'.
+        (failed if tracking < TRACKING_SUSPECT else suspect).append(
+            f"the magnetometer's innovations are not white (lag-1 correlation {white:.2f})"
+        )
     if disagree:
         (failed if tracking < TRACKING_SUSPECT else suspect).append(
             f"the gyro and the field's turn disagreed {disagree} times (units or axes of the gyro?)"

@@ -41,7 +41,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "-t",
         "--truth",
         type=Path,
-        help="truth CSV for error metrics (default: the one beside the capture, if there)",
+        help="the truth for error metrics: a truth CSV, or a numpy .npz of t, q, w (docs/cli.md) "
+        "(default: the CSV beside the capture, if there)",
     )
     add_flight_arguments(p)
     pace = p.add_mutually_exclusive_group()
