@@ -12,26 +12,20 @@ import signal
 import threading
 from collections.abc import Iterator
 from types import FrameType, TracebackType
+from typing import TypeVar
 
 
-class StopRequested:
-    """Context manager that turns SIGINT and SIGTERM into ``self.requested = True``."""
+class _Handling:
+    """SIGINT and SIGTERM handled by ``self._handle`` inside ``with`` (in the main thread only:
+    Python takes signals there), the previous handlers back on exit."""
 
-    def __init__(self) -> None:
-        self.requested = False
-        self.signal_name: str | None = None
-        self._previous: dict[int, object] = {}
-
-    def __call__(self) -> bool:
-        return self.requested
+    _previous: dict[int, object]
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
-        if self.requested and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        self.requested = True
-        self.signal_name = signal.Signals(signum).name
+        raise NotImplementedError
 
-    def __enter__(self) -> StopRequested:
+    def __enter__(self: _H) -> _H:
+        self._previous = {}
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._previous[sig] = signal.signal(sig, self._handle)
@@ -44,6 +38,26 @@ class StopRequested:
             signal.signal(sig, handler)  # type: ignore[arg-type]
 
 
+_H = TypeVar("_H", bound=_Handling)
+
+
+class StopRequested(_Handling):
+    """Context manager that turns SIGINT and SIGTERM into ``self.requested = True``."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.signal_name: str | None = None
+
+    def __call__(self) -> bool:
+        return self.requested
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if self.requested and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.requested = True
+        self.signal_name = signal.Signals(signum).name
+
+
 class Interrupted(KeyboardInterrupt):
     """SIGINT or SIGTERM, raised where the main thread is (:class:`SignalsRaise`); a
     KeyboardInterrupt, so that what undoes a Ctrl-C undoes it too. ``signal_name``: which."""
@@ -53,14 +67,13 @@ class Interrupted(KeyboardInterrupt):
         self.signal_name = signal_name
 
 
-class SignalsRaise:
+class SignalsRaise(_Handling):
     """Context manager that turns SIGINT and SIGTERM into :class:`Interrupted`, for a caller
     that waits on others (worker processes, a cluster) rather than looping over frames: the
     wait is broken off at once, and the caller's ``with`` and ``except`` blocks do the rest.
     What must not be cut (a line of a log, and its count) goes in :meth:`deferred`."""
 
     def __init__(self) -> None:
-        self._previous: dict[int, object] = {}
         self._deferring = 0
         self._pending: str | None = None
 
@@ -82,15 +95,3 @@ class SignalsRaise:
         if self._pending and not self._deferring:
             name, self._pending = self._pending, None
             raise Interrupted(name)
-
-    def __enter__(self) -> SignalsRaise:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._previous[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)  # type: ignore[arg-type]
