@@ -14,6 +14,7 @@ from helpers import FOREIGN, foreign_filter, foreign_truth
 from estimator.metrics import CONVERGED_DEG, errors_against_truth
 from estimator.rows import ROW, read_rows
 from hil.app.replay import replay_capture
+from hil.errors import HilError
 
 
 def _replay(out, cfg):
@@ -56,8 +57,10 @@ def test_the_mission_start_moves_the_first_sensor_frame(tmp_path, replayed):
 def test_an_obc_clock_only_filter_waits_for_ever(tmp_path):
     cfg = foreign_filter("noobc-600")
     cfg = dataclasses.replace(cfg, service=dataclasses.replace(cfg.service, clock="obc"))
-    rows, summary, said = _replay(tmp_path, cfg)
-    assert len(rows) == 0 and said == []
+    with pytest.raises(HilError, match=r"no estimate at all \(readings refused: \d+ waiting for a clock"):
+        _replay(tmp_path, cfg)  # exit status 2 (docs/cli.md, exit statuses), summary.json written first
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert len(read_rows(tmp_path / "estimates.csv")) == 0 and "no estimate at all" in summary["error"]
     assert summary["bus"]["clock"] == {"source": "none"}
     assert summary["bus"]["estimator"]["awaiting_clock"] > 10_000
 

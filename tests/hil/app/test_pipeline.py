@@ -257,8 +257,8 @@ def test_sigterm_stops_the_service_with_every_file_complete(tmp_path):
     time.sleep(0.5)
     proc.send_signal(15)
     stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 0, stderr
-    assert "received 0 frames" in stdout
+    assert proc.returncode == 2, stderr  # no estimate at all (docs/cli.md, exit statuses)
+    assert "received 0 frames" in stdout and "no estimate at all" in stderr
     assert json.loads((out / "stats.json").read_text())["received"] == 0
     rerun = Path(sys.executable).with_name("rerun")
     assert (
