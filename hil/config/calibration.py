@@ -22,6 +22,7 @@ as ignored, never an error: such files carry notes of their own.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -29,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from hil.config.filter import Estimate
 from hil.config.schema import MAX_TOML_BYTES, raise_problems, read_toml
 from hil.errors import HilError, ScenarioError
 from hil.io.textio import decode_utf8, read_bounded
@@ -38,9 +40,7 @@ KEPLER_KEYS = {"a": "semi_major_axis_km", "e": "eccentricity", "i": "inclination
 USED = {"A", "alpha_per_degC", "T_ref_C", "M", "x0", "sg", "sm", "gyro_hz", "mag_hz", "I",
         "tle1", "tle2", "epoch", "field", *KEPLER_KEYS}  # fmt: skip
 T_TO_UT = 1e6
-# A calibration's drift is linear about T_ref; the filter's α(T) is a polynomial in (T − T_ref):
-# its constant row is zero (the bias at T_ref is the calibration's, or the filter's b_g state).
-STATES = ("gyro_bias", "mag_offset")
+STATES = tuple(f.name for f in dataclasses.fields(Estimate))  # the filter's [estimate] keys
 
 
 def read_calibration(path: str | Path) -> dict[str, Any]:
@@ -164,6 +164,8 @@ def calibration_sections(doc: dict[str, Any], source: str) -> tuple[dict[str, An
     gyro: dict[str, Any] = {
         "misalignment": a.tolist(),
         "alpha_ref_temp_degc": float(t_ref),
+        # Linear about T_ref; the filter's α(T) is a polynomial in (T − T_ref) whose constant row
+        # is zero (the bias at T_ref is the calibration's, or the filter's b_g state).
         "alpha_coeffs_rad_s": [[0.0, 0.0, 0.0], alpha.tolist()],
         "noise_rad_s": float(sg),
     }
