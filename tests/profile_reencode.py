@@ -180,3 +180,36 @@ def icd_to_vendor(src: Path, dst: Path, vendor_dbc: Path = VENDOR_DBC) -> int:
             )
             written += 1
     return written
+
+
+def rewrite_readings(
+    src: Path, dst: Path, frame_id: int, reading: Callable[[float, np.ndarray], np.ndarray]
+) -> int:
+    """Copy an ICD capture with the three values of each good frame ``frame_id`` (GYRO_RATE or
+    MAG_FIELD, in the ICD's units) replaced by ``reading(timestamp, values)``, clamped to each
+    signal's range as a board saturates; its SEQ kept and its CRC made anew, so the frames stay
+    valid: a board (or a table reading it) gone wrong. Every other frame as it was. Returns the
+    frames rewritten."""
+    icd = cantools.database.load_file(ICD_DBC, strict=True)
+    message = icd.get_message_by_frame_id(frame_id)
+    axes = [s.name for s in message.signals if s.name not in ("SEQ", "CRC")]
+    rewritten = 0
+    with can.LogReader(src) as reader, can.Logger(dst) as writer:
+        for msg in reader:
+            if _is_icd(msg, frozenset({frame_id})) and _valid_icd(icd, msg):
+                fields = icd.decode_message(frame_id, msg.data, decode_choices=False)
+                new = reading(msg.timestamp, np.array([fields[a] for a in axes], dtype=float))
+                values = {**fields, **dict(zip(axes, np.asarray(new, dtype=float).tolist(), strict=True))}
+                data = bytearray(_encode(message, {**values, "CRC": 0}))
+                data[7] = icd_crc(frame_id, data)
+                msg = can.Message(
+                    timestamp=msg.timestamp,
+                    arbitration_id=frame_id,
+                    is_extended_id=False,
+                    dlc=len(data),
+                    data=bytes(data),
+                    channel=msg.channel,
+                )
+                rewritten += 1
+            writer.on_message_received(msg)
+    return rewritten
