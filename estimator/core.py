@@ -177,6 +177,8 @@ class Estimator:
             max_field_ut=sv.max_field_ut,
             max_gyro_step_rad_s=sv.max_gyro_step_rad_s,
             max_field_step_ut=sv.max_field_step_ut,
+            gyro_field_interval_s=sv.gyro_field_interval_s,
+            gyro_field_allowance_rad_s=math.radians(sv.gyro_field_allowance_deg_s),
             p0_diag=p0,
             p_max_diag=p_max,
         )

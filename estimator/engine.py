@@ -1,7 +1,7 @@
 """The estimator's per-frame loop, compiled: over a block of decoded frames in one call, each
 frame put on mission time (estimator.clock), checked (estimator.checks), stepped through the
-filter (estimator.kernel) and given out as a row and, when due, an estimate
-(estimator.outputs).
+filter (estimator.kernel), its gyro's turn weighed against the field's (estimator.consistency)
+and given out as a row and, when due, an estimate (estimator.outputs).
 
 The live service calls :func:`run_block` with a block of one frame, replay and the
 tuner with blocks of thousands; either way each frame meets the same code. The loop
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from estimator import kernel
+from estimator import consistency, kernel
 from estimator.checks import (
     STAMP_BACK,
     STAMP_HELD,
@@ -48,6 +48,7 @@ from estimator.layout import (
     N_STATE,
     SETTINGS,
     STATE,
+    VEC_CHECK,
     VEC_MEAS,
     Bank,
     ModelArrays,
@@ -79,6 +80,7 @@ def new_state() -> np.ndarray:
     for at in (STATE.z_gyro, STATE.z_mag, STATE.z_gyro_used, STATE.z_mag_used):
         s[at : at + 4] = np.nan
     s[STATE.ref_stamp_s] = s[STATE.held_stamp_s] = np.nan
+    s[STATE.gf_t_gyro] = s[STATE.gf_anchor_t] = np.nan
     return s
 
 
@@ -256,6 +258,13 @@ def run_block(
                 scores[h] += nis + logdet
         state[STATE.t_s] = t
         state[STATE.stamp_s] = stamps_s[i]
+        # The gyro against the field: every magnetometer reading used; a gyro reading only if
+        # the filter took it (not beyond the gate), as the turn the filter integrates.
+        if settings[SETTINGS.gyro_field_interval_s] > 0.0:
+            if is_mag:
+                consistency.on_mag(state, settings, counts, z, t, xs[0], n_bank == 1, model, vecs[VEC_CHECK])
+            elif not niss[0, 0] > gate:
+                consistency.on_gyro(state, settings, z, t, temp, model)
         if n_bank == 1 and diverged(
             state, settings, counts, xs[0], qs[0], ps[0], niss[0, 0] > gate, is_mag, work.mats[0]
         ):

@@ -117,6 +117,25 @@ STATE, N_STATE = offsets(
     z_mag=4,
     z_gyro_used=4,  # the last reading that passed the checks, and its stamp, per sensor
     z_mag_used=4,
+    # The gyro against the field (estimator.consistency): the frame the gyro turns, the hard
+    # iron latched for the interval, the block being summed, the interval's anchor, verdicts.
+    gf_t_gyro=1,  # mission time of the last gyro reading turned in (NaN: the check starts afresh)
+    gf_omega=3,  # its calibrated rate, rad/s, body axes
+    gf_q=4,  # the body in the check's frame (scalar first)
+    gf_offset=3,  # b_m for the interval, µT
+    gf_block=3,  # the block: its unit fields summed in the check's frame, how many, their
+    gf_block_n=1,  # mission times and noise variances summed, and when it started
+    gf_block_t=1,
+    gf_block_var=1,
+    gf_block_start=1,
+    gf_anchor=3,  # the interval's first block: its mean direction, mean time (NaN: none yet),
+    gf_anchor_t=1,  # the mean's variance per axis, and the model field's inertial direction then
+    gf_anchor_var=1,
+    gf_anchor_field=3,
+    gf_bad=1,  # 1: this interval disagrees so far
+    gf_history=1,  # the last intervals' verdicts, one bit each (1: disagreed), newest lowest
+    gf_agreeing=1,  # intervals in a row that agreed
+    gf_inconsistent=1,  # 1: the gyro and the field disagree (FLAGS MEAS_IMPLAUSIBLE, MODE DEGRADED)
     ref_stamp_s=1,  # the latest stamp that followed on from the frames before (NaN: none)
     held_stamp_s=1,  # a sensor frame's stamp that did not, held for the next to confirm
 )
@@ -132,6 +151,7 @@ COUNTS, N_COUNTS = offsets(
     implausible_field=1,
     implausible_gyro_step=1,
     implausible_field_step=1,
+    gyro_field_disagreements=1,  # intervals whose field turn in body axes is not the gyro's
     coasted=1,  # predictions to a refused reading's time, the estimate going on on the model
     bad_stamps=1,  # frames stamped NaN or ±inf: dropped
     off_stamps=1,  # sensor frames stamped max_gap_s off the frames before them: dropped
@@ -174,6 +194,8 @@ SETTINGS, _ = offsets(
     max_field_ut=1,
     max_gyro_step_rad_s=1,  # the most two readings 0.1 s apart can differ by (0: no check)
     max_field_step_ut=1,
+    gyro_field_interval_s=1,  # the gyro against the field over this (0: no check)
+    gyro_field_allowance_rad_s=1,  # the disagreement rate a bias the calibration misses may give
     p0_diag=N_X_MAX,  # the start-up covariance's diagonal (a divergence reset's P), n used
     p_max_diag=N_X_MAX,  # the largest variance of each state a valid estimate can have
 )
@@ -244,6 +266,7 @@ class ModelArrays(NamedTuple):
     mag_x0_ut: np.ndarray  # its zero offset, µT
     r_mag: np.ndarray  # diagonal of R for one magnetometer frame, µT²
     gyro_a_inv: np.ndarray  # gyro A⁻¹, 3×3
+    gyro_a: np.ndarray  # its A: the calibrated rate ω_B = A (ω_gyro − α(T))
     gyro_alpha: np.ndarray  # drift polynomial coefficients, rad/s
     gyro_ref_temp_degc: float
     r_gyro: np.ndarray  # diagonal of R for one gyro frame, (rad/s)²
@@ -251,8 +274,9 @@ class ModelArrays(NamedTuple):
     mag_offset_at: int
 
 
-# The rows of Workspace.vecs, and the measurement row's parts.
-VEC_ENV_MID, VEC_ENV_END, VEC_MEAS = 0, 1, 2
+# The rows of Workspace.vecs, and the measurement row's parts; VEC_CHECK: the environment for
+# estimator.consistency, outside the filter step.
+VEC_ENV_MID, VEC_ENV_END, VEC_MEAS, VEC_CHECK = 0, 1, 2, 3
 MEAS, _ = offsets("Meas", hx=3, nu=3, drift=3)
 
 

@@ -69,6 +69,10 @@ class FilterModel:
     def mag_m(self) -> np.ndarray:
         return np.linalg.inv(self.mag_m_inv)
 
+    @property
+    def gyro_a(self) -> np.ndarray:
+        return np.linalg.inv(self.gyro_a_inv)
+
     def arrays(self) -> ModelArrays:
         """The model as the compiled filter step takes it (one named bundle)."""
         return ModelArrays(**{name: getattr(self, name) for name in ModelArrays._fields})

@@ -52,9 +52,10 @@ def mode_and_flags(state: np.ndarray, settings: np.ndarray, t: float, p: np.ndar
         flags |= Flags.RESET
     if state[STATE.rejected] != 0.0:
         flags |= Flags.MEAS_REJECTED
-    if state[STATE.implausible] != 0.0:
+    inconsistent = state[STATE.gf_inconsistent] != 0.0  # gyro and field disagree: DEGRADED at best
+    if state[STATE.implausible] != 0.0 or inconsistent:
         flags |= Flags.MEAS_IMPLAUSIBLE
-    if flags & (Flags.GYRO_STALE | Flags.MAG_STALE):
+    if flags & (Flags.GYRO_STALE | Flags.MAG_STALE) or inconsistent:
         return Mode.DEGRADED.value, flags
     if n_bank > 1 or sigma_att_deg(p) > settings[SETTINGS.track_sigma_deg]:
         return Mode.CONVERGING.value, flags
@@ -188,7 +189,7 @@ def emit_fault(
     if state[STATE.invalid] == 0.0 or not np.isfinite(t) or not publish_due(state, settings, t):
         return
     flags = Flags.STATE_INVALID.value
-    if state[STATE.implausible] != 0.0:
+    if state[STATE.implausible] != 0.0 or state[STATE.gf_inconsistent] != 0.0:
         flags |= Flags.MEAS_IMPLAUSIBLE.value
     counts[COUNTS.faults_published] += 1
     _publish(state, out, -1, frame, flags)

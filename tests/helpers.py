@@ -23,6 +23,7 @@ from hypothesis import settings
 from estimator.core import Estimator, WarmStart
 from estimator.node import RowCollector
 from estimator.published import Estimates
+from estimator.rows import ROW
 from hil.config.calibration import calibration_sections, filter_document, read_calibration
 from hil.config.filter import FilterConfig, filter_from_dict
 from hil.config.scenario import Scenario
@@ -30,7 +31,7 @@ from hil.config.schema import read_toml
 from hil.icd.codec import Codec
 from hil.icd.profile import icd_codec
 from hil.icd.receiver import Receiver
-from hil.icd.records import MAX_SIGNALS, Kind, Record
+from hil.icd.records import MAX_SIGNALS, Flags, Kind, Record
 from hil.io.bus import Recorder, open_bus, resolve_bus_config
 from hil.io.truth_file import TruthInMemory, TruthWriter, read_truth, truth_metadata, truth_paths
 from hil.physics.quaternion import quat_from_axis_angle, quat_mul
@@ -256,6 +257,13 @@ def foreign_filter_file(
         filter_toml(data, path.parent, values or {}, f"{name}'s filter (tests/helpers.py)"), encoding="utf-8"
     )
     return path
+
+
+def assert_gyro_and_field_agree(rows: np.ndarray, counts: dict[str, int]) -> None:
+    """A run whose gyro and field never disagreed (estimator.consistency): no interval counted,
+    no estimate with MEAS_IMPLAUSIBLE (nothing else refused a reading as impossible either)."""
+    assert counts.get("gyro_field_disagreements", 0) == 0, counts
+    assert not (rows[:, ROW.flags].astype(int) & Flags.MEAS_IMPLAUSIBLE).any()
 
 
 def foreign_truth(name: str) -> dict[str, np.ndarray]:

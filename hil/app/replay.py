@@ -286,14 +286,25 @@ def sensor_notes(gyro_frames: int, mag_frames: int) -> list[str]:
 
 def filter_notes(rows: np.ndarray, counts: Mapping[str, int], cfg: FilterConfig) -> list[str]:
     """What a replay's estimates say about the filter file, in words: a filter that never reaches
-    TRACKING over a capture is most often one whose model is not these boards' or orbit."""
+    TRACKING over a capture is most often one whose model is not these boards' or orbit; a gyro
+    whose turn is not the field's, one whose units, axes or calibration are not the gyro's."""
+    notes = []
+    disagreed = counts.get("gyro_field_disagreements", 0)
+    if disagreed:
+        notes.append(
+            f"the gyro and the field disagreed over {disagreed} intervals of "
+            f"{cfg.service.gyro_field_interval_s:g} s (MEAS_IMPLAUSIBLE, DEGRADED while they do): "
+            f"are the gyro's units, axes and calibration in {Path(cfg.source).name} the board's? "
+            "(docs/reliability.md, defences)"
+        )
     if not len(rows) or (rows[:, ROW.mode] == Mode.TRACKING).any():
-        return []
+        return notes
     resets = counts.get("divergence_resets", 0) + counts.get("divergence_restarts", 0)
     return [
+        *notes,
         f"the filter never reached TRACKING (1-σ below {cfg.service.track_sigma_deg:g}°; {resets} "
         f"divergence resets): are the orbit, field and calibration of {Path(cfg.source).name} "
-        "these boards'? (docs/cli.md, filter files)"
+        "these boards'? (docs/cli.md, filter files)",
     ]
 
 

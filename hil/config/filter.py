@@ -138,6 +138,19 @@ class Service:
     max_field_ut: float = spec(lo=0.0, lo_open=True, hi=1000.0, default=100.0)
     max_gyro_step_rad_s: float = spec(lo=0.0, hi=10.0, default=0.5)
     max_field_step_ut: float = spec(lo=0.0, hi=1000.0, default=20.0)
+    # The gyro against the field (docs/reliability.md, defences): over each interval the
+    # field's turn in body axes must be the one the gyro integrates, within the field's own turn
+    # along the orbit, 5σ of the magnetometer's noise, and the allowance times the time for a
+    # gyro bias the calibration misses (the check does not take the filter's b_g off: a swap of
+    # two axes at a steady rate is a bias); 2 of 4 intervals beyond: MEAS_IMPLAUSIBLE and MODE
+    # DEGRADED until 12 agree in a row. 10 s: 5σ of the seed boards' noise is 0.4 deg/s of it,
+    # and a broken gyro is caught within 20-35 s. 0: off. Beyond 600 s the field's own turn (up
+    # to ~3 orbital rates, ~120° in 600 s in LEO) nears the half turn where an angle wraps.
+    gyro_field_interval_s: float = spec(lo=0.0, hi=600.0, default=10.0)
+    # 0.3 deg/s, with the noise's share (0.15-0.4 deg/s over 10 s), passes a bias of 0.45-0.7
+    # deg/s across the field; the boards of `hil accuracy -r residuals` (0.1 deg/s per axis the
+    # calibration misses) need 0.1. Beyond 10 deg/s no gyro's bias: no check.
+    gyro_field_allowance_deg_s: float = spec(lo=0.0, hi=10.0, default=0.3)
     # Mission time from OBC_TIME ("obc"), from the frames' bus stamps ("bus": the first sensor
     # frame is mission_start_s, at rate 1; ICD, Time), or OBC_TIME unless none comes within
     # obc_wait_s of bus time after the first sensor frame ("auto"; the ICD sends it at 1 Hz).

@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from helpers import FOREIGN, foreign_filter, foreign_truth
+from helpers import FOREIGN, assert_gyro_and_field_agree, foreign_filter, foreign_truth
 
 from estimator.metrics import CONVERGED_DEG, convergence_time_s, errors_against_truth
 from estimator.rows import (
@@ -26,12 +26,13 @@ from hil.app.replay import replay_capture
 @pytest.fixture(scope="module")
 def replayed(tmp_path_factory):
     out = tmp_path_factory.mktemp("bias")
-    replay_capture(FOREIGN / "bias-1200.log", foreign_filter("bias-1200"), out=out, rerun_target=None)
-    return read_rows(out / "estimates.csv"), foreign_truth("bias-1200")
+    done = replay_capture(FOREIGN / "bias-1200.log", foreign_filter("bias-1200"), out=out, rerun_target=None)
+    return read_rows(out / "estimates.csv"), done.summary["bus"]["estimator"]
 
 
 def test_the_flight_filter_converges_within_600_s_and_stays_below_2_deg(replayed):
-    rows, truth = replayed
+    rows, _ = replayed
+    truth = foreign_truth("bias-1200")
     err = errors_against_truth(rows, truth)
     t_conv = convergence_time_s(err.t_s, err.attitude_deg)
     assert t_conv <= 600.0, t_conv
@@ -40,7 +41,8 @@ def test_the_flight_filter_converges_within_600_s_and_stays_below_2_deg(replayed
 
 
 def test_it_finds_the_gyro_bias_and_the_hard_iron_by_the_end(replayed):
-    rows, truth = replayed
+    rows, _ = replayed
+    truth = foreign_truth("bias-1200")
     last = rows[-1]
     b_g = np.array([np.interp(last[ROW.t_s], truth["t_s"], truth[f"gyro_bias_{a}_rad_s"]) for a in "xyz"])
     b_m = np.array([truth[f"mag_offset_{a}_ut"][-1] for a in "xyz"])
@@ -52,3 +54,8 @@ def test_it_finds_the_gyro_bias_and_the_hard_iron_by_the_end(replayed):
     assert (np.radians(bias_err_deg_s) < 3 * last[SIGMA_GYRO_BIAS]).all()
     assert (offset_err_ut < 3 * last[SIGMA_MAG_OFFSET]).all()
     assert math.isfinite(last[ROW.sigma_att_deg])
+
+
+def test_the_gyro_and_the_field_agree_throughout(replayed):
+    """Its gyro's bias of 0.17 deg/s (which the check does not take off) is within the allowance."""
+    assert_gyro_and_field_agree(*replayed)

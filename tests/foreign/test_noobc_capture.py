@@ -9,7 +9,7 @@ import dataclasses
 import json
 
 import pytest
-from helpers import FOREIGN, foreign_filter, foreign_truth
+from helpers import FOREIGN, assert_gyro_and_field_agree, foreign_filter, foreign_truth
 
 from estimator.metrics import CONVERGED_DEG, errors_against_truth
 from estimator.rows import ROW, read_rows
@@ -41,6 +41,11 @@ def test_the_run_says_once_which_clock_it_used(replayed):
     assert summary["bus"]["clock"] == {"source": "bus", "mission_start_s": 0.0, "first_sensor_stamp_s": 0.0}
     assert len(said) == 1 and "bus timestamps" in said[0], said
     assert summary["bus"]["estimator"].get("obc_time_ignored", 0) == 0
+
+
+def test_the_gyro_and_the_field_agree_throughout(replayed):
+    rows, summary, _ = replayed
+    assert_gyro_and_field_agree(rows, summary["bus"]["estimator"])
 
 
 def test_the_mission_start_moves_the_first_sensor_frame(tmp_path, replayed):
