@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from estimator.metrics import attitude_nees, residual_errors
+from estimator.verdict import FAILED, HEALTHY, SUSPECT, verdict_for
 from hil.app.pipeline import run_in_process, warm_start_from_truth
 from hil.app.workers import Workers
 from hil.config.filter import filter_for_run
@@ -47,6 +48,7 @@ RESIDUAL_TARGETS = {
     "mag_offset_error_ut": 0.1,
 }
 NEES_ATT_BAND = (2.0, 4.5)
+VERDICT_WORDS = (HEALTHY, SUSPECT, FAILED)
 
 
 @dataclass(frozen=True)
@@ -90,7 +92,16 @@ def one_run(sc: Scenario, filter_path: str | None, seed: int, regime: str, folde
     cfg = filter_for_run(filter_path, sc.source)
     result = run_in_process(sc, cfg, Path(folder), warm_start=warm, rerun_target=None)
     acc = result.accuracy.as_dict() if result.accuracy else {}
-    out = {"seed": seed, "regime": regime, **acc, "wall_time_s": result.emulation.wall_time_s}
+    stats = result.node_stats
+    verdict = verdict_for(result.rows, stats.get("estimator", {}), cfg, stats.get("accepted_by_record", {}))  # type: ignore[arg-type]
+    out = {
+        "seed": seed,
+        "regime": regime,
+        **acc,
+        "verdict": verdict.word,
+        "verdict_reasons": list(verdict.reasons),
+        "wall_time_s": result.emulation.wall_time_s,
+    }
     if regime == "residuals":
         truth = read_truth(result.files.truth)
         out["final_errors"] = residual_errors(result.rows, truth)
@@ -137,8 +148,22 @@ def _worst_axis(run: dict[str, Any], key: str) -> float:
     return max(abs(v) for v in errors) if errors else float("nan")
 
 
+def verdicts_against_truth(runs: list[dict[str, Any]]) -> dict[str, int]:
+    """How often the verdict (from the frames alone) was wrong by the truth: a run that
+    converged (θ < 2° to the end) called FAILED, and one that never did not called FAILED."""
+    converged = [r for r in runs if not np.isnan(r["convergence_time_s"])]
+    never = [r for r in runs if np.isnan(r["convergence_time_s"])]
+    return {
+        "converged": len(converged),
+        "converged_called_failed": sum(r["verdict"] == FAILED for r in converged),
+        "never_converged": len(never),
+        "never_converged_not_called_failed": sum(r["verdict"] != FAILED for r in never),
+    }
+
+
 def regime_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
-    """A regime's means over its seeds, and its worst seed by convergence time."""
+    """A regime's means over its seeds, its worst seed by convergence time, and its verdicts
+    against the truth."""
     worst = max(
         runs, key=lambda r: r["convergence_time_s"] if not np.isnan(r["convergence_time_s"]) else 1e18
     )
@@ -146,6 +171,8 @@ def regime_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "mean": {k: _mean(runs, k) for k in ("convergence_time_s", "sigma_q", "sigma_w_deg_s")},
         "worst_seed": worst["seed"],
         "worst_convergence_time_s": worst["convergence_time_s"],
+        "verdicts": {word: sum(r["verdict"] == word for r in runs) for word in VERDICT_WORDS},
+        "verdicts_against_truth": verdicts_against_truth(runs),
     }
 
 

@@ -124,6 +124,7 @@ def format_report(report: dict) -> str:
             f"| study | {STUDY['convergence_time_s']:g} | {STUDY['sigma_q']:g} | {STUDY['sigma_w_deg_s']:g} | | |",
             f"worst seed: {summary['warm']['worst_seed']} "
             f"(convergence {fmt(summary['warm']['worst_convergence_time_s'], '.1f', NEVER)} s)",
+            verdicts_line(summary["warm"]),
             "",
         ]
     if cold:
@@ -139,11 +140,24 @@ def format_report(report: dict) -> str:
             ),
             f"| **mean** | **{fmt(mean['convergence_time_s'], '.1f', NEVER)}** | **{fmt(mean['sigma_q'], '.5f', NOT_CONVERGED)}** | "
             f"**{fmt(mean['sigma_w_deg_s'], '.5f', NOT_CONVERGED)}** | |",
+            verdicts_line(summary["cold"]),
             "",
         ]
     if "residuals" in summary:
-        lines += _residuals_report(summary["residuals"]["targets"])
+        lines += [*_residuals_report(summary["residuals"]["targets"]), verdicts_line(summary["residuals"])]
     return "\n".join(lines).rstrip("\n")
+
+
+def verdicts_line(regime: dict) -> str:
+    """A regime's verdicts (from the frames alone) and how often the truth says they were wrong."""
+    counts, wrong = regime["verdicts"], regime["verdicts_against_truth"]
+    return (
+        "verdicts: "
+        + ", ".join(f"{n} {word}" for word, n in counts.items())
+        + f"; against the truth: {wrong['converged_called_failed']} of {wrong['converged']} converged runs "
+        f"called FAILED, {wrong['never_converged_not_called_failed']} of {wrong['never_converged']} "
+        "never converged not called FAILED"
+    )
 
 
 def _residuals_report(targets: dict) -> list[str]:
