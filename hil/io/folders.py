@@ -1,19 +1,33 @@
-"""Output folders and files: never clobbered, never written through a link.
+"""Output folders and files: never clobbered, never written through a link, never an input.
 
+The one output policy of every command (docs/cli.md, files a run writes):
+
+- Every path a command writes is checked against every path it reads (by any name: ``./x``,
+  a symbolic or a hard link) and against the others it writes, before anything is opened
+  (:func:`refuse_aliases`); so is a symbolic link or anything but a regular file where an
+  output goes (:func:`check_output_path`). Inputs are checked before any output is made: a
+  refused run makes no folder and no file.
 - A folder named with ``-o`` is used if it is new or empty; one holding anything is refused
   unless ``force``, and then only the names the command writes are removed first, the rest
-  left as found. A default folder gets a fresh name (``runs/demo-<date>-<time>``, then
-  ``-2``, ``-3``, …) or, beside an input (replay's ``CAPTURE.replay``), is replaced whole.
-- Every output file is made anew (``O_CREAT | O_EXCL | O_NOFOLLOW``): an old regular file of
-  that name is removed first, so a hard link's other names keep their content; a symbolic
-  link or anything but a regular file in its place is refused, never written through.
+  left as found. A file named by an option (``--record``, ``convert -o``) is treated alike: an
+  existing one is refused unless ``force`` (:func:`check_new_file`). A default folder is never
+  replaced: it gets a fresh name (``runs/demo-<date>-<time>``, replay's ``CAPTURE.replay``, then
+  ``-2``, ``-3``, …).
+- Every output file is written under a temporary name beside it and renamed over the target
+  when complete (:func:`open_output`, :class:`StagedName`): a failed run leaves the file that
+  was there as it was (with none there, what it wrote keeps the name: nothing recorded is lost
+  to a crash), and a hard link's other names keep their content. Only what is streamed
+  live (a live recording, the live service's estimates, the tuner's evaluation log) is written
+  in place, so that a SIGKILL loses at most its last second.
 - Files are made 0644 and folders 0755 (the umask may narrow them, never widen them: the
   command line adds 022 to it, hil.cli.main).
 """
 
 from __future__ import annotations
 
+import contextlib
 import fnmatch
+import io
 import itertools
 import os
 import shutil
@@ -22,7 +36,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import IO, Any
 
-from hil.errors import HilError
+from hil.errors import HilError, write_error
 
 FILE_MODE = 0o644
 FOLDER_MODE = 0o755
@@ -62,30 +76,183 @@ def _remove_old_file(p: Path) -> None:
         os.unlink(p)
 
 
-def open_output(path: str | Path, mode: str = "w", **kwargs: Any) -> IO[Any]:
-    """A new file at ``path`` open for writing (``mode`` "w" or "wb", ``kwargs`` as open's),
-    made as the module says. An OSError (a full disk, no such folder) is raised as is."""
-    p = Path(path)
-    _remove_old_file(p)
+def _new_file(p: Path) -> int:
+    """A file descriptor of a file made anew at ``p`` (which must not exist)."""
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC
     try:
-        fd = os.open(p, flags, FILE_MODE)
-    except FileExistsError:  # made by someone else between the removal and now
+        return os.open(p, flags, FILE_MODE)
+    except FileExistsError:  # made by someone else meanwhile
         raise HilError(f"{p}: appeared while it was being written; left as it is") from None
-    return os.fdopen(fd, mode, **kwargs)
+
+
+def staging_path(target: Path) -> Path:
+    """The temporary name beside ``target`` it is written under: hidden, unique to the process,
+    ending in the target's own name (python-can picks a format by the name's suffixes)."""
+    return target.with_name(f".hil-{os.getpid()}-{target.name}")
+
+
+class StagedName:
+    """An output written by name by a library (python-can's writers, rerun): made empty at
+    :attr:`temp`, renamed over the target by :meth:`commit`, removed by :meth:`discard`."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.replaces = check_output_path(self.path)  # a file is there that a failed run must keep
+        self.temp = staging_path(self.path)
+        _remove_old_file(self.temp)  # a leftover of a SIGKILLed run with this pid
+        os.close(_new_file(self.temp))
+        self.done = False
+
+    def commit(self) -> None:
+        """The file complete: it takes the target's name (an old file there is replaced whole)."""
+        if not self.done:
+            self.done = True
+            check_output_path(self.path)  # a link put there meanwhile is not written through
+            try:
+                os.replace(self.temp, self.path)
+            except OSError as exc:
+                raise write_error(self.path, exc) from None
+
+    def discard(self) -> None:
+        """The target stays as it was; what was written goes."""
+        if not self.done:
+            self.done = True
+            with contextlib.suppress(OSError):
+                os.unlink(self.temp)
+
+    def abandon(self) -> None:
+        """The run failed: a file that was at the target stays as it was; with none there, what
+        was written takes the name (nothing recorded is lost to a crash)."""
+        if self.replaces:
+            self.discard()
+        else:
+            with contextlib.suppress(HilError):
+                self.commit()
+
+
+class _Staged:
+    """A file object written at a temporary name: :meth:`close` renames it over the target;
+    :meth:`abandon` (leaving a ``with`` block by an exception, or being garbage-collected
+    unclosed) keeps a file that was at the target, as :meth:`StagedName.abandon` says."""
+
+    _staged: StagedName
+
+    def write(self, data: Any) -> int:
+        try:
+            return super().write(data)  # type: ignore[misc]
+        except OSError as exc:  # a write's OSError names no file: this one does
+            raise write_error(self._staged.path, exc) from None
+
+    def flush(self) -> None:
+        try:
+            super().flush()  # type: ignore[misc]
+        except OSError as exc:
+            raise write_error(self._staged.path, exc) from None
+
+    def close(self) -> None:
+        if self.closed:  # type: ignore[attr-defined]
+            return
+        try:
+            super().close()  # type: ignore[misc]
+        except (OSError, HilError) as exc:  # the last flush failed: what was there stays
+            self._staged.discard()
+            if isinstance(exc, HilError):
+                raise
+            raise write_error(self._staged.path, exc) from None
+        self._staged.commit()
+
+    def abandon(self) -> None:
+        with contextlib.suppress(OSError, ValueError, HilError):
+            super().close()  # type: ignore[misc]
+        self._staged.abandon()
+
+    def __exit__(self, exc_type: type[BaseException] | None, *rest: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abandon()
+
+    def __del__(self) -> None:
+        if not self.closed:  # type: ignore[attr-defined]
+            self.abandon()
+
+
+class _StagedText(_Staged, io.TextIOWrapper):
+    pass
+
+
+class _StagedBinary(_Staged, io.BufferedWriter):
+    pass
+
+
+def open_output(path: str | Path, mode: str = "w", *, in_place: bool = False, **kwargs: Any) -> IO[Any]:
+    """A new file at ``path`` open for writing (``mode`` "w" or "wb", ``kwargs`` as open's
+    ``encoding``, ``newline``), made as the module says: written under a temporary name and
+    renamed over ``path`` when closed, or with ``in_place`` (a stream a SIGKILL must not lose)
+    made at ``path`` at once. An OSError of a write is raised as is."""
+    p = Path(path)
+    if in_place:
+        _remove_old_file(p)
+        return os.fdopen(_new_file(p), mode, **kwargs)
+    staged = StagedName(p)
+    raw = io.FileIO(os.open(staged.temp, os.O_WRONLY | os.O_NOFOLLOW | os.O_CLOEXEC), "w")
+    if "b" in mode:
+        binary = _StagedBinary(raw)
+        binary._staged = staged
+        return binary
+    text = _StagedText(io.BufferedWriter(raw), **kwargs)
+    text._staged = staged
+    return text
 
 
 def write_output(path: str | Path, text: str) -> None:
-    """``text`` (UTF-8) as a new file at ``path`` (:func:`open_output`)."""
-    with open_output(path, "w", encoding="utf-8") as f:
-        f.write(text)
+    """``text`` (UTF-8) as a new file at ``path`` (:func:`open_output`); a write error is one
+    line naming the file."""
+    try:
+        with open_output(path, "w", encoding="utf-8") as f:
+            f.write(text)
+    except OSError as exc:
+        raise write_error(path, exc) from None
 
 
 def claim_output(path: str | Path) -> Path:
-    """An empty new file at ``path`` (:func:`open_output`) for a library that writes it by its
-    name (python-can's writers, rerun): it then finds a regular file of ours there."""
-    open_output(path, "wb").close()
+    """An empty new file at ``path`` (made in place) for a library that writes it by its name
+    and streams into it (a live recording): it then finds a regular file of ours there."""
+    open_output(path, "wb", in_place=True).close()
     return Path(path)
+
+
+def check_new_file(path: str | Path, force: bool, option: str) -> Path:
+    """A file named by ``option`` (``--record``, ``-o``): one that exists is refused, as ``-o``
+    refuses a folder that is not empty, unless ``force``."""
+    p = Path(path)
+    if check_output_path(p) and not force:
+        raise HilError(f"{p}: exists; choose another {option}, or give --force to replace it")
+    if not p.parent.is_dir():
+        raise HilError(f"{p}: no folder {p.parent} to write it in")
+    return p
+
+
+def _identity(path: Path) -> tuple[object, ...]:
+    """What makes two names one file: its device and inode if it exists, else its real path."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return ("path", os.path.realpath(path))
+    return ("inode", st.st_dev, st.st_ino)
+
+
+def refuse_aliases(outputs: Iterable[str | Path | None], inputs: Iterable[str | Path | None]) -> None:
+    """One line if an output is one of the inputs (by any name) or two outputs are one file:
+    checked before anything is opened, so a refused run writes nothing."""
+    outs = [Path(o) for o in outputs if o is not None]
+    refuse_overwriting_inputs(outs, inputs)
+    seen: dict[tuple[object, ...], Path] = {}
+    for out in outs:
+        key = _identity(out)
+        if key in seen:
+            raise HilError(f"{out}: is also {seen[key]}, another output of this run; choose another name")
+        seen[key] = out
 
 
 def refuse_overwriting_inputs(outputs: Iterable[str | Path], inputs: Iterable[str | Path | None]) -> None:
@@ -183,51 +350,18 @@ def fresh_folder(base: str | Path) -> Path:
     raise AssertionError("unreachable")
 
 
-def replaced_folder(
-    path: str | Path, writes: tuple[str, ...], inputs: Iterable[str | Path | None] = ()
-) -> Path:
-    """A default output folder named after an input (replay's ``CAPTURE.replay`` beside the
-    capture): an earlier one is replaced whole, never half overwritten, if it holds only
-    what the command writes (``writes``); anything else in it is refused in one line."""
-    p = Path(path)
-    if os.path.lexists(p):
-        if p.is_symlink() or not p.is_dir():
-            raise HilError(f"{p}: exists and is not a folder; give -o")
-        others = sorted(name for name in os.listdir(p) if not _ours(name, writes))
-        if others:
-            raise HilError(
-                f"{p}: holds {others[0]!r}, which this command does not write; move it, or give -o"
-            )
-        _refuse_inputs_among(p, writes, inputs)
-        # Renamed aside first: the old run's files go together, before any new one is made.
-        old = p.with_name(f".{p.name}.old-{os.getpid()}")
-        try:
-            p.rename(old)
-            shutil.rmtree(old)
-        except OSError as exc:
-            raise HilError(f"{p}: cannot replace the earlier run's folder ({exc.strerror})") from None
-    try:
-        return _make_folder(p)
-    except FileExistsError:
-        raise HilError(f"{p}: made by another run meanwhile; give -o") from None
-
-
 def output_folder(
     chosen: str | Path | None,
     default: str | Path,
     writes: tuple[str, ...],
     *,
     force: bool = False,
-    replace_default: bool = False,
     inputs: Iterable[str | Path | None] = (),
 ) -> Path:
-    """A command's output folder: ``chosen`` (``-o``) as :func:`chosen_folder`, else
-    ``default``, fresh (:func:`fresh_folder`) or, with ``replace_default``, replaced whole
-    (:func:`replaced_folder`)."""
+    """A command's output folder: ``chosen`` (``-o``) as :func:`chosen_folder`, else a fresh
+    one named ``default`` (:func:`fresh_folder`): an earlier run's is never replaced."""
     if chosen is not None:
         return chosen_folder(chosen, writes, force=force, inputs=inputs)
-    if replace_default:
-        return replaced_folder(default, writes, inputs)
     return fresh_folder(default)
 
 

@@ -1,5 +1,6 @@
-"""Output folders and files (hil.io.folders): a default folder is fresh or replaced whole, a
-chosen one is refused when not empty unless forced, and no output is written through a link."""
+"""Output folders and files (hil.io.folders): a default folder is always fresh, a chosen one
+is refused when not empty unless forced, no output is written through a link or over an
+input, and a file is written under a temporary name and renamed only once complete."""
 
 import os
 
@@ -11,8 +12,8 @@ from hil.io.folders import (
     fresh_folder,
     open_output,
     output_folder,
+    refuse_aliases,
     refuse_overwriting_inputs,
-    replaced_folder,
     write_output,
 )
 
@@ -46,17 +47,72 @@ def test_force_never_removes_an_input_of_the_run(tmp_path):
     assert (tmp_path / "filter.toml").read_text() == "[noise]\n"
 
 
-def test_a_default_folder_beside_an_input_is_replaced_whole(tmp_path):
+def test_a_default_folder_beside_an_input_is_never_replaced(tmp_path):
     default = tmp_path / "run.log.replay"
     default.mkdir()
     (default / "run.rrd").write_text("an earlier replay's")
-    out = output_folder(None, default, ("run.rrd", "estimates.csv"), replace_default=True)
-    assert out == default and os.listdir(out) == []
-    assert sorted(os.listdir(tmp_path)) == ["run.log.replay"]  # nothing of the old one left aside
-    (default / "mine.txt").write_text("not a replay's")
-    with pytest.raises(HilError, match=r"holds 'mine\.txt'"):
-        replaced_folder(default, ("run.rrd",))
-    assert (default / "mine.txt").exists()
+    out = output_folder(None, default, ("run.rrd", "estimates.csv"))
+    assert out == tmp_path / "run.log.replay-2" and os.listdir(out) == []
+    assert (default / "run.rrd").read_text() == "an earlier replay's"
+
+
+def test_a_file_is_renamed_into_place_only_once_complete(tmp_path):
+    target = tmp_path / "estimates.csv"
+    target.write_text("an earlier run's")
+    f = open_output(target, "w", encoding="utf-8")
+    f.write("half of a run")
+    f.flush()
+    assert target.read_text() == "an earlier run's"  # still, while it is written
+    f.close()
+    assert target.read_text() == "half of a run"
+    assert sorted(os.listdir(tmp_path)) == ["estimates.csv"]  # no temporary name left
+
+
+def test_a_file_whose_run_failed_leaves_the_old_one_as_it_was(tmp_path):
+    target = tmp_path / "summary.png"
+    target.write_bytes(b"an earlier run's")
+    with pytest.raises(RuntimeError), open_output(target, "wb") as f:
+        f.write(b"half")
+        raise RuntimeError("the run failed")
+    assert target.read_bytes() == b"an earlier run's"
+    assert sorted(os.listdir(tmp_path)) == ["summary.png"]
+
+
+def test_a_file_whose_run_failed_with_no_old_one_keeps_what_it_wrote(tmp_path):
+    target = tmp_path / "estimates.csv"
+    with pytest.raises(RuntimeError), open_output(target, "w", encoding="utf-8") as f:
+        f.write("rows before the crash")
+        raise RuntimeError("the run failed")
+    assert target.read_text() == "rows before the crash"
+    assert sorted(os.listdir(tmp_path)) == ["estimates.csv"]
+
+
+def test_a_file_written_in_place_is_at_its_name_from_the_start(tmp_path):
+    target = tmp_path / "capture.log"
+    with open_output(target, "w", in_place=True, encoding="utf-8") as f:
+        f.write("(1.0) vcan0 123#00\n")
+        f.flush()
+        assert target.read_text() == "(1.0) vcan0 123#00\n"
+
+
+def test_two_outputs_that_are_one_file_are_refused(tmp_path):
+    (tmp_path / "out").mkdir()
+    with pytest.raises(HilError, match="another output of this run"):
+        refuse_aliases(
+            [tmp_path / "out" / "estimates.csv", tmp_path / "out" / ".." / "out" / "estimates.csv"], ()
+        )
+    (tmp_path / "a.csv").write_text("x")
+    os.link(tmp_path / "a.csv", tmp_path / "b.csv")
+    with pytest.raises(HilError, match="another output of this run"):
+        refuse_aliases([tmp_path / "a.csv", tmp_path / "b.csv"], ())
+
+
+def test_an_output_that_is_an_input_by_a_hard_link_is_refused(tmp_path):
+    (tmp_path / "run.log").write_text("frames")
+    os.link(tmp_path / "run.log", tmp_path / "other-name.rrd")
+    with pytest.raises(HilError, match="is the input"):
+        refuse_aliases([tmp_path / "other-name.rrd"], [tmp_path / "run.log"])
+    assert (tmp_path / "run.log").read_text() == "frames"
 
 
 def test_an_output_is_never_written_through_a_symbolic_link(tmp_path):
