@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hil.icd.profile import BusProfile, icd_codec
-from hil.io.folders import refuse_overwriting_inputs
+from hil.io.folders import check_new_file, refuse_aliases
 from hil.io.samples import read_samples, samples_to_capture
 
 
@@ -28,12 +28,15 @@ def convert_samples(
     base_time_s: float = 0.0,
     obc_time: bool = True,
     profile: BusProfile | None = None,
+    force: bool = False,
 ) -> Conversion:
     """Write the samples of ``tables`` (one, or several merged by time) to ``capture`` as
     frames stamped ``base_time_s`` + t, with OBC_TIME frames unless not ``obc_time``; a
     capture that is one of the tables (by any name) is refused before anything is read. The
-    frames are the ICD's, or ``profile``'s (its messages, units, axes, counters and CRCs)."""
-    refuse_overwriting_inputs([capture], [tables] if isinstance(tables, Path) else tables)
+    frames are the ICD's, or ``profile``'s (its messages, units, axes, counters and CRCs). An
+    existing ``capture`` is replaced only with ``force``, and then only once it is complete."""
+    refuse_aliases([capture], [tables] if isinstance(tables, Path) else tables)
+    check_new_file(capture, force, "-o")
     samples = read_samples(tables)
     frames = samples_to_capture(
         samples, capture, icd_codec() if profile is None else profile.codec, base_time_s, obc_time

@@ -104,7 +104,7 @@ def write_scenario(sc: Scenario, path: Path) -> Path:
 def simulate(sc: Scenario, capture: Path) -> None:
     with (
         TruthWriter(truth_paths(capture)[0], truth_metadata(sc)) as truth_writer,
-        SafeWriter(capture) as writer,
+        SafeWriter(capture, staged=True) as writer,
     ):
         for _, msgs in Emulator(sc, icd_codec(), truth_writer=truth_writer).frames(
             sc.simulation.duration_s, 1e9
@@ -136,8 +136,8 @@ def validate(
 ) -> list[dict]:
     """Each case simulated and tuned with the truth (ARMSE) and without it (nll), the nll
     result judged by the truth; the rows, also written to ``out``/tune-validation.json (new
-    or empty; default ``runs/tune-validation``, replaced whole, hil.io.folders)."""
-    out = output_folder(out, Path("runs/tune-validation"), VALIDATION_WRITES, replace_default=True)
+    or empty; default ``runs/tune-validation``, or a fresh ``-2``, ``-3``…, hil.io.folders)."""
+    out = output_folder(out, Path("runs/tune-validation"), VALIDATION_WRITES)
     rows = []
     for case in cases(duration_scale):
         started = time.monotonic()

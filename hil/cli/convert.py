@@ -55,6 +55,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="write no OBC_TIME frames: a bench's bus, the boards alone (default: OBC_TIME at 1 Hz, "
         "mission time t)",
     )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace a capture already at -o's path (once the new one is complete); without, it is refused",
+    )
     add_profile_argument(p, with_filter=False)
     p.set_defaults(func=run)
 
@@ -65,7 +70,9 @@ def run(args: argparse.Namespace) -> int:
 
     say = lambda note: print(f"hil convert: {note}", file=sys.stderr)  # noqa: E731
     profile = profile_for(args.profile, say=say)
-    done = convert_samples(args.tables, args.out, args.base_time, args.obc_time, profile=profile)
+    done = convert_samples(
+        args.tables, args.out, args.base_time, args.obc_time, profile=profile, force=args.force
+    )
     print(
         f"hil convert: {done.gyro_samples} gyro and {done.mag_samples} magnetometer samples -> "
         f"{done.frames} frames in {args.out}"

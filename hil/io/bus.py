@@ -23,7 +23,7 @@ import can
 
 from hil.errors import BusError, write_error
 from hil.io import multicast
-from hil.io.folders import check_output_path, claim_output
+from hil.io.folders import StagedName, check_output_path, claim_output
 from hil.io.mf4 import load_asammdf
 from hil.io.waiting import wait_until
 
@@ -136,6 +136,36 @@ class FlushingBLFWriter(can.BLFWriter):
         self.file.flush()
 
 
+class CheckedSqliteWriter(can.SqliteWriter):
+    """python-can's SQLite writer, whose thread keeps its error (a full disk, a size limit)
+    for the writer's owner instead of printing a traceback and leaving the rows unwritten:
+    the next frame or the stop raises it. And whose stop writes every frame given: python-can's
+    thread writes one batch (501 frames) after the stop and drops the rest of its queue."""
+
+    failure: Exception | None = None
+
+    def _db_writer_thread(self) -> None:
+        try:
+            super()._db_writer_thread()
+        except Exception as exc:  # sqlite3.OperationalError ("database or disk is full"), OSError
+            self.failure = exc
+            self._stop_running_event.set()
+
+    def raise_failure(self) -> None:
+        if self.failure is not None:
+            raise OSError(getattr(self.failure, "errno", None), str(self.failure))
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.raise_failure()
+        super().on_message_received(msg)
+
+    def stop(self) -> None:
+        while not self.buffer.empty() and self._writer_thread.is_alive():
+            time.sleep(0.01)  # the thread writes the queue out before it is told to stop
+        super().stop()
+        self.raise_failure()
+
+
 def _open_writer(path: Path, flush_interval_s: float) -> can.Listener:
     """python-can's writer for the file's extension, made to reach the file every
     ``flush_interval_s``: BLF packs its container then (FlushingBLFWriter), SQLite writes its
@@ -147,7 +177,7 @@ def _open_writer(path: Path, flush_interval_s: float) -> can.Listener:
         return FlushingBLFWriter(path)
     if suffix == ".db":
         open(path, "wb").close()  # an empty file is an empty SQLite database
-        writer = can.SqliteWriter(path)
+        writer = CheckedSqliteWriter(path)
         writer.MAX_TIME_BETWEEN_WRITES = flush_interval_s
         return writer
     if suffix == ".mf4":
@@ -175,10 +205,19 @@ class SafeWriter(can.Listener):
     main loop while the bus is quiet). A context manager: the file is closed on exit.
     """
 
-    def __init__(self, path: str | Path, flush_interval_s: float = RECORD_FLUSH_S) -> None:
-        claim_output(path)  # python-can opens it by name: a file of ours, never a link's target
+    def __init__(
+        self, path: str | Path, flush_interval_s: float = RECORD_FLUSH_S, *, staged: bool = False
+    ) -> None:
+        """``staged``: written under a temporary name, renamed over ``path`` when stopped (a
+        capture made from files; a live recording is written at its name, hil.io.folders)."""
+        # python-can opens it by name: a file of ours, never a link's target.
+        self._staged = StagedName(path) if staged else None
+        if self._staged is None:
+            claim_output(path)
         self.path = path
-        self.writer = _open_writer(Path(path), flush_interval_s)
+        self.writer = _open_writer(
+            Path(path) if self._staged is None else self._staged.temp, flush_interval_s
+        )
         self.file = getattr(self.writer, "file", None)
         self._stopped = False
         self._writes_names = Path(path).suffix.lower() == ".log"
@@ -229,7 +268,11 @@ class SafeWriter(can.Listener):
                 try:
                     self.writer.stop()
                 except OSError as exc:
+                    if self._staged is not None:
+                        self._staged.discard()
                     raise write_error(self.path, exc) from None
+                if self._staged is not None:
+                    self._staged.commit()
 
     def __enter__(self) -> SafeWriter:
         return self
@@ -237,7 +280,13 @@ class SafeWriter(can.Listener):
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        self.stop()
+        if exc_type is None or self._staged is None:
+            self.stop()
+            return
+        with contextlib.suppress(Exception):  # the run failed: a file that was there stays
+            self.writer.stop()
+        self._stopped = True
+        self._staged.abandon()
 
 
 class Recorder:

@@ -333,7 +333,7 @@ def samples_to_capture(
     }
     frames = heapq.merge(*(_tagged(encoded[order], order) for order in range(len(streams))))
     try:
-        writer = SafeWriter(out)
+        writer = SafeWriter(out, staged=True)
     except (OSError, ValueError, NotImplementedError) as exc:
         raise HilError(f"{out}: cannot write capture ({getattr(exc, 'strerror', None) or exc})") from None
     n = 0
