@@ -8,6 +8,7 @@ A blueprint lays the views out. Every sink stays on loopback or in a file.
 
 from __future__ import annotations
 
+import os
 import shutil
 import socket
 import subprocess
@@ -15,21 +16,27 @@ import sys
 import time
 from pathlib import Path
 from types import TracebackType
+from typing import IO, Any
 
 import numpy as np
 
 from estimator.rows import AUGMENTED_STATES, NU, OMEGA, ROW, Sensor
 from hil.errors import HilError
-from hil.io.folders import claim_output
+from hil.io.folders import open_output
 
 TIMELINE = "mission_time"
 AXES = "xyz"
 RGB = [[230, 60, 60], [60, 180, 60], [60, 110, 230]]
+# rerun encodes in a thread of its own; a whole orbit's recording is encoded in well under a
+# second, so a flush that takes this long is one that never ends.
+FLUSH_TIMEOUT_S = 30.0
 
 
 def _rr():
     # In-function, for start-up time: rerun's SDK takes ~0.5 s to import, and a run without
-    # rerun (--rerun none, the tuner, the tests) never needs it.
+    # rerun (--rerun none, the tuner, the tests) never needs it. Its own log lines (a write
+    # that failed, said again by RerunLog.close in one line with the file) only if asked for.
+    os.environ.setdefault("RUST_LOG", "off")
     import rerun as rr
     import rerun.blueprint as rrb
 
@@ -98,6 +105,14 @@ def spawn_loopback_viewer(port: int = 9876, timeout_s: float = 20.0) -> str:
     raise HilError(f"--rerun spawn: no viewer listening on 127.0.0.1:{port} after {timeout_s:.0f} s")
 
 
+def rerun_file(target: str | None, default_file: Path) -> Path | None:
+    """The file a ``--rerun`` value writes (``file``: ``default_file``; ``save:PATH``), if any."""
+    if target == "file":
+        return default_file
+    kind, _, arg = (target or "").partition(":")
+    return Path(arg) if kind == "save" and arg else None
+
+
 def open_rerun(target: str | None, default_file: Path) -> RerunLog | None:
     """The run's recording for a ``--rerun`` value: ``file`` (``default_file``), ``none`` or
     ``None`` (no recording), or a target :class:`RerunLog` takes."""
@@ -120,21 +135,30 @@ class RerunLog:
         self.target = target
         self.rec = rr.RecordingStream(application)
         kind, _, arg = target.partition(":")
+        # A saved file: rerun encodes into memory and this class writes the bytes (written
+        # aside then renamed, hil.io.folders), so a full disk is one line naming the file.
+        # rerun's own file sink, on a write error, blocks its next flush for ever.
+        self._file: IO[bytes] | None = None
+        self._stream: Any = None
         try:
             if kind == "save" and arg:
-                Path(arg).parent.mkdir(parents=True, exist_ok=True)
-                claim_output(arg)  # rerun writes it by name: a file of ours, never a link's target
-                self.rec.save(arg, default_blueprint=blueprint())
+                if not Path(arg).parent.is_dir():
+                    raise HilError(f"--rerun {target}: no folder {Path(arg).parent} to write it in")
+                self._file = open_output(arg, "wb")
+                self._stream = self.rr.binary_stream(recording=self.rec)
+                self.rec.send_blueprint(blueprint())
             elif kind == "spawn":
                 self.rec.connect_grpc(spawn_loopback_viewer(), default_blueprint=blueprint())
             elif kind == "connect":
                 self.rec.connect_grpc(arg or None, default_blueprint=blueprint())
             else:
                 raise HilError(f"--rerun {target!r}: expected save:PATH, spawn or connect:URL")
-        except HilError:
-            raise
-        except Exception as exc:  # rerun raises a variety of runtime errors
-            raise HilError(f"--rerun {target}: {exc}") from None
+        except BaseException as exc:
+            if self._file is not None:
+                self._file.abandon()  # type: ignore[attr-defined]
+            if isinstance(exc, HilError) or not isinstance(exc, Exception):
+                raise
+            raise HilError(f"--rerun {target}: {exc}") from None  # rerun raises a variety of errors
         self._rows: list[np.ndarray] = []
         self._n_rows = 0
         self._gyro: list[np.ndarray] = []
@@ -246,6 +270,7 @@ class RerunLog:
             self._bus.clear()
             for i, name in enumerate(("accepted", "rejected", "lost")):
                 self._send(f"/bus/{name}", b[:, 0], b[:, 1 + i])
+        self._drain(wait=False)  # memory bounded by a batch: the encoded bytes go to the file
 
     def _residual_rows(self, t: np.ndarray, a: np.ndarray) -> None:
         """The augmented states the filter estimates, each axis with its ±1-σ band."""
@@ -290,17 +315,37 @@ class RerunLog:
         for i, a in enumerate(AXES):
             self._send(f"/errors/rate_deg_s/{a}", t_s, rate_error_deg_s[:, i])
 
+    def _drain(self, wait: bool) -> None:
+        """What rerun has encoded so far, into the file (``wait``: all that was logged)."""
+        if self._file is None:
+            return
+        data = self._stream.read(flush=wait, flush_timeout_sec=FLUSH_TIMEOUT_S)
+        if data:
+            self._file.write(data)  # a write error names the file (hil.io.folders)
+
     def close(self) -> None:
-        """Send what is buffered and close the sink (a saved file gets its footer); safe to
-        call twice."""
+        """Send what is buffered and close the sink (a saved file complete, renamed to its
+        name); safe to call twice."""
         if self._closed:
             return
         self._closed = True
         try:
             self.flush()
-        finally:
-            self.rec.flush()
+            self._drain(wait=True)
+            self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
             self.rec.disconnect()
+        except HilError:
+            self._abandon_file()
+            raise
+        except Exception as exc:  # rerun's encoder or its connection to the viewer gone
+            self._abandon_file()
+            raise HilError(f"--rerun {self.target}: rerun could not send the recording ({exc})") from None
+        if self._file is not None:
+            self._file.close()
+
+    def _abandon_file(self) -> None:
+        if self._file is not None:
+            self._file.abandon()  # type: ignore[attr-defined]
 
     def __enter__(self) -> RerunLog:
         return self
@@ -308,4 +353,15 @@ class RerunLog:
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        self.close()
+        if exc_type is None:
+            self.close()
+            return
+        self._closed = True  # the run failed: what was logged is kept as far as it goes
+        try:
+            self.flush()
+            self._drain(wait=True)
+            self.rec.disconnect()
+        except Exception:  # a write error as well: the failure being raised says more
+            pass
+        finally:
+            self._abandon_file()

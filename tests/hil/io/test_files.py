@@ -302,14 +302,17 @@ def test_a_csv_sink_left_by_an_error_has_flushed_and_closed_its_file(tmp_path):
 
 
 def test_a_rerun_log_left_by_an_error_has_sent_what_it_buffered_and_closed_its_file(tmp_path):
-    path = tmp_path / "run.rrd"
+    # Written aside then renamed: with no earlier file to keep, what was written is kept.
+    path, empty = tmp_path / "run.rrd", tmp_path / "empty.rrd"
+    with RerunLog(f"save:{empty}"):
+        pass  # the same recording without rows
     rows = np.zeros((3, len(ROW_FIELDS)))
     rows[:, ROW.t_s], rows[:, ROW.q0] = [0.1, 0.2, 0.3], 1.0  # three instants, unit quaternions
     with pytest.raises(BodyRaised), RerunLog(f"save:{path}") as log:
         log.rows(rows)  # under a batch: buffered, not sent
-        size_open = path.stat().st_size
         raise BodyRaised
-    assert path.stat().st_size > size_open  # the rows and the footer
+    assert path.stat().st_size > empty.stat().st_size  # the rows and the footer
     size_closed = path.stat().st_size
     log.close()  # a second close does nothing
     assert path.stat().st_size == size_closed
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".hil-")] == []
