@@ -176,11 +176,13 @@ class CsvSink:
     A context manager: the file is closed on exit.
     """
 
-    def __init__(self, path: str | Path, augmented: tuple[str, ...] = ()) -> None:
-        """``augmented``: the augmented states the filter estimates (their columns are written)."""
+    def __init__(self, path: str | Path, augmented: tuple[str, ...] = (), *, in_place: bool = False) -> None:
+        """``augmented``: the augmented states the filter estimates (their columns are written);
+        ``in_place``: a live service's, written at its name from the start (hil.io.folders),
+        so that a SIGKILL loses at most a second of it."""
         self.path = Path(path)
         self._columns = csv_columns(*augmented)
-        self._file: IO[str] = open_output(self.path, "w", newline="", encoding="utf-8")
+        self._file: IO[str] = open_output(self.path, "w", in_place=in_place, newline="", encoding="utf-8")
         self._file.write(csv_header(self._columns))
         self._row_format = csv_row_format(self._columns)[:-1]  # the text columns end the line
         self._names: dict[tuple[float, float], str] = {}  # (mode, flags) -> their text columns
@@ -219,7 +221,11 @@ class CsvSink:
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        self.close()
+        abandon = getattr(self._file, "abandon", None)
+        if exc_type is not None and abandon is not None:
+            abandon()  # the run failed: a file that was there stays as it was
+        else:
+            self.close()
 
 
 class LastRow:

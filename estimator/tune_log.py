@@ -256,7 +256,8 @@ class EvaluationLog:
     def _open(self) -> IO[str]:
         try:
             if self._resume_at is None:
-                self._file = open_output(self.path, "w", encoding="utf-8")
+                # At its name from the start: every evaluation must survive a SIGKILL.
+                self._file = open_output(self.path, "w", in_place=True, encoding="utf-8")
                 self._line({"format": FORMAT, "run": self._identity})
             else:
                 check_output_path(self.path)  # never appended to through a link

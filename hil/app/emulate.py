@@ -13,7 +13,8 @@ from hil.app.shutdown import StopRequested
 from hil.config.scenario import Scenario
 from hil.icd.profile import BusProfile, icd_codec
 from hil.io.bus import Recorder, check_record_path, open_bus
-from hil.io.truth_file import TruthWriter, truth_metadata, truth_paths
+from hil.io.folders import check_new_file, check_output_path, refuse_aliases
+from hil.io.truth_file import TruthWriter, truth_json_path, truth_metadata, truth_paths
 from sim_bus.canopen_node import CanopenNode
 from sim_bus.emulator import Emulator, RunSummary, run_on_bus
 from sim_bus.faults import BusOff
@@ -45,6 +46,7 @@ def emulate(
     truth_csv: Path | None = None,
     on_progress: Callable[[float], None] | None = None,
     profile: BusProfile | None = None,
+    force: bool = False,
 ) -> Emulation:
     """Run the emulator on the bus ``bus_config`` describes; every file is complete on return.
 
@@ -54,18 +56,32 @@ def emulate(
     ``profile``: the bus profile the boards speak (default the ICD's); a CANopen profile's
     boards are its node as well (sim_bus.canopen_node: boot-up, heartbeat, NMT), whose TPDOs
     are withheld while it is not OPERATIONAL (counted in the summary's ``withheld``).
+    ``force``: an existing ``record`` (or truth) is replaced; without, it is refused.
     """
     pace = pace_for(speed, bus_config)
     truth_csv = truth_paths(record)[0] if record else truth_csv
     if record:
         check_record_path(record)
+        check_new_file(record, force, "--record")
+    truth_json = truth_json_path(truth_csv) if truth_csv else None
+    if truth_csv is not None and not record:
+        check_new_file(truth_csv, force, "--truth")
+    # Every output checked before any is made: a refused run leaves the files as they were.
+    refuse_aliases([record, truth_csv, truth_json], (sc.source, profile.path if profile else None))
+    for path in (truth_csv, truth_json):
+        if path is not None:
+            check_output_path(path)
     codec = icd_codec() if profile is None else profile.codec
     # Signals are taken from here on: one while the bus and files are opened still ends the run
     # with every file complete.
     with StopRequested() as stop, contextlib.ExitStack() as stack:
         bus = stack.enter_context(open_bus(bus_config, preserve_timestamps=True))
         recorder = stack.enter_context(Recorder(bus_config, record)) if record else None
-        truth = stack.enter_context(TruthWriter(truth_csv, truth_metadata(sc))) if truth_csv else None
+        truth = (
+            stack.enter_context(TruthWriter(truth_csv, truth_metadata(sc), in_place=True))
+            if truth_csv
+            else None
+        )
         emulator = Emulator(sc, codec, truth_writer=truth)
         # After the recorder, so that the capture has the boot-up frame; closed before the bus.
         node = (

@@ -15,7 +15,7 @@ import numpy as np
 from estimator.core import Estimator, WarmStart
 from estimator.evaluate import evaluate
 from estimator.node import CsvSink, EstimatorNode, RowCollector
-from estimator.rerun_log import open_rerun
+from estimator.rerun_log import open_rerun, rerun_file
 from estimator.rows import ROW
 from estimator.summary_figure import write_summary_png
 from estimator.verdict import Verdict, verdict_for
@@ -31,7 +31,7 @@ from hil.icd.records import AttQuat, AttRate, AttStatus, Mode
 from hil.io import jsonout
 from hil.io.bus import open_bus
 from hil.io.capture import check_capture, paced, read_blocks, read_capture
-from hil.io.folders import output_folder, write_output
+from hil.io.folders import output_folder, refuse_aliases, write_output
 from hil.io.truth_file import read_truth, truth_beside
 
 REPLAY_WRITES = ("estimates.csv", "run.rrd", "summary.json", "summary.png")  # hil.io.folders
@@ -86,6 +86,15 @@ def replay_into(
     return n
 
 
+def _first_frame(capture: Path) -> None:
+    """The capture's first frame read, or its one-line refusal (not a capture, no frame)."""
+    frames = read_capture(capture)
+    try:
+        next(frames, None)
+    finally:
+        frames.close()
+
+
 @dataclass(frozen=True)
 class Replay:
     summary: dict[str, Any]  # as in summary.json
@@ -120,7 +129,7 @@ def replay_capture(
     to_profile: BusProfile | None = None,
 ) -> Replay:
     """The estimator over ``capture`` into ``out`` (default ``CAPTURE.replay/`` beside it,
-    replaced whole; an ``out`` not empty only with ``force``, hil.io.folders): estimates.csv,
+    a fresh ``CAPTURE.replay-2`` and so on if taken; an ``out`` not empty only with ``force``, hil.io.folders): estimates.csv,
     run.rrd (by default), summary.json and summary.png.
 
     ``truth_csv``: the truth for metrics (default: the one beside the capture, if there,
@@ -144,8 +153,15 @@ def replay_capture(
     if warm_start and truth is None:
         raise HilError("--warm-start needs the truth (--truth FILE)")
     default = capture.with_name(capture.name + ".replay")
-    inputs = (capture, truth_csv, cfg.source)
-    out = output_folder(out, default, REPLAY_WRITES, force=force, replace_default=True, inputs=inputs)
+    inputs = (capture, truth_csv, cfg.source, *(p.path for p in (profile, to_profile) if p is not None))
+    folder = out or default
+    rrd = rerun_file(rerun_target, folder / "run.rrd")
+    planned = [folder / name for name in REPLAY_WRITES if name != "run.rrd"]
+    # Every output checked, and the capture's first frame read, before any output is made.
+    refuse_aliases([rrd, *planned], inputs)
+    if not stream:
+        _first_frame(capture)
+    out = output_folder(out, default, REPLAY_WRITES, force=force, inputs=inputs)
     codec = (profile or profile_for(None, cfg)).codec
     # Signals are taken from here on: one while the outputs are opened still ends the replay
     # with every file complete.

@@ -20,7 +20,7 @@ import can
 
 from estimator.core import Estimator
 from estimator.node import CsvSink, EstimatorNode, LastRow, status_text
-from estimator.rerun_log import open_rerun
+from estimator.rerun_log import open_rerun, rerun_file
 from estimator.rows import read_rows
 from estimator.verdict import Verdict, verdict_for
 from hil.app.bus_profile import profile_for
@@ -30,7 +30,7 @@ from hil.config.filter import FilterConfig
 from hil.icd.profile import BusProfile
 from hil.io import jsonout
 from hil.io.bus import VIRTUAL_NOTE, ReopeningBus, SafeWriter, bus_name, check_record_path
-from hil.io.folders import output_folder, write_output
+from hil.io.folders import check_new_file, output_folder, refuse_aliases, write_output
 
 SERVICE_WRITES = ("estimates.csv", "run.rrd", "stats.json")  # replaced with --force (hil.io.folders)
 STATUS_PERIOD_S = 0.25
@@ -69,9 +69,14 @@ def run_service(
     it, nothing is published (said once).
     """
     default = Path("runs") / time.strftime("estimate-%Y%m%d-%H%M%S")
-    out = output_folder(out, default, SERVICE_WRITES, force=force, inputs=(cfg.source,))
     if record:
         check_record_path(record)
+        check_new_file(record, force, "--record")
+    folder = Path(out or default)
+    rrd = rerun_file(rerun_target, folder / "run.rrd")
+    inputs = (cfg.source, profile.path if profile is not None else None)
+    refuse_aliases([record, rrd, folder / "estimates.csv", folder / "stats.json"], inputs)
+    out = output_folder(out, default, SERVICE_WRITES, force=force, inputs=(cfg.source,))
     profile = profile or profile_for(None, cfg, say=say)
     codec = profile.codec
     if not profile.publishes:
@@ -85,7 +90,8 @@ def run_service(
         rerun = open_rerun(rerun_target, out / "run.rrd")
         if rerun is not None:
             stack.enter_context(rerun)
-        csv_sink = stack.enter_context(CsvSink(out / "estimates.csv", cfg.estimate.augmented))
+        # Live: written at its name from the start, as the recording is (hil.io.folders).
+        csv_sink = stack.enter_context(CsvSink(out / "estimates.csv", cfg.estimate.augmented, in_place=True))
         last = LastRow()
         estimator = Estimator(cfg, sinks=[csv_sink, last] + ([rerun.rows] if rerun else []))
         live: ReopeningBus | None = None

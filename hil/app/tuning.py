@@ -117,11 +117,13 @@ def tune_captures(
         out = _folder_to_resume(out)
     else:
         _refuse_an_earlier_log(out, force)
-        out = output_folder(out, default, TUNE_WRITES, force=force, inputs=inputs)
+    # The captures read before the folder is made: a refused one leaves nothing behind.
     pairs = zip(captures, truth_files, strict=True)
     setup = tune_eval.make_setup(
         [tune_eval.load_recording(c, t, codec) for c, t in pairs], cfg, chosen, burn_in_s
     )
+    if not resume:
+        out = output_folder(out, default, TUNE_WRITES, force=force, inputs=inputs)
     methods = tune.sequence_for(chosen) if method == "all" else (method,)
     search: dict[str, Any] = {
         "methods": list(methods),

@@ -48,6 +48,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "it as PATH.truth.csv/.json (default: not recorded)",
     )
     p.add_argument("--truth", type=Path, metavar="CSV", help="truth file when not recording (default: none)")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace a capture (and its truth) already at --record's PATH, or the --truth file; "
+        "without, an existing one is refused",
+    )
     add_profile_argument(p, with_filter=False)
     p.set_defaults(func=run)
 
@@ -69,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
             truth_csv=args.truth,
             on_progress=update,
             profile=profile,
+            force=args.force,
         )
     if result.stopped_by:
         print(f"hil emulate: stopped by {result.stopped_by}; files closed", file=sys.stderr)

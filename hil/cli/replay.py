@@ -78,7 +78,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "REC, onto channel BUS of the bus (repeatable; default: every frame, as recorded)",
     )
     add_bus_arguments(p)
-    add_out_arguments(p, "CAPTURE.replay/ beside the capture, replaced whole")
+    add_out_arguments(p, "CAPTURE.replay/ beside the capture, or a fresh CAPTURE.replay-2/, -3/, … if taken")
     p.add_argument(
         "--rerun",
         default="file",

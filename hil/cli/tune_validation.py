@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     from hil.app.tune_validation import validate  # in-function, for start-up time: it imports numba
 
     args = sys.argv[1:] if argv is None else argv
-    out = Path(args[0]) if args else None  # default: runs/tune-validation, replaced whole
+    out = Path(args[0]) if args else None  # default: runs/tune-validation (or -2, -3, … if taken)
     rows = validate(out, on_row=lambda row: print(json.dumps(row), file=sys.stderr, flush=True))
     print(format_table(rows))
     return 0 if all(r["passed"] for r in rows) else 1

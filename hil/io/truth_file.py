@@ -74,6 +74,12 @@ def truth_paths(capture_path: str | Path) -> tuple[Path, Path]:
     return p.with_name(p.name + ".truth.csv"), p.with_name(p.name + ".truth.json")
 
 
+def truth_json_path(csv_path: str | Path) -> Path:
+    """The JSON sidecar of a truth CSV (``X.truth.csv`` → ``X.truth.json``)."""
+    p = Path(csv_path)
+    return p.with_name(p.name.removesuffix(".csv") + ".json")
+
+
 def old_truth_path(capture_path: str | Path) -> Path:
     """Where a truth was written before it took the whole capture name: ``run.log`` →
     ``run.truth.csv``, shared by every capture named ``run.*``."""
@@ -104,12 +110,27 @@ class TruthWriter:
     A context manager: the file is flushed and closed on exit.
     """
 
-    def __init__(self, csv_path: str | Path, meta: dict[str, object], flush_interval_s: float = 1.0):
+    def __init__(
+        self,
+        csv_path: str | Path,
+        meta: dict[str, object],
+        flush_interval_s: float = 1.0,
+        *,
+        in_place: bool = False,
+    ):
+        """``in_place``: beside a live recording, written at its name from the start
+        (hil.io.folders), so that a SIGKILL loses at most ``flush_interval_s`` of it."""
         self.csv_path = Path(csv_path)
-        self.json_path = self.csv_path.with_name(self.csv_path.name.removesuffix(".csv") + ".json")
+        self.json_path = truth_json_path(self.csv_path)
+        self._meta_text = json.dumps(meta, indent=2) + "\n"
+        # The metadata goes with the rows: at once beside a live recording, else when complete.
+        self._meta_written = False
         try:
-            write_output(self.json_path, json.dumps(meta, indent=2) + "\n")
-            self._file: IO[str] = open_output(self.csv_path, "w", encoding="utf-8", newline="\n")
+            if in_place:
+                self._write_meta()
+            self._file: IO[str] = open_output(
+                self.csv_path, "w", in_place=in_place, encoding="utf-8", newline="\n"
+            )
         except OSError as exc:
             raise HilError(f"{self.csv_path}: cannot write the truth file ({exc.strerror})") from None
         self._file.write(",".join(TRUTH_COLUMNS) + "\n")
@@ -130,6 +151,11 @@ class TruthWriter:
         except OSError as exc:
             raise write_error(self.csv_path, exc) from None
 
+    def _write_meta(self) -> None:
+        if not self._meta_written:
+            self._meta_written = True
+            write_output(self.json_path, self._meta_text)
+
     def close(self) -> None:
         """Flush and close the file; safe to call twice."""
         if not self._file.closed:
@@ -137,6 +163,7 @@ class TruthWriter:
                 self._file.close()  # flushed first; closed even when the flush fails
             except OSError as exc:
                 raise write_error(self.csv_path, exc) from None
+        self._write_meta()
 
     def __enter__(self) -> TruthWriter:
         return self
@@ -144,7 +171,11 @@ class TruthWriter:
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        self.close()
+        abandon = getattr(self._file, "abandon", None)
+        if exc_type is not None and abandon is not None:
+            abandon()  # the run failed: a truth file that was there stays as it was
+        else:
+            self.close()
 
 
 class TruthInMemory:

@@ -1,6 +1,6 @@
 """Nothing clobbered, from the command line (real ``hil`` processes): an output folder given
 with -o that is not empty is refused unless --force, no output goes through a symbolic link,
-a default replay folder is replaced whole, and outputs are 0644/0755 under a umask of 000."""
+a default replay folder is never replaced, and outputs are 0644/0755 under a umask of 000."""
 
 import json
 import os
@@ -105,16 +105,18 @@ def test_a_recording_or_a_truth_file_is_never_written_through_a_link(tmp_path):
     assert victim.read_text() == "precious"
 
 
-def test_a_default_replay_folder_is_named_after_the_whole_capture_and_replaced_whole(capture, tmp_path):
+def test_a_default_replay_folder_is_named_after_the_whole_capture_and_never_replaced(capture, tmp_path):
     log = tmp_path / "run.log"
     log.write_bytes(capture.read_bytes())
-    stale = tmp_path / "run.log.replay"
-    stale.mkdir()
-    (stale / "run.rrd").write_text("an earlier replay's, with --rerun")
+    earlier = tmp_path / "run.log.replay"
+    earlier.mkdir()
+    (earlier / "run.rrd").write_text("an earlier replay's, with --rerun")
     rc, out, err = hil("replay", log, "--rerun", "none")
     assert rc == 0, err
-    assert str(stale / "estimates.csv") in out
-    assert sorted(os.listdir(stale)) == ["estimates.csv", "summary.json", "summary.png"]
+    fresh = tmp_path / "run.log.replay-2"
+    assert str(fresh / "estimates.csv") in out
+    assert sorted(os.listdir(fresh)) == ["estimates.csv", "summary.json", "summary.png"]
+    assert os.listdir(earlier) == ["run.rrd"]  # the comparison with another filter is kept
 
 
 def test_outputs_are_0644_and_folders_0755_under_a_umask_of_000(capture, tmp_path):
