@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import platform
+import signal
 import subprocess
 import sys
 import tempfile
@@ -166,9 +167,7 @@ def bench_growth(
             "hwm = next(ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')).split()[1]; "
             "print(n, dt, hwm)"
         )
-        done = subprocess.run(
-            [sys.executable, "-c", code, str(path), str(warm)], capture_output=True, text=True, check=True
-        )
+        done = run_child([sys.executable, "-c", code, str(path), str(warm)], f"the replay of {path}")
         n, dt, rss_kb = done.stdout.split()
         rows.append(
             {
@@ -288,20 +287,39 @@ class _Counter(can.Listener):
 # ----------------------------------------------------------------------------- start-up
 
 
+def run_child(
+    cmd: list[str], what: str, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
+    """``cmd`` in a child process, its output captured; a failure is one line (``what``, the
+    status and the child's last line on stderr), never a CalledProcessError's traceback."""
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    if done.returncode != 0:
+        status = (
+            f"killed by {signal.Signals(-done.returncode).name}"
+            if done.returncode < 0
+            else f"exit status {done.returncode}"
+        )
+        said = [line for line in done.stderr.splitlines() if line.strip()]
+        raise HilError(f"bench: {what} failed ({status}): {said[-1].strip() if said else 'nothing said'}")
+    return done
+
+
 def bench_startup(repeat: int = 5) -> dict[str, Any]:
-    def wall(cmd: list[str], env: dict[str, str] | None = None) -> float:
+    def wall(args: list[str], env: dict[str, str] | None = None) -> float:
         t0 = time.perf_counter()
-        subprocess.run(cmd, capture_output=True, check=True, env=env)
+        run_child([sys.executable, *args], " ".join(args), env)
         return time.perf_counter() - t0
 
-    hil = [sys.executable, "-m", "hil"]
-    import_can = spread([wall([sys.executable, "-c", "import can"]) for _ in range(repeat)])
+    hil = ["-m", "hil"]
+    import_can = spread([wall(["-c", "import can"]) for _ in range(repeat)])
     replay_help = spread([wall([*hil, "replay", "--help"]) for _ in range(repeat)])
-    with tempfile.TemporaryDirectory() as cache:  # a machine that has never compiled, then the same again
+    # A machine that has never compiled, then the same again; each demo into a folder of its
+    # own (a second -o into the first's folder is refused), all removed after.
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as runs:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
         demo = [
-            wall([*hil, "demo", "-d", "5", "--no-rerun", "--json", "-o", str(Path(".cache/bench/demo"))], env)
-            for _ in range(2)
+            wall([*hil, "demo", "-d", "5", "--no-rerun", "--json", "-o", str(Path(runs) / f"demo-{i}")], env)
+            for i in range(2)
         ]
     return {
         "import_can_s": import_can,
@@ -312,19 +330,24 @@ def bench_startup(repeat: int = 5) -> dict[str, Any]:
     }
 
 
-def bench_demo(folder: Path, repeat: int = 3) -> dict[str, Any]:
-    """``hil demo`` for one orbit, beside the bare bus: the same frames (the boards' and the
-    estimates, from the demo's own capture) sent by one virtual-bus node to another that
-    only receives them."""
-    out = folder / "demo-orbit"
-    cmd = [sys.executable, "-m", "hil", "demo", "--no-rerun", "--json", "-o", str(out)]
-    subprocess.run(cmd, capture_output=True, check=True)  # compiled and cached before timing
-    walls = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        subprocess.run(cmd, capture_output=True, check=True)
-        walls.append(time.perf_counter() - t0)
-    frames = list(read_capture(out / "capture.log"))
+def bench_demo(folder: Path, repeat: int = 3, duration_s: float | None = None) -> dict[str, Any]:
+    """``hil demo`` for one orbit (or ``duration_s``), beside the bare bus: the same frames (the
+    boards' and the estimates, from the demo's own capture) sent by one virtual-bus node to
+    another that only receives them."""
+    folder.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, "-m", "hil", "demo", "--no-rerun", "--json"]
+    cmd += [] if duration_s is None else ["-d", str(duration_s)]
+    what = " ".join(["hil", *cmd[3:]])
+    # Each run into a new folder beside the bench's captures (the same disk), removed after:
+    # a second -o into a run's folder is refused, and the bench may run any number of times.
+    with tempfile.TemporaryDirectory(dir=folder, prefix="demo-") as runs:
+        run_child([*cmd, "-o", str(Path(runs) / "warm-up")], what)  # compiled and cached before timing
+        walls = []
+        for i in range(repeat):
+            t0 = time.perf_counter()
+            run_child([*cmd, "-o", str(Path(runs) / f"run-{i}")], what)
+            walls.append(time.perf_counter() - t0)
+        frames = list(read_capture(Path(runs) / "warm-up" / "capture.log"))
 
     def bare_bus() -> int:
         config = resolve_bus_config("virtual", f"demo-floor-{time.monotonic_ns()}")
