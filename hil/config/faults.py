@@ -65,6 +65,14 @@ class Fault:
         return frame_name in names
 
 
+def window_problem(fault: Fault, where: str) -> str | None:
+    """What is wrong with the window [start_s, end_s) of ``fault`` (a table at ``where``), or
+    None: one that ends where or before it starts injects nothing, so it is surely a slip."""
+    if fault.end_s > fault.start_s:
+        return None
+    return f"{where}.end_s: expected more than start_s ({fault.start_s:g}), got {fault.end_s:g}"
+
+
 def parse_fault(text: str) -> Fault:
     """``KIND[:key=value,...]`` (the CLI's --fault) into a :class:`Fault`; ValueError naming the part."""
 
@@ -78,4 +86,8 @@ def parse_fault(text: str) -> Fault:
             table[key] = value if key == "sensor" else float(value)
         except ValueError:
             raise ValueError(f"--fault {text}: {key}: expected a number, got {value!r}") from None
-    return build_dataclass(Fault, table, "fault", f"--fault {text}")
+    fault = build_dataclass(Fault, table, "fault", f"--fault {text}")
+    problem = window_problem(fault, "fault")
+    if problem:
+        raise ValueError(f"--fault {text}: {problem}")
+    return fault

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from hil.config.faults import Fault
+from hil.config.faults import Fault, window_problem
 from hil.config.schema import (
     check_invertible,
     collect_dataclass,
@@ -303,9 +303,14 @@ def _faults(items: Any, source: str, problems: list[str]) -> tuple[Any, ...]:
     if not isinstance(items, list):
         problems.append(f"{source}: faults: expected [[faults]] tables")
         return ()
-    return tuple(
+    faults = tuple(
         collect_dataclass(Fault, item, f"faults[{i}]", source, problems) for i, item in enumerate(items)
     )
+    for i, fault in enumerate(faults):
+        problem = window_problem(fault, f"faults[{i}]") if fault is not None else None
+        if problem:
+            problems.append(f"{source}: {problem}")
+    return faults
 
 
 def scenario_from_dict(data: dict[str, Any], source: str = "<memory>") -> Scenario:

@@ -61,8 +61,8 @@ def _expected(meta: dict[str, Any], typ: Any) -> str:
     if typ is str:
         return "a string"
     kind = "an integer" if typ is int else "a number"
-    if lo is not None and hi is not None:
-        return f"{kind} in [{lo:g}, {hi:g}]"
+    if lo is not None and hi is not None:  # "(0, 1]" when 0 itself is refused, as the check does
+        return f"{kind} in {'(' if meta.get('lo_open') else '['}{lo:g}, {hi:g}]"
     if lo is not None:
         return f"{kind} {'>' if meta.get('lo_open') else '≥'} {lo:g}"
     return kind
