@@ -122,7 +122,8 @@ class RerunLog:
         kind, _, arg = target.partition(":")
         try:
             if kind == "save" and arg:
-                Path(arg).parent.mkdir(parents=True, exist_ok=True)
+                if not Path(arg).parent.is_dir():
+                    raise HilError(f"--rerun {target}: no folder {Path(arg).parent} to write it in")
                 claim_output(arg)  # rerun writes it by name: a file of ours, never a link's target
                 self.rec.save(arg, default_blueprint=blueprint())
             elif kind == "spawn":

@@ -360,13 +360,15 @@ mission_seconds = number_in(0.0, MAX_MISSION_S, lo_open=True, why=" (OBC_TIME's 
 # million times it is as fast as possible anyway ('max').
 SPEEDS = (1e-3, 1e6)
 paced_speed = number_in(*SPEEDS, why=" times real time")
+_paced_or_max = number_in(*SPEEDS, why=" times real time, or 'max'")
 
 
 def speed_arg(text: str) -> float:
-    """A factor of real time, or ``max`` (as fast as possible), returned as 0."""
-    if text.lower() in ("max", "0", "inf"):
+    """A factor of real time, or ``max`` (as fast as possible), returned as 0. Only the word
+    says it: 0 and inf are numbers outside the range, refused as 1e307 is."""
+    if text.strip().lower() == "max":
         return 0.0
-    return paced_speed(text)
+    return _paced_or_max(text)
 
 
 class StatusLine:

@@ -23,6 +23,7 @@ from hil.cli.common import (
     positive_float,
     verdict_exit,
 )
+from hil.cli.rerun_arg import rerun_target
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -31,6 +32,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     add_flight_arguments(p)
     p.add_argument(
         "--rerun",
+        type=rerun_target,
         default="file",
         metavar="TARGET",
         help="save:PATH, spawn, connect:URL or none (default: run.rrd in the output folder)",

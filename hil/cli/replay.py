@@ -20,6 +20,7 @@ from hil.cli.common import (
     paced_speed,
     verdict_exit,
 )
+from hil.cli.rerun_arg import rerun_target
 from hil.errors import HilError
 from hil.io import jsonout
 
@@ -81,6 +82,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     add_out_arguments(p, "CAPTURE.replay/ beside the capture, replaced whole")
     p.add_argument(
         "--rerun",
+        type=rerun_target,
         default="file",
         metavar="TARGET",
         help="save:PATH, spawn, connect:URL, or none (default: run.rrd in the output folder)",
