@@ -33,6 +33,7 @@ from hil.errors import HilError
 from hil.icd.receiver import FrameBlock, frames_to_block
 from hil.io.blf import BoundedBLFReader, check_complete
 from hil.io.mf4 import check_mf4_links, load_asammdf
+from hil.io.text_captures import LINE_CHECKS, checked
 from hil.io.textio import LineError, TextLines, check_input, open_input
 from hil.io.waiting import wait_until
 
@@ -128,7 +129,12 @@ def _reader(
         if suffix != ".mf4" and not gz and _empty_file(raw):
             raise _no_frames(path)
         binary: BinaryIO = files.enter_context(gzip.GzipFile(fileobj=raw, mode="rb")) if gz else raw
-        lines = TextLines(binary) if suffix in TEXT_FORMATS else None
+        # Every line of a text capture whole, and each one its format's (hil.io.text_captures).
+        lines = (
+            TextLines(binary, check=LINE_CHECKS.get(suffix), whole_lines=True)
+            if suffix in TEXT_FORMATS
+            else None
+        )
         if suffix == ".csv":
             _check_python_can_csv(path, lines)
         try:
@@ -148,7 +154,11 @@ def _reader(
             where = f"{path}, line {lines.line}" if lines is not None and lines.line else str(path)
             raise HilError(f"{where}: cannot open capture ({exc})") from None
         with reader:
-            yield iter(reader), lines
+            if lines is None:
+                yield iter(reader), lines
+            else:
+                with checked(reader, lines) as frames:
+                    yield frames, lines
             check_complete(path, reader)
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 import stat
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, BinaryIO
 
@@ -136,12 +136,24 @@ class TextLines:
     within MAX_LINE_BYTES and decoded on its own: a longer line or a bad byte is a
     :class:`LineError` at its own line, every line before it delivered. ``line`` is the
     number of the last line given. Stands for a text file where python-can's readers take
-    one (they iterate it); ``close()`` and the rest are the binary file's."""
+    one (they iterate it); ``close()`` and the rest are the binary file's.
 
-    def __init__(self, file: IO[bytes]) -> None:
+    For a capture: ``check`` says what is wrong with a line (None: nothing), a LineError at
+    that line; ``whole_lines``: a last line without its newline is one too (the file was cut
+    inside it, and what is left of it may still parse, as a shorter frame)."""
+
+    def __init__(
+        self,
+        file: IO[bytes],
+        *,
+        check: Callable[[str], str | None] | None = None,
+        whole_lines: bool = False,
+    ) -> None:
         self._file = file
         self.line = 0
         self._peeked: str | None = None
+        self._check = check
+        self._whole_lines = whole_lines
 
     def __iter__(self) -> TextLines:
         return self
@@ -164,13 +176,19 @@ class TextLines:
         self.line += 1
         if len(raw) > MAX_LINE_BYTES and not raw.endswith(b"\n"):
             raise LineError(self.line, f"longer than {MAX_LINE_BYTES} bytes")
+        if self._whole_lines and not raw.endswith(b"\n"):
+            raise LineError(self.line, "cut: the file ends inside this line")
         try:
             text = raw.decode("utf-8")
         except UnicodeDecodeError as exc:
             raise LineError(self.line, _not_utf8(raw[exc.start], exc.start + 1)) from None
         if self.line == 1:
             text = text.removeprefix(BOM)
-        return text[:-2] + "\n" if text.endswith("\r\n") else text
+        text = text[:-2] + "\n" if text.endswith("\r\n") else text
+        problem = self._check(text) if self._check is not None else None
+        if problem is not None:
+            raise LineError(self.line, problem)
+        return text
 
     def __getattr__(self, name: str) -> object:  # close(), closed, … of the file itself
         return getattr(self._file, name)
