@@ -113,9 +113,12 @@ def innovation_autocorrelation(rows: np.ndarray, burn_in_s: float, kind: int, la
     """Normalised autocorrelation of each innovation axis of one sensor (rows: lag 1…lags)."""
     sel = scored(rows, burn_in_s) & (rows[:, ROW.kind] == kind)
     nu = rows[sel][:, NU]
+    if not len(nu):  # none scored: nothing to draw
+        return np.full((lags, 3), np.nan)
     nu = nu - nu.mean(axis=0)
     var = np.sum(nu**2, axis=0)
-    return np.array([np.sum(nu[k:] * nu[:-k], axis=0) / var for k in range(1, lags + 1)])
+    with np.errstate(invalid="ignore", divide="ignore"):  # an axis that never varied: NaN, not drawn
+        return np.array([np.sum(nu[k:] * nu[:-k], axis=0) / var for k in range(1, lags + 1)])
 
 
 def _plt():

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from estimator import tune, tune_eval, tune_log
+from estimator.rows import ROW
 from estimator.tune_output import filter_toml
 from estimator.tune_params import parse_params
 from estimator.tune_report import method_flags, nis_consistency, write_report
@@ -23,6 +24,7 @@ from hil.app.workers import Workers
 from hil.config.filter import load_filter
 from hil.config.schema import read_toml
 from hil.errors import HilError
+from hil.icd.records import Kind
 from hil.io import jsonout
 from hil.io.folders import chosen_folder, output_folder, write_output
 from hil.io.truth_file import truth_beside
@@ -117,11 +119,13 @@ def tune_captures(
         out = _folder_to_resume(out)
     else:
         _refuse_an_earlier_log(out, force)
-        out = output_folder(out, default, TUNE_WRITES, force=force, inputs=inputs)
     pairs = zip(captures, truth_files, strict=True)
     setup = tune_eval.make_setup(
         [tune_eval.load_recording(c, t, codec) for c, t in pairs], cfg, chosen, burn_in_s
     )
+    check_scorable(setup, objective)
+    if not resume:  # made once the captures can be tuned over
+        out = output_folder(out, default, TUNE_WRITES, force=force, inputs=inputs)
     methods = tune.sequence_for(chosen) if method == "all" else (method,)
     search: dict[str, Any] = {
         "methods": list(methods),
@@ -160,6 +164,16 @@ def tune_captures(
                     f"{len(scored.evaluations) - scored.reused} made"
                 )
             winner = min(results, key=lambda r: scored.value(r.best))
+            # Each best point's rows once: Nelder–Mead often ends where the grid or the design did.
+            rows_at_point: dict[tuple[float, ...], list] = {}
+            for r in results:
+                if r.best.point not in rows_at_point:
+                    rows_at_point[r.best.point] = scored.rows(r.best)
+            rows_of = {r.method: rows_at_point[r.best.point] for r in results}
+            if not math.isfinite(winner.best.objective(objective)):  # no filter file from nothing
+                raise HilError(
+                    nothing_scored(objective, len(scored.evaluations), rows_of[winner.method], burn_in_s)
+                )
             comment = (
                 f"Tuned by `hil tune --objective {objective}` ({winner.method}) over "
                 + ", ".join(str(c) for c in captures)
@@ -169,12 +183,6 @@ def tune_captures(
                 out / "filter.toml",
                 filter_toml(filter_data, filter_path.parent, winner.best.values, comment, profile),
             )
-            # Each best point's rows once: Nelder–Mead often ends where the grid or the design did.
-            rows_at_point: dict[tuple[float, ...], list] = {}
-            for r in results:
-                if r.best.point not in rows_at_point:
-                    rows_at_point[r.best.point] = scored.rows(r.best)
-            rows_of = {r.method: rows_at_point[r.best.point] for r in results}
             summary = {
                 "objective": objective,
                 "params": [p.name for p in chosen],
@@ -196,6 +204,38 @@ def tune_captures(
             return Tuning(summary, out)
         except Interrupted as stop:
             raise TuningInterrupted(stop.signal_name, log.written, log_path, out) from None
+
+
+def check_scorable(setup: tune_eval.Setup, objective: str) -> None:
+    """What no candidate could be scored on, said before any is evaluated: captures without
+    a magnetometer reading (the filter starts from the field), ARMSE without a truth."""
+    recordings = setup.recordings
+    if not any((r.kinds == Kind.MAG_FIELD).any() for r in recordings):
+        raise HilError(
+            f"{', '.join(str(r.path) for r in recordings)}: no MAG_FIELD frame accepted: nothing to tune "
+            "the filter on (its attitude is estimated from the field)"
+        )
+    if objective == "armse" and all(r.truth is None for r in recordings):
+        raise HilError(
+            f"--objective armse needs the truth: none beside {', '.join(str(r.path) for r in recordings)} "
+            "(give --truth FILE, or --objective nll or nis, from the frames alone)"
+        )
+
+
+def nothing_scored(objective: str, evaluations: int, rows: list, burn_in_s: float) -> str:
+    """Why no candidate had a value of ``objective`` (``rows``: the winner's, per recording)."""
+    spans = [float(r[-1, ROW.t_s] - r[0, ROW.t_s]) for r in rows if len(r)]
+    if not spans:
+        why = "the filter made no estimate on any capture (hil replay CAPTURE says why)"
+    elif max(spans) < burn_in_s:
+        why = (
+            f"the estimates span at most {max(spans):.0f} s of mission time, within --burn-in "
+            f"{burn_in_s:g} s: a shorter --burn-in?"
+        )
+    else:
+        why = "no update scored after the burn-in (a truth that does not cover the run? hil replay says)"
+    points = f"{evaluations} point{'s' if evaluations != 1 else ''}"
+    return f"nothing scored: {objective} has no value at any of the {points} evaluated: {why}; no filter file written"
 
 
 def _search(
