@@ -236,6 +236,12 @@ class Estimator:
         return info
 
     @property
+    def last_field_ut(self) -> float | None:
+        """|m| of the last magnetometer reading not saturated, used or refused (None before one)."""
+        z = self.state[STATE.z_mag : STATE.z_mag + 3]
+        return None if np.isnan(z).any() else float(np.linalg.norm(z))
+
+    @property
     def published(self) -> int:
         return int(self.state[STATE.published])
 

@@ -168,6 +168,7 @@ def run_block(
         )
         if max(abs(z[0]), abs(z[1]), abs(z[2])) >= limit - 1e-9:  # beyond the range: not used
             counts[COUNTS.saturated_rejected] += 1
+            counts[COUNTS.saturated_mag] += kind == Kind.MAG_FIELD
             state[STATE.rejected] = 1.0
             continue
         is_mag = kind == Kind.MAG_FIELD

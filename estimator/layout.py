@@ -147,6 +147,7 @@ COUNTS, N_COUNTS = offsets(
     mag_updates=1,
     late=1,
     saturated_rejected=1,
+    saturated_mag=1,  # of those, the magnetometer's (no estimate at all says which sensor)
     non_finite_readings=1,  # readings refused as impossible (MEAS_IMPLAUSIBLE), by reason
     implausible_field=1,
     implausible_gyro_step=1,

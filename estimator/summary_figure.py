@@ -102,7 +102,8 @@ def summary_figure(rows: np.ndarray, truth: dict[str, np.ndarray] | None = None,
         _state_panel(ax, rows, truth, state)
     _mode_panel(axes[-1], t, rows[:, ROW.mode])
     axes[-1].set_xlabel("mission time, s")
-    axes[-1].set_xlim(t[0], t[-1])
+    if t[-1] > t[0]:  # rows at one instant: matplotlib's own limits (equal ones it warns of)
+        axes[-1].set_xlim(t[0], t[-1])
     return fig
 
 

@@ -46,7 +46,8 @@ class Verdict:
 
     @property
     def empty(self) -> bool:
-        """No estimate at all: nothing was judged (exit status 2, not FAILED's 1)."""
+        """No estimate at all (no row, or no magnetometer reading taken): nothing was judged
+        (exit status 2, not FAILED's 1)."""
         return not self.figures
 
     def as_dict(self) -> dict[str, Any]:
@@ -97,7 +98,9 @@ def judge(
     """The verdict on a run's rows (estimator.rows) and counts (the estimator's).
     ``start_sigmas``: each augmented state's start-up 1-σ (gyro_bias rad/s, mag_offset µT);
     ``rates_hz``: per board (gyro, mag), the rate described and the rate seen."""
-    if not len(rows):
+    # The attitude comes from the field: with no magnetometer reading taken, the rows are the
+    # start-up guess turned by the gyro.
+    if not len(rows) or not counts.get("mag_updates", 0):
         return Verdict(FAILED, ("no estimate at all",), {})
     t = rows[:, ROW.t_s]
     last = last_part(t)

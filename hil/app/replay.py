@@ -20,6 +20,7 @@ from estimator.rows import ROW
 from estimator.summary_figure import write_summary_png
 from estimator.verdict import Verdict, verdict_for
 from hil.app.bus_profile import profile_for
+from hil.app.no_estimate import why_no_estimate
 from hil.app.pipeline import warm_start_near
 from hil.app.reencode import Reencoder
 from hil.app.shutdown import StopRequested
@@ -214,18 +215,18 @@ def replay_capture(
         ]
     if not sensors.get("MAG_FIELD", 0) and not stop.requested:
         error = error or f"{capture}: {sensors_said[0]}"
-    if not len(rows) and not stop.requested:
+    verdict = verdict_for(rows, node.estimator.counts, cfg, sensors)
+    if verdict.empty and not stop.requested:
         faults = node.estimator.published  # with no row, each one was a FAULT
         why = (
             f"{faults} estimates published, every one a FAULT: no valid state (an orbit beyond its table?)"
-            if faults
-            else refusals(node.estimator.counts)
+            if faults and not len(rows)
+            else why_no_estimate(node.estimator, rx)
         )
-        error = error or f"{capture}: no estimate at all ({why})"
+        error = error or f"{capture}: no estimate at all: {why}"
     notes = (
         ([truth_note] if truth_note else []) + sensors_said + filter_notes(rows, node.estimator.counts, cfg)
     )
-    verdict = verdict_for(rows, node.estimator.counts, cfg, sensors)
     interrupted = stop.signal_name if stop.requested else None
     summary = {
         "capture": str(capture),
@@ -277,29 +278,6 @@ def truth_coverage(t_rows_s: np.ndarray, t_truth_s: np.ndarray) -> float:
     if span <= 0:
         return 1.0 if t_truth_s[0] <= t_rows_s[0] <= t_truth_s[-1] else 0.0
     return float(max(0.0, inside) / span)
-
-
-REFUSALS = {
-    "saturated_rejected": "saturated",
-    "implausible_field": "a field outside the plausible range",
-    "implausible_field_step": "field steps",
-    "implausible_gyro_step": "gyro steps",
-    "non_finite_readings": "non-finite",
-    "stuck_mag": "stuck magnetometer",
-    "stuck_gyro": "stuck gyro",
-    "awaiting_clock": "waiting for a clock",
-    "awaiting_temperature": "waiting for a gyro temperature",
-    "off_stamps": "off the clock",
-    "bad_stamps": "no usable stamp",
-}
-
-
-def refusals(counts: Mapping[str, int]) -> str:
-    """Why readings were not used, the commonest first, in words."""
-    said = sorted(((counts.get(k, 0), w) for k, w in REFUSALS.items() if counts.get(k, 0)), reverse=True)
-    if not said:
-        return "no reading was refused: is the clock or the profile right?"
-    return "readings refused: " + ", ".join(f"{n} {w}" for n, w in said[:3])
 
 
 def estimate_ids(codec: Codec) -> frozenset[int]:

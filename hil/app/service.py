@@ -24,6 +24,7 @@ from estimator.rerun_log import open_rerun
 from estimator.rows import read_rows
 from estimator.verdict import Verdict, verdict_for
 from hil.app.bus_profile import profile_for
+from hil.app.no_estimate import why_no_estimate
 from hil.app.replay import sensor_notes
 from hil.app.shutdown import StopRequested
 from hil.config.filter import FilterConfig
@@ -42,6 +43,7 @@ class ServiceRun:
     stats: dict[str, Any]  # the node's counts and the bus's reopens, as in stats.json
     folder: Path  # estimates.csv, run.rrd (by default) and stats.json
     verdict: Verdict  # whether the estimates can be trusted, from the frames alone
+    why: str | None = None  # with no estimate at all, why (hil.app.no_estimate)
 
 
 def run_service(
@@ -136,4 +138,5 @@ def run_service(
     )
     stats = {**node.stats(), "bus_reopens": live.reopens, "verdict": verdict.as_dict()}
     write_output(out / "stats.json", jsonout.dumps(stats) + "\n")
-    return ServiceRun(stats, out, verdict)
+    why = why_no_estimate(estimator, node.receiver.stats) if verdict.empty else None
+    return ServiceRun(stats, out, verdict, why)

@@ -453,11 +453,13 @@ def _mission_time_bar(tqdm: Any, total_s: float, desc: str) -> Any:
 INTERRUPTED_STATUS = {"SIGINT": 130, "SIGTERM": 143}  # 128 + the signal's number, as a shell says
 
 
-def verdict_exit(prog: str, verdict: Verdict, stopped_by: str | None, *, stdout: bool = True) -> int:
+def verdict_exit(
+    prog: str, verdict: Verdict, stopped_by: str | None, *, stdout: bool = True, why: str | None = None
+) -> int:
     """Say a run's verdict and return its exit status (docs/cli.md, exit statuses):
-    interrupted 130 or 143, FAILED 1, SUSPECT or HEALTHY 0. HEALTHY is said on stdout with
-    the figures (on stderr when not ``stdout``: it holds JSON); SUSPECT and FAILED on stderr
-    with their reasons."""
+    interrupted 130 or 143, no estimate at all 2 (``why``, hil.app.no_estimate), FAILED 1,
+    SUSPECT or HEALTHY 0. HEALTHY is said on stdout with the figures (on stderr when not
+    ``stdout``: it holds JSON); SUSPECT and FAILED on stderr with their reasons."""
     if stopped_by:
         print(
             f"{prog}: stopped by {stopped_by}; files closed (interrupted: the metrics and the verdict "
@@ -465,7 +467,10 @@ def verdict_exit(prog: str, verdict: Verdict, stopped_by: str | None, *, stdout:
             file=sys.stderr,
         )
     if verdict.empty and not stopped_by:
-        print(f"{prog}: error: no estimate at all (the summary says what was received)", file=sys.stderr)
+        print(
+            f"{prog}: error: no estimate at all: {why or 'the summary says what was received'}",
+            file=sys.stderr,
+        )
         return 2
     if verdict.word == "HEALTHY":
         print(f"verdict: {verdict.line()}", file=sys.stdout if stdout else sys.stderr)

@@ -93,4 +93,4 @@ def run(args: argparse.Namespace) -> int:
         )
         + f" -> {served.folder}/stats.json"
     )
-    return verdict_exit("hil estimate", served.verdict, None)
+    return verdict_exit("hil estimate", served.verdict, None, why=served.why)

@@ -62,7 +62,10 @@ def test_the_mission_start_moves_the_first_sensor_frame(tmp_path, replayed):
 def test_an_obc_clock_only_filter_waits_for_ever(tmp_path):
     cfg = foreign_filter("noobc-600")
     cfg = dataclasses.replace(cfg, service=dataclasses.replace(cfg.service, clock="obc"))
-    with pytest.raises(HilError, match=r"no estimate at all \(readings refused: \d+ waiting for a clock"):
+    with pytest.raises(
+        HilError,
+        match=r"no estimate at all: every MAG_FIELD reading refused: \d+ readings waiting for a clock",
+    ):
         _replay(tmp_path, cfg)  # exit status 2 (docs/cli.md, exit statuses), summary.json written first
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert len(read_rows(tmp_path / "estimates.csv")) == 0 and "no estimate at all" in summary["error"]

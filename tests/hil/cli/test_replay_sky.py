@@ -26,7 +26,7 @@ def test_a_replay_beyond_the_tle_table_says_its_estimates_are_faults_and_a_truth
         "replay", str(capture), *filter_args, "--mission-start", "700000", "-o", str(tmp_path / "far")
     )
     assert far.rc == 2, far.out + far.err  # no estimate at all (docs/cli.md, exit statuses)
-    assert "no estimate at all (600 estimates published, every one a FAULT: no valid state" in far.err
+    assert "no estimate at all: 600 estimates published, every one a FAULT: no valid state" in far.err
     # 20,000 s on: estimates, but none where the truth (0-60 s) is
     off = run_hil(
         "replay", str(capture), *filter_args, "--mission-start", "20000", "-o", str(tmp_path / "off")
