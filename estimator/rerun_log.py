@@ -13,11 +13,13 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
 
 import numpy as np
 
+from estimator.rerun_viewer import Stopped, check_viewer
 from estimator.rows import AUGMENTED_STATES, NU, OMEGA, ROW, Sensor
 from hil.errors import HilError
 from hil.io.folders import claim_output
@@ -98,11 +100,21 @@ def spawn_loopback_viewer(port: int = 9876, timeout_s: float = 20.0) -> str:
     raise HilError(f"--rerun spawn: no viewer listening on 127.0.0.1:{port} after {timeout_s:.0f} s")
 
 
-def open_rerun(target: str | None, default_file: Path) -> RerunLog | None:
+def open_rerun(
+    target: str | None, default_file: Path, should_stop: Callable[[], bool] = lambda: False
+) -> RerunLog | None:
     """The run's recording for a ``--rerun`` value: ``file`` (``default_file``), ``none`` or
-    ``None`` (no recording), or a target :class:`RerunLog` takes."""
+    ``None`` (no recording), or a target :class:`RerunLog` takes. ``connect:URL``: the viewer
+    is asked first (estimator.rerun_viewer); a stop (``should_stop()``) while it is asked
+    means no recording, for a run that is ending anyway."""
     if target in (None, "", "none"):
         return None
+    kind, _, url = target.partition(":")
+    if kind == "connect":
+        try:
+            check_viewer(url or None, should_stop)
+        except Stopped:
+            return None
     return RerunLog(f"save:{default_file}" if target == "file" else target)
 
 

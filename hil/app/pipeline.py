@@ -133,7 +133,7 @@ def run_in_process(
         monitor = BusMonitor(codec, keep=(AttQuat, AttRate, AttStatus))
         recorder = stack.enter_context(Recorder(config, files.capture, listeners=(monitor,), node=emu_bus))
         truth_writer = stack.enter_context(TruthWriter(files.truth, truth_metadata(sc)))
-        rerun = open_rerun(rerun_target, files.rrd)
+        rerun = open_rerun(rerun_target, files.rrd, should_stop)
         if rerun is not None:
             stack.enter_context(rerun)
         collector = RowCollector()

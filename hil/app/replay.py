@@ -150,7 +150,7 @@ def replay_capture(
     # Signals are taken from here on: one while the outputs are opened still ends the replay
     # with every file complete.
     with StopRequested() as stop, contextlib.ExitStack() as stack:
-        rerun = open_rerun(rerun_target, out / "run.rrd")
+        rerun = open_rerun(rerun_target, out / "run.rrd", stop)
         if rerun is not None:
             stack.enter_context(rerun)
         collector = RowCollector()

@@ -82,7 +82,7 @@ def run_service(
     # file complete and the stats written.
     with StopRequested() as stop, contextlib.ExitStack() as stack:
         writer = stack.enter_context(SafeWriter(record)) if record else None
-        rerun = open_rerun(rerun_target, out / "run.rrd")
+        rerun = open_rerun(rerun_target, out / "run.rrd", stop)
         if rerun is not None:
             stack.enter_context(rerun)
         csv_sink = stack.enter_context(CsvSink(out / "estimates.csv", cfg.estimate.augmented))

@@ -12,6 +12,9 @@ import multiprocessing
 import os
 import signal
 import socket
+import struct
+import threading
+import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
@@ -19,6 +22,8 @@ from typing import Any
 from hil.errors import HilError
 
 CONNECT_TIMEOUT_S = 10.0  # a scheduler that does not answer in this time is not there
+CLIENT_SCHEMES = ("tcp", "tls", "ws", "wss")  # what distributed.Client reaches without extras
+MAX_HANDSHAKE_BYTES = 65536  # a Dask handshake is ~100 bytes: a longer one is not Dask's
 
 # What the pool's initializer left in this worker process: the ``shared`` of its Workers.
 _shared_in_this_process: Any = None
@@ -160,7 +165,7 @@ def _connect(address: str, timeout_s: float) -> tuple[Any, int]:
     naming the address and what went wrong."""
     import distributed  # in-function, for start-up time: Dask imports tornado, msgpack, …
 
-    _probe(address, timeout_s)
+    _check_scheduler(address, timeout_s)
     try:
         # set_as_default=False: no dask.compute elsewhere in the process goes to this cluster.
         client = distributed.Client(address, timeout=timeout_s, set_as_default=False)
@@ -178,26 +183,137 @@ def _connect(address: str, timeout_s: float) -> tuple[Any, int]:
     return client, n_workers
 
 
-def _probe(address: str, timeout_s: float) -> None:
-    """For a tcp:// address, one plain connection first: Dask retries a refused connection
-    until its timeout and then says only 'timed out'; this says 'refused' or 'no such host'
-    at once."""
+def _check_scheduler(address: str, timeout_s: float) -> None:
+    """One line, before Dask's client is made, for an address that is not a Dask scheduler's:
+    malformed, of a scheme the client cannot reach, refused, silent, not Dask or a Dask
+    worker. Dask's client would wait for a silent peer's handshake forever, allocate what a
+    stranger's first 8 bytes say (3 EiB), and leave its half-made self to time out at exit."""
     from distributed.comm.addressing import parse_address, parse_host_port
 
     try:
         scheme, location = parse_address(address, strict=True)
-        if scheme != "tcp":
-            return  # tls, ucx, …: Dask's own connection says what is wrong
+        if scheme not in CLIENT_SCHEMES:
+            raise ValueError(f"Dask's client connects by {', '.join(s + '://' for s in CLIENT_SCHEMES)}")
         host, port = parse_host_port(location, default_port=8786)  # dask scheduler's own default
     except ValueError as exc:
         raise HilError(
             f"{address}: not a Dask scheduler address such as tcp://10.0.0.5:8786 ({exc})"
         ) from None
+    deadline = time.monotonic() + timeout_s
     try:
-        socket.create_connection((host, port), timeout=timeout_s).close()
+        if scheme == "tcp":  # read plainly first: Dask's reader trusts a length prefix
+            with _connection(host, port, deadline) as sock:
+                if _dask_handshake(sock, deadline) is None:
+                    raise HilError(
+                        f"{address}: not a Dask scheduler (what it sent first is not Dask's handshake)"
+                    )
+        kind = _identity(address, deadline)
     except socket.gaierror as exc:
         raise HilError(
             f"{address}: cannot connect to the Dask scheduler (host {host}: {exc.strerror})"
         ) from None
+    except TimeoutError:
+        raise HilError(
+            f"{address}: no Dask scheduler there (no Dask handshake and answer in {timeout_s:g} s)"
+        ) from None
     except OSError as exc:
         raise HilError(f"{address}: cannot connect to the Dask scheduler ({exc.strerror or exc})") from None
+    except (ValueError, TypeError) as exc:  # Dask's connectors: a TLS address with no TLS set up, …
+        raise HilError(f"{address}: cannot connect to the Dask scheduler ({exc})") from None
+    if kind != "Scheduler":
+        raise HilError(
+            f"{address}: a Dask {str(kind).lower()}, not a scheduler (give the address `dask scheduler` printed)"
+            if kind in ("Worker", "Nanny")
+            else f"{address}: not a Dask scheduler (it answers as {kind!r:.40})"
+        )
+
+
+def _identity(address: str, deadline: float) -> object:
+    """What the Dask peer at ``address`` says it is ('Scheduler', 'Worker', …), asked as
+    Dask's own client asks, by ``deadline`` (TimeoutError); in an event loop of its own,
+    here, so that a signal breaks it off."""
+    import asyncio
+
+    from distributed.comm import connect
+    from distributed.security import Security
+
+    async def ask() -> object:
+        left_s = max(0.001, deadline - time.monotonic())
+        comm = await connect(address, timeout=left_s, **Security().get_connection_args("client"))
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            answer = await comm.read()
+        finally:
+            comm.abort()
+        return answer.get("type") if isinstance(answer, dict) else type(answer).__name__
+
+    async def bounded() -> object:
+        return await asyncio.wait_for(ask(), max(0.001, deadline - time.monotonic()))
+
+    return asyncio.run(bounded())
+
+
+def _connection(host: str, port: int, deadline: float) -> socket.socket:
+    """A TCP connection to ``host``:``port``, the name resolved in a thread of its own: a
+    resolver that does not answer cannot be broken off by a signal, a thread's join can."""
+    found: list[Any] = []
+
+    def resolve() -> None:
+        try:
+            found.append(socket.getaddrinfo(host, port, type=socket.SOCK_STREAM))
+        except OSError as exc:
+            found.append(exc)
+
+    resolver = threading.Thread(target=resolve, name="resolve scheduler", daemon=True)
+    resolver.start()
+    resolver.join(max(0.0, deadline - time.monotonic()))
+    if not found:
+        raise TimeoutError
+    if isinstance(found[0], OSError):
+        raise found[0]
+    error: OSError = ConnectionRefusedError("no address")
+    for family, kind, proto, _, where in found[0]:
+        sock = socket.socket(family, kind, proto)
+        try:
+            sock.settimeout(max(0.001, deadline - time.monotonic()))
+            sock.connect(where)
+            return sock
+        except TimeoutError:
+            sock.close()
+            raise
+        except OSError as exc:
+            sock.close()
+            error = exc
+    raise error
+
+
+def _dask_handshake(sock: socket.socket, deadline: float) -> dict[str, Any] | None:
+    """What a Dask peer sends first on a connection (its Python and pickle protocol, its
+    compression), or None when the bytes are not that. A scheduler sends it unasked; read
+    within MAX_HANDSHAKE_BYTES, whatever its length prefix says."""
+    from distributed.protocol.core import loads
+    from distributed.protocol.utils import unpack_frames
+
+    (length,) = struct.unpack("<Q", _receive(sock, 8, deadline))
+    if not 0 < length <= MAX_HANDSHAKE_BYTES:
+        return None
+    try:
+        frames, missing = unpack_frames(_receive(sock, length, deadline), partial=True)
+        hello = loads(frames, deserialize=False)
+    except (OSError, TimeoutError):
+        raise
+    except Exception:  # whatever unpacking a stranger's bytes raises: not Dask's
+        return None
+    return hello if not missing and isinstance(hello, dict) and "pickle-protocol" in hello else None
+
+
+def _receive(sock: socket.socket, n: int, deadline: float) -> bytes:
+    """Exactly ``n`` bytes by ``deadline`` (TimeoutError), or ConnectionError at the peer's end."""
+    data = bytearray()
+    while len(data) < n:
+        sock.settimeout(max(0.001, deadline - time.monotonic()))
+        chunk = sock.recv(n - len(data))
+        if not chunk:
+            raise ConnectionResetError("the peer closed the connection before a Dask handshake")
+        data += chunk
+    return bytes(data)
