@@ -57,7 +57,7 @@ def replay_into(
     of frames read. ``reencode``: play each frame re-encoded into another profile instead."""
     n = 0
     if not realtime and speed is None and to_bus is None:
-        for block in read_blocks(capture, stream=stream):
+        for block in read_blocks(capture, stream=stream, should_stop=should_stop):
             if should_stop():
                 break
             node.on_block(block)
@@ -66,7 +66,7 @@ def replay_into(
                 on_progress(n)
         return n
     pace = 1.0 if realtime else speed
-    messages = read_capture(capture, stream=stream)
+    messages = read_capture(capture, stream=stream, should_stop=should_stop)
     for msg in messages if pace is None else paced(messages, pace, should_stop):
         if should_stop():
             break

@@ -14,6 +14,8 @@ from collections.abc import Iterator
 from types import FrameType, TracebackType
 from typing import TypeVar
 
+from hil.io.waiting import is_breaking_off
+
 
 class _Handling:
     """SIGINT and SIGTERM handled by ``self._handle`` inside ``with`` (in the main thread only:
@@ -56,6 +58,8 @@ class StopRequested(_Handling):
             raise KeyboardInterrupt
         self.requested = True
         self.signal_name = signal.Signals(signum).name
+        if is_breaking_off():  # a call no flag reaches (hil.io.waiting.breaking_off): end it now
+            raise Interrupted(self.signal_name)
 
 
 class Interrupted(KeyboardInterrupt):

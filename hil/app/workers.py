@@ -19,6 +19,7 @@ from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
+from hil.app.shutdown import SignalsRaise
 from hil.errors import HilError
 
 CONNECT_TIMEOUT_S = 10.0  # a scheduler that does not answer in this time is not there
@@ -72,15 +73,18 @@ class Workers:
                 initargs=(shared, ignore_signals),
             )
         else:
-            self._client, self._n_workers = _connect(scheduler, connect_timeout_s)
-            try:
-                # In a list: scatter spreads a list's or a dict's items as separate pieces of
-                # data, which a shared dict must not be. hash=False: a key of its own, without
-                # hashing a capture of megabytes to make it.
-                [self._shared_future] = self._client.scatter([shared], broadcast=True, hash=False)
-            except BaseException:
-                self._client.close()
-                raise
+            # A signal ends the waits for the scheduler and its workers at once (Interrupted),
+            # whatever the caller does with signals meanwhile.
+            with SignalsRaise():
+                self._client, self._n_workers = _connect(scheduler, connect_timeout_s)
+                try:
+                    # In a list: scatter spreads a list's or a dict's items as separate pieces of
+                    # data, which a shared dict must not be. hash=False: a key of its own, without
+                    # hashing a capture of megabytes to make it.
+                    [self._shared_future] = self._client.scatter([shared], broadcast=True, hash=False)
+                except BaseException:
+                    self._client.close()
+                    raise
 
     @property
     def n_workers(self) -> int:
@@ -180,6 +184,9 @@ def _connect(address: str, timeout_s: float) -> tuple[Any, int]:
             f"{address}: the Dask scheduler has no workers after {timeout_s:g} s "
             f"(start `dask worker {address}` on the machines that are to run the tasks)"
         ) from None
+    except BaseException:  # a signal (hil.app.shutdown.Interrupted): let go of the cluster, then say it
+        client.close()
+        raise
     return client, n_workers
 
 

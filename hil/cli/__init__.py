@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import signal
 import sys
 from collections.abc import Sequence
 from importlib import metadata
@@ -83,9 +84,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"{name}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"{name}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # Ctrl-C, or hil.app.shutdown.Interrupted naming its signal
+        signal_name = getattr(exc, "signal_name", "SIGINT")
+        print(f"{name}: interrupted by {signal_name}", file=sys.stderr)
+        return 128 + signal.Signals[signal_name].value  # as a shell says it: 130, 143
 
 
 if __name__ == "__main__":

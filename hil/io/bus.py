@@ -25,7 +25,7 @@ from hil.errors import BusError, write_error
 from hil.io import multicast
 from hil.io.folders import check_output_path, claim_output
 from hil.io.mf4 import load_asammdf
-from hil.io.waiting import wait_until
+from hil.io.waiting import breaking_off, wait_until
 
 # What python-can both writes and reads here (.db: SQLite). MF4 (asammdf, python-can's mf4
 # extra) is written whole when its writer stops: a recording killed by SIGKILL leaves no MF4 at all.
@@ -76,9 +76,12 @@ def open_bus(config: dict[str, Any], *, preserve_timestamps: bool = False) -> ca
         kwargs = multicast.with_user_defaults(kwargs)  # as resolve_bus_config gives it
     where = bus_name(kwargs)
     try:
-        if kwargs.get("interface") == multicast.INTERFACE:
-            return multicast.OwnFramesDroppedBus(**{k: v for k, v in kwargs.items() if k != "interface"})
-        return can.Bus(**kwargs)
+        # A driver's open may block (socketcand waits for its server's greeting forever): a
+        # signal breaks it off.
+        with breaking_off():
+            if kwargs.get("interface") == multicast.INTERFACE:
+                return multicast.OwnFramesDroppedBus(**{k: v for k, v in kwargs.items() if k != "interface"})
+            return can.Bus(**kwargs)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         raise BusError(f"cannot open CAN bus {where}: {exc}{_what_to_do(kwargs, exc)}") from None
 

@@ -115,16 +115,19 @@ def _check_streamable(path: Path, suffix: str, stream: bool) -> None:
 
 @contextmanager
 def _reader(
-    path: str | Path, stream: bool = False
+    path: str | Path, stream: bool = False, should_stop: Callable[[], bool] = lambda: False
 ) -> Iterator[tuple[Iterator[can.Message], TextLines | None]]:
     """python-can's reader of a capture, bounded, and its format's errors turned into one
     clear line; with it the capture's lines when it is text (for an error's line number).
-    ``stream``: a FIFO or device is read too (not an MF4 or SQLite capture, read by name)."""
+    ``stream``: a FIFO or device is read too (not an MF4 or SQLite capture, read by name),
+    and ends where ``should_stop()`` is true, even while it waits for its writer."""
     path = Path(path)
     suffix, gz = capture_format(path)
     _check_streamable(path, suffix, stream)
     with contextlib.ExitStack() as files:
-        raw = files.enter_context(open_input(path, "capture", stream=stream, stream_flag=STREAM_FLAG))
+        raw = files.enter_context(
+            open_input(path, "capture", stream=stream, stream_flag=STREAM_FLAG, should_stop=should_stop)
+        )
         if suffix != ".mf4" and not gz and _empty_file(raw):
             raise _no_frames(path)
         binary: BinaryIO = files.enter_context(gzip.GzipFile(fileobj=raw, mode="rb")) if gz else raw
@@ -216,10 +219,11 @@ def _check_python_can_csv(path: Path, lines: TextLines) -> None:
     """A .csv capture is python-can's CSV, whose first line is its header; a table of sensor
     samples (the other CSV this project reads) is said to be one, with what to do."""
     try:
-        first = lines.peek().strip()
+        line = lines.peek()
     except LineError as exc:
         raise HilError(f"{path}, line {exc.line}: {exc.problem}") from None
-    if first.startswith(CSV_HEADER):
+    first = line.strip()
+    if not line or first.startswith(CSV_HEADER):  # nothing at all (a stream stopped): no frames
         return
     if any(name in first.split(",") for name in ("t_s", "t_us")):
         raise HilError(
@@ -254,11 +258,14 @@ def _unreadable(path: str | Path, count: int, exc: Exception, lines: TextLines |
     return HilError(f"{where}: unreadable after frame {count} ({type(exc).__name__}: {exc})")
 
 
-def read_capture(path: str | Path, *, stream: bool = False) -> Iterator[can.Message]:
+def read_capture(
+    path: str | Path, *, stream: bool = False, should_stop: Callable[[], bool] = lambda: False
+) -> Iterator[can.Message]:
     """The frames of a capture, in order; a file python-can cannot read is one clear error.
-    ``stream``: a FIFO or device may be read (no other non-regular file ever is)."""
+    ``stream``: a FIFO or device may be read (no other non-regular file ever is), until
+    ``should_stop()``: a stream stopped before its first frame is not an empty capture."""
     count = 0
-    with _reader(path, stream) as (frames, lines):
+    with _reader(path, stream, should_stop) as (frames, lines):
         try:
             for msg in frames:
                 count += 1
@@ -267,15 +274,21 @@ def read_capture(path: str | Path, *, stream: bool = False) -> Iterator[can.Mess
             raise
         except Exception as exc:  # struct.error, ValueError, zlib.error, … from the format's parser
             raise _unreadable(path, count, exc, lines) from None
-    if not count:
+    if not count and not should_stop():
         raise _no_frames(path)
 
 
-def read_blocks(path: str | Path, size: int = BLOCK_FRAMES, *, stream: bool = False) -> Iterator[FrameBlock]:
-    """The frames of a capture as blocks of ``size`` (the last one shorter); ``stream`` as
-    :func:`read_capture`."""
+def read_blocks(
+    path: str | Path,
+    size: int = BLOCK_FRAMES,
+    *,
+    stream: bool = False,
+    should_stop: Callable[[], bool] = lambda: False,
+) -> Iterator[FrameBlock]:
+    """The frames of a capture as blocks of ``size`` (the last one shorter); ``stream`` and
+    ``should_stop`` as :func:`read_capture`."""
     count = 0
-    with _reader(path, stream) as (frames, lines):
+    with _reader(path, stream, should_stop) as (frames, lines):
         while True:
             batch: list[can.Message] = []
             error = None
@@ -292,7 +305,7 @@ def read_blocks(path: str | Path, size: int = BLOCK_FRAMES, *, stream: bool = Fa
                 raise error
             if len(batch) < size:
                 break
-    if not count:
+    if not count and not should_stop():
         raise _no_frames(path)
 
 

@@ -9,13 +9,15 @@ its own line, and every line before it is still delivered.
 
 from __future__ import annotations
 
+import io
 import os
 import stat
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, BinaryIO
 
 from hil.errors import HilError
+from hil.io.waiting import StoppableStream
 
 MAX_LINE_BYTES = 4096  # far beyond any row we read: a truth row is ~400 bytes, candump's ~170
 BOM = "\ufeff"  # what spreadsheets put before a UTF-8 file's first line
@@ -60,37 +62,35 @@ def check_input(path: str | Path, what: str, *, stream: bool = False, stream_fla
         raise refusal
 
 
-def _is_fifo(path: str | Path) -> bool:
-    """A FIFO read as a stream is opened blocking, to wait for its writer as any reader does:
-    opened non-blocking before the writer comes, it would read as empty at once."""
-    try:
-        return stat.S_ISFIFO(os.stat(path).st_mode)
-    except (OSError, ValueError):
-        return False
-
-
 def open_input(
-    path: str | Path, what: str, *, stream: bool = False, stream_flag: str | None = None
+    path: str | Path,
+    what: str,
+    *,
+    stream: bool = False,
+    stream_flag: str | None = None,
+    should_stop: Callable[[], bool] = lambda: False,
 ) -> BinaryIO:
     """``path`` opened for reading, binary and buffered, or one line naming it: missing, a
-    folder, or (unless ``stream``) not a regular file. Never blocks unless a stream is asked
-    for: the file is opened non-blocking and looked at before anything is read (a FIFO with
-    no writer would otherwise block in ``open``); ``stream_flag`` names what would read one."""
-    flags = os.O_RDONLY | os.O_CLOEXEC
-    if not (stream and _is_fifo(path)):
-        flags |= os.O_NONBLOCK
+    folder, or (unless ``stream``) not a regular file; ``stream_flag`` names what would read
+    one. Never blocks in ``open``: the file is opened non-blocking (a FIFO with no writer
+    would block there, deaf to signals) and looked at before anything is read. A stream
+    asked for is read in waits that ``should_stop()`` ends (hil.io.waiting.StoppableStream):
+    its writer is waited for as any reader does, until a stop."""
     try:
-        fd = os.open(path, flags)
+        fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC | os.O_NONBLOCK)
     except OSError as exc:
         raise HilError(f"{path}: cannot read the {what} ({exc.strerror})") from None
     except ValueError:  # a NUL in the name
         raise HilError(f"{str(path)!r}: cannot read the {what} (a NUL character in its name)") from None
     try:
-        refusal = _refusal(path, os.fstat(fd).st_mode, what, stream, stream_flag)
+        mode = os.fstat(fd).st_mode
+        refusal = _refusal(path, mode, what, stream, stream_flag)
         if refusal is not None:
             raise refusal
-        os.set_blocking(fd, True)  # a stream asked for blocks as any read does
-        return os.fdopen(fd, "rb")
+        if stat.S_ISREG(mode):
+            os.set_blocking(fd, True)
+            return os.fdopen(fd, "rb")
+        return io.BufferedReader(StoppableStream(fd, should_stop))  # type: ignore[return-value]
     except BaseException:
         os.close(fd)
         raise
