@@ -213,3 +213,15 @@ def rewrite_readings(
                 rewritten += 1
             writer.on_message_received(msg)
     return rewritten
+
+
+def turning_field(t_s: float, _: np.ndarray) -> np.ndarray:
+    """A magnetometer reading of 40-95 µT turning at 100 deg/s about a fixed axis of the
+    board's (issue 27's frames): plausible one by one, impossible under a still gyro."""
+    axis = np.array([1.0, 2.0, 0.5]) / math.sqrt(5.25)
+    start = np.array([0.3, -0.4, 0.866])
+    start -= axis * (start @ axis)
+    start /= np.linalg.norm(start)
+    angle = math.radians(100.0) * t_s
+    size = 67.5 + 27.5 * math.sin(2 * math.pi * t_s / 37.0)
+    return size * (math.cos(angle) * start + math.sin(angle) * np.cross(axis, start))

@@ -13,9 +13,8 @@ import dataclasses
 import math
 
 import can
-import numpy as np
 import pytest
-from profile_reencode import GYRO_RATE, MAG_FIELD, rewrite_readings
+from profile_reencode import GYRO_RATE, MAG_FIELD, rewrite_readings, turning_field
 
 from estimator.rows import ROW, read_rows
 from hil.app.replay import replay_capture
@@ -38,17 +37,6 @@ def write_capture(sc, path):
             for msg in frames:
                 log.on_message_received(msg)
     return path
-
-
-def turning_field(t_s: float, _: np.ndarray) -> np.ndarray:
-    """40-95 µT, turning at 100 deg/s about a fixed axis of the magnetometer's."""
-    axis = np.array([1.0, 2.0, 0.5]) / math.sqrt(5.25)
-    start = np.array([0.3, -0.4, 0.866])
-    start -= axis * (start @ axis)
-    start /= np.linalg.norm(start)
-    angle = math.radians(100.0) * t_s
-    size = 67.5 + 27.5 * math.sin(2 * math.pi * t_s / 37.0)
-    return size * (math.cos(angle) * start + math.sin(angle) * np.cross(axis, start))
 
 
 @pytest.fixture(scope="module")
