@@ -100,6 +100,7 @@ def one_run(sc: Scenario, filter_path: str | None, seed: int, regime: str, folde
         **acc,
         "verdict": verdict.word,
         "verdict_reasons": list(verdict.reasons),
+        "verdict_figures": verdict.figures,  # what it was judged on, for choosing thresholds
         "wall_time_s": result.emulation.wall_time_s,
     }
     if regime == "residuals":
