@@ -17,21 +17,21 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any
 
 import numpy as np
 
 from estimator.rerun_viewer import Stopped, check_viewer
 from estimator.rows import AUGMENTED_STATES, NU, OMEGA, ROW, Sensor
 from hil.errors import HilError
-from hil.io.folders import open_output
+from hil.io.folders import StagedName
 
 TIMELINE = "mission_time"
 AXES = "xyz"
 RGB = [[230, 60, 60], [60, 180, 60], [60, 110, 230]]
-# rerun encodes in a thread of its own; a whole orbit's recording is encoded in well under a
-# second, so a flush that takes this long is one that never ends.
-FLUSH_TIMEOUT_S = 30.0
+# rerun's file sink, once a write fails (a full disk, a size limit), never finishes a flush; a
+# whole orbit's recording is on disk in well under a second, so one this long has failed.
+FLUSH_TIMEOUT_S = 10.0
+ABANDON_TIMEOUT_S = 1.0  # the run failed already: only what can be had at once
 
 
 def _rr():
@@ -147,17 +147,15 @@ class RerunLog:
         self.target = target
         self.rec = rr.RecordingStream(application)
         kind, _, arg = target.partition(":")
-        # A saved file: rerun encodes into memory and this class writes the bytes (written
-        # aside then renamed, hil.io.folders), so a full disk is one line naming the file.
-        # rerun's own file sink, on a write error, blocks its next flush for ever.
-        self._file: IO[bytes] | None = None
-        self._stream: Any = None
+        self._staged: StagedName | None = None  # a saved file, written under a temporary name
         try:
             if kind == "save" and arg:
                 if not Path(arg).parent.is_dir():
                     raise HilError(f"--rerun {target}: no folder {Path(arg).parent} to write it in")
-                self._file = open_output(arg, "wb")
-                self._stream = self.rr.binary_stream(recording=self.rec)
+                self._staged = StagedName(arg)  # rerun writes it by name: a file of ours
+                # The blueprint sent after, not given to save(): save writes it at once and,
+                # past a size limit, blocks for ever; sent, it fails at a flush with a timeout.
+                self.rec.save(str(self._staged.temp))
                 self.rec.send_blueprint(blueprint())
             elif kind == "spawn":
                 self.rec.connect_grpc(spawn_loopback_viewer(), default_blueprint=blueprint())
@@ -166,8 +164,8 @@ class RerunLog:
             else:
                 raise HilError(f"--rerun {target!r}: expected save:PATH, spawn or connect:URL")
         except BaseException as exc:
-            if self._file is not None:
-                self._file.abandon()  # type: ignore[attr-defined]
+            if self._staged is not None:
+                self._staged.discard()
             if isinstance(exc, HilError) or not isinstance(exc, Exception):
                 raise
             raise HilError(f"--rerun {target}: {exc}") from None  # rerun raises a variety of errors
@@ -282,7 +280,6 @@ class RerunLog:
             self._bus.clear()
             for i, name in enumerate(("accepted", "rejected", "lost")):
                 self._send(f"/bus/{name}", b[:, 0], b[:, 1 + i])
-        self._drain(wait=False)  # memory bounded by a batch: the encoded bytes go to the file
 
     def _residual_rows(self, t: np.ndarray, a: np.ndarray) -> None:
         """The augmented states the filter estimates, each axis with its ±1-σ band."""
@@ -327,14 +324,6 @@ class RerunLog:
         for i, a in enumerate(AXES):
             self._send(f"/errors/rate_deg_s/{a}", t_s, rate_error_deg_s[:, i])
 
-    def _drain(self, wait: bool) -> None:
-        """What rerun has encoded so far, into the file (``wait``: all that was logged)."""
-        if self._file is None:
-            return
-        data = self._stream.read(flush=wait, flush_timeout_sec=FLUSH_TIMEOUT_S)
-        if data:
-            self._file.write(data)  # a write error names the file (hil.io.folders)
-
     def close(self) -> None:
         """Send what is buffered and close the sink (a saved file complete, renamed to its
         name); safe to call twice."""
@@ -343,21 +332,18 @@ class RerunLog:
         self._closed = True
         try:
             self.flush()
-            self._drain(wait=True)
             self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
             self.rec.disconnect()
-        except HilError:
-            self._abandon_file()
-            raise
-        except Exception as exc:  # rerun's encoder or its connection to the viewer gone
-            self._abandon_file()
-            raise HilError(f"--rerun {self.target}: rerun could not send the recording ({exc})") from None
-        if self._file is not None:
-            self._file.close()
-
-    def _abandon_file(self) -> None:
-        if self._file is not None:
-            self._file.abandon()  # type: ignore[attr-defined]
+        except Exception as exc:  # rerun's file writer stuck or gone (a full disk), the viewer gone
+            if self._staged is None:
+                raise HilError(f"--rerun {self.target}: rerun could not send the recording ({exc})") from None
+            self._staged.abandon()
+            raise HilError(
+                f"{self._staged.path}: rerun could not write the recording in {FLUSH_TIMEOUT_S:g} s "
+                f"({exc}): a full disk or a file-size limit?"
+            ) from None
+        if self._staged is not None:
+            self._staged.commit()
 
     def __enter__(self) -> RerunLog:
         return self
@@ -371,9 +357,10 @@ class RerunLog:
         self._closed = True  # the run failed: what was logged is kept as far as it goes
         try:
             self.flush()
-            self._drain(wait=True)
+            self.rec.flush(timeout_sec=ABANDON_TIMEOUT_S)
             self.rec.disconnect()
         except Exception:  # a write error as well: the failure being raised says more
             pass
         finally:
-            self._abandon_file()
+            if self._staged is not None:
+                self._staged.abandon()
