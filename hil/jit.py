@@ -213,6 +213,31 @@ def cache_enabled() -> bool:
 _njit: Callable[..., Any] | None = None
 
 
+def _keep_going_when_a_save_fails() -> None:
+    """A compiled kernel that cannot be saved (a full disk, a file-size limit) is said once and
+    the run goes on with it in memory: numba raises the OSError through the first call, which
+    would end the run with a write error naming no file of the user's."""
+    from numba.core import caching
+
+    save = caching.Cache.save_overload
+    said = False
+
+    def save_or_say(self: Any, sig: Any, data: Any) -> None:
+        nonlocal said
+        try:
+            save(self, sig, data)
+        except OSError as exc:
+            if not said:
+                said = True
+                print(
+                    f"hil: numba cache: a compiled kernel not saved in {CACHE_DIR} "
+                    f"({exc.strerror or exc}); it is compiled again next run",
+                    file=sys.stderr,
+                )
+
+    caching.Cache.save_overload = save_or_say  # type: ignore[method-assign]
+
+
 def _compiler(**options: object) -> Callable[[F], F]:
     global _njit
     if _njit is None:
@@ -221,6 +246,7 @@ def _compiler(**options: object) -> Callable[[F], F]:
         from numba.core import config
 
         config.reload_config()  # numba imported before us would have read the environment without it
+        _keep_going_when_a_save_fails()
         _njit = njit
     # error_model="numpy": a float division by zero gives inf or NaN as numpy does, where
     # numba's default raises ZeroDivisionError, which inside the service's per-frame loop

@@ -98,3 +98,32 @@ def test_replay_past_a_size_limit_is_one_line_naming_the_file(capture, tmp_path,
     line = one_line(rc, err)
     assert f"{tmp_path / 'o'}/" in line or "o/" in line, line
     assert not [p for p in (tmp_path / "o").iterdir() if p.name.startswith(".hil-")]
+
+
+KERNEL_UNSAVED = """
+import resource, sys
+import numpy as np
+from hil.jit import jit
+resource.setrlimit(resource.RLIMIT_FSIZE, (64, 64))  # below any compiled kernel's file
+
+@jit
+def total(x):
+    s = 0.0
+    for v in x:
+        s += v
+    return s
+
+print(total(np.arange(5.0)))
+"""
+
+
+def test_a_compiled_kernel_that_cannot_be_saved_is_said_and_the_run_goes_on(tmp_path):
+    script = tmp_path / "kernel.py"  # numba caches what a file defines, not what -c does
+    script.write_text(KERNEL_UNSAVED)
+    env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": str(REPO), "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    done = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "10.0"
+    said = [line for line in done.stderr.splitlines() if line.strip()]
+    assert len(said) == 1 and said[0].startswith("hil: numba cache: a compiled kernel not saved"), said
+    assert "File too large" in said[0]
