@@ -11,8 +11,9 @@ from hil.cli.accuracy import format_report
 NAN = float("nan")
 
 
-def run(seed, regime, t_conv, rms=0.1, bias=(0.001, -0.002, 0.0), offset=(0.01, 0.0, -0.05)):
+def run(seed, regime, t_conv, rms=0.1, bias=(0.001, -0.002, 0.0), offset=(0.01, 0.0, -0.05), verdict=None):
     return {
+        "verdict": verdict or ("FAILED" if math.isnan(t_conv) else "HEALTHY"),
         "seed": seed,
         "regime": regime,
         "convergence_time_s": t_conv,
@@ -73,3 +74,21 @@ def test_the_warm_and_cold_tables_print_each_seed_the_mean_and_the_worst_seed():
     assert means[1].startswith("| **mean** | **50.0** |"), means
     assert "worst seed: 2 (convergence 300.0 s)" in lines
     assert sum(line.startswith("| 2 |") for line in lines) == 2
+
+
+def test_the_verdicts_are_counted_against_the_truth_both_ways():
+    runs = [
+        run(1, "cold", 100.0),
+        run(2, "cold", 150.0, verdict="FAILED"),  # converged, called FAILED: a false alarm
+        run(3, "cold", NAN),
+        run(4, "cold", NAN, verdict="SUSPECT"),  # never converged, not called FAILED: a miss
+        run(5, "cold", NAN, verdict="HEALTHY"),  # a miss too
+    ]
+    cold = summary(runs, None)["cold"]
+    assert cold["verdicts"] == {"HEALTHY": 2, "SUSPECT": 1, "FAILED": 2}
+    assert cold["verdicts_against_truth"] == {
+        "converged": 2,
+        "converged_called_failed": 1,
+        "never_converged": 3,
+        "never_converged_not_called_failed": 2,
+    }
