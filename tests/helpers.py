@@ -41,6 +41,12 @@ from sim_bus.emulator import Emulator, RunSummary, run_on_bus
 REPO = Path(__file__).resolve().parents[1]
 
 
+def being_written(path: Path) -> bool:
+    """Whether ``path`` is there or being written: an output is made under a temporary name
+    beside it, ``.hil-PID-NAME``, and takes its name when complete (hil.io.folders)."""
+    return path.exists() or any(path.parent.glob(f".hil-*-{path.name}"))
+
+
 def examples(n: int) -> settings:
     """A property's settings: ``n`` examples under the default and CI profiles (100 examples
     each), scaled with the profile loaded (tests/conftest.py: ``long`` runs 100 times as many)."""

@@ -16,7 +16,7 @@ import threading
 import time
 
 import pytest
-from helpers import REPO, run_hil
+from helpers import REPO, being_written, run_hil
 
 from hil.app.dask_cluster import local_dask_cluster
 
@@ -80,7 +80,7 @@ def test_a_stream_replay_waiting_for_a_fifo_s_writer_ends_at_a_signal(fifo, tmp_
     """Was: blocked in the FIFO's open, deaf to SIGTERM (the handler only sets a flag)."""
     out = tmp_path / "out"
     proc = start("replay", "--stream", fifo, "--rerun", "none", "-o", out)
-    wait_for((out / "estimates.csv").exists, proc)
+    wait_for(lambda: being_written(out / "estimates.csv"), proc)
     err = assert_interrupted(proc, sig)
     assert f"stopped by {sig.name}; files closed" in err
     summary = json.loads((out / "summary.json").read_text())
@@ -91,7 +91,7 @@ def test_a_stream_replay_whose_writer_is_silent_ends_at_sigterm(fifo, tmp_path):
     """A writer that opened the FIFO and sends nothing: the read waits, and a signal ends it."""
     out = tmp_path / "out"
     proc = start("replay", "--stream", fifo, "--rerun", "none", "-o", out)
-    wait_for((out / "estimates.csv").exists, proc)
+    wait_for(lambda: being_written(out / "estimates.csv"), proc)
     writer = os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)  # the replay has it open to read
     try:
         assert_interrupted(proc, signal.SIGTERM)
@@ -106,7 +106,7 @@ def test_a_stream_replay_still_reads_every_frame_its_writer_sends(fifo, tmp_path
     frames = data.count(b"\n")
     out = tmp_path / "out"
     proc = start("replay", "--stream", fifo, "--rerun", "none", "-o", out)
-    wait_for((out / "estimates.csv").exists, proc)
+    wait_for(lambda: being_written(out / "estimates.csv"), proc)
     time.sleep(0.5)  # the writer comes late, as a live pipe's may
     with open(fifo, "wb") as writer:
         for i in range(0, len(data), 4096):

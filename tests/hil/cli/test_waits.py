@@ -10,7 +10,7 @@ import time
 
 import can
 import pytest
-from helpers import REPO
+from helpers import REPO, being_written
 
 from hil.cli import main
 from hil.io.bus import ReopeningBus, resolve_bus_config
@@ -37,8 +37,8 @@ def with_a_stamp_far_ahead(capture, path, at=5, stretch=1.0):
 
 
 def start(*args, until_file, then_s=1.0):
-    """``hil ARGS`` in a process of its own, ``then_s`` after ``until_file`` exists (its signal
-    handlers are set by then)."""
+    """``hil ARGS`` in a process of its own, ``then_s`` after ``until_file`` is being written
+    (its signal handlers are set by then)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "hil", *map(str, args)],
         cwd=REPO,
@@ -47,7 +47,7 @@ def start(*args, until_file, then_s=1.0):
         text=True,
     )
     deadline = time.monotonic() + 240
-    while not until_file.exists() and proc.poll() is None and time.monotonic() < deadline:
+    while not being_written(until_file) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
     time.sleep(then_s)
     return proc
