@@ -79,6 +79,7 @@ def test_a_hard_link_to_the_capture_is_the_capture(capture, tmp_path):
 
 
 def test_two_outputs_of_one_run_that_are_one_file_are_refused(capture, tmp_path):
+    (tmp_path / "o").mkdir()  # new and empty: -o takes it (a missing one --rerun save: refuses)
     rc, _, err = hil(
         "replay", capture, "-o", tmp_path / "o", "--rerun", f"save:{tmp_path / 'o' / 'estimates.csv'}"
     )
