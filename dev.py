@@ -9,8 +9,9 @@
     python3 dev.py lint           # ruff check and ruff format --check
     python3 dev.py python ARGS    # the environment's Python (e.g. -m hil.cli.tune_validation)
 
-The first run makes `.venv/` and installs the project into it (editable, with its
-test extras); later runs reuse it until `pyproject.toml` changes.
+The first run makes `.venv/` and installs into it the locked dependencies and test extras
+(`requirements.lock`, every file checked against its hash), then the project, editable; later
+runs reuse it until `pyproject.toml` or `requirements.lock` changes (docs/development.md#the-lock).
 """
 
 from __future__ import annotations
@@ -25,11 +26,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent
 VENV = ROOT / ".venv"
 STAMP = VENV / ".dev-stamp"
+LOCK = ROOT / "requirements.lock"
 BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
 
 
 def _wanted_stamp() -> str:
-    return hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
+    return hashlib.sha256((ROOT / "pyproject.toml").read_bytes() + LOCK.read_bytes()).hexdigest()
 
 
 def ensure_env() -> None:
@@ -40,10 +42,17 @@ def ensure_env() -> None:
     if not (BIN / "python").exists():
         print(f"dev.py: creating {VENV.relative_to(ROOT)}/", file=sys.stderr)
         venv.EnvBuilder(with_pip=True).create(VENV)
-    print("dev.py: installing the project and its dependencies (first run only)", file=sys.stderr)
+    print("dev.py: installing the project and its dependencies from requirements.lock", file=sys.stderr)
     pip = [str(BIN / "python"), "-m", "pip", "--disable-pip-version-check", "-q"]
     subprocess.run([*pip, "install", "--upgrade", "pip"], check=True)
-    subprocess.run([*pip, "install", "-e", f"{ROOT}[test]"], check=True)
+    subprocess.run([*pip, "install", "--require-hashes", "-r", str(LOCK)], check=True)
+    # the project alone: its dependencies are the lock's, and its build uses the lock's setuptools
+    subprocess.run([*pip, "install", "--no-deps", "--no-build-isolation", "-e", str(ROOT)], check=True)
+    checked = subprocess.run([*pip[:-1], "check"], capture_output=True, text=True)  # not -q: it says what
+    if checked.returncode:  # e.g. a dependency of pyproject.toml the lock lacks
+        sys.exit(
+            f"{checked.stdout}dev.py: requirements.lock does not fit pyproject.toml: update it (docs/development.md)"
+        )
     STAMP.write_text(_wanted_stamp())
 
 
