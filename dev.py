@@ -6,7 +6,7 @@
     python3 dev.py test-vcan      # the vcan suite on a real vcan0 (in a QEMU VM if need be)
     python3 dev.py fuzz [SECONDS] # each fuzz target for SECONDS (default 600): tests/fuzz/
     python3 dev.py hil ARGS       # any `hil` command
-    python3 dev.py lint           # ruff check and ruff format --check
+    python3 dev.py lint           # ruff check, ruff format --check, lint-imports (the layers)
     python3 dev.py python ARGS    # the environment's Python (e.g. -m hil.cli.tune_validation)
 
 The first run makes `.venv/` and installs the project into it (editable, with its
@@ -60,6 +60,7 @@ def main(argv: list[str]) -> int:
         "hil": [str(BIN / "hil"), *rest],
         "lint": [str(BIN / "ruff"), "check", ".", *rest],
         "format-check": [str(BIN / "ruff"), "format", "--check", ".", *rest],
+        "lint-imports": [str(BIN / "lint-imports"), "--no-logo"],  # pyproject's [tool.importlinter]
         "python": [str(BIN / "python"), *rest],
     }
     if command not in programs:
@@ -67,9 +68,9 @@ def main(argv: list[str]) -> int:
         return 2
     ensure_env()
     os.chdir(ROOT)
-    if command == "lint":  # both halves always run; either failing fails
-        checked = subprocess.call(programs["lint"])
-        return subprocess.call(programs["format-check"]) or checked
+    if command == "lint":  # all three always run; any failing fails
+        statuses = [subprocess.call(programs[p]) for p in ("lint", "format-check", "lint-imports")]
+        return next((s for s in statuses if s), 0)
     return subprocess.call(programs[command])
 
 

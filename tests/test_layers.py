@@ -1,83 +1,81 @@
 """The dependency rule, enforced over the source tree.
 
 hil's leaves (physics, icd, config, io, and the few modules beside them) ← sim_bus, estimator
-← hil.app ← hil.cli: a module imports only its own group or the layers below, and sim_bus
-and estimator never import each other. No import cycle anywhere, no production module importing
-the test suite, and no file of the packages or the tests over MAX_MODULE_LINES.
+← hil.app ← hil.cli: import-linter's contracts in pyproject.toml say it (``lint-imports``, run
+by ``dev.py lint``), checked here on grimp's import graph, and each shown to break at an import
+against it. What they cannot say is checked by hand: no import cycle among modules (the leaf
+packages may import each other, their modules may not go round), no import the graph cannot
+see, no production module importing the test suite, and no file over MAX_MODULE_LINES.
 """
 
 from __future__ import annotations
 
 import ast
+import copy
 from collections.abc import Iterator
 from pathlib import Path
 
+import grimp
 import pytest
 from helpers import REPO
+from importlinter import api
+from importlinter.contracts.forbidden import ForbiddenContract
+from importlinter.contracts.layers import LayersContract
 
-PACKAGES = ("hil", "estimator", "sim_bus")
-
-# (layer, group): an import must go to a lower layer, or stay inside its own group.
-LAYERS = {"leaves": 0, "sim_bus": 1, "estimator": 1, "app": 2, "cli": 3}
-
-
-def group_of(module: str) -> str:
-    if module == "hil.__main__" or module.startswith("hil.cli"):
-        return "cli"
-    if module.startswith("hil.app"):
-        return "app"
-    top = module.split(".")[0]
-    return "leaves" if top == "hil" else top
+# read by import-linter's own reader, which also sets up what its contracts' checks use
+CONFIG = api.read_configuration(str(REPO / "pyproject.toml"))
+PACKAGES = tuple(CONFIG["session_options"]["root_packages"])
+CONTRACT_TYPES = {"layers": LayersContract, "forbidden": ForbiddenContract}
 
 
-def module_name(path: Path) -> str:
-    parts = list(path.relative_to(REPO).with_suffix("").parts)
-    if parts[-1] == "__init__":
-        parts.pop()
-    return ".".join(parts)
+@pytest.fixture(scope="module")
+def graph() -> grimp.ImportGraph:
+    """The imports of the packages, in functions and TYPE_CHECKING blocks too; no cache
+    written into the tree."""
+    return grimp.build_graph(*PACKAGES, cache_dir=None)
 
 
-def project_modules() -> dict[str, Path]:
-    return {module_name(p): p for pkg in PACKAGES for p in sorted((REPO / pkg).rglob("*.py"))}
+def broken_contracts(graph: grimp.ImportGraph) -> list[str]:
+    """The ids of the contracts ``graph`` breaks."""
+    broken = []
+    for options in CONFIG["contracts_options"]:
+        contract = CONTRACT_TYPES[options["type"]](
+            name=options["name"], session_options=CONFIG["session_options"], contract_options=options
+        )
+        if not contract.check(copy.deepcopy(graph), verbose=False).kept:  # a check may change it
+            broken.append(options["id"])
+    return broken
 
 
-def suite_modules() -> dict[str, Path]:
-    return {module_name(p): p for p in sorted((REPO / "tests").rglob("*.py"))}
+def test_the_graph_has_every_package_and_enough_imports_to_mean_something(graph):
+    assert {m.split(".")[0] for m in graph.modules} == set(PACKAGES)
+    assert graph.count_imports() > 100
 
 
-def imported(source: str) -> Iterator[tuple[str, list[str]]]:
-    """Every absolute import in ``source``, anywhere in it (in functions too): the module, and
-    the names a ``from`` import takes from it (none for ``import module``)."""
-    for node in ast.walk(ast.parse(source)):
-        if isinstance(node, ast.Import):
-            yield from ((a.name, []) for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            yield node.module, [a.name for a in node.names]
+def test_every_import_follows_the_contracts(graph):
+    assert broken_contracts(graph) == []
 
 
-def imports_of(path: Path, modules: set[str]) -> set[str]:
-    """The project modules ``path`` imports, anywhere in it (in functions too)."""
-    found: set[str] = set()
-    for module, names in imported(path.read_text(encoding="utf-8")):
-        # `from hil.io import jsonout` imports the module hil.io.jsonout
-        targets = [f"{module}.{n}" if f"{module}.{n}" in modules else module for n in names] or [module]
-        found |= {t for t in targets if t in modules}
-    return found
+@pytest.mark.parametrize(
+    ("src", "dst", "broken"),
+    [
+        ("hil.physics.orbit", "estimator.kernel", ["layers"]),  # a leaf reaching up
+        ("estimator.core", "sim_bus.emulator", ["layers"]),  # the two middle packages
+        ("sim_bus.boards", "hil.app.pipeline", ["layers"]),  # the middle reaching up
+        ("hil.app.pipeline", "hil.cli.demo", ["layers", "hil-every-module-placed"]),  # into the CLI
+        ("hil", "estimator.kernel", ["hil-init-is-a-leaf"]),  # hil/__init__.py, a leaf too
+    ],
+)
+def test_a_contract_breaks_at_an_import_against_the_rule(graph, src, dst, broken):
+    bad = copy.deepcopy(graph)
+    bad.add_import(importer=src, imported=dst)
+    assert broken_contracts(bad) == broken
 
 
-def import_graph() -> dict[str, set[str]]:
-    modules = project_modules()
-    return {name: imports_of(path, set(modules)) - {name} for name, path in modules.items()}
-
-
-def edges_against_the_rule(graph: dict[str, set[str]]) -> list[str]:
-    bad = []
-    for src, targets in graph.items():
-        for dst in targets:
-            a, b = group_of(src), group_of(dst)
-            if a != b and LAYERS[b] >= LAYERS[a]:
-                bad.append(f"{src} ({a}) imports {dst} ({b})")
-    return sorted(bad)
+def test_a_module_of_hil_without_a_layer_breaks_the_exhaustive_contract(graph):
+    bad = copy.deepcopy(graph)
+    bad.add_module("hil.unplaced")
+    assert broken_contracts(bad) == ["hil-every-module-placed"]
 
 
 def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
@@ -115,27 +113,49 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return found
 
 
-def test_the_source_tree_has_every_package_and_enough_modules_to_mean_something():
-    graph = import_graph()
-    assert {group_of(m) for m in graph} == set(LAYERS)
-    assert sum(len(t) for t in graph.values()) > 100
+def module_imports(graph: grimp.ImportGraph) -> dict[str, set[str]]:
+    return {m: graph.find_modules_directly_imported_by(m) - {m} for m in graph.modules}
 
 
-def test_every_import_follows_the_dependency_rule():
-    assert edges_against_the_rule(import_graph()) == []
+def test_no_module_imports_itself_back_through_others(graph):
+    assert cycles(module_imports(graph)) == []
 
 
-def test_no_module_imports_itself_back_through_others():
-    assert cycles(import_graph()) == []
+def test_the_cycle_check_finds_a_cycle_among_leaves(graph):
+    edges = module_imports(graph)
+    edges["hil.physics.orbit"] |= {"hil.physics.geomag"}
+    assert ["hil.physics.geomag", "hil.physics.orbit"] in cycles(edges)
 
 
-def dynamic_or_relative_imports(path: Path) -> list[str]:
-    """Imports the graph cannot see: relative ones, importlib.import_module and __import__."""
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(REPO).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def project_modules() -> dict[str, Path]:
+    return {module_name(p): p for pkg in PACKAGES for p in sorted((REPO / pkg).rglob("*.py"))}
+
+
+def suite_modules() -> dict[str, Path]:
+    return {module_name(p): p for p in sorted((REPO / "tests").rglob("*.py"))}
+
+
+def imported(source: str) -> Iterator[str]:
+    """Every absolute import's module in ``source``, anywhere in it (in functions too)."""
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            yield from (a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            yield node.module
+
+
+def dynamic_imports(path: Path) -> list[str]:
+    """Imports the graph cannot see: importlib.import_module and __import__."""
     found = []
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-        if isinstance(node, ast.ImportFrom) and node.level > 0:
-            found.append(f"{path.name}:{node.lineno}: relative import")
-        elif isinstance(node, ast.Call):
+        if isinstance(node, ast.Call):
             name = ast.unparse(node.func)
             if name in ("importlib.import_module", "import_module", "__import__"):
                 found.append(f"{path.name}:{node.lineno}: {name}")
@@ -143,28 +163,7 @@ def dynamic_or_relative_imports(path: Path) -> list[str]:
 
 
 def test_every_import_is_one_the_graph_sees():
-    assert [hit for path in project_modules().values() for hit in dynamic_or_relative_imports(path)] == []
-
-
-@pytest.mark.parametrize(
-    ("src", "dst"),
-    [
-        ("hil.physics.orbit", "estimator.kernel"),  # a leaf reaching up
-        ("estimator.core", "sim_bus.emulator"),  # the two middle packages
-        ("sim_bus.boards", "hil.app.pipeline"),  # the middle reaching up
-        ("hil.app.pipeline", "hil.cli.demo"),  # the application reaching into the CLI
-    ],
-)
-def test_the_rule_catches_an_edge_against_it(src, dst):
-    graph = import_graph()
-    graph[src] = graph[src] | {dst}
-    assert edges_against_the_rule(graph) == [f"{src} ({group_of(src)}) imports {dst} ({group_of(dst)})"]
-
-
-def test_the_cycle_check_finds_a_cycle_among_leaves():
-    graph = import_graph()
-    graph["hil.physics.orbit"] = graph["hil.physics.orbit"] | {"hil.physics.geomag"}
-    assert ["hil.physics.geomag", "hil.physics.orbit"] in cycles(graph)
+    assert [hit for path in project_modules().values() for hit in dynamic_imports(path)] == []
 
 
 MAX_MODULE_LINES = 500  # a file longer than this holds more than one job: split it along them
@@ -181,8 +180,9 @@ def test_no_module_is_longer_than_one_job_needs():
 
 def suite_imports(source: str, suite: set[str]) -> list[str]:
     """The test suite's modules (``suite``: their names as a test imports them, and ``tests``)
-    that ``source`` imports."""
-    return [module for module, _ in imported(source) if module.split(".")[0] in suite]
+    that ``source`` imports. Not a contract: the suite is no package the graph can hold, and
+    a test imports its helpers by their bare names (pytest's pythonpath)."""
+    return [module for module in imported(source) if module.split(".")[0] in suite]
 
 
 def suite_names() -> set[str]:
