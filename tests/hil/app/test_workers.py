@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from multiprocessing import resource_tracker
 
 import cloudpickle
 import psutil
@@ -43,9 +44,12 @@ EXPECTED = [(i, 7 * i) for i in ITEMS]
 
 @pytest.fixture(scope="module")
 def cluster():
-    """A real scheduler and two real workers, one thread each; no process left after."""
+    """A real scheduler and two real worker processes, one thread each; no process left after."""
+    resource_tracker.ensure_running()  # multiprocessing's helper, this process's for its life
+    before = set(psutil.Process().children(recursive=True))
     with local_dask_cluster(2) as address:
-        started = psutil.Process().children(recursive=True)
+        started = set(psutil.Process().children(recursive=True)) - before
+        assert len(started) == 2
         yield address
     assert [p.pid for p in started if p.is_running() and p.status() != psutil.STATUS_ZOMBIE] == []
 
