@@ -11,14 +11,12 @@ from __future__ import annotations
 import os
 import select
 import socket
-import threading
 import time
 from collections.abc import Callable
-from typing import Any
 from urllib.parse import urlsplit
 
 from hil.errors import HilError
-from hil.io.waiting import SLICE_S
+from hil.io.waiting import SLICE_S, resolved
 
 DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"  # the SDK's own default, for connect: alone
 CHECK_TIMEOUT_S = 5.0  # a viewer on this machine or the next answers in milliseconds
@@ -67,8 +65,11 @@ def check_viewer(
 
 def _connected(host: str, port: int, deadline: float, should_stop: Callable[[], bool]) -> socket.socket:
     """A TCP connection to the first of ``host``'s addresses that takes one, made in slices."""
+    addresses = resolved(host, port, deadline, should_stop)
+    if addresses is None:
+        raise Stopped
     error: OSError = ConnectionRefusedError("no address")
-    for family, kind, proto, _, where in _addresses(host, port, deadline, should_stop):
+    for family, kind, proto, _, where in addresses:
         sock = socket.socket(family, kind, proto)
         sock.setblocking(False)
         try:
@@ -86,31 +87,6 @@ def _connected(host: str, port: int, deadline: float, should_stop: Callable[[], 
             sock.close()
             raise
     raise error
-
-
-def _addresses(host: str, port: int, deadline: float, should_stop: Callable[[], bool]) -> list[Any]:
-    """``host``'s addresses, resolved in a thread of its own: a resolver that does not answer
-    cannot be broken off by a signal, a wait for its thread can."""
-    found: list[Any] = []
-
-    def resolve() -> None:
-        try:
-            found.append(socket.getaddrinfo(host, port, type=socket.SOCK_STREAM))
-        except OSError as exc:
-            found.append(exc)
-
-    resolver = threading.Thread(target=resolve, name="resolve viewer", daemon=True)
-    resolver.start()
-    while not found:
-        if should_stop():
-            raise Stopped
-        left_s = deadline - time.monotonic()
-        if left_s <= 0:
-            raise TimeoutError
-        resolver.join(min(left_s, SLICE_S))
-    if isinstance(found[0], OSError):
-        raise found[0]
-    return found[0]
 
 
 def _received(sock: socket.socket, n: int, deadline: float, should_stop: Callable[[], bool]) -> bytes:

@@ -13,7 +13,6 @@ import os
 import signal
 import socket
 import struct
-import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -21,6 +20,7 @@ from typing import Any
 
 from hil.app.shutdown import SignalsRaise
 from hil.errors import HilError
+from hil.io.waiting import resolved
 
 CONNECT_TIMEOUT_S = 10.0  # a scheduler that does not answer in this time is not there
 CLIENT_SCHEMES = ("tcp", "tls", "ws", "wss")  # what distributed.Client reaches without extras
@@ -263,23 +263,10 @@ def _identity(address: str, deadline: float) -> object:
 def _connection(host: str, port: int, deadline: float) -> socket.socket:
     """A TCP connection to ``host``:``port``, the name resolved in a thread of its own: a
     resolver that does not answer cannot be broken off by a signal, a thread's join can."""
-    found: list[Any] = []
-
-    def resolve() -> None:
-        try:
-            found.append(socket.getaddrinfo(host, port, type=socket.SOCK_STREAM))
-        except OSError as exc:
-            found.append(exc)
-
-    resolver = threading.Thread(target=resolve, name="resolve scheduler", daemon=True)
-    resolver.start()
-    resolver.join(max(0.0, deadline - time.monotonic()))
-    if not found:
-        raise TimeoutError
-    if isinstance(found[0], OSError):
-        raise found[0]
+    addresses = resolved(host, port, deadline)  # never None: no stop flag, a signal raises
+    assert addresses is not None
     error: OSError = ConnectionRefusedError("no address")
-    for family, kind, proto, _, where in found[0]:
+    for family, kind, proto, _, where in addresses:
         sock = socket.socket(family, kind, proto)
         try:
             sock.settimeout(max(0.001, deadline - time.monotonic()))

@@ -11,6 +11,8 @@ import contextlib
 import io
 import os
 import select
+import socket
+import threading
 import time
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -50,6 +52,34 @@ def wait_until(
             return False
         nap(min(left_s, SLICE_S))
     return True
+
+
+def resolved(
+    host: str, port: int, deadline: float, should_stop: Callable[[], bool] = lambda: False
+) -> list[Any] | None:
+    """``host``'s TCP addresses (socket.getaddrinfo), resolved in a thread of its own and waited
+    for in slices: a resolver that does not answer cannot be broken off by a signal, a wait for
+    its thread can. None at a stop, TimeoutError at ``deadline``, the resolver's OSError."""
+    found: list[Any] = []
+
+    def resolve() -> None:
+        try:
+            found.append(socket.getaddrinfo(host, port, type=socket.SOCK_STREAM))
+        except OSError as exc:
+            found.append(exc)
+
+    resolver = threading.Thread(target=resolve, name=f"resolve {host}", daemon=True)
+    resolver.start()
+    while not found:
+        if should_stop():
+            return None
+        left_s = deadline - time.monotonic()
+        if left_s <= 0:
+            raise TimeoutError
+        resolver.join(min(left_s, SLICE_S))
+    if isinstance(found[0], OSError):
+        raise found[0]
+    return found[0]  # type: ignore[no-any-return]
 
 
 class StoppableStream(io.RawIOBase):
